@@ -1,0 +1,5 @@
+import sys
+
+from sfdia.cli import main
+
+sys.exit(main())

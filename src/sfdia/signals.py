@@ -1,0 +1,214 @@
+"""Sensor specifications and sensor configurations.
+
+A :class:`SensorConfig` names every signal the scheme sees, its unit, its valid range and its role:
+
+* ``monitored`` sensors are validated: each has a residual-bank and an approximation-bank estimator
+  and may be replaced by its estimate (accommodated);
+* ``trusted`` sensors are inputs only (the seed's ``Sn``).
+
+Nothing about a particular engine is hard-coded: the seed's nine-sensor diesel is the built-in
+configuration ``hdde9`` (``sfdia/configs/hdde9.toml``); any TOML file of the same shape works.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from sfdia.errors import ConfigError
+
+ROLES = ("monitored", "trusted")
+_SENSOR_KEYS = {"unit", "range", "role", "spn", "description"}
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """One signal: name, unit, valid range [lo, hi], role and optional J1939 SPN."""
+
+    name: str
+    unit: str
+    lo: float
+    hi: float
+    role: str = "trusted"
+    spn: int | None = None
+    description: str = ""
+
+    @property
+    def span(self) -> float:
+        return self.hi - self.lo
+
+    @property
+    def monitored(self) -> bool:
+        return self.role == "monitored"
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "unit": self.unit,
+            "range": [self.lo, self.hi],
+            "role": self.role,
+            "description": self.description,
+        }
+        if self.spn is not None:
+            d["spn"] = self.spn
+        return d
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """An ordered set of sensors. The order is the column order of every array the scheme uses."""
+
+    name: str
+    sensors: tuple[SensorSpec, ...]
+    description: str = ""
+    source: str = field(default="<memory>", compare=False)
+
+    def __post_init__(self) -> None:
+        names = [s.name for s in self.sensors]
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise ConfigError(f"{self.source}: duplicate sensor names {dup}")
+        if not any(s.monitored for s in self.sensors):
+            raise ConfigError(f"{self.source}: no sensor has role = \"monitored\"")
+        if not any(not s.monitored for s in self.sensors):
+            raise ConfigError(
+                f"{self.source}: no sensor has role = \"trusted\"; the residual bank needs at least one"
+            )
+
+    # --- views -------------------------------------------------------------------------------
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.sensors]
+
+    @property
+    def monitored(self) -> list[str]:
+        return [s.name for s in self.sensors if s.monitored]
+
+    @property
+    def trusted(self) -> list[str]:
+        return [s.name for s in self.sensors if not s.monitored]
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise ConfigError(
+                f"unknown sensor {name!r} in configuration {self.name!r}; known: {', '.join(self.names)}"
+            ) from None
+
+    def __getitem__(self, name: str) -> SensorSpec:
+        return self.sensors[self.index(name)]
+
+    def __len__(self) -> int:
+        return len(self.sensors)
+
+    def __iter__(self):
+        return iter(self.sensors)
+
+    def subset(self, names: Iterable[str]) -> SensorConfig:
+        keep = list(names)
+        for n in keep:
+            self.index(n)
+        return SensorConfig(
+            self.name, tuple(s for s in self.sensors if s.name in keep), self.description, self.source
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "config": {"name": self.name, "description": self.description},
+            "sensors": {s.name: s.to_dict() for s in self.sensors},
+        }
+
+
+def _fail(source: str, key: str, msg: str) -> ConfigError:
+    return ConfigError(f"{source}: {key}: {msg}")
+
+
+def _number(source: str, key: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise _fail(source, key, f"expected a number, got {v!r}")
+    if not math.isfinite(float(v)):
+        raise _fail(source, key, f"expected a finite number, got {v!r}")
+    return float(v)
+
+
+def config_from_dict(doc: Mapping[str, Any], source: str = "<memory>") -> SensorConfig:
+    """Build and validate a :class:`SensorConfig` from a parsed TOML/JSON document."""
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"{source}: expected a table with [config] and [sensors.NAME] sections")
+    unknown = set(doc) - {"config", "sensors"}
+    if unknown:
+        raise _fail(source, sorted(unknown)[0], "unknown section; allowed: config, sensors")
+    meta = doc.get("config", {})
+    if not isinstance(meta, Mapping):
+        raise _fail(source, "config", "expected a table")
+    name = meta.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise _fail(source, "config.name", "expected a non-empty string")
+    sensors_doc = doc.get("sensors")
+    if not isinstance(sensors_doc, Mapping) or not sensors_doc:
+        raise _fail(source, "sensors", "expected at least one [sensors.NAME] table")
+    specs = []
+    for sname, sd in sensors_doc.items():
+        key = f"sensors.{sname}"
+        if not isinstance(sd, Mapping):
+            raise _fail(source, key, "expected a table")
+        extra = set(sd) - _SENSOR_KEYS
+        if extra:
+            raise _fail(
+                source, f"{key}.{sorted(extra)[0]}", f"unknown key; allowed: {', '.join(sorted(_SENSOR_KEYS))}"
+            )
+        unit = sd.get("unit")
+        if not isinstance(unit, str) or not unit:
+            raise _fail(source, f"{key}.unit", "required, a non-empty string such as \"kPa\"")
+        rng = sd.get("range")
+        if not isinstance(rng, list) or len(rng) != 2:
+            raise _fail(source, f"{key}.range", "required, [low, high] in the sensor's unit")
+        lo = _number(source, f"{key}.range[0]", rng[0])
+        hi = _number(source, f"{key}.range[1]", rng[1])
+        if not lo < hi:
+            raise _fail(source, f"{key}.range", f"low must be below high, got [{lo}, {hi}]")
+        role = sd.get("role", "trusted")
+        if role not in ROLES:
+            raise _fail(source, f"{key}.role", f"got {role!r}; allowed: {', '.join(ROLES)}")
+        spn = sd.get("spn")
+        if spn is not None and (isinstance(spn, bool) or not isinstance(spn, int) or not 0 <= spn < 2**19):
+            raise _fail(source, f"{key}.spn", f"expected an integer 0..524287, got {spn!r}")
+        desc = sd.get("description", "")
+        if not isinstance(desc, str):
+            raise _fail(source, f"{key}.description", "expected a string")
+        specs.append(SensorSpec(str(sname), unit, lo, hi, role, spn, desc))
+    return SensorConfig(name, tuple(specs), str(meta.get("description", "")), source)
+
+
+def builtin_configs() -> list[str]:
+    """Names of the configurations shipped inside the package."""
+    root = resources.files("sfdia") / "configs"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_config(path_or_name: str | Path) -> SensorConfig:
+    """Load a sensor configuration from a TOML file, or a built-in one by name (e.g. ``"hdde9"``)."""
+    p = Path(path_or_name)
+    if not p.suffix and not p.exists():
+        name = str(path_or_name)
+        res = resources.files("sfdia") / "configs" / f"{name}.toml"
+        if not res.is_file():
+            raise ConfigError(
+                f"no configuration file {name!r} and no built-in configuration of that name; "
+                f"built-in: {', '.join(builtin_configs())}"
+            )
+        text, source = res.read_text(encoding="utf-8"), f"<built-in {name}>"
+    else:
+        if not p.is_file():
+            raise ConfigError(f"{p}: no such configuration file")
+        text, source = p.read_text(encoding="utf-8"), str(p)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    return config_from_dict(doc, source)
