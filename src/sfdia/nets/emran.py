@@ -1,0 +1,174 @@
+"""EMRAN radial-basis-function network: compiled kernels over plain arrays.
+
+The growing RBF network of the seed (§2.4, eq. 2–10), as the reference "GRBF"/EMRAN S-function
+computes it (see ``docs/estimators.md`` for the choices where the literature differs)::
+
+    ŷ_rbf(x) = Σᵢ wᵢ · exp(−‖x − cᵢ‖² / (2 σᵢ²)),   i = 1..N ≤ N_max     (no bias)
+
+One learning step on (x, e = y − ŷ(x)) when the learning enable LE is 1:
+
+1. filtered error  e_f ← p·e_f + (1 − p)·e
+2. distance threshold  E2(t) = max(E2_max · γ^t, E2_min), t in seconds
+3. growth when |e| > E1 and d_min > E2(t) and |e_f| > E3:
+   add a neuron (c = x, σ = λ·d_min, w = e) or, when full and pruning is on, *replace* the least
+   activated neuron by it;
+4. otherwise gradient update, with σ-modification leakage γ, of every neuron with
+   dᵢ ≤ max(radius, d_min) (radius 0: the nearest neuron only, which is EMRAN);
+5. clip σ ∈ [1e-4, lim_σ], |w| ≤ lim_w, |c| ≤ lim_c after every change.
+
+State of one network (all arrays, so a bank of networks is a stack of them):
+``c`` (N_max, n) centres, ``sig`` (N_max,) widths σ, ``w`` (N_max,) weights, ``count`` (1,) int64 N
+and ``ef`` (1,) filtered error. Hyper-parameters are one float64 vector, indexed by the ``P_*``
+constants below, so a kernel needs no Python objects.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# --- hyper-parameter vector layout -----------------------------------------------------------
+P_E1 = 0  # error threshold E1 (scaled units)
+P_E2MAX = 1  # distance threshold E2 at t = 0
+P_E2MIN = 2  # distance threshold floor
+P_E2GAMMA = 3  # decay of E2 per second
+P_E3 = 4  # filtered-error threshold E3
+P_POLE = 5  # pole p of the error filter
+P_LAMBDA = 6  # overlap factor λ: new width σ = λ·d_min
+P_RADIUS = 7  # update radius (0: nearest neuron only)
+P_PRUNE = 8  # 1: replace the least activated neuron when full
+P_ETA_W = 9  # learning rates η_w, η_σ, η_c
+P_ETA_S = 10
+P_ETA_C = 11
+P_GAM_W = 12  # σ-modification leakage γ_w, γ_σ, γ_c
+P_GAM_S = 13
+P_GAM_C = 14
+P_LIM_W = 15  # clipping limits
+P_LIM_S = 16
+P_LIM_C = 17
+N_PARAMS = 18
+
+SIGMA_MIN = 1e-4
+
+
+@njit(cache=True, fastmath=False)
+def rbf_forward(x, c, sig, w, n_used, d, phi):
+    """ŷ_rbf(x) of the first ``n_used`` neurons; fills distances ``d`` and activations ``phi``.
+
+    Returns (ŷ_rbf, index of the nearest centre, its distance d_min).
+    """
+    n_in = x.shape[0]
+    y = 0.0
+    imin = 0
+    dmin = np.inf
+    for i in range(n_used):
+        s = 0.0
+        for j in range(n_in):
+            diff = x[j] - c[i, j]
+            s += diff * diff
+        di = math.sqrt(s)
+        d[i] = di
+        p = math.exp(-s / (2.0 * sig[i] * sig[i]))
+        phi[i] = p
+        y += w[i] * p
+        if di < dmin:
+            dmin = di
+            imin = i
+    return y, imin, dmin
+
+
+@njit(cache=True)
+def _clip(v, lo, hi):
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@njit(cache=True)
+def emran_learn(x, e, t, c, sig, w, count, ef, P, d, phi, dmin):
+    """One EMRAN learning step. ``d``/``phi``/``dmin`` must come from ``rbf_forward`` at this ``x``
+    with the current state, and ``e = y − ŷ(x)``. Updates the state in place; returns the action:
+    1 added, 2 replaced, 3 updated."""
+    n_used = count[0]
+    n_max = sig.shape[0]
+    n_in = x.shape[0]
+    ef[0] = P[P_POLE] * ef[0] + (1.0 - P[P_POLE]) * e
+    e2 = max(P[P_E2MAX] * P[P_E2GAMMA] ** t, P[P_E2MIN])
+    lim_c = P[P_LIM_C]
+    grow = abs(e) > P[P_E1] and dmin > e2 and abs(ef[0]) > P[P_E3]
+    if grow and (n_used < n_max or P[P_PRUNE] > 0.5):
+        if n_used < n_max:
+            k = n_used
+            count[0] = n_used + 1
+            action = 1
+        else:
+            # replace the neuron least activated at this x
+            k = 0
+            pmin = phi[0]
+            for i in range(1, n_used):
+                if phi[i] < pmin:
+                    pmin = phi[i]
+                    k = i
+            action = 2
+        for j in range(n_in):
+            c[k, j] = _clip(x[j], -lim_c, lim_c)
+        sig[k] = _clip(P[P_LAMBDA] * dmin, SIGMA_MIN, P[P_LIM_S])
+        w[k] = _clip(e, -P[P_LIM_W], P[P_LIM_W])
+        return action
+    reach = max(P[P_RADIUS], dmin)
+    eta_w = P[P_ETA_W]
+    eta_s = P[P_ETA_S]
+    eta_c = P[P_ETA_C]
+    for i in range(n_used):
+        if d[i] > reach:
+            continue
+        s = sig[i]
+        wi = w[i]
+        # σ first, then w, then c with the just-updated w and σ (as the reference code does)
+        s_new = s + eta_s * wi * d[i] * d[i] * phi[i] / (s * s * s) * e - eta_s * P[P_GAM_S] * s
+        s_new = _clip(s_new, SIGMA_MIN, P[P_LIM_S])
+        sig[i] = s_new
+        w_new = wi + eta_w * phi[i] * e - eta_w * P[P_GAM_W] * wi
+        w_new = _clip(w_new, -P[P_LIM_W], P[P_LIM_W])
+        w[i] = w_new
+        if eta_c != 0.0:
+            g = eta_c * w_new * phi[i] / (s_new * s_new) * e
+            for j in range(n_in):
+                cij = c[i, j]
+                cij = cij + g * (x[j] - cij) - eta_c * P[P_GAM_C] * cij
+                c[i, j] = _clip(cij, -lim_c, lim_c)
+    return 3
+
+
+@njit(cache=True, nogil=True)
+def emran_pass(X, y_target, y_lin, t, learn, c, sig, w, count, ef, P):
+    """Batch pass: for every row predict ŷ = y_lin + ŷ_rbf(X[k]) and learn where ``learn[k]``.
+
+    One compiled loop over the whole array; sample for sample the same arithmetic as a stream of
+    ``rbf_forward`` + ``emran_learn`` calls. Returns the predictions made *before* each update.
+    """
+    n = X.shape[0]
+    n_max = sig.shape[0]
+    d = np.empty(n_max)
+    phi = np.empty(n_max)
+    yhat = np.empty(n)
+    for k in range(n):
+        x = X[k]
+        yr, _, dmin = rbf_forward(x, c, sig, w, count[0], d, phi)
+        yh = y_lin[k] + yr
+        yhat[k] = yh
+        if learn[k] and not math.isnan(y_target[k]):
+            emran_learn(x, y_target[k] - yh, t[k], c, sig, w, count, ef, P, d, phi, dmin)
+    return yhat
+
+
+@njit(cache=True, nogil=True)
+def rbf_predict_batch(X, c, sig, w, n_used):
+    n = X.shape[0]
+    n_max = sig.shape[0]
+    d = np.empty(n_max)
+    phi = np.empty(n_max)
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = rbf_forward(X[k], c, sig, w, n_used, d, phi)[0]
+    return out

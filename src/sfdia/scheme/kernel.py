@@ -1,0 +1,237 @@
+"""The compiled SFDIA time step, shared by offline runs and streaming.
+
+One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq. 19–25):
+
+1. *Input check*: a value that is NaN or outside its sensor's valid range is invalid. A trusted
+   input holds its last valid value (learning pauses); an invalid monitored sensor is accommodated.
+2. *Residual bank*: G_i = g_i(Sn), trusted inputs only, and the residual R_i = S_i − G_i.
+3. *Residual filters*: first-order low-pass, discretised exactly for the sample time Ts,
+   x_k = a·x_{k−1} + (1 − a)·R_k with a = exp(−ω·Ts) (ω_fast for LE, ω_slow for AE).
+4. *Learning enable* LE_i = |fast_i| ≤ T_fast,i.
+5. *Episode logic* (AE, accommodation enable): an episode of sensor i starts when |slow_i| > T_slow,i
+   and ends when the release residual falls below T_release,i; the sensor latches for good after
+   ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good.
+6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
+   monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
+7. *Online learning* of both banks (EMRAN step with the online rate) only while every LE_i = 1,
+   every raw residual of this sample is within T_fast (so the first faulty samples, which the
+   filters have not yet caught, are not learned), nothing has ever latched, every input is valid
+   and (optionally) nothing is accommodated.
+
+Estimator inputs are *features*: the m sensors followed by q low-pass filtered copies of chosen
+sensors (history features), all scaled to [0, 1] over the training data.
+
+State and parameters are plain arrays (see :class:`sfdia.scheme.runtime.Scheme` for their layout).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sfdia.nets.adaline import adaline_forward
+from sfdia.nets.emran import emran_learn, rbf_forward
+
+# integer parameters (iparams)
+I_NLATCH = 0
+I_ACCOM = 1  # 1: replace accommodated sensors in V
+I_LEARN = 2  # 1: online learning allowed at all
+I_LEARN_ACC = 3  # 1: learning may continue while a sensor is accommodated (the seed's scheme)
+I_RELEASE_FAST = 4  # 1: episodes end on the fast residual (quicker hand-back), 0: on the slow one
+N_IPARAMS = 5
+# float parameters (fparams)
+F_AFAST = 0
+F_ASLOW = 1
+F_TPERSIST = 2
+F_TLEARN0 = 3  # learning clock offset (seconds of training before this run), for E2(t)
+N_FPARAMS = 4
+
+# float state (fstate) per monitored sensor: rows
+S_FAST = 0
+S_SLOW = 1
+S_EPSTART = 2
+S_APREV = 3
+N_FSTATE = 4
+# int state (istate) per monitored sensor: rows
+S_ACTIVE = 0
+S_EPISODES = 1
+S_LATCHED = 2
+N_ISTATE = 3
+
+
+@njit(cache=True)
+def _features(src, zf, extra_src, extra_a, init, lo, span, out):
+    """Scaled feature vector [src, low-passed extras] into ``out``; advances the extras' state."""
+    m = src.shape[0]
+    q = extra_src.shape[0]
+    for j in range(m):
+        out[j] = (src[j] - lo[j]) / span[j]
+    for e in range(q):
+        v = src[extra_src[e]]
+        if init:
+            zf[e] = v
+        else:
+            zf[e] = extra_a[e] * zf[e] + (1.0 - extra_a[e]) * v
+        out[m + e] = (zf[e] - lo[m + e]) / span[m + e]
+
+
+@njit(cache=True)
+def _net_input(F, idx, n_in, x):
+    for j in range(n_in):
+        x[j] = F[idx[j]]
+
+
+@njit(cache=True)
+def scheme_step(
+    s, t, first,
+    # constant configuration
+    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
+    in_idx, in_n, plin, P,
+    # network state (2k networks: 0..k-1 residual bank, k..2k-1 approximation bank)
+    C, SIG, W, CNT, EF,
+    # scheme state
+    held, zS, zU, fstate, istate, gflags,
+    # work buffers
+    FS, FU, U, x, d, phi,
+    # outputs for this sample
+    V, A, G, R, RF, RS, LE, AE, LAT,
+):
+    """One SFDIA time step; see the module docstring. Returns 1 if learning was on at this step.
+
+    ``gflags``: [0] 1 once anything has latched (learning off for good).
+    """
+    m = s.shape[0]
+    k = mon.shape[0]
+    a_f = fparams[F_AFAST]
+    a_s = fparams[F_ASLOW]
+    # 1. input check; trusted invalid inputs hold their last valid value
+    inputs_ok = True
+    for j in range(m):
+        v = s[j]
+        if math.isnan(v) or v < vlo[j] or v > vhi[j]:
+            if first:
+                held[j] = 0.5 * (vlo[j] + vhi[j]) if math.isnan(v) else min(max(v, vlo[j]), vhi[j])
+            inputs_ok = False
+        else:
+            held[j] = v
+    # 2. residual bank on trusted features (the held copy of S)
+    _features(held, zS, extra_src, extra_a, first, lo, span, FS)
+    for i in range(k):
+        n_in = in_n[i]
+        _net_input(FS, in_idx[i], n_in, x[:n_in])
+        yr, _, _ = rbf_forward(x[:n_in], C[i, :, :n_in], SIG[i], W[i], CNT[i], d, phi)
+        g = adaline_forward(x[:n_in], plin[i, : n_in + 1]) + yr
+        j = mon[i]
+        G[i] = lo[j] + span[j] * g
+        sv = s[j]
+        valid = not (math.isnan(sv) or sv < vlo[j] or sv > vhi[j])
+        if valid:
+            R[i] = sv - G[i]
+            # 3. residual filters (state kept while the sensor is invalid)
+            fstate[S_FAST, i] = a_f * fstate[S_FAST, i] + (1.0 - a_f) * R[i]
+            fstate[S_SLOW, i] = a_s * fstate[S_SLOW, i] + (1.0 - a_s) * R[i]
+        else:
+            R[i] = np.nan
+        RF[i] = fstate[S_FAST, i]
+        RS[i] = fstate[S_SLOW, i]
+        # 4. learning enable
+        LE[i] = valid and abs(RF[i]) <= Tf[i]
+        # 5. episode logic
+        over = (not valid) or abs(RS[i]) > Ts[i]
+        rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
+        if istate[S_LATCHED, i] == 0:
+            if istate[S_ACTIVE, i] == 1:
+                if valid and rel < Tr[i]:
+                    istate[S_ACTIVE, i] = 0
+                elif t - fstate[S_EPSTART, i] >= fparams[F_TPERSIST]:
+                    istate[S_LATCHED, i] = 1
+            elif over:
+                istate[S_ACTIVE, i] = 1
+                istate[S_EPISODES, i] += 1
+                fstate[S_EPSTART, i] = t
+                if istate[S_EPISODES, i] >= iparams[I_NLATCH]:
+                    istate[S_LATCHED, i] = 1
+        if istate[S_LATCHED, i] == 1:
+            istate[S_ACTIVE, i] = 1
+            gflags[0] = 1
+        AE[i] = istate[S_ACTIVE, i] == 1
+        LAT[i] = istate[S_LATCHED, i] == 1
+    # 6. approximation bank on the validated vector
+    for j in range(m):
+        U[j] = held[j]
+    for i in range(k):
+        if AE[i]:
+            U[mon[i]] = fstate[S_APREV, i] if not first else held[mon[i]]
+    _features(U, zU, extra_src, extra_a, first, lo, span, FU)
+    for i in range(k):
+        n_in = in_n[k + i]
+        _net_input(FU, in_idx[k + i], n_in, x[:n_in])
+        yr, _, _ = rbf_forward(x[:n_in], C[k + i, :, :n_in], SIG[k + i], W[k + i], CNT[k + i], d, phi)
+        a = adaline_forward(x[:n_in], plin[k + i, : n_in + 1]) + yr
+        j = mon[i]
+        A[i] = lo[j] + span[j] * a
+    for j in range(m):
+        V[j] = s[j]
+    for i in range(k):
+        fstate[S_APREV, i] = A[i]
+        if AE[i] and iparams[I_ACCOM] == 1:
+            V[mon[i]] = A[i]
+    # 7. online learning, only when nothing is suspect
+    learn = iparams[I_LEARN] == 1 and inputs_ok and gflags[0] == 0
+    for i in range(k):
+        # LE uses the filtered residual, which lags a sudden fault by a few samples; the raw
+        # residual of *this* sample must be plausible too, or the first faulty samples would be
+        # learned (EMRAN would grow a neuron with w = e and absorb the fault in one step).
+        if not LE[i] or not abs(R[i]) <= Tf[i]:
+            learn = False
+        if AE[i] and iparams[I_LEARN_ACC] == 0:
+            learn = False
+    if learn:
+        tl = fparams[F_TLEARN0] + t
+        for b in range(2):
+            F = FS if b == 0 else FU
+            for i in range(k):
+                net = b * k + i
+                n_in = in_n[net]
+                _net_input(F, in_idx[net], n_in, x[:n_in])
+                yr, _, dmin = rbf_forward(x[:n_in], C[net, :, :n_in], SIG[net], W[net], CNT[net], d, phi)
+                yh = adaline_forward(x[:n_in], plin[net, : n_in + 1]) + yr
+                j = mon[i]
+                e = (s[j] - lo[j]) / span[j] - yh
+                emran_learn(x[:n_in], e, tl, C[net, :, :n_in], SIG[net], W[net], CNT[net : net + 1],
+                            EF[net : net + 1], P[net], d, phi, dmin)
+    return learn
+
+
+@njit(cache=True)
+def scheme_run(
+    S, t, first,
+    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
+    in_idx, in_n, plin, P,
+    C, SIG, W, CNT, EF,
+    held, zS, zU, fstate, istate, gflags,
+    V, A, G, R, RF, RS, LE, AE, LAT, LEARN,
+):
+    """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop."""
+    n, m = S.shape
+    nf = lo.shape[0]
+    n_max = SIG.shape[1]
+    FS = np.empty(nf)
+    FU = np.empty(nf)
+    U = np.empty(m)
+    x = np.empty(nf)
+    d = np.empty(n_max)
+    phi = np.empty(n_max)
+    for r in range(n):
+        init = first and r == 0
+        LEARN[r] = scheme_step(
+            S[r], t[r], init,
+            mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
+            in_idx, in_n, plin, P,
+            C, SIG, W, CNT, EF,
+            held, zS, zU, fstate, istate, gflags,
+            FS, FU, U, x, d, phi,
+            V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r],
+        )

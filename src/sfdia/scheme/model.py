@@ -1,0 +1,153 @@
+"""A trained SFDIA model: the two estimator banks, their inputs and scaling, and the thresholds.
+
+* residual bank — one estimator g_i per monitored sensor, inputs: trusted features only;
+* approximation bank — one estimator f_i per monitored sensor, inputs: every other sensor's feature
+  taken from the validated vector.
+
+Features are the sensors themselves plus optional low-pass filtered copies (``Feature``), scaled to
+[0, 1] with ``lo``/``span`` taken over the training data.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sfdia.errors import ConfigError, ModelError
+from sfdia.nets import HybridEstimator
+from sfdia.scheme.settings import SchemeSettings
+from sfdia.signals import SensorConfig
+
+
+@dataclass(frozen=True)
+class Feature:
+    """A low-pass filtered copy of sensor ``source`` with time constant ``tau_s`` (history input)."""
+
+    source: str
+    tau_s: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.source}@lp{self.tau_s:g}s"
+
+    def coefficient(self, rate_hz: float) -> float:
+        return math.exp(-1.0 / (rate_hz * self.tau_s))
+
+    @classmethod
+    def parse(cls, text: str) -> Feature:
+        """``"CT@lp60s"`` or ``"CT:60"``."""
+        try:
+            if "@lp" in text:
+                src, tau = text.split("@lp")
+                tau = tau.rstrip("s")
+            else:
+                src, tau = text.split(":")
+            tau_s = float(tau)
+        except ValueError:
+            raise ConfigError(
+                f"history feature {text!r}: expected SENSOR@lpTAUs or SENSOR:TAU (e.g. RPM@lp30s)"
+            ) from None
+        if not tau_s > 0:
+            raise ConfigError(f"history feature {text!r}: time constant must be > 0 s")
+        return cls(src, tau_s)
+
+
+@dataclass
+class Thresholds:
+    """Per monitored sensor: T_fast (LE), T_slow (AE), and how they were calibrated."""
+
+    T_fast: np.ndarray
+    T_slow: np.ndarray
+    method: str = "manual"
+    details: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self, monitored: list[str]) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "T_fast": {n: float(v) for n, v in zip(monitored, self.T_fast, strict=True)},
+            "T_slow": {n: float(v) for n, v in zip(monitored, self.T_slow, strict=True)},
+            "details": self.details,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], monitored: list[str]) -> Thresholds:
+        try:
+            tf = np.array([float(d["T_fast"][n]) for n in monitored])
+            ts = np.array([float(d["T_slow"][n]) for n in monitored])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"thresholds: missing or invalid entry {exc}") from None
+        return cls(tf, ts, d.get("method", "manual"), d.get("details", {}))
+
+
+@dataclass
+class Model:
+    config: SensorConfig
+    rate_hz: float
+    features: list[Feature]
+    lo: np.ndarray
+    span: np.ndarray
+    residual: list[HybridEstimator]
+    residual_inputs: list[list[str]]
+    approximation: list[HybridEstimator]
+    approximation_inputs: list[list[str]]
+    settings: SchemeSettings = field(default_factory=SchemeSettings)
+    thresholds: Thresholds | None = None
+    validation_range: dict[str, tuple[float, float]] = field(default_factory=dict)
+    training: dict[str, Any] = field(default_factory=dict)
+    t_trained_s: float = 0.0
+
+    @property
+    def monitored(self) -> list[str]:
+        return self.config.monitored
+
+    @property
+    def feature_names(self) -> list[str]:
+        return self.config.names + [f.name for f in self.features]
+
+    def feature_index(self, name: str) -> int:
+        names = self.feature_names
+        if name not in names:
+            raise ModelError(f"estimator input {name!r} is not a feature of this model: {names}")
+        return names.index(name)
+
+    def ranges(self) -> dict[str, float]:
+        """Validation range (max − min) per sensor, for amplitudes given in % of range."""
+        out = {n: self.config[n].span for n in self.config.names}
+        out.update({n: hi - lo for n, (lo, hi) in self.validation_range.items()})
+        return out
+
+    def memory_bytes(self) -> int:
+        total = self.lo.nbytes + self.span.nbytes
+        for est in self.residual + self.approximation:
+            total += sum(a.nbytes for a in (est.p, est.c, est.sig, est.w, est.count, est.ef))
+        return total
+
+
+def feature_matrix(model_or_names: Model, X: np.ndarray) -> np.ndarray:
+    """Raw sensor matrix (n, m) → scaled feature matrix (n, m + q), low-pass features included.
+
+    The low-pass filters start at the first sample's value, exactly as the compiled step does.
+    """
+    model = model_or_names
+    n, m = X.shape
+    F = np.empty((n, m + len(model.features)))
+    F[:, :m] = X
+    for e, feat in enumerate(model.features):
+        a = feat.coefficient(model.rate_hz)
+        src = X[:, model.config.index(feat.source)]
+        F[:, m + e] = _lowpass(src, a)
+    return (F - model.lo) / model.span
+
+
+def _lowpass(x: np.ndarray, a: float) -> np.ndarray:
+    from scipy.signal import lfilter
+
+    if len(x) == 0:
+        return x.copy()
+    x0 = np.nan_to_num(x, nan=np.nanmean(x) if np.isfinite(x).any() else 0.0)
+    # z_k = a z_{k-1} + (1-a) x_k, with z_0 = x_0
+    y, _ = lfilter([1.0 - a], [1.0, -a], x0[1:], zi=[a * x0[0]])
+    return np.concatenate([[x0[0]], y])

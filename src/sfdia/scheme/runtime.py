@@ -1,0 +1,260 @@
+"""The running scheme: ``Scheme.step(sample)`` for streams, ``Scheme.run(frame)`` for whole arrays.
+
+Both call the same compiled :func:`sfdia.scheme.kernel.scheme_step`, so a stream of samples and a
+batch replay give identical outputs and identical final network state.
+
+A ``Scheme`` owns a *copy* of the model's networks: online learning adapts the copy, never the model
+on disk (``Scheme.adapted_model()`` hands the adapted networks back).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from sfdia.errors import DataError, ModelError
+from sfdia.io.table import Table
+from sfdia.scheme import kernel as KN
+from sfdia.scheme.model import Model, Thresholds
+from sfdia.scheme.settings import SchemeSettings
+from sfdia.scheme.trace import SchemeTrace
+
+
+@dataclass
+class StepStatus:
+    """What one step decided, per monitored sensor (arrays of length k) and globally."""
+
+    A: np.ndarray
+    G: np.ndarray
+    R: np.ndarray
+    R_fast: np.ndarray
+    R_slow: np.ndarray
+    LE: np.ndarray
+    AE: np.ndarray
+    latched: np.ndarray
+    learning: bool
+
+
+class Scheme:
+    """SFDIA on one model. ``settings`` and ``thresholds`` default to those stored in the model."""
+
+    def __init__(
+        self,
+        model: Model,
+        settings: SchemeSettings | None = None,
+        thresholds: Thresholds | None = None,
+        rate_hz: float | None = None,
+    ) -> None:
+        self.model = model
+        self.settings = settings or model.settings
+        th = thresholds or model.thresholds
+        if th is None:
+            raise ModelError("the model has no thresholds yet: run `sfdia tune` on it first")
+        self.thresholds = th
+        k_mon = len(model.monitored)
+        for label, arr in (("T_fast", th.T_fast), ("T_slow", th.T_slow)):
+            a = np.asarray(arr, dtype=np.float64)
+            if a.shape != (k_mon,) or np.any(np.isnan(a)) or np.any(a <= 0):
+                raise ModelError(f"thresholds {label}: expected {k_mon} positive values (one per "
+                                 f"monitored sensor {', '.join(model.monitored)}), got {a.tolist()}")
+        self.rate_hz = float(rate_hz or model.rate_hz)
+        if not self.rate_hz > 0:
+            raise ModelError(f"rate_hz must be > 0, got {self.rate_hz}")
+        cfg = model.config
+        self.names = cfg.names
+        self.monitored = cfg.monitored
+        k = len(self.monitored)
+        nets = model.residual + model.approximation
+        inputs = model.residual_inputs + model.approximation_inputs
+        nf = len(model.feature_names)
+        n_max = max(int(e.config.n_max) for e in nets)
+        # --- constant configuration ---------------------------------------------------------
+        self._mon = np.array([cfg.index(n) for n in self.monitored], dtype=np.int64)
+        self._vlo = np.array([s.lo for s in cfg.sensors])
+        self._vhi = np.array([s.hi for s in cfg.sensors])
+        self._lo = np.ascontiguousarray(model.lo, dtype=np.float64)
+        self._span = np.ascontiguousarray(model.span, dtype=np.float64)
+        self._extra_src = np.array([cfg.index(f.source) for f in model.features], dtype=np.int64)
+        self._extra_a = np.array([f.coefficient(self.rate_hz) for f in model.features])
+        self._Tf = np.ascontiguousarray(th.T_fast, dtype=np.float64)
+        self._Ts = np.ascontiguousarray(th.T_slow, dtype=np.float64)
+        st = self.settings
+        base = self._Tf if st.release_on == "fast" else self._Ts
+        self._Tr = base * st.release_ratio
+        self._ip = np.zeros(KN.N_IPARAMS, dtype=np.int64)
+        self._ip[KN.I_NLATCH] = int(st.n_latch)
+        self._ip[KN.I_ACCOM] = int(st.accommodation)
+        self._ip[KN.I_LEARN] = int(st.online_learning and st.eta_online > 0)
+        self._ip[KN.I_LEARN_ACC] = int(st.learn_while_accommodated)
+        self._ip[KN.I_RELEASE_FAST] = int(st.release_on == "fast")
+        self._fp = np.zeros(KN.N_FPARAMS)
+        self._fp[KN.F_AFAST] = math.exp(-st.omega_fast / self.rate_hz)
+        self._fp[KN.F_ASLOW] = math.exp(-st.omega_slow / self.rate_hz)
+        self._fp[KN.F_TPERSIST] = st.t_persist_s if math.isfinite(st.t_persist_s) else 1e300
+        self._fp[KN.F_TLEARN0] = model.t_trained_s
+        self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
+        self._in_n = np.zeros(2 * k, dtype=np.int64)
+        self._plin = np.zeros((2 * k, nf + 1))
+        self._P = np.zeros((2 * k, len(nets[0].config.vector())))
+        for b, (est, names) in enumerate(zip(nets, inputs, strict=True)):
+            idx = [model.feature_index(n) for n in names]
+            self._in_idx[b, : len(idx)] = idx
+            self._in_n[b] = len(idx)
+            self._plin[b, : len(idx) + 1] = est.p
+            self._P[b] = est.config.vector(st.eta_online)
+        self._nets0 = (nets, n_max, nf)
+        self._t = 0.0
+        self.reset()
+
+    # --- state ---------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to the model's networks and a fresh decision state."""
+        nets, n_max, nf = self._nets0
+        k = len(self.monitored)
+        m = len(self.names)
+        q = len(self.model.features)
+        self._C = np.zeros((2 * k, n_max, nf))
+        self._SIG = np.full((2 * k, n_max), 1e-4)
+        self._W = np.zeros((2 * k, n_max))
+        self._CNT = np.zeros(2 * k, dtype=np.int64)
+        self._EF = np.zeros(2 * k)
+        for b, est in enumerate(nets):
+            n = est.neurons
+            self._C[b, :n, : est.n_inputs] = est.c[:n]
+            self._SIG[b, :n] = est.sig[:n]
+            self._W[b, :n] = est.w[:n]
+            self._CNT[b] = n
+            self._EF[b] = est.ef[0]
+        # networks may only grow up to their own n_max
+        self._nmax_net = np.array([int(e.config.n_max) for e in nets])
+        if np.any(self._nmax_net != n_max):
+            raise ModelError("all networks of a model must share n_max")
+        self._held = np.zeros(m)
+        self._zS = np.zeros(q)
+        self._zU = np.zeros(q)
+        self._fstate = np.zeros((KN.N_FSTATE, k))
+        self._istate = np.zeros((KN.N_ISTATE, k), dtype=np.int64)
+        self._gflags = np.zeros(1, dtype=np.int64)
+        self._first = True
+        self._step_buf: tuple[np.ndarray, ...] | None = None
+        self._n_steps = 0
+
+    def _const(self):
+        return (self._mon, self._vlo, self._vhi, self._lo, self._span, self._extra_src,
+                self._extra_a, self._Tf, self._Ts, self._Tr, self._ip, self._fp,
+                self._in_idx, self._in_n, self._plin, self._P)
+
+    def _state(self):
+        return (self._C, self._SIG, self._W, self._CNT, self._EF,
+                self._held, self._zS, self._zU, self._fstate, self._istate, self._gflags)
+
+    # --- streaming -----------------------------------------------------------------------------
+    def _sample_vector(self, sample: np.ndarray | Mapping[str, float]) -> np.ndarray:
+        if isinstance(sample, Mapping):
+            unknown = set(sample) - set(self.names)
+            if unknown:
+                raise DataError(f"unknown sensor(s) {sorted(unknown)}; known: {', '.join(self.names)}")
+            return np.array([float(sample.get(n, np.nan)) for n in self.names])
+        s = np.ascontiguousarray(sample, dtype=np.float64)
+        if s.shape != (len(self.names),):
+            raise DataError(f"sample has shape {s.shape}; expected ({len(self.names)},) in order "
+                            f"{', '.join(self.names)}")
+        return s
+
+    def step(self, sample: np.ndarray | Mapping[str, float], t: float | None = None
+             ) -> tuple[np.ndarray, StepStatus]:
+        """Validate one sample (array in ``names`` order, or a mapping name → value; missing = NaN).
+
+        ``t`` defaults to the sample count / rate. Returns the validated vector and the decisions.
+        """
+        s = self._sample_vector(sample)
+        if t is None:
+            t = self._n_steps / self.rate_hz
+        if self._step_buf is None:
+            m, k = len(self.names), len(self.monitored)
+            nf = self._lo.shape[0]
+            n_max = self._SIG.shape[1]
+            self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty(nf),
+                              np.empty(n_max), np.empty(n_max))
+        m, k = len(self.names), len(self.monitored)
+        V = np.empty(m)
+        outs = [np.empty(k) for _ in range(5)]
+        LE, AE, LAT = (np.zeros(k, dtype=np.bool_) for _ in range(3))
+        learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
+                                  *self._step_buf, V, *outs, LE, AE, LAT)
+        self._first = False
+        self._n_steps += 1
+        A, G, R, RF, RS = outs
+        return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning))
+
+    # --- batch ---------------------------------------------------------------------------------
+    def run(self, data: Table | np.ndarray, t: np.ndarray | None = None, reset: bool = True
+            ) -> SchemeTrace:
+        """Replay a whole recording (a :class:`Table` with every sensor, or an (n, m) array)."""
+        if isinstance(data, Table):
+            S = data.array(self.names)
+            t = data.t
+        else:
+            S = np.ascontiguousarray(data, dtype=np.float64)
+            if S.ndim != 2 or S.shape[1] != len(self.names):
+                raise DataError(f"data has shape {S.shape}; expected (n, {len(self.names)})")
+            if t is None:
+                t = np.arange(S.shape[0]) / self.rate_hz
+        t = np.ascontiguousarray(t, dtype=np.float64)
+        n = S.shape[0]
+        if n >= 3:
+            dt = np.diff(t)
+            ts = 1.0 / self.rate_hz
+            if np.any(np.abs(dt - ts) > 1e-3 * ts + 1e-9):
+                raise DataError(
+                    f"data is not sampled at the scheme's {self.rate_hz:g} Hz (time steps from "
+                    f"{dt.min():.4g} to {dt.max():.4g} s); resample it first (rate_hz in the scenario)"
+                )
+        if reset:
+            self.reset()
+        m, k = len(self.names), len(self.monitored)
+        V = np.empty((n, m))
+        A, G, R, RF, RS = (np.empty((n, k)) for _ in range(5))
+        LE, AE, LAT = (np.zeros((n, k), dtype=np.bool_) for _ in range(3))
+        LEARN = np.zeros(n, dtype=np.bool_)
+        if n:
+            KN.scheme_run(S, t, self._first, *self._const(), *self._state(),
+                          V, A, G, R, RF, RS, LE, AE, LAT, LEARN)
+            self._first = False
+            self._n_steps += n
+        return SchemeTrace(t, list(self.names), list(self.monitored), S, V, A, G, R, RF, RS,
+                           LE, AE, LAT, LEARN, self._Tf.copy(), self._Ts.copy(), self._Tr.copy())
+
+    # --- introspection -------------------------------------------------------------------------
+    def network_state(self) -> dict[str, np.ndarray]:
+        return {"C": self._C.copy(), "SIG": self._SIG.copy(), "W": self._W.copy(),
+                "CNT": self._CNT.copy(), "EF": self._EF.copy()}
+
+    @property
+    def neurons(self) -> dict[str, list[int]]:
+        k = len(self.monitored)
+        return {"residual": self._CNT[:k].tolist(), "approximation": self._CNT[k:].tolist()}
+
+    @property
+    def latched_ever(self) -> bool:
+        return bool(self._gflags[0])
+
+    def memory_bytes(self) -> int:
+        arrs = self._const() + self._state()
+        return int(sum(a.nbytes for a in arrs))
+
+    def adapted_model(self) -> Model:
+        """A copy of the model with the networks as adapted online so far."""
+        mdl = copy.deepcopy(self.model)
+        for b, est in enumerate(mdl.residual + mdl.approximation):
+            n = int(self._CNT[b])
+            est.c[:n] = self._C[b, :n, : est.n_inputs]
+            est.sig[:n] = self._SIG[b, :n]
+            est.w[:n] = self._W[b, :n]
+            est.count[0] = n
+            est.ef[0] = self._EF[b]
+        return mdl

@@ -1,0 +1,96 @@
+"""Settings of the SFDIA decision logic (filters, thresholds' use, episodes, learning, accommodation).
+
+Names follow the seed: ω_fast/ω_slow are the residual filter bandwidths (Table 8: 1 and 0.3 rad/s);
+LE is the learning enable, AE the accommodation enable.
+
+Three presets:
+
+* ``seed-latch`` — the seed's logic for FM1/FM2: the first accommodation latches (for good) and
+  stops learning for good;
+* ``seed-intermittent`` — the seed's FM3 logic: accommodation follows |slow| > T_slow, released as
+  soon as it falls back, latched permanently at the third episode;
+* ``unified`` (default) — one logic for every failure mode (seed recommendation c): hysteresis on
+  release, latching after ``n_latch`` episodes or one episode longer than ``t_persist_s``; release on
+  the fast residual, which hands the signal back to the sensor sooner after an intermittent pulse.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from sfdia.errors import ConfigError
+
+LOGICS = ("unified", "seed-latch", "seed-intermittent")
+RELEASE_ON = ("fast", "slow")
+
+
+@dataclass(frozen=True)
+class SchemeSettings:
+    omega_fast: float = 1.0
+    omega_slow: float = 0.3
+    logic: str = "unified"
+    n_latch: int = 3
+    t_persist_s: float = 30.0
+    release_on: str = "fast"
+    release_ratio: float = 0.7
+    accommodation: bool = True
+    online_learning: bool = True
+    eta_online: float = 1e-4
+    learn_while_accommodated: bool = False
+
+    def __post_init__(self) -> None:
+        if self.logic not in LOGICS:
+            raise ConfigError(f"scheme logic {self.logic!r}; allowed: {', '.join(LOGICS)}")
+        if self.release_on not in RELEASE_ON:
+            raise ConfigError(f"release_on {self.release_on!r}; allowed: {', '.join(RELEASE_ON)}")
+        for name in ("omega_fast", "omega_slow"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and v > 0 and math.isfinite(v)):
+                raise ConfigError(f"{name}: expected a positive bandwidth in rad/s, got {v!r}")
+        if not 0 < self.release_ratio <= 1:
+            raise ConfigError(f"release_ratio: expected 0 < ratio ≤ 1, got {self.release_ratio}")
+        if int(self.n_latch) < 1:
+            raise ConfigError(f"n_latch: expected ≥ 1, got {self.n_latch}")
+        if not self.t_persist_s > 0:
+            raise ConfigError(f"t_persist_s: expected > 0 (inf for never), got {self.t_persist_s}")
+        if not self.eta_online >= 0:
+            raise ConfigError(f"eta_online: expected ≥ 0, got {self.eta_online}")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> SchemeSettings:
+        """``unified`` (ours), ``seed-latch`` (seed FM1/FM2) or ``seed-intermittent`` (seed FM3)."""
+        if name == "unified":
+            base = cls()
+        elif name == "seed-latch":
+            base = cls(logic=name, n_latch=1, t_persist_s=math.inf, release_on="slow",
+                       release_ratio=1.0, learn_while_accommodated=True)
+        elif name == "seed-intermittent":
+            base = cls(logic=name, n_latch=3, t_persist_s=math.inf, release_on="slow",
+                       release_ratio=1.0, learn_while_accommodated=True)
+        else:
+            raise ConfigError(f"unknown scheme preset {name!r}; allowed: {', '.join(LOGICS)}")
+        return replace(base, **overrides) if overrides else base
+
+    def with_(self, **overrides: Any) -> SchemeSettings:
+        return replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        if math.isinf(d["t_persist_s"]):
+            d["t_persist_s"] = "inf"
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SchemeSettings:
+        known = {f.name for f in fields(cls)}
+        bad = set(d) - known
+        if bad:
+            raise ConfigError(
+                f"unknown scheme setting(s) {sorted(bad)}; allowed: {', '.join(sorted(known))}"
+            )
+        d = dict(d)
+        if d.get("t_persist_s") == "inf":
+            d["t_persist_s"] = math.inf
+        return cls(**d)

@@ -1,0 +1,243 @@
+"""Training both estimator banks on fault-free data (seed §5.1).
+
+For every monitored sensor i, two hybrid estimators are fitted:
+
+* residual bank g_i: inputs = trusted sensors (and history features of trusted sensors);
+* approximation bank f_i: inputs = every other sensor (and history features, except those of i).
+
+Each is ADALINE by least squares, then one sequential EMRAN pass (E3 = 0.01, η = 1e-6, the seed's
+training settings) for every point of a grid over E1, E2 and λ (seed Table 2 ranges); the point with
+the lowest RMS % error (seed eq. 26) on the validation data wins. Grid points run in parallel threads
+(the compiled passes release the GIL).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from sfdia.errors import ConfigError, DataError
+from sfdia.io.table import Table
+from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.scheme.model import Feature, Model, feature_matrix
+from sfdia.scheme.settings import SchemeSettings
+from sfdia.signals import SensorConfig
+
+
+def rms_pct(y: np.ndarray, yhat: np.ndarray, y_range: float | None = None) -> float:
+    """Seed eq. 26: 100 · sqrt(mean((y − ŷ)²)) / (max y − min y), NaN samples ignored."""
+    ok = np.isfinite(y) & np.isfinite(yhat)
+    if not ok.any():
+        return float("nan")
+    rng = float(np.ptp(y[ok])) if y_range is None else float(y_range)
+    if rng <= 0:
+        return float("nan")
+    return float(100.0 * np.sqrt(np.mean((y[ok] - yhat[ok]) ** 2)) / rng)
+
+
+@dataclass(frozen=True)
+class SearchGrid:
+    """Hyper-parameter grid (seed Table 2: E1 0.1–0.3, E2 0.2–0.8, λ 0.1–1)."""
+
+    E1: tuple[float, ...] = (0.1, 0.2, 0.3)
+    E2: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
+    lam: tuple[float, ...] = (0.1, 0.3, 0.5, 1.0)
+
+    @classmethod
+    def quick(cls) -> SearchGrid:
+        return cls(E1=(0.1, 0.3), E2=(0.2, 0.5), lam=(0.3, 0.8))
+
+    @classmethod
+    def single(cls, E1: float, E2: float, lam: float) -> SearchGrid:
+        return cls((E1,), (E2,), (lam,))
+
+    def points(self) -> list[tuple[float, float, float]]:
+        return list(itertools.product(self.E1, self.E2, self.lam))
+
+    def check(self) -> None:
+        for name, lo, hi in (("E1", 0.0, 10.0), ("E2", 0.0, 10.0), ("lam", 0.0, 10.0)):
+            vals = getattr(self, name)
+            if not vals or any(not (lo < v <= hi) for v in vals):
+                raise ConfigError(f"search grid {name}: expected values in ({lo}, {hi}], got {vals}")
+
+
+@dataclass
+class NetReport:
+    bank: str
+    sensor: str
+    inputs: list[str]
+    E1: float
+    E2: float
+    lam: float
+    neurons: int
+    rms_pct_train: float
+    rms_pct_val: float
+    rms_pct_val_linear: float
+    grid: list[dict[str, float]] = field(default_factory=list)
+
+
+@dataclass
+class TrainResult:
+    model: Model
+    reports: list[NetReport]
+    seconds: float
+
+    def table_rows(self) -> list[dict[str, Any]]:
+        return [
+            {"bank": r.bank, "sensor": r.sensor, "inputs": len(r.inputs), "E1": r.E1, "E2": r.E2,
+             "lambda": r.lam, "neurons": r.neurons, "rms_pct_val": r.rms_pct_val,
+             "rms_pct_val_linear": r.rms_pct_val_linear, "rms_pct_train": r.rms_pct_train}
+            for r in self.reports
+        ]
+
+
+def default_inputs(config: SensorConfig, features: Sequence[Feature]
+                   ) -> tuple[list[list[str]], list[list[str]]]:
+    """Residual bank: trusted sensors and their features; approximation: all but the sensor itself."""
+    trusted = set(config.trusted)
+    res, app = [], []
+    for name in config.monitored:
+        res.append([n for n in config.trusted] + [f.name for f in features if f.source in trusted])
+        app.append([n for n in config.names if n != name]
+                   + [f.name for f in features if f.source != name])
+    return res, app
+
+
+def _usable(X: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    ok = np.all(np.isfinite(X), axis=1)
+    if mask is not None:
+        ok &= np.asarray(mask, dtype=bool)
+    return ok
+
+
+def train(
+    train_data: Table,
+    val_data: Table,
+    config: SensorConfig,
+    *,
+    rate_hz: float | None = None,
+    features: Sequence[Feature] = (),
+    grid: SearchGrid | None = None,
+    base: EmranConfig | None = None,
+    settings: SchemeSettings | None = None,
+    train_mask: np.ndarray | None = None,
+    val_mask: np.ndarray | None = None,
+    passes: int = 1,
+    n_jobs: int | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> TrainResult:
+    """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet)."""
+    t_start = time.perf_counter()
+    grid = grid or SearchGrid()
+    grid.check()
+    base = base or EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6)
+    names = config.names
+    Xtr = train_data.array(names)
+    Xva = val_data.array(names)
+    if rate_hz is None:
+        dt = np.median(np.diff(train_data.t)) if len(train_data) > 1 else 0.0
+        if not dt > 0:
+            raise DataError("cannot infer the sample rate of the training data; pass rate_hz")
+        rate_hz = float(round(1.0 / dt, 6))
+    for f in features:
+        config.index(f.source)
+    ok_tr = _usable(Xtr, train_mask)
+    ok_va = _usable(Xva, val_mask)
+    if ok_tr.sum() < 50:
+        raise DataError(f"only {int(ok_tr.sum())} usable (complete, fault-free) training samples")
+    if ok_va.sum() < 10:
+        raise DataError(f"only {int(ok_va.sum())} usable validation samples")
+    m = len(names)
+    # scaling over the usable training data: features in [0, 1]
+    proto = Model(config, rate_hz, list(features), np.zeros(m + len(features)),
+                  np.ones(m + len(features)), [], [], [], [])
+    Ftr_raw = feature_matrix(proto, np.where(np.isfinite(Xtr), Xtr, np.nan))
+    lo = np.nanmin(Ftr_raw[ok_tr], axis=0)
+    hi = np.nanmax(Ftr_raw[ok_tr], axis=0)
+    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
+    # a sensor that never moves in the training data cannot be estimated
+    flat = [names[j] for j in range(m) if hi[j] - lo[j] <= 1e-12]
+    if set(flat) & set(config.monitored):
+        raise DataError(f"monitored sensor(s) {sorted(set(flat) & set(config.monitored))} are constant "
+                        "in the training data; nothing to learn")
+    proto.lo, proto.span = lo, span
+    Ftr = feature_matrix(proto, Xtr)
+    Fva = feature_matrix(proto, Xva)
+    ttr = train_data.t - train_data.t[0]
+    res_in, app_in = default_inputs(config, features)
+    fnames = proto.feature_names
+    jobs = []
+    for bank, ins in (("residual", res_in), ("approximation", app_in)):
+        for i, name in enumerate(config.monitored):
+            jobs.append((bank, name, ins[i]))
+    points = grid.points()
+    total = len(jobs) * len(points)
+    done = [0]
+
+    def fit_one(bank: str, name: str, ins: list[str], pt: tuple[float, float, float]):
+        j = config.index(name)
+        idx = [fnames.index(n) for n in ins]
+        cfg = replace(base, E1=pt[0], E2=pt[1], lam=pt[2])
+        est = HybridEstimator(len(idx), cfg)
+        est.fit(Ftr[:, idx], Ftr[:, j], t=ttr, passes=passes, mask=ok_tr)
+        yv = est.predict(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
+        y_true = Xva[:, j]
+        yhat = lo[j] + span[j] * yv
+        r = rms_pct(np.where(ok_va, y_true, np.nan), yhat)
+        return est, r
+
+    n_jobs = n_jobs or os.cpu_count() or 1
+    reports: list[NetReport] = []
+    estimators: dict[tuple[str, str], HybridEstimator] = {}
+    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+        for bank, name, ins in jobs:
+            futures = [pool.submit(fit_one, bank, name, ins, pt) for pt in points]
+            results = []
+            for fut, pt in zip(futures, points, strict=True):
+                est, r = fut.result()
+                results.append((r if np.isfinite(r) else np.inf, pt, est))
+                done[0] += 1
+                if progress:
+                    progress(done[0], total, f"{bank} {name}")
+            best_r, best_pt, best = min(results, key=lambda z: (z[0], z[2].neurons))
+            j = config.index(name)
+            idx = [fnames.index(n) for n in ins]
+            ytr = lo[j] + span[j] * best.predict(np.where(np.isfinite(Ftr[:, idx]), Ftr[:, idx], 0.0))
+            ylin = lo[j] + span[j] * best.predict_linear(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
+            reports.append(NetReport(
+                bank, name, ins, best_pt[0], best_pt[1], best_pt[2], best.neurons,
+                rms_pct(np.where(ok_tr, Xtr[:, j], np.nan), ytr),
+                float(best_r), rms_pct(np.where(ok_va, Xva[:, j], np.nan), ylin),
+                [{"E1": p[0], "E2": p[1], "lambda": p[2], "rms_pct_val": float(r), "neurons": e.neurons}
+                 for r, p, e in results],
+            ))
+            estimators[(bank, name)] = best
+    vrange = {n: (float(np.nanmin(Xva[ok_va, j])), float(np.nanmax(Xva[ok_va, j])))
+              for j, n in enumerate(names)}
+    model = Model(
+        config=config, rate_hz=rate_hz, features=list(features), lo=lo, span=span,
+        residual=[estimators[("residual", n)] for n in config.monitored], residual_inputs=res_in,
+        approximation=[estimators[("approximation", n)] for n in config.monitored],
+        approximation_inputs=app_in, settings=settings or SchemeSettings(),
+        validation_range=vrange,
+        training={
+            "train_samples": len(train_data), "train_usable": int(ok_tr.sum()),
+            "val_samples": len(val_data), "val_usable": int(ok_va.sum()),
+            "train_duration_s": float(ttr[-1]) if len(ttr) else 0.0,
+            "train_source": train_data.meta.get("source", ""),
+            "val_source": val_data.meta.get("source", ""),
+            "grid": {"E1": list(grid.E1), "E2": list(grid.E2), "lambda": list(grid.lam)},
+            "base": base.to_dict(), "passes": passes,
+            "train_notes": list(train_data.notes), "val_notes": list(val_data.notes),
+            "train_ranges": {n: [float(lo[j]), float(lo[j] + span[j])] for j, n in enumerate(names)},
+        },
+        t_trained_s=float(ttr[-1]) * passes if len(ttr) else 0.0,
+    )
+    return TrainResult(model, reports, time.perf_counter() - t_start)

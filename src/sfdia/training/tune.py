@@ -1,0 +1,144 @@
+"""Threshold calibration on fault-free validation data (seed §5.2, Table 35).
+
+The scheme runs over nominal validation data with learning and accommodation off and records the
+filtered residuals. Then, per monitored sensor i:
+
+* ``seed``: T_fast,i = 1.1 · max|fast_i| and T_slow,i = k_i · max|fast_i| (seed: k = 1.2 for BP,
+  1.15 for CT and FP) — the slow threshold sits *above* the largest fast residual;
+* ``ours``: each threshold is scaled from its *own* filter's nominal peak, T_fast,i = m_fast ·
+  max|fast_i| and T_slow,i = m_slow · max|slow_i|, and raised where needed to the level a Gumbel fit
+  of the per-block maxima (``block_s``) predicts is exceeded once in ``target_hours`` of nominal
+  operation. Scaling T_slow from the slow residual puts it much closer to what nominal data really
+  reaches (so it accommodates sooner than the seed's rule); the extreme-value floor guards against
+  a validation set too short to have seen the residual's tail.
+
+Both report the trade-off the seed asks for (rec. c): for a range of factors, the threshold and the
+predicted accommodation delay of a step of amplitude H = 50 % of the validation range, from the slow
+filter's step response t = −ln(1 − T_slow / H) / ω_slow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sfdia.errors import ConfigError
+from sfdia.io.table import Table
+from sfdia.scheme.model import Model, Thresholds
+from sfdia.scheme.runtime import Scheme
+from sfdia.scheme.settings import SchemeSettings
+
+METHODS = ("seed", "ours")
+WARMUP_S = 10.0  # filters start at zero: skip their first seconds
+
+
+@dataclass
+class TuneResult:
+    thresholds: Thresholds
+    rows: list[dict[str, Any]]
+    tradeoff: list[dict[str, Any]]
+
+
+def gumbel_level(x: np.ndarray, block: int, target_blocks: float) -> float:
+    """Level exceeded once in ``target_blocks`` blocks, from a Gumbel fit (method of moments) of the
+    maxima of ``x`` over consecutive blocks of ``block`` samples; NaN with fewer than 5 blocks."""
+    nb = len(x) // block
+    if nb < 5:
+        return float("nan")
+    mx = x[: nb * block].reshape(nb, block).max(axis=1)
+    beta = float(np.std(mx)) * math.sqrt(6.0) / math.pi
+    mu = float(np.mean(mx)) - 0.5772156649 * beta
+    return mu - beta * math.log(-math.log(1.0 - 1.0 / max(target_blocks, 1.0 + 1e-9)))
+
+
+def _step_delay(T: float, H: float, omega: float) -> float:
+    if H <= T:
+        return math.inf
+    return -math.log(1.0 - T / H) / omega
+
+
+def tune(
+    model: Model,
+    val_data: Table,
+    *,
+    method: str = "ours",
+    fast_factor: float | None = None,
+    slow_factor: float | Mapping[str, float] | None = None,
+    target_hours: float = 1000.0,
+    block_s: float = 60.0,
+    settings: SchemeSettings | None = None,
+    h_pct: float = 50.0,
+    mask: np.ndarray | None = None,
+) -> TuneResult:
+    """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
+
+    ``slow_factor`` may be one number or a per-sensor mapping (seed: ``{"BP": 1.2}``, 1.15 otherwise).
+    Defaults: seed 1.1 / 1.15; ours 1.25 / 1.5 with the Gumbel floor for ``target_hours``.
+    ``mask`` excludes samples (e.g. gaps).
+    """
+    if fast_factor is None:
+        fast_factor = 1.1 if method == "seed" else 1.25
+    if slow_factor is None:
+        slow_factor = 1.15 if method == "seed" else 1.5
+    if method not in METHODS:
+        raise ConfigError(f"tuning method {method!r}; allowed: {', '.join(METHODS)}")
+    settings = settings or model.settings
+    mon = model.monitored
+    k = len(mon)
+    off = settings.with_(online_learning=False, accommodation=False)
+    inf = Thresholds(np.full(k, np.inf), np.full(k, np.inf))
+    trace = Scheme(model, off, inf).run(val_data)
+    t = trace.t
+    use = t - t[0] >= WARMUP_S
+    if mask is not None:
+        use &= np.asarray(mask, dtype=bool)
+    use &= np.all(np.isfinite(trace.R_fast), axis=1)
+    if use.sum() < 10:
+        raise ConfigError("too few usable validation samples to calibrate thresholds")
+
+    def factor(name: str, default: float) -> float:
+        if isinstance(slow_factor, Mapping):
+            return float(slow_factor.get(name, default))
+        return float(slow_factor)
+
+    Tf, Ts, rows, trade = np.empty(k), np.empty(k), [], []
+    for i, name in enumerate(mon):
+        fmax = float(np.max(np.abs(trace.R_fast[use, i])))
+        smax = float(np.max(np.abs(trace.R_slow[use, i])))
+        ks = factor(name, 1.15 if method == "seed" else 1.5)
+        Tf[i] = fast_factor * fmax
+        Ts[i] = ks * (fmax if method == "seed" else smax)
+        g_fast = g_slow = float("nan")
+        if method == "ours":
+            block = max(1, round(block_s * model.rate_hz))
+            nblocks = target_hours * 3600.0 / block_s
+            g_fast = gumbel_level(np.abs(trace.R_fast[use, i]), block, nblocks)
+            g_slow = gumbel_level(np.abs(trace.R_slow[use, i]), block, nblocks)
+            if np.isfinite(g_fast):
+                Tf[i] = max(Tf[i], g_fast)
+            if np.isfinite(g_slow):
+                Ts[i] = max(Ts[i], g_slow)
+        lo, hi = model.validation_range.get(name, (np.nan, np.nan))
+        H = h_pct / 100.0 * (hi - lo)
+        rows.append({
+            "sensor": name, "unit": model.config[name].unit, "val_max": hi, "val_min": lo, "H": H,
+            "max_fast": fmax, "max_slow": smax, "p999_fast": float(np.quantile(
+                np.abs(trace.R_fast[use, i]), 0.999)),
+            "factor_fast": fast_factor, "factor_slow": ks, "gumbel_fast": g_fast,
+            "gumbel_slow": g_slow, "T_fast": float(Tf[i]),
+            "T_slow": float(Ts[i]),
+            "predicted_step_delay_s": _step_delay(float(Ts[i]), H, settings.omega_slow),
+        })
+        for f in (1.0, 1.1, 1.2, 1.5, 2.0):
+            for base_name, base in (("max_fast", fmax), ("max_slow", smax)):
+                T = f * base
+                trade.append({"sensor": name, "base": base_name, "factor": f, "T_slow": T,
+                              "predicted_step_delay_s": _step_delay(T, H, settings.omega_slow)})
+    details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
+               "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
+               "rows": rows, "val_samples": int(use.sum()), "warmup_s": WARMUP_S}
+    return TuneResult(Thresholds(Tf, Ts, method, details), rows, trade)
