@@ -212,3 +212,19 @@ def load_config(path_or_name: str | Path) -> SensorConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     return config_from_dict(doc, source)
+
+
+def config_to_toml(config: SensorConfig) -> str:
+    """The configuration as TOML text that :func:`load_config` reads back unchanged."""
+
+    def q(s: str) -> str:
+        return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    lines = ["[config]", f"name = {q(config.name)}", f"description = {q(config.description)}", ""]
+    for s in config.sensors:
+        lines += [f"[sensors.{q(s.name)}]", f"description = {q(s.description)}", f"unit = {q(s.unit)}",
+                  f"range = [{s.lo!r}, {s.hi!r}]", f"role = {q(s.role)}"]
+        if s.spn is not None:
+            lines.append(f"spn = {s.spn}")
+        lines.append("")
+    return "\n".join(lines)

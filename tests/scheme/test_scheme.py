@@ -222,7 +222,7 @@ def test_step_failure_accommodated_within_seconds(synth_model, sensor):
     onset = 1500
     S[onset:, j] += 0.5 * (hi - lo)
     tr = Scheme(synth_model).run(S, te.t)
-    i = tr.col(sensor)
+    i = tr.monitored_index(sensor)
     assert not tr.AE[:onset, :].any()
     delay = np.argmax(tr.AE[onset:, i]) / 5.0
     assert tr.AE[onset:, i].any() and delay <= 3.0
@@ -256,6 +256,6 @@ def test_a_sudden_fault_is_never_learned(synth_model):
     j = names.index("PRES")
     S[1000:, j] += 90.0
     tr = Scheme(synth_model, SchemeSettings(eta_online=1e-3)).run(S, te.t)
-    i = tr.col("PRES")
+    i = tr.monitored_index("PRES")
     np.testing.assert_allclose(tr.G[1000:1100, i], clean.G[1000:1100, i], atol=1.0)
     assert not tr.learning[1000:].any()

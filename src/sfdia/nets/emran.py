@@ -54,29 +54,27 @@ SIGMA_MIN = 1e-4
 
 
 @njit(cache=True, fastmath=False)
-def rbf_forward(x, c, sig, w, n_used, d, phi):
-    """ŷ_rbf(x) of the first ``n_used`` neurons; fills distances ``d`` and activations ``phi``.
-
-    Returns (ŷ_rbf, index of the nearest centre, its distance d_min).
-    """
+def rbf_forward(x, c, sig, w, n_used, d2, phi):
+    """ŷ_rbf(x) of the first ``n_used`` neurons; fills *squared* distances ``d2`` and activations
+    ``phi``. Returns (ŷ_rbf, index of the nearest centre, its distance d_min)."""
     n_in = x.shape[0]
     y = 0.0
     imin = 0
-    dmin = np.inf
+    d2min = np.inf
     for i in range(n_used):
         s = 0.0
         for j in range(n_in):
             diff = x[j] - c[i, j]
             s += diff * diff
-        di = math.sqrt(s)
-        d[i] = di
-        p = math.exp(-s / (2.0 * sig[i] * sig[i]))
+        d2[i] = s
+        si = sig[i]
+        p = math.exp(-s / (2.0 * si * si))
         phi[i] = p
         y += w[i] * p
-        if di < dmin:
-            dmin = di
+        if s < d2min:
+            d2min = s
             imin = i
-    return y, imin, dmin
+    return y, imin, math.sqrt(d2min)
 
 
 @njit(cache=True)
@@ -85,8 +83,8 @@ def _clip(v, lo, hi):
 
 
 @njit(cache=True)
-def emran_learn(x, e, t, c, sig, w, count, ef, P, d, phi, dmin):
-    """One EMRAN learning step. ``d``/``phi``/``dmin`` must come from ``rbf_forward`` at this ``x``
+def emran_learn(x, e, t, c, sig, w, count, ef, P, d2, phi, dmin):
+    """One EMRAN learning step. ``d2``/``phi``/``dmin`` must come from ``rbf_forward`` at this ``x``
     with the current state, and ``e = y − ŷ(x)``. Updates the state in place; returns the action:
     1 added, 2 replaced, 3 updated."""
     n_used = count[0]
@@ -115,17 +113,22 @@ def emran_learn(x, e, t, c, sig, w, count, ef, P, d, phi, dmin):
         sig[k] = _clip(P[P_LAMBDA] * dmin, SIGMA_MIN, P[P_LIM_S])
         w[k] = _clip(e, -P[P_LIM_W], P[P_LIM_W])
         return action
-    reach = max(P[P_RADIUS], dmin)
+    # d_i ≤ max(radius, d_min), compared on squares; the nearest neuron always qualifies
+    d2min = np.inf
+    for i in range(n_used):
+        if d2[i] < d2min:
+            d2min = d2[i]
+    reach2 = max(P[P_RADIUS] * P[P_RADIUS], d2min)
     eta_w = P[P_ETA_W]
     eta_s = P[P_ETA_S]
     eta_c = P[P_ETA_C]
     for i in range(n_used):
-        if d[i] > reach:
+        if d2[i] > reach2:
             continue
         s = sig[i]
         wi = w[i]
         # σ first, then w, then c with the just-updated w and σ (as the reference code does)
-        s_new = s + eta_s * wi * d[i] * d[i] * phi[i] / (s * s * s) * e - eta_s * P[P_GAM_S] * s
+        s_new = s + eta_s * wi * d2[i] * phi[i] / (s * s * s) * e - eta_s * P[P_GAM_S] * s
         s_new = _clip(s_new, SIGMA_MIN, P[P_LIM_S])
         sig[i] = s_new
         w_new = wi + eta_w * phi[i] * e - eta_w * P[P_GAM_W] * wi

@@ -14,7 +14,7 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
    monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
 7. *Online learning* of both banks (EMRAN step with the online rate) only while every LE_i = 1,
-   every raw residual of this sample is within T_fast (so the first faulty samples, which the
+   every raw residual of this sample is within 2·T_fast (so the first faulty samples, which the
    filters have not yet caught, are not learned), nothing has ever latched, every input is valid
    and (optionally) nothing is accommodated.
 
@@ -94,7 +94,7 @@ def scheme_step(
     # scheme state
     held, zS, zU, fstate, istate, gflags,
     # work buffers
-    FS, FU, U, x, d, phi,
+    FS, FU, U, x, d, phi, dmin, yhat,
     # outputs for this sample
     V, A, G, R, RF, RS, LE, AE, LAT,
 ):
@@ -120,9 +120,11 @@ def scheme_step(
     _features(held, zS, extra_src, extra_a, first, lo, span, FS)
     for i in range(k):
         n_in = in_n[i]
-        _net_input(FS, in_idx[i], n_in, x[:n_in])
-        yr, _, _ = rbf_forward(x[:n_in], C[i, :, :n_in], SIG[i], W[i], CNT[i], d, phi)
-        g = adaline_forward(x[:n_in], plin[i, : n_in + 1]) + yr
+        _net_input(FS, in_idx[i], n_in, x[i, :n_in])
+        yr, _, dm = rbf_forward(x[i, :n_in], C[i, :, :n_in], SIG[i], W[i], CNT[i], d[i], phi[i])
+        dmin[i] = dm
+        g = adaline_forward(x[i, :n_in], plin[i, : n_in + 1]) + yr
+        yhat[i] = g
         j = mon[i]
         G[i] = lo[j] + span[j] * g
         sv = s[j]
@@ -145,6 +147,10 @@ def scheme_step(
             if istate[S_ACTIVE, i] == 1:
                 if valid and rel < Tr[i]:
                     istate[S_ACTIVE, i] = 0
+                    if iparams[I_RELEASE_FAST] == 1:
+                        # hand-back on the fast residual: restart the slow evidence from it, or
+                        # the slow filter (still high) would re-open an episode at once
+                        fstate[S_SLOW, i] = fstate[S_FAST, i]
                 elif t - fstate[S_EPSTART, i] >= fparams[F_TPERSIST]:
                     istate[S_LATCHED, i] = 1
             elif over:
@@ -166,10 +172,13 @@ def scheme_step(
             U[mon[i]] = fstate[S_APREV, i] if not first else held[mon[i]]
     _features(U, zU, extra_src, extra_a, first, lo, span, FU)
     for i in range(k):
-        n_in = in_n[k + i]
-        _net_input(FU, in_idx[k + i], n_in, x[:n_in])
-        yr, _, _ = rbf_forward(x[:n_in], C[k + i, :, :n_in], SIG[k + i], W[k + i], CNT[k + i], d, phi)
-        a = adaline_forward(x[:n_in], plin[k + i, : n_in + 1]) + yr
+        b = k + i
+        n_in = in_n[b]
+        _net_input(FU, in_idx[b], n_in, x[b, :n_in])
+        yr, _, dm = rbf_forward(x[b, :n_in], C[b, :, :n_in], SIG[b], W[b], CNT[b], d[b], phi[b])
+        dmin[b] = dm
+        a = adaline_forward(x[b, :n_in], plin[b, : n_in + 1]) + yr
+        yhat[b] = a
         j = mon[i]
         A[i] = lo[j] + span[j] * a
     for j in range(m):
@@ -182,26 +191,21 @@ def scheme_step(
     learn = iparams[I_LEARN] == 1 and inputs_ok and gflags[0] == 0
     for i in range(k):
         # LE uses the filtered residual, which lags a sudden fault by a few samples; the raw
-        # residual of *this* sample must be plausible too, or the first faulty samples would be
+        # residual of *this* sample must be plausible too (2·T_fast leaves room for noise), or the first faulty samples would be
         # learned (EMRAN would grow a neuron with w = e and absorb the fault in one step).
-        if not LE[i] or not abs(R[i]) <= Tf[i]:
+        if not LE[i] or not abs(R[i]) <= 2.0 * Tf[i]:
             learn = False
         if AE[i] and iparams[I_LEARN_ACC] == 0:
             learn = False
     if learn:
+        # the forward passes above left x, d, φ and ŷ of every network for this sample
         tl = fparams[F_TLEARN0] + t
-        for b in range(2):
-            F = FS if b == 0 else FU
-            for i in range(k):
-                net = b * k + i
-                n_in = in_n[net]
-                _net_input(F, in_idx[net], n_in, x[:n_in])
-                yr, _, dmin = rbf_forward(x[:n_in], C[net, :, :n_in], SIG[net], W[net], CNT[net], d, phi)
-                yh = adaline_forward(x[:n_in], plin[net, : n_in + 1]) + yr
-                j = mon[i]
-                e = (s[j] - lo[j]) / span[j] - yh
-                emran_learn(x[:n_in], e, tl, C[net, :, :n_in], SIG[net], W[net], CNT[net : net + 1],
-                            EF[net : net + 1], P[net], d, phi, dmin)
+        for net in range(2 * k):
+            n_in = in_n[net]
+            j = mon[net % k]
+            e = (s[j] - lo[j]) / span[j] - yhat[net]
+            emran_learn(x[net, :n_in], e, tl, C[net, :, :n_in], SIG[net], W[net],
+                        CNT[net : net + 1], EF[net : net + 1], P[net], d[net], phi[net], dmin[net])
     return learn
 
 
@@ -218,12 +222,15 @@ def scheme_run(
     n, m = S.shape
     nf = lo.shape[0]
     n_max = SIG.shape[1]
+    n_nets = SIG.shape[0]
     FS = np.empty(nf)
     FU = np.empty(nf)
     U = np.empty(m)
-    x = np.empty(nf)
-    d = np.empty(n_max)
-    phi = np.empty(n_max)
+    x = np.empty((n_nets, nf))
+    d = np.empty((n_nets, n_max))
+    phi = np.empty((n_nets, n_max))
+    dmin = np.empty(n_nets)
+    yhat = np.empty(n_nets)
     for r in range(n):
         init = first and r == 0
         LEARN[r] = scheme_step(
@@ -232,6 +239,6 @@ def scheme_run(
             in_idx, in_n, plin, P,
             C, SIG, W, CNT, EF,
             held, zS, zU, fstate, istate, gflags,
-            FS, FU, U, x, d, phi,
+            FS, FU, U, x, d, phi, dmin, yhat,
             V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r],
         )

@@ -143,11 +143,18 @@ def feature_matrix(model_or_names: Model, X: np.ndarray) -> np.ndarray:
 
 
 def _lowpass(x: np.ndarray, a: float) -> np.ndarray:
+    """z_k = a·z_{k−1} + (1 − a)·x_k, restarted at z = x at the start of every run of finite
+    values (a gap or a new recording must not leak the previous history); NaN where x is NaN."""
     from scipy.signal import lfilter
 
-    if len(x) == 0:
-        return x.copy()
-    x0 = np.nan_to_num(x, nan=np.nanmean(x) if np.isfinite(x).any() else 0.0)
-    # z_k = a z_{k-1} + (1-a) x_k, with z_0 = x_0
-    y, _ = lfilter([1.0 - a], [1.0, -a], x0[1:], zi=[a * x0[0]])
-    return np.concatenate([[x0[0]], y])
+    out = np.full(len(x), np.nan)
+    ok = np.isfinite(x)
+    if not ok.any():
+        return out
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    for a0, b0 in zip(edges[::2], edges[1::2], strict=True):
+        seg = x[a0:b0]
+        out[a0] = seg[0]
+        if b0 - a0 > 1:
+            out[a0 + 1 : b0] = lfilter([1.0 - a], [1.0, -a], seg[1:], zi=[a * seg[0]])[0]
+    return out

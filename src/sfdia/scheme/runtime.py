@@ -141,6 +141,7 @@ class Scheme:
         self._gflags = np.zeros(1, dtype=np.int64)
         self._first = True
         self._step_buf: tuple[np.ndarray, ...] | None = None
+        self._step_out: tuple[np.ndarray, ...] = ()
         self._n_steps = 0
 
     def _const(self):
@@ -178,17 +179,18 @@ class Scheme:
             m, k = len(self.names), len(self.monitored)
             nf = self._lo.shape[0]
             n_max = self._SIG.shape[1]
-            self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty(nf),
-                              np.empty(n_max), np.empty(n_max))
-        m, k = len(self.names), len(self.monitored)
-        V = np.empty(m)
-        outs = [np.empty(k) for _ in range(5)]
-        LE, AE, LAT = (np.zeros(k, dtype=np.bool_) for _ in range(3))
+            nn = self._SIG.shape[0]
+            self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty((nn, nf)),
+                              np.empty((nn, n_max)), np.empty((nn, n_max)), np.empty(nn),
+                              np.empty(nn))
+            self._step_out = (np.empty(m), *(np.empty(k) for _ in range(5)),
+                              *(np.zeros(k, dtype=np.bool_) for _ in range(3)))
+        out = self._step_out
         learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
-                                  *self._step_buf, V, *outs, LE, AE, LAT)
+                                  *self._step_buf, *out)
         self._first = False
         self._n_steps += 1
-        A, G, R, RF, RS = outs
+        V, A, G, R, RF, RS, LE, AE, LAT = (a.copy() for a in out)
         return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning))
 
     # --- batch ---------------------------------------------------------------------------------

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sfdia.errors import DataError
+
 
 @dataclass
 class SchemeTrace:
@@ -35,6 +37,18 @@ class SchemeTrace:
     T_slow: np.ndarray
     T_release: np.ndarray
 
-    def col(self, sensor: str) -> int:
-        """Column of ``sensor`` in the (n, k) arrays."""
+    @property
+    def n(self) -> int:
+        return int(np.shape(self.t)[0])
+
+    def sensor_index(self, sensor: str) -> int:
+        """Column of ``sensor`` in S and V (all sensors)."""
+        if sensor not in self.names:
+            raise DataError(f"sensor {sensor!r} is not in the run; sensors: {', '.join(self.names)}")
+        return self.names.index(sensor)
+
+    def monitored_index(self, sensor: str) -> int:
+        """Column of monitored ``sensor`` in the (n, k) arrays."""
+        if sensor not in self.monitored:
+            raise DataError(f"sensor {sensor!r} is not monitored; monitored: {', '.join(self.monitored)}")
         return self.monitored.index(sensor)

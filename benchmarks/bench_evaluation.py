@@ -1,0 +1,85 @@
+"""Failure injection and evaluation: how long the pieces around a scheme run take.
+
+Run: python benchmarks/bench_evaluation.py
+
+No target in the issue for these blocks; they must stay small next to the scheme itself
+(>= 100 000 samples/s in batch replay, a streaming step <= 50 µs p99).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sfdia.evaluation import build_result, write_result
+from sfdia.evaluation.plots import write_plots
+from sfdia.evaluation.trace import SchemeTrace
+from sfdia.faults import Fault, FaultInjector, inject
+
+NAMES = ["AT", "BP", "OP", "OT", "CT", "FP", "BT", "RPM", "VTS"]
+MON = ["BP", "CT", "FP"]
+FAULTS = [
+    Fault("BP", "step", 200.0, amplitude=107.085),
+    Fault("CT", "intermittent", 320.0, amplitude=5.63),
+    Fault("FP", "ramp", 600.0, amplitude=87.534),
+    Fault("OP", "noise", 100.0, amplitude=5.0, end_s=900.0),
+    Fault("BT", "spike", 50.0, amplitude=10.0, period_s=7.0),
+    Fault("VTS", "stuck", 700.0, end_s=800.0),
+]
+
+
+def best(fn, repeat: int = 5) -> float:
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return min(out)
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    n = 65_000  # the seed's 3.6 h of training data at 5 Hz
+    t = np.arange(n) / 5.0
+    y = rng.standard_normal((n, len(NAMES))) + 100.0
+    dt = best(lambda: inject(t, y, NAMES, FAULTS, seed=1))
+    print(f"inject, {len(FAULTS)} faults, {n} samples x {len(NAMES)} sensors: {dt * 1e3:.1f} ms "
+          f"({n / dt:,.0f} samples/s)")
+
+    inj = FaultInjector(FAULTS, NAMES, seed=1)
+    m = 20_000
+    lat = np.empty(m)
+    for j in range(m):
+        t0 = time.perf_counter()
+        inj.apply(t[j], y[j])
+        lat[j] = time.perf_counter() - t0
+    print(f"FaultInjector.apply, {len(FAULTS)} faults: median {np.median(lat) * 1e6:.1f} us, "
+          f"p99 {np.percentile(lat, 99) * 1e6:.1f} us")
+
+    # A 30-minute run at 10 Hz, as the contract's example result.
+    n = 18_000
+    t = np.arange(n) / 10.0
+    k = len(MON)
+    S = rng.standard_normal((n, len(NAMES))) + 100.0
+    AE = np.zeros((n, k), bool)
+    AE[2014:, 0] = True
+    tr = SchemeTrace(t, NAMES, MON, S, S.copy(), S[:, [1, 4, 5]], S[:, [1, 4, 5]],
+                     np.zeros((n, k)), np.zeros((n, k)), np.zeros((n, k)), ~AE, AE, AE.copy(),
+                     np.ones(n, bool), np.ones(k), np.ones(k), np.ones(k))
+    dt = best(lambda: build_result(tr, FAULTS, S))
+    print(f"metrics + result dict, {n} samples, {len(FAULTS)} faults: {dt * 1e3:.1f} ms")
+    with tempfile.TemporaryDirectory() as d:
+        res = build_result(tr, FAULTS, S)
+        dt = best(lambda: write_result(Path(d) / "r.json", res))
+        print(f"write result JSON: {dt * 1e3:.2f} ms")
+        t0 = time.perf_counter()
+        paths = write_plots(tr, Path(d) / "plots", true_values=S, faults=FAULTS)
+        dt = time.perf_counter() - t0
+        print(f"plots: {len(paths)} PNGs in {dt:.2f} s ({dt / len(paths):.2f} s each)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""Pieces shared by the sub-commands: console, progress bars, option parsing helpers."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from collections.abc import Callable, Iterator
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from sfdia.errors import ConfigError
+
+console = Console(stderr=False, highlight=False, width=None if sys.stdout.isatty() else 140)
+err_console = Console(stderr=True, highlight=False)
+
+
+def quiet() -> bool:
+    return bool(os.environ.get("SFDIA_QUIET"))
+
+
+@contextlib.contextmanager
+def progress_bar(description: str, total: int | None = None
+                 ) -> Iterator[Callable[[int, int, str], None]]:
+    """A rich progress bar; yields ``update(done, total, label)``. Silent when not a terminal and
+    SFDIA_QUIET is set."""
+    if quiet():
+        yield lambda done, total, label="": None
+        return
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TextColumn("{task.fields[label]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+                  console=err_console, transient=False) as prog:
+        task = prog.add_task(description, total=total, label="")
+
+        def update(done: int, tot: int, label: str = "") -> None:
+            prog.update(task, completed=done, total=tot, label=label)
+
+        yield update
+
+
+def parse_floats(text: str | None, name: str) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ConfigError(f"--{name}: expected comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise ConfigError(f"--{name}: no values given")
+    return vals
+
+
+def parse_factors(text: str | None) -> float | dict[str, float] | None:
+    """``1.15`` or ``BP=1.2,CT=1.15`` (sensors not named keep the method's default)."""
+    if text is None:
+        return None
+    if "=" not in text:
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(f"factor: expected a number or NAME=VALUE,..., got {text!r}") from None
+    out = {}
+    for part in text.split(","):
+        k, _, v = part.partition("=")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise ConfigError(f"factor {part!r}: expected NAME=VALUE") from None
+    return out
+
+
+config_option = click.option(
+    "--config", "config_name", default="hdde9", show_default=True,
+    help="Sensor configuration: a built-in name or a TOML file.",
+)

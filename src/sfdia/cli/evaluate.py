@@ -1,0 +1,64 @@
+"""``sfdia evaluate``: run a scenario and write its result file (and plots)."""
+
+from __future__ import annotations
+
+import click
+from rich.table import Table as RichTable
+
+from sfdia.cli.common import console, progress_bar
+
+
+def fault_table(result: dict) -> RichTable:
+    tab = RichTable(title="Faults")
+    for col in ("sensor", "mode", "start s", "learning stopped s", "accommodated s", "latched s",
+                "episodes", "RMS % accommodated"):
+        tab.add_column(col, justify="left" if col in ("sensor", "mode") else "right")
+
+    def f(v, fmt="{:.2f}"):
+        return "—" if v is None else fmt.format(v)
+
+    for fm in result["faults"]:
+        tab.add_row(fm["sensor"], fm["mode"], f(fm["start_s"], "{:g}"), f(fm["learning_stopped_s"]),
+                    f(fm["accommodated_s"]), f(fm["latched_s"]), str(len(fm["episodes"])),
+                    f(fm["rms_pct_accommodated"]))
+    return tab
+
+
+@click.command("evaluate")
+@click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
+              help="Model directory (from sfdia train).")
+@click.option("--scenario", "scenario_path", required=True, type=click.Path(dir_okay=False),
+              help="Scenario TOML (docs/evaluation.md).")
+@click.option("--json", "json_out", required=True, type=click.Path(dir_okay=False),
+              help="Result file to write (sfdia-evaluation/1).")
+@click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
+              help="Directory for PNG plots per monitored sensor.")
+def command(model_dir, scenario_path, json_out, plots_dir) -> None:
+    """Run SCENARIO through MODEL and score detection, isolation and accommodation."""
+    from sfdia.evaluation.pipeline import evaluate
+    from sfdia.evaluation.results import write_result
+    from sfdia.evaluation.scenario import load_scenario
+    from sfdia.training import load_model
+
+    model = load_model(model_dir)
+    scn = load_scenario(scenario_path, names=model.config.names, ranges=model.ranges())
+    with progress_bar("scenario") as upd:
+        run = evaluate(model, scn, model_path=model_dir, progress=upd)
+    write_result(json_out, run.result)
+    r = run.result
+    console.print(fault_table(r))
+    console.print(f"false accommodations: {len(r['false_accommodations'])} "
+                  f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "
+                  f"{r['false_learning_stops']}")
+    if r.get("engine"):
+        e = r["engine"]
+        console.print("engine vs. baseline: " + ", ".join(
+            f"{k} {e[k + '_rms_pct']:.2f} %" for k in ("power", "nox", "co", "hc")
+            if e.get(k + "_rms_pct") is not None) + f"  (RMS % over {e['phase']})")
+    if plots_dir:
+        from sfdia.evaluation.plots import write_plots
+
+        paths = write_plots(run.trace, plots_dir, true_values=run.truth, faults=list(scn.faults),
+                            units={s.name: s.unit for s in model.config.sensors})
+        console.print(f"{len(paths)} plots written to {plots_dir}")
+    console.print(f"result written to {json_out}")

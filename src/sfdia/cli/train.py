@@ -1,0 +1,110 @@
+"""``sfdia train``: fit both estimator banks on fault-free data, tune thresholds, save a model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.table import Table as RichTable
+
+from sfdia.cli.common import config_option, console, parse_floats, progress_bar
+from sfdia.errors import ConfigError
+
+
+def train_summary_table(rows: list[dict]) -> RichTable:
+    tab = RichTable(title="Estimators (validation RMS % of range, seed eq. 26)")
+    for col in ("bank", "sensor", "inputs", "E1", "E2", "λ", "neurons", "RMS % val", "linear only",
+                "RMS % train"):
+        tab.add_column(col, justify="right" if col not in ("bank", "sensor") else "left")
+    for r in rows:
+        tab.add_row(r["bank"], r["sensor"], str(r["inputs"]), f"{r['E1']:g}", f"{r['E2']:g}",
+                    f"{r['lambda']:g}", str(r["neurons"]), f"{r['rms_pct_val']:.2f}",
+                    f"{r['rms_pct_val_linear']:.2f}", f"{r['rms_pct_train']:.2f}")
+    return tab
+
+
+def tune_summary_table(rows: list[dict], method: str) -> RichTable:
+    tab = RichTable(title=f"Thresholds ({method} calibration, seed Table 35)")
+    for col in ("sensor", "val max", "val min", "H", "max |fast|", "max |slow|", "factor fast",
+                "factor slow", "T_fast", "T_slow", "step delay (pred.)"):
+        tab.add_column(col, justify="right" if col != "sensor" else "left")
+    for r in rows:
+        u = r["unit"]
+        tab.add_row(r["sensor"], f"{r['val_max']:.2f} {u}", f"{r['val_min']:.2f}", f"{r['H']:.3f}",
+                    f"{r['max_fast']:.3f}", f"{r['max_slow']:.3f}", f"{r['factor_fast']:g}",
+                    f"{r['factor_slow']:g}", f"{r['T_fast']:.3f}", f"{r['T_slow']:.3f}",
+                    f"{r['predicted_step_delay_s']:.2f} s")
+    return tab
+
+
+@click.command("train")
+@click.argument("data", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--val", "val", multiple=True, required=True, type=click.Path(dir_okay=False),
+              help="Fault-free validation data (model selection and threshold tuning); repeatable.")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Model directory.")
+@config_option
+@click.option("--rate-hz", type=float, default=None, help="Sample rate of the scheme (default: the data's).")
+@click.option("--feature", "features", multiple=True,
+              help="History input: a low-pass copy of a sensor, e.g. RPM@lp30s (repeatable).")
+@click.option("--grid", type=click.Choice(["full", "quick"]), default="full", show_default=True,
+              help="Hyper-parameter grid over E1, E2, λ (seed Table 2 ranges).")
+@click.option("--E1", "e1", default=None, help="Comma-separated E1 values (overrides the grid).")
+@click.option("--E2", "e2", default=None, help="Comma-separated E2 values.")
+@click.option("--lambda", "lam", default=None, help="Comma-separated overlap factors λ.")
+@click.option("--n-max", type=int, default=200, show_default=True, help="Maximum neurons per network.")
+@click.option("--passes", type=int, default=1, show_default=True, help="EMRAN passes over the data.")
+@click.option("--jobs", type=int, default=None, help="Parallel fits (default: all cores).")
+@click.option("--logic", type=click.Choice(["unified", "seed-latch", "seed-intermittent"]),
+              default="unified", show_default=True, help="Decision logic stored with the model.")
+@click.option("--tune/--no-tune", default=True, show_default=True,
+              help="Calibrate thresholds on the validation data (ours method) right away.")
+def command(data, val, out, config_name, rate_hz, features, grid, e1, e2, lam, n_max, passes, jobs,
+            logic, tune) -> None:
+    """Fit the residual and approximation banks on fault-free DATA files."""
+    from sfdia.io.load import load_many
+    from sfdia.nets import EmranConfig
+    from sfdia.scheme import Feature, SchemeSettings
+    from sfdia.signals import load_config
+    from sfdia.training import SearchGrid, save_model, train
+    from sfdia.training import tune as tune_fn
+
+    cfg = load_config(config_name)
+    feats = [Feature.parse(f) for f in features]
+    for f in feats:
+        cfg.index(f.source)
+    if n_max < 1 or passes < 1:
+        raise ConfigError("--n-max and --passes must be ≥ 1")
+    if rate_hz is not None and not rate_hz > 0:
+        raise ConfigError(f"--rate-hz must be > 0, got {rate_hz}")
+    g = SearchGrid() if grid == "full" else SearchGrid.quick()
+    g = SearchGrid(parse_floats(e1, "E1") or g.E1, parse_floats(e2, "E2") or g.E2,
+                   parse_floats(lam, "lambda") or g.lam)
+    g.check()
+    first = load_many(list(data[:1]), cfg, rate_hz) if rate_hz else None
+    if rate_hz is None:
+        from sfdia.io.load import load_data
+        from sfdia.io.resample import median_interval
+
+        first = load_data(data[0], cfg)
+        rate_hz = round(1.0 / median_interval(first.t), 6)
+    tr = load_many(list(data), cfg, rate_hz)
+    va = load_many(list(val), cfg, rate_hz)
+    console.print(f"training data: {len(tr)} samples at {rate_hz:g} Hz; validation: {len(va)}")
+    for n in tr.notes + va.notes:
+        console.print(f"  note: {n}")
+    settings = SchemeSettings.preset(logic)
+    with progress_bar("EMRAN search", len(g.points()) * 2 * len(cfg.monitored)) as upd:
+        res = train(tr, va, cfg, rate_hz=rate_hz, features=feats, grid=g,
+                    base=EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=n_max),
+                    settings=settings, passes=passes, n_jobs=jobs, progress=upd)
+    model = res.model
+    model.training["train_files"] = [str(Path(p)) for p in data]
+    model.training["val_files"] = [str(Path(p)) for p in val]
+    console.print(train_summary_table(res.table_rows()))
+    if tune:
+        tr_res = tune_fn(model, va, method="ours")
+        model.thresholds = tr_res.thresholds
+        console.print(tune_summary_table(tr_res.rows, "ours"))
+    save_model(model, out)
+    console.print(f"model written to {out} ({model.memory_bytes() / 1024:.0f} KiB of networks; "
+                  f"{res.seconds:.1f} s)")

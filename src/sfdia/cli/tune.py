@@ -1,0 +1,35 @@
+"""``sfdia tune``: calibrate a model's thresholds on fault-free validation data (seed §5.2)."""
+
+from __future__ import annotations
+
+import click
+
+from sfdia.cli.common import console, parse_factors
+from sfdia.cli.train import tune_summary_table
+
+
+@click.command("tune")
+@click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
+              help="Model directory (updated in place, atomically).")
+@click.option("--val", "val", multiple=True, required=True, type=click.Path(dir_okay=False),
+              help="Fault-free validation data; repeatable.")
+@click.option("--method", type=click.Choice(["ours", "seed"]), default="ours", show_default=True,
+              help="seed: T = factor·max|fast|; ours: each filter's own peak with an extreme-value floor.")
+@click.option("--fast-factor", type=float, default=None, help="Factor on max|fast| for T_fast.")
+@click.option("--slow-factor", default=None,
+              help="Factor for T_slow: one number or per sensor, e.g. BP=1.2,CT=1.15,FP=1.15.")
+@click.option("--target-hours", type=float, default=1000.0, show_default=True,
+              help="ours: nominal hours per expected false alarm for the extreme-value floor.")
+def command(model_dir, val, method, fast_factor, slow_factor, target_hours) -> None:
+    """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it."""
+    from sfdia.io.load import load_many
+    from sfdia.training import load_model, save_model, tune
+
+    model = load_model(model_dir)
+    va = load_many(list(val), model.config, model.rate_hz)
+    res = tune(model, va, method=method, fast_factor=fast_factor,
+               slow_factor=parse_factors(slow_factor), target_hours=target_hours)
+    model.thresholds = res.thresholds
+    save_model(model, model_dir)
+    console.print(tune_summary_table(res.rows, method))
+    console.print(f"thresholds written to {model_dir}")

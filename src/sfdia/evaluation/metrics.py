@@ -1,0 +1,277 @@
+"""Metrics of a scheme run against the injected faults (``docs/evaluation.md``, a stable contract).
+
+Per fault on sensor i with onset t₀ and fault window W = [t₀, fault end + 10 s] (to the run's end
+for a fault that never clears):
+
+* ``learning_stopped_s`` — first t in W with LE_i = 0 (fast residual above T_fast,i), minus t₀;
+* ``accommodated_s`` — first t in W with AE_i = 1 (sensor replaced by A_i), minus t₀; None = missed;
+* ``episodes`` — runs of AE_i = 1 starting in W, absolute ``start_s``/``end_s`` (``end_s`` = the
+  first sample handed back to the sensor, None if still accommodated at the end of the run); for a
+  fault that clears (an intermittent pulse, or ``end_s``) each episode carries ``release_delay_s``
+  = episode end − end of the fault (of its pulse);
+* ``latched_s`` — first t in W with sensor i latched, minus t₀; None = never;
+* ``learning_off_s`` (beyond the contract) — first t in W with online learning off, minus t₀;
+* ``rms_pct_accommodated`` — seed eq. 26 over the accommodated samples in W, validated output V
+  against the true fault-free value y, normalised by the range of y over the whole run.
+
+The searches stop at the end of W: a reaction after the window is not a detection of this fault (it
+is counted as a false accommodation instead). For the whole run:
+
+* ``false_accommodations`` — episodes of a sensor starting outside every window of a fault *on that
+  sensor* (a healthy sensor accommodated, including isolating the wrong sensor);
+* ``false_learning_stops`` — falling edges of the learning flag outside every fault window;
+* ``nominal_hours`` — time outside every fault window, and false accommodations per such hour.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sfdia.errors import DataError
+from sfdia.evaluation.trace import (
+    SchemeTrace,
+    monitored_index,
+    sample_time,
+    sensor_index,
+    validate_trace,
+)
+from sfdia.faults import Fault
+
+
+def rms_pct(y: np.ndarray, yhat: np.ndarray, span: float | None = None) -> float | None:
+    """Seed eq. 26: 100 · sqrt(mean((y − ŷ)²)) / (max y − min y).
+
+    Samples where either value is missing (NaN) are left out. ``span`` overrides the normaliser
+    (max y − min y of the samples given). None when no sample is left or the range is zero.
+    """
+    y = np.asarray(y, dtype=np.float64).ravel()
+    yhat = np.asarray(yhat, dtype=np.float64).ravel()
+    if y.shape != yhat.shape:
+        raise DataError(f"rms_pct: y has {y.size} samples, the estimate {yhat.size}")
+    ok = np.isfinite(y) & np.isfinite(yhat)
+    if not ok.any():
+        return None
+    if span is None:
+        span = float(y[ok].max() - y[ok].min())
+    if not span > 0:
+        return None
+    return float(100.0 * math.sqrt(float(np.mean((y[ok] - yhat[ok]) ** 2))) / span)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One accommodation episode: ``start_s`` absolute, ``end_s`` None = still on at the end."""
+
+    start_s: float
+    end_s: float | None
+    start_idx: int
+    end_idx: int | None  # first sample after the episode
+
+    def overlaps(self, a: float, b: float) -> bool:
+        return self.start_s <= b and (self.end_s is None or self.end_s > a)
+
+
+def episodes(t: np.ndarray, flag: np.ndarray) -> list[Episode]:
+    """Runs of ``flag`` = True: start at the first flagged sample, end at the first unflagged one.
+
+    The end is the time of the first sample handed back (None if still on at the last sample).
+    """
+    f = np.asarray(flag, dtype=bool).ravel()
+    t = np.asarray(t, dtype=np.float64)
+    if f.size == 0:
+        return []
+    d = np.diff(f.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1)  # index of the first sample off, n if on at the end
+    n = f.size
+    return [
+        Episode(_s(t[a]), None if b >= n else _s(t[b]), int(a), None if b >= n else int(b))
+        for a, b in zip(starts, ends, strict=True)
+    ]
+
+
+#: Decimals kept for times in seconds: a microsecond, far below any sample time, and no float dust
+#: such as 1.4000000000000057 in result files.
+_DECIMALS = 6
+
+
+def _s(x: float) -> float:
+    return round(float(x), _DECIMALS)
+
+
+def _first(t: np.ndarray, cond: np.ndarray, a: float, b: float) -> float | None:
+    """First t in [a, b] where ``cond`` holds, minus a."""
+    idx = np.flatnonzero(cond & (t >= a) & (t <= b))
+    return _s(t[idx[0]] - a) if idx.size else None
+
+
+def _in_any(x: float, windows: Sequence[tuple[float, float]]) -> bool:
+    return any(a <= x <= b for a, b in windows)
+
+
+def _true_matrix(trace: SchemeTrace, true_values: np.ndarray | Mapping[str, np.ndarray] | None,
+                 ) -> np.ndarray | None:
+    if true_values is None:
+        return None
+    if isinstance(true_values, Mapping):
+        out = np.full((len(trace.t), len(trace.names)), np.nan)
+        for k, name in enumerate(trace.names):
+            if name in true_values:
+                out[:, k] = np.asarray(true_values[name], dtype=np.float64)
+        return out
+    y = np.asarray(true_values, dtype=np.float64)
+    want = (len(trace.t), len(trace.names))
+    if y.shape != want:
+        raise DataError(f"true values have shape {y.shape}, expected {want}")
+    return y
+
+
+def fault_metrics(
+    trace: SchemeTrace,
+    fault: Fault,
+    true_values: np.ndarray | Mapping[str, np.ndarray] | None,
+    *,
+    ranges: Mapping[str, float] | None = None,
+) -> dict[str, Any]:
+    """Every per-fault metric of evaluation.md for one fault, as a JSON-ready dict.
+
+    ``true_values`` are the fault-free values, (n, m) in ``trace.names`` order (or a dict by
+    sensor); ``ranges`` resolve an ``amplitude_pct_range``. A fault on a sensor that is not
+    monitored has no LE/AE of its own: its scheme metrics are None.
+    """
+    t = np.asarray(trace.t, dtype=np.float64)
+    run_end = float(t[-1])
+    f = fault.resolved(ranges)
+    t0, t1 = fault.window(run_end)
+    out: dict[str, Any] = {
+        "sensor": fault.sensor, "mode": fault.mode, "start_s": fault.start_s, "end_s": fault.end_s,
+        "amplitude": f.amplitude,
+    }
+    if fault.amplitude_pct_range is not None:
+        out["amplitude_pct_range"] = fault.amplitude_pct_range
+    if fault.mode == "ramp":
+        out["ramp_s"] = fault.ramp_s
+    if fault.mode == "intermittent":
+        out.update(pulse_s=fault.pulse_s, gap_s=fault.gap_s, pulses=fault.pulses)
+    if fault.mode == "spike":
+        out["period_s"] = fault.period_s
+    out["window_s"] = [_s(t0), _s(t1)]
+    out["monitored"] = fault.sensor in trace.monitored
+    # Global learning flag: defined for faults on trusted sensors too (they disturb every residual).
+    out["learning_off_s"] = _first(t, ~np.asarray(trace.learning, dtype=bool), t0, t1)
+    if not out["monitored"]:
+        out.update(learning_stopped_s=None, accommodated_s=None, latched_s=None, episodes=[],
+                   rms_pct_accommodated=None, accommodated_samples=0)
+        return out
+
+    i = monitored_index(trace, fault.sensor)
+    LE = np.asarray(trace.LE, dtype=bool)[:, i]
+    AE = np.asarray(trace.AE, dtype=bool)[:, i]
+    latched = np.asarray(trace.latched, dtype=bool)[:, i]
+    out["learning_stopped_s"] = _first(t, ~LE, t0, t1)
+    out["accommodated_s"] = _first(t, AE, t0, t1)
+    out["latched_s"] = _first(t, latched, t0, t1)
+
+    # Each episode starting in the window; for faults that clear, measure the hand-back delay.
+    intervals = fault.active_intervals(run_end)
+    clears = fault.mode == "intermittent" or fault.end_s is not None
+    eps = []
+    for e in episodes(t, AE):
+        if not t0 <= e.start_s <= t1:
+            continue
+        d: dict[str, Any] = {"start_s": e.start_s, "end_s": e.end_s}
+        if clears and intervals:
+            # The pulse an episode belongs to: the last one started at or before the episode.
+            p = max((k for k, (a, _) in enumerate(intervals) if a <= e.start_s), default=0)
+            if fault.mode == "intermittent":
+                d["pulse"] = p
+            d["release_delay_s"] = None if e.end_s is None else _s(e.end_s - intervals[p][1])
+        eps.append(d)
+    out["episodes"] = eps
+
+    if fault.mode == "intermittent":
+        pulses = []
+        for p, (a, b) in enumerate(intervals):
+            # A pulse's span runs to the next pulse's start (the last one: to the window's end).
+            span_end = intervals[p + 1][0] if p + 1 < len(intervals) else t1
+            acc = _first(t, AE, a, span_end)
+            rel = None
+            if acc is not None:
+                off = np.flatnonzero(~AE & (t >= b) & (t <= span_end))
+                rel = _s(t[off[0]] - b) if off.size else None
+            pulses.append({"start_s": a, "end_s": b, "accommodated_s": acc, "release_delay_s": rel})
+        out["pulse_metrics"] = pulses
+
+    sel = AE & (t >= t0) & (t <= t1)
+    out["accommodated_samples"] = int(sel.sum())
+    y = _true_matrix(trace, true_values)
+    rms = None
+    if y is not None and sel.any():
+        c = sensor_index(trace, fault.sensor)
+        ytrue = y[:, c]
+        fin = ytrue[np.isfinite(ytrue)]
+        if fin.size:
+            rms = rms_pct(ytrue[sel], np.asarray(trace.V, dtype=np.float64)[sel, c],
+                          span=float(fin.max() - fin.min()))
+    out["rms_pct_accommodated"] = rms
+    return out
+
+
+def run_metrics(
+    trace: SchemeTrace,
+    faults: Sequence[Fault],
+    true_values: np.ndarray | Mapping[str, np.ndarray] | None,
+    *,
+    ranges: Mapping[str, float] | None = None,
+) -> dict[str, Any]:
+    """Per-fault and whole-run metrics (the result-file fields computed from a run)."""
+    validate_trace(trace)
+    t = np.asarray(trace.t, dtype=np.float64)
+    n = t.size
+    dt = sample_time(trace)
+    run_end = float(t[-1])
+    windows = [f.window(run_end) for f in faults]
+
+    false_acc = []
+    AE = np.asarray(trace.AE, dtype=bool)
+    for i, s in enumerate(trace.monitored):
+        own = [w for f, w in zip(faults, windows, strict=True) if f.sensor == s]
+        for e in episodes(t, AE[:, i]):
+            if _in_any(e.start_s, own):
+                continue
+            others = sorted({f.sensor for f, w in zip(faults, windows, strict=True)
+                             if f.sensor != s and w[0] <= e.start_s <= w[1]})
+            false_acc.append({"sensor": s, "start_s": e.start_s, "end_s": e.end_s,
+                              "during_fault_on": others})
+    false_acc.sort(key=lambda d: (d["start_s"], d["sensor"]))
+
+    learning = np.asarray(trace.learning, dtype=bool)
+    falls = np.flatnonzero(learning[:-1] & ~learning[1:]) + 1
+    stops = [float(t[j]) for j in falls if not _in_any(float(t[j]), windows)]
+
+    in_win = np.zeros(n, dtype=bool)
+    for a, b in windows:
+        in_win |= (t >= a) & (t <= b)
+    nominal_h = _s(float((~in_win).sum()) * dt) / 3600.0
+
+    return {
+        "duration_s": _s(n * dt),
+        "rate_hz": _s(1.0 / dt) if dt > 0 else None,
+        "samples": int(n),
+        "sensors": list(trace.names),
+        "monitored": list(trace.monitored),
+        "faults": [fault_metrics(trace, f, true_values, ranges=ranges) for f in faults],
+        "false_accommodations": false_acc,
+        "false_accommodations_per_hour": (len(false_acc) / nominal_h) if nominal_h > 0 else None,
+        "false_learning_stops": len(stops),
+        "false_learning_stop_times_s": stops,
+        "nominal_hours": nominal_h,
+    }
+
+
+__all__ = ["Episode", "episodes", "fault_metrics", "rms_pct", "run_metrics"]

@@ -1,0 +1,212 @@
+"""Running a scenario: data (recorded log or the built-in plant) → failure injection → scheme →
+metrics → result file (``docs/evaluation.md``).
+
+Recorded data are taken as fault-free truth; faults are injected on a copy, the scheme replays it
+in one compiled batch pass. Plant scenarios run the engine either *open loop* (the plant is
+simulated fault-free, then evaluated like a recording) or *closed loop*: sample by sample, the
+sensors pass through the failure injection into the scheme, and the EMS reads the scheme's
+validated vector — the seed's real-time experiment. Closed-loop results gain the ``engine`` block,
+comparing power and emission proxies with the fault-free baseline run of the same cycle, engine
+and seed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sfdia.errors import ConfigError
+from sfdia.evaluation.results import build_result
+from sfdia.evaluation.scenario import Scenario
+from sfdia.faults import Fault, FaultInjector, inject
+from sfdia.io.table import Table
+from sfdia.scheme import Model, Scheme, SchemeSettings, SchemeTrace
+
+#: plant table columns compared with the baseline in the engine block
+ENGINE_SIGNALS = {"power": "power_kw", "nox": "nox_gps", "co": "co_gps", "hc": "hc_gps",
+                  "co2": "co2_gps", "fuel": "fuel_gps", "torque": "torque_nm"}
+
+
+@dataclass
+class EvaluationRun:
+    """Everything one scenario run produced."""
+
+    scenario: Scenario
+    settings: SchemeSettings
+    trace: SchemeTrace
+    truth: np.ndarray
+    result: dict[str, Any]
+    table: Table | None = None
+    baseline: Table | None = None
+
+
+def scheme_settings(model: Model, scenario: Scenario, override: SchemeSettings | None = None
+                    ) -> SchemeSettings:
+    """The model's settings, the scenario's ``[scheme]`` overrides, its accommodation switch."""
+    st = override or model.settings
+    if scenario.scheme:
+        sd = dict(scenario.scheme)
+        preset = sd.pop("preset", None)
+        base = SchemeSettings.preset(preset) if preset else st
+        st = SchemeSettings.from_dict({**base.to_dict(), **sd})
+    return st.with_(accommodation=scenario.accommodation)
+
+
+def _trace_from_rows(t, names, monitored, S, rows, scheme: Scheme) -> SchemeTrace:
+    V = np.array([r[0] for r in rows])
+    st = [r[1] for r in rows]
+
+    def stack(a: str) -> np.ndarray:
+        return np.array([getattr(x, a) for x in st])
+
+    return SchemeTrace(np.asarray(t), list(names), list(monitored), S, V, stack("A"), stack("G"),
+                       stack("R"), stack("R_fast"), stack("R_slow"), stack("LE"), stack("AE"),
+                       stack("latched"), np.array([x.learning for x in st]),
+                       scheme._Tf.copy(), scheme._Ts.copy(), scheme._Tr.copy())
+
+
+def _plant_kwargs(plant: dict[str, Any], rate_hz: float) -> dict[str, Any]:
+    kw = {k: plant[k] for k in ("ambient_c", "ambient_kpa", "variant", "seed", "duration_s",
+                                "cold_start") if k in plant}
+    kw["cycle"] = plant.get("cycle", "whtc")
+    kw["rate_hz"] = rate_hz
+    return kw
+
+
+def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], faults: Sequence[Fault],
+              *, rate_hz: float, fault_seed: int = 0, closed_loop: bool = True,
+              progress: Callable[[int, int], None] | None = None
+              ) -> tuple[SchemeTrace, np.ndarray, Table]:
+    """Run the built-in engine with the scheme; returns (trace, true sensor values, plant table)."""
+    from sfdia.plant import EngineSimulator
+
+    names = model.config.names
+    sim = EngineSimulator(**_plant_kwargs(plant, rate_hz))
+    if list(sim.sensor_names) != names:
+        raise ConfigError(f"the built-in engine provides sensors {sim.sensor_names}; the model was "
+                          f"trained on {names}")
+    scheme = Scheme(model, settings, rate_hz=rate_hz)
+    if not closed_loop:
+        tab = sim.run(progress=progress)
+        truth = tab.array([f"{n}_true" for n in names])
+        clean = tab.array(names)
+        S = inject(tab.t, clean, names, faults, ranges=model.ranges(), seed=fault_seed)
+        return scheme.run(S, tab.t), truth, tab
+    inj = FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed)
+    n = sim.n_samples
+    S = np.empty((n, len(names)))
+    truth = np.empty((n, len(names)))
+    t = np.empty(n)
+    rows = []
+    step = max(1, n // 200)
+    while not sim.done:
+        k = sim.sample_index
+        t[k] = sim.time_s
+        truth[k] = sim.true_values()
+        s = inj.apply(t[k], sim.measure())
+        S[k] = s
+        rows.append(scheme.step(s, t[k]))
+        sim.advance(rows[-1][0])
+        if progress is not None and (k % step == 0 or sim.done):
+            progress(k + 1, n)
+    return _trace_from_rows(t, names, model.monitored, S, rows, scheme), truth, sim.table()
+
+
+def _rms_pct(x: np.ndarray, ref: np.ndarray, sel: np.ndarray, span: float) -> float | None:
+    if not sel.any() or span <= 0:
+        return None
+    return float(100.0 * np.sqrt(np.mean((x[sel] - ref[sel]) ** 2)) / span)
+
+
+def engine_block(run: Table, base: Table, trace: SchemeTrace, faults: Sequence[Fault]
+                 ) -> dict[str, Any]:
+    """Seed Tables 17/24/26: RMS % of power and proxies vs. the baseline over the accommodation
+    phase (samples where a faulted sensor is accommodated; the whole fault windows when nothing
+    was accommodated), cycle work and brake-specific proxies with % difference."""
+    from sfdia.plant.simulator import summarize
+
+    t = trace.t
+    n = min(len(run), len(base))
+    faulted = [trace.monitored.index(f.sensor) for f in faults if f.sensor in trace.monitored]
+    acc = np.zeros(n, dtype=bool)
+    for i in faulted:
+        acc |= trace.AE[:n, i]
+    phase = "accommodated samples"
+    if not acc.any():
+        phase = "fault windows (nothing accommodated)"
+        for f in faults:
+            a, b = f.window(float(t[-1]))
+            acc |= (t[:n] >= a) & (t[:n] <= b)
+    out: dict[str, Any] = {"phase": phase, "phase_s": float(acc.sum() / trace_rate(trace))}
+    for key, col in ENGINE_SIGNALS.items():
+        x = run.array([col])[:n, 0]
+        y = base.array([col])[:n, 0]
+        out[f"{key}_rms_pct"] = _rms_pct(x, y, acc, float(np.nanmax(y) - np.nanmin(y)))
+    sr, sb = summarize(run), summarize(base)
+    for key in ("work_kwh", "bsfc_g_kwh", "nox_g_kwh", "co_g_kwh", "hc_g_kwh", "co2_g_kwh",
+                "torque_rms_err_pct"):
+        out[key] = sr[key]
+        out[f"baseline_{key}"] = sb[key]
+        out[f"{key}_diff_pct"] = (100.0 * (sr[key] - sb[key]) / sb[key]) if sb[key] else None
+    return out
+
+
+def trace_rate(trace: SchemeTrace) -> float:
+    return float(1.0 / np.median(np.diff(trace.t))) if len(trace.t) > 1 else 1.0
+
+
+def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None = None,
+             settings: SchemeSettings | None = None, baseline: Table | None = None,
+             progress: Callable[[int, int], None] | None = None) -> EvaluationRun:
+    """Run one scenario and build its result (``sfdia-evaluation/1``)."""
+    from sfdia.io.load import load_data
+
+    st = scheme_settings(model, scenario, settings)
+    rate = scenario.rate_hz or model.rate_hz
+    names = model.config.names
+    table = None
+    t0 = time.perf_counter()
+    if scenario.file is not None:
+        data = load_data(scenario.file, model.config, rate_hz=rate)
+        scenario.check(names=names, span=(float(data.t[0]), float(data.t[-1])), ranges=model.ranges())
+        truth = data.array(names)
+        S = inject(data.t, truth, names, scenario.faults, ranges=model.ranges(), seed=scenario.seed)
+        t_run = time.perf_counter()
+        trace = Scheme(model, st, rate_hz=rate).run(S, data.t)
+        scheme_s = time.perf_counter() - t_run
+    else:
+        plant = dict(scenario.plant or {})
+        trace, truth, table = run_plant(model, st, plant, scenario.faults, rate_hz=rate,
+                                        fault_seed=scenario.seed,
+                                        closed_loop=scenario.closed_loop, progress=progress)
+        scenario.check(names=names, span=(float(trace.t[0]), float(trace.t[-1])))
+        scheme_s = time.perf_counter() - t0
+    engine = None
+    if table is not None and scenario.closed_loop:
+        if baseline is None:
+            baseline = baseline_run(scenario.plant or {}, rate)
+        engine = engine_block(table, baseline, trace, scenario.faults)
+    n = len(trace.t)
+    result = build_result(
+        trace, scenario.faults, truth, ranges=model.ranges(), accommodation=st.accommodation,
+        scenario=scenario, model_path=model_path, configuration={
+            "settings": st.to_dict(),
+            "thresholds": model.thresholds.to_dict(model.monitored) if model.thresholds else None,
+            "rate_hz": rate},
+        seed=scenario.seed, engine=engine,
+        timing={"samples_per_s": n / max(scheme_s, 1e-9), "wall_s": time.perf_counter() - t0,
+                "mode": "closed loop (streaming)" if table is not None and scenario.closed_loop
+                else "batch replay"})
+    return EvaluationRun(scenario, st, trace, truth, result, table, baseline)
+
+
+def baseline_run(plant: dict[str, Any], rate_hz: float) -> Table:
+    """The fault-free run of the same cycle, engine and seed, with the EMS on the raw sensors."""
+    from sfdia.plant import EngineSimulator
+
+    return EngineSimulator(**_plant_kwargs(dict(plant), rate_hz)).run()

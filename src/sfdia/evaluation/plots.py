@@ -1,0 +1,221 @@
+"""Plots of a scheme run, one PNG per monitored sensor (after the seed's figures 35–46).
+
+Each figure has three panels sharing the time axis:
+
+(a) the sensor value S_i fed to the scheme, the true value, the approximation-bank estimate A_i and
+    the validated output V_i, with accommodated stretches (AE_i = 1) shaded and fault onsets marked;
+(b) the absolute fast and slow filtered residuals with the thresholds T_fast, T_slow and T_release;
+(c) the logic timeline: LE_i, AE_i, latched_i and the global learning flag.
+
+Figures are drawn with matplotlib's object API on an Agg canvas (no display, no global pyplot state)
+and written atomically.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from sfdia.evaluation.metrics import episodes
+from sfdia.evaluation.trace import SchemeTrace, monitored_index, sensor_index
+from sfdia.faults import Fault
+from sfdia.io.atomic import atomic_path
+
+_C = {"S": "#d62728", "true": "#555555", "A": "#1f77b4", "V": "#2ca02c", "fast": "#ff7f0e",
+      "slow": "#9467bd", "shade": "#f4c542"}
+
+
+#: Above this many samples in view, lines are drawn from a min/max envelope per pixel-sized bucket
+#: (a spike or a short episode stays visible; an hour at 200 Hz still plots in a second).
+MAX_POINTS = 20_000
+
+
+def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Min and max of ``y`` per bucket, in time order, when there are more than ``max_points``."""
+    n = t.size
+    if n <= max_points:
+        return t, y
+    b = int(np.ceil(n / (max_points // 2)))
+    m = (n // b) * b
+    tb = t[:m].reshape(-1, b)
+    yb = y[:m].reshape(-1, b)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN buckets (a dropout) stay NaN
+        lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
+    tt = np.column_stack([tb[:, 0], tb[:, -1]]).ravel()
+    yy = np.column_stack([lo, hi]).ravel()
+    return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
+
+
+def _flags(t: np.ndarray, f: np.ndarray, max_points: int = MAX_POINTS
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """A flag decimated by "any set in the bucket", so a one-sample event is still drawn."""
+    n = t.size
+    if n <= max_points:
+        return t, f
+    b = int(np.ceil(n / max_points))
+    m = (n // b) * b
+    return (np.concatenate([t[:m:b], t[m:]]),
+            np.concatenate([f[:m].reshape(-1, b).any(axis=1), f[m:]]))
+
+
+def _true_col(trace: SchemeTrace, true_values, sensor: str) -> np.ndarray | None:
+    if true_values is None:
+        return None
+    if isinstance(true_values, Mapping):
+        v = true_values.get(sensor)
+        return None if v is None else np.asarray(v, dtype=np.float64)
+    return np.asarray(true_values, dtype=np.float64)[:, sensor_index(trace, sensor)]
+
+
+def plot_sensor(
+    trace: SchemeTrace,
+    sensor: str,
+    path: str | Path,
+    *,
+    true_values: np.ndarray | Mapping[str, np.ndarray] | None = None,
+    faults: Sequence[Fault] = (),
+    unit: str = "",
+    xlim: tuple[float, float] | None = None,
+    dpi: int = 110,
+) -> Path:
+    """Draw the three-panel figure of monitored ``sensor`` into the PNG ``path``."""
+    t = np.asarray(trace.t, dtype=np.float64)
+    c, i = sensor_index(trace, sensor), monitored_index(trace, sensor)
+    sel = slice(None)
+    if xlim is not None:
+        m = (t >= xlim[0]) & (t <= xlim[1])
+        idx = np.flatnonzero(m)
+        if idx.size:
+            sel = slice(max(idx[0] - 1, 0), idx[-1] + 2)
+    ts = t[sel]
+    AE = np.asarray(trace.AE, dtype=bool)[sel, i]
+
+    fig = Figure(figsize=(11, 8.5), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_a, ax_b, ax_c = fig.subplots(3, 1, sharex=True, height_ratios=[3, 2, 1.5])
+    u = f" [{unit}]" if unit else ""
+
+    # (a) signals
+    y = _true_col(trace, true_values, sensor)
+    ax_a.plot(*_envelope(ts, np.asarray(trace.S)[sel, c]), color=_C["S"], lw=1.0, label=f"sensor S ({sensor})")
+    ax_a.plot(*_envelope(ts, np.asarray(trace.A)[sel, i]), color=_C["A"], lw=0.9, alpha=0.8,
+              label="estimate A")
+    ax_a.plot(*_envelope(ts, np.asarray(trace.V)[sel, c]), color=_C["V"], lw=1.2, label="validated V")
+    if y is not None:  # drawn last, thin, so it stays visible where V follows it
+        ax_a.plot(*_envelope(ts, y[sel]), color="k", lw=0.8, ls="--", label="true value")
+    shaded = False
+    for e in episodes(ts, AE):
+        end = e.end_s if e.end_s is not None else ts[-1]
+        ax_a.axvspan(e.start_s, end, color=_C["shade"], alpha=0.25, lw=0,
+                     label=None if shaded else "accommodated")
+        shaded = True
+    onsets = [f for f in faults if f.sensor == sensor]
+    for k, f in enumerate(onsets):
+        for ax in (ax_a, ax_b):
+            ax.axvline(f.start_s, color="k", lw=0.8, ls=":",
+                       label=("fault onset" if (k == 0 and ax is ax_a) else None))
+    ax_a.set_ylabel(f"{sensor}{u}")
+    ax_a.set_title(f"{sensor}: sensor, true value, estimate and validated output"
+                   + (f" — {', '.join(sorted({f.mode for f in onsets}))} fault" if onsets else ""))
+    ax_a.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, borderaxespad=0)
+    ax_a.grid(alpha=0.3)
+
+    # (b) residuals and thresholds
+    ax_b.plot(*_envelope(ts, np.abs(np.asarray(trace.R_fast)[sel, i])), color=_C["fast"], lw=1.0,
+              label="|fast residual|")
+    ax_b.plot(*_envelope(ts, np.abs(np.asarray(trace.R_slow)[sel, i])), color=_C["slow"], lw=1.2,
+              label="|slow residual|")
+    for val, ls, lab, col in ((trace.T_fast[i], "--", "T_fast", _C["fast"]),
+                              (trace.T_slow[i], "--", "T_slow", _C["slow"]),
+                              (trace.T_release[i], ":", "T_release", _C["slow"])):
+        if np.isfinite(val):
+            ax_b.axhline(float(val), color=col, ls=ls, lw=1.0, label=f"{lab} = {float(val):.4g}")
+    ax_b.set_ylabel(f"residual{u}")
+    ax_b.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, borderaxespad=0)
+    ax_b.grid(alpha=0.3)
+
+    # (c) logic timeline, one lane per flag
+    active = np.zeros(ts.shape, dtype=bool)
+    run_end = float(t[-1])
+    for f in onsets:
+        for a, b in f.active_intervals(run_end):
+            active |= (ts >= a) & (ts < b)
+    lanes = [("fault", active), ("LE", np.asarray(trace.LE, dtype=bool)[sel, i]), ("AE", AE),
+             ("latched", np.asarray(trace.latched, dtype=bool)[sel, i]),
+             ("learning", np.asarray(trace.learning, dtype=bool)[sel])]
+    for k, (_, flag) in enumerate(lanes):
+        base = (len(lanes) - 1 - k) * 1.5
+        col = "0.35" if k == 0 else f"C{k - 1}"
+        tf, ff = _flags(ts, flag)
+        ax_c.fill_between(tf, base, base + 0.9 * ff, step="post", color=col, alpha=0.6, lw=0)
+        ax_c.step(tf, base + 0.9 * ff, where="post", color=col, lw=0.8)
+    ax_c.set_yticks([(len(lanes) - 1 - k) * 1.5 + 0.45 for k in range(len(lanes))],
+                    [name for name, _ in lanes])
+    ax_c.set_ylim(-0.3, len(lanes) * 1.5 - 0.3)
+    ax_c.set_xlabel("time [s]")
+    ax_c.grid(alpha=0.3, axis="x")
+    if xlim is not None:
+        ax_c.set_xlim(*xlim)
+    else:
+        ax_c.set_xlim(float(t[0]), float(t[-1]))
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def write_plots(
+    trace: SchemeTrace,
+    out_dir: str | Path,
+    *,
+    true_values: np.ndarray | Mapping[str, np.ndarray] | None = None,
+    faults: Sequence[Fault] = (),
+    units: Mapping[str, str] | None = None,
+    zoom: bool = True,
+) -> list[Path]:
+    """One ``<sensor>.png`` per monitored sensor over the whole run and, with ``zoom``, one
+    ``<sensor>_fault<k>.png`` per fault on it around its window (detection in seconds is invisible
+    on an hour-long axis). Returns the paths written."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    units = units or {}
+    run_end = float(np.asarray(trace.t)[-1])
+    written = []
+    for s in trace.monitored:
+        written.append(plot_sensor(trace, s, out / f"{s}.png", true_values=true_values,
+                                   faults=faults, unit=units.get(s, "")))
+        if not zoom:
+            continue
+        for k, f in enumerate(faults):
+            if f.sensor != s:
+                continue
+            written.append(plot_sensor(trace, s, out / f"{s}_fault{k}.png",
+                                       true_values=true_values, faults=faults,
+                                       unit=units.get(s, ""), xlim=_zoom(f, run_end)))
+    return written
+
+
+def _zoom(f: Fault, run_end: float) -> tuple[float, float]:
+    """Time span of a fault's close-up: an abrupt fault's first minute (detection takes seconds),
+    a ramp's rise, every pulse of an intermittent one; and the hand-back if the fault clears."""
+    a, b = f.window(run_end)
+    if f.mode == "intermittent":
+        span = b - a + 20.0
+    elif f.mode == "ramp":
+        span = min(1.5 * f.ramp_s, 240.0)
+    else:
+        span = 60.0
+    if f.end_s is not None:
+        span = max(span, b - a + 20.0)
+    return a - 20.0, min(a + min(span, 600.0), run_end)
+
+
+__all__ = ["plot_sensor", "write_plots"]

@@ -1,0 +1,159 @@
+"""Result files of an evaluation run: format ``sfdia-evaluation/1`` (``docs/evaluation.md``).
+
+:func:`build_result` turns a scheme run (a :class:`~sfdia.evaluation.trace.SchemeTrace`), the faults
+injected and the fault-free values into the result dictionary: every field of the contract, a few
+more
+(fields may be added, never renamed or dropped without a new ``format``), and a ``provenance`` block
+saying which software, configuration, seed, scenario and model produced it. :func:`write_result`
+writes it as JSON atomically; NaN and infinities become ``null`` (JSON has no NaN).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from collections.abc import Mapping, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sfdia.evaluation.metrics import run_metrics
+from sfdia.evaluation.trace import SchemeTrace
+from sfdia.faults import Fault
+from sfdia.io.atomic import write_text_atomic
+
+FORMAT = "sfdia-evaluation/1"
+
+#: The top-level fields the contract promises in every result file.
+CONTRACT_FIELDS = (
+    "format", "duration_s", "rate_hz", "samples", "sensors", "monitored", "faults",
+    "false_accommodations", "false_learning_stops", "nominal_hours",
+)
+#: The fields of each entry of ``faults``.
+FAULT_FIELDS = (
+    "sensor", "mode", "start_s", "end_s", "amplitude", "learning_stopped_s", "accommodated_s",
+    "latched_s", "episodes", "rms_pct_accommodated",
+)
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def versions() -> dict[str, str | None]:
+    """Versions of sfdia and of the libraries whose numbers the results depend on."""
+    import sfdia
+
+    return {
+        "sfdia": sfdia.__version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": _version("numba"),
+        "platform": platform.platform(),
+    }
+
+
+def jsonable(x: Any) -> Any:
+    """Plain JSON types: numpy scalars/arrays to Python, Paths to str, NaN/inf to None."""
+    if isinstance(x, Mapping):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [jsonable(v) for v in x.tolist()]
+    if isinstance(x, bool | np.bool_):
+        return bool(x)
+    if isinstance(x, int | np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, Path):
+        return str(x)
+    if hasattr(x, "to_dict"):
+        return jsonable(x.to_dict())
+    if x is None or isinstance(x, str):
+        return x
+    raise TypeError(f"cannot write {type(x).__name__} to a result file")
+
+
+def build_result(
+    trace: SchemeTrace,
+    faults: Sequence[Fault],
+    true_values: np.ndarray | Mapping[str, np.ndarray] | None,
+    *,
+    ranges: Mapping[str, float] | None = None,
+    accommodation: bool = True,
+    scenario: Any = None,
+    model_path: str | Path | None = None,
+    configuration: Mapping[str, Any] | None = None,
+    seed: int | None = None,
+    engine: Mapping[str, Any] | None = None,
+    timing: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The result dictionary of one run (contract fields first, then ``provenance``).
+
+    ``scenario`` is a :class:`~sfdia.evaluation.scenario.Scenario` (or anything with ``to_dict()``,
+    a dict, or a path); ``configuration`` the scheme's settings as a dict; ``engine`` and ``timing``
+    the caller's closed-loop and speed figures, copied verbatim.
+    """
+    m = run_metrics(trace, faults, true_values, ranges=ranges)
+    res: dict[str, Any] = {"format": FORMAT}
+    res.update(m)
+    res["accommodation"] = bool(accommodation)
+    if engine is not None:
+        res["engine"] = dict(engine)
+    if timing is not None:
+        res["timing"] = dict(timing)
+    scen: Any = scenario
+    if scenario is not None and not isinstance(scenario, Mapping | str | Path):
+        scen = scenario.to_dict() if hasattr(scenario, "to_dict") else str(scenario)
+    res["provenance"] = {
+        "versions": versions(),
+        "configuration": dict(configuration) if configuration is not None else None,
+        "seed": seed,
+        "scenario": scen,
+        "model": str(model_path) if model_path is not None else None,
+    }
+    return jsonable(res)
+
+
+def dumps(result: Mapping[str, Any]) -> str:
+    """The result as JSON text (strict: no NaN)."""
+    return json.dumps(jsonable(result), indent=2, allow_nan=False) + "\n"
+
+
+def write_result(path: str | Path, result: Mapping[str, Any]) -> Path:
+    """Write ``result`` as JSON to ``path`` atomically; return the path."""
+    path = Path(path)
+    write_text_atomic(path, dumps(result))
+    return path
+
+
+def read_result(path: str | Path) -> dict[str, Any]:
+    """Read a result file back (checks the format)."""
+    from sfdia.errors import DataError
+
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such result file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: not a JSON result file: {exc}") from None
+    fmt = doc.get("format") if isinstance(doc, dict) else None
+    if not isinstance(fmt, str) or not fmt.startswith("sfdia-evaluation/"):
+        raise DataError(f"{path}: format is {fmt!r}, expected {FORMAT!r}")
+    return doc
+
+
+__all__ = [
+    "CONTRACT_FIELDS", "FAULT_FIELDS", "FORMAT", "build_result", "dumps", "read_result",
+    "versions", "write_result",
+]

@@ -1,0 +1,61 @@
+"""Load recorded data for the scheme: read any supported file, keep the configuration's channels,
+put it on the scheme's fixed-rate grid. Several files are joined in time with a gap between them,
+so no estimator ever sees one recording run into the next."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from sfdia.errors import DataError
+from sfdia.io.table import TIME, Table
+from sfdia.signals import SensorConfig
+
+
+def _on_grid(t: np.ndarray, rate_hz: float) -> bool:
+    if len(t) < 2:
+        return True
+    dt = np.diff(t)
+    ts = 1.0 / rate_hz
+    return bool(np.all(np.abs(dt - ts) <= 1e-3 * ts + 1e-9))
+
+
+def load_data(path: str | Path, config: SensorConfig, rate_hz: float | None = None) -> Table:
+    """One file → a Table with exactly ``config``'s channels, resampled to ``rate_hz`` if given."""
+    from sfdia.io.formats import read_table
+
+    p = Path(path)
+    table = read_table(p, config=config)
+    if rate_hz is not None and not _on_grid(table.t, rate_hz):
+        from sfdia.io.resample import resample
+
+        table = resample(table, rate_hz)
+    table.meta.setdefault("source", str(p))
+    return table
+
+
+def load_many(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float) -> Table:
+    """Several files joined in time, each on the ``rate_hz`` grid, one missing sample between them."""
+    if not paths:
+        raise DataError("no data files given")
+    tables = [load_data(p, config, rate_hz) for p in paths]
+    if len(tables) == 1:
+        return tables[0]
+    dt = 1.0 / rate_hz
+    frames, notes, t0 = [], [], 0.0
+    for p, tab in zip(paths, tables, strict=True):
+        t = tab.t - tab.t[0] + t0
+        f = tab.frame.with_columns(pl.Series(TIME, t))
+        frames.append(f)
+        gap = {TIME: [t[-1] + dt]} | {c: [None] for c in tab.channels}
+        frames.append(pl.DataFrame(gap, schema=f.schema))
+        notes.extend(f"{Path(p).name}: {n}" for n in tab.notes)
+        t0 = t[-1] + 2 * dt
+    frame = pl.concat(frames[:-1])
+    notes.append(f"{len(tables)} files joined in time with one missing sample between them")
+    return Table(frame, dict(tables[0].units), notes,
+                 {"source": ", ".join(str(p) for p in paths), "files": [str(p) for p in paths],
+                  "rate_hz": rate_hz})
