@@ -26,7 +26,7 @@ def _frame(n: int, m1: np.ndarray | float = 500.0, m2: np.ndarray | float = 500.
 def test_filters_follow_the_exact_discretisation(const_model):
     """Step H on M1 at sample 0: fast_k = H·(1 − a^(k+1)), a = exp(−ω·Ts) (exact for a held input)."""
     H = 5.0  # below every threshold: no decision interferes
-    st = SchemeSettings(online_learning=False)
+    st = SchemeSettings(online_learning=False, warmup_s=0.0)
     tr = Scheme(const_model, st).run(_frame(200, 500.0 + H))
     k = np.arange(200)
     for col, omega in ((tr.R_fast, 1.0), (tr.R_slow, 0.3)):
@@ -93,7 +93,7 @@ def test_seed_intermittent_preset_latches_at_third_pulse(const_model):
 
 def test_unified_logic_every_transition(const_model):
     """idle → episode → released (hysteresis on fast) → … → latched after n_latch episodes."""
-    st = SchemeSettings(n_latch=2, t_persist_s=1e9, release_on="fast", release_ratio=0.5)
+    st = SchemeSettings(n_latch=2, t_persist_s=1e9, release_on="fast", release_ratio=0.5, warmup_s=0.0)
     S = _frame(1000, _pulses(1000, [100, 500], 150, 100.0))
     tr = Scheme(const_model, st).run(S)
     ae = tr.AE[:, 0].astype(int)
@@ -104,7 +104,7 @@ def test_unified_logic_every_transition(const_model):
     assert abs(tr.R_fast[e, 0]) < 5.0 <= abs(tr.R_fast[e - 1, 0])  # release at 0.5·T_fast
     assert tr.latched[starts[1]:, 0].all() and not tr.latched[: starts[1], 0].any()
     # an episode longer than t_persist latches on its own
-    st2 = SchemeSettings(n_latch=10, t_persist_s=3.0)
+    st2 = SchemeSettings(n_latch=10, t_persist_s=3.0, warmup_s=0.0)
     tr2 = Scheme(const_model, st2).run(_frame(600, _pulses(600, [100], 400, 100.0)))
     on = np.argmax(tr2.AE[:, 0])
     lat = np.argmax(tr2.latched[:, 0])
@@ -112,10 +112,20 @@ def test_unified_logic_every_transition(const_model):
     assert tr2.AE[lat:, 0].all()
 
 
+def test_warm_up_blocks_decisions_and_learning_but_not_invalid_values(const_model):
+    S = _frame(600)
+    S[50:, 2] += 100.0  # a fault during warm-up (first 30 s = 300 samples)
+    S[100:110, 3] = np.nan  # an invalid value is accommodated even during warm-up
+    tr = Scheme(const_model, SchemeSettings(warmup_s=30.0, n_latch=5)).run(S)
+    assert not tr.AE[:300, 0].any() and tr.AE[300, 0]
+    assert tr.AE[100:110, 1].all()
+    assert not tr.learning[:300].any()
+
+
 def test_accommodation_switch_off_detects_but_never_replaces(const_model):
     S = _frame(300)
     S[100:, 2] += 100.0
-    tr = Scheme(const_model, SchemeSettings(accommodation=False)).run(S)
+    tr = Scheme(const_model, SchemeSettings(accommodation=False, warmup_s=0.0)).run(S)
     assert tr.AE[:, 0].any()
     np.testing.assert_array_equal(tr.V, S)
 
@@ -124,7 +134,7 @@ def test_learning_only_while_every_le_is_one(const_model):
     S = _frame(400)
     S[:, 0] = np.linspace(10, 90, 400)
     S[200:, 3] += 60.0  # M2 fails: learning must stop for every network
-    sch = Scheme(const_model, SchemeSettings(eta_online=1e-2))
+    sch = Scheme(const_model, SchemeSettings(eta_online=1e-2, warmup_s=0.0))
     tr = sch.run(S)
     assert tr.learning[:200].all()
     stop = np.argmax(~tr.LE[:, 1])
@@ -136,7 +146,7 @@ def test_invalid_values_are_accommodated_and_held(const_model):
     S[50:60, 2] = np.nan  # dropout of a monitored sensor
     S[120:130, 0] = np.nan  # dropout of a trusted input
     S[150, 3] = 5000.0  # out of the valid range
-    tr = Scheme(const_model, SchemeSettings(eta_online=1e-2)).run(S)
+    tr = Scheme(const_model, SchemeSettings(eta_online=1e-2, warmup_s=0.0)).run(S)
     assert tr.AE[50:60, 0].all() and np.isfinite(tr.V[50:60, 2]).all()
     assert not tr.learning[50:60].any() and not tr.learning[120:130].any()
     assert tr.AE[150, 1]

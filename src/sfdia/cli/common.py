@@ -24,9 +24,9 @@ def quiet() -> bool:
 @contextlib.contextmanager
 def progress_bar(description: str, total: int | None = None
                  ) -> Iterator[Callable[[int, int, str], None]]:
-    """A rich progress bar; yields ``update(done, total, label)``. Silent when not a terminal and
-    SFDIA_QUIET is set."""
-    if quiet():
+    """A rich progress bar on a terminal; yields ``update(done, total, label)``. Silent when
+    stderr is not a terminal (logs, CI) or SFDIA_QUIET is set."""
+    if quiet() or not err_console.is_terminal:
         yield lambda done, total, label="": None
         return
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),

@@ -8,7 +8,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
 3. *Residual filters*: first-order low-pass, discretised exactly for the sample time Ts,
    x_k = a·x_{k−1} + (1 − a)·R_k with a = exp(−ω·Ts) (ω_fast for LE, ω_slow for AE).
 4. *Learning enable* LE_i = |fast_i| ≤ T_fast,i.
-5. *Episode logic* (AE, accommodation enable): an episode of sensor i starts when |slow_i| > T_slow,i
+5. *Episode logic* (AE, accommodation enable), after a warm-up of ``warmup_s`` from the first
+   sample in which filters and history features settle (invalid values are accommodated at once): an episode of sensor i starts when |slow_i| > T_slow,i
    and ends when the release residual falls below T_release,i; the sensor latches for good after
    ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good.
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
@@ -46,7 +47,8 @@ F_AFAST = 0
 F_ASLOW = 1
 F_TPERSIST = 2
 F_TLEARN0 = 3  # learning clock offset (seconds of training before this run), for E2(t)
-N_FPARAMS = 4
+F_WARMUP = 4  # seconds after the first sample without new episodes or learning
+N_FPARAMS = 5
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -92,7 +94,7 @@ def scheme_step(
     # network state (2k networks: 0..k-1 residual bank, k..2k-1 approximation bank)
     C, SIG, W, CNT, EF,
     # scheme state
-    held, zS, zU, fstate, istate, gflags,
+    held, zS, zU, fstate, istate, gflags, gtime,
     # work buffers
     FS, FU, U, x, d, phi, dmin, yhat,
     # outputs for this sample
@@ -100,12 +102,16 @@ def scheme_step(
 ):
     """One SFDIA time step; see the module docstring. Returns 1 if learning was on at this step.
 
-    ``gflags``: [0] 1 once anything has latched (learning off for good).
+    ``gflags``: [0] 1 once anything has latched (learning off for good). ``gtime``: [0] time of the
+    first sample (warm-up: residual filters and history features settle before any decision).
     """
     m = s.shape[0]
     k = mon.shape[0]
     a_f = fparams[F_AFAST]
     a_s = fparams[F_ASLOW]
+    if first:
+        gtime[0] = t
+    warm = t - gtime[0] >= fparams[F_WARMUP]
     # 1. input check; trusted invalid inputs hold their last valid value
     inputs_ok = True
     for j in range(m):
@@ -141,7 +147,7 @@ def scheme_step(
         # 4. learning enable
         LE[i] = valid and abs(RF[i]) <= Tf[i]
         # 5. episode logic
-        over = (not valid) or abs(RS[i]) > Ts[i]
+        over = (not valid) or (warm and abs(RS[i]) > Ts[i])
         rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
@@ -188,7 +194,7 @@ def scheme_step(
         if AE[i] and iparams[I_ACCOM] == 1:
             V[mon[i]] = A[i]
     # 7. online learning, only when nothing is suspect
-    learn = iparams[I_LEARN] == 1 and inputs_ok and gflags[0] == 0
+    learn = iparams[I_LEARN] == 1 and inputs_ok and gflags[0] == 0 and warm
     for i in range(k):
         # LE uses the filtered residual, which lags a sudden fault by a few samples; the raw
         # residual of *this* sample must be plausible too (2·T_fast leaves room for noise), or the first faulty samples would be
@@ -215,7 +221,7 @@ def scheme_run(
     mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
     in_idx, in_n, plin, P,
     C, SIG, W, CNT, EF,
-    held, zS, zU, fstate, istate, gflags,
+    held, zS, zU, fstate, istate, gflags, gtime,
     V, A, G, R, RF, RS, LE, AE, LAT, LEARN,
 ):
     """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop."""
@@ -238,7 +244,7 @@ def scheme_run(
             mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
             in_idx, in_n, plin, P,
             C, SIG, W, CNT, EF,
-            held, zS, zU, fstate, istate, gflags,
+            held, zS, zU, fstate, istate, gflags, gtime,
             FS, FU, U, x, d, phi, dmin, yhat,
             V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r],
         )

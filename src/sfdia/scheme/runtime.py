@@ -96,6 +96,7 @@ class Scheme:
         self._fp[KN.F_ASLOW] = math.exp(-st.omega_slow / self.rate_hz)
         self._fp[KN.F_TPERSIST] = st.t_persist_s if math.isfinite(st.t_persist_s) else 1e300
         self._fp[KN.F_TLEARN0] = model.t_trained_s
+        self._fp[KN.F_WARMUP] = st.warmup_s
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
         self._plin = np.zeros((2 * k, nf + 1))
@@ -139,6 +140,7 @@ class Scheme:
         self._fstate = np.zeros((KN.N_FSTATE, k))
         self._istate = np.zeros((KN.N_ISTATE, k), dtype=np.int64)
         self._gflags = np.zeros(1, dtype=np.int64)
+        self._gtime = np.zeros(1)
         self._first = True
         self._step_buf: tuple[np.ndarray, ...] | None = None
         self._step_out: tuple[np.ndarray, ...] = ()
@@ -151,7 +153,8 @@ class Scheme:
 
     def _state(self):
         return (self._C, self._SIG, self._W, self._CNT, self._EF,
-                self._held, self._zS, self._zU, self._fstate, self._istate, self._gflags)
+                self._held, self._zS, self._zU, self._fstate, self._istate, self._gflags,
+                self._gtime)
 
     # --- streaming -----------------------------------------------------------------------------
     def _sample_vector(self, sample: np.ndarray | Mapping[str, float]) -> np.ndarray:

@@ -11,7 +11,9 @@ Three presets:
   soon as it falls back, latched permanently at the third episode;
 * ``unified`` (default) — one logic for every failure mode (seed recommendation c): hysteresis on
   release, latching after ``n_latch`` episodes or one episode longer than ``t_persist_s``; release on
-  the fast residual, which hands the signal back to the sensor sooner after an intermittent pulse.
+  the fast residual, which hands the signal back to the sensor sooner after an intermittent pulse;
+  no decision and no learning in the first ``warmup_s`` seconds, while filters and history
+  features settle (the seed's presets have no warm-up).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class SchemeSettings:
     online_learning: bool = True
     eta_online: float = 1e-4
     learn_while_accommodated: bool = False
+    warmup_s: float = 30.0
 
     def __post_init__(self) -> None:
         if self.logic not in LOGICS:
@@ -55,6 +58,8 @@ class SchemeSettings:
             raise ConfigError(f"n_latch: expected ≥ 1, got {self.n_latch}")
         if not self.t_persist_s > 0:
             raise ConfigError(f"t_persist_s: expected > 0 (inf for never), got {self.t_persist_s}")
+        if not (self.warmup_s >= 0 and math.isfinite(self.warmup_s)):
+            raise ConfigError(f"warmup_s: expected ≥ 0 seconds, got {self.warmup_s}")
         if not self.eta_online >= 0:
             raise ConfigError(f"eta_online: expected ≥ 0, got {self.eta_online}")
 
@@ -65,10 +70,10 @@ class SchemeSettings:
             base = cls()
         elif name == "seed-latch":
             base = cls(logic=name, n_latch=1, t_persist_s=math.inf, release_on="slow",
-                       release_ratio=1.0, learn_while_accommodated=True)
+                       release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0)
         elif name == "seed-intermittent":
             base = cls(logic=name, n_latch=3, t_persist_s=math.inf, release_on="slow",
-                       release_ratio=1.0, learn_while_accommodated=True)
+                       release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0)
         else:
             raise ConfigError(f"unknown scheme preset {name!r}; allowed: {', '.join(LOGICS)}")
         return replace(base, **overrides) if overrides else base

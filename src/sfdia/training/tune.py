@@ -93,7 +93,7 @@ def tune(
     inf = Thresholds(np.full(k, np.inf), np.full(k, np.inf))
     trace = Scheme(model, off, inf).run(val_data)
     t = trace.t
-    use = t - t[0] >= WARMUP_S
+    use = t - t[0] >= max(WARMUP_S, settings.warmup_s)
     if mask is not None:
         use &= np.asarray(mask, dtype=bool)
     use &= np.all(np.isfinite(trace.R_fast), axis=1)
