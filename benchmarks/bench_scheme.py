@@ -16,11 +16,11 @@ import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from sfdia.nets import EmranConfig, HybridEstimator  # noqa: E402
-from sfdia.scheme import Feature, Model, Scheme, SchemeSettings, Thresholds  # noqa: E402
-from sfdia.signals import load_config  # noqa: E402
+from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.scheme import Feature, Model, Scheme, SchemeSettings, Thresholds
+from sfdia.signals import load_config
 
 
 def build_model(n_neurons: int = 150, seed: int = 0) -> Model:

@@ -52,7 +52,7 @@ def test_structure_errors():
 def test_load_errors(tmp_path):
     with pytest.raises(ConfigError, match="no such configuration file"):
         load_config(tmp_path / "missing.toml")
-    with pytest.raises(ConfigError, match="built-in: .*hdde9"):
+    with pytest.raises(ConfigError, match=r"built-in: .*hdde9"):
         load_config("nonexistent")
     bad = tmp_path / "bad.toml"
     bad.write_text("[sensors.A\nunit=")
@@ -61,7 +61,7 @@ def test_load_errors(tmp_path):
 
 
 def test_unknown_sensor_lookup_lists_known(hdde9):
-    with pytest.raises(ConfigError, match="unknown sensor 'XX'.*AT, BP"):
+    with pytest.raises(ConfigError, match=r"unknown sensor 'XX'.*AT, BP"):
         hdde9.index("XX")
 
 

@@ -135,8 +135,9 @@ def test_model_trained_on_other_sensors_is_rejected(workdir, tmp_path, capsys):
     from sfdia.signals import load_config
 
     p = tmp_path / "hd.csv"
-    from sfdia.io.table import Table
     import numpy as np
+
+    from sfdia.io.table import Table
 
     cfg = load_config("hdde9")
     write_table(Table.from_arrays(np.arange(100) / 5.0, {n: np.full(100, s.lo + 1) for n, s in

@@ -1,0 +1,30 @@
+"""``sfdia simulate`` end to end on short runs."""
+
+from __future__ import annotations
+
+import polars as pl
+
+from sfdia.cli import main
+
+
+def test_simulate_writes_parquet_and_csv(tmp_path, capsys):
+    out = tmp_path / "run.parquet"
+    assert main(["simulate", "--cycle", "whtc", "--duration-s", "30", "--out", str(out)]) == 0
+    f = pl.read_parquet(out)
+    assert f.height == 300 and "BP" in f.columns and "BP_true" in f.columns
+    out2 = tmp_path / "run.csv"
+    rc = main(["simulate", "--cycle", "validation", "--duration-s", "40", "--rate-hz", "5",
+               "--variant", "aged+random:2", "--fault", "BP:step:10:50", "--seed", "1",
+               "--out", str(out2)])
+    assert rc == 0 and out2.exists()
+    assert "work" in capsys.readouterr().out
+
+
+def test_simulate_bad_options_are_one_clear_error(tmp_path, capsys):
+    assert main(["simulate", "--variant", "nope", "--out", str(tmp_path / "a.csv")]) == 2
+    assert "unknown engine variant" in capsys.readouterr().err
+    assert main(["simulate", "--out", str(tmp_path / "a.txt")]) == 2
+    assert main(["simulate", "--rate-hz", "0", "--out", str(tmp_path / "a.csv")]) == 2
+    assert main(["simulate", "--fault", "QQ:step:1:1", "--out", str(tmp_path / "a.csv")]) == 2
+    assert "unknown sensor" in capsys.readouterr().err
+    assert not (tmp_path / "a.csv").exists()
