@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sfdia.errors import DataError
 from sfdia.io.formats import read_table
@@ -128,3 +130,37 @@ def test_latin1_file(tmp_path: Path) -> None:
     p.write_bytes("temp [\xb0C],B\n1,2\n".encode("latin-1"))
     tab = read_wide_csv(p)
     assert tab.units["temp"] == "°C" and any("Latin-1" in n for n in tab.notes)
+
+
+def test_fast_and_tolerant_paths_agree(tmp_path: Path) -> None:
+    body = _rows(50)
+    clean = read_obd_csv(_write(tmp_path, HEADER + "\r\n" + body, "clean.csv"))
+    # a blank line and quoted cells send the file through the tolerant (csv module) path
+    lines = body.split("\r\n")
+    lines.insert(20, "")
+    lines[5] = ",".join(f'"{c.strip()}"' for c in lines[5].split(",")[:-1]) + ","
+    odd = read_obd_csv(_write(tmp_path, HEADER + "\r\n" + "\r\n".join(lines), "odd.csv"))
+    assert any("1 blank line(s) skipped" in n for n in odd.notes)
+    assert clean.channels == odd.channels and clean.units == odd.units
+    assert np.array_equal(clean.array(clean.channels), odd.array(odd.channels))
+
+
+_FORMATS = st.sampled_from(["{:.6f}", "{:g}", "{!r}", "{:.3e}", " {:.6f}", "{:.2f} "])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    values=st.lists(st.lists(st.floats(-1e5, 1e5), min_size=3, max_size=3), min_size=2, max_size=8),
+    fmt=_FORMATS, trailing=st.booleans(), crlf=st.booleans(),
+)
+def test_number_formatting_property(tmp_path: Path, values, fmt: str, trailing: bool,
+                                    crlf: bool) -> None:
+    """Whatever the logger's number format and line ends, each cell reads as float(cell text)."""
+    nl = "\r\n" if crlf else "\n"
+    cells = [[fmt.format(v) for v in row] for row in values]
+    text = "A (),B (),C ()" + nl + nl.join(
+        ",".join(r) + ("," if trailing else "") for r in cells) + nl
+    tab = read_wide_csv(_write(tmp_path, text, "f.csv"))
+    expect = np.array([[float(c) for c in r] for r in cells])
+    assert np.array_equal(tab.array(["A", "B", "C"]), expect)
+    assert np.array_equal(tab.t, np.arange(len(values), dtype=float))

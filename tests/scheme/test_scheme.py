@@ -122,6 +122,17 @@ def test_warm_up_blocks_decisions_and_learning_but_not_invalid_values(const_mode
     assert not tr.learning[:300].any()
 
 
+def test_persistence_rejects_short_excursions(const_model):
+    S = _frame(800, _pulses(800, [100], 10, 100.0))  # a 1 s glitch
+    S[400:, 2] += 100.0  # a real step
+    tr = Scheme(const_model, SchemeSettings(warmup_s=0.0, persist_s=2.0)).run(S)
+    assert not tr.AE[:400, 0].any()
+    over = np.flatnonzero(np.abs(tr.R_slow[400:, 0]) > 20.0)[0] + 400
+    assert np.argmax(tr.AE[:, 0]) == over + 20  # 2 s at 10 Hz after the first crossing
+    tr0 = Scheme(const_model, SchemeSettings(warmup_s=0.0)).run(S)
+    assert tr0.AE[100:140, 0].any()  # without persistence the glitch is accommodated
+
+
 def test_accommodation_switch_off_detects_but_never_replaces(const_model):
     S = _frame(300)
     S[100:, 2] += 100.0

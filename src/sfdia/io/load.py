@@ -38,7 +38,10 @@ def load_data(path: str | Path, config: SensorConfig, rate_hz: float | None = No
 
 
 def load_many(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float) -> Table:
-    """Several files joined in time, each on the ``rate_hz`` grid, one missing sample between them."""
+    """Several files joined in time, each on the ``rate_hz`` grid, one missing sample between them.
+
+    ``meta["parts"]`` keeps each file's own meta with its time offset in the joined table.
+    """
     if not paths:
         raise DataError("no data files given")
     tables = [load_data(p, config, rate_hz) for p in paths]
@@ -46,8 +49,11 @@ def load_many(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float)
         return tables[0]
     dt = 1.0 / rate_hz
     frames, notes, t0 = [], [], 0.0
+    parts = []
     for p, tab in zip(paths, tables, strict=True):
         t = tab.t - tab.t[0] + t0
+        parts.append({"file": str(p), "offset_s": float(t0 - tab.t[0]), "start_s": float(t[0]),
+                      "end_s": float(t[-1]), "meta": tab.meta})
         f = tab.frame.with_columns(pl.Series(TIME, t))
         frames.append(f)
         gap = {TIME: [t[-1] + dt]} | {c: [None] for c in tab.channels}
@@ -58,4 +64,4 @@ def load_many(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float)
     notes.append(f"{len(tables)} files joined in time with one missing sample between them")
     return Table(frame, dict(tables[0].units), notes,
                  {"source": ", ".join(str(p) for p in paths), "files": [str(p) for p in paths],
-                  "rate_hz": rate_hz})
+                  "rate_hz": rate_hz, "parts": parts})

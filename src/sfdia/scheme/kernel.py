@@ -9,7 +9,9 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    x_k = a·x_{k−1} + (1 − a)·R_k with a = exp(−ω·Ts) (ω_fast for LE, ω_slow for AE).
 4. *Learning enable* LE_i = |fast_i| ≤ T_fast,i.
 5. *Episode logic* (AE, accommodation enable), after a warm-up of ``warmup_s`` from the first
-   sample in which filters and history features settle (invalid values are accommodated at once): an episode of sensor i starts when |slow_i| > T_slow,i
+   sample in which filters and history features settle (invalid values are accommodated at once),
+   and optionally only once |slow_i| has stayed above T_slow,i for ``persist_s`` (heavy-tailed
+   nominal residuals make short excursions that a persistence requirement rejects): an episode of sensor i starts when |slow_i| > T_slow,i
    and ends when the release residual falls below T_release,i; the sensor latches for good after
    ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good.
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
@@ -48,14 +50,16 @@ F_ASLOW = 1
 F_TPERSIST = 2
 F_TLEARN0 = 3  # learning clock offset (seconds of training before this run), for E2(t)
 F_WARMUP = 4  # seconds after the first sample without new episodes or learning
-N_FPARAMS = 5
+F_PERSIST = 5  # |slow| must stay above T_slow this long before an episode starts (0: at once)
+N_FPARAMS = 6
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
 S_SLOW = 1
 S_EPSTART = 2
 S_APREV = 3
-N_FSTATE = 4
+S_OVERSINCE = 4  # time |slow| first exceeded T_slow in the current excursion (NaN: not over)
+N_FSTATE = 5
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -147,7 +151,12 @@ def scheme_step(
         # 4. learning enable
         LE[i] = valid and abs(RF[i]) <= Tf[i]
         # 5. episode logic
-        over = (not valid) or (warm and abs(RS[i]) > Ts[i])
+        hi = warm and abs(RS[i]) > Ts[i]
+        if not hi:
+            fstate[S_OVERSINCE, i] = np.nan
+        elif math.isnan(fstate[S_OVERSINCE, i]):
+            fstate[S_OVERSINCE, i] = t
+        over = (not valid) or (hi and t - fstate[S_OVERSINCE, i] >= fparams[F_PERSIST] - 1e-9)
         rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:

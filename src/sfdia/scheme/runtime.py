@@ -97,6 +97,7 @@ class Scheme:
         self._fp[KN.F_TPERSIST] = st.t_persist_s if math.isfinite(st.t_persist_s) else 1e300
         self._fp[KN.F_TLEARN0] = model.t_trained_s
         self._fp[KN.F_WARMUP] = st.warmup_s
+        self._fp[KN.F_PERSIST] = st.persist_s
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
         self._plin = np.zeros((2 * k, nf + 1))
@@ -138,6 +139,7 @@ class Scheme:
         self._zS = np.zeros(q)
         self._zU = np.zeros(q)
         self._fstate = np.zeros((KN.N_FSTATE, k))
+        self._fstate[KN.S_OVERSINCE] = np.nan
         self._istate = np.zeros((KN.N_ISTATE, k), dtype=np.int64)
         self._gflags = np.zeros(1, dtype=np.int64)
         self._gtime = np.zeros(1)

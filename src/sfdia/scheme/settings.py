@@ -42,6 +42,7 @@ class SchemeSettings:
     eta_online: float = 1e-4
     learn_while_accommodated: bool = False
     warmup_s: float = 30.0
+    persist_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.logic not in LOGICS:
@@ -58,6 +59,8 @@ class SchemeSettings:
             raise ConfigError(f"n_latch: expected ≥ 1, got {self.n_latch}")
         if not self.t_persist_s > 0:
             raise ConfigError(f"t_persist_s: expected > 0 (inf for never), got {self.t_persist_s}")
+        if not (self.persist_s >= 0 and math.isfinite(self.persist_s)):
+            raise ConfigError(f"persist_s: expected ≥ 0 seconds, got {self.persist_s}")
         if not (self.warmup_s >= 0 and math.isfinite(self.warmup_s)):
             raise ConfigError(f"warmup_s: expected ≥ 0 seconds, got {self.warmup_s}")
         if not self.eta_online >= 0:

@@ -1,0 +1,205 @@
+"""``sfdia info``: what is in a data file, a configuration or a model directory.
+
+* ``sfdia info`` lists the built-in sensor configurations;
+* ``sfdia info FILE`` (CSV, Parquet, MF4/MDF) summarises a data file: channels with units, ranges
+  and missing values, sample rate, duration, time gaps and the reader's notes (what it repaired);
+  with ``--config`` it reads the file through that configuration and adds the real-data hygiene
+  report (:mod:`sfdia.io.hygiene`): how much of the file is fit for training and why the rest is not;
+* ``sfdia info CONFIG.toml`` shows a configuration; ``sfdia info MODEL_DIR`` the manifest of a model.
+
+``--json`` prints the same as one JSON document.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from sfdia.errors import DataError, ModelError
+
+
+def summarise_table(table: Any) -> dict[str, Any]:
+    """Facts about a :class:`~sfdia.io.table.Table`: samples, rate, duration, gaps, channels."""
+    from sfdia.io.resample import median_interval
+
+    t = table.t
+    n = t.size
+    dt = median_interval(t)
+    d = np.diff(t) if n > 1 else np.empty(0)
+    gaps = np.flatnonzero(d > 1.5 * dt) if math.isfinite(dt) else np.empty(0, int)
+    chans = []
+    for name in table.channels:
+        x = table.array([name])[:, 0]
+        fin = np.isfinite(x)
+        chans.append({
+            "name": name,
+            "unit": table.units.get(name, ""),
+            "min": float(x[fin].min()) if fin.any() else None,
+            "max": float(x[fin].max()) if fin.any() else None,
+            "missing": int(n - fin.sum()),
+            "constant": bool(fin.any() and np.all(x[fin] == x[fin][0])),
+        })
+    return {
+        "samples": int(n),
+        "start_s": float(t[0]) if n else None,
+        "duration_s": float(t[-1] - t[0]) if n else 0.0,
+        "rate_hz": (1.0 / dt) if math.isfinite(dt) and dt > 0 else None,
+        "implicit_time": bool(table.meta.get("implicit_time", False)),
+        "gaps": [{"after_s": float(t[i]), "length_s": float(d[i])} for i in gaps],
+        "channels": chans,
+        "notes": list(table.notes),
+        "meta": {k: v for k, v in table.meta.items() if k not in ("clock_jumps",)},
+    }
+
+
+def _list_configs(as_json: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    from sfdia.signals import builtin_configs, load_config
+
+    rows = []
+    for name in builtin_configs():
+        cfg = load_config(name)
+        rows.append({"name": name, "sensors": len(cfg), "monitored": cfg.monitored,
+                     "trusted": len(cfg.trusted), "description": cfg.description})
+    if as_json:
+        click.echo(json.dumps({"configs": rows}, indent=2))
+        return
+    tab = RichTable(title="built-in sensor configurations", title_justify="left")
+    for col in ("name", "sensors", "monitored", "trusted", "description"):
+        tab.add_column(col)
+    for r in rows:
+        tab.add_row(r["name"], str(r["sensors"]), ", ".join(r["monitored"]), str(r["trusted"]),
+                    r["description"])
+    console = Console()
+    console.print(tab)
+    console.print("details: sfdia info NAME.toml, or sfdia info --config NAME FILE")
+
+
+def _show_config(path_or_name: str, as_json: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    from sfdia.signals import load_config
+
+    cfg = load_config(path_or_name)
+    if as_json:
+        click.echo(json.dumps(cfg.to_dict(), indent=2))
+        return
+    tab = RichTable(title=f"{cfg.name}: {cfg.description}", title_justify="left")
+    for col in ("sensor", "role", "unit", "range", "description"):
+        tab.add_column(col)
+    for s in cfg:
+        tab.add_row(s.name, s.role, s.unit, f"[{s.lo:g}, {s.hi:g}]", s.description)
+    Console().print(tab)
+
+
+def _show_model(path: Path, as_json: bool) -> None:
+    manifest = path / "manifest.json"
+    if not manifest.is_file():
+        raise ModelError(f"{path}: a directory without manifest.json is not a model directory")
+    try:
+        doc = json.loads(manifest.read_text(encoding="utf-8"))
+    except ValueError as exc:
+        raise ModelError(f"{manifest}: not valid JSON: {exc}") from None
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+        return
+    click.echo(f"model {path}")
+    for key, val in doc.items():
+        text = json.dumps(val) if not isinstance(val, str) else val
+        click.echo(f"  {key}: {text if len(text) <= 100 else text[:97] + '...'}")
+
+
+def _fmt(v: float | None) -> str:
+    return "" if v is None else f"{v:.6g}"
+
+
+def _show_data(path: Path, config_name: str | None, time_column: str | None,
+               rate_hz: float | None, as_json: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    from sfdia.io.formats import read_table
+    from sfdia.io.hygiene import check
+    from sfdia.signals import load_config
+
+    cfg = load_config(config_name) if config_name else None
+    table = read_table(path, config=cfg, time_column=time_column, rate_hz=rate_hz)
+    info = summarise_table(table)
+    info["file"] = str(path)
+    report = check(table, cfg) if cfg is not None else None
+    if report is not None:
+        info["hygiene"] = report.to_dict()
+    if as_json:
+        click.echo(json.dumps(info, indent=2, default=str))
+        return
+    console = Console()
+    rate = info["rate_hz"]
+    console.print(f"[bold]{path}[/bold]  ({table.meta.get('format', path.suffix.lstrip('.'))})")
+    console.print(
+        f"  {info['samples']} samples, {info['duration_s']:g} s"
+        + (f", {rate:.4g} Hz" if rate else "")
+        + (" (implicit time base)" if info["implicit_time"] else "")
+        + f", {len(table.channels)} channels"
+    )
+    if info["gaps"]:
+        longest = max(g["length_s"] for g in info["gaps"])
+        console.print(f"  time gaps: {len(info['gaps'])} (longest {longest:g} s)")
+    else:
+        console.print("  time gaps: none")
+    tab = RichTable(show_edge=False, pad_edge=False)
+    for col in ("channel", "unit", "min", "max", "missing", ""):
+        tab.add_column(col, justify="right" if col in ("min", "max", "missing") else "left")
+    for c in info["channels"]:
+        flag = "constant" if c["constant"] else ""
+        if cfg is not None:
+            spec = cfg[c["name"]]
+            flag = (spec.role + (", constant" if c["constant"] else ""))
+        tab.add_row(c["name"], c["unit"], _fmt(c["min"]), _fmt(c["max"]), str(c["missing"]), flag)
+    console.print(tab)
+    if table.notes:
+        console.print("notes:")
+        for n in table.notes:
+            console.print(f"  - {n}", markup=False, highlight=False)
+    if report is not None:
+        console.print("hygiene:")
+        console.print(report.summary(), markup=False, highlight=False)
+
+
+@click.command("info")
+@click.argument("target", required=False)
+@click.option("--config", "config_name", metavar="NAME|FILE.toml",
+              help="Read the data file through this sensor configuration and add the hygiene report.")
+@click.option("--time-column", metavar="NAME", help="Name of the time column if not time_s/time/t.")
+@click.option("--rate-hz", type=float, metavar="HZ",
+              help="Sample rate of a file without a time column (default 1 Hz, reported).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+def command(target: str | None, config_name: str | None, time_column: str | None,
+            rate_hz: float | None, as_json: bool) -> None:
+    """Show built-in configurations, a data file, a configuration or a model directory.
+
+    Without TARGET: the built-in sensor configurations. TARGET may be a data file (.csv, .parquet,
+    .mf4, .mdf), a configuration (.toml or a built-in name) or a model directory.
+    """
+    if target is None:
+        if config_name:
+            _show_config(config_name, as_json)
+        else:
+            _list_configs(as_json)
+        return
+    p = Path(target)
+    if p.is_dir():
+        _show_model(p, as_json)
+    elif p.suffix.lower() == ".toml" or (not p.suffix and not p.exists()):
+        _show_config(target, as_json)
+    elif not p.exists():
+        raise DataError(f"{p}: no such file")
+    else:
+        _show_data(p, config_name, time_column, rate_hz, as_json)

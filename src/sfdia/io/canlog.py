@@ -1,0 +1,520 @@
+"""CAN log readers and the log -> sensor table conversion.
+
+Readers return :class:`CanFrames`: flat NumPy arrays (time, identifier, extended flag, data length,
+data as ``(n, 8)`` bytes) plus what was skipped and why. Formats:
+
+* candump log format ``(1634254884.935126) can1 0CF00100#FFFFFFFF00FFFFFF`` and candump's pretty
+  format `` (000.005001)  can0  18FEDF00   [8]  8A A0 28 7D ...`` (absolute, zero-based or delta
+  timestamps; with or without ``-x`` direction columns): own parsers, vectorised in polars (regular
+  expressions over all lines at once), so an hour of a loaded bus reads in seconds. The format is
+  sniffed from the content, not the suffix (both occur as ``.log``).
+* ``.asc``, ``.blf``, ``.trc``, ``.mf4`` (ASAM bus logging): python-can's readers.
+
+Lines that are not frames (garbage, truncated lines, error frames, remote frames, CAN FD frames
+longer than 8 bytes) are counted and reported, never fatal. :func:`can_log_to_table` decodes the
+J1939 parameters of a sensor configuration (:mod:`sfdia.realtime.codec`,
+:mod:`sfdia.realtime.channels`) and resamples them to a uniform grid by zero-order hold with a
+staleness limit: a channel whose message stopped arriving becomes missing instead of being held
+forever.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import sys
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from sfdia.errors import DataError
+from sfdia.io.table import Table
+
+CANDUMP_LOG = "candump-log"
+CANDUMP_PRETTY = "candump"
+PYTHON_CAN_SUFFIXES = {".asc": "asc", ".blf": "blf", ".trc": "trc", ".mf4": "mf4"}
+FORMATS = (CANDUMP_LOG, CANDUMP_PRETTY, "asc", "blf", "trc", "mf4")
+_EXAMPLES = 3  # garbage lines quoted in the notes
+
+_RE_LOG = (
+    r"^\s*\((?<ts>\d+(?:\.\d*)?)\)\s+(?<ch>\S+)\s+(?<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})"
+    r"(?<sep>##?)(?<data>[0-9A-Fa-f]*|R\d*)(?:\s+\S+)?\s*$"
+)
+_RE_PRETTY = (
+    r"^\s*(?:\((?<ts>\d+(?:\.\d*)?)\)\s+)?(?<ch>\S+)\s+(?:(?:RX|TX)\s+\S+\s+\S+\s+)?"
+    r"(?<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})\s+\[(?<dlc>\d{1,2})\]"
+    r"(?<data>(?:\s+[0-9A-Fa-f]{2})*)(?<rest>\s+(?:remote request|'.*'|ERRORFRAME.*)?)?\s*$"
+)
+
+
+@dataclass
+class CanFrames:
+    """Frames of a log as arrays, with the reader's account of what it skipped."""
+
+    t: np.ndarray  # float64 seconds (as recorded; sorted)
+    can_id: np.ndarray  # uint32, 11 or 29 bits
+    extended: np.ndarray  # bool
+    dlc: np.ndarray  # uint8, 0..8
+    data: np.ndarray  # (n, 8) uint8, bytes past dlc are 0xFF
+    source: str = ""
+    format: str = ""
+    lines: int = 0  # text lines read (text formats)
+    garbage: int = 0  # lines / records that are not frames
+    garbage_examples: list[tuple[int, str]] = field(default_factory=list)
+    skipped: Counter = field(default_factory=Counter)  # reason -> count (error/remote/FD frames)
+    notes: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def report(self) -> list[str]:
+        """Human-readable notes: garbage and skipped frames, repairs."""
+        out = list(self.notes)
+        if self.garbage:
+            ex = "; ".join(f"line {n}: {s[:60]!r}" if n > 0 else repr(s[:80])
+                           for n, s in self.garbage_examples)
+            out.append(f"{self.source}: {self.garbage} garbage line(s)/record(s) skipped ({ex})")
+        for why, n in sorted(self.skipped.items()):
+            out.append(f"{self.source}: {n} {why} skipped")
+        return out
+
+
+# --- format detection ---------------------------------------------------------------------------
+
+def sniff_format(path: str | Path) -> str:
+    """Format of a CAN log: by suffix for binary/vendor formats, by content for candump text."""
+    p = Path(path)
+    suf = p.suffix.lower()
+    if suf in PYTHON_CAN_SUFFIXES:
+        return PYTHON_CAN_SUFFIXES[suf]
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(65536).decode("utf-8", errors="replace").splitlines()
+    except OSError as exc:
+        raise DataError(f"{p}: cannot read: {exc.strerror}") from None
+    n_log = n_pretty = 0
+    import re
+
+    rl, rp = re.compile(_RE_LOG.replace("?<", "?P<")), re.compile(_RE_PRETTY.replace("?<", "?P<"))
+    for line in head[:500]:
+        if rl.match(line):
+            n_log += 1
+        elif rp.match(line):
+            n_pretty += 1
+    if n_log == 0 and n_pretty == 0:
+        raise DataError(
+            f"{p}: not a recognised CAN log (no candump lines in its first {min(len(head), 500)} "
+            f"lines); supported: candump log / pretty text, {', '.join(PYTHON_CAN_SUFFIXES)}"
+        )
+    return CANDUMP_LOG if n_log >= n_pretty else CANDUMP_PRETTY
+
+
+# --- candump text (vectorised) ------------------------------------------------------------------
+
+CHUNK_BYTES = 64 << 20  # text read and parsed at a time: bounds memory on hour-long logs
+
+
+def _read_chunks(path: Path, chunk_bytes: int = CHUNK_BYTES):
+    """Text of ``path`` in pieces that end at a line break (the last piece may not)."""
+    try:
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read: {exc.strerror}") from None
+    with fh:
+        rest = b""
+        while True:
+            block = fh.read(chunk_bytes)
+            if not block:
+                break
+            block = rest + block
+            cut = block.rfind(b"\n")
+            if cut < 0:
+                rest = block
+                continue
+            rest = block[cut + 1:]
+            yield block[:cut].decode("utf-8", errors="replace")
+        if rest:
+            yield rest.decode("utf-8", errors="replace")
+
+
+def _hex_to_bytes(hexdata: pl.Series) -> np.ndarray:
+    """(n,) hex strings of at most 16 digits (even length) -> (n, 8) uint8, padded with 0xFF."""
+    n = hexdata.len()
+    padded = hexdata.str.pad_end(16, "F")
+    hi = padded.str.slice(0, 8).str.to_integer(base=16, strict=False).cast(pl.UInt32).to_numpy()
+    lo = padded.str.slice(8, 8).str.to_integer(base=16, strict=False).cast(pl.UInt32).to_numpy()
+    out = np.empty((n, 8), dtype=np.uint8)
+    out[:, :4] = hi.astype(">u4").view(np.uint8).reshape(n, 4)
+    out[:, 4:] = lo.astype(">u4").view(np.uint8).reshape(n, 4)
+    return out
+
+
+def _read_candump(path: Path, fmt: str, chunk_bytes: int = CHUNK_BYTES) -> CanFrames:
+    frames = CanFrames(*_empty(), source=str(path), format=fmt)
+    parts: list[tuple[np.ndarray, ...]] = []
+    counts = {"matched": 0, "no_ts": 0}
+    for text in _read_chunks(path, chunk_bytes):
+        lines = pl.Series("line", [text]).str.split("\n").explode()
+        part = _parse_lines(lines, fmt, frames.lines, frames, counts)
+        frames.lines += lines.len()
+        if part is not None:
+            parts.append(part)
+    if counts["matched"] and counts["no_ts"] == counts["matched"]:
+        raise DataError(
+            f"{path}: candump lines without timestamps; record with `candump -t a` (or -t z, -L)"
+        )
+    if counts["no_ts"]:
+        frames.garbage += counts["no_ts"]
+        frames.notes.append(f"{path}: {counts['no_ts']} frame line(s) without a timestamp skipped")
+    if not parts:
+        frames.notes.append(f"{path}: no CAN frames in {frames.lines} lines")
+        return frames
+    frames.t, frames.can_id, frames.extended, frames.dlc, frames.data = (
+        np.concatenate([p[k] for p in parts]) for k in range(5)
+    )
+    t = frames.t
+    if fmt == CANDUMP_PRETTY and t.size > 2:
+        d = np.diff(t)
+        if np.count_nonzero(d < 0) > 0.01 * d.size:
+            frames.t = np.cumsum(t)
+            frames.notes.append(f"{path}: delta timestamps (candump -t d) integrated to times")
+    _sort_by_time(frames)
+    return frames
+
+
+def _parse_lines(
+    lines: pl.Series, fmt: str, line0: int, frames: CanFrames, counts: dict[str, int]
+) -> tuple[np.ndarray, ...] | None:
+    """Frames of one piece of a candump file (line numbers from ``line0 + 1``); garbage and
+    skipped frames are added to ``frames``' counters."""
+    n_lines = lines.len()
+    stripped = lines.str.strip_chars()
+    blank = (stripped.str.len_chars() == 0) | stripped.str.starts_with("#")
+    regex = _RE_LOG if fmt == CANDUMP_LOG else _RE_PRETTY
+    g = lines.str.extract_groups(regex).struct.unnest()
+    lineno = np.arange(line0 + 1, line0 + n_lines + 1, dtype=np.int64)
+    g = g.with_columns(pl.Series("lineno", lineno))
+    matched = g["id"].is_not_null()
+    bad = ~matched & ~blank
+    n_bad = int(bad.sum())
+    if n_bad:
+        frames.garbage += n_bad
+        idx = np.flatnonzero(bad.to_numpy())[:_EXAMPLES]
+        _keep_examples(frames, [(line0 + int(i) + 1, lines[int(i)]) for i in idx])
+    g = g.filter(matched)
+    if g.height == 0:
+        return None
+
+    id_str = g["id"]
+    if fmt == CANDUMP_LOG:
+        data = g["data"]
+        fd = g["sep"] == "##"
+        remote = data.str.starts_with("R")
+        nbytes = data.str.len_chars() // 2
+        odd = (data.str.len_chars() % 2 == 1) & ~remote & ~fd
+        too_long = (nbytes > 8) & ~fd
+        dlc_ok = ~fd & ~remote & ~odd & ~too_long
+        if int(odd.sum()) or int(too_long.sum()):
+            _add_garbage(frames, g, odd | too_long, "odd or over-long data field")
+        dlc = nbytes
+    else:
+        data = g["data"].str.replace_all(r"\s+", "")
+        dlc = g["dlc"].cast(pl.Int64, strict=False)
+        nbytes = data.str.len_chars() // 2
+        rest = g["rest"].fill_null("").str.strip_chars()
+        remote = rest.str.starts_with("remote")
+        errf = rest.str.starts_with("ERRORFRAME")
+        fd = (dlc > 8) & ~remote
+        mismatch = (nbytes != dlc) & ~remote & ~fd & ~errf
+        if int(mismatch.sum()):
+            _add_garbage(frames, g, mismatch, "data length mismatch")
+        dlc_ok = ~fd & ~remote & ~mismatch & ~errf
+        if int(errf.sum()):
+            frames.skipped["error frame(s)"] += int(errf.sum())
+    ids = id_str.str.to_integer(base=16, strict=False).cast(pl.Int64).to_numpy()
+    ext = (id_str.str.len_chars() == 8).to_numpy()
+    err_flag = ext & (ids > 0x1FFFFFFF)  # CAN_ERR_FLAG (0x20000000) set: an error frame
+    ok = dlc_ok.to_numpy()
+    keep = ok & ~err_flag
+    if int(remote.sum()):
+        frames.skipped["remote frame(s)"] += int(remote.sum())
+    if int(fd.sum()):
+        frames.skipped["CAN FD frame(s) (not J1939 classic)"] += int(fd.sum())
+    if int((err_flag & ok).sum()):
+        frames.skipped["error frame(s)"] += int((err_flag & ok).sum())
+    ts = g["ts"].cast(pl.Float64, strict=False).to_numpy()
+    counts["matched"] += int(keep.sum())
+    no_ts = keep & ~np.isfinite(ts)
+    counts["no_ts"] += int(no_ts.sum())
+    keep &= ~no_ts
+    return (
+        ts[keep],
+        ids[keep].astype(np.uint32),
+        ext[keep],
+        dlc.to_numpy()[keep].astype(np.uint8),
+        _hex_to_bytes(data.filter(pl.Series(keep))),
+    )
+
+
+def _add_garbage(frames: CanFrames, g: pl.DataFrame, mask: pl.Series, why: str) -> None:
+    frames.garbage += int(mask.sum())
+    sub = g.filter(mask).head(_EXAMPLES)
+    _keep_examples(frames, [(int(r["lineno"]), f"{why}: {r['id']} {r['data']}")
+                            for r in sub.iter_rows(named=True)])
+
+
+def _keep_examples(frames: CanFrames, new: list[tuple[int, str]]) -> None:
+    """Keep the first garbage lines of the file (by line number) as examples."""
+    frames.garbage_examples = sorted(frames.garbage_examples + new)[:_EXAMPLES]
+
+
+def _empty():
+    return (np.empty(0), np.empty(0, np.uint32), np.empty(0, bool), np.empty(0, np.uint8),
+            np.empty((0, 8), np.uint8))
+
+
+def _sort_by_time(frames: CanFrames) -> None:
+    t = frames.t
+    if t.size > 1 and np.any(np.diff(t) < 0):
+        n_back = int(np.count_nonzero(np.diff(t) < 0))
+        order = np.argsort(t, kind="stable")
+        frames.t, frames.can_id = t[order], frames.can_id[order]
+        frames.extended, frames.dlc, frames.data = (
+            frames.extended[order], frames.dlc[order], frames.data[order]
+        )
+        frames.notes.append(f"{frames.source}: {n_back} frame(s) out of time order; sorted by time")
+
+
+# --- python-can formats -------------------------------------------------------------------------
+
+_STOP = object()
+_MAX_RESUMES = 100_000
+
+
+def _resilient(reader, fmt: str, frames: CanFrames):
+    """Messages of a python-can reader, surviving malformed records.
+
+    python-can's text readers (.asc, .trc) raise on some malformed lines, which ends their
+    generator. Their file stays open after the bad line, so a new generator over the same reader
+    (its header step disabled: the header was read already) carries on after it. Each such line
+    counts as garbage. Binary readers cannot resume: reading stops there, noted."""
+    it = iter(reader)
+    resumes = 0
+    while True:
+        try:
+            msg = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:  # a damaged record: count it, carry on where possible
+            frames.garbage += 1
+            if len(frames.garbage_examples) < _EXAMPLES:
+                frames.garbage_examples.append((0, f"{type(exc).__name__}: {exc}"))
+            if fmt in ("asc", "trc") and resumes < _MAX_RESUMES and hasattr(reader, "file"):
+                resumes += 1
+                reader._extract_header = lambda: None  # resume after the bad line
+                it = iter(reader)
+                continue
+            frames.notes.append(
+                f"{frames.source}: reading stopped at a damaged record: {type(exc).__name__}: {exc}"
+            )
+            yield _STOP
+            return
+        yield msg
+
+
+def _read_python_can(path: Path, fmt: str) -> CanFrames:
+    import can
+
+    frames = CanFrames(*_empty(), source=str(path), format=fmt)
+    t, ids, ext, dlcs, rows = [], [], [], [], []
+    skipped: Counter = Counter()
+    err = None
+    old_hook = sys.unraisablehook
+    # asammdf's half-built reader of a damaged MF4 raises again in __del__; keep that off stderr
+    sys.unraisablehook = lambda _: None
+    try:
+        try:
+            reader = can.LogReader(str(path))
+        except Exception as exc:
+            err = f"{type(exc).__name__}: {exc}" if not str(exc) else str(exc)
+        gc.collect()
+    finally:
+        sys.unraisablehook = old_hook
+    if err is not None:
+        raise DataError(f"{path}: cannot open as a {fmt} CAN log: {err}")
+    with reader:
+        for msg in _resilient(reader, fmt, frames):
+            if msg is _STOP:
+                break
+            if msg.is_error_frame:
+                skipped["error frame(s)"] += 1
+                continue
+            if msg.is_remote_frame:
+                skipped["remote frame(s)"] += 1
+                continue
+            d = bytes(msg.data)
+            if msg.is_fd and len(d) > 8:
+                skipped["CAN FD frame(s) (not J1939 classic)"] += 1
+                continue
+            if len(d) > 8 or msg.arbitration_id > (0x1FFFFFFF if msg.is_extended_id else 0x7FF):
+                frames.garbage += 1
+                continue
+            t.append(msg.timestamp)
+            ids.append(msg.arbitration_id)
+            ext.append(msg.is_extended_id)
+            dlcs.append(len(d))
+            rows.append(d.ljust(8, b"\xff"))
+    frames.skipped = skipped
+    frames.lines = len(t) + frames.garbage + sum(skipped.values())
+    if t:
+        frames.t = np.asarray(t, dtype=np.float64)
+        frames.can_id = np.asarray(ids, dtype=np.uint32)
+        frames.extended = np.asarray(ext, dtype=bool)
+        frames.dlc = np.asarray(dlcs, dtype=np.uint8)
+        frames.data = np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(-1, 8).copy()
+        _sort_by_time(frames)
+    return frames
+
+
+def read_can_log(path: str | Path, fmt: str | None = None) -> CanFrames:
+    """Read a CAN log into :class:`CanFrames`. ``fmt``: one of :data:`FORMATS` or None (sniff)."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{p}: no such file")
+    if fmt is None or fmt == "auto":
+        fmt = sniff_format(p)
+    if fmt not in FORMATS:
+        raise DataError(f"unknown CAN log format {fmt!r}; allowed: auto, {', '.join(FORMATS)}")
+    if fmt in (CANDUMP_LOG, CANDUMP_PRETTY):
+        return _read_candump(p, fmt)
+    return _read_python_can(p, fmt)
+
+
+# --- decode + resample --------------------------------------------------------------------------
+
+def hold_resample(
+    t_src: np.ndarray, v_src: np.ndarray, grid: np.ndarray, stale_s: float
+) -> np.ndarray:
+    """Zero-order hold of samples (t_src sorted) onto ``grid``: the latest sample at or before each
+    grid time, NaN where there is none or it is older than ``stale_s``."""
+    out = np.full(grid.shape, np.nan)
+    if t_src.size == 0:
+        return out
+    k = np.searchsorted(t_src, grid, side="right") - 1
+    ok = k >= 0
+    kk = np.where(ok, k, 0)
+    ok &= (grid - t_src[kk]) <= stale_s
+    out[ok] = v_src[kk[ok]]
+    return out
+
+
+def default_stale_s(period_s: float | None) -> float:
+    """Staleness limit / timeout of a message: three nominal periods (3 s if the period is
+    unknown)."""
+    return 3.0 * period_s if period_s else 3.0
+
+
+def can_log_to_table(
+    log: str | Path | CanFrames,
+    config=None,
+    rate_hz: float = 10.0,
+    stale_s: float | None = None,
+    fmt: str | None = None,
+    dbc: str | Path | None = None,
+) -> Table:
+    """Decode a CAN log into a :class:`Table` of the sensor configuration's channels, in its names
+    and units, on a uniform grid at ``rate_hz`` (``time_s`` from 0 at the first frame)."""
+    from sfdia.realtime.channels import SensorMap
+    from sfdia.realtime.codec import J1939Codec, Reason, default_codec
+    from sfdia.signals import SensorConfig, load_config
+
+    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and 0 < rate_hz <= 10000):
+        raise DataError(f"rate must be a number of Hz in (0, 10000], got {rate_hz!r}")
+    if stale_s is not None and not (math.isfinite(stale_s) and stale_s > 0):
+        raise DataError(f"staleness limit must be a positive number of seconds, got {stale_s!r}")
+    cfg = config if isinstance(config, SensorConfig) else load_config(config or "hdde9")
+    codec = default_codec() if dbc is None else J1939Codec(dbc)
+    smap = SensorMap.from_config(cfg, codec)
+    frames = log if isinstance(log, CanFrames) else read_can_log(log, fmt)
+    notes = frames.report()
+    if len(frames) == 0:
+        raise DataError(f"{frames.source}: no CAN frames to decode")
+    dec = codec.decode_arrays(frames.can_id, frames.data, frames.dlc, frames.extended, smap.spns)
+    t0, t1 = float(frames.t[0]), float(frames.t[-1])
+    n = math.floor((t1 - t0) * rate_hz + 1e-9) + 1
+    grid = t0 + np.arange(n) / rate_hz
+    columns: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    counts: dict[str, dict[str, int]] = {}
+    stale_used: dict[str, float] = {}
+
+    def held(spn: int) -> tuple[np.ndarray, float]:
+        d = dec[spn]
+        lim = stale_s if stale_s is not None else default_stale_s(d.parameter.period_s)
+        return hold_resample(frames.t[d.index], d.value, grid, lim), lim
+
+    baro = None
+    if smap.needs_baro:
+        b_arr = dec.get(smap.baro.spn) if smap.baro is not None else None
+        if b_arr is not None and np.isfinite(b_arr.value).any():
+            baro, _ = held(smap.baro.spn)
+            n_def = int(np.count_nonzero(~np.isfinite(baro)))
+            msg = "barometric pressure SPN 108 (AMB) from the log"
+            if n_def:
+                msg += f", {smap.baro_default_kpa} kPa default at {n_def} of {n} samples without it"
+        else:
+            msg = (f"default barometric pressure {smap.baro_default_kpa} kPa "
+                   "(no valid SPN 108 in the log)")
+        baro = smap.baro_or_default(baro if baro is not None else np.full(n, np.nan))
+        gauged = ", ".join(c.sensor for c in smap.channels if c.add_baro)
+        notes.append(f"{gauged}: J1939 gauge pressure made absolute with {msg}")
+
+    for ch in smap.channels:
+        d = dec[ch.spn]
+        counts[ch.sensor] = d.counts()
+        v, lim = held(ch.spn)
+        stale_used[ch.sensor] = lim
+        columns[ch.sensor] = ch.to_sensor(v, baro) if ch.add_baro else ch.to_sensor(v)
+        units[ch.sensor] = ch.unit
+        p = d.parameter
+        n_frames = int(d.index.size)
+        if n_frames == 0:
+            notes.append(
+                f"{ch.sensor} (SPN {ch.spn}, {p.message} PGN {p.pgn}): no frames in the log"
+            )
+            continue
+        bad = {k: v2 for k, v2 in counts[ch.sensor].items() if k != Reason.OK.text}
+        if bad:
+            txt = ", ".join(f"{v2} {k}" for k, v2 in bad.items())
+            notes.append(
+                f"{ch.sensor} (SPN {ch.spn}, {p.message}): {n_frames} frame(s), {txt} "
+                f"(missing values, not numbers)"
+            )
+        n_miss = int(np.count_nonzero(~np.isfinite(columns[ch.sensor])))
+        if n_miss:
+            notes.append(
+                f"{ch.sensor}: {n_miss} of {n} samples missing (not available, error, or no "
+                f"message within {lim:g} s)"
+            )
+    for s in smap.not_on_bus:
+        notes.append(f"{s}: no SPN in the configuration, not taken from the bus")
+    notes.append(
+        f"resampled to {rate_hz:g} Hz by zero-order hold (latest value at or before each sample, "
+        f"missing when older than the staleness limit: 3 message periods unless set)"
+    )
+    meta = {
+        "source": frames.source,
+        "format": frames.format,
+        "frames": len(frames),
+        "garbage": frames.garbage,
+        "skipped": dict(frames.skipped),
+        "t0_s": t0,
+        "rate_hz": float(rate_hz),
+        "stale_s": stale_used,
+        "reason_counts": counts,
+        "config": cfg.name,
+    }
+    return Table.from_arrays(grid - t0, columns, units, notes, meta)

@@ -1,0 +1,394 @@
+"""Resampling to a fixed rate, and which samples are usable for training.
+
+The scheme runs at a fixed sample time T (the seed's 0.2 s; any rate here). :func:`resample` puts a
+:class:`~sfdia.io.table.Table` on the grid ``t_k = t_0 + k / rate`` (``t_0`` = the first sample) by
+linear interpolation (``method="linear"``), zero-order hold (``"previous"``) or cell means for
+downsampling (``"mean"``: the average of the source samples in ``[t_k - T/2, t_k + T/2)``).
+
+Gap and NaN policy (the same for every method):
+
+* A **time gap** is a source interval longer than ``gap_s`` (default 1.5 × the median source
+  interval). No grid sample is produced inside a time gap: the output time jumps over it, and the
+  jump splits the data into **segments**. Nothing is invented across it.
+* A **missing value** (null/NaN) in a channel stays missing: every grid sample whose interpolation
+  would need it is missing too (NaN), for that channel only.
+* **Bridging** only where the caller asks: ``bridge_s > 0`` lets a gap (a time gap, or a run of
+  missing values of one channel) whose valid neighbours are at most ``bridge_s`` seconds apart be
+  interpolated across. Every bridged sample is reported (``Table.notes``) and recorded in
+  ``meta["bridged"]`` (``{channel: [[t_start, t_end], ...]}``) so that :func:`usability` can keep it
+  out of training data unless ``allow_bridged=True``.
+
+:func:`usability` says, per sample, whether it may be used for training and, if not, why (a bit
+mask of :data:`REASONS`: missing value, bridged value, short segment, and the real-data hygiene
+reasons of :mod:`sfdia.io.hygiene`); :func:`segments` lists the runs of contiguous usable samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numba import njit
+
+from sfdia.errors import DataError
+from sfdia.io.table import Table
+
+Method = Literal["linear", "previous", "mean"]
+METHODS = ("linear", "previous", "mean")
+
+# --- reasons a sample is not usable (bit flags, OR-ed) ---------------------------------------
+MISSING = 1 << 0
+BRIDGED = 1 << 1
+SHORT = 1 << 2
+ENGINE_OFF = 1 << 3
+ENGINE_START = 1 << 4
+STALE = 1 << 5
+RESET = 1 << 6
+GAP = 1 << 7
+OUT_OF_RANGE = 1 << 8
+GLITCH = 1 << 9
+FROZEN = 1 << 10
+
+#: bit -> (short name, explanation)
+REASONS: dict[int, tuple[str, str]] = {
+    MISSING: ("missing", "a required channel has no value"),
+    BRIDGED: ("bridged", "a value was interpolated across a gap"),
+    SHORT: ("short", "part of a segment shorter than the minimum length"),
+    ENGINE_OFF: ("engine_off", "engine not running"),
+    ENGINE_START: ("engine_start", "within the settling time after an engine start"),
+    STALE: ("stale", "every channel repeats the previous sample: the logger stopped updating"),
+    RESET: ("reset", "a counter or channel reset"),
+    GAP: ("gap", "next to a gap in the record"),
+    OUT_OF_RANGE: ("out_of_range", "a value outside the sensor's valid range"),
+    GLITCH: ("glitch", "an isolated implausible value"),
+    FROZEN: ("frozen", "a channel frozen longer than allowed"),
+}
+
+
+def reason_names(bits: int) -> list[str]:
+    """The short names of the reasons set in ``bits``."""
+    return [name for b, (name, _) in REASONS.items() if bits & b]
+
+
+# --- kernels -----------------------------------------------------------------------------------
+@njit(cache=True)
+def _valid_neighbours(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = x.size
+    prev = np.empty(n, np.int64)
+    nxt = np.empty(n, np.int64)
+    last = -1
+    for i in range(n):
+        if np.isfinite(x[i]):
+            last = i
+        prev[i] = last
+    last = -1
+    for i in range(n - 1, -1, -1):
+        if np.isfinite(x[i]):
+            last = i
+        nxt[i] = last
+    return prev, nxt
+
+
+@njit(cache=True)
+def _bracket(ts: np.ndarray, grid: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each grid time: index j with ts[j] <= t < ts[j+1], and whether t is on ts[j] (or ts[j+1])."""
+    n, m = ts.size, grid.size
+    idx = np.empty(m, np.int64)
+    on = np.zeros(m, np.bool_)
+    j = 0
+    for k in range(m):
+        tk = grid[k]
+        while j + 1 < n and ts[j + 1] <= tk + eps:
+            j += 1
+        idx[k] = j
+        on[k] = abs(ts[j] - tk) <= eps
+    return idx, on
+
+
+@njit(cache=True)
+def _keep_rows(ts: np.ndarray, idx: np.ndarray, on: np.ndarray, gap_s: float, bridge_s: float
+               ) -> np.ndarray:
+    m = idx.size
+    keep = np.ones(m, np.bool_)
+    n = ts.size
+    for k in range(m):
+        if on[k]:
+            continue
+        j = idx[k]
+        if j + 1 >= n:
+            keep[k] = False
+            continue
+        d = ts[j + 1] - ts[j]
+        if d > gap_s and d > bridge_s:
+            keep[k] = False
+    return keep
+
+
+@njit(cache=True)
+def _interp_channel(ts: np.ndarray, x: np.ndarray, grid: np.ndarray, idx: np.ndarray,
+                    on: np.ndarray, gap_s: float, bridge_s: float, hold: bool,
+                    out: np.ndarray, bridged: np.ndarray) -> None:
+    n = ts.size
+    prev, nxt = _valid_neighbours(x)
+    for k in range(grid.size):
+        j = idx[k]
+        if on[k] and np.isfinite(x[j]):
+            out[k] = x[j]
+            continue
+        lo = prev[j]
+        hi = nxt[j + 1] if j + 1 < n else -1
+        if lo < 0 or hi < 0:
+            out[k] = np.nan
+            continue
+        span = ts[hi] - ts[lo]
+        normal = hi == lo + 1 and span <= gap_s
+        if not normal and span > bridge_s:
+            out[k] = np.nan
+            continue
+        if hold:
+            out[k] = x[lo]
+        else:
+            w = (grid[k] - ts[lo]) / span
+            out[k] = x[lo] + w * (x[hi] - x[lo])
+        if not normal:
+            bridged[k] = True
+
+
+@njit(cache=True)
+def _mean_channel(ts: np.ndarray, x: np.ndarray, grid: np.ndarray, dt: float,
+                  out: np.ndarray) -> None:
+    """Mean of the source samples in [t_k - dt/2, t_k + dt/2); NaN if any is missing or none."""
+    n = ts.size
+    a = 0
+    for k in range(grid.size):
+        lo_t = grid[k] - 0.5 * dt
+        hi_t = grid[k] + 0.5 * dt
+        while a < n and ts[a] < lo_t:
+            a += 1
+        b = a
+        s = 0.0
+        cnt = 0
+        bad = False
+        while b < n and ts[b] < hi_t:
+            if np.isfinite(x[b]):
+                s += x[b]
+                cnt += 1
+            else:
+                bad = True
+            b += 1
+        out[k] = s / cnt if (cnt > 0 and not bad) else np.nan
+
+
+# --- resampling ----------------------------------------------------------------------------------
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index runs where ``mask`` is True."""
+    if mask.size == 0:
+        return []
+    d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    starts = np.flatnonzero(d == 1)
+    stops = np.flatnonzero(d == -1)
+    return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
+
+
+def median_interval(t: np.ndarray) -> float:
+    """Median sample interval of a time vector (seconds); NaN with fewer than two samples."""
+    return float(np.median(np.diff(t))) if t.size > 1 else math.nan
+
+
+def resample(
+    table: Table,
+    rate_hz: float,
+    *,
+    method: Method = "linear",
+    gap_s: float | None = None,
+    bridge_s: float = 0.0,
+) -> Table:
+    """Put ``table`` on a fixed-rate grid; the gap/NaN policy is in the module docstring.
+
+    ``gap_s``: a source interval longer than this is a time gap (default 1.5 × the median source
+    interval). ``bridge_s``: the longest gap (seconds between the valid samples either side) that
+    may be interpolated across; 0 (default) never bridges. Returns a new Table whose notes say what
+    was done, with ``meta["rate_hz"]``, ``meta["resample"]`` and, if any, ``meta["bridged"]``.
+    """
+    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
+        raise DataError(f"rate_hz must be a positive number, got {rate_hz!r}")
+    if method not in METHODS:
+        raise DataError(f"unknown resampling method {method!r}; allowed: {', '.join(METHODS)}")
+    if not (math.isfinite(bridge_s) and bridge_s >= 0):
+        raise DataError(f"bridge_s must be >= 0 seconds, got {bridge_s!r}")
+    ts = np.ascontiguousarray(table.t, dtype=np.float64)
+    if ts.size == 0:
+        raise DataError("cannot resample an empty table")
+    if ts.size > 1 and not np.all(np.diff(ts) > 0):
+        raise DataError("cannot resample: time does not strictly increase")
+    dt = 1.0 / float(rate_hz)
+    src_dt = median_interval(ts)
+    if gap_s is None:
+        gap_s = 1.5 * src_dt if math.isfinite(src_dt) else math.inf
+    elif not (gap_s > 0):
+        raise DataError(f"gap_s must be a positive number of seconds, got {gap_s!r}")
+    if method == "mean" and math.isfinite(src_dt) and dt < src_dt * 0.999:
+        raise DataError(
+            f"method 'mean' only downsamples: {rate_hz:g} Hz is faster than the data "
+            f"({1 / src_dt:g} Hz); use 'linear' or 'previous'"
+        )
+    eps = 1e-6 * min(dt, src_dt if math.isfinite(src_dt) else dt)
+    m = math.floor((ts[-1] - ts[0]) * rate_hz + 1e-9) + 1  # never beyond the last sample
+    grid = ts[0] + np.arange(m, dtype=np.float64) / float(rate_hz)  # t_0 + k / rate, exactly
+    idx, on = _bracket(ts, grid, eps)
+    keep = _keep_rows(ts, idx, on, gap_s, bridge_s)
+    grid_k, idx_k, on_k = grid[keep], idx[keep], on[keep]
+
+    columns: dict[str, np.ndarray] = {}
+    bridged_iv: dict[str, list[list[float]]] = {}
+    missing_in: dict[str, int] = {}
+    x_all = table.array(table.channels)
+    for c, name in enumerate(table.channels):
+        x = np.ascontiguousarray(x_all[:, c])
+        out = np.empty(grid_k.size, np.float64)
+        if method == "mean":
+            _mean_channel(ts, x, grid_k, dt, out)
+            br = np.zeros(grid_k.size, np.bool_)
+        else:
+            br = np.zeros(grid_k.size, np.bool_)
+            _interp_channel(ts, x, grid_k, idx_k, on_k, gap_s, bridge_s, method == "previous",
+                            out, br)
+        columns[name] = out
+        nmiss = int(np.count_nonzero(~np.isfinite(x)))
+        if nmiss:
+            missing_in[name] = nmiss
+        if br.any():
+            bridged_iv[name] = [[float(grid_k[a]), float(grid_k[b - 1])] for a, b in runs(br)]
+
+    # What happened, in words.
+    d = np.diff(ts)
+    gaps = np.flatnonzero((d > gap_s) & (d > bridge_s))
+    notes = list(table.notes)
+    src_rate = f"{1 / src_dt:g} Hz" if math.isfinite(src_dt) and src_dt > 0 else "one sample"
+    notes.append(
+        f"resampled from {src_rate} to {rate_hz:g} Hz ({method}): {ts.size} -> {grid_k.size} samples"
+    )
+    if gaps.size:
+        notes.append(
+            f"{gaps.size} time gap(s) longer than {gap_s:g} s (largest {d[gaps].max():g} s) left "
+            f"as breaks between segments; {int((~keep).sum())} grid samples not produced"
+        )
+    if missing_in:
+        notes.append(
+            "missing values kept missing (source samples): "
+            + ", ".join(f"{k} {v}" for k, v in sorted(missing_in.items()))
+        )
+    if bridged_iv:
+        notes.append(
+            f"bridged gaps of at most {bridge_s:g} s by {'hold' if method == 'previous' else 'interpolation'}"
+            " (flagged, kept out of training unless allowed): "
+            + ", ".join(f"{k} {len(v)} gap(s)" for k, v in sorted(bridged_iv.items()))
+        )
+    meta = dict(table.meta)
+    meta.pop("implicit_time", None)
+    meta["rate_hz"] = float(rate_hz)
+    meta["resample"] = {
+        "rate_hz": float(rate_hz), "method": method, "gap_s": float(gap_s),
+        "bridge_s": float(bridge_s),
+        "time_gaps": [[float(ts[i]), float(ts[i + 1])] for i in gaps],
+    }
+    if bridged_iv:
+        prev = dict(meta.get("bridged", {}))
+        for k, v in bridged_iv.items():
+            prev[k] = list(prev.get(k, [])) + v
+        meta["bridged"] = prev
+    return Table.from_arrays(grid_k, columns, dict(table.units), notes, meta)
+
+
+# --- usable samples -----------------------------------------------------------------------------
+@dataclass
+class Usability:
+    """Per sample: usable for training (``mask``) or the reasons it is not (``reasons`` bits)."""
+
+    t: np.ndarray
+    reasons: np.ndarray
+    segments: list[tuple[int, int]] = field(default_factory=list)
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.reasons == 0
+
+    def counts(self) -> dict[str, int]:
+        """Samples per reason (a sample may count under several)."""
+        return {name: int(np.count_nonzero(self.reasons & b)) for b, (name, _) in REASONS.items()
+                if np.any(self.reasons & b)}
+
+    def summary(self) -> str:
+        n = self.reasons.size
+        k = int(np.count_nonzero(self.mask))
+        parts = ", ".join(f"{name} {c}" for name, c in self.counts().items())
+        pct = 100.0 * k / n if n else 0.0
+        return (f"{k} of {n} samples usable ({pct:.1f} %) in {len(self.segments)} segment(s)"
+                + (f"; not usable: {parts}" if parts else ""))
+
+
+def _in_intervals(t: np.ndarray, intervals: list[list[float]], eps: float) -> np.ndarray:
+    m = np.zeros(t.size, np.bool_)
+    for a, b in intervals:
+        m |= (t >= a - eps) & (t <= b + eps)
+    return m
+
+
+def usability(
+    table: Table,
+    channels: list[str] | None = None,
+    *,
+    allow_bridged: bool = False,
+    min_segment_s: float = 0.0,
+    extra: np.ndarray | None = None,
+    break_s: float | None = None,
+) -> Usability:
+    """Which samples of ``table`` training may use, and why the others may not.
+
+    ``channels``: the channels a sample needs (default: all). ``extra``: more reason bits per sample
+    (e.g. from :func:`sfdia.io.hygiene.check`), OR-ed in. A time step longer than ``break_s``
+    (default 1.5 × the median interval) splits segments; segments shorter than ``min_segment_s``
+    are flagged ``short``.
+    """
+    names = table.channels if channels is None else list(channels)
+    t = table.t
+    n = t.size
+    reasons = np.zeros(n, np.uint32)
+    if names:
+        x = table.array(names)
+        reasons[~np.all(np.isfinite(x), axis=1)] |= MISSING
+    dt = median_interval(t)
+    eps = 1e-6 * dt if math.isfinite(dt) else 0.0
+    if not allow_bridged:
+        for name, iv in dict(table.meta.get("bridged", {})).items():
+            if name in names:
+                reasons[_in_intervals(t, iv, eps)] |= BRIDGED
+    if extra is not None:
+        extra = np.asarray(extra)
+        if extra.shape != (n,):
+            raise DataError(f"extra reasons must have one entry per sample ({n}), got {extra.shape}")
+        reasons |= extra.astype(np.uint32)
+    if break_s is None:
+        break_s = 1.5 * dt if math.isfinite(dt) else math.inf
+    breaks = np.zeros(n, np.bool_)
+    if n > 1:
+        breaks[1:] = np.diff(t) > break_s
+    segs: list[tuple[int, int]] = []
+    for a, b in runs(reasons == 0):
+        cuts = [a, *(int(i) for i in np.flatnonzero(breaks[a + 1 : b]) + a + 1), b]
+        segs.extend((cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1))
+    kept = []
+    for a, b in segs:
+        dur = (b - a) * (dt if math.isfinite(dt) else 0.0)
+        if dur < min_segment_s:
+            reasons[a:b] |= SHORT
+        else:
+            kept.append((a, b))
+    return Usability(t, reasons, kept)
+
+
+def segments(table: Table, channels: list[str] | None = None, **kwargs) -> list[tuple[int, int]]:
+    """The ``[start, stop)`` index runs of contiguous usable samples (see :func:`usability`)."""
+    return usability(table, channels, **kwargs).segments
