@@ -21,7 +21,7 @@ from sfdia.io.canlog import (
     read_can_log,
 )
 
-from .conftest import T0, TRUTH
+from .synth import T0, TRUTH
 
 
 def _truck(shared_data: Path, name: str) -> Path:
@@ -279,3 +279,54 @@ def test_candump_parsers_round_trip(tmp_path, frames, garbage, kind):
         assert bool(fr.extended[k]) == ext
         assert fr.dlc[k] == len(data)
         assert bytes(fr.data[k, : len(data)]) == data
+
+
+def test_chunked_reading_equals_whole(tmp_path):
+    from sfdia.io.canlog import _read_candump
+
+    p = tmp_path / "g.log"
+    p.write_bytes((GARBAGE_LOG * 7).encode("latin-1"))
+    whole = _read_candump(p, CANDUMP_LOG, chunk_bytes=1 << 20)
+    for size in (16, 100, 333):
+        part = _read_candump(p, CANDUMP_LOG, chunk_bytes=size)
+        assert part.lines == whole.lines and part.garbage == whole.garbage
+        assert part.garbage_examples == whole.garbage_examples
+        assert part.skipped == whole.skipped
+        for k in ("t", "can_id", "extended", "dlc", "data"):
+            np.testing.assert_array_equal(getattr(part, k), getattr(whole, k))
+    assert whole.garbage_examples[0][0] == 2  # line numbers count from 1 over the whole file
+
+
+def test_damaged_python_can_files_are_survived(tmp_path, messages):
+    # .asc: malformed lines in the middle are counted and reading carries on after them
+    p = tmp_path / "bad.asc"
+    with can.Logger(str(p)) as lg:
+        for m in messages:
+            lg.on_message_received(m)
+    lines = p.read_text().splitlines()
+    mid = len(lines) // 2
+    lines[mid:mid] = ["   1.000000 1  18FEEE00x       Rx   d 8 zz 00 00 00 00 00 00 00",
+                      "random words here"]
+    p.write_text("\n".join(lines) + "\n")
+    fr = read_can_log(p)
+    assert len(fr) == len(messages)
+    assert fr.garbage == 1  # the malformed frame line (python-can skips the plain-text one)
+    assert any("garbage" in n for n in fr.report())
+    # .blf cut short: the frames before the cut, never an exception
+    q = tmp_path / "cut.blf"
+    with can.Logger(str(q)) as lg:
+        for m in messages:
+            lg.on_message_received(m)
+    b = q.read_bytes()
+    q.write_bytes(b[: len(b) // 2])
+    fr = read_can_log(q)
+    assert 0 <= len(fr) < len(messages)
+    # .mf4 cut short cannot be opened: one clear error
+    r = tmp_path / "cut.mf4"
+    with can.Logger(str(r)) as lg:
+        for m in messages:
+            lg.on_message_received(m)
+    b = r.read_bytes()
+    r.write_bytes(b[: len(b) // 3])
+    with pytest.raises(DataError, match="cannot open as a mf4 CAN log"):
+        read_can_log(r)

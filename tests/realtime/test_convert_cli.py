@@ -76,6 +76,10 @@ def test_convert_errors_are_one_line(tmp_path, capsys):
     assert "allowed: .parquet, .csv, .mf4" in capsys.readouterr().err
     assert main(["convert", str(junk), "--out", str(tmp_path / "x.csv"), "--config", "nope"]) == 2
     assert "built-in" in capsys.readouterr().err
+    assert main(["convert", str(junk), "--out", str(tmp_path / "x.csv"), "--rate-hz", "0"]) == 2
+    assert "--rate-hz" in capsys.readouterr().err
+    assert main(["convert", str(junk), "--out", str(tmp_path / "x.csv"), "--stale-s", "-1"]) == 2
+    assert "--stale-s" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
 
 

@@ -170,3 +170,26 @@ def test_publisher_occurrence_counts():
     assert p.message.dtcs == (DTC(102, 16, 2),)
     p.set_active([(102, 16)])  # unchanged: no new occurrence
     assert p.message.dtcs[0].oc == 2
+
+
+def test_dm1_from_real_and_synthetic_recordings(shared_data):
+    import numpy as np
+
+    from sfdia.io.canlog import read_can_log
+    from sfdia.realtime.dm1 import dm1_from_frames
+
+    p = shared_data / "j1939_truck" / "navistar_maxxforce_candump.log"
+    if not p.is_file():
+        pytest.skip(f"{p} is absent")
+    fr = read_can_log(p)
+    found = dm1_from_frames(fr.t, fr.can_id, fr.data, fr.dlc)
+    assert len(found) > 30
+    assert all(sa == 0x00 for _, sa, _ in found)
+    assert found[0][2].lamps.mil == LAMP_ON and found[0][2].dtcs == ()  # 40 FF 00 00 00 00 FF FF
+    # a BAM-carried DM1 with three DTCs among other frames
+    dm1 = DM1(Lamps(amber=1), (DTC(102, 16), DTC(110, 9), DTC(94, 2)))
+    frames = [(0x0CF00400, bytes(8)), *dm1_frames(dm1, sa=0x80)]
+    ids = np.array([c for c, _ in frames], dtype=np.uint32)
+    data = np.array([list(d) for _, d in frames], dtype=np.uint8)
+    got = dm1_from_frames(0.05 * np.arange(len(frames)), ids, data)
+    assert len(got) == 1 and got[0][1] == 0x80 and len(got[0][2].dtcs) == 3

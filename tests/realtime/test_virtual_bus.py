@@ -24,7 +24,7 @@ from sfdia.realtime.sampler import HoldSampler
 from sfdia.realtime.stats import LatencyStats
 from sfdia.realtime.transport import BamReassembler
 
-from .conftest import T0, synthetic_messages
+from .synth import T0, synthetic_messages
 
 SFDIA_SA = 0x80
 

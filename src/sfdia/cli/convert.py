@@ -1,0 +1,160 @@
+"""``sfdia convert LOG --out TABLE``: a CAN log to a table of the sensor configuration's channels.
+
+The log (candump log or pretty text, .asc, .blf, .trc, .mf4) is decoded by PGN from any source
+address with sfdia's own J1939 database, converted to the configuration's names and units
+(boost gauge -> absolute, turbo rpm -> rev/s for ``hdde9``) and resampled by zero-order hold with
+a staleness limit (:func:`sfdia.io.canlog.can_log_to_table`). The table is written atomically
+as Parquet, CSV or MF4 by the suffix of ``--out``; its notes (garbage lines, not-available
+counts, the barometric pressure used) are printed and stored with the table. A data file that
+is already a table (CSV, Parquet, MDF, or an MF4 without bus frames) is read with
+:func:`sfdia.io.load.load_data` and written with the configuration's channels at the chosen rate.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import click
+
+from sfdia.errors import ConfigError, DataError
+
+OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
+DATA_SUFFIXES = (".parquet", ".pq", ".csv", ".mdf")  # inputs that are tables, not CAN logs
+
+
+def write_table_fallback(table, path: Path) -> None:
+    """Parquet / CSV / MF4 writer used when :mod:`sfdia.io.formats` is not available."""
+    from sfdia.io.atomic import atomic_path
+
+    suf = path.suffix.lower()
+    with atomic_path(path) as tmp:
+        if suf == ".parquet":
+            import pyarrow.parquet as pq
+
+            at = table.frame.to_arrow()
+            meta = dict(at.schema.metadata or {})
+            meta[b"sfdia"] = json.dumps(
+                {"units": table.units, "notes": table.notes, "meta": table.meta}, default=str
+            ).encode()
+            pq.write_table(at.replace_schema_metadata(meta), tmp)
+        elif suf == ".csv":
+            table.frame.write_csv(tmp)
+        elif suf == ".mf4":
+            from asammdf import MDF, Signal
+
+            t = table.t
+            mdf = MDF(version="4.10")
+            sigs = [
+                Signal(table.frame[c].cast(float).fill_null(math.nan).to_numpy(), t, name=c,
+                       unit=table.units.get(c, ""))
+                for c in table.channels
+            ]
+            if sigs:
+                mdf.append(sigs, comment="; ".join(table.notes)[:4000])
+            mdf.save(tmp, overwrite=True)
+            mdf.close()
+        else:  # pragma: no cover - checked by the command
+            raise ConfigError(f"{path}: unsupported output suffix")
+
+
+def write_table(table, path: Path) -> str:
+    """Write through the project's generic writer when present, else the fallback; returns which."""
+    try:
+        from sfdia.io.formats import write_table as generic
+    except ImportError:
+        write_table_fallback(table, path)
+        return "fallback"
+    generic(table, path)
+    return "sfdia.io.formats"
+
+
+@click.command("convert")
+@click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "-o", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output table: .parquet, .csv or .mf4.")
+@click.option("--config", "config", default="hdde9", show_default=True,
+              help="Sensor configuration: built-in name or TOML path (names, units, SPNs).")
+@click.option("--rate-hz", type=float, default=10.0, show_default=True,
+              help="Sample rate of the output grid.")
+@click.option("--stale-s", type=float, default=None,
+              help="Staleness limit in seconds (default: 3 periods of each channel's message).")
+@click.option("--format", "fmt", default="auto", show_default=True,
+              type=click.Choice(["auto", "candump-log", "candump", "asc", "blf", "trc", "mf4"]),
+              help="Log format (auto: by suffix, candump text by content).")
+@click.option("--dbc", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="J1939 DBC to use instead of sfdia's own (signals need an SPN attribute).")
+@click.option("--quiet", "-q", is_flag=True, help="Print only errors.")
+def command(log: Path, out: Path, config: str, rate_hz: float, stale_s: float | None, fmt: str,
+            dbc: Path | None, quiet: bool) -> None:
+    """Convert a CAN log (J1939) or a data file into a table of sensor channels at a uniform
+    rate."""
+    from rich.console import Console
+
+    from sfdia.io.canlog import can_log_to_table, read_can_log
+    from sfdia.realtime.channels import SensorMap
+    from sfdia.realtime.codec import J1939Codec, default_codec
+    from sfdia.signals import load_config
+
+    # arguments first, so a mistake is reported before a long read
+    if out.suffix.lower() not in OUT_SUFFIXES:
+        raise ConfigError(f"--out {out}: unsupported suffix; allowed: {', '.join(OUT_SUFFIXES)}")
+    if not (math.isfinite(rate_hz) and 0 < rate_hz <= 10000):
+        raise ConfigError(f"--rate-hz {rate_hz}: expected a rate in Hz in (0, 10000]")
+    if stale_s is not None and not (math.isfinite(stale_s) and stale_s > 0):
+        raise ConfigError(f"--stale-s {stale_s}: expected a positive number of seconds")
+    cfg = load_config(config)
+    SensorMap.from_config(cfg, default_codec() if dbc is None else J1939Codec(dbc))
+    if not log.is_file():
+        raise DataError(f"{log}: no such file")
+    quiet = quiet or bool(os.environ.get("SFDIA_QUIET"))
+    console = Console(stderr=True, quiet=quiet)
+    if fmt == "auto" and log.suffix.lower() in DATA_SUFFIXES:
+        # a table already (CSV, Parquet, MDF): the configuration's channels at the rate
+        from sfdia.io.load import load_data
+
+        with console.status(f"reading {log.name} ..."):
+            table = load_data(log, cfg, rate_hz)
+        with console.status(f"writing {out} ..."):
+            write_table(table, out)
+        console.print(f"{log} -> {out}: {len(table)} samples of {', '.join(table.channels)}")
+        return
+    with console.status(f"reading {log.name} ..."):
+        frames = read_can_log(log, None if fmt == "auto" else fmt)
+    if len(frames) == 0 and fmt == "auto" and log.suffix.lower() == ".mf4":
+        from sfdia.io.load import load_data  # an MF4 of channels rather than of bus frames
+
+        table = load_data(log, cfg, rate_hz)
+        write_table(table, out)
+        console.print(f"{log} (channels, no CAN frames) -> {out}: {len(table)} samples")
+        return
+    with console.status(f"decoding {len(frames)} frames ..."):
+        table = can_log_to_table(frames, cfg, rate_hz=rate_hz, stale_s=stale_s, dbc=dbc)
+    with console.status(f"writing {out} ..."):
+        write_table(table, out)
+    if quiet:
+        return
+    _summary(console, frames, table, out)
+
+
+def _summary(console, frames, table, out: Path) -> None:
+    import numpy as np
+    from rich.table import Table as RichTable
+
+    rt = RichTable(title=f"{frames.source} ({frames.format}, {len(frames)} frames) -> {out}")
+    for col in ("channel", "unit", "valid %", "min", "max"):
+        rt.add_column(col, justify="right" if col not in ("channel", "unit") else "left")
+    for ch in table.channels:
+        v = table.frame[ch].to_numpy()
+        ok = np.isfinite(v)
+        rt.add_row(
+            ch, table.units.get(ch, ""), f"{100.0 * ok.mean():.1f}" if v.size else "-",
+            f"{np.nanmin(v):.4g}" if ok.any() else "-", f"{np.nanmax(v):.4g}" if ok.any() else "-",
+        )
+    console.print(rt)
+    console.print(f"{len(table)} samples at {table.meta['rate_hz']:g} Hz, "
+                  f"{frames.garbage} garbage line(s)")
+    for n in table.notes:
+        console.print(f"  note: {n}", highlight=False)
