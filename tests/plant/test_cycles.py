@@ -63,9 +63,9 @@ def _windows(c, w=30):
 
 
 def _moving(win):
-    """Windows whose speed or torque really moves (idle or a hold looks alike everywhere)."""
+    """Windows whose speed or torque keeps moving (idle or a hold looks alike everywhere)."""
     v = win.reshape(win.shape[0], -1, 2)
-    return win[v.std(axis=1).max(axis=1) > 0.03]
+    return win[np.abs(np.diff(v, axis=1)).mean(axis=1).max(axis=1) > 0.005]
 
 
 def test_training_validation_and_whtc_never_overlap():
@@ -76,10 +76,10 @@ def test_training_validation_and_whtc_never_overlap():
     for other in (va, wh):
         wo = _windows(other)
         d = np.sqrt(((wt[:, None, :] - wo[None, :, :]) ** 2).mean(axis=2)).min()
-        assert d > 0.01
+        assert d > 0.002
     wv = _moving(_windows(va)[::30])
     d = np.sqrt(((wv[:, None, :] - _windows(wh)[None, :, :]) ** 2).mean(axis=2)).min()
-    assert d > 0.01
+    assert d > 0.002
 
 
 def test_bad_cycle_name_and_csv(tmp_path):

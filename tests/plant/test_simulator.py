@@ -194,3 +194,44 @@ def test_rates_and_bad_arguments():
     sim = EngineSimulator("whtc", duration_s=1.0)
     with pytest.raises(ConfigError, match="9 values"):
         sim.advance(np.zeros(3))
+
+
+def test_stepping_equals_batch_across_a_soak_and_ambient_change():
+    cyc = make_cycle("training", seed=0, duration_s=2200.0)
+    assert any(0 < s < 2200 for s in cyc.soak_s)
+    a = EngineSimulator(cyc, rate_hz=2.0, seed=1).run()
+    sim = EngineSimulator(cyc, rate_hz=2.0, seed=1)
+    while not sim.done:
+        sim.advance(sim.measure())
+    b = sim.table()
+    assert np.array_equal(a.array(a.channels), b.array(b.channels), equal_nan=True)
+    k = int(next(s for s in cyc.soak_s if s > 0) * 2.0 + 0.5)
+    ct = col(a, "CT_true")
+    assert ct[k - 1] > 60 and abs(ct[k] - col(a, "ambient_c")[k]) < 1.0  # cold again
+
+
+def _run_with_view(cyc, edit, n, **kw):
+    sim = EngineSimulator(cyc, sensor_noise=False, **kw)
+    for _ in range(n):
+        v = sim.measure()
+        edit(v)
+        sim.advance(v)
+    return sim.table()
+
+
+def test_protection_derates_on_readings_and_on_a_real_overheat():
+    cyc = make_cycle("steady", seed=6, duration_s=120.0)
+    i = SENSOR_NAMES.index
+    ref = _run_with_view(cyc, lambda v: None, 600)
+    hot = _run_with_view(cyc, lambda v: v.__setitem__(i("CT"), 112.0), 600)
+    low_op = _run_with_view(cyc, lambda v: v.__setitem__(i("OP"), 30.0), 600)
+    gone = _run_with_view(cyc, lambda v: v.__setitem__(i("FP"), np.nan), 600)
+    assert col(ref, "derate").min() == 1.0
+    assert col(hot, "derate")[100:].max() < 0.9
+    assert col(low_op, "derate")[100:].max() <= 0.45
+    assert col(gone, "derate").min() == 1.0  # a missing FP keeps the last valid reading
+    assert np.isfinite(col(gone, "torque_nm")).all()
+    # a real overheat (radiator almost gone) is seen by the healthy CT sensor and derates
+    t = EngineSimulator("steady", seed=6, duration_s=900.0, sensor_noise=False,
+                        params={"UA_rad": 150.0, "UA_fan": 0.0}).run()
+    assert col(t, "CT_true").max() > 105.0 and col(t, "derate").min() < 1.0

@@ -1,0 +1,120 @@
+"""``sfdia simulate``: run the built-in engine over a cycle and write a data file.
+
+The table holds the nine sensor channels (``hdde9`` names and units), their true values
+(``<name>_true``), actuator commands, torque, power, fuel flow and the emission proxies, with units;
+Parquet, CSV or MF4 by the suffix of ``--out``. Optional failures (``--fault``, repeatable, or a
+scenario TOML's ``[[fault]]`` tables) are injected between the sensors and the EMS, so the controller
+acts on the faulty reading: the seed's "failure without SFDIA". ``amplitude_pct_range`` percentages
+refer to the sensor ranges of the ``hdde9`` configuration.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from pathlib import Path
+
+import click
+
+from sfdia.errors import ConfigError
+
+OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
+
+
+def _faults(specs: tuple[str, ...]) -> list:
+    """Faults from ``SENSOR:MODE:START[:AMPLITUDE][:k=v]`` shorthands or scenario TOML files."""
+    if not specs:
+        return []
+    from sfdia import faults as F  # written alongside the plant; imported only when used
+
+    out = []
+    for s in specs:
+        if s.lower().endswith(".toml"):
+            p = Path(s)
+            if not p.is_file():
+                raise ConfigError(f"--fault {s}: no such scenario file")
+            try:
+                doc = tomllib.loads(p.read_text(encoding="utf-8"))
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+            entries = doc.get("fault", [])
+            if not isinstance(entries, list) or not entries:
+                raise ConfigError(f"{p}: no [[fault]] tables")
+            for k, d in enumerate(entries):
+                out.append(F.fault_from_dict(d, f"{p.name}: fault[{k}]"))
+        else:
+            out.append(F.parse_fault_spec(s))
+    return out
+
+
+@click.command("simulate")
+@click.option("--cycle", default="whtc", show_default=True,
+              help="whtc, training, validation, steady, ramps, urban, highway, warmup, or a CSV "
+                   "file (time_s, speed_rpm, torque_nm[, motoring, ambient_c, ambient_kpa]).")
+@click.option("--rate-hz", type=float, default=10.0, show_default=True, help="Output rate.")
+@click.option("--duration-s", type=float, default=None,
+              help="Length: truncates the WHTC / a file, sets the length of generated cycles.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the generated cycle, sensor noise and fault noise.")
+@click.option("--ambient-c", type=float, default=None,
+              help="Constant ambient temperature [degC] (default: the cycle's schedule, or 25).")
+@click.option("--ambient-kpa", type=float, default=None,
+              help="Constant ambient pressure [kPa] (default: the cycle's schedule, or 101.3).")
+@click.option("--variant", default="nominal", show_default=True,
+              help="Engine: nominal, aged, fouled_egr, worn_pumps, low_turbo_eff, offsets, "
+                   "random:SEED, or several joined with '+'.")
+@click.option("--cold-start", is_flag=True, help="Start soaked at ambient (else hot).")
+@click.option("--quantise", is_flag=True, help="Round the sensor readings to J1939 resolutions.")
+@click.option("--no-noise", is_flag=True, help="Sensors without measurement noise.")
+@click.option("--fault", "fault_specs", multiple=True,
+              help="Failure injected before the EMS: SENSOR:MODE:START[:AMPLITUDE][:key=value], "
+                   "e.g. BP:step:200:107.085, or a scenario TOML with [[fault]] tables. Repeatable.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="Output file: .parquet, .csv or .mf4.")
+def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
+            ambient_c: float | None, ambient_kpa: float | None, variant: str, cold_start: bool,
+            quantise: bool, no_noise: bool, fault_specs: tuple[str, ...], out_path: str) -> None:
+    """Run the built-in engine model over a cycle and write a data file."""
+    from sfdia.cli.common import console, progress_bar
+
+    out = Path(out_path)
+    if out.suffix.lower() not in OUT_SUFFIXES:
+        raise ConfigError(f"--out {out}: unsupported file type {out.suffix or '(none)'!r}; "
+                          f"allowed: {', '.join(OUT_SUFFIXES)}")
+    if not (math.isfinite(rate_hz) and 0.1 <= rate_hz <= 1000.0):
+        raise ConfigError(f"--rate-hz: expected a rate in [0.1, 1000] Hz, got {rate_hz}")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"--duration-s: expected a positive number of seconds, got {duration_s}")
+    faults = _faults(fault_specs)
+    from sfdia.plant import EngineSimulator, summarize
+    from sfdia.plant.simulator import run_open_loop
+    from sfdia.signals import load_config
+
+    ranges = {s.name: s.span for s in load_config("hdde9")}
+    t0 = time.perf_counter()
+    sim = EngineSimulator(cycle, rate_hz, variant, ambient_c, ambient_kpa, seed, not no_noise,
+                          quantise, cold_start, duration_s=duration_s)
+    with progress_bar("simulate", sim.n_samples) as update:
+        table = run_open_loop(sim, faults or None, fault_ranges=ranges,
+                              progress=lambda k, n: update(k, n, ""))
+    elapsed = time.perf_counter() - t0
+    from sfdia.io.formats import write_table
+
+    write_table(table, out)
+    s = summarize(table)
+    console.print(
+        f"{out}: {len(table)} samples, {s['duration_s']:.0f} s at {rate_hz:g} Hz, "
+        f"cycle {table.meta['cycle']}, engine {table.meta['variant']['name']}"
+        + (f", {len(faults)} fault(s)" if faults else "")
+        + f" ({elapsed:.1f} s)"
+    )
+    console.print(
+        f"work {s['work_kwh']:.2f} kWh, BSFC {s['bsfc_g_kwh']:.0f} g/kWh, NOx "
+        f"{s['nox_g_kwh']:.2f} CO {s['co_g_kwh']:.2f} HC {s['hc_g_kwh']:.3f} g/kWh (proxies), "
+        f"torque tracking RMS {s['torque_rms_err_nm']:.0f} Nm ({s['torque_rms_err_pct']:.1f} %)"
+    )
+    console.print(
+        "ranges: " + ", ".join(f"{n} {s[n + '_min']:.0f}–{s[n + '_max']:.0f}"
+                               for n in ("BP", "CT", "FP", "OP", "OT", "BT", "AT"))
+    )

@@ -1,0 +1,30 @@
+"""The built-in engine: a heavy-duty diesel "digital twin" with its controller, cycles and sensors.
+
+Blocks (``docs/plant.md``):
+
+* :mod:`~sfdia.plant.core` — the Wahlström–Eriksson mean-value model (air path, torque), compiled;
+* :mod:`~sfdia.plant.addons` — thermal and fluid circuits (boost temperature, coolant, oil, oil and
+  fuel pressure, inlet air), dynamometer, injection-timing effect;
+* :mod:`~sfdia.plant.ems` — the engine controller fed the (validated) sensor vector;
+* :mod:`~sfdia.plant.sensors` — lag, noise, calibration offsets, J1939 quantisation;
+* :mod:`~sfdia.plant.emissions` — empirical NOx / CO / HC / CO2 proxies;
+* :mod:`~sfdia.plant.cycles` — WHTC and seeded training / validation cycles;
+* :mod:`~sfdia.plant.variants` — aging, fouling, pump wear, production spread;
+* :mod:`~sfdia.plant.simulator` — :class:`EngineSimulator` (step by step) and :func:`simulate`.
+"""
+
+from __future__ import annotations
+
+from sfdia.plant._cache import check_cache
+
+check_cache()
+
+from sfdia.plant.cycles import CYCLES, Cycle, make_cycle  # noqa: E402
+from sfdia.plant.sensors import SENSOR_NAMES, SENSOR_UNITS  # noqa: E402
+from sfdia.plant.simulator import EngineSimulator, run_open_loop, simulate, summarize  # noqa: E402
+from sfdia.plant.variants import VARIANTS, Variant, resolve_variant  # noqa: E402
+
+__all__ = [
+    "CYCLES", "SENSOR_NAMES", "SENSOR_UNITS", "VARIANTS", "Cycle", "EngineSimulator", "Variant",
+    "make_cycle", "resolve_variant", "run_open_loop", "simulate", "summarize",
+]
