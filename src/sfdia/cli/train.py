@@ -11,6 +11,32 @@ from sfdia.cli.common import config_option, console, parse_floats, progress_bar
 from sfdia.errors import ConfigError
 
 
+def parse_settings(items: tuple[str, ...]) -> dict:
+    """``("omega_slow=0.1", "persist_s=2")`` -> a dict of scheme settings (numbers, true/false,
+    inf or text); unknown keys are refused by :meth:`SchemeSettings.from_dict`."""
+    out: dict = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. omega_slow=0.1")
+        v = text.strip()
+        val: object
+        if v.lower() in ("true", "false"):
+            val = v.lower() == "true"
+        elif v == "inf":
+            val = "inf"
+        else:
+            try:
+                val = int(v)
+            except ValueError:
+                try:
+                    val = float(v)
+                except ValueError:
+                    val = v
+        out[key.strip()] = val
+    return out
+
+
 def train_summary_table(rows: list[dict]) -> RichTable:
     tab = RichTable(title="Estimators (validation RMS % of range, seed eq. 26)")
     for col in ("bank", "sensor", "inputs", "E1", "E2", "λ", "neurons", "RMS % val", "linear only",
@@ -46,6 +72,9 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 @click.option("--rate-hz", type=float, default=None, help="Sample rate of the scheme (default: the data's).")
 @click.option("--feature", "features", multiple=True,
               help="History input: a low-pass copy of a sensor, e.g. RPM@lp30s (repeatable).")
+@click.option("--feature-search/--no-feature-search", default=True, show_default=True,
+              help="With --feature: each network also tries its inputs without history features "
+                   "and keeps the better on validation.")
 @click.option("--grid", type=click.Choice(["full", "quick"]), default="full", show_default=True,
               help="Hyper-parameter grid over E1, E2, λ (seed Table 2 ranges).")
 @click.option("--E1", "e1", default=None, help="Comma-separated E1 values (overrides the grid).")
@@ -57,9 +86,19 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 @click.option("--logic", type=click.Choice(["unified", "seed-latch", "seed-intermittent"]),
               default="unified", show_default=True, help="Decision logic stored with the model.")
 @click.option("--tune/--no-tune", default=True, show_default=True,
-              help="Calibrate thresholds on the validation data (ours method) right away.")
-def command(data, val, out, config_name, rate_hz, features, grid, e1, e2, lam, n_max, passes, jobs,
-            logic, tune) -> None:
+              help="Calibrate thresholds on the validation data right away.")
+@click.option("--tune-method", type=click.Choice(["ours", "seed", "robust"]), default="ours",
+              show_default=True, help="Calibration used with --tune (see `sfdia tune --help`).")
+@click.option("--own-history", is_flag=True, default=False,
+              help="Give each monitored sensor's estimators its own history features "
+                   "(--feature on that sensor); never its current value.")
+@click.option("--hygiene", is_flag=True, default=False,
+              help="Train only on the samples the hygiene check keeps (engine off, engine "
+                   "start, stale rows, glitches, gaps excluded; docs/data.md).")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+              help="Scheme setting stored with the model, e.g. omega_slow=0.1 (repeatable).")
+def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, n_max, passes, jobs,
+            logic, tune, tune_method, own_history, hygiene, sets) -> None:
     """Fit the residual and approximation banks on fault-free DATA files."""
     from sfdia.io.load import load_many
     from sfdia.nets import EmranConfig
@@ -93,18 +132,30 @@ def command(data, val, out, config_name, rate_hz, features, grid, e1, e2, lam, n
     for n in tr.notes + va.notes:
         console.print(f"  note: {n}")
     settings = SchemeSettings.preset(logic)
+    if sets:
+        settings = SchemeSettings.from_dict({**settings.to_dict(), **parse_settings(sets)})
+    tr_mask = va_mask = None
+    if hygiene:
+        from sfdia.training.robust import hygiene_mask
+
+        tr_mask = hygiene_mask(list(data), cfg, rate_hz)
+        va_mask = hygiene_mask(list(val), cfg, rate_hz)
+        console.print(f"hygiene: training on {int(tr_mask.sum())} of {len(tr_mask)} samples, "
+                      f"validating on {int(va_mask.sum())} of {len(va_mask)}")
     with progress_bar("EMRAN search", len(g.points()) * 2 * len(cfg.monitored)) as upd:
         res = train(tr, va, cfg, rate_hz=rate_hz, features=feats, grid=g,
                     base=EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=n_max),
-                    settings=settings, passes=passes, n_jobs=jobs, progress=upd)
+                    settings=settings, passes=passes, feature_search=feature_search, n_jobs=jobs,
+                    progress=upd, train_mask=tr_mask, val_mask=va_mask, own_history=own_history)
     model = res.model
     model.training["train_files"] = [str(Path(p)) for p in data]
     model.training["val_files"] = [str(Path(p)) for p in val]
     console.print(train_summary_table(res.table_rows()))
     if tune:
-        tr_res = tune_fn(model, va, method="ours")
+        tr_res = tune_fn(model, va, method=tune_method,
+                         mask=va_mask if tune_method == "robust" else None)
         model.thresholds = tr_res.thresholds
-        console.print(tune_summary_table(tr_res.rows, "ours"))
+        console.print(tune_summary_table(tr_res.rows, tune_method))
     save_model(model, out)
     console.print(f"model written to {out} ({model.memory_bytes() / 1024:.0f} KiB of networks; "
                   f"{res.seconds:.1f} s)")

@@ -13,13 +13,16 @@ from sfdia.cli.train import tune_summary_table
               help="Model directory (updated in place, atomically).")
 @click.option("--val", "val", multiple=True, required=True, type=click.Path(dir_okay=False),
               help="Fault-free validation data; repeatable.")
-@click.option("--method", type=click.Choice(["ours", "seed"]), default="ours", show_default=True,
-              help="seed: T = factor·max|fast|; ours: each filter's own peak with an extreme-value floor.")
+@click.option("--method", type=click.Choice(["ours", "seed", "robust"]), default="ours", show_default=True,
+              help="seed: T = factor·max|fast|; ours: each filter's own peak with an extreme-value "
+              "floor; robust: as ours, per recording after its warm-up, hygiene-masked, "
+              "persistence-aware (real logs).")
 @click.option("--fast-factor", type=float, default=None, help="Factor on max|fast| for T_fast.")
 @click.option("--slow-factor", default=None,
               help="Factor for T_slow: one number or per sensor, e.g. BP=1.2,CT=1.15,FP=1.15.")
-@click.option("--target-hours", type=float, default=1000.0, show_default=True,
-              help="ours: nominal hours per expected false alarm for the extreme-value floor.")
+@click.option("--target-hours", type=float, default=None,
+              help="ours: raise thresholds to the level a Gumbel fit expects once in this many "
+                   "nominal hours (extreme-value floor; off by default).")
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours) -> None:
     """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it."""
     from sfdia.io.load import load_many
@@ -27,8 +30,13 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours) -> N
 
     model = load_model(model_dir)
     va = load_many(list(val), model.config, model.rate_hz)
+    mask = None
+    if method == "robust":
+        from sfdia.training.robust import hygiene_mask
+
+        mask = hygiene_mask(list(val), model.config, model.rate_hz)
     res = tune(model, va, method=method, fast_factor=fast_factor,
-               slow_factor=parse_factors(slow_factor), target_hours=target_hours)
+               slow_factor=parse_factors(slow_factor), target_hours=target_hours, mask=mask)
     model.thresholds = res.thresholds
     save_model(model, model_dir)
     console.print(tune_summary_table(res.rows, method))

@@ -98,15 +98,24 @@ class TrainResult:
         ]
 
 
-def default_inputs(config: SensorConfig, features: Sequence[Feature]
+def default_inputs(config: SensorConfig, features: Sequence[Feature], own_history: bool = False
                    ) -> tuple[list[list[str]], list[list[str]]]:
-    """Residual bank: trusted sensors and their features; approximation: all but the sensor itself."""
+    """Residual bank: trusted sensors and their features; approximation: all but the sensor itself.
+
+    ``own_history``: both banks of sensor i also take the history features of sensor i itself
+    (never its current value). A slow sensor (a temperature) is best predicted from its own recent
+    past; a failure enters that past only through the low-pass, so a step still leaves a residual
+    that decays with the feature's time constant. In the approximation bank the history is that of
+    the validated vector, which holds the estimate while the sensor is accommodated.
+    """
     trusted = set(config.trusted)
     res, app = [], []
     for name in config.monitored:
-        res.append([n for n in config.trusted] + [f.name for f in features if f.source in trusted])
+        own = [f.name for f in features if own_history and f.source == name]
+        res.append([n for n in config.trusted] + [f.name for f in features if f.source in trusted]
+                   + own)
         app.append([n for n in config.names if n != name]
-                   + [f.name for f in features if f.source != name])
+                   + [f.name for f in features if f.source != name] + own)
     return res, app
 
 
@@ -130,10 +139,17 @@ def train(
     train_mask: np.ndarray | None = None,
     val_mask: np.ndarray | None = None,
     passes: int = 1,
+    feature_search: bool = False,
     n_jobs: int | None = None,
     progress: Callable[[int, int, str], None] | None = None,
+    own_history: bool = False,
 ) -> TrainResult:
-    """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet)."""
+    """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
+
+    ``own_history``: see :func:`default_inputs` (monitored sensors' own history features).
+    ``feature_search``: every network also tries its inputs *without* the history features, and
+    keeps whichever input set validates better (history helps thermal sensors, rarely pressures).
+    """
     t_start = time.perf_counter()
     grid = grid or SearchGrid()
     grid.check()
@@ -171,14 +187,19 @@ def train(
     Ftr = feature_matrix(proto, Xtr)
     Fva = feature_matrix(proto, Xva)
     ttr = train_data.t - train_data.t[0]
-    res_in, app_in = default_inputs(config, features)
+    res_in, app_in = default_inputs(config, features, own_history)
+    res_static, app_static = default_inputs(config, ())
     fnames = proto.feature_names
     jobs = []
-    for bank, ins in (("residual", res_in), ("approximation", app_in)):
+    for bank, ins, static in (("residual", res_in, res_static),
+                              ("approximation", app_in, app_static)):
         for i, name in enumerate(config.monitored):
-            jobs.append((bank, name, ins[i]))
+            cands = [ins[i]]
+            if feature_search and features and static[i] != ins[i]:
+                cands.append(static[i])
+            jobs.append((bank, name, cands))
     points = grid.points()
-    total = len(jobs) * len(points)
+    total = sum(len(c) for _, _, c in jobs) * len(points)
     done = [0]
 
     def fit_one(bank: str, name: str, ins: list[str], pt: tuple[float, float, float]):
@@ -197,16 +218,20 @@ def train(
     reports: list[NetReport] = []
     estimators: dict[tuple[str, str], HybridEstimator] = {}
     with ThreadPoolExecutor(max_workers=n_jobs) as pool:
-        for bank, name, ins in jobs:
-            futures = [pool.submit(fit_one, bank, name, ins, pt) for pt in points]
+        chosen_inputs: dict[tuple[str, str], list[str]] = {}
+        for bank, name, cands in jobs:
+            futures = [(pool.submit(fit_one, bank, name, ins, pt), pt, ins)
+                       for ins in cands for pt in points]
             results = []
-            for fut, pt in zip(futures, points, strict=True):
+            for fut, pt, ins in futures:
                 est, r = fut.result()
-                results.append((r if np.isfinite(r) else np.inf, pt, est))
+                results.append((r if np.isfinite(r) else np.inf, pt, est, ins))
                 done[0] += 1
                 if progress:
                     progress(done[0], total, f"{bank} {name}")
-            best_r, best_pt, best = min(results, key=lambda z: (z[0], z[2].neurons))
+            best_r, best_pt, best, ins = min(results, key=lambda z: (z[0], z[2].neurons))
+            chosen_inputs[(bank, name)] = ins
+            results = [z[:3] for z in results if z[3] == ins]
             j = config.index(name)
             idx = [fnames.index(n) for n in ins]
             ytr = lo[j] + span[j] * best.predict(np.where(np.isfinite(Ftr[:, idx]), Ftr[:, idx], 0.0))
@@ -223,9 +248,11 @@ def train(
               for j, n in enumerate(names)}
     model = Model(
         config=config, rate_hz=rate_hz, features=list(features), lo=lo, span=span,
-        residual=[estimators[("residual", n)] for n in config.monitored], residual_inputs=res_in,
+        residual=[estimators[("residual", n)] for n in config.monitored],
+        residual_inputs=[chosen_inputs[("residual", n)] for n in config.monitored],
         approximation=[estimators[("approximation", n)] for n in config.monitored],
-        approximation_inputs=app_in, settings=settings or SchemeSettings(),
+        approximation_inputs=[chosen_inputs[("approximation", n)] for n in config.monitored],
+        settings=settings or SchemeSettings(),
         validation_range=vrange,
         training={
             "train_samples": len(train_data), "train_usable": int(ok_tr.sum()),
@@ -234,7 +261,9 @@ def train(
             "train_source": train_data.meta.get("source", ""),
             "val_source": val_data.meta.get("source", ""),
             "grid": {"E1": list(grid.E1), "E2": list(grid.E2), "lambda": list(grid.lam)},
-            "base": base.to_dict(), "passes": passes,
+            "feature_search": feature_search,
+            "rms_pct_val": {f"{r.bank}.{r.sensor}": r.rms_pct_val for r in reports},
+            "base": base.to_dict(), "passes": passes, "own_history": own_history,
             "train_notes": list(train_data.notes), "val_notes": list(val_data.notes),
             "train_ranges": {n: [float(lo[j]), float(lo[j] + span[j])] for j, n in enumerate(names)},
         },

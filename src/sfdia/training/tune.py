@@ -8,7 +8,7 @@ filtered residuals. Then, per monitored sensor i:
 * ``ours``: each threshold is scaled from its *own* filter's nominal peak, T_fast,i = m_fast ·
   max|fast_i| and T_slow,i = m_slow · max|slow_i|, and raised where needed to the level a Gumbel fit
   of the per-block maxima (``block_s``) predicts is exceeded once in ``target_hours`` of nominal
-  operation. Scaling T_slow from the slow residual puts it much closer to what nominal data really
+  operation (optional: ``target_hours``). Scaling T_slow from the slow residual puts it much closer to what nominal data really
   reaches (so it accommodates sooner than the seed's rule); the extreme-value floor guards against
   a validation set too short to have seen the residual's tail.
 
@@ -32,7 +32,7 @@ from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.runtime import Scheme
 from sfdia.scheme.settings import SchemeSettings
 
-METHODS = ("seed", "ours")
+METHODS = ("seed", "ours", "robust")  # robust: sfdia.training.robust (real logs)
 WARMUP_S = 10.0  # filters start at zero: skip their first seconds
 
 
@@ -68,7 +68,7 @@ def tune(
     method: str = "ours",
     fast_factor: float | None = None,
     slow_factor: float | Mapping[str, float] | None = None,
-    target_hours: float = 1000.0,
+    target_hours: float | None = None,
     block_s: float = 60.0,
     settings: SchemeSettings | None = None,
     h_pct: float = 50.0,
@@ -77,16 +77,25 @@ def tune(
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
 
     ``slow_factor`` may be one number or a per-sensor mapping (seed: ``{"BP": 1.2}``, 1.15 otherwise).
-    Defaults: seed 1.1 / 1.15; ours 1.25 / 1.5 with the Gumbel floor for ``target_hours``.
+    Defaults: seed 1.1 / 1.15; ours 1.25 / 1.25, with a Gumbel floor when ``target_hours`` is given.
     ``mask`` excludes samples (e.g. gaps).
     """
     if fast_factor is None:
         fast_factor = 1.1 if method == "seed" else 1.25
     if slow_factor is None:
-        slow_factor = 1.15 if method == "seed" else 1.5
+        slow_factor = 1.15 if method == "seed" else 1.25
     if method not in METHODS:
         raise ConfigError(f"tuning method {method!r}; allowed: {', '.join(METHODS)}")
     settings = settings or model.settings
+    if method == "robust":
+        # per recording, warm-up and persistence aware, heavy-tail floor: see training/robust.py
+        from sfdia.training.robust import tune_robust
+
+        th, rrows = tune_robust(model, val_data, settings=settings, margin_fast=fast_factor,
+                                margin_slow=float(slow_factor) if not isinstance(
+                                    slow_factor, Mapping) else 1.25,
+                                target_hours=target_hours or 1000.0, block_s=block_s, mask=mask)
+        return TuneResult(th, _robust_rows(model, th, rrows, settings, h_pct), [])
     mon = model.monitored
     k = len(mon)
     off = settings.with_(online_learning=False, accommodation=False)
@@ -109,11 +118,11 @@ def tune(
     for i, name in enumerate(mon):
         fmax = float(np.max(np.abs(trace.R_fast[use, i])))
         smax = float(np.max(np.abs(trace.R_slow[use, i])))
-        ks = factor(name, 1.15 if method == "seed" else 1.5)
+        ks = factor(name, 1.15 if method == "seed" else 1.25)
         Tf[i] = fast_factor * fmax
         Ts[i] = ks * (fmax if method == "seed" else smax)
         g_fast = g_slow = float("nan")
-        if method == "ours":
+        if method == "ours" and target_hours is not None:
             block = max(1, round(block_s * model.rate_hz))
             nblocks = target_hours * 3600.0 / block_s
             g_fast = gumbel_level(np.abs(trace.R_fast[use, i]), block, nblocks)
@@ -142,3 +151,19 @@ def tune(
                "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
                "rows": rows, "val_samples": int(use.sum()), "warmup_s": WARMUP_S}
     return TuneResult(Thresholds(Tf, Ts, method, details), rows, trade)
+
+
+def _robust_rows(model: Model, th: Thresholds, rows: list[dict[str, Any]],
+                 settings: SchemeSettings, h_pct: float) -> list[dict[str, Any]]:
+    """The robust method's report in the columns of the seed's Table 35 (``sfdia tune``)."""
+    out = []
+    for i, r in enumerate(rows):
+        lo, hi = model.validation_range.get(r["sensor"], (np.nan, np.nan))
+        H = h_pct / 100.0 * (hi - lo)
+        out.append({**r, "val_max": hi, "val_min": lo, "H": H,
+                    "max_slow": r["max_slow_persistent"],
+                    "factor_fast": th.details["margin_fast"],
+                    "factor_slow": th.details["margin_slow"],
+                    "predicted_step_delay_s": _step_delay(float(th.T_slow[i]), H,
+                                                          settings.omega_slow)})
+    return out

@@ -1,0 +1,320 @@
+"""The seed's experiment on the built-in engine, end to end (``sfdia demo``).
+
+1. Fault-free training (3.6 h) and validation (1.17 h) sets at 5 Hz from the plant's seeded duty
+   cycles, hot engine (no soak events), constant ambient pressure (the seed's test cell) — cached by a hash of their
+   settings and of the plant's code, so a second run skips them.
+2. Two models, each trained with the EMRAN hyper-parameter search and tuned:
+   *seed* — the seed's static inputs, its threshold rule (1.1 / 1.2 / 1.15 × max|fast|) and logics
+   (FM1/FM2 latch at once, FM3 at the third pulse);
+   *ours* — history inputs (low-pass copies of load-related signals), our calibration and the
+   unified episode logic.
+3. The experiment matrix closed-loop on a hot WHTC at 10 Hz: fault-free baseline (EMS on the raw
+   sensors), nominal runs with the scheme in the loop, a BP step alone without and with
+   accommodation (seed Table 17 against Table 26), and — as in the seed's real-time test, one run
+   per failure mode — FM1, FM2 and FM3 on BP, CT and FP at the seed's onsets and amplitudes, with
+   accommodation, once per model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sfdia import __version__
+from sfdia.demo import seed_reference as SEED
+from sfdia.evaluation.pipeline import engine_block, run_plant
+from sfdia.evaluation.results import build_result
+from sfdia.faults import Fault
+from sfdia.io.formats import read_table, write_table
+from sfdia.io.table import Table
+from sfdia.scheme import Feature, Model, SchemeSettings, SchemeTrace
+from sfdia.signals import load_config
+from sfdia.training import SearchGrid, TrainResult, load_model, save_model, train, tune
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    quick: bool = False
+    seed: int = 0
+    train_s: float = 3.6 * 3600
+    val_s: float = 1.17 * 3600
+    data_rate_hz: float = 5.0
+    run_rate_hz: float = 10.0
+    test_cycle: str = "whtc"
+    test_s: float | None = None  # None: the whole WHTC (1800 s)
+    ambient_c: float = 25.0
+    ambient_kpa: float = 101.3
+    # load history at three time scales: coolant and oil temperatures integrate the heat input
+    features: tuple[str, ...] = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s")
+
+    @classmethod
+    def make(cls, quick: bool, seed: int = 0) -> DemoConfig:
+        if quick:
+            return cls(quick=True, seed=seed, train_s=2400.0, val_s=1200.0, test_s=800.0)
+        return cls(seed=seed)
+
+    def grid(self) -> SearchGrid:
+        if self.quick:
+            return SearchGrid(E1=(0.05, 0.1), E2=(0.2,), lam=(0.6,))
+        return SearchGrid(E1=(0.02, 0.05, 0.1, 0.2, 0.3), E2=(0.1, 0.2, 0.4, 0.8),
+                          lam=(0.3, 0.6, 1.0))
+
+
+def _code_hash() -> str:
+    """Hash of the plant's source, so cached data are regenerated when the engine model changes."""
+    import sfdia.plant as plant
+
+    h = hashlib.sha256()
+    for p in sorted(Path(plant.__file__).parent.glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _key(doc: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass
+class Stage:
+    name: str
+    seconds: float
+    cached: bool = False
+    detail: str = ""
+
+
+@dataclass
+class RunRecord:
+    """One closed-loop run of the matrix."""
+
+    name: str
+    variant: str  # "seed" or "ours"
+    mode: str  # FM1 FM2 FM3 (BP, CT and FP in one run), nominal, BP-step, BP-step-noacc
+    sensor: str | None
+    result: dict[str, Any]
+    trace: SchemeTrace | None = None
+    truth: np.ndarray | None = None
+    table: Table | None = None
+    faults: list[Fault] = field(default_factory=list)
+
+
+@dataclass
+class DemoResult:
+    config: DemoConfig
+    stages: list[Stage]
+    training: dict[str, TrainResult | None]
+    tuning: dict[str, list[dict[str, Any]]]
+    models: dict[str, Model]
+    runs: list[RunRecord]
+    baseline: Table
+    seconds: float = 0.0
+
+
+def seed_mode_faults(mode: str) -> list[Fault]:
+    """The seed's real-time test of one failure mode: BP, CT and FP fail at their own onsets."""
+    return [f for s in SEED.MONITORED for f in seed_faults(mode, s)]
+
+
+def seed_faults(mode: str, sensor: str) -> list[Fault]:
+    """The seed's failure of ``mode`` (FM1 step, FM2 ramp, FM3 intermittent) on ``sensor``."""
+    H = SEED.TUNING[sensor]["H"]
+    t0 = SEED.ONSET[mode][sensor]
+    if mode == "FM1":
+        return [Fault(sensor, "step", t0, amplitude=H)]
+    if mode == "FM2":
+        return [Fault(sensor, "ramp", t0, amplitude=H, ramp_s=SEED.RAMP_S)]
+    return [Fault(sensor, "intermittent", t0, amplitude=H, pulse_s=SEED.PULSE_S, gap_s=SEED.GAP_S,
+                  pulses=SEED.PULSES)]
+
+
+def seed_settings(mode: str) -> SchemeSettings:
+    """The seed's logic for a failure mode: FM1/FM2 latch at once, FM3 at the third episode."""
+    return SchemeSettings.preset("seed-intermittent" if mode == "FM3" else "seed-latch")
+
+
+class Demo:
+    """Runs the experiment; ``progress(stage, done, total)`` is called along the way."""
+
+    def __init__(self, cfg: DemoConfig, cache_dir: Path,
+                 progress: Callable[[str, int, int], None] | None = None) -> None:
+        self.cfg = cfg
+        self.cache = Path(cache_dir)
+        self.progress = progress or (lambda stage, done, total: None)
+        self.stages: list[Stage] = []
+        self.names = load_config("hdde9").names
+
+    # --- data ------------------------------------------------------------------------------------
+    def _plant_table(self, cycle: str, seed: int, duration_s: float | None, rate_hz: float) -> Table:
+        from sfdia.plant import EngineSimulator, make_cycle
+
+        doc = {"hot": True, "cycle": cycle, "seed": seed, "duration_s": duration_s, "rate_hz": rate_hz,
+               "ambient_kpa": self.cfg.ambient_kpa, "sfdia": __version__, "plant": _code_hash()}
+        path = self.cache / "data" / f"{cycle}-{_key(doc)}.parquet"
+        t0 = time.perf_counter()
+        key = _key(doc)
+        if path.exists():
+            tab = read_table(path)
+            tab.meta["cache_key"] = key
+            self.stages.append(Stage(f"data: {cycle}", time.perf_counter() - t0, True, str(path)))
+            return tab
+        # the seed's data came from a hot engine in a test cell: no soak (cold start) events
+        cyc = dataclasses.replace(make_cycle(cycle, seed=seed, duration_s=duration_s), soak_s=())
+        sim = EngineSimulator(cyc, rate_hz=rate_hz, seed=seed, ambient_kpa=self.cfg.ambient_kpa)
+        tab = sim.run(progress=lambda d, n: self.progress(f"simulating {cycle}", d, n))
+        write_table(tab, path)
+        tab.meta["cache_key"] = key
+        self.stages.append(Stage(f"data: {cycle}", time.perf_counter() - t0, False,
+                                 f"{len(tab)} samples at {rate_hz:g} Hz"))
+        return tab
+
+    # --- models ----------------------------------------------------------------------------------
+    def _model(self, variant: str, tr: Table, va: Table) -> tuple[Model, TrainResult | None,
+                                                                  list[dict[str, Any]]]:
+        cfg = self.cfg
+        feats = [Feature.parse(f) for f in cfg.features] if variant == "ours" else []
+        grid = cfg.grid()
+        doc = {"variant": variant, "features": [f.name for f in feats], "grid": asdict(grid),
+               "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
+               "sfdia": __version__, "plant": _code_hash(), "train_s": cfg.train_s,
+               "val_s": cfg.val_s, "seed": cfg.seed, "feature_search": bool(feats)}
+        path = self.cache / "models" / f"{variant}-{_key(doc)}"
+        t0 = time.perf_counter()
+        if (path / "manifest.json").exists():
+            model = load_model(path)
+            rows = model.thresholds.details.get("rows", []) if model.thresholds else []
+            self.stages.append(Stage(f"model: {variant}", time.perf_counter() - t0, True, str(path)))
+            return model, None, rows
+        hdde9 = load_config("hdde9")
+        res = train(tr, va, hdde9, rate_hz=cfg.data_rate_hz, features=feats, grid=grid,
+                    feature_search=bool(feats),
+                    settings=SchemeSettings.preset("seed-latch" if variant == "seed" else "unified"),
+                    progress=lambda d, n, lab: self.progress(f"training ({variant}): {lab}", d, n))
+        if variant == "seed":
+            tu = tune(res.model, va, method="seed", fast_factor=1.1,
+                      slow_factor={"BP": 1.2, "CT": 1.15, "FP": 1.15})
+        else:
+            tu = tune(res.model, va, method="ours")
+        res.model.thresholds = tu.thresholds
+        save_model(res.model, path)
+        self.stages.append(Stage(f"model: {variant}", time.perf_counter() - t0, False,
+                                 f"{res.seconds:.1f} s search"))
+        return res.model, res, tu.rows
+
+    # --- runs ------------------------------------------------------------------------------------
+    def _plant(self) -> dict[str, Any]:
+        p: dict[str, Any] = {"cycle": self.cfg.test_cycle, "seed": self.cfg.seed + 100,
+                             "ambient_c": self.cfg.ambient_c, "ambient_kpa": self.cfg.ambient_kpa}
+        if self.cfg.test_s is not None:
+            p["duration_s"] = self.cfg.test_s
+        return p
+
+    def _run(self, name: str, variant: str, mode: str, sensor: str | None, model: Model,
+             settings: SchemeSettings, faults: list[Fault], baseline: Table) -> RunRecord:
+        trace, truth, table = run_plant(
+            model, settings, self._plant(), faults, rate_hz=self.cfg.run_rate_hz,
+            fault_seed=self.cfg.seed, closed_loop=True,
+            progress=lambda d, n: self.progress(f"closed loop: {name}", d, n))
+        engine = engine_block(table, baseline, trace, faults)
+        result = build_result(
+            trace, faults, truth, ranges=model.ranges(), accommodation=settings.accommodation,
+            scenario={"demo": name, "plant": self._plant(), "closed_loop": True},
+            configuration={"variant": variant, "settings": settings.to_dict(),
+                           "thresholds": model.thresholds.to_dict(model.monitored)},
+            seed=self.cfg.seed, engine=engine)
+        return RunRecord(name, variant, mode, sensor, result, trace, truth, table, faults)
+
+    def run(self) -> DemoResult:
+        t_start = time.perf_counter()
+        cfg = self.cfg
+        tr = self._plant_table("training", cfg.seed + 1, cfg.train_s, cfg.data_rate_hz)
+        va = self._plant_table("validation", cfg.seed + 2, cfg.val_s, cfg.data_rate_hz)
+        models, training, tuning = {}, {}, {}
+        for variant in ("seed", "ours"):
+            models[variant], training[variant], tuning[variant] = self._model(variant, tr, va)
+        from sfdia.plant import EngineSimulator
+
+        t0 = time.perf_counter()
+        baseline = EngineSimulator(**{**self._plant(), "rate_hz": cfg.run_rate_hz}).run()
+        self.stages.append(Stage("baseline run", time.perf_counter() - t0))
+        plan: list[tuple[str, str, str, str | None, SchemeSettings, list[Fault]]] = []
+        ours = models["ours"].settings
+        plan.append(("seed nominal", "seed", "nominal", None, seed_settings("FM1"), []))
+        plan.append(("ours nominal", "ours", "nominal", None, ours, []))
+        bp = seed_faults("FM1", "BP")
+        plan.append(("BP step without accommodation", "ours", "BP-step-noacc", "BP",
+                     ours.with_(accommodation=False), bp))
+        plan.append(("BP step with accommodation", "ours", "BP-step", "BP", ours, bp))
+        for mode in ("FM1", "FM2", "FM3"):
+            for variant in ("seed", "ours"):
+                st = seed_settings(mode) if variant == "seed" else ours
+                plan.append((f"{variant} {mode}", variant, mode, None, st, seed_mode_faults(mode)))
+        runs = []
+        t0 = time.perf_counter()
+        for k, (name, variant, mode, sensor, st, faults) in enumerate(plan):
+            self.progress("experiment matrix", k, len(plan))
+            runs.append(self._run(name, variant, mode, sensor, models[variant], st, faults,
+                                  baseline))
+        self.progress("experiment matrix", len(plan), len(plan))
+        self.stages.append(Stage("experiment matrix", time.perf_counter() - t0, False,
+                                 f"{len(plan)} closed-loop runs"))
+        return DemoResult(cfg, self.stages, training, tuning, models, runs, baseline,
+                          time.perf_counter() - t_start)
+
+
+def summary_rows(res: DemoResult) -> list[dict[str, Any]]:
+    """One row per fault run: delays and RMS % for seed and ours side by side with the seed's."""
+    rows = []
+    by = {(r.variant, r.mode): r for r in res.runs}
+    for mode in ("FM1", "FM2", "FM3"):
+        for sensor in SEED.MONITORED:
+            row: dict[str, Any] = {"mode": mode, "sensor": sensor,
+                                   "seed_paper_s": SEED.ACCOMMODATION_REALTIME[mode][sensor],
+                                   "seed_paper_offline_s": SEED.ACCOMMODATION_OFFLINE[mode][sensor],
+                                   "seed_paper_rms": SEED.RMS_ACCOMMODATED[mode][sensor]}
+            for variant in ("seed", "ours"):
+                r = by.get((variant, mode))
+                if r is None:
+                    continue
+                f = next(x for x in r.result["faults"] if x["sensor"] == sensor)
+                delays = ([p.get("accommodated_s") for p in f.get("pulse_metrics", [])]
+                          if mode == "FM3" else [f["accommodated_s"]])
+                row[f"{variant}_s"] = delays
+                row[f"{variant}_rms"] = f["rms_pct_accommodated"]
+                row[f"{variant}_learning_stop_s"] = f["learning_stopped_s"]
+                row[f"{variant}_latched_s"] = f["latched_s"]
+                row[f"{variant}_release"] = [e.get("release_delay_s") for e in f["episodes"]]
+            rows.append(row)
+    return rows
+
+
+def failed_checks(res: DemoResult) -> list[str]:
+    """What a run of the demo must show; an empty list means every check passed."""
+    problems = []
+    for r in res.runs:
+        fa = r.result["false_accommodations"]
+        if r.mode == "nominal" and fa:
+            problems.append(f"{r.name}: {len(fa)} false accommodation(s) on a fault-free run")
+        if r.mode in ("FM1", "FM2", "FM3", "BP-step"):
+            for f in r.result["faults"]:
+                if f["accommodated_s"] is None:
+                    problems.append(f"{r.name}: the {f['sensor']} failure was never accommodated")
+            if fa:
+                problems.append(f"{r.name}: {len(fa)} false accommodation(s)")
+    noacc = [r for r in res.runs if r.mode == "BP-step-noacc"]
+    acc = [r for r in res.runs if r.mode == "BP-step"]
+    if noacc and acc:
+        a = acc[0].result["engine"]
+        b = noacc[0].result["engine"]
+        worse = any((b.get(k) or 0) > (a.get(k) or math.inf) for k in ("power_rms_pct", "nox_rms_pct"))
+        if not worse:
+            problems.append("the run without accommodation did not deviate more from the baseline "
+                            "than the accommodated one")
+    return problems

@@ -1,0 +1,362 @@
+"""The demo's report: ``report.md`` (figures as PNG files beside it) and a self-contained
+``report.html`` (figures embedded), every number computed in the run, the seed's quoted beside it
+and labelled as such."""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+import platform
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sfdia import __version__
+from sfdia.demo import seed_reference as SEED
+from sfdia.demo.experiment import DemoResult, failed_checks, summary_rows
+from sfdia.io.atomic import write_text_atomic
+
+
+def _f(v: Any, nd: int = 2) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, list | tuple):
+        return ", ".join(_f(x, nd) for x in v) if v else "—"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "∞"
+        if math.isnan(v):
+            return "—"
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def _table(head: list[str], rows: list[list[Any]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    out += ["| " + " | ".join(_f(c) if not isinstance(c, str) else c for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+# --- figures -----------------------------------------------------------------------------------
+def _engine_figure(res: DemoResult, path: Path) -> Path | None:
+    """Torque, power and NOx proxy: baseline vs. BP step without and with accommodation
+    (the seed's figures 50–52)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from sfdia.io.atomic import atomic_path
+
+    runs = {r.mode: r for r in res.runs if r.mode in ("BP-step", "BP-step-noacc")}
+    if len(runs) < 2:
+        return None
+    base = res.baseline
+    fig = Figure(figsize=(11, 8.5), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(4, 1, sharex=True)
+    t0 = SEED.ONSET["FM1"]["BP"]
+    series = [("BP", "BP read by the EMS [kPa]"), ("torque_nm", "torque [N·m]"),
+              ("power_kw", "power [kW]"), ("nox_gps", "NOx proxy [g/s]")]
+    t = base.t
+    sel = (t >= t0 - 30) & (t <= t0 + 150)
+    for ax, (col, label) in zip(axes, series, strict=True):
+        if col == "BP":
+            ax.plot(t[sel], base.array(["BP"])[sel, 0], color="0.4", lw=1.2, label="baseline (no failure)")
+            na = runs["BP-step-noacc"]
+            ax.plot(na.trace.t[sel], na.trace.V[sel, 1], color="#d62728", lw=1.0,
+                    label="BP step, no accommodation")
+            ac = runs["BP-step"]
+            ax.plot(ac.trace.t[sel], ac.trace.V[sel, 1], color="#2ca02c", lw=1.0,
+                    label="BP step, accommodated (ours)")
+        else:
+            ax.plot(t[sel], base.array([col])[sel, 0], color="0.4", lw=1.2, label="baseline")
+            for mode, colr, lab in (("BP-step-noacc", "#d62728", "no accommodation"),
+                                    ("BP-step", "#2ca02c", "accommodated")):
+                tab = runs[mode].table
+                ax.plot(tab.t[sel], tab.array([col])[sel, 0], color=colr, lw=0.9, label=lab)
+        ax.axvline(t0, color="k", ls=":", lw=1)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[-1].set_xlabel("time [s] (hot WHTC; BP step of H = 107.085 kPa at 200 s)")
+    fig.suptitle("Engine with a failed boost-pressure sensor: without and with accommodation")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def _figures(res: DemoResult, fig_dir: Path) -> list[tuple[str, Path]]:
+    from sfdia.evaluation.plots import plot_sensor
+    from sfdia.evaluation.plots import _zoom as zoom
+
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    out: list[tuple[str, Path]] = []
+    p = _engine_figure(res, fig_dir / "engine_bp_step.png")
+    if p:
+        out.append(("Engine effect of a BP step (seed figs. 50–52)", p))
+    units = {s.name: s.unit for s in res.models["ours"].config.sensors}
+    for r in res.runs:
+        if r.mode not in ("FM1", "FM2", "FM3") or r.trace is None:
+            continue
+        if r.variant == "seed" and r.mode != "FM1":
+            continue
+        end = float(r.trace.t[-1])
+        for f in r.faults:
+            path = fig_dir / f"{r.variant}_{r.mode}_{f.sensor}.png"
+            plot_sensor(r.trace, f.sensor, path, true_values=r.truth, faults=[f],
+                        unit=units.get(f.sensor, ""), xlim=zoom(f, end))
+            out.append((f"{r.mode} on {f.sensor}, {r.variant} settings", path))
+    return out
+
+
+# --- text --------------------------------------------------------------------------------------
+def _models_section(res: DemoResult) -> str:
+    rows = []
+    for bank in ("approximation", "residual"):
+        for s in SEED.MONITORED:
+            n, e1, e2, lam = SEED.NETWORKS[bank][s]
+            row = [bank, s, SEED.RMS_PCT[bank][s], n, f"{e1:g}/{e2:g}/{lam:g}"]
+            for variant in ("seed", "ours"):
+                m = res.models[variant]
+                ests = m.approximation if bank == "approximation" else m.residual
+                est = ests[m.monitored.index(s)]
+                tr = res.training.get(variant)
+                rms = None
+                if tr is not None:
+                    rep = next(x for x in tr.reports if x.bank == bank and x.sensor == s)
+                    rms = rep.rms_pct_val
+                else:
+                    rms = m.training.get("rms_pct_val", {}).get(f"{bank}.{s}")
+                c = est.config
+                row += [rms, est.neurons, f"{c.E1:g}/{c.E2:g}/{c.lam:g}"]
+            rows.append(row)
+    head = ["bank", "sensor", "RMS % (seed paper)", "neurons (seed paper)", "E1/E2/λ (seed paper)",
+            "RMS % (our seed-style)", "neurons", "E1/E2/λ", "RMS % (ours)", "neurons", "E1/E2/λ"]
+    return ("## Estimators (seed Tables 4, 6, 33, 34)\n\nValidation RMS % of range (seed eq. 26). "
+            "*seed-style*: the seed's static inputs; *ours*: each network with or without the "
+            f"history inputs ({', '.join(res.config.features)}), whichever validates better.\n\n"
+            + _table(head, rows))
+
+
+def _tuning_section(res: DemoResult) -> str:
+    rows = []
+    for s in SEED.MONITORED:
+        p = SEED.TUNING[s]
+        row = [s, p["unit"], f"{p['val_min']:g}–{p['val_max']:g}", p["H"], p["max_fast"],
+               p["T_fast"], p["T_slow"]]
+        for variant in ("seed", "ours"):
+            r = next((x for x in res.tuning[variant] if x["sensor"] == s), None)
+            if r is None:
+                row += [None] * 4
+            else:
+                row += [f"{r['val_min']:.1f}–{r['val_max']:.1f}", r["max_fast"], r["T_fast"],
+                        r["T_slow"]]
+        rows.append(row)
+    head = ["sensor", "unit", "val. range (seed paper)", "H (seed paper)", "max fast (seed paper)",
+            "T_fast (seed paper)", "T_slow (seed paper)", "val. range (seed-style)", "max fast",
+            "T_fast", "T_slow", "val. range (ours)", "max fast", "T_fast", "T_slow"]
+    st = res.models["ours"].settings
+    return ("## Settings and thresholds (seed Tables 8, 35)\n\nFilters ω_fast = "
+            f"{st.omega_fast:g} rad/s, ω_slow = {st.omega_slow:g} rad/s (seed: 1 and 0.3). "
+            "Seed-style thresholds: T_fast = 1.1·max|fast|, T_slow = 1.2 (BP) / 1.15 (CT, FP) · "
+            "max|fast|. Ours: 1.25·max|fast| and 1.25·max|slow| (each filter's own nominal peak). "
+            "Failure amplitudes H are the seed's own "
+            f"(not 50 % of our ranges). Ours: logic *{st.logic}*, latch after {st.n_latch} "
+            f"episodes or {st.t_persist_s:g} s, release on the {st.release_on} residual at "
+            f"{st.release_ratio:g}·T, warm-up {st.warmup_s:g} s.\n\n" + _table(head, rows))
+
+
+def _accommodation_section(res: DemoResult) -> str:
+    rows = []
+    for r in summary_rows(res):
+        rows.append([r["mode"], r["sensor"], r["seed_paper_offline_s"], r["seed_paper_s"],
+                     r.get("seed_s"), r.get("ours_s"), r.get("seed_learning_stop_s"),
+                     r.get("ours_learning_stop_s"), r.get("seed_latched_s"),
+                     r.get("ours_latched_s")])
+    head = ["mode", "sensor", "seed paper, offline (s)", "seed paper, real time (s)",
+            "our seed-style (s)", "ours (s)", "learning stop, seed-style (s)",
+            "learning stop, ours (s)", "latched, seed-style (s)", "latched, ours (s)"]
+    return ("## Time to accommodate (seed Tables 10–13, 18, 20, 22) and to stop learning "
+            "(seed Table 12)\n\nSeconds from failure onset; FM3 lists each pulse. Closed loop "
+            f"on a hot WHTC at {res.config.run_rate_hz:g} Hz with the scheme between sensors and "
+            "EMS, all three sensors failing in one run per mode as in the seed's real-time test. "
+            f"Seed paper: learning stopped {SEED.LEARNING_STOP['FM1']} s after an FM1 onset, "
+            f"{SEED.LEARNING_STOP['FM2']} s (offline / real time) for FM2.\n\n" + _table(head, rows))
+
+
+def _rms_section(res: DemoResult) -> str:
+    rows = []
+    for r in summary_rows(res):
+        rows.append([r["mode"], r["sensor"], r["seed_paper_rms"], r.get("seed_rms"),
+                     r.get("ours_rms"), r.get("seed_release"), r.get("ours_release")])
+    head = ["mode", "sensor", "seed paper RMS %", "our seed-style RMS %", "ours RMS %",
+            "release delay, seed-style (s)", "release delay, ours (s)"]
+    return ("## RMS % of the validated signal during accommodation (seed Tables 19, 21, 23)\n\n"
+            "Seed eq. 26 over the accommodated samples against the true (fault-free) value, "
+            "range over the whole run. Release delay: episode end − pulse end (intermittent).\n\n"
+            + _table(head, rows))
+
+
+def _engine_section(res: DemoResult) -> str:
+    by = {r.mode: r for r in res.runs if r.variant == "ours"}
+    na, ac = by.get("BP-step-noacc"), by.get("BP-step")
+    parts = ["## The engine without and with accommodation (seed Tables 17, 24, 26)"]
+    if na and ac:
+        keys = [("work_kwh", "cycle work", "work"), ("nox_g_kwh", "NOx proxy", "nox"),
+                ("co_g_kwh", "CO proxy", "co"), ("hc_g_kwh", "HC proxy", "hc"),
+                ("co2_g_kwh", "CO2", "co2"), ("bsfc_g_kwh", "fuel (BSFC)", "fuel")]
+        rows = []
+        for k, lab, sk in keys:
+            e_na, e_ac = na.result["engine"], ac.result["engine"]
+            rows.append([lab, e_na[f"baseline_{k}"], e_na[k], e_na[f"{k}_diff_pct"], e_ac[k],
+                         e_ac[f"{k}_diff_pct"], SEED.NO_ACCOMMODATION[sk]])
+        parts.append("BP step of H = 107.085 kPa at 200 s, the rest of the cycle (seed Table 17: "
+                     "FTP cycle, their engine). Brake-specific values in g/kWh, work in kWh.\n\n"
+                     + _table(["", "baseline", "no accommodation", "diff %", "accommodated (ours)",
+                               "diff %", "seed paper, no accommodation, diff %"], rows))
+        rr = []
+        for key in ("power", "nox", "co", "hc", "co2"):
+            rr.append([key, na.result["engine"][f"{key}_rms_pct"], ac.result["engine"][f"{key}_rms_pct"]])
+        parts.append("RMS % against the baseline over the accommodation phase (BP step alone):\n\n"
+                     + _table(["signal", "no accommodation", "accommodated (ours)"], rr))
+    rows = []
+    for key in ("power", "nox", "co", "hc", "co2"):
+        row = [key]
+        for mode in ("FM1", "FM2", "FM3"):
+            row.append(SEED.ENGINE_RMS[key][mode])
+            for variant in ("seed", "ours"):
+                r = next((x for x in res.runs if x.variant == variant and x.mode == mode), None)
+                row.append(r.result["engine"][f"{key}_rms_pct"] if r else None)
+        rows.append(row)
+    head = ["signal"] + [f"{m} {w}" for m in ("FM1", "FM2", "FM3")
+                         for w in ("seed paper", "seed-style", "ours")]
+    parts.append("RMS % against the baseline during accommodation, one run per mode with BP, CT "
+                 "and FP failing (seed Table 26):\n\n" + _table(head, rows))
+    return "\n\n".join(parts)
+
+
+def _nominal_section(res: DemoResult) -> str:
+    rows = []
+    for r in res.runs:
+        rows.append([r.name, len(r.result["false_accommodations"]), r.result["false_learning_stops"],
+                     round(r.result["nominal_hours"], 3)])
+    return ("## False alarms\n\nAccommodation episodes outside a fault's window (including the "
+            "wrong sensor) and learning stops outside any fault window, per run.\n\n"
+            + _table(["run", "false accommodations", "false learning stops", "nominal hours"], rows))
+
+
+def _verdict(res: DemoResult) -> str:
+    lines = ["## Where we stand against the seed"]
+    better, worse = [], []
+    for r in summary_rows(res):
+        ours = r.get("ours_s") or []
+        seedp = r["seed_paper_s"]
+        seedp = list(seedp) if isinstance(seedp, tuple) else [seedp]
+        if not ours or any(v is None for v in ours):
+            worse.append(f"{r['mode']} {r['sensor']}: not accommodated on every pulse")
+            continue
+        d_ours = float(np.mean(ours))
+        d_seed = float(np.mean(seedp))
+        (better if d_ours <= d_seed else worse).append(
+            f"{r['mode']} {r['sensor']}: {d_ours:.2f} s vs. seed paper {d_seed:.2f} s")
+        if r.get("ours_rms") is not None:
+            (better if r["ours_rms"] <= r["seed_paper_rms"] else worse).append(
+                f"{r['mode']} {r['sensor']} RMS during accommodation: {r['ours_rms']:.2f} % vs. seed "
+                f"paper {r['seed_paper_rms']:.2f} %")
+    lines.append("Matched or beaten:\n\n" + ("\n".join(f"- {b}" for b in better) or "- nothing"))
+    lines.append("Not matched (said plainly):\n\n" + ("\n".join(f"- {w}" for w in worse) or "- nothing"))
+    problems = failed_checks(res)
+    lines.append("Checks of this run: " + ("all passed." if not problems else
+                                            "\n\n" + "\n".join(f"- FAILED: {p}" for p in problems)))
+    lines.append("The seed's numbers come from a real MP7-355E engine on the FTP cycle; ours from "
+                 "the built-in engine model on the WHTC. Compare the shape of the results, not the "
+                 "last decimal.")
+    return "\n\n".join(lines)
+
+
+def _header(res: DemoResult) -> str:
+    cfg = res.config
+    st = "\n".join(f"| {s.name} | {s.seconds:.1f} | {'cached' if s.cached else ''} | {s.detail} |"
+                   for s in res.stages)
+    return (f"# sfdia demo: the seed's experiment on the built-in engine\n\n"
+            f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by sfdia {__version__} on "
+            f"{platform.machine()} ({platform.python_version()}), in {res.seconds:.1f} s"
+            f"{' — quick mode (smaller data, fewer search points)' if cfg.quick else ''}. "
+            f"Seed {cfg.seed}; training {cfg.train_s / 3600:.2f} h and validation "
+            f"{cfg.val_s / 3600:.2f} h at {cfg.data_rate_hz:g} Hz; test: "
+            f"{cfg.test_cycle.upper()}{'' if cfg.test_s is None else f' (first {cfg.test_s:g} s)'}, hot, "
+            f"{cfg.ambient_c:g} °C, {cfg.ambient_kpa:g} kPa.\n\n"
+            "Every number below is computed in this run; numbers marked *seed paper* are quoted "
+            "from the dissertation.\n\n| stage | seconds | | |\n|---|---|---|---|\n" + st)
+
+
+def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
+    out_dir = Path(out_dir)
+    figs = _figures(res, out_dir / "figures")
+    sections = [_header(res), _verdict(res), _models_section(res), _tuning_section(res),
+                _accommodation_section(res), _rms_section(res), _engine_section(res),
+                _nominal_section(res)]
+    fig_md = "## Figures\n\n" + "\n\n".join(
+        f"### {title}\n\n![{title}](figures/{p.name})" for title, p in figs)
+    md = "\n\n".join([*sections, fig_md]) + "\n"
+    md_path = out_dir / "report.md"
+    write_text_atomic(md_path, md)
+    html_path = out_dir / "report.html"
+    write_text_atomic(html_path, _to_html(md, out_dir))
+    return md_path, html_path
+
+
+def _to_html(md: str, base: Path) -> str:
+    """A small Markdown → HTML conversion for this report's subset (headings, tables, lists,
+    paragraphs, images embedded as base64)."""
+    out = []
+    lines = md.splitlines()
+    i = 0
+
+    def inline(s: str) -> str:
+        s = html.escape(s)
+        s = re.sub(r"\*([^*]+)\*", r"<em>\1</em>", s)
+        return s
+
+    while i < len(lines):
+        ln = lines[i]
+        if ln.startswith("#"):
+            level = len(ln) - len(ln.lstrip("#"))
+            out.append(f"<h{level}>{inline(ln[level:].strip())}</h{level}>")
+        elif ln.startswith("!["):
+            m = re.match(r"!\[(.*)\]\((.*)\)", ln)
+            if m:
+                data = base64.b64encode((base / m.group(2)).read_bytes()).decode()
+                out.append(f'<figure><img alt="{html.escape(m.group(1))}" '
+                           f'src="data:image/png;base64,{data}"/></figure>')
+        elif ln.startswith("|"):
+            rows = []
+            while i < len(lines) and lines[i].startswith("|"):
+                rows.append([c.strip() for c in lines[i].strip("|").split("|")])
+                i += 1
+            i -= 1
+            head, body = rows[0], [r for r in rows[2:]]
+            out.append("<table><thead><tr>" + "".join(f"<th>{inline(c)}</th>" for c in head)
+                       + "</tr></thead><tbody>" + "".join(
+                           "<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r) + "</tr>"
+                           for r in body) + "</tbody></table>")
+        elif ln.startswith("- "):
+            items = []
+            while i < len(lines) and lines[i].startswith("- "):
+                items.append(f"<li>{inline(lines[i][2:])}</li>")
+                i += 1
+            i -= 1
+            out.append("<ul>" + "".join(items) + "</ul>")
+        elif ln.strip():
+            out.append(f"<p>{inline(ln)}</p>")
+        i += 1
+    style = ("body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;"
+             "color:#222}table{border-collapse:collapse;margin:1em 0;font-size:0.9em}"
+             "td,th{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f3f3f3}"
+             "td:first-child,th:first-child{text-align:left}img{max-width:100%}"
+             "h1{border-bottom:2px solid #444}h2{border-bottom:1px solid #aaa;margin-top:2em}")
+    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>sfdia demo report</title>"
+            f"<style>{style}</style></head><body>" + "\n".join(out) + "</body></html>\n")

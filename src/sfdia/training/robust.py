@@ -1,0 +1,154 @@
+"""Threshold calibration robust to heavy-tailed nominal residuals (``tune(method="robust")``).
+
+Real logs (docs/real-data.md) differ from the seed's simulated validation data in three ways that
+the seed's rule T = factor · max|fast| (seed §5.2, Table 35) does not survive:
+
+* the validation data are several recordings; joined into one table, the residual filters of one
+  recording would run on into the next, and every recording's engine start is a transient the
+  scheme never decides on (``SchemeSettings.warmup_s``). Here the scheme restarts at every
+  recording (``meta["parts"]`` of :func:`sfdia.io.load.load_many`) and the first ``warmup_s`` of
+  each are left out, exactly as a run of the scheme on each recording would see them;
+* samples the hygiene check excludes (``mask``: engine off, stale rows, glitches) are left out of
+  the statistics (the scheme still runs through them, so the filters see what they would see);
+* the tails are heavy: the largest nominal residual of a few hours is not the largest of a
+  thousand. Each threshold is ``margin`` times the largest filtered residual seen, and at least
+  the level a Gumbel fit of per-block maxima (``block_s``) predicts is exceeded once in
+  ``target_hours`` of operation (:func:`sfdia.training.tune.gumbel_level`).
+
+T_fast (learning enable, and the release level ``release_ratio`` · T_fast) is calibrated on the fast
+filter, T_slow (accommodation) on the slow filter, each on its own peak. With
+``SchemeSettings.persist_s`` > 0 the slow residual must stay above T_slow that long before an
+episode starts; the calibration then uses the *persistent* excursions only: the level the slow
+residual exceeds for ``persist_s`` without a break (the running minimum of |slow| over the
+persistence window), which is what the episode logic compares with T_slow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sfdia.errors import ConfigError
+from sfdia.io.table import Table
+from sfdia.scheme.model import Model, Thresholds
+from sfdia.scheme.runtime import Scheme
+from sfdia.scheme.settings import SchemeSettings
+from sfdia.signals import SensorConfig
+
+
+def _parts(table: Table) -> list[tuple[int, int]]:
+    """[start, stop) sample ranges of the recordings joined in ``table`` (one if not joined)."""
+    t = table.t
+    parts = table.meta.get("parts") or []
+    if not parts:
+        return [(0, len(t))]
+    out = []
+    for p in parts:
+        a = int(np.searchsorted(t, float(p["start_s"]) - 1e-9))
+        b = int(np.searchsorted(t, float(p["end_s"]) + 1e-9))
+        if b > a:
+            out.append((a, b))
+    return out
+
+
+def hygiene_mask(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float) -> np.ndarray:
+    """The hygiene check's usable-sample mask (:func:`sfdia.io.hygiene.check`) of each file, joined
+    like :func:`sfdia.io.load.load_many` joins the files (the sample between two files: False)."""
+    from sfdia.io.hygiene import check
+    from sfdia.io.load import load_data
+
+    masks: list[np.ndarray] = []
+    for p in paths:
+        if masks:
+            masks.append(np.zeros(1, dtype=bool))
+        masks.append(check(load_data(p, config, rate_hz), config).mask)
+    return np.concatenate(masks) if masks else np.zeros(0, dtype=bool)
+
+
+def persistent_level(x: np.ndarray, window: int) -> np.ndarray:
+    """Running minimum of ``x`` over the last ``window`` samples (the level held that long)."""
+    if window <= 1:
+        return x
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    pad = np.concatenate([np.full(window - 1, np.inf), x])
+    return sliding_window_view(pad, window).min(axis=1)
+
+
+def nominal_residuals(
+    model: Model, val_data: Table, settings: SchemeSettings, mask: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """|fast|, |slow| filtered residuals (n, k) of a nominal replay, restarted per recording,
+    and the mask of samples to calibrate on (after each recording's warm-up, ``mask`` applied)."""
+    k = len(model.monitored)
+    off = settings.with_(online_learning=False, accommodation=False)
+    inf = Thresholds(np.full(k, np.inf), np.full(k, np.inf))
+    n = len(val_data)
+    S = val_data.array(model.config.names)
+    t = val_data.t
+    fast = np.full((n, k), np.nan)
+    slow = np.full((n, k), np.nan)
+    use = np.zeros(n, dtype=bool)
+    warm = max(settings.warmup_s, 10.0)  # filters start at zero: never less than 10 s
+    for a, b in _parts(val_data):
+        tr = Scheme(model, off, inf).run(S[a:b], t[a:b])
+        fast[a:b] = np.abs(tr.R_fast)
+        slow[a:b] = np.abs(tr.R_slow)
+        use[a:b] = t[a:b] - t[a] >= warm
+    if mask is not None:
+        use &= np.asarray(mask, dtype=bool)
+    use &= np.all(np.isfinite(fast), axis=1)
+    return fast, slow, use
+
+
+def tune_robust(
+    model: Model,
+    val_data: Table,
+    *,
+    settings: SchemeSettings | None = None,
+    margin_fast: float = 1.25,
+    margin_slow: float = 1.25,
+    target_hours: float = 1000.0,
+    block_s: float = 60.0,
+    mask: np.ndarray | None = None,
+) -> tuple[Thresholds, list[dict[str, Any]]]:
+    """Per-recording, warm-up-aware, persistence-aware thresholds with an extreme-value floor."""
+    from sfdia.training.tune import gumbel_level
+
+    settings = settings or model.settings
+    if not (margin_fast >= 1.0 and margin_slow >= 1.0):
+        raise ConfigError(f"robust tuning: margins must be >= 1, got {margin_fast}, {margin_slow}")
+    fast, slow, use = nominal_residuals(model, val_data, settings, mask)
+    if use.sum() < 10:
+        raise ConfigError("too few usable validation samples to calibrate thresholds")
+    rate = model.rate_hz
+    window = max(1, round(settings.persist_s * rate) + 1)
+    block = max(1, round(block_s * rate))
+    nblocks = target_hours * 3600.0 / block_s
+    k = len(model.monitored)
+    Tf, Ts, rows = np.empty(k), np.empty(k), []
+    for i, name in enumerate(model.monitored):
+        f = fast[use, i]
+        # the persistent level, computed per recording on the full series, then masked
+        s_all = np.full(len(use), np.nan)
+        for a, b in _parts(val_data):
+            s_all[a:b] = persistent_level(np.nan_to_num(slow[a:b, i], nan=0.0), window)
+        s = s_all[use]
+        g_fast = gumbel_level(f, block, nblocks)
+        g_slow = gumbel_level(s, block, nblocks)
+        Tf[i] = max(margin_fast * float(f.max()), g_fast if math.isfinite(g_fast) else 0.0)
+        Ts[i] = max(margin_slow * float(s.max()), g_slow if math.isfinite(g_slow) else 0.0)
+        rows.append({"sensor": name, "unit": model.config[name].unit,
+                     "max_fast": float(f.max()), "max_slow_persistent": float(s.max()),
+                     "p999_fast": float(np.quantile(f, 0.999)),
+                     "p999_slow": float(np.quantile(s, 0.999)),
+                     "gumbel_fast": g_fast, "gumbel_slow": g_slow,
+                     "T_fast": float(Tf[i]), "T_slow": float(Ts[i])})
+    return Thresholds(Tf, Ts, "robust", {
+        "margin_fast": margin_fast, "margin_slow": margin_slow, "target_hours": target_hours,
+        "block_s": block_s, "persist_s": settings.persist_s, "warmup_s": settings.warmup_s,
+        "recordings": len(_parts(val_data)), "val_samples": int(use.sum()), "rows": rows}), rows
