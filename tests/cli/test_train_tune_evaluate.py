@@ -16,13 +16,16 @@ from sfdia.synthetic import synthetic_config, synthetic_table
 def workdir(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
     (d / "cfg.toml").write_text(config_to_toml(synthetic_config()))
-    write_table(synthetic_table(1800, 5.0, seed=21), d / "train.parquet")
+    write_table(synthetic_table(3600, 5.0, seed=21), d / "train.parquet")
     write_table(synthetic_table(900, 5.0, seed=22), d / "val.csv")
     write_table(synthetic_table(600, 5.0, seed=23), d / "test.parquet")
     rc = main(["train", str(d / "train.parquet"), "--val", str(d / "val.csv"), "--config",
                str(d / "cfg.toml"), "--out", str(d / "model"), "--grid", "quick",
                "--feature", "LOAD@lp60s"])
     assert rc == 0
+    # a wider slow margin than the default: 15 min of validation data is short
+    assert main(["tune", "--model", str(d / "model"), "--val", str(d / "val.csv"),
+                 "--slow-factor", "1.5"]) == 0
     return d
 
 
@@ -30,25 +33,29 @@ def test_train_writes_a_complete_model(workdir):
     mf = json.loads((workdir / "model" / "manifest.json").read_text())
     assert mf["format"] == "sfdia-model/1"
     assert mf["thresholds"]["method"] == "ours"
+    rows = {r["sensor"]: r for r in mf["thresholds"]["details"]["rows"]}
+    assert rows["TEMP"]["T_slow"] == pytest.approx(1.5 * rows["TEMP"]["max_slow"])
     assert set(mf["thresholds"]["T_slow"]) == {"PRES", "TEMP", "FUELP"}
     assert [f["source"] for f in mf["features"]] == ["LOAD"]
-    assert mf["versions"]["numba"] and mf["training"]["train_samples"] == 9000
+    assert mf["versions"]["numba"] and mf["training"]["train_samples"] == 18000
     assert len(mf["networks"]) == 6
 
 
-def test_tune_seed_method_rewrites_thresholds(workdir, capsys):
-    rc = main(["tune", "--model", str(workdir / "model"), "--val", str(workdir / "val.csv"),
+def test_tune_seed_method_rewrites_thresholds(workdir, tmp_path, capsys):
+    import shutil
+
+    model = tmp_path / "model"
+    shutil.copytree(workdir / "model", model)
+    rc = main(["tune", "--model", str(model), "--val", str(workdir / "val.csv"),
                "--method", "seed", "--slow-factor", "PRES=1.2"])
     assert rc == 0
-    mf = json.loads((workdir / "model" / "manifest.json").read_text())
+    mf = json.loads((model / "manifest.json").read_text())
     rows = {r["sensor"]: r for r in mf["thresholds"]["details"]["rows"]}
     # seed rule: T_fast = 1.1·max|fast|, T_slow = k·max|fast| with k = 1.2 for PRES, 1.15 otherwise
     assert rows["PRES"]["T_fast"] == pytest.approx(1.1 * rows["PRES"]["max_fast"])
     assert rows["PRES"]["T_slow"] == pytest.approx(1.2 * rows["PRES"]["max_fast"])
     assert rows["TEMP"]["T_slow"] == pytest.approx(1.15 * rows["TEMP"]["max_fast"])
     assert "Thresholds (seed calibration" in capsys.readouterr().out
-    # back to ours for the evaluation tests
-    assert main(["tune", "--model", str(workdir / "model"), "--val", str(workdir / "val.csv")]) == 0
 
 
 def _scenario(d, name, body):
