@@ -59,7 +59,7 @@ class DemoConfig:
     @classmethod
     def make(cls, quick: bool, seed: int = 0) -> DemoConfig:
         if quick:
-            return cls(quick=True, seed=seed, train_s=2400.0, val_s=1200.0, test_s=800.0)
+            return cls(quick=True, seed=seed, test_s=800.0)
         return cls(seed=seed)
 
     def grid(self) -> SearchGrid:
@@ -67,6 +67,10 @@ class DemoConfig:
             return SearchGrid(E1=(0.05, 0.1), E2=(0.2,), lam=(0.6,))
         return SearchGrid(E1=(0.02, 0.05, 0.1, 0.2, 0.3), E2=(0.1, 0.2, 0.4, 0.8),
                           lam=(0.3, 0.6, 1.0))
+
+
+#: nominal hours per expected false alarm for our calibration's extreme-value floor
+OURS_TARGET_HOURS = 10.0
 
 
 def _code_hash() -> str:
@@ -184,7 +188,8 @@ class Demo:
         doc = {"variant": variant, "features": [f.name for f in feats], "grid": asdict(grid),
                "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
                "sfdia": __version__, "plant": _code_hash(), "train_s": cfg.train_s,
-               "val_s": cfg.val_s, "seed": cfg.seed, "feature_search": bool(feats)}
+               "val_s": cfg.val_s, "seed": cfg.seed, "feature_search": bool(feats),
+               "target_hours": OURS_TARGET_HOURS if variant == "ours" else None}
         path = self.cache / "models" / f"{variant}-{_key(doc)}"
         t0 = time.perf_counter()
         if (path / "manifest.json").exists():
@@ -201,7 +206,9 @@ class Demo:
             tu = tune(res.model, va, method="seed", fast_factor=1.1,
                       slow_factor={"BP": 1.2, "CT": 1.15, "FP": 1.15})
         else:
-            tu = tune(res.model, va, method="ours")
+            # our calibration with its extreme-value floor: the margin widens when the
+            # validation data are short (quick mode) and costs nothing when they are long
+            tu = tune(res.model, va, method="ours", target_hours=OURS_TARGET_HOURS)
         res.model.thresholds = tu.thresholds
         save_model(res.model, path)
         self.stages.append(Stage(f"model: {variant}", time.perf_counter() - t0, False,

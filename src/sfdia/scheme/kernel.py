@@ -14,6 +14,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    nominal residuals make short excursions that a persistence requirement rejects): an episode of sensor i starts when |slow_i| > T_slow,i
    and ends when the release residual falls below T_release,i; the sensor latches for good after
    ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good.
+   With ``domain_margin`` > 0 no episode starts while a trusted input of the sensor's residual
+   bank is outside its training range by more than that fraction of the range.
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
    monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
 7. *Online learning* of both banks (EMRAN step with the online rate) only while every LE_i = 1,
@@ -22,7 +24,9 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    and (optionally) nothing is accommodated.
 
 Estimator inputs are *features*: the m sensors followed by q low-pass filtered copies of chosen
-sensors (history features), all scaled to [0, 1] over the training data.
+sensors (history features), all scaled to [0, 1] over the training data. While a monitored sensor is
+accommodated, the history features of that sensor hold their state in both banks (its history is
+the one from before the failure was suspected).
 
 State and parameters are plain arrays (see :class:`sfdia.scheme.runtime.Scheme` for their layout).
 """
@@ -51,7 +55,8 @@ F_TPERSIST = 2
 F_TLEARN0 = 3  # learning clock offset (seconds of training before this run), for E2(t)
 F_WARMUP = 4  # seconds after the first sample without new episodes or learning
 F_PERSIST = 5  # |slow| must stay above T_slow this long before an episode starts (0: at once)
-N_FPARAMS = 6
+F_DOMAIN = 6  # > 0: no new episode while a raw residual-bank input is this far outside [0, 1]
+N_FPARAMS = 7
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -79,6 +84,30 @@ def _features(src, zf, extra_src, extra_a, init, lo, span, out):
         if init:
             zf[e] = v
         else:
+            zf[e] = extra_a[e] * zf[e] + (1.0 - extra_a[e]) * v
+        out[m + e] = (zf[e] - lo[m + e]) / span[m + e]
+
+
+@njit(cache=True)
+def _features_hold(src, zf, extra_src, extra_a, init, lo, span, out, mon, active):
+    """:func:`_features`, except that the history features of a monitored sensor ``mon[i]`` with
+    ``active[i] == 1`` (accommodated) keep their state: while a sensor is suspect its history
+    stays at what it was before, so a failure neither leaks into the sensor's own-history inputs
+    (which would erase its residual) nor feeds the estimate back into itself (which can drift)."""
+    m = src.shape[0]
+    q = extra_src.shape[0]
+    for j in range(m):
+        out[j] = (src[j] - lo[j]) / span[j]
+    for e in range(q):
+        v = src[extra_src[e]]
+        frozen = False
+        if not init:
+            for i in range(mon.shape[0]):
+                if mon[i] == extra_src[e] and active[i] == 1:
+                    frozen = True
+        if init:
+            zf[e] = v
+        elif not frozen:
             zf[e] = extra_a[e] * zf[e] + (1.0 - extra_a[e]) * v
         out[m + e] = (zf[e] - lo[m + e]) / span[m + e]
 
@@ -126,8 +155,10 @@ def scheme_step(
             inputs_ok = False
         else:
             held[j] = v
-    # 2. residual bank on trusted features (the held copy of S)
-    _features(held, zS, extra_src, extra_a, first, lo, span, FS)
+    # 2. residual bank on trusted features (the held copy of S). History features of a monitored
+    # sensor that is accommodated hold their state (_features_hold): residual-bank inputs only
+    # with own_history (sfdia.training.fit.default_inputs); without them nothing reads these.
+    _features_hold(held, zS, extra_src, extra_a, first, lo, span, FS, mon, istate[S_ACTIVE])
     for i in range(k):
         n_in = in_n[i]
         _net_input(FS, in_idx[i], n_in, x[i, :n_in])
@@ -152,6 +183,13 @@ def scheme_step(
         LE[i] = valid and abs(RF[i]) <= Tf[i]
         # 5. episode logic
         hi = warm and abs(RS[i]) > Ts[i]
+        if hi and fparams[F_DOMAIN] > 0.0:
+            # training-domain check: a trusted input outside its (scaled) training range by more
+            # than the margin means the residual bank extrapolates; decide nothing new then
+            for jj in range(n_in):
+                fi = in_idx[i, jj]
+                if fi < m and (FS[fi] < -fparams[F_DOMAIN] or FS[fi] > 1.0 + fparams[F_DOMAIN]):
+                    hi = False
         if not hi:
             fstate[S_OVERSINCE, i] = np.nan
         elif math.isnan(fstate[S_OVERSINCE, i]):
@@ -185,7 +223,7 @@ def scheme_step(
     for i in range(k):
         if AE[i]:
             U[mon[i]] = fstate[S_APREV, i] if not first else held[mon[i]]
-    _features(U, zU, extra_src, extra_a, first, lo, span, FU)
+    _features_hold(U, zU, extra_src, extra_a, first, lo, span, FU, mon, istate[S_ACTIVE])
     for i in range(k):
         b = k + i
         n_in = in_n[b]

@@ -83,7 +83,9 @@ class Scheme:
         self._Tf = np.ascontiguousarray(th.T_fast, dtype=np.float64)
         self._Ts = np.ascontiguousarray(th.T_slow, dtype=np.float64)
         st = self.settings
-        base = self._Tf if st.release_on == "fast" else self._Ts
+        # releasing on the fast residual below T_slow too means the restarted slow filter
+        # (set to the fast value at release) cannot re-open an episode at once
+        base = np.minimum(self._Tf, self._Ts) if st.release_on == "fast" else self._Ts
         self._Tr = base * st.release_ratio
         self._ip = np.zeros(KN.N_IPARAMS, dtype=np.int64)
         self._ip[KN.I_NLATCH] = int(st.n_latch)
@@ -98,6 +100,7 @@ class Scheme:
         self._fp[KN.F_TLEARN0] = model.t_trained_s
         self._fp[KN.F_WARMUP] = st.warmup_s
         self._fp[KN.F_PERSIST] = st.persist_s
+        self._fp[KN.F_DOMAIN] = st.domain_margin  # 0: no training-domain check
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
         self._plin = np.zeros((2 * k, nf + 1))

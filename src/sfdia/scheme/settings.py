@@ -43,6 +43,10 @@ class SchemeSettings:
     learn_while_accommodated: bool = False
     warmup_s: float = 30.0
     persist_s: float = 0.0
+    #: > 0: no new episode while a trusted input of a sensor's residual bank lies further than this
+    #: fraction of its training span outside the training range (the estimate extrapolates, e.g.
+    #: engine off when training kept only running samples). 0 = off (the seed's behaviour).
+    domain_margin: float = 0.0
 
     def __post_init__(self) -> None:
         if self.logic not in LOGICS:
@@ -61,6 +65,8 @@ class SchemeSettings:
             raise ConfigError(f"t_persist_s: expected > 0 (inf for never), got {self.t_persist_s}")
         if not (self.persist_s >= 0 and math.isfinite(self.persist_s)):
             raise ConfigError(f"persist_s: expected ≥ 0 seconds, got {self.persist_s}")
+        if not (self.domain_margin >= 0 and math.isfinite(self.domain_margin)):
+            raise ConfigError(f"domain_margin: expected ≥ 0 (0 = off), got {self.domain_margin}")
         if not (self.warmup_s >= 0 and math.isfinite(self.warmup_s)):
             raise ConfigError(f"warmup_s: expected ≥ 0 seconds, got {self.warmup_s}")
         if not self.eta_online >= 0:

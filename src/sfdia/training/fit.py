@@ -98,24 +98,34 @@ class TrainResult:
         ]
 
 
-def default_inputs(config: SensorConfig, features: Sequence[Feature], own_history: bool = False
-                   ) -> tuple[list[list[str]], list[list[str]]]:
+OWN_HISTORY = ("none", "residual", "both")
+
+
+def default_inputs(config: SensorConfig, features: Sequence[Feature],
+                   own_history: bool | str = "none") -> tuple[list[list[str]], list[list[str]]]:
     """Residual bank: trusted sensors and their features; approximation: all but the sensor itself.
 
-    ``own_history``: both banks of sensor i also take the history features of sensor i itself
-    (never its current value). A slow sensor (a temperature) is best predicted from its own recent
-    past; a failure enters that past only through the low-pass, so a step still leaves a residual
-    that decays with the feature's time constant. In the approximation bank the history is that of
-    the validated vector, which holds the estimate while the sensor is accommodated.
+    ``own_history`` (``"none"``, ``"residual"``, ``"both"``; ``True`` = ``"both"``): the residual
+    bank (and with ``"both"`` the approximation bank) of sensor i also takes the history features
+    of sensor i itself, never its current value. A slow sensor (a temperature) is best predicted
+    from its own recent past; a failure enters that past only through the low-pass, and not at all
+    once the sensor is accommodated (the compiled step holds an accommodated sensor's history), so
+    the residual of a step failure persists. In the approximation bank the held history makes the
+    estimate stay near the last healthy value: good for a sensor that barely moves, poor during a
+    warm-up, hence ``"residual"``.
     """
+    mode = {True: "both", False: "none"}.get(own_history, own_history)  # type: ignore[call-overload]
+    if mode not in OWN_HISTORY:
+        raise ConfigError(f"own_history {own_history!r}; allowed: {', '.join(OWN_HISTORY)}")
     trusted = set(config.trusted)
     res, app = [], []
     for name in config.monitored:
-        own = [f.name for f in features if own_history and f.source == name]
+        own = [f.name for f in features if f.source == name]
         res.append([n for n in config.trusted] + [f.name for f in features if f.source in trusted]
-                   + own)
+                   + (own if mode != "none" else []))
         app.append([n for n in config.names if n != name]
-                   + [f.name for f in features if f.source != name] + own)
+                   + [f.name for f in features if f.source != name]
+                   + (own if mode == "both" else []))
     return res, app
 
 
@@ -142,7 +152,7 @@ def train(
     feature_search: bool = False,
     n_jobs: int | None = None,
     progress: Callable[[int, int, str], None] | None = None,
-    own_history: bool = False,
+    own_history: bool | str = "none",
 ) -> TrainResult:
     """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
 

@@ -6,7 +6,7 @@ filtered residuals. Then, per monitored sensor i:
 * ``seed``: T_fast,i = 1.1 · max|fast_i| and T_slow,i = k_i · max|fast_i| (seed: k = 1.2 for BP,
   1.15 for CT and FP) — the slow threshold sits *above* the largest fast residual;
 * ``ours``: each threshold is scaled from its *own* filter's nominal peak, T_fast,i = m_fast ·
-  max|fast_i| and T_slow,i = m_slow · max|slow_i|, and raised where needed to the level a Gumbel fit
+  max|fast_i| and T_slow,i = m_slow · max(max|slow_i|, 0.75·max|fast_i|), and raised where needed to the level a Gumbel fit
   of the per-block maxima (``block_s``) predicts is exceeded once in ``target_hours`` of nominal
   operation (optional: ``target_hours``). Scaling T_slow from the slow residual puts it much closer to what nominal data really
   reaches (so it accommodates sooner than the seed's rule); the extreme-value floor guards against
@@ -34,6 +34,7 @@ from sfdia.scheme.settings import SchemeSettings
 
 METHODS = ("seed", "ours", "robust")  # robust: sfdia.training.robust (real logs)
 WARMUP_S = 10.0  # filters start at zero: skip their first seconds
+SLOW_FLOOR = 0.75  # ours: T_slow ≥ factor · 0.75 · max|fast|
 
 
 @dataclass
@@ -120,7 +121,10 @@ def tune(
         smax = float(np.max(np.abs(trace.R_slow[use, i])))
         ks = factor(name, 1.15 if method == "seed" else 1.25)
         Tf[i] = fast_factor * fmax
-        Ts[i] = ks * (fmax if method == "seed" else smax)
+        # ours: the slow filter's own peak, but never below SLOW_FLOOR of the fast peak — a
+        # residual with fast transients (fuel pressure) shows a small slow peak on the
+        # calibration data that longer transients elsewhere exceed
+        Ts[i] = ks * (fmax if method == "seed" else max(smax, SLOW_FLOOR * fmax))
         g_fast = g_slow = float("nan")
         if method == "ours" and target_hours is not None:
             block = max(1, round(block_s * model.rate_hz))

@@ -1,0 +1,100 @@
+"""``sfdia demo --quick`` end to end: the report's tables hold sensible values, and a second run
+uses the cache. This is also the closed-loop test of the seed's finding (Table 17 vs. Table 26):
+a BP step without accommodation moves the engine clearly, with accommodation it stays close."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from sfdia.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+def _table(md: str, heading: str) -> list[list[str]]:
+    """The first Markdown table after ``heading`` (rows as cell lists, header included)."""
+    part = md[md.index(heading):]
+    lines = [ln for ln in part.splitlines() if ln.startswith("|")]
+    rows, started = [], False
+    for ln in part.splitlines():
+        if ln.startswith("|"):
+            started = True
+            rows.append([c.strip() for c in ln.strip("|").split("|")])
+        elif started:
+            break
+    assert lines, f"no table after {heading!r}"
+    return [rows[0]] + rows[2:]
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    d = tmp_path_factory.mktemp("demo")
+    rc = main(["demo", "--quick", "--out", str(d / "out"), "--cache", str(d / "cache")])
+    assert rc == 0, "the demo's own checks failed"
+    return d
+
+
+def test_report_files(demo):
+    md = (demo / "out" / "report.md").read_text()
+    html = (demo / "out" / "report.html").read_text()
+    assert "seed paper" in md and "Checks of this run: all passed." in md
+    assert html.count("data:image/png;base64,") >= 10  # figures embedded, self-contained
+    assert (demo / "out" / "figures" / "engine_bp_step.png").stat().st_size > 20_000
+
+
+def test_every_fault_accommodated_and_no_false_alarm(demo):
+    md = (demo / "out" / "report.md").read_text()
+    acc = _table(md, "## Time to accommodate")
+    head = acc[0]
+    for row in acc[1:]:
+        for col in ("our seed-style (s)", "ours (s)"):
+            cell = row[head.index(col)]
+            assert "—" not in cell, f"{row[0]} {row[1]} not accommodated ({col})"
+            delays = [float(x) for x in cell.split(",")]
+            limit = 120.0 if row[0] == "FM2" else 10.0  # a ramp takes time to cross
+            assert all(0 <= d <= limit for d in delays), (row, col)
+    fa = _table(md, "## False alarms")
+    for row in fa[1:]:
+        if row[0] in ("seed nominal", "ours nominal", "seed FM1", "ours FM1", "seed FM3", "ours FM3"):
+            assert row[1] == "0", f"false accommodation in {row[0]}"
+
+
+def test_no_accommodation_deviates_more_than_accommodated(demo):
+    md = (demo / "out" / "report.md").read_text()
+    rms = {r[0]: (float(r[1]), float(r[2])) for r in _table(md, "RMS % against the baseline over")[1:]}
+    # seed Table 17: a failed BP moves power and emissions clearly ...
+    assert rms["nox"][0] > 4.0 and rms["co"][0] > 50.0
+    # ... seed Table 26: with accommodation they stay close (about 1 % in the seed)
+    assert rms["power"][1] < 2.0 and rms["nox"][1] < 3.0
+    for key in ("power", "nox", "co", "hc", "co2"):
+        assert rms[key][1] < rms[key][0], key
+    bs = {r[0]: r for r in _table(md, "## The engine without and with accommodation")[1:]}
+    assert abs(float(bs["NOx proxy"][3])) > 5.0 > abs(float(bs["NOx proxy"][5]))
+
+
+def test_estimators_and_thresholds_are_sensible(demo):
+    md = (demo / "out" / "report.md").read_text()
+    est = _table(md, "## Estimators")
+    h = est[0]
+    for row in est[1:]:
+        for i, col in enumerate(h):
+            if col.startswith("RMS %") and "paper" not in col:
+                assert 0.5 < float(row[i]) < 20.0, (row, col)
+    th = _table(md, "## Settings and thresholds")
+    for row in th[1:]:
+        nums = [float(x) for x in row if re.fullmatch(r"-?\d+(\.\d+)?", x)]
+        assert all(v > 0 for v in nums)
+
+
+def test_second_run_uses_the_cache(demo):
+    rc = main(["demo", "--quick", "--out", str(demo / "out2"), "--cache", str(demo / "cache")])
+    assert rc == 0
+    md = (demo / "out2" / "report.md").read_text()
+    stages = _table(md, "| stage |")
+    cached = {r[0]: r[2] for r in stages[1:]}
+    assert cached["data: training"] == "cached" and cached["model: ours"] == "cached"
+    # the cached models reproduce the first run's numbers exactly
+    first = (demo / "out" / "report.md").read_text()
+    assert _table(first, "## Time to accommodate") == _table(md, "## Time to accommodate")
