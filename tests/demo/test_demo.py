@@ -25,7 +25,7 @@ def _table(md: str, heading: str) -> list[list[str]]:
         elif started:
             break
     assert lines, f"no table after {heading!r}"
-    return [rows[0]] + rows[2:]
+    return [rows[0], *rows[2:]]
 
 
 @pytest.fixture(scope="module")
