@@ -23,54 +23,82 @@ from sfdia.scheme import Feature, Model, Scheme, SchemeSettings, Thresholds
 from sfdia.signals import load_config
 
 
-def build_model(n_neurons: int = 150, seed: int = 0) -> Model:
+def build_model(n_neurons: int = 150, seed: int = 0, synthetic: bool = False) -> Model:
+    """Six networks of about ``n_neurons`` neurons: trained by EMRAN on an hour of the built-in
+    engine (so centres and widths are those of a real model), or, with ``synthetic``, grown on
+    random 8-input data."""
     cfg = load_config("hdde9")
-    rng = np.random.default_rng(seed)
     feats = [Feature("RPM", 30.0), Feature("VTS", 30.0)]
+    k = len(cfg.monitored)
+    if not synthetic:
+        from sfdia.plant import EngineSimulator
+        from sfdia.training import SearchGrid, train
+
+        tr = EngineSimulator("training", rate_hz=5.0, seed=1, duration_s=3600.0,
+                             ambient_kpa=101.3).run()
+        va = EngineSimulator("validation", rate_hz=5.0, seed=2, duration_s=1200.0,
+                             ambient_kpa=101.3).run()
+        res = train(tr, va, cfg, features=feats, grid=SearchGrid((0.01,), (0.05,), (0.6,)),
+                    base=EmranConfig(E3=0.0, n_max=n_neurons, eta_w=1e-6, eta_sigma=1e-6,
+                                     eta_c=1e-6))
+        model = res.model
+        model.thresholds = Thresholds(np.full(k, 1e9), np.full(k, 1e9))
+        return model
+    rng = np.random.default_rng(seed)
     m = len(cfg.names) + len(feats)
     res_in = [cfg.trusted + [f.name for f in feats] for _ in cfg.monitored]  # 6 + 2 = 8 inputs
     app_in = [[n for n in cfg.names if n != s] for s in cfg.monitored]  # 8 inputs
 
     def net(n_in: int) -> HybridEstimator:
-        # a network grown by EMRAN itself, so centres and widths are like a trained model's
         X = rng.random((20_000, n_in))
         y = np.sin(3 * X[:, 0]) * X[:, 1] + 0.3 * X[:, 2] ** 2 + 0.2 * np.cos(5 * X[:, 3])
-        e = HybridEstimator(n_in, EmranConfig(n_max=n_neurons, E1=0.02, E2=0.2, lam=0.5)).fit(X, y)
-        return e
+        return HybridEstimator(n_in, EmranConfig(n_max=n_neurons, E1=0.02, E2=0.2, lam=0.5)).fit(X, y)
 
-    k = len(cfg.monitored)
     return Model(cfg, 10.0, feats, np.zeros(m), np.full(m, 1000.0),
                  [net(8) for _ in range(k)], res_in, [net(8) for _ in range(k)], app_in,
                  thresholds=Thresholds(np.full(k, 1e9), np.full(k, 1e9)))
 
 
+def replay(model: Model, S: np.ndarray, t: np.ndarray, learn: bool) -> float:
+    """Best of three batch replays, samples per second of CPU time (robust to a busy machine)."""
+    sch = Scheme(model, SchemeSettings(eta_online=1e-4, online_learning=learn, warmup_s=0.0),
+                 rate_hz=10.0)
+    sch.run(S[:100], t[:100])
+    best = np.inf
+    for _ in range(3):
+        a = time.process_time()
+        tr = sch.run(S, t)
+        best = min(best, time.process_time() - a)
+    if learn:
+        assert tr.learning.mean() > 0.99
+    return len(t) / best
+
+
 def main() -> None:
     print(f"# bench_scheme  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}  "
           f"python {platform.python_version()}  cores={os.cpu_count()}")
-    model = build_model()
-    print("neurons per network:", [e.neurons for e in model.residual + model.approximation])
-    rng = np.random.default_rng(1)
-    n = 200_000
-    lo = np.array([s.lo for s in model.config.sensors])
-    hi = np.array([s.hi for s in model.config.sensors])
-    S = lo + (hi - lo) * (0.3 + 0.4 * rng.random((n, 9)))
-    t = np.arange(n) / 10.0
-    st = SchemeSettings(eta_online=1e-4)
-    sch = Scheme(model, st)
-    sch.run(S[:100], t[:100])  # compile / load cache
-    t0 = time.perf_counter()
-    tr = sch.run(S, t)
-    dt = time.perf_counter() - t0
-    print(f"batch replay, learning on ({tr.learning.mean() * 100:.0f} % of samples learned): "
-          f"{n / dt:,.0f} samples/s  [target ≥ 100,000]")
-    st_off = SchemeSettings(online_learning=False)
-    sch_off = Scheme(model, st_off)
-    sch_off.run(S[:100], t[:100])
-    t0 = time.perf_counter()
-    sch_off.run(S, t)
-    print(f"batch replay, learning off: {n / (time.perf_counter() - t0):,.0f} samples/s")
+    n = 100_000
+    for label, synthetic in (("random-data networks", True), ("engine-trained networks", False)):
+        model = build_model(synthetic=synthetic)
+        sizes = [(e.neurons, e.n_inputs) for e in model.residual + model.approximation]
+        lo = np.array([s.lo for s in model.config.sensors])
+        hi = np.array([s.hi for s in model.config.sensors])
+        rng = np.random.default_rng(1)
+        if synthetic:
+            S = lo + (hi - lo) * (0.3 + 0.4 * rng.random((n, 9)))
+        else:  # replay the engine itself: the inputs a deployed model sees
+            from sfdia.plant import EngineSimulator
+
+            S = EngineSimulator("whtc", rate_hz=10.0, seed=5).run().array(model.config.names)
+            S = np.tile(S, (n // len(S) + 1, 1))[:n]
+        t = np.arange(n) / 10.0
+        print(f"{label}: (neurons, inputs) per network {sizes}")
+        print(f"  batch replay, learning on : {replay(model, S, t, True):>9,.0f} samples/s "
+              "(CPU time, best of 3)  [target ≥ 100,000]")
+        print(f"  batch replay, learning off: {replay(model, S, t, False):>9,.0f} samples/s")
+    st = SchemeSettings(eta_online=1e-4, warmup_s=0.0)
     # streaming
-    sch2 = Scheme(model, st)
+    sch2 = Scheme(model, st, rate_hz=10.0)
     for r in range(200):
         sch2.step(S[r], t[r])
     lat = np.empty(20_000)
@@ -78,7 +106,7 @@ def main() -> None:
         a = time.perf_counter_ns()
         sch2.step(S[r], t[r])
         lat[r] = (time.perf_counter_ns() - a) / 1e3
-    print(f"streaming step latency: p50 {np.percentile(lat, 50):.1f} µs, p99 {np.percentile(lat, 99):.1f} µs, "
+    print(f"streaming step latency (engine-trained): p50 {np.percentile(lat, 50):.1f} µs, p99 {np.percentile(lat, 99):.1f} µs, "
           f"max {lat.max():.1f} µs  [target p99 ≤ 50 µs]")
     # one EMRAN training pass, 65 000 samples, 8 inputs
     X = rng.random((65_000, 8))
@@ -90,7 +118,7 @@ def main() -> None:
     print(f"EMRAN training pass (ADALINE + 1 pass), 65,000 samples × 8 inputs: "
           f"{time.perf_counter() - t0:.3f} s ({est.neurons} neurons)  [target ≤ 2 s]")
     print(f"memory: model networks {model.memory_bytes() / 1024:.0f} KiB; running scheme "
-          f"{sch.memory_bytes() / 1024:.0f} KiB (6 networks × 150 neurons × 8 inputs)")
+          f"{sch2.memory_bytes() / 1024:.0f} KiB (the engine-trained networks above)")
 
 
 if __name__ == "__main__":

@@ -51,9 +51,10 @@ P_LIM_C = 17
 N_PARAMS = 18
 
 SIGMA_MIN = 1e-4
+PHI_CUTOFF = 40.0  # ‖x − c‖² / 2σ² above which φ is taken as 0 (φ < 5e-18)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True)
 def rbf_forward(x, c, sig, w, n_used, d2, phi):
     """ŷ_rbf(x) of the first ``n_used`` neurons; fills *squared* distances ``d2`` and activations
     ``phi``. Returns (ŷ_rbf, index of the nearest centre, its distance d_min)."""
@@ -68,9 +69,15 @@ def rbf_forward(x, c, sig, w, n_used, d2, phi):
             s += diff * diff
         d2[i] = s
         si = sig[i]
-        p = math.exp(-s / (2.0 * si * si))
-        phi[i] = p
-        y += w[i] * p
+        q = s / (2.0 * si * si)
+        # beyond q = 40 the activation is below 5e-18: skip the exponential (most neurons of a
+        # trained network are that far from any one input)
+        if q < PHI_CUTOFF:
+            p = math.exp(-q)
+            phi[i] = p
+            y += w[i] * p
+        else:
+            phi[i] = 0.0
         if s < d2min:
             d2min = s
             imin = i
@@ -100,12 +107,14 @@ def emran_learn(x, e, t, c, sig, w, count, ef, P, d2, phi, dmin):
             count[0] = n_used + 1
             action = 1
         else:
-            # replace the neuron least activated at this x
+            # replace the neuron least activated at this x: the largest ‖x − c‖² / 2σ², which
+            # orders like the smallest φ but stays exact where φ underflows or is cut off
             k = 0
-            pmin = phi[0]
-            for i in range(1, n_used):
-                if phi[i] < pmin:
-                    pmin = phi[i]
+            qmax = -1.0
+            for i in range(n_used):
+                q = d2[i] / (2.0 * sig[i] * sig[i])
+                if q > qmax:
+                    qmax = q
                     k = i
             action = 2
         for j in range(n_in):
