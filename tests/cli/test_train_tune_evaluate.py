@@ -34,7 +34,8 @@ def test_train_writes_a_complete_model(workdir):
     assert mf["format"] == "sfdia-model/1"
     assert mf["thresholds"]["method"] == "ours"
     rows = {r["sensor"]: r for r in mf["thresholds"]["details"]["rows"]}
-    assert rows["TEMP"]["T_slow"] == pytest.approx(1.5 * rows["TEMP"]["max_slow"])
+    assert rows["TEMP"]["T_slow"] == pytest.approx(
+        1.5 * max(rows["TEMP"]["max_slow"], 0.75 * rows["TEMP"]["max_fast"]))
     assert set(mf["thresholds"]["T_slow"]) == {"PRES", "TEMP", "FUELP"}
     assert [f["source"] for f in mf["features"]] == ["LOAD"]
     assert mf["versions"]["numba"] and mf["training"]["train_samples"] == 18000
