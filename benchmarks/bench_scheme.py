@@ -108,6 +108,19 @@ def main() -> None:
         lat[r] = (time.perf_counter_ns() - a) / 1e3
     print(f"streaming step latency (engine-trained): p50 {np.percentile(lat, 50):.1f} µs, p99 {np.percentile(lat, 99):.1f} µs, "
           f"max {lat.max():.1f} µs  [target p99 ≤ 50 µs]")
+    # closed loop: the engine with the scheme between its sensors and its controller
+    from sfdia.evaluation.pipeline import run_plant
+    from sfdia.plant import EngineSimulator
+
+    EngineSimulator("whtc", rate_hz=10.0, duration_s=10.0).run()
+    a = time.perf_counter()
+    EngineSimulator("whtc", rate_hz=10.0).run()
+    t_open = time.perf_counter() - a
+    a = time.perf_counter()
+    run_plant(model, st, {"cycle": "whtc"}, [], rate_hz=10.0, closed_loop=True)
+    t_closed = time.perf_counter() - a
+    print(f"WHTC 1800 s at 10 Hz: open loop {t_open:.2f} s, closed loop with the scheme "
+          f"{t_closed:.2f} s ({t_closed / t_open:.2f} × open loop)  [target ≤ 2 ×]")
     # one EMRAN training pass, 65 000 samples, 8 inputs
     X = rng.random((65_000, 8))
     y = np.sin(3 * X[:, 0]) * X[:, 1] + 0.3 * X[:, 2] ** 2

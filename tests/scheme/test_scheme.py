@@ -181,6 +181,17 @@ def test_streaming_equals_batch_with_learning(synth_model):
     assert tr.learning[:500].any()
     for key, val in a.network_state().items():
         np.testing.assert_array_equal(val, b.network_state()[key], err_msg=key)
+    # the recording fast path gives the same rows
+    c = Scheme(synth_model, st)
+    n, m, k = S.shape[0], S.shape[1], len(synth_model.monitored)
+    V = np.empty((n, m))
+    RS = np.empty((n, k))
+    other = [np.empty(k) for _ in range(4)]
+    flags = [np.zeros(k, dtype=np.bool_) for _ in range(3)]
+    for r in range(n):
+        c.step_into(S[r], te.t[r], (V[r], *other, RS[r], *flags))
+    np.testing.assert_array_equal(V, tr.V)
+    np.testing.assert_array_equal(RS, tr.R_slow)
     # the model itself is never modified by online learning
     c = Scheme(synth_model, st).run(S, te.t)
     np.testing.assert_array_equal(c.V, tr.V)

@@ -57,19 +57,6 @@ def scheme_settings(model: Model, scenario: Scenario, override: SchemeSettings |
     return st.with_(accommodation=scenario.accommodation)
 
 
-def _trace_from_rows(t, names, monitored, S, rows, scheme: Scheme) -> SchemeTrace:
-    V = np.array([r[0] for r in rows])
-    st = [r[1] for r in rows]
-
-    def stack(a: str) -> np.ndarray:
-        return np.array([getattr(x, a) for x in st])
-
-    return SchemeTrace(np.asarray(t), list(names), list(monitored), S, V, stack("A"), stack("G"),
-                       stack("R"), stack("R_fast"), stack("R_slow"), stack("LE"), stack("AE"),
-                       stack("latched"), np.array([x.learning for x in st]),
-                       scheme._Tf.copy(), scheme._Ts.copy(), scheme._Tr.copy())
-
-
 def _plant_kwargs(plant: dict[str, Any], rate_hz: float) -> dict[str, Any]:
     kw = {k: plant[k] for k in ("ambient_c", "ambient_kpa", "variant", "seed", "duration_s",
                                 "cold_start") if k in plant}
@@ -97,24 +84,30 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
         clean = tab.array(names)
         S = inject(tab.t, clean, names, faults, ranges=model.ranges(), seed=fault_seed)
         return scheme.run(S, tab.t), truth, tab
-    inj = FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed)
-    n = sim.n_samples
-    S = np.empty((n, len(names)))
-    truth = np.empty((n, len(names)))
+    inj = FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed) if faults else None
+    n, m, k_mon = sim.n_samples, len(names), len(model.monitored)
+    S = np.empty((n, m))
+    truth = np.empty((n, m))
     t = np.empty(n)
-    rows = []
+    V = np.empty((n, m))
+    A, G, R, RF, RS = (np.empty((n, k_mon)) for _ in range(5))
+    LE, AE, LAT = (np.zeros((n, k_mon), dtype=np.bool_) for _ in range(3))
+    LEARN = np.zeros(n, dtype=np.bool_)
     step = max(1, n // 200)
     while not sim.done:
         k = sim.sample_index
         t[k] = sim.time_s
         truth[k] = sim.true_values()
-        s = inj.apply(t[k], sim.measure())
-        S[k] = s
-        rows.append(scheme.step(s, t[k]))
-        sim.advance(rows[-1][0])
+        y = sim.measure()
+        S[k] = inj.apply(t[k], y) if inj is not None else y
+        LEARN[k] = scheme.step_into(S[k], t[k], (V[k], A[k], G[k], R[k], RF[k], RS[k], LE[k],
+                                                 AE[k], LAT[k]))
+        sim.advance(V[k])
         if progress is not None and (k % step == 0 or sim.done):
             progress(k + 1, n)
-    return _trace_from_rows(t, names, model.monitored, S, rows, scheme), truth, sim.table()
+    trace = SchemeTrace(t, list(names), list(model.monitored), S, V, A, G, R, RF, RS, LE, AE, LAT,
+                        LEARN, scheme._Tf.copy(), scheme._Ts.copy(), scheme._Tr.copy())
+    return trace, truth, sim.table()
 
 
 def _rms_pct(x: np.ndarray, ref: np.ndarray, sel: np.ndarray, span: float) -> float | None:

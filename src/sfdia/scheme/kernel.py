@@ -15,7 +15,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    and ends when the release residual falls below T_release,i; the sensor latches for good after
    ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good.
    With ``domain_margin`` > 0 no episode starts while a trusted input of the sensor's residual
-   bank is outside its training range by more than that fraction of the range.
+   bank is outside its training range by more than that fraction of the range, and the estimates
+   G_i and A_i are clipped to the sensor's valid range.
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
    monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
 7. *Online learning* of both banks (EMRAN step with the online rate) only while every LE_i = 1,
@@ -168,6 +169,10 @@ def scheme_step(
         yhat[i] = g
         j = mon[i]
         G[i] = lo[j] + span[j] * g
+        if fparams[F_DOMAIN] > 0.0:
+            # with the domain check on, an estimate never leaves the sensor's valid range (an
+            # RBF network extrapolating in a transient can predict 150 kPa for a 110 kPa sensor)
+            G[i] = min(max(G[i], vlo[j]), vhi[j])
         sv = s[j]
         valid = not (math.isnan(sv) or sv < vlo[j] or sv > vhi[j])
         if valid:
@@ -234,6 +239,8 @@ def scheme_step(
         yhat[b] = a
         j = mon[i]
         A[i] = lo[j] + span[j] * a
+        if fparams[F_DOMAIN] > 0.0:
+            A[i] = min(max(A[i], vlo[j]), vhi[j])  # as G above
     for j in range(m):
         V[j] = s[j]
     for i in range(k):

@@ -183,16 +183,7 @@ class Scheme:
         s = self._sample_vector(sample)
         if t is None:
             t = self._n_steps / self.rate_hz
-        if self._step_buf is None:
-            m, k = len(self.names), len(self.monitored)
-            nf = self._lo.shape[0]
-            n_max = self._SIG.shape[1]
-            nn = self._SIG.shape[0]
-            self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty((nn, nf)),
-                              np.empty((nn, n_max)), np.empty((nn, n_max)), np.empty(nn),
-                              np.empty(nn))
-            self._step_out = (np.empty(m), *(np.empty(k) for _ in range(5)),
-                              *(np.zeros(k, dtype=np.bool_) for _ in range(3)))
+        self._ensure_buffers()
         out = self._step_out
         learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
                                   *self._step_buf, *out)
@@ -200,6 +191,30 @@ class Scheme:
         self._n_steps += 1
         V, A, G, R, RF, RS, LE, AE, LAT = (a.copy() for a in out)
         return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning))
+
+    def step_into(self, s: np.ndarray, t: float, out: tuple[np.ndarray, ...]) -> bool:
+        """Fast path of :meth:`step` for loops that record every sample: ``s`` a float64 vector
+        in ``names`` order, ``out`` the rows (V, A, G, R, R_fast, R_slow, LE, AE, latched) to
+        fill, e.g. row views of preallocated trace arrays. Returns whether learning was on."""
+        self._ensure_buffers()
+        learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
+                                  *self._step_buf, *out)
+        self._first = False
+        self._n_steps += 1
+        return bool(learning)
+
+    def _ensure_buffers(self) -> None:
+        if self._step_buf is not None:
+            return
+        m, k = len(self.names), len(self.monitored)
+        nf = self._lo.shape[0]
+        n_max = self._SIG.shape[1]
+        nn = self._SIG.shape[0]
+        self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty((nn, nf)),
+                          np.empty((nn, n_max)), np.empty((nn, n_max)), np.empty(nn),
+                          np.empty(nn))
+        self._step_out = (np.empty(m), *(np.empty(k) for _ in range(5)),
+                          *(np.zeros(k, dtype=np.bool_) for _ in range(3)))
 
     # --- batch ---------------------------------------------------------------------------------
     def run(self, data: Table | np.ndarray, t: np.ndarray | None = None, reset: bool = True

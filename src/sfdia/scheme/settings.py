@@ -45,7 +45,8 @@ class SchemeSettings:
     persist_s: float = 0.0
     #: > 0: no new episode while a trusted input of a sensor's residual bank lies further than this
     #: fraction of its training span outside the training range (the estimate extrapolates, e.g.
-    #: engine off when training kept only running samples). 0 = off (the seed's behaviour).
+    #: engine off when training kept only running samples), and the estimates are clipped to the
+    #: sensor's valid range. 0 = off (the seed's behaviour).
     domain_margin: float = 0.0
 
     def __post_init__(self) -> None:

@@ -1,0 +1,127 @@
+"""Own-history inputs and the training-domain check of the compiled step (docs/real-data.md).
+
+A hand-built model: monitored M1's residual estimator is exactly its own low-pass history,
+G_1 = lp_τ(M1), so every number below can be computed by hand.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.scheme import Feature, Model, Scheme, SchemeSettings, Thresholds
+from sfdia.signals import SensorConfig, SensorSpec
+from sfdia.training.fit import default_inputs
+
+TAU = 5.0
+RATE = 1.0
+
+
+def history_model() -> Model:
+    cfg = SensorConfig("hist", (
+        SensorSpec("X1", "u", 0.0, 200.0, "trusted"),  # valid to 200, trained on 0..100
+        SensorSpec("M1", "u", 0.0, 1000.0, "monitored"),
+        SensorSpec("M2", "u", 0.0, 1000.0, "monitored"),
+    ))
+    feats = [Feature("M1", TAU)]
+    lo = np.array([0.0, 0.0, 0.0, 0.0])
+    span = np.array([100.0, 1000.0, 1000.0, 1000.0])
+    ec = EmranConfig(n_max=4)
+
+    def est(n_in: int, p: list[float]) -> HybridEstimator:
+        e = HybridEstimator(n_in, ec)
+        e.p[:] = p
+        return e
+
+    # residual: M1 <- its own history (weight 1); M2 <- constant 500
+    res = [est(2, [0.0, 0.0, 1.0]), est(1, [0.5, 0.0])]
+    # approximation: M1 <- its own (held) history; M2 <- constant 500
+    app = [est(2, [0.0, 0.0, 1.0]), est(1, [0.5, 0.0])]
+    return Model(cfg, RATE, feats, lo, span, res, [["X1", "M1@lp5s"], ["X1"]], app,
+                 [["X1", "M1@lp5s"], ["X1"]],
+                 thresholds=Thresholds(np.array([20.0, 20.0]), np.array([10.0, 10.0])),
+                 validation_range={"M1": (0.0, 1000.0), "M2": (0.0, 1000.0)})
+
+
+def data(n: int = 120, step_at: int = 40, h: float = 100.0) -> np.ndarray:
+    S = np.zeros((n, 3))
+    S[:, 0] = 50.0
+    S[:, 1] = 400.0
+    S[step_at:, 1] += h
+    S[:, 2] = 500.0
+    return S
+
+
+SET = SchemeSettings(warmup_s=5.0, online_learning=False, release_on="slow", omega_slow=1.0,
+                     omega_fast=1.0)
+
+
+def test_default_inputs_own_history_modes():
+    cfg = history_model().config
+    feats = [Feature("M1", TAU), Feature("X1", 2.0)]
+    res, app = default_inputs(cfg, feats, "residual")
+    assert res[0] == ["X1", "X1@lp2s", "M1@lp5s"] and "M1@lp5s" not in app[0]
+    res, app = default_inputs(cfg, feats, "both")
+    assert app[0][-1] == "M1@lp5s" and "M1@lp5s" not in res[1]
+    assert default_inputs(cfg, feats) == default_inputs(cfg, feats, "none")
+    assert "M1@lp5s" not in default_inputs(cfg, feats)[0][0]
+
+
+def test_history_holds_while_accommodated_so_the_residual_persists():
+    tr = Scheme(history_model(), SET).run(data(), np.arange(120.0))
+    a = math.exp(-1.0 / TAU)
+    # before the step: G = lp(400) = 400 exactly, residual 0
+    assert tr.G[39, 0] == pytest.approx(400.0) and abs(tr.R[39, 0]) < 1e-9
+    # the first faulty sample: G = a·400 + (1 − a)·500, residual (500 − 400)·a
+    assert tr.G[40, 0] == pytest.approx(a * 400.0 + (1 - a) * 500.0)
+    on = int(np.flatnonzero(tr.AE[:, 0])[0])
+    assert 40 <= on <= 42
+    # once accommodated, the history holds: the residual bank's from the next sample on (it is
+    # computed before this sample's decision), the approximation bank's from this sample on
+    np.testing.assert_allclose(tr.G[on + 1:, 0], tr.G[on, 0])
+    np.testing.assert_allclose(tr.A[on:, 0], tr.A[on, 0])
+    assert tr.A[on, 0] < tr.G[on, 0] < 500.0
+    np.testing.assert_allclose(tr.R[on + 1:, 0], 500.0 - tr.G[on, 0])
+    assert tr.AE[on:, 0].all() and tr.latched[-1, 0]
+    assert not tr.AE[:, 1].any()
+
+
+def test_without_the_hold_the_history_would_absorb_the_step():
+    # reference: the same model never accommodating (thresholds infinite) forgets the step
+    th = Thresholds(np.array([np.inf, np.inf]), np.array([np.inf, np.inf]))
+    tr = Scheme(history_model(), SET, th).run(data(), np.arange(120.0))
+    assert abs(tr.R[-1, 0]) < 1e-3 * 100.0
+
+
+def test_streaming_equals_batch_with_own_history_and_domain_check():
+    st = SET.with_(domain_margin=0.05, persist_s=2.0)
+    S = data()
+    S[80:90, 0] = 120.0  # trusted X1 outside its 0..100 training range: valid, out of domain
+    t = np.arange(len(S), dtype=float)
+    tr = Scheme(history_model(), st).run(S, t)
+    b = Scheme(history_model(), st)
+    rows = [b.step(S[r], t[r]) for r in range(len(S))]
+    np.testing.assert_array_equal(np.array([r[0] for r in rows]), tr.V)
+    np.testing.assert_array_equal(np.array([r[1].G for r in rows]), tr.G)
+    np.testing.assert_array_equal(np.array([r[1].AE for r in rows]), tr.AE)
+
+
+def test_domain_check_blocks_new_episodes_and_clips_estimates():
+    m = history_model()
+    S = data(h=0.0)
+    S[40:, 2] += 100.0  # a step on M2, whose residual estimator is a constant 500
+    S[30:70, 0] = 120.0  # X1 20 % above its training range (span 100) through the fault onset
+    t = np.arange(len(S), dtype=float)
+    st = SET.with_(domain_margin=0.05)
+    tr = Scheme(m, st).run(S, t)
+    assert not tr.AE[30:70, 1].any()
+    assert tr.AE[70, 1]  # back in the domain: the step is caught at once
+    off = Scheme(m, SET).run(S, t)
+    assert off.AE[40:43, 1].any()  # without the check the episode starts at once
+    # clipping: a sensor valid up to 1000 never gets an estimate above 1000
+    m.residual[1].p[:] = [1.5, 0.0]
+    assert Scheme(m, st).run(S, t).G[:, 1].max() == 1000.0
+    assert Scheme(m, SET).run(S, t).G[:, 1].max() == pytest.approx(1500.0)
