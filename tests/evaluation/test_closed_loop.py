@@ -1,0 +1,74 @@
+"""`sfdia evaluate` on a plant scenario, closed loop: the EMS reads the validated vector and the
+result gains the engine block (seed Tables 17, 24, 26)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from sfdia.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def plant_model(tmp_path_factory):
+    from sfdia.io.formats import write_table
+    from sfdia.plant import EngineSimulator, make_cycle
+
+    d = tmp_path_factory.mktemp("closed")
+    for name, seed, dur in (("training", 1, 3600.0), ("validation", 2, 1200.0)):
+        cyc = dataclasses.replace(make_cycle(name, seed=seed, duration_s=dur), soak_s=())
+        write_table(EngineSimulator(cyc, rate_hz=5.0, seed=seed, ambient_kpa=101.3).run(),
+                    d / f"{name}.parquet")
+    rc = main(["train", str(d / "training.parquet"), "--val", str(d / "validation.parquet"),
+               "--out", str(d / "model"), "--E1", "0.05", "--E2", "0.2", "--lambda", "0.6"])
+    assert rc == 0
+    return d
+
+
+def _scenario(d, name: str, accommodation: bool) -> str:
+    p = d / f"{name}.toml"
+    p.write_text(f"""
+[data]
+plant = {{ cycle = "whtc", seed = 3, duration_s = 420.0 }}
+rate_hz = 10.0
+closed_loop = true
+accommodation = {str(accommodation).lower()}
+
+[[fault]]
+sensor = "BP"
+mode = "step"
+start_s = 200.0
+amplitude = 107.085
+""")
+    return str(p)
+
+
+def test_closed_loop_bp_step_with_and_without_accommodation(plant_model):
+    d = plant_model
+    res = {}
+    for acc in (True, False):
+        out = d / f"r_{acc}.json"
+        rc = main(["evaluate", "--model", str(d / "model"), "--scenario",
+                   _scenario(d, f"bp_{acc}", acc), "--json", str(out)])
+        assert rc == 0
+        res[acc] = json.loads(out.read_text())
+    on, off = res[True], res[False]
+    f = on["faults"][0]
+    assert f["accommodated_s"] is not None and f["accommodated_s"] < 3.0
+    # a small model may isolate a second sensor while the engine runs on the BP estimate; never
+    # outside the fault
+    assert all(fa["during_fault_on"] == ["BP"] for fa in on["false_accommodations"])
+    e_on, e_off = on["engine"], off["engine"]
+    for key in ("power_rms_pct", "nox_rms_pct", "co_rms_pct", "hc_rms_pct", "work_kwh",
+                "baseline_work_kwh", "nox_g_kwh_diff_pct", "bsfc_g_kwh"):
+        assert key in e_on
+    # the failure left in place moves the engine; accommodated it stays near the baseline
+    assert e_off["nox_rms_pct"] > 2 * e_on["nox_rms_pct"]
+    assert e_off["co_rms_pct"] > 2 * e_on["co_rms_pct"]
+    assert e_on["power_rms_pct"] < 3.0
+    assert on["timing"]["mode"].startswith("closed loop")
+    assert on["provenance"]["scenario"]["data"]["plant"]["cycle"] == "whtc"
