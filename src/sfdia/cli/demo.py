@@ -41,6 +41,8 @@ def command(out_dir, quick, cache_dir, seed) -> None:
         key = stage.split(":")[0]
         if key not in tasks:
             tasks[key] = prog.add_task(stage, total=total)
+            if not show and not quiet():  # a log, not a terminal: one line per stage
+                console.print(f"  {key} …")
         prog.update(tasks[key], completed=done, total=total, description=stage)
 
     if not show:
