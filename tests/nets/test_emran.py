@@ -14,7 +14,8 @@ from sfdia.nets.adaline import fit_adaline
 
 
 def _state(n_max=4, n_in=2):
-    c = np.zeros((n_max, n_in))
+    """Initial state; centres input-major as the kernels store them: c[:, i] is neuron i."""
+    c = np.zeros((n_in, n_max))
     sig = np.full(n_max, K.SIGMA_MIN)
     w = np.zeros(n_max)
     count = np.ones(1, dtype=np.int64)
@@ -25,22 +26,24 @@ def _state(n_max=4, n_in=2):
 def _step(x, y, t, c, sig, w, count, ef, P):
     d = np.empty(sig.shape[0])
     phi = np.empty(sig.shape[0])
-    yr, _, dmin = K.rbf_forward(x, c, sig, w, count[0], d, phi)
-    return K.emran_learn(x, y - yr, t, c, sig, w, count, ef, P, d, phi, dmin), yr
+    yr, imin, dmin, ifar = K.rbf_forward(x, c, sig, w, count[0], d, phi)
+    return K.emran_learn(x, y - yr, t, c, sig, w, count, ef, P, d, phi, dmin, imin, ifar), yr
 
 
 def test_forward_matches_hand_computation():
-    c = np.array([[0.0, 0.0], [1.0, 1.0]])
+    c = np.array([[0.0, 0.0], [1.0, 1.0]]).T
     sig = np.array([0.5, 2.0])
     w = np.array([2.0, -1.0])
     x = np.array([0.3, 0.4])
     d = np.empty(2)
     phi = np.empty(2)
-    y, imin, dmin = K.rbf_forward(x, c, sig, w, 2, d, phi)
+    y, imin, dmin, ifar = K.rbf_forward(x, c, sig, w, 2, d, phi)
     d0, d1 = 0.5, math.sqrt(0.49 + 0.36)
     expect = 2.0 * math.exp(-(d0**2) / (2 * 0.25)) - 1.0 * math.exp(-(d1**2) / (2 * 4.0))
     assert y == pytest.approx(expect, rel=1e-14)
     assert imin == 0 and dmin == pytest.approx(0.5)
+    # least activated: the larger ‖x − c‖² / 2σ² (0.125 / 0.5 = 0.25 vs 0.85 / 8 = 0.106)
+    assert ifar == 0
     assert phi[1] == pytest.approx(math.exp(-0.85 / 8.0))
 
 
@@ -52,7 +55,7 @@ def test_growth_from_initial_state():
     assert yr == 0.0
     assert action == 1 and count[0] == 2
     assert ef[0] == pytest.approx(0.25)  # 0.5·0 + 0.5·0.5
-    np.testing.assert_array_equal(c[1], [0.3, 0.4])
+    np.testing.assert_array_equal(c[:, 1], [0.3, 0.4])
     assert sig[1] == pytest.approx(0.6 * 0.5)  # λ · d_min
     assert w[1] == pytest.approx(0.5)  # w = e
 
@@ -74,7 +77,7 @@ def test_update_of_nearest_neuron_hand_computed():
     """Gradient step with σ-modification: σ first, then w, then c with the new w and σ."""
     c, sig, w, count, ef = _state(n_in=1)
     c[0, 0], sig[0], w[0] = 0.5, 0.2, 0.8
-    c[1, 0], sig[1], w[1] = 0.9, 0.1, -0.3
+    c[0, 1], sig[1], w[1] = 0.9, 0.1, -0.3
     count[0] = 2
     eta, gam = 1e-2, 1e-3
     P = EmranConfig(E1=10.0, E2=0.3, eta_w=eta, eta_sigma=eta, eta_c=eta,
@@ -82,7 +85,7 @@ def test_update_of_nearest_neuron_hand_computed():
     x = np.array([0.55])
     d = np.empty(4)
     phi = np.empty(4)
-    yr, _, dmin = K.rbf_forward(x, c, sig, w, 2, d, phi)
+    yr, imin, dmin, ifar = K.rbf_forward(x, c, sig, w, 2, d, phi)
     y = 1.0
     e = y - yr
     # hand computation for neuron 0 (nearest)
@@ -91,18 +94,18 @@ def test_update_of_nearest_neuron_hand_computed():
     s_new = 0.2 + eta * 0.8 * d0**2 * phi0 / 0.2**3 * e - eta * gam * 0.2
     w_new = 0.8 + eta * phi0 * e - eta * gam * 0.8
     c_new = 0.5 + eta * w_new * (0.55 - 0.5) * phi0 / s_new**2 * e - eta * gam * 0.5
-    action = K.emran_learn(x, e, 0.0, c, sig, w, count, ef, P, d, phi, dmin)
+    action = K.emran_learn(x, e, 0.0, c, sig, w, count, ef, P, d, phi, dmin, imin, ifar)
     assert action == 3
     assert sig[0] == pytest.approx(s_new, rel=1e-13)
     assert w[0] == pytest.approx(w_new, rel=1e-13)
     assert c[0, 0] == pytest.approx(c_new, rel=1e-13)
     # the far neuron is untouched with radius 0 (EMRAN: nearest only)
-    assert (c[1, 0], sig[1], w[1]) == (0.9, 0.1, -0.3)
+    assert (c[0, 1], sig[1], w[1]) == (0.9, 0.1, -0.3)
 
 
 def test_radius_updates_all_neurons_within_reach():
     c, sig, w, count, ef = _state(n_in=1)
-    c[:2, 0] = [0.5, 0.9]
+    c[0, :2] = [0.5, 0.9]
     sig[:2] = [0.2, 0.3]
     w[:2] = [0.8, -0.3]
     count[0] = 2
@@ -110,12 +113,12 @@ def test_radius_updates_all_neurons_within_reach():
     before = w[:2].copy()
     _step(np.array([0.55]), 1.0, 0.0, c, sig, w, count, ef, P)
     assert np.all(w[:2] != before)
-    assert c[1, 0] == 0.9  # η_c = 0 skips the centre update
+    assert c[0, 1] == 0.9  # η_c = 0 skips the centre update
 
 
 def test_replace_least_activated_when_full():
     c, sig, w, count, ef = _state(n_max=2, n_in=1)
-    c[:2, 0] = [0.0, 1.0]
+    c[0, :2] = [0.0, 1.0]
     sig[:2] = [0.1, 0.1]
     w[:2] = [0.1, 0.2]
     count[0] = 2
@@ -123,7 +126,7 @@ def test_replace_least_activated_when_full():
     # x = 0.4 is nearer 0 (φ larger) than 1: neuron 1 has the smallest φ and is replaced
     action, _ = _step(np.array([0.4]), 1.0, 0.0, c, sig, w, count, ef, P)
     assert action == 2 and count[0] == 2
-    assert c[1, 0] == 0.4 and sig[1] == pytest.approx(0.4) and w[1] == pytest.approx(1.0 - w[0] * math.exp(-0.16 / 0.02))
+    assert c[0, 1] == 0.4 and sig[1] == pytest.approx(0.4) and w[1] == pytest.approx(1.0 - w[0] * math.exp(-0.16 / 0.02))
     # without pruning a full network updates instead
     c2, sig2, w2, count2, ef2 = _state(n_max=1, n_in=1)
     P2 = EmranConfig(E1=0.1, E2=0.2, E3=0.0, prune=False).vector()
@@ -144,7 +147,7 @@ def test_clipping():
     c, sig, w, count, ef = _state(n_in=1)
     P = EmranConfig(E1=0.1, E2=0.1, E3=0.0, lam=1000.0, lim_w=0.25, lim_sigma=2.0, lim_c=0.35).vector()
     _step(np.array([0.5]), 1.0, 0.0, c, sig, w, count, ef, P)
-    assert w[1] == 0.25 and sig[1] == 2.0 and c[1, 0] == 0.35
+    assert w[1] == 0.25 and sig[1] == 2.0 and c[0, 1] == 0.35
 
 
 def test_adaline_least_squares_recovers_weights():
@@ -170,9 +173,10 @@ def test_batch_pass_equals_stream_and_final_state():
     phi = np.empty(40)
     for k in range(3000):
         yl = b.p[0] + X[k] @ b.p[1:]
-        yr, _, dmin = K.rbf_forward(X[k], b.c, b.sig, b.w, b.count[0], d, phi)
+        yr, imin, dmin, ifar = K.rbf_forward(X[k], b.cT, b.sig, b.w, b.count[0], d, phi)
         stream[k] = yl + yr
-        K.emran_learn(X[k], y[k] - stream[k], t[k], b.c, b.sig, b.w, b.count, b.ef, P, d, phi, dmin)
+        K.emran_learn(X[k], y[k] - stream[k], t[k], b.cT, b.sig, b.w, b.count, b.ef, P, d, phi,
+                      dmin, imin, ifar)
     np.testing.assert_allclose(batch, stream, rtol=0, atol=1e-12)
     assert a.neurons == b.neurons > 1
     for key in ("c", "sig", "w", "ef"):

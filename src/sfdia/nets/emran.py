@@ -17,7 +17,7 @@ One learning step on (x, e = y − ŷ(x)) when the learning enable LE is 1:
 5. clip σ ∈ [1e-4, lim_σ], |w| ≤ lim_w, |c| ≤ lim_c after every change.
 
 State of one network (all arrays, so a bank of networks is a stack of them):
-``c`` (N_max, n) centres, ``sig`` (N_max,) widths σ, ``w`` (N_max,) weights, ``count`` (1,) int64 N
+``cT`` (n, N_max) centres, input-major (``cT[:, i]`` is neuron i's centre), ``sig`` (N_max,) widths σ, ``w`` (N_max,) weights, ``count`` (1,) int64 N
 and ``ef`` (1,) filtered error. Hyper-parameters are one float64 vector, indexed by the ``P_*``
 constants below, so a kernel needs no Python objects.
 """
@@ -55,21 +55,36 @@ PHI_CUTOFF = 40.0  # ‖x − c‖² / 2σ² above which φ is taken as 0 (φ < 
 
 
 @njit(cache=True)
-def rbf_forward(x, c, sig, w, n_used, d2, phi):
+def rbf_forward(x, cT, sig, w, n_used, d2, phi):
     """ŷ_rbf(x) of the first ``n_used`` neurons; fills *squared* distances ``d2`` and activations
-    ``phi``. Returns (ŷ_rbf, index of the nearest centre, its distance d_min)."""
+    ``phi``. Returns (ŷ_rbf, index of the nearest centre, its distance d_min, index of the least
+    activated neuron — the largest ‖x − c‖² / 2σ², which orders like the smallest φ but stays
+    exact where φ underflows or is cut off).
+
+    Centres are stored input-major, ``cT[j, i]`` = coordinate j of neuron i, so the distance loop
+    runs over contiguous neurons and vectorises; each d2[i] still sums its coordinates in order.
+    """
     n_in = x.shape[0]
+    for i in range(n_used):
+        d2[i] = 0.0
+    for j in range(n_in):
+        xj = x[j]
+        row = cT[j]
+        for i in range(n_used):
+            diff = xj - row[i]
+            d2[i] += diff * diff
     y = 0.0
     imin = 0
     d2min = np.inf
+    ifar = 0
+    qmax = -1.0
     for i in range(n_used):
-        s = 0.0
-        for j in range(n_in):
-            diff = x[j] - c[i, j]
-            s += diff * diff
-        d2[i] = s
+        s = d2[i]
         si = sig[i]
         q = s / (2.0 * si * si)
+        if q > qmax:
+            qmax = q
+            ifar = i
         # beyond q = 40 the activation is below 5e-18: skip the exponential (most neurons of a
         # trained network are that far from any one input)
         if q < PHI_CUTOFF:
@@ -81,7 +96,7 @@ def rbf_forward(x, c, sig, w, n_used, d2, phi):
         if s < d2min:
             d2min = s
             imin = i
-    return y, imin, math.sqrt(d2min)
+    return y, imin, math.sqrt(d2min), ifar
 
 
 @njit(cache=True)
@@ -90,8 +105,9 @@ def _clip(v, lo, hi):
 
 
 @njit(cache=True)
-def emran_learn(x, e, t, c, sig, w, count, ef, P, d2, phi, dmin):
-    """One EMRAN learning step. ``d2``/``phi``/``dmin`` must come from ``rbf_forward`` at this ``x``
+def emran_learn(x, e, t, cT, sig, w, count, ef, P, d2, phi, dmin, imin, ifar):
+    """One EMRAN learning step. ``d2``/``phi``/``dmin``/``imin``/``ifar`` must come from
+    ``rbf_forward`` at this ``x``
     with the current state, and ``e = y − ŷ(x)``. Updates the state in place; returns the action:
     1 added, 2 replaced, 3 updated."""
     n_used = count[0]
@@ -107,27 +123,16 @@ def emran_learn(x, e, t, c, sig, w, count, ef, P, d2, phi, dmin):
             count[0] = n_used + 1
             action = 1
         else:
-            # replace the neuron least activated at this x: the largest ‖x − c‖² / 2σ², which
-            # orders like the smallest φ but stays exact where φ underflows or is cut off
-            k = 0
-            qmax = -1.0
-            for i in range(n_used):
-                q = d2[i] / (2.0 * sig[i] * sig[i])
-                if q > qmax:
-                    qmax = q
-                    k = i
+            # replace the neuron least activated at this x (found by the forward pass)
+            k = ifar
             action = 2
         for j in range(n_in):
-            c[k, j] = _clip(x[j], -lim_c, lim_c)
+            cT[j, k] = _clip(x[j], -lim_c, lim_c)
         sig[k] = _clip(P[P_LAMBDA] * dmin, SIGMA_MIN, P[P_LIM_S])
         w[k] = _clip(e, -P[P_LIM_W], P[P_LIM_W])
         return action
     # d_i ≤ max(radius, d_min), compared on squares; the nearest neuron always qualifies
-    d2min = np.inf
-    for i in range(n_used):
-        if d2[i] < d2min:
-            d2min = d2[i]
-    reach2 = max(P[P_RADIUS] * P[P_RADIUS], d2min)
+    reach2 = max(P[P_RADIUS] * P[P_RADIUS], d2[imin])
     eta_w = P[P_ETA_W]
     eta_s = P[P_ETA_S]
     eta_c = P[P_ETA_C]
@@ -146,14 +151,14 @@ def emran_learn(x, e, t, c, sig, w, count, ef, P, d2, phi, dmin):
         if eta_c != 0.0:
             g = eta_c * w_new * phi[i] / (s_new * s_new) * e
             for j in range(n_in):
-                cij = c[i, j]
+                cij = cT[j, i]
                 cij = cij + g * (x[j] - cij) - eta_c * P[P_GAM_C] * cij
-                c[i, j] = _clip(cij, -lim_c, lim_c)
+                cT[j, i] = _clip(cij, -lim_c, lim_c)
     return 3
 
 
 @njit(cache=True, nogil=True)
-def emran_pass(X, y_target, y_lin, t, learn, c, sig, w, count, ef, P):
+def emran_pass(X, y_target, y_lin, t, learn, cT, sig, w, count, ef, P):
     """Batch pass: for every row predict ŷ = y_lin + ŷ_rbf(X[k]) and learn where ``learn[k]``.
 
     One compiled loop over the whole array; sample for sample the same arithmetic as a stream of
@@ -166,21 +171,22 @@ def emran_pass(X, y_target, y_lin, t, learn, c, sig, w, count, ef, P):
     yhat = np.empty(n)
     for k in range(n):
         x = X[k]
-        yr, _, dmin = rbf_forward(x, c, sig, w, count[0], d, phi)
+        yr, imin, dmin, ifar = rbf_forward(x, cT, sig, w, count[0], d, phi)
         yh = y_lin[k] + yr
         yhat[k] = yh
         if learn[k] and not math.isnan(y_target[k]):
-            emran_learn(x, y_target[k] - yh, t[k], c, sig, w, count, ef, P, d, phi, dmin)
+            emran_learn(x, y_target[k] - yh, t[k], cT, sig, w, count, ef, P, d, phi, dmin, imin,
+                        ifar)
     return yhat
 
 
 @njit(cache=True, nogil=True)
-def rbf_predict_batch(X, c, sig, w, n_used):
+def rbf_predict_batch(X, cT, sig, w, n_used):
     n = X.shape[0]
     n_max = sig.shape[0]
     d = np.empty(n_max)
     phi = np.empty(n_max)
     out = np.empty(n)
     for k in range(n):
-        out[k] = rbf_forward(X[k], c, sig, w, n_used, d, phi)[0]
+        out[k] = rbf_forward(X[k], cT, sig, w, n_used, d, phi)[0]
     return out

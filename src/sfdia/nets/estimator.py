@@ -111,11 +111,16 @@ class HybridEstimator:
         n_max = int(self.config.n_max)
         self.p = np.zeros(self.n_inputs + 1)
         # initial state (emran.md): one neuron at 0 with σ = 1e-4 and w = 0 contributes nothing
-        self.c = np.zeros((n_max, self.n_inputs))
+        self.cT = np.zeros((self.n_inputs, n_max))  # centres, input-major (see nets.emran)
         self.sig = np.full(n_max, K.SIGMA_MIN)
         self.w = np.zeros(n_max)
         self.count = np.ones(1, dtype=np.int64)
         self.ef = np.zeros(1)
+
+    @property
+    def c(self) -> np.ndarray:
+        """Centres neuron-major, (N_max, n_inputs): a view of ``cT``."""
+        return self.cT.T
 
     @property
     def neurons(self) -> int:
@@ -147,7 +152,7 @@ class HybridEstimator:
         y_lin = adaline_predict_batch(Xf, self.p)
         P = self.config.vector()
         for _ in range(int(passes)):
-            K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.c, self.sig,
+            K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.cT, self.sig,
                          self.w, self.count, self.ef, P)
         return self
 
@@ -157,7 +162,7 @@ class HybridEstimator:
         y = np.ascontiguousarray(y, dtype=np.float64)
         y_lin = adaline_predict_batch(X, self.p)
         learn = np.isfinite(y)
-        return K.emran_pass(X, y, y_lin, np.asarray(t, dtype=np.float64), learn, self.c, self.sig,
+        return K.emran_pass(X, y, y_lin, np.asarray(t, dtype=np.float64), learn, self.cT, self.sig,
                             self.w, self.count, self.ef, self.config.vector(eta))
 
     def predict_linear(self, X: np.ndarray) -> np.ndarray:
@@ -166,12 +171,12 @@ class HybridEstimator:
     def predict(self, X: np.ndarray) -> np.ndarray:
         X = np.ascontiguousarray(X, dtype=np.float64)
         return adaline_predict_batch(X, self.p) + K.rbf_predict_batch(
-            X, self.c, self.sig, self.w, int(self.count[0])
+            X, self.cT, self.sig, self.w, int(self.count[0])
         )
 
     def state(self) -> dict[str, np.ndarray]:
         n = self.neurons
-        return {"p": self.p.copy(), "c": self.c[:n].copy(), "sig": self.sig[:n].copy(),
+        return {"p": self.p.copy(), "c": self.cT[:, :n].T.copy(), "sig": self.sig[:n].copy(),
                 "w": self.w[:n].copy(), "ef": self.ef.copy()}
 
     @classmethod
@@ -180,7 +185,7 @@ class HybridEstimator:
         est = cls(n_inputs, config)
         n = state["sig"].shape[0]
         est.p = np.array(state["p"], dtype=np.float64)
-        est.c[:n] = state["c"]
+        est.cT[:, :n] = np.asarray(state["c"]).T
         est.sig[:n] = state["sig"]
         est.w[:n] = state["w"]
         est.count[0] = n

@@ -130,7 +130,7 @@ def scheme_step(
     # scheme state
     held, zS, zU, fstate, istate, gflags, gtime,
     # work buffers
-    FS, FU, U, x, d, phi, dmin, yhat,
+    FS, FU, U, x, d, phi, dmin, inear, ifars, yhat,
     # outputs for this sample
     V, A, G, R, RF, RS, LE, AE, LAT,
 ):
@@ -163,8 +163,11 @@ def scheme_step(
     for i in range(k):
         n_in = in_n[i]
         _net_input(FS, in_idx[i], n_in, x[i, :n_in])
-        yr, _, dm = rbf_forward(x[i, :n_in], C[i, :, :n_in], SIG[i], W[i], CNT[i], d[i], phi[i])
+        yr, im, dm, ifar = rbf_forward(x[i, :n_in], C[i, :n_in], SIG[i], W[i], CNT[i], d[i],
+                                       phi[i])
         dmin[i] = dm
+        inear[i] = im
+        ifars[i] = ifar
         g = adaline_forward(x[i, :n_in], plin[i, : n_in + 1]) + yr
         yhat[i] = g
         j = mon[i]
@@ -233,8 +236,11 @@ def scheme_step(
         b = k + i
         n_in = in_n[b]
         _net_input(FU, in_idx[b], n_in, x[b, :n_in])
-        yr, _, dm = rbf_forward(x[b, :n_in], C[b, :, :n_in], SIG[b], W[b], CNT[b], d[b], phi[b])
+        yr, im, dm, ifar = rbf_forward(x[b, :n_in], C[b, :n_in], SIG[b], W[b], CNT[b], d[b],
+                                       phi[b])
         dmin[b] = dm
+        inear[b] = im
+        ifars[b] = ifar
         a = adaline_forward(x[b, :n_in], plin[b, : n_in + 1]) + yr
         yhat[b] = a
         j = mon[i]
@@ -264,8 +270,9 @@ def scheme_step(
             n_in = in_n[net]
             j = mon[net % k]
             e = (s[j] - lo[j]) / span[j] - yhat[net]
-            emran_learn(x[net, :n_in], e, tl, C[net, :, :n_in], SIG[net], W[net],
-                        CNT[net : net + 1], EF[net : net + 1], P[net], d[net], phi[net], dmin[net])
+            emran_learn(x[net, :n_in], e, tl, C[net, :n_in], SIG[net], W[net],
+                        CNT[net : net + 1], EF[net : net + 1], P[net], d[net], phi[net], dmin[net],
+                        inear[net], ifars[net])
     return learn
 
 
@@ -290,6 +297,8 @@ def scheme_run(
     d = np.empty((n_nets, n_max))
     phi = np.empty((n_nets, n_max))
     dmin = np.empty(n_nets)
+    inear = np.zeros(n_nets, dtype=np.int64)
+    ifars = np.zeros(n_nets, dtype=np.int64)
     yhat = np.empty(n_nets)
     for r in range(n):
         init = first and r == 0
@@ -299,6 +308,6 @@ def scheme_run(
             in_idx, in_n, plin, P,
             C, SIG, W, CNT, EF,
             held, zS, zU, fstate, istate, gflags, gtime,
-            FS, FU, U, x, d, phi, dmin, yhat,
+            FS, FU, U, x, d, phi, dmin, inear, ifars, yhat,
             V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r],
         )

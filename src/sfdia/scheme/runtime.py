@@ -122,14 +122,14 @@ class Scheme:
         k = len(self.monitored)
         m = len(self.names)
         q = len(self.model.features)
-        self._C = np.zeros((2 * k, n_max, nf))
+        self._C = np.zeros((2 * k, nf, n_max))  # centres input-major, as in sfdia.nets.emran
         self._SIG = np.full((2 * k, n_max), 1e-4)
         self._W = np.zeros((2 * k, n_max))
         self._CNT = np.zeros(2 * k, dtype=np.int64)
         self._EF = np.zeros(2 * k)
         for b, est in enumerate(nets):
             n = est.neurons
-            self._C[b, :n, : est.n_inputs] = est.c[:n]
+            self._C[b, : est.n_inputs, :n] = est.cT[:, :n]
             self._SIG[b, :n] = est.sig[:n]
             self._W[b, :n] = est.w[:n]
             self._CNT[b] = n
@@ -212,6 +212,7 @@ class Scheme:
         nn = self._SIG.shape[0]
         self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty((nn, nf)),
                           np.empty((nn, n_max)), np.empty((nn, n_max)), np.empty(nn),
+                          np.zeros(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64),
                           np.empty(nn))
         self._step_out = (np.empty(m), *(np.empty(k) for _ in range(5)),
                           *(np.zeros(k, dtype=np.bool_) for _ in range(3)))
@@ -277,7 +278,7 @@ class Scheme:
         mdl = copy.deepcopy(self.model)
         for b, est in enumerate(mdl.residual + mdl.approximation):
             n = int(self._CNT[b])
-            est.c[:n] = self._C[b, :n, : est.n_inputs]
+            est.cT[:, :n] = self._C[b, : est.n_inputs, :n]
             est.sig[:n] = self._SIG[b, :n]
             est.w[:n] = self._W[b, :n]
             est.count[0] = n
