@@ -17,6 +17,7 @@ from pathlib import Path
 
 import click
 
+from sfdia.cli.simulate_bus import bus_options
 from sfdia.errors import ConfigError
 
 OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
@@ -70,16 +71,21 @@ def _faults(specs: tuple[str, ...]) -> list:
 @click.option("--fault", "fault_specs", multiple=True,
               help="Failure injected before the EMS: SENSOR:MODE:START[:AMPLITUDE][:key=value], "
                    "e.g. BP:step:200:107.085, or a scenario TOML with [[fault]] tables. Repeatable.")
-@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
-              help="Output file: .parquet, .csv or .mf4.")
+@click.option("--out", "out_path", required=False, type=click.Path(dir_okay=False),
+              help="Output file: .parquet, .csv or .mf4 (optional with --interface).")
+@bus_options
 def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
             ambient_c: float | None, ambient_kpa: float | None, variant: str, cold_start: bool,
-            quantise: bool, no_noise: bool, fault_specs: tuple[str, ...], out_path: str) -> None:
+            quantise: bool, no_noise: bool, fault_specs: tuple[str, ...], out_path: str | None,
+            **bus_kw) -> None:
     """Run the built-in engine model over a cycle and write a data file."""
     from sfdia.cli.common import console, progress_bar
+    from sfdia.cli.simulate_bus import run_on_bus, wants_bus
 
-    out = Path(out_path)
-    if out.suffix.lower() not in OUT_SUFFIXES:
+    if out_path is None and not wants_bus(bus_kw):
+        raise ConfigError("--out is required (or --interface and --channel to publish on a bus)")
+    out = Path(out_path) if out_path is not None else None
+    if out is not None and out.suffix.lower() not in OUT_SUFFIXES:
         raise ConfigError(f"--out {out}: unsupported file type {out.suffix or '(none)'!r}; "
                           f"allowed: {', '.join(OUT_SUFFIXES)}")
     if not (math.isfinite(rate_hz) and 0.1 <= rate_hz <= 1000.0):
@@ -95,6 +101,9 @@ def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
     t0 = time.perf_counter()
     sim = EngineSimulator(cycle, rate_hz, variant, ambient_c, ambient_kpa, seed, not no_noise,
                           quantise, cold_start, duration_s=duration_s)
+    if wants_bus(bus_kw):  # the engine on a CAN bus in real time (sfdia.cli.simulate_bus)
+        run_on_bus(sim, faults, bus_kw, out)
+        return
     with progress_bar("simulate", sim.n_samples) as update:
         table = run_open_loop(sim, faults or None, fault_ranges=ranges,
                               progress=lambda k, n: update(k, n, ""))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import click
+from rich.table import Table as RichTable
 
 from sfdia.cli.common import console, parse_factors
 from sfdia.cli.train import tune_summary_table
@@ -40,4 +41,26 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours) -> N
     model.thresholds = res.thresholds
     save_model(model, model_dir)
     console.print(tune_summary_table(res.rows, method))
+    console.print(tradeoff_table(res.tradeoff))
     console.print(f"thresholds written to {model_dir}")
+
+
+def tradeoff_table(rows: list[dict]) -> RichTable:
+    """False alarms against detection delay (seed rec. c): T_slow for a range of factors on each
+    filter's nominal peak, and the accommodation delay it predicts for a step of H."""
+    tab = RichTable(title="Trade-off: T_slow and predicted delay for a step of H = 50 % of range "
+                          "(larger factor: fewer false alarms, slower detection)")
+    factors = sorted({r["factor"] for r in rows})
+    tab.add_column("sensor")
+    tab.add_column("base")
+    for f in factors:
+        tab.add_column(f"×{f:g}", justify="right")
+    by: dict[tuple[str, str], dict[float, dict]] = {}
+    for r in rows:
+        by.setdefault((r["sensor"], r["base"]), {})[r["factor"]] = r
+    for (sensor, base), cells in by.items():
+        tab.add_row(sensor, base, *(
+            f"{cells[f]['T_slow']:.3g} / {cells[f]['predicted_step_delay_s']:.1f} s"
+            if cells[f]["predicted_step_delay_s"] != float("inf") else f"{cells[f]['T_slow']:.3g} / never"
+            for f in factors))
+    return tab

@@ -1,0 +1,439 @@
+"""The real-time validation core: bus frames in, scheme samples, validated frames and DM1 out.
+
+:class:`ValidationCore` is what ``sfdia run`` does between receiving a frame and sending one, with
+no bus and no thread in it, so it is tested frame by frame and reused by both modes (monitor and
+gateway, :mod:`sfdia.realtime.run`). Symbols are the seed's (sfdia-spec): S the raw sample, V the
+validated vector, A the approximation bank's estimates, R = S − G the residuals, AE accommodation.
+
+Per received frame at bus time ``t`` (the message timestamp: the scheme is paced by the bus clock,
+never by the machine's clock):
+
+1. the scheme's sample instants τ = t₀ + k/rate that have passed (:class:`SampleClock`) and are
+   before ``t`` are stepped first, then the frame updates the latest value per sensor
+   (:class:`HoldSampler`: zero-order hold, error / not-available values and stopped messages as
+   NaN with their reason), then instants equal to ``t`` are stepped: a sample sees exactly the
+   frames stamped at or before it, whatever the batching of the frames;
+2. a step feeds the held sample to :meth:`Scheme.step <sfdia.scheme.Scheme.step>` (NaN: a
+   monitored sensor is accommodated, a trusted one held), chooses a DTC per failed sensor and
+   (monitor mode) publishes the validated parameter groups under sfdia's own source address;
+3. the DM1 publisher (:class:`DM1Publisher`) sends DM1 once a second and at once on change,
+   several DTCs by BAM.
+
+DTCs: a sensor whose values are missing on the bus gets the FMI of the reason (9: message timed
+out, 19: error / not-available / reserved / short frames); a monitored sensor that the scheme
+accommodates gets the FMI of the failure's nature (:func:`choose_fmi`) over the window since the
+estimated onset (the contiguous run of samples, ending at the declaration, whose filtered residual
+is above half its threshold), chosen at once and re-chosen once ``fmi_settle_s`` later over the
+longer window, then kept until the sensor is handed back. The amber warning lamp is on while any
+DTC is active.
+
+The scheme is only started once every sensor on the bus has sent a value or timed out (no spurious
+accommodation episode at start-up because IC1 arrives half a second after EEC1). Published
+validated groups follow their source: a group is sent at the first sample after a new source frame
+of it, or its standard period after the previous publication (so an accommodated sensor whose
+message stopped keeps being published, from the estimate).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sfdia.realtime.channels import SensorMap
+from sfdia.realtime.codec import J1939Codec, Reason, default_codec
+from sfdia.realtime.dm1 import DM1Publisher
+from sfdia.realtime.encoder import ValidatedEncoder
+from sfdia.realtime.fmi import FmiChoice, Nature, choose_fmi
+from sfdia.realtime.j1939 import pgn_of
+from sfdia.realtime.sampler import HoldSampler, Sample, SampleClock
+from sfdia.realtime.stats import LatencyStats, RunCounters
+from sfdia.scheme import Scheme, StepStatus
+from sfdia.signals import SensorSpec
+
+DEFAULT_SA = 0x80  # first of J1939's self-configurable addresses (128..247)
+_BAD = (Reason.ERROR, Reason.NOT_AVAILABLE, Reason.RESERVED, Reason.SHORT_FRAME, Reason.TIMEOUT)
+
+Frame = tuple[float, int, bytes]  # (bus time, 29-bit id, data)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The latest step, for the gateway's rewrite, the live view and the summary (immutable)."""
+
+    t: float  # bus time of the sample
+    sample: Sample
+    V: np.ndarray
+    status: StepStatus
+    dtcs: tuple[tuple[int, int], ...]  # active (SPN, FMI)
+    fmi_detail: dict[str, str]  # sensor -> nature of its failure
+    baro_kpa: float
+
+
+def _follows(y: np.ndarray, a: np.ndarray, r2_min: float = 0.6) -> bool:
+    """True if the measurement follows the estimate as a gain error would: y ≈ b·ŷ + c with a
+    good fit and 0.5 ≤ b ≤ 2."""
+    ok = np.isfinite(y) & np.isfinite(a)
+    if ok.sum() < 3:
+        return False
+    yc, ac = y[ok] - y[ok].mean(), a[ok] - a[ok].mean()
+    saa, syy = float(ac @ ac), float(yc @ yc)
+    if saa <= 0 or syy <= 0:
+        return False
+    say = float(ac @ yc)
+    b = say / saa
+    return say * say / (saa * syy) >= r2_min and 0.5 <= b <= 2.0
+
+
+class _FmiTracker:
+    """Recent samples of one monitored sensor, and the FMI of its current episode."""
+
+    def __init__(self, spec: SensorSpec, T_fast: float, T_slow: float, rate_hz: float,
+                 lookback_s: float, settle_s: float) -> None:
+        self.spec = spec
+        self.Tf, self.Ts = float(T_fast), float(T_slow)
+        self.n = max(8, math.ceil(lookback_s * rate_hz) + 1)
+        self.t = np.full(self.n, np.nan)
+        self.y = np.full(self.n, np.nan)
+        self.a = np.full(self.n, np.nan)
+        self.hot = np.zeros(self.n, dtype=bool)
+        self.k = 0  # samples pushed
+        self.settle_s = settle_s
+        self.choice: FmiChoice | None = None
+        self.t_declared = math.nan
+        self.k_onset = 0
+        self.frozen = False
+
+    def push(self, t: float, y: float, a: float, rf: float, rs: float) -> None:
+        j = self.k % self.n
+        self.t[j], self.y[j], self.a[j] = t, y, a
+        self.hot[j] = bool(abs(rf) >= 0.5 * self.Tf or abs(rs) >= 0.5 * self.Ts)
+        self.k += 1
+
+    def _window(self, k0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k0 = max(k0, self.k - self.n, 0)
+        idx = np.arange(k0, self.k) % self.n
+        return self.y[idx], self.a[idx], self.t[idx]
+
+    def declare(self, t: float, reason: Reason) -> FmiChoice:
+        self.t_declared = t
+        if reason in _BAD:
+            self.choice = choose_fmi(self.spec, reason=reason)
+            self.frozen = True  # the reason is the nature: keep it for the episode
+            return self.choice
+        # onset: back from the newest sample while the residuals are high
+        k = self.k - 1
+        lim = max(self.k - self.n, 0)
+        while k - 1 >= lim and self.hot[(k - 1) % self.n]:
+            k -= 1
+        self.k_onset = min(k, self.k - 3)
+        self.choice = self._choose()
+        self.frozen = False
+        return self.choice
+
+    def _choose(self) -> FmiChoice:
+        y, a, tt = self._window(self.k_onset)
+        ch = choose_fmi(self.spec, y, a, tt)
+        if ch.nature == Nature.GAIN and not _follows(y, a):
+            # e = y − ŷ correlates with ŷ also when y does not follow ŷ at all (a step on a
+            # moving engine: y flat, ŷ moving, slope −1); a gain error needs y ∝ ŷ
+            ch = choose_fmi(self.spec, y, a, tt, fit_r2=math.inf)
+        return ch
+
+    def update(self, t: float) -> FmiChoice | None:
+        if self.choice is not None and not self.frozen and t - self.t_declared >= self.settle_s:
+            self.choice = self._choose()
+            self.frozen = True
+        return self.choice
+
+    def release(self) -> None:
+        self.choice = None
+        self.frozen = False
+
+
+@dataclass
+class CoreOptions:
+    """Settings of :class:`ValidationCore` (defaults are those of ``sfdia run``)."""
+
+    sa: int = DEFAULT_SA
+    publish: bool = True  # monitor mode: publish validated groups under ``sa``
+    timeout_s: float | dict[int, float] | None = None  # per message; default 3 periods
+    fmi_lookback_s: float = 30.0
+    fmi_settle_s: float = 3.0
+    dm1_period_s: float = 1.0
+    priority: int = 6
+    max_catchup: int = 5
+    record: bool = True  # keep every step for the status log
+    extra_ignore_sa: tuple[int, ...] = field(default_factory=tuple)
+
+
+class ValidationCore:
+    """Scheme + sampler + encoder + DM1 on bus time; see the module docstring."""
+
+    def __init__(self, scheme: Scheme, smap: SensorMap | None = None,
+                 codec: J1939Codec | None = None, options: CoreOptions | None = None) -> None:
+        self.scheme = scheme
+        self.opt = options or CoreOptions()
+        self.codec = codec or default_codec()
+        self.config = scheme.model.config
+        self.smap = smap or SensorMap.from_config(self.config, self.codec)
+        self.names = list(self.config.names)
+        self.monitored = list(self.config.monitored)
+        self.sampler = HoldSampler(self.smap, self.codec, self.opt.timeout_s,
+                                   ignore_sa=[self.opt.sa, *self.opt.extra_ignore_sa])
+        self.clock = SampleClock(scheme.rate_hz, max_catchup=self.opt.max_catchup)
+        self.encoder = ValidatedEncoder(self.smap, self.codec)
+        self.dm1 = DM1Publisher(sa=self.opt.sa, period_s=self.opt.dm1_period_s,
+                                priority=self.opt.priority)
+        self.period_s = 1.0 / scheme.rate_hz
+        self.counters = RunCounters()
+        self.compute = LatencyStats(deadline_s=self.period_s)  # scheme step + encoding, per sample
+        self._compute_buf: list[float] = []
+        self.t_first: float | None = None  # bus time of the first frame
+        self.t_start: float | None = None  # bus time of the first scheme step
+        self.t_last: float | None = None
+        self.steps = 0
+        self.waiting_samples = 0  # samples before every sensor had data
+        self.snapshot: Snapshot | None = None
+        self.dtc_events: list[tuple[float, str, int, int, str]] = []  # (t, on/off, SPN, FMI, why)
+        self._col = {n: i for i, n in enumerate(self.names)}
+        self._mon_col = [self._col[n] for n in self.monitored]
+        self._on_bus = [c.index for c in self.smap.channels]
+        th = scheme.thresholds
+        self._trackers = [
+            _FmiTracker(self.config[n], th.T_fast[i], th.T_slow[i], scheme.rate_hz,
+                        self.opt.fmi_lookback_s, self.opt.fmi_settle_s)
+            for i, n in enumerate(self.monitored)
+        ]
+        self._pub_pgns = self.encoder.pgns if self.opt.publish else []
+        self._pub_period = {
+            p: max((q.period_s or 1.0) for q in self.codec.by_pgn[p]) for p in self._pub_pgns
+        }
+        self._fresh = dict.fromkeys(self._pub_pgns, False)
+        self._pub_next = dict.fromkeys(self._pub_pgns, -math.inf)
+        self._active: dict[int, tuple[int, str]] = {}  # SPN -> (FMI, why)
+        self._spn_name = {self.config[n].spn: n for n in self.names if self.config[n].spn}
+        self.recorder = StatusRecorder(self) if self.opt.record else None
+
+    # --- frames ---------------------------------------------------------------------------------
+    def feed(self, t: float, can_id: int, data: bytes) -> list[Frame]:
+        """One received (extended, data) frame at bus time ``t``; returns the frames to send."""
+        if self.t_first is None:
+            self.t_first = t
+            self.sampler.start_t = t
+        out: list[Frame] = []
+        later = []
+        for tau in self.clock.due(t):
+            if tau < t:
+                out += self._step(tau)
+            else:
+                later.append(tau)
+        self.sampler.feed(t, can_id, data)
+        if self._pub_pgns and (can_id & 0xFF) != self.opt.sa:
+            pgn = pgn_of(can_id)
+            if pgn in self._fresh:
+                self._fresh[pgn] = True
+        for tau in later:
+            out += self._step(tau)
+        self.t_last = t if self.t_last is None else max(self.t_last, t)
+        out += self._poll_dm1(t)
+        return out
+
+    def feed_message(self, msg) -> list[Frame]:
+        """A python-can message; error, remote and 11-bit frames are counted and skipped."""
+        if msg.is_error_frame or msg.is_remote_frame or not msg.is_extended_id:
+            self.sampler.frames_in += 1
+            self.sampler.frames_ignored += 1
+            self.counters.extra["non-J1939 frames"] = (
+                self.counters.extra.get("non-J1939 frames", 0) + 1)
+            return []
+        return self.feed(float(msg.timestamp), msg.arbitration_id, bytes(msg.data))
+
+    def advance(self, t: float) -> list[Frame]:
+        """Bus time ``t`` reached without a frame (a silent bus): steps due by then, DM1."""
+        if self.t_first is None:
+            return []
+        out: list[Frame] = []
+        for tau in self.clock.due(t):
+            out += self._step(tau)
+        self.t_last = t if self.t_last is None else max(self.t_last, t)
+        return out + self._poll_dm1(t)
+
+    def _poll_dm1(self, t: float) -> list[Frame]:
+        if self.t_start is None:
+            return []
+        return [(t, cid, d) for cid, d in self.dm1.poll(t)]
+
+    # --- samples --------------------------------------------------------------------------------
+    def _ready(self, smp: Sample) -> bool:
+        return not any(smp.reasons[c] == Reason.NO_DATA for c in self._on_bus)
+
+    def _step(self, tau: float) -> list[Frame]:
+        w0 = time.perf_counter()
+        smp = self.sampler.sample(tau)
+        if self.t_start is None:
+            if not self._ready(smp):
+                self.waiting_samples += 1
+                return []
+            self.t_start = tau
+        V, st = self.scheme.step(smp.values, tau - self.t_start)
+        self.steps += 1
+        self._update_dtcs(tau, smp, st)
+        dtcs = tuple(sorted((spn, f) for spn, (f, _) in self._active.items()))
+        self.dm1.set_active(dtcs)
+        baro = self.sampler.baro_at(tau)
+        detail = {self._spn_name.get(spn, str(spn)): why for spn, (_, why) in self._active.items()}
+        self.snapshot = Snapshot(tau, smp, V, st, dtcs, detail, baro)
+        out: list[Frame] = []
+        if self._pub_pgns:
+            due = [p for p in self._pub_pgns
+                   if self._fresh[p] or tau >= self._pub_next[p] - 1e-9]
+            if due:
+                frames = self.encoder.frames(V, self.opt.sa, self.opt.priority, baro)
+                for p, (cid, data) in zip(self.encoder.pgns, frames, strict=True):
+                    if p not in due:
+                        continue
+                    out.append((tau, cid, data))
+                    # on the source's rhythm while it sends; on the standard period's grid
+                    # (the average rate kept) while it is silent
+                    per = self._pub_period[p]
+                    nxt = self._pub_next[p] + per
+                    self._pub_next[p] = tau + per if self._fresh[p] or nxt <= tau else nxt
+                    self._fresh[p] = False
+        dt = time.perf_counter() - w0
+        self._compute_buf.append(dt)
+        if len(self._compute_buf) >= 256:  # histogram updates in batches (cheaper per sample)
+            self.flush_stats()
+        if self.recorder is not None:
+            self.recorder.add(tau - self.t_start, smp, V, st, self._active, dt)
+        return out
+
+    def _update_dtcs(self, tau: float, smp: Sample, st: StepStatus) -> None:
+        new: dict[int, tuple[int, str]] = {}
+        for c in self._on_bus:
+            r = Reason(int(smp.reasons[c]))
+            spec = self.config.sensors[c]
+            if r in _BAD and spec.spn:
+                ch = choose_fmi(spec, reason=r)
+                new[spec.spn] = (ch.fmi, f"{ch.nature.value}")
+        for i, tr in enumerate(self._trackers):
+            c = self._mon_col[i]
+            tr.push(tau, smp.values[c], float(st.A[i]), float(st.R_fast[i]), float(st.R_slow[i]))
+            spn = tr.spec.spn
+            if st.AE[i]:
+                if tr.choice is None:
+                    tr.declare(tau, Reason(int(smp.reasons[c])))
+                ch = tr.update(tau)
+                if spn and spn not in new and ch is not None:
+                    why = ch.nature.value + (f" ({ch.detail})" if ch.detail else "")
+                    new[spn] = (ch.fmi, why)
+            else:
+                tr.release()
+        for spn, (f, why) in new.items():
+            old = self._active.get(spn)
+            if old is None or old[0] != f:
+                if old is not None:
+                    self.dtc_events.append((tau, "off", spn, old[0], old[1]))
+                self.dtc_events.append((tau, "on", spn, f, why))
+        for spn, (f, why) in self._active.items():
+            if spn not in new:
+                self.dtc_events.append((tau, "off", spn, f, why))
+        self._active = new
+
+    # --- figures --------------------------------------------------------------------------------
+    def flush_stats(self) -> None:
+        """Move the buffered step times into :attr:`compute` (call from the core's thread)."""
+        buf, self._compute_buf = self._compute_buf, []
+        self.compute.add_many(buf)
+
+    @property
+    def decode_errors(self) -> int:
+        """Values that were error / not available / reserved / in too-short frames."""
+        return int(sum(self.sampler.reason_counts.values()))
+
+    def error_breakdown(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for (name, why), n in self.sampler.reason_counts.items():
+            out[f"{name}: {why}"] = out.get(f"{name}: {why}", 0) + n
+        return out
+
+    def ever_dtcs(self) -> list[tuple[int, int]]:
+        """Every (SPN, FMI) that was active at some point of the run."""
+        return sorted({(spn, f) for _, on, spn, f, _ in self.dtc_events if on == "on"})
+
+
+class StatusRecorder:
+    """Every scheme step of a run, for the status log (Parquet / MF4 / CSV).
+
+    Columns (sfdia's names): ``<sensor>`` validated value V, ``<sensor>_meas`` the held bus value
+    S, ``<sensor>_reason`` its :class:`Reason` code; per monitored sensor ``_est`` (A), ``_res``
+    (R), ``_res_fast``, ``_res_slow``, ``_accommodated``, ``_latched``; ``<sensor>_fmi`` the active
+    DTC's FMI (empty when none); ``learning`` and ``compute_ms`` (scheme step + encoding). Kept in
+    chunks of NumPy rows: a 200 Hz hour is about 200 MB; 5 Hz days are small.
+    """
+
+    CHUNK = 4096
+
+    def __init__(self, core: ValidationCore) -> None:
+        cfg = core.config
+        self.core = core
+        cols: list[tuple[str, str]] = []
+        for s in cfg.sensors:
+            cols += [(s.name, s.unit), (f"{s.name}_meas", s.unit), (f"{s.name}_reason", "-")]
+        for n in core.monitored:
+            u = cfg[n].unit
+            cols += [(f"{n}_est", u), (f"{n}_res", u), (f"{n}_res_fast", u),
+                     (f"{n}_res_slow", u), (f"{n}_accommodated", "-"), (f"{n}_latched", "-")]
+        cols += [(f"{s.name}_fmi", "-") for s in cfg.sensors]
+        cols += [("learning", "-"), ("compute_ms", "ms")]
+        self.columns = cols
+        self._spn = [s.spn for s in cfg.sensors]
+        self._chunks: list[np.ndarray] = []
+        self._buf = np.empty((self.CHUNK, 1 + len(cols)))
+        self._n = 0
+
+    def add(self, t: float, smp: Sample, V: np.ndarray, st: StepStatus,
+            active: dict[int, tuple[int, str]], compute_s: float) -> None:
+        m = V.shape[0]
+        row = self._buf[self._n]
+        row[0] = t
+        row[1:1 + 3 * m:3] = V
+        row[2:2 + 3 * m:3] = smp.values
+        row[3:3 + 3 * m:3] = smp.reasons
+        j = 1 + 3 * m
+        k = st.A.shape[0]
+        blk = row[j:j + 6 * k]
+        blk[0::6], blk[1::6], blk[2::6] = st.A, st.R, st.R_fast
+        blk[3::6], blk[4::6], blk[5::6] = st.R_slow, st.AE, st.latched
+        j += 6 * k
+        for c, spn in enumerate(self._spn):
+            got = active.get(spn) if spn else None
+            row[j + c] = got[0] if got is not None else np.nan
+        row[j + m] = float(st.learning)
+        row[j + m + 1] = compute_s * 1e3
+        self._n += 1
+        if self._n == self.CHUNK:
+            self._chunks.append(self._buf)
+            self._buf = np.empty((self.CHUNK, 1 + len(self.columns)))
+            self._n = 0
+
+    def __len__(self) -> int:
+        return len(self._chunks) * self.CHUNK + self._n
+
+    def array(self) -> np.ndarray:
+        return np.concatenate([*self._chunks, self._buf[: self._n]], axis=0)
+
+    def table(self, meta: dict | None = None, notes: Iterable[str] = ()):
+        """The recorded steps as a :class:`~sfdia.io.table.Table` (``time_s``: since the first
+        step; the bus time of that step is ``meta['t0_bus']``)."""
+        from sfdia.io.table import Table
+
+        a = self.array()
+        cols = {name: a[:, 1 + i] for i, (name, _) in enumerate(self.columns)}
+        units = dict(self.columns)
+        m = dict(meta or {})
+        m.setdefault("t0_bus", self.core.t_start)
+        return Table.from_arrays(a[:, 0], cols, units, notes=list(notes), meta=m)
