@@ -63,3 +63,11 @@ def test_degenerate_windows():
     assert choose_fmi(BP).fmi == 2
     assert choose_fmi(BP, np.full(5, np.nan), np.zeros(5)).fmi == 2
     assert choose_fmi(BP, np.array([200.0, 201.0]), np.array([200.0, 200.0])).fmi == 2
+
+
+def test_flat_reading_against_a_moving_estimate_is_a_bias_not_a_gain_error():
+    """A sensor that reads a near-constant value while the engine moves: e = y − ŷ correlates
+    with ŷ (slope −1), yet y does not follow ŷ, so it is no calibration (gain) error."""
+    c = fmi(np.full(T.size, 330.0) + NOISE * 0.3)
+    assert c.nature != Nature.GAIN
+    assert c.fmi in (15, 16)

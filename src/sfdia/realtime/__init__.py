@@ -14,6 +14,12 @@ module                 block
 ``dm1`` / ``transport``  DM1 fault codes, BAM transport, the periodic DM1 publisher
 ``stats``              latency / deadline statistics (p50, p99, max, overruns)
 ``bus``                python-can buses (the one module that opens one)
+``monitor``            the validation core: frames in -> scheme at its rate -> validated
+                       frames and DM1 out (no bus, no threads)
+``gateway``            in-place rewrite of accommodated parameters, failing open
+``run``                the ``sfdia run`` loop: buses, pacing, threads, clean shutdown
+``status``             live terminal view, exit summary, status log
+``engine_bus``         the built-in engine publishing its sensors as J1939 frames
 =====================  =================================================================
 
 Everything but ``bus`` works on plain ``(can_id, data)`` tuples and bus-clock times, so it is

@@ -135,7 +135,9 @@ def choose_fmi(
         hi = slope_t > 0
         return FmiChoice(FMI_DRIFT_HIGH if hi else FMI_DRIFT_LOW,
                          Nature.DRIFT_HIGH if hi else Nature.DRIFT_LOW, f"{slope_t:.3g}/s")
-    if r2_g >= fit_r2:
+    # e = y − ŷ also correlates with ŷ when y does not follow ŷ at all (a step on a moving
+    # engine: y flat, ŷ moving, slope −1); a gain error needs y ≈ b·ŷ + c with 0.5 ≤ b ≤ 2
+    if r2_g >= fit_r2 and follows(y, yh, fit_r2):
         return FmiChoice(FMI_CALIBRATION, Nature.GAIN, f"r2 {r2_g:.2f} against the estimate")
     severe = abs(mean) >= severe_frac * span
     if mean > 0:
@@ -143,3 +145,18 @@ def choose_fmi(
                          f"+{mean:.4g} {spec.unit}")
     return FmiChoice(FMI_BELOW_MODERATE if severe else FMI_BELOW_LEAST, Nature.BIAS_LOW,
                      f"{mean:.4g} {spec.unit}")
+
+
+def follows(y: np.ndarray, a: np.ndarray, r2_min: float = 0.6) -> bool:
+    """True if the measurement follows the estimate as a gain error would: y ≈ b·a + c with a
+    good fit (R² ≥ ``r2_min``) and 0.5 ≤ b ≤ 2."""
+    ok = np.isfinite(y) & np.isfinite(a)
+    if ok.sum() < 3:
+        return False
+    yc, ac = y[ok] - y[ok].mean(), a[ok] - a[ok].mean()
+    saa, syy = float(ac @ ac), float(yc @ yc)
+    if saa <= 0 or syy <= 0:
+        return False
+    say = float(ac @ yc)
+    b = say / saa
+    return say * say / (saa * syy) >= r2_min and 0.5 <= b <= 2.0

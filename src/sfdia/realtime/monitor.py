@@ -47,7 +47,7 @@ from sfdia.realtime.channels import SensorMap
 from sfdia.realtime.codec import J1939Codec, Reason, default_codec
 from sfdia.realtime.dm1 import DM1Publisher
 from sfdia.realtime.encoder import ValidatedEncoder
-from sfdia.realtime.fmi import FmiChoice, Nature, choose_fmi
+from sfdia.realtime.fmi import FmiChoice, choose_fmi
 from sfdia.realtime.j1939 import pgn_of
 from sfdia.realtime.sampler import HoldSampler, Sample, SampleClock
 from sfdia.realtime.stats import LatencyStats, RunCounters
@@ -71,21 +71,6 @@ class Snapshot:
     dtcs: tuple[tuple[int, int], ...]  # active (SPN, FMI)
     fmi_detail: dict[str, str]  # sensor -> nature of its failure
     baro_kpa: float
-
-
-def _follows(y: np.ndarray, a: np.ndarray, r2_min: float = 0.6) -> bool:
-    """True if the measurement follows the estimate as a gain error would: y ≈ b·ŷ + c with a
-    good fit and 0.5 ≤ b ≤ 2."""
-    ok = np.isfinite(y) & np.isfinite(a)
-    if ok.sum() < 3:
-        return False
-    yc, ac = y[ok] - y[ok].mean(), a[ok] - a[ok].mean()
-    saa, syy = float(ac @ ac), float(yc @ yc)
-    if saa <= 0 or syy <= 0:
-        return False
-    say = float(ac @ yc)
-    b = say / saa
-    return say * say / (saa * syy) >= r2_min and 0.5 <= b <= 2.0
 
 
 class _FmiTracker:
@@ -136,12 +121,7 @@ class _FmiTracker:
 
     def _choose(self) -> FmiChoice:
         y, a, tt = self._window(self.k_onset)
-        ch = choose_fmi(self.spec, y, a, tt)
-        if ch.nature == Nature.GAIN and not _follows(y, a):
-            # e = y − ŷ correlates with ŷ also when y does not follow ŷ at all (a step on a
-            # moving engine: y flat, ŷ moving, slope −1); a gain error needs y ∝ ŷ
-            ch = choose_fmi(self.spec, y, a, tt, fit_r2=math.inf)
-        return ch
+        return choose_fmi(self.spec, y, a, tt)
 
     def update(self, t: float) -> FmiChoice | None:
         if self.choice is not None and not self.frozen and t - self.t_declared >= self.settle_s:

@@ -119,7 +119,7 @@ def _net_input(F, idx, n_in, x):
         x[j] = F[idx[j]]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scheme_step(
     s, t, first,
     # constant configuration
@@ -276,7 +276,7 @@ def scheme_step(
     return learn
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scheme_run(
     S, t, first,
     mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
