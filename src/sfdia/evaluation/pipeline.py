@@ -87,7 +87,6 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     inj = FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed) if faults else None
     n, m, k_mon = sim.n_samples, len(names), len(model.monitored)
     S = np.empty((n, m))
-    truth = np.empty((n, m))
     t = np.empty(n)
     V = np.empty((n, m))
     A, G, R, RF, RS = (np.empty((n, k_mon)) for _ in range(5))
@@ -97,7 +96,6 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     while not sim.done:
         k = sim.sample_index
         t[k] = sim.time_s
-        truth[k] = sim.true_values()
         y = sim.measure()
         S[k] = inj.apply(t[k], y) if inj is not None else y
         LEARN[k] = scheme.step_into(S[k], t[k], (V[k], A[k], G[k], R[k], RF[k], RS[k], LE[k],
@@ -107,7 +105,8 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
             progress(k + 1, n)
     trace = SchemeTrace(t, list(names), list(model.monitored), S, V, A, G, R, RF, RS, LE, AE, LAT,
                         LEARN, scheme._Tf.copy(), scheme._Ts.copy(), scheme._Tr.copy())
-    return trace, truth, sim.table()
+    table = sim.table()
+    return trace, table.array([f"{n}_true" for n in names]), table
 
 
 def _rms_pct(x: np.ndarray, ref: np.ndarray, sel: np.ndarray, span: float) -> float | None:
