@@ -155,3 +155,19 @@ def test_model_trained_on_other_sensors_is_rejected(workdir, tmp_path, capsys):
                str(tmp_path / "o.json")])
     err = capsys.readouterr().err
     assert rc == 2 and "LOAD" in err
+
+
+def test_tune_skips_the_warm_up_of_every_joined_recording(workdir):
+    """Two validation files joined: the filters restart at the second file's start too, and its
+    first seconds (a start transient) must not set the thresholds."""
+    from sfdia.io.load import load_many
+    from sfdia.training import load_model, tune
+
+    model = load_model(workdir / "model")
+    one = tune(model, load_many([workdir / "val.csv"], model.config, 5.0), method="seed")
+    both = load_many([workdir / "val.csv", workdir / "val.csv"], model.config, 5.0)
+    assert [round(p["start_s"], 6) for p in both.meta["parts"]] == [0.0, 900.2]
+    two = tune(model, both, method="seed")
+    # the same recording twice, its warm-up skipped both times: the same peaks
+    for a, b in zip(one.rows, two.rows, strict=True):
+        assert b["max_fast"] == pytest.approx(a["max_fast"], rel=0.05)

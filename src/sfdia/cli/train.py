@@ -89,9 +89,10 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="Calibrate thresholds on the validation data right away.")
 @click.option("--tune-method", type=click.Choice(["ours", "seed", "robust"]), default="ours",
               show_default=True, help="Calibration used with --tune (see `sfdia tune --help`).")
-@click.option("--own-history", is_flag=True, default=False,
-              help="Give each monitored sensor's estimators its own history features "
-                   "(--feature on that sensor); never its current value.")
+@click.option("--own-history", type=click.Choice(["none", "residual", "both"]), default="none",
+              show_default=True,
+              help="Give each monitored sensor's residual (or both) estimators its own history "
+                   "features (--feature on that sensor); never its current value.")
 @click.option("--hygiene", is_flag=True, default=False,
               help="Train only on the samples the hygiene check keeps (engine off, engine "
                    "start, stale rows, glitches, gaps excluded; docs/data.md).")

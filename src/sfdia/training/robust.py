@@ -13,7 +13,8 @@ the seed's rule T = factor · max|fast| (seed §5.2, Table 35) does not survive:
 * the tails are heavy: the largest nominal residual of a few hours is not the largest of a
   thousand. Each threshold is ``margin`` times the largest filtered residual seen, and at least
   the level a Gumbel fit of per-block maxima (``block_s``) predicts is exceeded once in
-  ``target_hours`` of operation (:func:`sfdia.training.tune.gumbel_level`).
+  ``target_hours`` of operation (:func:`sfdia.training.tune.gumbel_level`; None: no floor), and
+  never below ``resolution_steps`` quantisation steps of the sensor.
 
 T_fast (learning enable, and the release level ``release_ratio`` · T_fast) is calibrated on the fast
 filter, T_slow (accommodation) on the slow filter, each on its own peak. With
@@ -26,7 +27,7 @@ persistence window), which is what the episode logic compares with T_slow.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,14 @@ def hygiene_mask(paths: Sequence[str | Path], config: SensorConfig, rate_hz: flo
             masks.append(np.zeros(1, dtype=bool))
         masks.append(check(load_data(p, config, rate_hz), config).mask)
     return np.concatenate(masks) if masks else np.zeros(0, dtype=bool)
+
+
+def resolution(x: np.ndarray) -> float:
+    """The smallest positive change between consecutive finite values (NaN if it never moves)."""
+    x = x[np.isfinite(x)]
+    d = np.abs(np.diff(x))
+    d = d[d > 1e-9]
+    return float(d.min()) if d.size else math.nan
 
 
 def persistent_level(x: np.ndarray, window: int) -> np.ndarray:
@@ -111,16 +120,27 @@ def tune_robust(
     *,
     settings: SchemeSettings | None = None,
     margin_fast: float = 1.25,
-    margin_slow: float = 1.25,
-    target_hours: float = 1000.0,
+    margin_slow: float | Mapping[str, float] = 1.25,
+    target_hours: float | None = None,
     block_s: float = 60.0,
     mask: np.ndarray | None = None,
+    resolution_steps: float = 2.0,
 ) -> tuple[Thresholds, list[dict[str, Any]]]:
-    """Per-recording, warm-up-aware, persistence-aware thresholds with an extreme-value floor."""
+    """Per-recording, warm-up-aware, persistence-aware thresholds with an extreme-value floor.
+
+    ``resolution_steps``: no threshold below this many quantisation steps of the sensor (the
+    smallest change between consecutive values in the validation data; OBD-II reports whole
+    degrees): a residual of one step is the sensor's resolution, not evidence.
+    """
     from sfdia.training.tune import gumbel_level
 
     settings = settings or model.settings
-    if not (margin_fast >= 1.0 and margin_slow >= 1.0):
+    def m_slow(name: str) -> float:
+        if isinstance(margin_slow, Mapping):
+            return float(margin_slow.get(name, 1.25))
+        return float(margin_slow)
+
+    if not (margin_fast >= 1.0 and all(m_slow(n) >= 1.0 for n in model.monitored)):
         raise ConfigError(f"robust tuning: margins must be >= 1, got {margin_fast}, {margin_slow}")
     fast, slow, use = nominal_residuals(model, val_data, settings, mask)
     if use.sum() < 10:
@@ -128,7 +148,7 @@ def tune_robust(
     rate = model.rate_hz
     window = max(1, round(settings.persist_s * rate) + 1)
     block = max(1, round(block_s * rate))
-    nblocks = target_hours * 3600.0 / block_s
+    nblocks = (target_hours or 0.0) * 3600.0 / block_s
     k = len(model.monitored)
     Tf, Ts, rows = np.empty(k), np.empty(k), []
     for i, name in enumerate(model.monitored):
@@ -138,17 +158,21 @@ def tune_robust(
         for a, b in _parts(val_data):
             s_all[a:b] = persistent_level(np.nan_to_num(slow[a:b, i], nan=0.0), window)
         s = s_all[use]
-        g_fast = gumbel_level(f, block, nblocks)
-        g_slow = gumbel_level(s, block, nblocks)
-        Tf[i] = max(margin_fast * float(f.max()), g_fast if math.isfinite(g_fast) else 0.0)
-        Ts[i] = max(margin_slow * float(s.max()), g_slow if math.isfinite(g_slow) else 0.0)
+        g_fast = gumbel_level(f, block, nblocks) if target_hours else math.nan
+        g_slow = gumbel_level(s, block, nblocks) if target_hours else math.nan
+        q = resolution(val_data.array([name])[:, 0])
+        floor = resolution_steps * q if math.isfinite(q) else 0.0
+        Tf[i] = max(margin_fast * float(f.max()), g_fast if math.isfinite(g_fast) else 0.0, floor)
+        Ts[i] = max(m_slow(name) * float(s.max()), g_slow if math.isfinite(g_slow) else 0.0,
+                    floor)
         rows.append({"sensor": name, "unit": model.config[name].unit,
                      "max_fast": float(f.max()), "max_slow_persistent": float(s.max()),
                      "p999_fast": float(np.quantile(f, 0.999)),
                      "p999_slow": float(np.quantile(s, 0.999)),
-                     "gumbel_fast": g_fast, "gumbel_slow": g_slow,
+                     "gumbel_fast": g_fast, "gumbel_slow": g_slow, "resolution": q,
                      "T_fast": float(Tf[i]), "T_slow": float(Ts[i])})
     return Thresholds(Tf, Ts, "robust", {
-        "margin_fast": margin_fast, "margin_slow": margin_slow, "target_hours": target_hours,
+        "margin_fast": margin_fast,
+        "margin_slow": dict(margin_slow) if isinstance(margin_slow, Mapping) else margin_slow, "target_hours": target_hours,
         "block_s": block_s, "persist_s": settings.persist_s, "warmup_s": settings.warmup_s,
         "recordings": len(_parts(val_data)), "val_samples": int(use.sum()), "rows": rows}), rows

@@ -19,6 +19,7 @@ filter's step response t = −ln(1 − T_slow / H) / ω_slow.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -79,6 +80,8 @@ def tune(
 
     ``slow_factor`` may be one number or a per-sensor mapping (seed: ``{"BP": 1.2}``, 1.15 otherwise).
     Defaults: seed 1.1 / 1.15; ours 1.25 / 1.25, with a Gumbel floor when ``target_hours`` is given.
+    ``robust`` (:mod:`sfdia.training.robust`, for real logs): the factors are margins on each
+    recording's peaks after its warm-up, persistence-aware, with the same optional floor.
     ``mask`` excludes samples (e.g. gaps).
     """
     if fast_factor is None:
@@ -93,20 +96,34 @@ def tune(
         from sfdia.training.robust import tune_robust
 
         th, rrows = tune_robust(model, val_data, settings=settings, margin_fast=fast_factor,
-                                margin_slow=float(slow_factor) if not isinstance(
-                                    slow_factor, Mapping) else 1.25,
-                                target_hours=target_hours or 1000.0, block_s=block_s, mask=mask)
+                                margin_slow=slow_factor, target_hours=target_hours,
+                                block_s=block_s, mask=mask)
         return TuneResult(th, _robust_rows(model, th, rrows, settings, h_pct), [])
     mon = model.monitored
     k = len(mon)
     off = settings.with_(online_learning=False, accommodation=False)
     inf = Thresholds(np.full(k, np.inf), np.full(k, np.inf))
-    trace = Scheme(model, off, inf).run(val_data)
-    t = trace.t
-    use = t - t[0] >= max(WARMUP_S, settings.warmup_s)
+    # every recording joined into the validation data runs from a fresh scheme (filters and
+    # history features start anew, as at an engine start); each one's warm-up is skipped
+    S_all = val_data.array(model.config.names)
+    t = val_data.t
+    starts = [float(p["start_s"]) for p in val_data.meta.get("parts", [])] or [float(t[0])]
+    bounds = [int(np.searchsorted(t, t0)) for t0 in starts] + [len(t)]
+    R_fast = np.full((len(t), k), np.nan)
+    R_slow = np.full((len(t), k), np.nan)
+    warm = max(WARMUP_S, settings.warmup_s)
+    use = np.zeros(len(t), dtype=bool)
+    sch = Scheme(model, off, inf)
+    for a, b in itertools.pairwise(bounds):
+        if b - a < 2:
+            continue
+        part = sch.run(S_all[a:b], t[a:b])
+        R_fast[a:b], R_slow[a:b] = part.R_fast, part.R_slow
+        use[a:b] = t[a:b] - t[a] >= warm
+
     if mask is not None:
         use &= np.asarray(mask, dtype=bool)
-    use &= np.all(np.isfinite(trace.R_fast), axis=1)
+    use &= np.all(np.isfinite(R_fast), axis=1)
     if use.sum() < 10:
         raise ConfigError("too few usable validation samples to calibrate thresholds")
 
@@ -117,8 +134,8 @@ def tune(
 
     Tf, Ts, rows, trade = np.empty(k), np.empty(k), [], []
     for i, name in enumerate(mon):
-        fmax = float(np.max(np.abs(trace.R_fast[use, i])))
-        smax = float(np.max(np.abs(trace.R_slow[use, i])))
+        fmax = float(np.max(np.abs(R_fast[use, i])))
+        smax = float(np.max(np.abs(R_slow[use, i])))
         ks = factor(name, 1.15 if method == "seed" else 1.25)
         Tf[i] = fast_factor * fmax
         # ours: the slow filter's own peak, but never below SLOW_FLOOR of the fast peak — a
@@ -129,8 +146,8 @@ def tune(
         if method == "ours" and target_hours is not None:
             block = max(1, round(block_s * model.rate_hz))
             nblocks = target_hours * 3600.0 / block_s
-            g_fast = gumbel_level(np.abs(trace.R_fast[use, i]), block, nblocks)
-            g_slow = gumbel_level(np.abs(trace.R_slow[use, i]), block, nblocks)
+            g_fast = gumbel_level(np.abs(R_fast[use, i]), block, nblocks)
+            g_slow = gumbel_level(np.abs(R_slow[use, i]), block, nblocks)
             if np.isfinite(g_fast):
                 Tf[i] = max(Tf[i], g_fast)
             if np.isfinite(g_slow):
@@ -140,7 +157,7 @@ def tune(
         rows.append({
             "sensor": name, "unit": model.config[name].unit, "val_max": hi, "val_min": lo, "H": H,
             "max_fast": fmax, "max_slow": smax, "p999_fast": float(np.quantile(
-                np.abs(trace.R_fast[use, i]), 0.999)),
+                np.abs(R_fast[use, i]), 0.999)),
             "factor_fast": fast_factor, "factor_slow": ks, "gumbel_fast": g_fast,
             "gumbel_slow": g_slow, "T_fast": float(Tf[i]),
             "T_slow": float(Ts[i]),
@@ -167,7 +184,9 @@ def _robust_rows(model: Model, th: Thresholds, rows: list[dict[str, Any]],
         out.append({**r, "val_max": hi, "val_min": lo, "H": H,
                     "max_slow": r["max_slow_persistent"],
                     "factor_fast": th.details["margin_fast"],
-                    "factor_slow": th.details["margin_slow"],
+                    "factor_slow": (th.details["margin_slow"].get(r["sensor"], 1.25)
+                                    if isinstance(th.details["margin_slow"], dict)
+                                    else th.details["margin_slow"]),
                     "predicted_step_delay_s": _step_delay(float(th.T_slow[i]), H,
                                                           settings.omega_slow)})
     return out

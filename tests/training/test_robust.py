@@ -1,0 +1,76 @@
+"""The robust threshold calibration (sfdia.training.robust) on synthetic data: per-recording
+restart, warm-up, persistence, resolution floor; and its registration in tune()."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sfdia.errors import ConfigError
+from sfdia.io.formats import write_table
+from sfdia.io.load import load_many
+from sfdia.scheme import Scheme, Thresholds
+from sfdia.synthetic import synthetic_config, synthetic_table
+from sfdia.training import SearchGrid, train, tune
+from sfdia.training.robust import (
+    _parts,
+    nominal_residuals,
+    persistent_level,
+    resolution,
+    tune_robust,
+)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("robust")
+    cfg = synthetic_config()
+    for k, seed in enumerate((31, 32)):
+        write_table(synthetic_table(400, 5.0, seed=seed), d / f"v{k}.parquet")
+    res = train(synthetic_table(1200, 5.0, seed=30), synthetic_table(400, 5.0, seed=33), cfg,
+                grid=SearchGrid.single(0.3, 0.5, 0.8))
+    va = load_many([d / "v0.parquet", d / "v1.parquet"], cfg, 5.0)
+    return res.model, va, d
+
+
+def test_each_recording_is_replayed_on_its_own_after_its_warm_up(setup):
+    model, va, _ = setup
+    st = model.settings.with_(warmup_s=20.0)
+    fast, _, use = nominal_residuals(model, va, st)
+    a, b = [(int(np.searchsorted(va.t, p["start_s"])),
+             int(np.searchsorted(va.t, p["end_s"])) + 1) for p in va.meta["parts"]][1]
+    inf = Thresholds(np.full(3, np.inf), np.full(3, np.inf))
+    alone = Scheme(model, st.with_(online_learning=False, accommodation=False), inf).run(
+        va.array(model.config.names)[a:b], va.t[a:b])
+    np.testing.assert_array_equal(fast[a:b], np.abs(alone.R_fast))
+    # the first 20 s of each recording and the joining sample are never calibrated on
+    assert not use[a:a + 100].any() and use[a + 100] and not use[:100].any()
+
+
+def test_thresholds_are_margins_on_the_persistent_peaks(setup):
+    model, va, _ = setup
+    st = model.settings.with_(persist_s=1.0)
+    th, rows = tune_robust(model, va, settings=st, margin_fast=1.3, margin_slow=1.2,
+                           resolution_steps=0.0)
+    fast, slow, use = nominal_residuals(model, va, st)
+    for i in range(len(rows)):
+        assert th.T_fast[i] == pytest.approx(1.3 * fast[use, i].max())
+        # persistence 1 s at 5 Hz: the level held over 6 samples, per recording
+        lev = np.full(len(va), np.nan)
+        for a, b in _parts(va):
+            lev[a:b] = persistent_level(slow[a:b, i], 6)
+        assert th.T_slow[i] == pytest.approx(1.2 * np.nanmax(lev[use]))
+        assert th.T_slow[i] < 1.2 * slow[use, i].max() + 1e-12
+    assert th.method == "robust" and th.details["recordings"] == 2
+
+
+def test_resolution_floor_and_tune_registration(setup):
+    model, va, _ = setup
+    assert resolution(np.array([1.0, 1.0, 3.0, 2.5, np.nan, 2.5])) == 0.5
+    th, _ = tune_robust(model, va, resolution_steps=1e6)
+    q = [resolution(va.array([n])[:, 0]) for n in model.monitored]
+    np.testing.assert_allclose(th.T_slow, 1e6 * np.array(q))
+    res = tune(model, va, method="robust", slow_factor={"PRES": 2.0})
+    assert res.thresholds.method == "robust" and res.rows[0]["factor_slow"] == 2.0
+    with pytest.raises(ConfigError, match="margins must be"):
+        tune(model, va, method="robust", fast_factor=0.5)
