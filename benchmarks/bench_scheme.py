@@ -23,7 +23,8 @@ from sfdia.scheme import Feature, Model, Scheme, SchemeSettings, Thresholds
 from sfdia.signals import load_config
 
 
-def build_model(n_neurons: int = 150, seed: int = 0, synthetic: bool = False) -> Model:
+def build_model(n_neurons: int = 150, seed: int = 0, synthetic: bool = False,
+                E1: float = 0.01, E2: float = 0.05) -> Model:
     """Six networks of about ``n_neurons`` neurons: trained by EMRAN on an hour of the built-in
     engine (so centres and widths are those of a real model), or, with ``synthetic``, grown on
     random 8-input data."""
@@ -38,7 +39,7 @@ def build_model(n_neurons: int = 150, seed: int = 0, synthetic: bool = False) ->
                              ambient_kpa=101.3).run()
         va = EngineSimulator("validation", rate_hz=5.0, seed=2, duration_s=1200.0,
                              ambient_kpa=101.3).run()
-        res = train(tr, va, cfg, features=feats, grid=SearchGrid((0.01,), (0.05,), (0.6,)),
+        res = train(tr, va, cfg, features=feats, grid=SearchGrid((E1,), (E2,), (0.6,)),
                     base=EmranConfig(E3=0.0, n_max=n_neurons, eta_w=1e-6, eta_sigma=1e-6,
                                      eta_c=1e-6))
         model = res.model
@@ -78,8 +79,13 @@ def main() -> None:
     print(f"# bench_scheme  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}  "
           f"python {platform.python_version()}  cores={os.cpu_count()}")
     n = 100_000
-    for label, synthetic in (("random-data networks", True), ("engine-trained networks", False)):
-        model = build_model(synthetic=synthetic)
+    cases = (("random-data networks", True, 0.01, 0.05),
+             ("engine-trained networks, E1 = 0.05, E2 = 0.02 (growth online when the error "
+              "exceeds 5 % of range)", False, 0.05, 0.02),
+             ("engine-trained networks, E1 = 0.01, E2 = 0.05 (growth on most samples)", False,
+              0.01, 0.05))
+    for label, synthetic, e1, e2 in cases:
+        model = build_model(synthetic=synthetic, E1=e1, E2=e2)
         sizes = [(e.neurons, e.n_inputs) for e in model.residual + model.approximation]
         lo = np.array([s.lo for s in model.config.sensors])
         hi = np.array([s.hi for s in model.config.sensors])
