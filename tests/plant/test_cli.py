@@ -28,3 +28,16 @@ def test_simulate_bad_options_are_one_clear_error(tmp_path, capsys):
     assert main(["simulate", "--fault", "QQ:step:1:1", "--out", str(tmp_path / "a.csv")]) == 2
     assert "unknown sensor" in capsys.readouterr().err
     assert not (tmp_path / "a.csv").exists()
+
+
+def test_simulate_hot_drops_the_soak_events(tmp_path):
+    from sfdia.cli import main
+    from sfdia.io.formats import read_table
+
+    out = tmp_path / "hot.parquet"
+    assert main(["simulate", "--cycle", "validation", "--duration-s", "1500", "--rate-hz", "1",
+                 "--hot", "--out", str(out)]) == 0
+    ct = read_table(out).array(["CT_true"])[:, 0]
+    assert ct.min() > 75.0  # never a cold engine
+    assert read_table(out).meta["soak_s"] == []
+    assert main(["simulate", "--hot", "--cold-start", "--out", str(tmp_path / "x.csv")]) == 2

@@ -50,7 +50,7 @@ def command(model_dir, scenario_path, json_out, plots_dir) -> None:
     console.print(f"false accommodations: {len(r['false_accommodations'])} "
                   f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "
                   f"{r['false_learning_stops']}")
-    if r.get("engine"):
+    if r.get("engine") and r["faults"]:
         e = r["engine"]
         console.print("engine vs. baseline: " + ", ".join(
             f"{k} {e[k + '_rms_pct']:.2f} %" for k in ("power", "nox", "co", "hc")

@@ -66,6 +66,9 @@ def _faults(specs: tuple[str, ...]) -> list:
               help="Engine: nominal, aged, fouled_egr, worn_pumps, low_turbo_eff, offsets, "
                    "random:SEED, or several joined with '+'.")
 @click.option("--cold-start", is_flag=True, help="Start soaked at ambient (else hot).")
+@click.option("--hot", is_flag=True,
+              help="Keep the engine warm throughout: drop the cycle's soak (cold start) events, "
+                   "as in the seed's test cell.")
 @click.option("--quantise", is_flag=True, help="Round the sensor readings to J1939 resolutions.")
 @click.option("--no-noise", is_flag=True, help="Sensors without measurement noise.")
 @click.option("--fault", "fault_specs", multiple=True,
@@ -76,7 +79,7 @@ def _faults(specs: tuple[str, ...]) -> list:
 @bus_options
 def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
             ambient_c: float | None, ambient_kpa: float | None, variant: str, cold_start: bool,
-            quantise: bool, no_noise: bool, fault_specs: tuple[str, ...], out_path: str | None,
+            hot: bool, quantise: bool, no_noise: bool, fault_specs: tuple[str, ...], out_path: str | None,
             **bus_kw) -> None:
     """Run the built-in engine model over a cycle and write a data file."""
     from sfdia.cli.common import console, progress_bar
@@ -98,8 +101,18 @@ def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
     from sfdia.signals import load_config
 
     ranges = {s.name: s.span for s in load_config("hdde9")}
+    if hot and cold_start:
+        raise ConfigError("--hot and --cold-start exclude each other")
     t0 = time.perf_counter()
-    sim = EngineSimulator(cycle, rate_hz, variant, ambient_c, ambient_kpa, seed, not no_noise,
+    cyc: object = cycle
+    if hot:
+        import dataclasses
+
+        from sfdia.plant import make_cycle
+
+        cyc = dataclasses.replace(make_cycle(cycle, seed=seed, duration_s=duration_s), soak_s=())
+        duration_s = None
+    sim = EngineSimulator(cyc, rate_hz, variant, ambient_c, ambient_kpa, seed, not no_noise,
                           quantise, cold_start, duration_s=duration_s)
     if wants_bus(bus_kw):  # the engine on a CAN bus in real time (sfdia.cli.simulate_bus)
         run_on_bus(sim, faults, bus_kw, out)
