@@ -8,7 +8,9 @@ Trains, tunes and evaluates three variants on a fixed split of the 26 trips in
 * ``ours``   — history inputs (low-pass copies of the trusted throttle/speed signals at the
   polling period and of CT's and IAT's own past in their residual banks, ``own_history``),
   training on the hygiene-kept samples, ``tune(method="robust")`` with a 10 h extreme-value
-  floor, ``unified`` logic with 8 rows of persistence and the training-domain check;
+  floor, ``unified`` logic with per-sensor persistence (MAP 8 rows, CT and IAT 2) and a
+  transient allowance for MAP (its threshold grows with the movement of its estimate), and the
+  training-domain check;
 * ``linear`` — ``ours`` with E1 so large that EMRAN never grows a neuron (ADALINE only).
 
 Time is counted in *rows* (samples): the logs have no time column, the implicit time base is one
@@ -79,8 +81,14 @@ TARGET_HOURS = float(os.environ.get("TARGET_HOURS", 10.0)) or None
 #: "ours": the slow filter at ω = 1 rad/s with 8 rows of persistence (|slow| > T_slow for 8 rows
 #: before an episode) instead of a slower filter; release on the slow residual; no decision in
 #: the first 30 rows; no decision where a trusted input leaves its training range by > 5 %.
-OURS_SETTINGS: dict[str, Any] = dict(omega_fast=1.0, omega_slow=1.0, warmup_s=30.0,
-                                     persist_s=8.0, release_on="slow", domain_margin=0.05)
+#: Per sensor: CT and IAT need only 2 rows of persistence (their nominal residuals have no
+#: polling spikes); MAP's threshold grows by β·act, act the 4-row low-pass of |ΔG| of its
+#: estimate, β = 1 s (the spikes come with transients of the trusted inputs).
+OURS_SETTINGS: dict[str, Any] = dict(
+    omega_fast=1.0, omega_slow=1.0, warmup_s=30.0, persist_s=8.0, release_on="slow",
+    domain_margin=0.05,
+    sensors={"INTAKE_MANIFOLD_PRESSURE": {"activity_gain": 1.0, "activity_tau_s": 4.0},
+             "COOLANT_TEMPERATURE": {"persist_s": 2.0}, "INTAKE_AIR_TEMP": {"persist_s": 2.0}})
 if os.environ.get("OURS"):
     OURS_SETTINGS.update(json.loads(os.environ["OURS"]))
 

@@ -38,7 +38,8 @@ def model_dir(obd, tmp_path_factory):
              "--E1", "0.3,10", "--E2", "0.5", "--lambda", "0.8", "--no-feature-search",
              "--own-history", "residual", "--hygiene", "--no-tune", "--jobs", "2",
              "--set", "omega_slow=1.0", "--set", "persist_s=8", "--set", "release_on=slow",
-             "--set", "domain_margin=0.05"]
+             "--set", "domain_margin=0.05", "--set", "persist_s@COOLANT_TEMPERATURE=2",
+             "--set", "activity_gain@INTAKE_MANIFOLD_PRESSURE=1"]
     assert main(args) == 0
     assert main(["tune", "--model", str(out), "--val", str(obd / f"{TUNE[0]}.csv"),
                  "--method", "robust", "--target-hours", "10"]) == 0
@@ -55,6 +56,8 @@ def test_model_records_history_hygiene_and_robust_thresholds(model_dir):
     mf = json.loads((model_dir / "manifest.json").read_text())
     assert mf["thresholds"]["method"] == "robust"
     assert mf["settings"]["persist_s"] == 8 and mf["settings"]["domain_margin"] == 0.05
+    assert mf["settings"]["sensors"] == {"COOLANT_TEMPERATURE": {"persist_s": 2.0},
+                                         "INTAKE_MANIFOLD_PRESSURE": {"activity_gain": 1.0}}
     assert mf["training"]["own_history"] == "residual"
     # hygiene: engine-off and engine-start rows are not trained on
     assert mf["training"]["train_usable"] < mf["training"]["train_samples"]
@@ -74,7 +77,8 @@ def test_coolant_step_is_accommodated_within_ten_rows(model_dir, obd, tmp_path):
     out = tmp_path / "r.json"
     assert main(["evaluate", "--model", str(model_dir), "--scenario", s, "--json", str(out)]) == 0
     f = json.loads(out.read_text())["faults"][0]
-    assert f["accommodated_s"] is not None and f["accommodated_s"] <= 10.0
+    # 2 rows of CT persistence (per-sensor setting; MAP keeps 8)
+    assert f["accommodated_s"] is not None and f["accommodated_s"] <= 3.0
     assert f["learning_stopped_s"] <= f["accommodated_s"]
     assert f["latched_s"] is not None  # the held history keeps the residual: it latches
 
@@ -92,6 +96,11 @@ def test_nominal_trip_and_cli_errors(model_dir, obd, tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr()
     assert "omega_slwo" in err.err + err.out
+    rc = main(["train", str(obd / "drive7.csv"), "--val", str(obd / "drive5.csv"), "--config",
+               "obd_toyota_etios", "--out", str(tmp_path / "m"), "--set", "persist_s@RPM=2"])
+    assert rc == 2
+    err = capsys.readouterr()
+    assert "sensors.RPM: not a monitored sensor" in err.err + err.out
 
 
 def test_hygiene_mask_and_robust_building_blocks_on_real_trips(obd):

@@ -74,3 +74,32 @@ def test_resolution_floor_and_tune_registration(setup):
     assert res.thresholds.method == "robust" and res.rows[0]["factor_slow"] == 2.0
     with pytest.raises(ConfigError, match="margins must be"):
         tune(model, va, method="robust", fast_factor=0.5)
+
+
+def test_per_sensor_persistence_and_transient_allowance_in_the_calibration(setup):
+    import math
+
+    from sfdia.training.robust import activity
+
+    model, va, _ = setup
+    np.testing.assert_allclose(activity(np.array([0.0, 2.0, 2.0, -1.0]), 0.5),
+                               [0.0, 1.0, 0.5, 1.75])
+    # PRES: 1 s of persistence (6 samples at 5 Hz) and β = 0.5 s with τ = 2 s; the others: none
+    st = model.settings.with_(persist_s=0.0, sensors={
+        "PRES": {"persist_s": 1.0, "activity_gain": 0.5, "activity_tau_s": 2.0}})
+    th, rows = tune_robust(model, va, settings=st, margin_slow=1.2, resolution_steps=0.0)
+    _, slow0, use = nominal_residuals(model, va, model.settings.with_(persist_s=0.0))
+    inf = Thresholds(np.full(3, np.inf), np.full(3, np.inf))
+    S = va.array(model.config.names)
+    lev = np.full(len(va), np.nan)
+    for a, b in _parts(va):
+        tr = Scheme(model, st.with_(online_learning=False, accommodation=False), inf).run(
+            S[a:b], va.t[a:b])
+        excess = np.abs(tr.R_slow[:, 0]) - 0.5 * 5.0 * activity(tr.G[:, 0], math.exp(-1 / 10))
+        lev[a:b] = persistent_level(excess, 6)
+    assert th.T_slow[0] == pytest.approx(1.2 * np.nanmax(lev[use]))
+    assert rows[0]["persist_s"] == 1.0 and rows[0]["activity_gain"] == 0.5
+    # the other sensors: no persistence, no allowance, as without per-sensor settings
+    np.testing.assert_allclose(th.T_slow[1:], 1.2 * slow0[use, 1:].max(axis=0))
+    with pytest.raises(ConfigError, match="not a monitored sensor"):
+        tune_robust(model, va, settings=st.with_(sensors={"LOAD": {"persist_s": 1.0}}))

@@ -12,13 +12,19 @@ from sfdia.errors import ConfigError
 
 
 def parse_settings(items: tuple[str, ...]) -> dict:
-    """``("omega_slow=0.1", "persist_s=2")`` -> a dict of scheme settings (numbers, true/false,
-    inf or text); unknown keys are refused by :meth:`SchemeSettings.from_dict`."""
+    """``("omega_slow=0.1", "persist_s@COOLANT_TEMPERATURE=2")`` -> a dict of scheme settings
+    (numbers, true/false, inf or text); ``KEY@SENSOR`` sets KEY for one monitored sensor only
+    (``sensors`` of :class:`SchemeSettings`). Unknown keys are refused by
+    :meth:`SchemeSettings.from_dict`."""
     out: dict = {}
     for item in items:
         key, eq, text = item.partition("=")
         if not eq or not key.strip():
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. omega_slow=0.1")
+        key, at, sensor = key.strip().partition("@")
+        if at and not (key.strip() and sensor.strip()):
+            raise ConfigError(f"--set {item!r}: expected KEY@SENSOR=VALUE, e.g. "
+                              "persist_s@COOLANT_TEMPERATURE=2")
         v = text.strip()
         val: object
         if v.lower() in ("true", "false"):
@@ -33,7 +39,10 @@ def parse_settings(items: tuple[str, ...]) -> dict:
                     val = float(v)
                 except ValueError:
                     val = v
-        out[key.strip()] = val
+        if at:
+            out.setdefault("sensors", {}).setdefault(sensor.strip(), {})[key.strip()] = val
+        else:
+            out[key.strip()] = val
     return out
 
 
@@ -96,8 +105,9 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 @click.option("--hygiene", is_flag=True, default=False,
               help="Train only on the samples the hygiene check keeps (engine off, engine "
                    "start, stale rows, glitches, gaps excluded; docs/data.md).")
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
-              help="Scheme setting stored with the model, e.g. omega_slow=0.1 (repeatable).")
+@click.option("--set", "sets", multiple=True, metavar="KEY[@SENSOR]=VALUE",
+              help="Scheme setting stored with the model, e.g. omega_slow=0.1, or for one "
+                   "monitored sensor, e.g. persist_s@COOLANT_TEMPERATURE=2 (repeatable).")
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, n_max, passes, jobs,
             logic, tune, tune_method, own_history, hygiene, sets) -> None:
     """Fit the residual and approximation banks on fault-free DATA files."""

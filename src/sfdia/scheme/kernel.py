@@ -16,7 +16,10 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good.
    With ``domain_margin`` > 0 no episode starts while a trusted input of the sensor's residual
    bank is outside its training range by more than that fraction of the range, and the estimates
-   G_i and A_i are clipped to the sensor's valid range.
+   G_i and A_i are clipped to the sensor's valid range. With a transient allowance β_i > 0 the
+   episode threshold is T_slow,i + β_i·act_i, act_i the low-pass of |G_i,k − G_i,k−1|/Ts (how
+   fast the estimate from the other signals moves). Bandwidths, persistence and the allowance
+   are per monitored sensor (``sparams``).
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
    monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
 7. *Online learning* of both banks (EMRAN step with the online rate) only while every LE_i = 1,
@@ -50,7 +53,7 @@ I_LEARN_ACC = 3  # 1: learning may continue while a sensor is accommodated (the 
 I_RELEASE_FAST = 4  # 1: episodes end on the fast residual (quicker hand-back), 0: on the slow one
 N_IPARAMS = 5
 # float parameters (fparams)
-F_AFAST = 0
+F_AFAST = 0  # global values of the per-sensor rows below (the step reads ``sparams``)
 F_ASLOW = 1
 F_TPERSIST = 2
 F_TLEARN0 = 3  # learning clock offset (seconds of training before this run), for E2(t)
@@ -58,6 +61,13 @@ F_WARMUP = 4  # seconds after the first sample without new episodes or learning
 F_PERSIST = 5  # |slow| must stay above T_slow this long before an episode starts (0: at once)
 F_DOMAIN = 6  # > 0: no new episode while a raw residual-bank input is this far outside [0, 1]
 N_FPARAMS = 7
+# per-sensor float parameters (sparams, one column per monitored sensor): rows
+P_AFAST = 0  # fast filter coefficient exp(−ω_fast·Ts)
+P_ASLOW = 1  # slow filter coefficient exp(−ω_slow·Ts)
+P_PERSIST = 2  # persistence (s) before an episode starts
+P_ACTGAIN = 3  # β/Ts: threshold allowance per unit of act (act is |ΔG| per sample, low-passed)
+P_AACT = 4  # act filter coefficient exp(−Ts/τ)
+N_SPARAMS = 5
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -65,7 +75,9 @@ S_SLOW = 1
 S_EPSTART = 2
 S_APREV = 3
 S_OVERSINCE = 4  # time |slow| first exceeded T_slow in the current excursion (NaN: not over)
-N_FSTATE = 5
+S_GPREV = 5  # previous residual-bank estimate G_i (for act)
+S_ACT = 6  # act_i: low-passed |ΔG_i| per sample
+N_FSTATE = 7
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -123,7 +135,7 @@ def _net_input(F, idx, n_in, x):
 def scheme_step(
     s, t, first,
     # constant configuration
-    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
+    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams, sparams,
     in_idx, in_n, plin, P,
     # network state (2k networks: 0..k-1 residual bank, k..2k-1 approximation bank)
     C, SIG, W, CNT, EF,
@@ -141,8 +153,6 @@ def scheme_step(
     """
     m = s.shape[0]
     k = mon.shape[0]
-    a_f = fparams[F_AFAST]
-    a_s = fparams[F_ASLOW]
     if first:
         gtime[0] = t
     warm = t - gtime[0] >= fparams[F_WARMUP]
@@ -176,11 +186,21 @@ def scheme_step(
             # with the domain check on, an estimate never leaves the sensor's valid range (an
             # RBF network extrapolating in a transient can predict 150 kPa for a 110 kPa sensor)
             G[i] = min(max(G[i], vlo[j]), vhi[j])
+        # movement of the estimate (transient allowance): act = lp(|ΔG|), from the first sample
+        if first:
+            fstate[S_ACT, i] = 0.0
+        else:
+            a_a = sparams[P_AACT, i]
+            fstate[S_ACT, i] = (a_a * fstate[S_ACT, i]
+                                + (1.0 - a_a) * abs(G[i] - fstate[S_GPREV, i]))
+        fstate[S_GPREV, i] = G[i]
         sv = s[j]
         valid = not (math.isnan(sv) or sv < vlo[j] or sv > vhi[j])
         if valid:
             R[i] = sv - G[i]
             # 3. residual filters (state kept while the sensor is invalid)
+            a_f = sparams[P_AFAST, i]
+            a_s = sparams[P_ASLOW, i]
             fstate[S_FAST, i] = a_f * fstate[S_FAST, i] + (1.0 - a_f) * R[i]
             fstate[S_SLOW, i] = a_s * fstate[S_SLOW, i] + (1.0 - a_s) * R[i]
         else:
@@ -190,7 +210,10 @@ def scheme_step(
         # 4. learning enable
         LE[i] = valid and abs(RF[i]) <= Tf[i]
         # 5. episode logic
-        hi = warm and abs(RS[i]) > Ts[i]
+        ts_i = Ts[i]
+        if sparams[P_ACTGAIN, i] > 0.0:
+            ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
+        hi = warm and abs(RS[i]) > ts_i
         if hi and fparams[F_DOMAIN] > 0.0:
             # training-domain check: a trusted input outside its (scaled) training range by more
             # than the margin means the residual bank extrapolates; decide nothing new then
@@ -202,7 +225,7 @@ def scheme_step(
             fstate[S_OVERSINCE, i] = np.nan
         elif math.isnan(fstate[S_OVERSINCE, i]):
             fstate[S_OVERSINCE, i] = t
-        over = (not valid) or (hi and t - fstate[S_OVERSINCE, i] >= fparams[F_PERSIST] - 1e-9)
+        over = (not valid) or (hi and t - fstate[S_OVERSINCE, i] >= sparams[P_PERSIST, i] - 1e-9)
         rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
@@ -279,7 +302,7 @@ def scheme_step(
 @njit(cache=True, nogil=True)
 def scheme_run(
     S, t, first,
-    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
+    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams, sparams,
     in_idx, in_n, plin, P,
     C, SIG, W, CNT, EF,
     held, zS, zU, fstate, istate, gflags, gtime,
@@ -304,7 +327,7 @@ def scheme_run(
         init = first and r == 0
         LEARN[r] = scheme_step(
             S[r], t[r], init,
-            mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams,
+            mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams, sparams,
             in_idx, in_n, plin, P,
             C, SIG, W, CNT, EF,
             held, zS, zU, fstate, istate, gflags, gtime,

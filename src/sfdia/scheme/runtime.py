@@ -101,6 +101,16 @@ class Scheme:
         self._fp[KN.F_WARMUP] = st.warmup_s
         self._fp[KN.F_PERSIST] = st.persist_s
         self._fp[KN.F_DOMAIN] = st.domain_margin  # 0: no training-domain check
+        # per-sensor decision settings (SchemeSettings.sensors overrides the global values)
+        st.check_sensors(self.monitored)
+        self._sp = np.zeros((KN.N_SPARAMS, k))
+        for i, name in enumerate(self.monitored):
+            si = st.for_sensor(name)
+            self._sp[KN.P_AFAST, i] = math.exp(-si.omega_fast / self.rate_hz)
+            self._sp[KN.P_ASLOW, i] = math.exp(-si.omega_slow / self.rate_hz)
+            self._sp[KN.P_PERSIST, i] = si.persist_s
+            self._sp[KN.P_ACTGAIN, i] = si.activity_gain * self.rate_hz  # β / Ts
+            self._sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * self.rate_hz))
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
         self._plin = np.zeros((2 * k, nf + 1))
@@ -153,7 +163,7 @@ class Scheme:
 
     def _const(self):
         return (self._mon, self._vlo, self._vhi, self._lo, self._span, self._extra_src,
-                self._extra_a, self._Tf, self._Ts, self._Tr, self._ip, self._fp,
+                self._extra_a, self._Tf, self._Ts, self._Tr, self._ip, self._fp, self._sp,
                 self._in_idx, self._in_n, self._plin, self._P)
 
     def _state(self):

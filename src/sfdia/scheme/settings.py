@@ -14,18 +14,35 @@ Three presets:
   the fast residual, which hands the signal back to the sensor sooner after an intermittent pulse;
   no decision and no learning in the first ``warmup_s`` seconds, while filters and history
   features settle (the seed's presets have no warm-up).
+
+Per-sensor decision settings: ``sensors = {NAME: {key: value}}`` overrides, for one monitored
+sensor, any of :data:`PER_SENSOR` (filter bandwidths, persistence, the transient allowance); the
+other sensors keep the global values. :meth:`SchemeSettings.for_sensor` gives the settings one
+sensor sees. Sensor names are checked against the model when a scheme is built.
+
+Transient allowance (``activity_gain`` β in seconds, ``activity_tau_s`` τ): the episode threshold
+of a sensor becomes T_slow + β·act, with act the low-pass (time constant τ) of the rate of change
+|ΔG_i|/Ts of its residual-bank estimate. When the trusted inputs move fast, a residual made of
+samples read at different moments of a polling cycle (OBD-II) or at different delays is large for
+a while without any failure; act measures that movement, and a failure of the sensor itself
+hardly moves it (G_i comes from the other signals, plus the sensor's own slow history where
+``own_history`` adds one). β = 0 (default): the seed's fixed threshold.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 from sfdia.errors import ConfigError
 
 LOGICS = ("unified", "seed-latch", "seed-intermittent")
 RELEASE_ON = ("fast", "slow")
+#: settings a ``sensors`` entry may override for one monitored sensor
+PER_SENSOR = ("omega_fast", "omega_slow", "persist_s", "activity_gain", "activity_tau_s")
 
 
 @dataclass(frozen=True)
@@ -48,6 +65,12 @@ class SchemeSettings:
     #: engine off when training kept only running samples), and the estimates are clipped to the
     #: sensor's valid range. 0 = off (the seed's behaviour).
     domain_margin: float = 0.0
+    #: transient allowance β (s): the episode threshold is T_slow + β·act (module docstring)
+    activity_gain: float = 0.0
+    #: time constant (s) of act, the low-passed rate of change of the residual-bank estimate
+    activity_tau_s: float = 4.0
+    #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
+    sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         if self.logic not in LOGICS:
@@ -72,6 +95,47 @@ class SchemeSettings:
             raise ConfigError(f"warmup_s: expected ≥ 0 seconds, got {self.warmup_s}")
         if not self.eta_online >= 0:
             raise ConfigError(f"eta_online: expected ≥ 0, got {self.eta_online}")
+        if not (isinstance(self.activity_gain, int | float) and self.activity_gain >= 0
+                and math.isfinite(self.activity_gain)):
+            raise ConfigError(f"activity_gain: expected ≥ 0 seconds (0 = off), got "
+                              f"{self.activity_gain!r}")
+        if not (isinstance(self.activity_tau_s, int | float) and self.activity_tau_s > 0
+                and math.isfinite(self.activity_tau_s)):
+            raise ConfigError(f"activity_tau_s: expected a positive time constant in seconds, "
+                              f"got {self.activity_tau_s!r}")
+        if not isinstance(self.sensors, Mapping):
+            raise ConfigError("sensors: expected a table {sensor name: {setting: value}}, got "
+                              f"{self.sensors!r}")
+        clean: dict[str, dict[str, float]] = {}
+        for name, over in self.sensors.items():
+            if not isinstance(over, Mapping):
+                raise ConfigError(f"sensors.{name}: expected a table of settings "
+                                  f"({', '.join(PER_SENSOR)}), got {over!r}")
+            bad = sorted(set(over) - set(PER_SENSOR))
+            if bad:
+                raise ConfigError(f"sensors.{name}: {', '.join(bad)} cannot be set per sensor; "
+                                  f"allowed: {', '.join(PER_SENSOR)}")
+            for key, v in over.items():
+                if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                    raise ConfigError(f"sensors.{name}.{key}: expected a number, got {v!r}")
+            try:  # the same checks as the global settings
+                replace(self, sensors={}, **over)
+            except ConfigError as exc:
+                raise ConfigError(f"sensors.{name}.{exc}") from None
+            clean[str(name)] = {k: float(v) for k, v in over.items()}
+        object.__setattr__(self, "sensors", clean)
+
+    def for_sensor(self, name: str) -> SchemeSettings:
+        """The settings monitored sensor ``name`` sees (global values with its overrides)."""
+        over = self.sensors.get(name)
+        return replace(self, sensors={}, **over) if over else self
+
+    def check_sensors(self, monitored: Sequence[str]) -> None:
+        """ConfigError if a per-sensor override names a sensor that is not monitored."""
+        bad = sorted(set(self.sensors) - set(monitored))
+        if bad:
+            raise ConfigError(f"scheme settings: sensors.{bad[0]}: not a monitored sensor; "
+                              f"monitored: {', '.join(monitored)}")
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> SchemeSettings:
@@ -95,6 +159,8 @@ class SchemeSettings:
         d = asdict(self)
         if math.isinf(d["t_persist_s"]):
             d["t_persist_s"] = "inf"
+        if not d["sensors"]:
+            del d["sensors"]  # no empty table in manifests without per-sensor settings
         return d
 
     @classmethod

@@ -163,6 +163,8 @@ def train(
     t_start = time.perf_counter()
     grid = grid or SearchGrid()
     grid.check()
+    if settings is not None:
+        settings.check_sensors(config.monitored)  # per-sensor settings name monitored sensors
     base = base or EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6)
     names = config.names
     Xtr = train_data.array(names)

@@ -22,6 +22,10 @@ filter, T_slow (accommodation) on the slow filter, each on its own peak. With
 episode starts; the calibration then uses the *persistent* excursions only: the level the slow
 residual exceeds for ``persist_s`` without a break (the running minimum of |slow| over the
 persistence window), which is what the episode logic compares with T_slow.
+
+Per-sensor settings (``SchemeSettings.sensors``) are honoured: each sensor's filters, persistence
+window and transient allowance are its own. With a transient allowance β > 0 (``activity_gain``)
+the episode logic compares |slow| − β·act with T_slow, so T_slow is calibrated on that excess.
 """
 
 from __future__ import annotations
@@ -88,11 +92,22 @@ def persistent_level(x: np.ndarray, window: int) -> np.ndarray:
     return sliding_window_view(pad, window).min(axis=1)
 
 
+def activity(G: np.ndarray, a: float) -> np.ndarray:
+    """act of the compiled step for one recording: act_0 = 0, act_r = a·act_{r−1} +
+    (1 − a)·|G_r − G_{r−1}| (``G`` the residual-bank estimates, (n,) or (n, k))."""
+    G = np.asarray(G, dtype=np.float64)
+    act = np.zeros_like(G)
+    for r in range(1, len(G)):
+        act[r] = a * act[r - 1] + (1.0 - a) * np.abs(G[r] - G[r - 1])
+    return act
+
+
 def nominal_residuals(
     model: Model, val_data: Table, settings: SchemeSettings, mask: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """|fast|, |slow| filtered residuals (n, k) of a nominal replay, restarted per recording,
-    and the mask of samples to calibrate on (after each recording's warm-up, ``mask`` applied)."""
+    """|fast| and the slow excess |slow| − β·act (n, k) of a nominal replay, restarted per
+    recording, and the mask of samples to calibrate on (after each recording's warm-up, ``mask``
+    applied). Without a transient allowance (β = 0, the default) the excess is |slow|."""
     k = len(model.monitored)
     off = settings.with_(online_learning=False, accommodation=False)
     inf = Thresholds(np.full(k, np.inf), np.full(k, np.inf))
@@ -103,10 +118,16 @@ def nominal_residuals(
     slow = np.full((n, k), np.nan)
     use = np.zeros(n, dtype=bool)
     warm = max(settings.warmup_s, 10.0)  # filters start at zero: never less than 10 s
+    rate = model.rate_hz
+    per = [settings.for_sensor(n) for n in model.monitored]
     for a, b in _parts(val_data):
         tr = Scheme(model, off, inf).run(S[a:b], t[a:b])
         fast[a:b] = np.abs(tr.R_fast)
         slow[a:b] = np.abs(tr.R_slow)
+        for i, si in enumerate(per):
+            if si.activity_gain > 0:
+                act = activity(tr.G[:, i], math.exp(-1.0 / (si.activity_tau_s * rate)))
+                slow[a:b, i] -= si.activity_gain * rate * act
         use[a:b] = t[a:b] - t[a] >= warm
     if mask is not None:
         use &= np.asarray(mask, dtype=bool)
@@ -142,16 +163,17 @@ def tune_robust(
 
     if not (margin_fast >= 1.0 and all(m_slow(n) >= 1.0 for n in model.monitored)):
         raise ConfigError(f"robust tuning: margins must be >= 1, got {margin_fast}, {margin_slow}")
+    settings.check_sensors(model.monitored)
     fast, slow, use = nominal_residuals(model, val_data, settings, mask)
     if use.sum() < 10:
         raise ConfigError("too few usable validation samples to calibrate thresholds")
     rate = model.rate_hz
-    window = max(1, round(settings.persist_s * rate) + 1)
     block = max(1, round(block_s * rate))
     nblocks = (target_hours or 0.0) * 3600.0 / block_s
     k = len(model.monitored)
     Tf, Ts, rows = np.empty(k), np.empty(k), []
     for i, name in enumerate(model.monitored):
+        window = max(1, round(settings.for_sensor(name).persist_s * rate) + 1)
         f = fast[use, i]
         # the persistent level, computed per recording on the full series, then masked
         s_all = np.full(len(use), np.nan)
@@ -170,6 +192,8 @@ def tune_robust(
                      "p999_fast": float(np.quantile(f, 0.999)),
                      "p999_slow": float(np.quantile(s, 0.999)),
                      "gumbel_fast": g_fast, "gumbel_slow": g_slow, "resolution": q,
+                     "persist_s": settings.for_sensor(name).persist_s,
+                     "activity_gain": settings.for_sensor(name).activity_gain,
                      "T_fast": float(Tf[i]), "T_slow": float(Ts[i])})
     return Thresholds(Tf, Ts, "robust", {
         "margin_fast": margin_fast,

@@ -161,13 +161,15 @@ def tune(
             "factor_fast": fast_factor, "factor_slow": ks, "gumbel_fast": g_fast,
             "gumbel_slow": g_slow, "T_fast": float(Tf[i]),
             "T_slow": float(Ts[i]),
-            "predicted_step_delay_s": _step_delay(float(Ts[i]), H, settings.omega_slow),
+            "predicted_step_delay_s": _step_delay(float(Ts[i]), H,
+                                                  settings.for_sensor(name).omega_slow),
         })
         for f in (1.0, 1.1, 1.2, 1.5, 2.0):
             for base_name, base in (("max_fast", fmax), ("max_slow", smax)):
                 T = f * base
                 trade.append({"sensor": name, "base": base_name, "factor": f, "T_slow": T,
-                              "predicted_step_delay_s": _step_delay(T, H, settings.omega_slow)})
+                              "predicted_step_delay_s": _step_delay(
+                                  T, H, settings.for_sensor(name).omega_slow)})
     details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
                "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
                "rows": rows, "val_samples": int(use.sum()), "warmup_s": WARMUP_S}
@@ -187,6 +189,6 @@ def _robust_rows(model: Model, th: Thresholds, rows: list[dict[str, Any]],
                     "factor_slow": (th.details["margin_slow"].get(r["sensor"], 1.25)
                                     if isinstance(th.details["margin_slow"], dict)
                                     else th.details["margin_slow"]),
-                    "predicted_step_delay_s": _step_delay(float(th.T_slow[i]), H,
-                                                          settings.omega_slow)})
+                    "predicted_step_delay_s": _step_delay(
+                        float(th.T_slow[i]), H, settings.for_sensor(r["sensor"]).omega_slow)})
     return out

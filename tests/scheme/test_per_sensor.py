@@ -1,0 +1,171 @@
+"""Per-sensor decision settings and the transient allowance of the compiled step (docs/scheme.md).
+
+A hand-built model: monitored M1's residual estimator is exactly the trusted X1 (G_1 = X1), M2's
+is the constant 50, so every onset below can be computed by hand.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sfdia.cli.train import parse_settings
+from sfdia.errors import ConfigError
+from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.scheme import Model, Scheme, SchemeSettings, Thresholds
+from sfdia.signals import SensorConfig, SensorSpec
+from sfdia.training import load_model, save_model
+
+T_SLOW = 10.0
+
+
+def pair_model() -> Model:
+    cfg = SensorConfig("pair", (
+        SensorSpec("X1", "u", 0.0, 1000.0, "trusted"),
+        SensorSpec("M1", "u", 0.0, 1000.0, "monitored"),
+        SensorSpec("M2", "u", 0.0, 1000.0, "monitored"),
+    ))
+    ec = EmranConfig(n_max=4)
+
+    def est(p: list[float]) -> HybridEstimator:
+        e = HybridEstimator(1, ec)
+        e.p[:] = p
+        return e
+
+    # p = [bias, weight]; scaled x = X1 / 100: M1 <- x (G_1 = X1), M2 <- 0.5 (G_2 = 50)
+    bank = [est([0.0, 1.0]), est([0.5, 0.0])]
+    return Model(cfg, 1.0, [], np.zeros(3), np.full(3, 100.0), bank, [["X1"], ["X1"]],
+                 [est([0.0, 1.0]), est([0.5, 0.0])], [["X1"], ["X1"]],
+                 thresholds=Thresholds(np.array([1e3, 1e3]), np.array([T_SLOW, T_SLOW])),
+                 validation_range={"M1": (0.0, 1000.0), "M2": (0.0, 1000.0)})
+
+
+# ω_slow = 50 rad/s at 1 Hz: a = e^-50, the slow residual is the raw residual to 1e-21
+BASE = SchemeSettings(warmup_s=0.0, online_learning=False, release_on="slow", omega_slow=50.0,
+                      t_persist_s=1e9)
+
+
+def steps(n: int = 60, at: int = 20, h: float = 30.0) -> np.ndarray:
+    S = np.full((n, 3), 50.0)
+    S[at:, 1:] += h  # the same step on M1 and M2
+    return S
+
+
+def onset(tr, i: int) -> int:
+    return int(np.flatnonzero(tr.AE[:, i])[0])
+
+
+def test_persistence_per_sensor():
+    st = BASE.with_(persist_s=5.0, sensors={"M2": {"persist_s": 1.0}})
+    tr = Scheme(pair_model(), st).run(steps(), np.arange(60.0))
+    # |slow| > T_slow from t = 20; the episode starts once it has held persist_s
+    assert onset(tr, 0) == 25 and onset(tr, 1) == 21
+    same = Scheme(pair_model(), BASE.with_(persist_s=5.0)).run(steps(), np.arange(60.0))
+    assert onset(same, 0) == 25 and onset(same, 1) == 25
+
+
+def test_filter_bandwidth_per_sensor():
+    # M2 with ω_slow = ln 2 rad/s: slow_k = 30·(1 − 2^-(k+1)) after the onset at t = 20, above 10
+    # at k = 0 already (15); with ln 1.25 (a = 0.8): 30·(1 − 0.8^(k+1)) > 10 first at k = 1 (10.8)
+    st = BASE.with_(sensors={"M2": {"omega_slow": math.log(1.25)}})
+    tr = Scheme(pair_model(), st).run(steps(), np.arange(60.0))
+    assert onset(tr, 0) == 20 and onset(tr, 1) == 21
+    assert tr.R_slow[20, 1] == pytest.approx(30.0 * 0.2)
+    assert tr.R_slow[21, 1] == pytest.approx(30.0 * (1 - 0.8**2))
+
+
+def ramp_data() -> np.ndarray:
+    """X1 ramps by 10 per sample over t = 11..20 (G_1 follows); M1 = X1 + 15 from t = 12."""
+    t = np.arange(60.0)
+    S = np.full((60, 3), 50.0)
+    S[:, 0] = 50.0 + 10.0 * np.clip(t - 10.0, 0.0, 10.0)
+    S[:, 1] = S[:, 0]
+    S[12:, 1] += 15.0
+    return S
+
+
+def test_transient_allowance_raises_the_threshold_while_the_estimate_moves():
+    tau = 2.0
+    a = math.exp(-1.0 / tau)
+    st = BASE.with_(sensors={"M1": {"activity_gain": 1.0, "activity_tau_s": tau}})
+    tr = Scheme(pair_model(), st).run(ramp_data(), np.arange(60.0))
+    # by hand: act = 0 until t = 10; act_11 = (1 − a)·10; during the ramp act_k = a·act + (1−a)·10;
+    # after it act decays as a^(t − 20). The threshold is 10 + 1 s · act (at 1 Hz).
+    act = np.zeros(60)
+    for k in range(1, 60):
+        act[k] = a * act[k - 1] + (1 - a) * (10.0 if 11 <= k <= 20 else 0.0)
+    assert act[11] == pytest.approx(10.0 * (1 - a))
+    first = int(np.flatnonzero((np.arange(60) >= 12) & (15.0 > T_SLOW + act))[0])
+    # act_20 = 10·(1 − a^10); it falls below 5 when a^(t − 20)·act_20 < 5: t − 20 > 2·ln(2·(1 − a^10))
+    expect = 20 + math.floor(tau * math.log(2.0 * (1 - a**10))) + 1
+    assert first == expect == 22
+    assert onset(tr, 0) == expect
+    # without the allowance the offset is caught where it starts
+    plain = Scheme(pair_model(), BASE).run(ramp_data(), np.arange(60.0))
+    assert onset(plain, 0) == 12
+    # M2 (no allowance, constant estimate) is untouched
+    assert not tr.AE[:, 1].any()
+
+
+def test_streaming_equals_batch_with_per_sensor_settings():
+    st = BASE.with_(persist_s=3.0, omega_slow=0.7, sensors={
+        "M1": {"activity_gain": 2.0, "activity_tau_s": 3.0, "persist_s": 1.0},
+        "M2": {"omega_fast": 2.0, "omega_slow": 0.2}})
+    S = ramp_data()
+    S[30:, 2] += 40.0
+    S[45:48, 1] = np.nan  # invalid samples of M1
+    t = np.arange(60.0)
+    tr = Scheme(pair_model(), st).run(S, t)
+    b = Scheme(pair_model(), st)
+    rows = [b.step(S[r], t[r]) for r in range(len(S))]
+    np.testing.assert_array_equal(np.array([r[0] for r in rows]), tr.V)
+    np.testing.assert_array_equal(np.array([r[1].R_slow for r in rows]), tr.R_slow)
+    np.testing.assert_array_equal(np.array([r[1].R_fast for r in rows]), tr.R_fast)
+    np.testing.assert_array_equal(np.array([r[1].AE for r in rows]), tr.AE)
+    assert tr.AE[:, 0].any() and tr.AE[:, 1].any()
+
+
+def test_defaults_compute_what_they_computed_before():
+    # no overrides and β = 0: the per-sensor rows equal the global settings
+    S = ramp_data()
+    t = np.arange(60.0)
+    a = Scheme(pair_model(), BASE.with_(persist_s=2.0)).run(S, t)
+    b = Scheme(pair_model(), BASE.with_(persist_s=2.0, sensors={"M1": {"persist_s": 2.0}},
+                                         activity_tau_s=9.0)).run(S, t)
+    for f in ("V", "R_slow", "R_fast", "AE"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert "sensors" not in SchemeSettings().to_dict()
+
+
+def test_settings_validation_and_manifest_round_trip(tmp_path):
+    with pytest.raises(ConfigError, match=r"sensors\.M1: logic cannot be set per sensor"):
+        SchemeSettings(sensors={"M1": {"logic": "unified"}})
+    with pytest.raises(ConfigError, match=r"sensors\.M1\.persist_s: expected ≥ 0"):
+        SchemeSettings(sensors={"M1": {"persist_s": -1.0}})
+    with pytest.raises(ConfigError, match=r"sensors\.M1\.activity_gain: expected a number"):
+        SchemeSettings(sensors={"M1": {"activity_gain": "big"}})
+    with pytest.raises(ConfigError, match=r"sensors\.M1: expected a table"):
+        SchemeSettings(sensors={"M1": 3.0})
+    with pytest.raises(ConfigError, match="activity_tau_s: expected a positive"):
+        SchemeSettings(activity_tau_s=0.0)
+    with pytest.raises(ConfigError, match=r"sensors\.X1: not a monitored sensor; monitored: M1, M2"):
+        Scheme(pair_model(), SchemeSettings(sensors={"X1": {"persist_s": 1.0}}))
+    st = SchemeSettings(persist_s=8.0, sensors={"M1": {"persist_s": 2, "activity_gain": 1.0}})
+    assert st.for_sensor("M1").persist_s == 2.0 and st.for_sensor("M2").persist_s == 8.0
+    assert st.for_sensor("M1").sensors == {}
+    assert SchemeSettings.from_dict(st.to_dict()) == st
+    m = pair_model()
+    m.settings = st
+    save_model(m, tmp_path / "m")
+    assert load_model(tmp_path / "m").settings == st
+
+
+def test_command_line_per_sensor_settings():
+    d = parse_settings(("persist_s=8", "persist_s@M1=2", "activity_gain@M2=1.5"))
+    assert d == {"persist_s": 8, "sensors": {"M1": {"persist_s": 2}, "M2": {"activity_gain": 1.5}}}
+    st = SchemeSettings.from_dict({**SchemeSettings().to_dict(), **d})
+    assert st.for_sensor("M2").activity_gain == 1.5
+    with pytest.raises(ConfigError, match="expected KEY@SENSOR=VALUE"):
+        parse_settings(("persist_s@=2",))
