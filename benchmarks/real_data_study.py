@@ -86,7 +86,7 @@ TARGET_HOURS = float(os.environ.get("TARGET_HOURS", 10.0)) or None
 #: estimate, β = 1 s (the spikes come with transients of the trusted inputs).
 OURS_SETTINGS: dict[str, Any] = dict(
     omega_fast=1.0, omega_slow=1.0, warmup_s=30.0, persist_s=8.0, release_on="slow",
-    domain_margin=0.05,
+    domain_margin=0.05, domain_handback=False,
     sensors={"INTAKE_MANIFOLD_PRESSURE": {"activity_gain": 1.0, "activity_tau_s": 4.0},
              "COOLANT_TEMPERATURE": {"persist_s": 2.0}, "INTAKE_AIR_TEMP": {"persist_s": 2.0}})
 if os.environ.get("OURS"):

@@ -20,7 +20,7 @@ done
 # movement of its estimate (transient allowance, 1 s over a 4-row low-pass)
 OURS="--own-history residual --hygiene --no-feature-search --set omega_fast=1.0
       --set omega_slow=1.0 --set warmup_s=30 --set persist_s=8 --set release_on=slow
-      --set domain_margin=0.05 --set persist_s@COOLANT_TEMPERATURE=2
+      --set domain_margin=0.05 --set domain_handback=false --set persist_s@COOLANT_TEMPERATURE=2
       --set persist_s@INTAKE_AIR_TEMP=2 --set activity_gain@INTAKE_MANIFOLD_PRESSURE=1
       --set activity_tau_s@INTAKE_MANIFOLD_PRESSURE=4"
 mkdir -p models results

@@ -1,6 +1,8 @@
 """The seed's limit (§3.5, spec §9): a real process change must not be masked. When the radiator
-really fails, coolant and oil temperatures rise together; the scheme may flag CT, but it must not
-hide a real overheat from the EMS's protection for long."""
+really fails, coolant and oil temperatures rise together far beyond the training data; the CT
+estimate does not extrapolate, so the scheme flags CT — but once the estimators' inputs leave the
+training domain it hands CT back (``domain_handback``) and the EMS's protection sees the
+overheat."""
 
 from __future__ import annotations
 
@@ -43,9 +45,6 @@ def _overheat(model, settings):
     return tab, np.array(ct_seen)
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: the CT estimate does not extrapolate a real "
-                   "overheat and the unified logic latches CT, so the EMS never sees it (see "
-                   "docs/scheme.md, 'The seed's limit')")
 def test_a_real_overheat_reaches_the_ems(model):
     tab, ct_seen = _overheat(model, model.settings)
     ct_true = tab.array(["CT_true"])[:, 0]
@@ -57,3 +56,11 @@ def test_a_real_overheat_reaches_the_ems(model):
     assert ct_seen[k] > 105.0
     assert tab.array(["derate"])[k:, 0].min() < 1.0
     assert t[k] < t[-1]
+
+
+def test_without_the_domain_hand_back_the_overheat_is_masked(model):
+    """The same run with the hand-back off: CT stays replaced by its estimate (the seed's logic
+    has no such guard), which is why the hand-back is on by default."""
+    tab, ct_seen = _overheat(model, model.settings.with_(domain_handback=False))
+    assert tab.array(["CT_true"])[:, 0].max() > 150.0
+    assert ct_seen.max() < 100.0

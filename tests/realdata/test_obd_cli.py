@@ -38,7 +38,8 @@ def model_dir(obd, tmp_path_factory):
              "--E1", "0.3,10", "--E2", "0.5", "--lambda", "0.8", "--no-feature-search",
              "--own-history", "residual", "--hygiene", "--no-tune", "--jobs", "2",
              "--set", "omega_slow=1.0", "--set", "persist_s=8", "--set", "release_on=slow",
-             "--set", "domain_margin=0.05", "--set", "persist_s@COOLANT_TEMPERATURE=2",
+             "--set", "domain_margin=0.05", "--set", "domain_handback=false",
+             "--set", "persist_s@COOLANT_TEMPERATURE=2",
              "--set", "activity_gain@INTAKE_MANIFOLD_PRESSURE=1"]
     assert main(args) == 0
     assert main(["tune", "--model", str(out), "--val", str(obd / f"{TUNE[0]}.csv"),

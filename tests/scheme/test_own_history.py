@@ -56,6 +56,7 @@ def data(n: int = 120, step_at: int = 40, h: float = 100.0) -> np.ndarray:
 
 
 SET = SchemeSettings(warmup_s=5.0, online_learning=False, release_on="slow", omega_slow=1.0,
+                     domain_margin=0.0,
                      omega_fast=1.0)
 
 

@@ -44,6 +44,7 @@ def pair_model() -> Model:
 
 # ω_slow = 50 rad/s at 1 Hz: a = e^-50, the slow residual is the raw residual to 1e-21
 BASE = SchemeSettings(warmup_s=0.0, online_learning=False, release_on="slow", omega_slow=50.0,
+                      domain_margin=0.0,
                       t_persist_s=1e9)
 
 

@@ -291,3 +291,25 @@ def test_a_sudden_fault_is_never_learned(synth_model):
     i = tr.monitored_index("PRES")
     np.testing.assert_allclose(tr.G[1000:1100, i], clean.G[1000:1100, i], atol=1.0)
     assert not tr.learning[1000:].any()
+
+
+def test_domain_hand_back_passes_the_sensor_on_outside_the_training_domain(const_model):
+    """While a trusted input is outside its training range (+10 % of its span), an accommodated
+    (even latched) sensor is handed back and nothing is learned; back inside, the replacement
+    resumes. With the hand-back off the replacement goes on."""
+    const_model.span[0] = 50.0  # X1 trained over 0..50: X1 = 60 is 20 % of the span outside
+    S = _frame(600)
+    S[100:, 2] += 100.0  # M1 fails for good
+    S[300:400, 0] = 60.0
+    st = SchemeSettings(warmup_s=0.0, t_persist_s=2.0, domain_margin=0.1, eta_online=1e-3)
+    tr = Scheme(const_model, st).run(S)
+    assert tr.AE[120:300, 0].all() and tr.latched[300:, 0].all()
+    assert not tr.AE[300:400, 0].any()
+    np.testing.assert_array_equal(tr.V[300:400, 2], S[300:400, 2])  # the reading itself
+    assert tr.AE[400:, 0].all()
+    assert not tr.learning[300:400].any()
+    kept = Scheme(const_model, st.with_(domain_handback=False)).run(S)
+    assert kept.AE[120:, 0].all()
+    # a margin of 0 switches the check off altogether
+    off = Scheme(const_model, st.with_(domain_margin=0.0)).run(S)
+    assert off.AE[120:, 0].all()

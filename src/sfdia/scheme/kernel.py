@@ -51,7 +51,8 @@ I_ACCOM = 1  # 1: replace accommodated sensors in V
 I_LEARN = 2  # 1: online learning allowed at all
 I_LEARN_ACC = 3  # 1: learning may continue while a sensor is accommodated (the seed's scheme)
 I_RELEASE_FAST = 4  # 1: episodes end on the fast residual (quicker hand-back), 0: on the slow one
-N_IPARAMS = 5
+I_HANDBACK = 5  # 1: outside the training domain (F_DOMAIN), a sensor is handed back, not replaced
+N_IPARAMS = 6
 # float parameters (fparams)
 F_AFAST = 0  # global values of the per-sensor rows below (the step reads ``sparams``)
 F_ASLOW = 1
@@ -156,6 +157,7 @@ def scheme_step(
     if first:
         gtime[0] = t
     warm = t - gtime[0] >= fparams[F_WARMUP]
+    outside = False  # any residual-bank input outside the training domain (F_DOMAIN)
     # 1. input check; trusted invalid inputs hold their last valid value
     inputs_ok = True
     for j in range(m):
@@ -214,13 +216,20 @@ def scheme_step(
         if sparams[P_ACTGAIN, i] > 0.0:
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
         hi = warm and abs(RS[i]) > ts_i
-        if hi and fparams[F_DOMAIN] > 0.0:
-            # training-domain check: a trusted input outside its (scaled) training range by more
-            # than the margin means the residual bank extrapolates; decide nothing new then
+        # training-domain check: a trusted input outside its (scaled) training range by more
+        # than the margin means the residual bank extrapolates; decide nothing new then, and
+        # (hand-back) pass the sensor itself on: outside the domain the models were never shown,
+        # a large residual is as likely a real process change (a real overheat moves coolant and
+        # oil temperature together) as a failed sensor, and protection must see the reading
+        ood = False
+        if fparams[F_DOMAIN] > 0.0:
             for jj in range(n_in):
                 fi = in_idx[i, jj]
                 if fi < m and (FS[fi] < -fparams[F_DOMAIN] or FS[fi] > 1.0 + fparams[F_DOMAIN]):
-                    hi = False
+                    ood = True
+            if ood:
+                hi = False
+                outside = True
         if not hi:
             fstate[S_OVERSINCE, i] = np.nan
         elif math.isnan(fstate[S_OVERSINCE, i]):
@@ -247,6 +256,8 @@ def scheme_step(
             istate[S_ACTIVE, i] = 1
             gflags[0] = 1
         AE[i] = istate[S_ACTIVE, i] == 1
+        if ood and valid and iparams[I_HANDBACK] == 1:
+            AE[i] = False  # the episode (or latch) stands; its replacement waits for the domain
         LAT[i] = istate[S_LATCHED, i] == 1
     # 6. approximation bank on the validated vector
     for j in range(m):
@@ -277,7 +288,7 @@ def scheme_step(
         if AE[i] and iparams[I_ACCOM] == 1:
             V[mon[i]] = A[i]
     # 7. online learning, only when nothing is suspect
-    learn = iparams[I_LEARN] == 1 and inputs_ok and gflags[0] == 0 and warm
+    learn = iparams[I_LEARN] == 1 and inputs_ok and gflags[0] == 0 and warm and not outside
     for i in range(k):
         # LE uses the filtered residual, which lags a sudden fault by a few samples; the raw
         # residual of *this* sample must be plausible too (2·T_fast leaves room for noise), or the first faulty samples would be

@@ -93,6 +93,7 @@ class Scheme:
         self._ip[KN.I_LEARN] = int(st.online_learning and st.eta_online > 0)
         self._ip[KN.I_LEARN_ACC] = int(st.learn_while_accommodated)
         self._ip[KN.I_RELEASE_FAST] = int(st.release_on == "fast")
+        self._ip[KN.I_HANDBACK] = int(st.domain_handback)
         self._fp = np.zeros(KN.N_FPARAMS)
         self._fp[KN.F_AFAST] = math.exp(-st.omega_fast / self.rate_hz)
         self._fp[KN.F_ASLOW] = math.exp(-st.omega_slow / self.rate_hz)

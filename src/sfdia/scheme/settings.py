@@ -63,8 +63,12 @@ class SchemeSettings:
     #: > 0: no new episode while a trusted input of a sensor's residual bank lies further than this
     #: fraction of its training span outside the training range (the estimate extrapolates, e.g.
     #: engine off when training kept only running samples), and the estimates are clipped to the
-    #: sensor's valid range. 0 = off (the seed's behaviour).
-    domain_margin: float = 0.0
+    #: sensor's valid range. 0 = off (the seed's behaviour and presets).
+    domain_margin: float = 0.1
+    #: with the domain check on: while a sensor's residual-bank inputs are outside the training
+    #: domain, pass the sensor itself on (its episode or latch stands, the replacement waits) and
+    #: learn nothing — a real process change must reach the engine's protection (seed §3.5)
+    domain_handback: bool = True
     #: transient allowance β (s): the episode threshold is T_slow + β·act (module docstring)
     activity_gain: float = 0.0
     #: time constant (s) of act, the low-passed rate of change of the residual-bank estimate
@@ -144,10 +148,12 @@ class SchemeSettings:
             base = cls()
         elif name == "seed-latch":
             base = cls(logic=name, n_latch=1, t_persist_s=math.inf, release_on="slow",
-                       release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0)
+                       release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0,
+                       domain_margin=0.0)
         elif name == "seed-intermittent":
             base = cls(logic=name, n_latch=3, t_persist_s=math.inf, release_on="slow",
-                       release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0)
+                       release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0,
+                       domain_margin=0.0)
         else:
             raise ConfigError(f"unknown scheme preset {name!r}; allowed: {', '.join(LOGICS)}")
         return replace(base, **overrides) if overrides else base
