@@ -62,8 +62,10 @@ def build_model(n_neurons: int = 150, seed: int = 0, synthetic: bool = False,
 
 def replay(model: Model, S: np.ndarray, t: np.ndarray, learn: bool) -> float:
     """Best of three batch replays, samples per second of CPU time (robust to a busy machine)."""
-    sch = Scheme(model, SchemeSettings(eta_online=1e-4, online_learning=learn, warmup_s=0.0),
-                 rate_hz=10.0)
+    # domain check off: the random-data networks' scaling does not cover these inputs, and the
+    # benchmark wants every sample learned
+    sch = Scheme(model, SchemeSettings(eta_online=1e-4, online_learning=learn, warmup_s=0.0,
+                                       domain_margin=0.0), rate_hz=10.0)
     sch.run(S[:100], t[:100])
     best = np.inf
     for _ in range(3):
@@ -102,7 +104,7 @@ def main() -> None:
         print(f"  batch replay, learning on : {replay(model, S, t, True):>9,.0f} samples/s "
               "(CPU time, best of 3)  [target ≥ 100,000]")
         print(f"  batch replay, learning off: {replay(model, S, t, False):>9,.0f} samples/s")
-    st = SchemeSettings(eta_online=1e-4, warmup_s=0.0)
+    st = SchemeSettings(eta_online=1e-4, warmup_s=0.0, domain_margin=0.0)
     # streaming
     sch2 = Scheme(model, st, rate_hz=10.0)
     for r in range(200):
