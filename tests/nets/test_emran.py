@@ -24,10 +24,14 @@ def _state(n_max=4, n_in=2):
 
 
 def _step(x, y, t, c, sig, w, count, ef, P):
+    """Forward + learn as the scheme does; 1/(2σ²) derived from ``sig`` as the estimator keeps it."""
     d = np.empty(sig.shape[0])
     phi = np.empty(sig.shape[0])
-    yr, imin, dmin, ifar = K.rbf_forward(x, c, sig, w, count[0], d, phi)
-    return K.emran_learn(x, y - yr, t, c, sig, w, count, ef, P, d, phi, dmin, imin, ifar), yr
+    isig = K.inverse_widths(sig)
+    yr, imin, dmin, ifar = K.rbf_forward(x, c, isig, w, count[0], d, phi)
+    action = K.emran_learn(x, y - yr, t, c, sig, isig, w, count, ef, P, d, phi, dmin, imin, ifar)
+    np.testing.assert_array_equal(isig, K.inverse_widths(sig))  # kept in step by the kernel
+    return action, yr
 
 
 def test_forward_matches_hand_computation():
@@ -37,7 +41,7 @@ def test_forward_matches_hand_computation():
     x = np.array([0.3, 0.4])
     d = np.empty(2)
     phi = np.empty(2)
-    y, imin, dmin, ifar = K.rbf_forward(x, c, sig, w, 2, d, phi)
+    y, imin, dmin, ifar = K.rbf_forward(x, c, K.inverse_widths(sig), w, 2, d, phi)
     d0, d1 = 0.5, math.sqrt(0.49 + 0.36)
     expect = 2.0 * math.exp(-(d0**2) / (2 * 0.25)) - 1.0 * math.exp(-(d1**2) / (2 * 4.0))
     assert y == pytest.approx(expect, rel=1e-14)
@@ -85,7 +89,8 @@ def test_update_of_nearest_neuron_hand_computed():
     x = np.array([0.55])
     d = np.empty(4)
     phi = np.empty(4)
-    yr, imin, dmin, ifar = K.rbf_forward(x, c, sig, w, 2, d, phi)
+    isig = K.inverse_widths(sig)
+    yr, imin, dmin, ifar = K.rbf_forward(x, c, isig, w, 2, d, phi)
     y = 1.0
     e = y - yr
     # hand computation for neuron 0 (nearest)
@@ -94,7 +99,7 @@ def test_update_of_nearest_neuron_hand_computed():
     s_new = 0.2 + eta * 0.8 * d0**2 * phi0 / 0.2**3 * e - eta * gam * 0.2
     w_new = 0.8 + eta * phi0 * e - eta * gam * 0.8
     c_new = 0.5 + eta * w_new * (0.55 - 0.5) * phi0 / s_new**2 * e - eta * gam * 0.5
-    action = K.emran_learn(x, e, 0.0, c, sig, w, count, ef, P, d, phi, dmin, imin, ifar)
+    action = K.emran_learn(x, e, 0.0, c, sig, isig, w, count, ef, P, d, phi, dmin, imin, ifar)
     assert action == 3
     assert sig[0] == pytest.approx(s_new, rel=1e-13)
     assert w[0] == pytest.approx(w_new, rel=1e-13)
@@ -173,10 +178,10 @@ def test_batch_pass_equals_stream_and_final_state():
     phi = np.empty(40)
     for k in range(3000):
         yl = b.p[0] + X[k] @ b.p[1:]
-        yr, imin, dmin, ifar = K.rbf_forward(X[k], b.cT, b.sig, b.w, b.count[0], d, phi)
+        yr, imin, dmin, ifar = K.rbf_forward(X[k], b.cT, b.isig, b.w, b.count[0], d, phi)
         stream[k] = yl + yr
-        K.emran_learn(X[k], y[k] - stream[k], t[k], b.cT, b.sig, b.w, b.count, b.ef, P, d, phi,
-                      dmin, imin, ifar)
+        K.emran_learn(X[k], y[k] - stream[k], t[k], b.cT, b.sig, b.isig, b.w, b.count, b.ef, P,
+                      d, phi, dmin, imin, ifar)
     np.testing.assert_allclose(batch, stream, rtol=0, atol=1e-12)
     assert a.neurons == b.neurons > 1
     for key in ("c", "sig", "w", "ef"):

@@ -17,7 +17,8 @@ One learning step on (x, e = y − ŷ(x)) when the learning enable LE is 1:
 5. clip σ ∈ [1e-4, lim_σ], |w| ≤ lim_w, |c| ≤ lim_c after every change.
 
 State of one network (all arrays, so a bank of networks is a stack of them):
-``cT`` (n, N_max) centres, input-major (``cT[:, i]`` is neuron i's centre), ``sig`` (N_max,) widths σ, ``w`` (N_max,) weights, ``count`` (1,) int64 N
+``cT`` (n, N_max) centres, input-major (``cT[:, i]`` is neuron i's centre), ``sig`` (N_max,) widths σ
+and ``isig`` (N_max,) = 1/(2σ²) kept beside them (the forward pass multiplies instead of dividing), ``w`` (N_max,) weights, ``count`` (1,) int64 N
 and ``ef`` (1,) filtered error. Hyper-parameters are one float64 vector, indexed by the ``P_*``
 constants below, so a kernel needs no Python objects.
 """
@@ -55,7 +56,7 @@ PHI_CUTOFF = 40.0  # ‖x − c‖² / 2σ² above which φ is taken as 0 (φ < 
 
 
 @njit(cache=True)
-def rbf_forward(x, cT, sig, w, n_used, d2, phi):
+def rbf_forward(x, cT, isig, w, n_used, d2, phi):
     """ŷ_rbf(x) of the first ``n_used`` neurons; fills *squared* distances ``d2`` and activations
     ``phi``. Returns (ŷ_rbf, index of the nearest centre, its distance d_min, index of the least
     activated neuron — the largest ‖x − c‖² / 2σ², which orders like the smallest φ but stays
@@ -80,8 +81,7 @@ def rbf_forward(x, cT, sig, w, n_used, d2, phi):
     qmax = -1.0
     for i in range(n_used):
         s = d2[i]
-        si = sig[i]
-        q = s / (2.0 * si * si)
+        q = s * isig[i]
         if q > qmax:
             qmax = q
             ifar = i
@@ -105,7 +105,7 @@ def _clip(v, lo, hi):
 
 
 @njit(cache=True)
-def emran_learn(x, e, t, cT, sig, w, count, ef, P, d2, phi, dmin, imin, ifar):
+def emran_learn(x, e, t, cT, sig, isig, w, count, ef, P, d2, phi, dmin, imin, ifar):
     """One EMRAN learning step. ``d2``/``phi``/``dmin``/``imin``/``ifar`` must come from
     ``rbf_forward`` at this ``x``
     with the current state, and ``e = y − ŷ(x)``. Updates the state in place; returns the action:
@@ -114,7 +114,10 @@ def emran_learn(x, e, t, cT, sig, w, count, ef, P, d2, phi, dmin, imin, ifar):
     n_max = sig.shape[0]
     n_in = x.shape[0]
     ef[0] = P[P_POLE] * ef[0] + (1.0 - P[P_POLE]) * e
-    e2 = max(P[P_E2MAX] * P[P_E2GAMMA] ** t, P[P_E2MIN])
+    if P[P_E2MAX] <= P[P_E2MIN] and P[P_E2GAMMA] <= 1.0:
+        e2 = P[P_E2MIN]  # a constant E2 (the seed's): the same value without the power
+    else:
+        e2 = max(P[P_E2MAX] * P[P_E2GAMMA] ** t, P[P_E2MIN])
     lim_c = P[P_LIM_C]
     grow = abs(e) > P[P_E1] and dmin > e2 and abs(ef[0]) > P[P_E3]
     if grow and (n_used < n_max or P[P_PRUNE] > 0.5):
@@ -129,6 +132,7 @@ def emran_learn(x, e, t, cT, sig, w, count, ef, P, d2, phi, dmin, imin, ifar):
         for j in range(n_in):
             cT[j, k] = _clip(x[j], -lim_c, lim_c)
         sig[k] = _clip(P[P_LAMBDA] * dmin, SIGMA_MIN, P[P_LIM_S])
+        isig[k] = 1.0 / (2.0 * sig[k] * sig[k])
         w[k] = _clip(e, -P[P_LIM_W], P[P_LIM_W])
         return action
     # d_i ≤ max(radius, d_min), compared on squares; the nearest neuron always qualifies
@@ -145,6 +149,7 @@ def emran_learn(x, e, t, cT, sig, w, count, ef, P, d2, phi, dmin, imin, ifar):
         s_new = s + eta_s * wi * d2[i] * phi[i] / (s * s * s) * e - eta_s * P[P_GAM_S] * s
         s_new = _clip(s_new, SIGMA_MIN, P[P_LIM_S])
         sig[i] = s_new
+        isig[i] = 1.0 / (2.0 * s_new * s_new)
         w_new = wi + eta_w * phi[i] * e - eta_w * P[P_GAM_W] * wi
         w_new = _clip(w_new, -P[P_LIM_W], P[P_LIM_W])
         w[i] = w_new
@@ -158,7 +163,7 @@ def emran_learn(x, e, t, cT, sig, w, count, ef, P, d2, phi, dmin, imin, ifar):
 
 
 @njit(cache=True, nogil=True)
-def emran_pass(X, y_target, y_lin, t, learn, cT, sig, w, count, ef, P):
+def emran_pass(X, y_target, y_lin, t, learn, cT, sig, isig, w, count, ef, P):
     """Batch pass: for every row predict ŷ = y_lin + ŷ_rbf(X[k]) and learn where ``learn[k]``.
 
     One compiled loop over the whole array; sample for sample the same arithmetic as a stream of
@@ -171,22 +176,27 @@ def emran_pass(X, y_target, y_lin, t, learn, cT, sig, w, count, ef, P):
     yhat = np.empty(n)
     for k in range(n):
         x = X[k]
-        yr, imin, dmin, ifar = rbf_forward(x, cT, sig, w, count[0], d, phi)
+        yr, imin, dmin, ifar = rbf_forward(x, cT, isig, w, count[0], d, phi)
         yh = y_lin[k] + yr
         yhat[k] = yh
         if learn[k] and not math.isnan(y_target[k]):
-            emran_learn(x, y_target[k] - yh, t[k], cT, sig, w, count, ef, P, d, phi, dmin, imin,
+            emran_learn(x, y_target[k] - yh, t[k], cT, sig, isig, w, count, ef, P, d, phi, dmin, imin,
                         ifar)
     return yhat
 
 
 @njit(cache=True, nogil=True)
-def rbf_predict_batch(X, cT, sig, w, n_used):
+def rbf_predict_batch(X, cT, isig, w, n_used):
     n = X.shape[0]
-    n_max = sig.shape[0]
+    n_max = isig.shape[0]
     d = np.empty(n_max)
     phi = np.empty(n_max)
     out = np.empty(n)
     for k in range(n):
-        out[k] = rbf_forward(X[k], cT, sig, w, n_used, d, phi)[0]
+        out[k] = rbf_forward(X[k], cT, isig, w, n_used, d, phi)[0]
     return out
+
+
+def inverse_widths(sig: np.ndarray) -> np.ndarray:
+    """1/(2σ²) of every neuron, the form the forward pass uses."""
+    return 1.0 / (2.0 * sig * sig)

@@ -113,6 +113,7 @@ class HybridEstimator:
         # initial state (emran.md): one neuron at 0 with σ = 1e-4 and w = 0 contributes nothing
         self.cT = np.zeros((self.n_inputs, n_max))  # centres, input-major (see nets.emran)
         self.sig = np.full(n_max, K.SIGMA_MIN)
+        self.isig = K.inverse_widths(self.sig)  # 1/(2σ²), kept in step with sig by the kernels
         self.w = np.zeros(n_max)
         self.count = np.ones(1, dtype=np.int64)
         self.ef = np.zeros(1)
@@ -153,7 +154,7 @@ class HybridEstimator:
         P = self.config.vector()
         for _ in range(int(passes)):
             K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.cT, self.sig,
-                         self.w, self.count, self.ef, P)
+                         self.isig, self.w, self.count, self.ef, P)
         return self
 
     def learn(self, X: np.ndarray, y: np.ndarray, t: np.ndarray, eta: float | None = None) -> np.ndarray:
@@ -162,8 +163,9 @@ class HybridEstimator:
         y = np.ascontiguousarray(y, dtype=np.float64)
         y_lin = adaline_predict_batch(X, self.p)
         learn = np.isfinite(y)
-        return K.emran_pass(X, y, y_lin, np.asarray(t, dtype=np.float64), learn, self.cT, self.sig,
-                            self.w, self.count, self.ef, self.config.vector(eta))
+        return K.emran_pass(X, y, y_lin, np.asarray(t, dtype=np.float64), learn, self.cT,
+                            self.sig, self.isig, self.w, self.count, self.ef,
+                            self.config.vector(eta))
 
     def predict_linear(self, X: np.ndarray) -> np.ndarray:
         return adaline_predict_batch(np.ascontiguousarray(X, dtype=np.float64), self.p)
@@ -171,7 +173,7 @@ class HybridEstimator:
     def predict(self, X: np.ndarray) -> np.ndarray:
         X = np.ascontiguousarray(X, dtype=np.float64)
         return adaline_predict_batch(X, self.p) + K.rbf_predict_batch(
-            X, self.cT, self.sig, self.w, int(self.count[0])
+            X, self.cT, self.isig, self.w, int(self.count[0])
         )
 
     def state(self) -> dict[str, np.ndarray]:
@@ -187,6 +189,7 @@ class HybridEstimator:
         est.p = np.array(state["p"], dtype=np.float64)
         est.cT[:, :n] = np.asarray(state["c"]).T
         est.sig[:n] = state["sig"]
+        est.isig[:] = K.inverse_widths(est.sig)
         est.w[:n] = state["w"]
         est.count[0] = n
         est.ef[:] = state["ef"]

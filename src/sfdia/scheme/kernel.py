@@ -139,7 +139,7 @@ def scheme_step(
     mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams, sparams,
     in_idx, in_n, plin, P,
     # network state (2k networks: 0..k-1 residual bank, k..2k-1 approximation bank)
-    C, SIG, W, CNT, EF,
+    C, SIG, ISIG, W, CNT, EF,
     # scheme state
     held, zS, zU, fstate, istate, gflags, gtime,
     # work buffers
@@ -175,7 +175,7 @@ def scheme_step(
     for i in range(k):
         n_in = in_n[i]
         _net_input(FS, in_idx[i], n_in, x[i, :n_in])
-        yr, im, dm, ifar = rbf_forward(x[i, :n_in], C[i, :n_in], SIG[i], W[i], CNT[i], d[i],
+        yr, im, dm, ifar = rbf_forward(x[i, :n_in], C[i, :n_in], ISIG[i], W[i], CNT[i], d[i],
                                        phi[i])
         dmin[i] = dm
         inear[i] = im
@@ -270,7 +270,7 @@ def scheme_step(
         b = k + i
         n_in = in_n[b]
         _net_input(FU, in_idx[b], n_in, x[b, :n_in])
-        yr, im, dm, ifar = rbf_forward(x[b, :n_in], C[b, :n_in], SIG[b], W[b], CNT[b], d[b],
+        yr, im, dm, ifar = rbf_forward(x[b, :n_in], C[b, :n_in], ISIG[b], W[b], CNT[b], d[b],
                                        phi[b])
         dmin[b] = dm
         inear[b] = im
@@ -304,7 +304,7 @@ def scheme_step(
             n_in = in_n[net]
             j = mon[net % k]
             e = (s[j] - lo[j]) / span[j] - yhat[net]
-            emran_learn(x[net, :n_in], e, tl, C[net, :n_in], SIG[net], W[net],
+            emran_learn(x[net, :n_in], e, tl, C[net, :n_in], SIG[net], ISIG[net], W[net],
                         CNT[net : net + 1], EF[net : net + 1], P[net], d[net], phi[net], dmin[net],
                         inear[net], ifars[net])
     return learn
@@ -315,7 +315,7 @@ def scheme_run(
     S, t, first,
     mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams, sparams,
     in_idx, in_n, plin, P,
-    C, SIG, W, CNT, EF,
+    C, SIG, ISIG, W, CNT, EF,
     held, zS, zU, fstate, istate, gflags, gtime,
     V, A, G, R, RF, RS, LE, AE, LAT, LEARN,
 ):
@@ -340,7 +340,7 @@ def scheme_run(
             S[r], t[r], init,
             mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, Ts, Tr, iparams, fparams, sparams,
             in_idx, in_n, plin, P,
-            C, SIG, W, CNT, EF,
+            C, SIG, ISIG, W, CNT, EF,
             held, zS, zU, fstate, istate, gflags, gtime,
             FS, FU, U, x, d, phi, dmin, inear, ifars, yhat,
             V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r],

@@ -18,6 +18,7 @@ import numpy as np
 
 from sfdia.errors import DataError, ModelError
 from sfdia.io.table import Table
+from sfdia.nets.emran import inverse_widths
 from sfdia.scheme import kernel as KN
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
@@ -145,6 +146,7 @@ class Scheme:
             self._W[b, :n] = est.w[:n]
             self._CNT[b] = n
             self._EF[b] = est.ef[0]
+        self._ISIG = inverse_widths(self._SIG)
         # networks may only grow up to their own n_max
         self._nmax_net = np.array([int(e.config.n_max) for e in nets])
         if np.any(self._nmax_net != n_max):
@@ -168,7 +170,7 @@ class Scheme:
                 self._in_idx, self._in_n, self._plin, self._P)
 
     def _state(self):
-        return (self._C, self._SIG, self._W, self._CNT, self._EF,
+        return (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF,
                 self._held, self._zS, self._zU, self._fstate, self._istate, self._gflags,
                 self._gtime)
 
@@ -291,6 +293,7 @@ class Scheme:
             n = int(self._CNT[b])
             est.cT[:, :n] = self._C[b, : est.n_inputs, :n]
             est.sig[:n] = self._SIG[b, :n]
+            est.isig[:] = inverse_widths(est.sig)
             est.w[:n] = self._W[b, :n]
             est.count[0] = n
             est.ef[0] = self._EF[b]
