@@ -149,10 +149,3 @@ def load_model(path: str | Path) -> Model:
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelError(f"{mf}: incomplete or inconsistent model ({type(exc).__name__}: {exc})") from None
     return model
-
-
-def read_manifest(path: str | Path) -> dict[str, Any]:
-    mf = Path(path) / "manifest.json"
-    if not mf.is_file():
-        raise ModelError(f"{path}: not a model directory (no manifest.json)")
-    return json.loads(mf.read_text())
