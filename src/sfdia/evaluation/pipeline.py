@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError
+from sfdia.evaluation.metrics import rms_pct
 from sfdia.evaluation.results import build_result
 from sfdia.evaluation.scenario import Scenario
 from sfdia.faults import Fault, FaultInjector, inject
@@ -109,12 +110,6 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     return trace, table.array([f"{n}_true" for n in names]), table
 
 
-def _rms_pct(x: np.ndarray, ref: np.ndarray, sel: np.ndarray, span: float) -> float | None:
-    if not sel.any() or span <= 0:
-        return None
-    return float(100.0 * np.sqrt(np.mean((x[sel] - ref[sel]) ** 2)) / span)
-
-
 def engine_block(run: Table, base: Table, trace: SchemeTrace, faults: Sequence[Fault]
                  ) -> dict[str, Any]:
     """Seed Tables 17/24/26: RMS % of power and proxies vs. the baseline over the accommodation
@@ -138,7 +133,8 @@ def engine_block(run: Table, base: Table, trace: SchemeTrace, faults: Sequence[F
     for key, col in ENGINE_SIGNALS.items():
         x = run.array([col])[:n, 0]
         y = base.array([col])[:n, 0]
-        out[f"{key}_rms_pct"] = _rms_pct(x, y, acc, float(np.nanmax(y) - np.nanmin(y)))
+        # seed eq. 26 over the phase, normalised by the baseline's range over the whole run
+        out[f"{key}_rms_pct"] = rms_pct(y[acc], x[acc], float(np.nanmax(y) - np.nanmin(y)))
     sr, sb = summarize(run), summarize(base)
     for key in ("work_kwh", "bsfc_g_kwh", "nox_g_kwh", "co_g_kwh", "hc_g_kwh", "co2_g_kwh",
                 "torque_rms_err_pct"):

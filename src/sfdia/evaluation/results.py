@@ -11,10 +11,7 @@ writes it as JSON atomically; NaN and infinities become ``null`` (JSON has no Na
 from __future__ import annotations
 
 import json
-import math
-import platform
 from collections.abc import Mapping, Sequence
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +21,7 @@ from sfdia.evaluation.metrics import run_metrics
 from sfdia.evaluation.trace import SchemeTrace
 from sfdia.faults import Fault
 from sfdia.io.atomic import write_text_atomic
+from sfdia.provenance import jsonable, versions
 
 FORMAT = "sfdia-evaluation/1"
 
@@ -37,50 +35,6 @@ FAULT_FIELDS = (
     "sensor", "mode", "start_s", "end_s", "amplitude", "learning_stopped_s", "accommodated_s",
     "latched_s", "episodes", "rms_pct_accommodated",
 )
-
-
-def _version(dist: str) -> str | None:
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return None
-
-
-def versions() -> dict[str, str | None]:
-    """Versions of sfdia and of the libraries whose numbers the results depend on."""
-    import sfdia
-
-    return {
-        "sfdia": sfdia.__version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": _version("numba"),
-        "platform": platform.platform(),
-    }
-
-
-def jsonable(x: Any) -> Any:
-    """Plain JSON types: numpy scalars/arrays to Python, Paths to str, NaN/inf to None."""
-    if isinstance(x, Mapping):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [jsonable(v) for v in x.tolist()]
-    if isinstance(x, bool | np.bool_):
-        return bool(x)
-    if isinstance(x, int | np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, Path):
-        return str(x)
-    if hasattr(x, "to_dict"):
-        return jsonable(x.to_dict())
-    if x is None or isinstance(x, str):
-        return x
-    raise TypeError(f"cannot write {type(x).__name__} to a result file")
 
 
 def build_result(

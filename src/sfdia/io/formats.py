@@ -41,7 +41,8 @@ import polars as pl
 from sfdia.errors import DataError
 from sfdia.io.atomic import atomic_path
 from sfdia.io.obd import TIME_NAMES, read_wide_csv
-from sfdia.io.table import TIME, Table
+from sfdia.io.table import TIME, Table, first_non_increasing
+from sfdia.provenance import jsonable
 from sfdia.signals import SensorConfig
 
 TABLE_FORMAT = "sfdia-table/1"
@@ -182,28 +183,12 @@ def write_table(table: Table, path: str | Path) -> Path:
 
 
 # --- shared by the readers ---------------------------------------------------------------------
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, str | int | float | bool) or x is None:
-        return x
-    return str(x)
-
-
 def _header_doc(table: Table) -> dict[str, Any]:
     return {
         "format": TABLE_FORMAT,
         "units": dict(table.units),
         "notes": list(table.notes),
-        "meta": _jsonable(table.meta),
+        "meta": jsonable(table.meta, strict=False),
     }
 
 
@@ -211,11 +196,9 @@ def _check_time(t: np.ndarray, path: Path, where: str) -> None:
     if t.size and not np.all(np.isfinite(t)):
         i = int(np.flatnonzero(~np.isfinite(t))[0])
         raise DataError(f"{path}: {where}: time value {i} is missing or not finite")
-    d = np.diff(t)
-    bad = np.flatnonzero(~(d > 0))
-    if bad.size:
-        i = int(bad[0]) + 1
-        what = "repeats" if d[bad[0]] == 0 else "goes backwards"
+    bad = first_non_increasing(t)
+    if bad is not None:
+        i, what = bad
         raise DataError(
             f"{path}: {where}: time {what} at sample {i} ({t[i]:g} s after {t[i - 1]:g} s); "
             f"time must strictly increase"
@@ -263,7 +246,7 @@ def _write_csv(table: Table, tmp: Path) -> None:
         f.write(f"# {TABLE_FORMAT}\n")
         for note in table.notes:
             f.write("# note: " + note.replace("\n", " ") + "\n")
-        for k, v in _jsonable(table.meta).items():
+        for k, v in jsonable(table.meta, strict=False).items():
             if k in ("source", "format"):
                 continue
             f.write(f"# meta.{k}: " + json.dumps(v) + "\n")

@@ -45,7 +45,7 @@ import numpy as np
 import polars as pl
 
 from sfdia.errors import DataError
-from sfdia.io.table import Table
+from sfdia.io.table import Table, first_non_increasing
 
 #: Header names that loggers are known to misspell, and their correction.
 HEADER_FIXES: dict[str, str] = {
@@ -216,11 +216,9 @@ def _parse_time(
         t0 = stamps[0]
         t = np.array([(s - t0).total_seconds() for s in stamps], dtype=np.float64)
         meta["start_time"] = t0.isoformat()
-    d = np.diff(t)
-    bad = np.flatnonzero(~(d > 0))
-    if bad.size:
-        i = int(bad[0]) + 1
-        what = "repeats" if d[bad[0]] == 0 else "goes backwards"
+    bad = first_non_increasing(t)
+    if bad is not None:
+        i, what = bad
         raise DataError(
             f"{path}: line {lines[i]}, time column {column!r}: time {what} "
             f"({t[i]:g} s after {t[i - 1]:g} s); time must strictly increase"

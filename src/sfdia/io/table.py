@@ -68,3 +68,13 @@ class Table:
         data.update({k: np.asarray(v, dtype=np.float64) for k, v in columns.items()})
         frame = pl.DataFrame(data).fill_nan(None)
         return cls(frame, dict(units or {}), list(notes or []), dict(meta or {}))
+
+
+def first_non_increasing(t: np.ndarray) -> tuple[int, str] | None:
+    """Index of the first time value that does not follow its predecessor strictly, and whether
+    it "repeats" or "goes backwards"; None when time strictly increases."""
+    d = np.diff(t)
+    bad = np.flatnonzero(~(d > 0))
+    if not bad.size:
+        return None
+    return int(bad[0]) + 1, "repeats" if d[bad[0]] == 0 else "goes backwards"

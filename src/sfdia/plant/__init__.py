@@ -15,9 +15,12 @@ Blocks (``docs/plant.md``):
 
 from __future__ import annotations
 
-from sfdia.plant._cache import check_cache
+from pathlib import Path as _Path
 
-check_cache()
+from sfdia import _jitcache
+
+# the plant's kernels bake in constants and callees from sibling modules (sfdia._jitcache)
+_jitcache.check([_Path(__file__).resolve().parent], "sfdia_plant_sources.sha256")
 
 from sfdia.plant.cycles import CYCLES, Cycle, make_cycle  # noqa: E402
 from sfdia.plant.sensors import SENSOR_NAMES, SENSOR_UNITS  # noqa: E402

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from sfdia.errors import ConfigError
+from sfdia.provenance import jsonable
 from sfdia.realtime.gateway import GatewayRewriter
 from sfdia.realtime.monitor import DEFAULT_SA, CoreOptions, Frame, ValidationCore
 from sfdia.realtime.stats import LatencyStats
@@ -251,7 +252,7 @@ class Runner:
                     from sfdia.io.formats import write_table
 
                     meta = {"source": "sfdia run", "mode": summary.mode,
-                            "summary": _jsonable(summary.as_dict())}
+                            "summary": jsonable(summary.as_dict(), strict=False)}
                     notes = ["sfdia run status log: validated values, bus values, reasons, "
                              "residuals and decisions per scheme sample"]
                     write_table(rec.table(meta=meta, notes=notes), self.opt.status_log)
@@ -537,18 +538,6 @@ class Runner:
             dtc_events=list(c.dtc_events), decode_breakdown=c.error_breakdown(),
             problems=problems, scheme_error=self.scheme_error, status_log=None, t0=c.t_start,
         )
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if hasattr(x, "item"):
-        return x.item()
-    return x
 
 
 __all__ = ["STATUS_SUFFIXES", "RunOptions", "RunSummary", "Runner"]

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import shutil
 import tempfile
 from pathlib import Path
@@ -20,35 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from sfdia import __version__
 from sfdia.errors import ModelError
 from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.provenance import jsonable, versions
 from sfdia.scheme.model import Feature, Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import config_from_dict
 
 FORMAT = "sfdia-model/1"
-
-
-def versions() -> dict[str, str]:
-    import numba
-    import scipy
-
-    return {"sfdia": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "numba": numba.__version__, "scipy": scipy.__version__}
-
-
-def _clean(obj: Any) -> Any:
-    """JSON-safe copy: inf/NaN → strings, numpy scalars → Python."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return "inf" if obj > 0 else ("-inf" if obj < 0 else "nan")
-    return obj
 
 
 def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
@@ -85,7 +63,8 @@ def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = No
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         np.savez(tmp / "networks.npz", **arrays)
-        (tmp / "manifest.json").write_text(json.dumps(_clean(manifest), indent=2) + "\n")
+        (tmp / "manifest.json").write_text(
+            json.dumps(jsonable(manifest, nonfinite="text", strict=False), indent=2) + "\n")
         if path.exists():
             if not (path / "manifest.json").exists() and any(path.iterdir()):
                 raise ModelError(f"{path}: exists and is not a model directory; not overwriting it")

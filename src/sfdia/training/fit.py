@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError, DataError
+from sfdia.evaluation.metrics import rms_pct
 from sfdia.io.table import Table
 from sfdia.nets import EmranConfig, HybridEstimator
 from sfdia.scheme.model import Feature, Model, feature_matrix
@@ -31,15 +32,10 @@ from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig
 
 
-def rms_pct(y: np.ndarray, yhat: np.ndarray, y_range: float | None = None) -> float:
-    """Seed eq. 26: 100 · sqrt(mean((y − ŷ)²)) / (max y − min y), NaN samples ignored."""
-    ok = np.isfinite(y) & np.isfinite(yhat)
-    if not ok.any():
-        return float("nan")
-    rng = float(np.ptp(y[ok])) if y_range is None else float(y_range)
-    if rng <= 0:
-        return float("nan")
-    return float(100.0 * np.sqrt(np.mean((y[ok] - yhat[ok]) ** 2)) / rng)
+def _rms(y: np.ndarray, yhat: np.ndarray) -> float:
+    """Seed eq. 26 (:func:`sfdia.evaluation.metrics.rms_pct`), NaN when nothing is comparable."""
+    r = rms_pct(y, yhat)
+    return float("nan") if r is None else r
 
 
 @dataclass(frozen=True)
@@ -223,7 +219,7 @@ def train(
         yv = est.predict(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
         y_true = Xva[:, j]
         yhat = lo[j] + span[j] * yv
-        r = rms_pct(np.where(ok_va, y_true, np.nan), yhat)
+        r = _rms(np.where(ok_va, y_true, np.nan), yhat)
         return est, r
 
     n_jobs = n_jobs or os.cpu_count() or 1
@@ -250,8 +246,8 @@ def train(
             ylin = lo[j] + span[j] * best.predict_linear(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
             reports.append(NetReport(
                 bank, name, ins, best_pt[0], best_pt[1], best_pt[2], best.neurons,
-                rms_pct(np.where(ok_tr, Xtr[:, j], np.nan), ytr),
-                float(best_r), rms_pct(np.where(ok_va, Xva[:, j], np.nan), ylin),
+                _rms(np.where(ok_tr, Xtr[:, j], np.nan), ytr),
+                float(best_r), _rms(np.where(ok_va, Xva[:, j], np.nan), ylin),
                 [{"E1": p[0], "E2": p[1], "lambda": p[2], "rms_pct_val": float(r), "neurons": e.neurons}
                  for r, p, e in results],
             ))
