@@ -51,6 +51,24 @@ def test_forward_matches_hand_computation():
     assert phi[1] == pytest.approx(math.exp(-0.85 / 8.0))
 
 
+def test_exponential_matches_the_library_one_over_its_range():
+    """The forward pass's own exp(−q) (a polynomial that vectorises) against math.exp, densely
+    over [0, 40] and at the ends; beyond the cut-off the activation is exactly 0."""
+    q = np.concatenate([np.linspace(0.0, 40.0, 200_001), [1e-300, 5e-324, 39.999999999]])
+    got = np.array([K.neg_exp(v) for v in q[::97]] + [K.neg_exp(v) for v in q[-3:]])
+    ref = np.exp(-np.concatenate([q[::97], q[-3:]]))
+    assert np.max(np.abs(got - ref) / ref) < 3e-14
+    assert K.neg_exp(0.0) == 1.0
+    # through the forward pass, with neurons on both sides of the cut-off
+    c = np.zeros((1, 3))
+    sig = np.array([1.0, 0.1, 0.05])
+    w = np.array([1.0, 1.0, 1.0])
+    phi = np.empty(3)
+    K.rbf_forward(np.array([0.9]), c, K.inverse_widths(sig), w, 3, np.empty(3), phi)
+    assert phi[0] == pytest.approx(math.exp(-0.405), rel=3e-14)
+    assert phi[1] == 0.0 and phi[2] == 0.0  # q = 40.5 and 162: cut off
+
+
 def test_growth_from_initial_state():
     """Initial state N=1, c=0, σ=1e-4, w=0; a far sample with a large error adds neuron 2."""
     c, sig, w, count, ef = _state()

@@ -1,7 +1,7 @@
 """EMRAN radial-basis-function network: compiled kernels over plain arrays.
 
 The growing RBF network of the seed (§2.4, eq. 2–10), as the reference "GRBF"/EMRAN S-function
-computes it (see ``docs/estimators.md`` for the choices where the literature differs)::
+computes it (see ``docs/scheme.md`` for the choices where the literature differs)::
 
     ŷ_rbf(x) = Σᵢ wᵢ · exp(−‖x − cᵢ‖² / (2 σᵢ²)),   i = 1..N ≤ N_max     (no bias)
 
@@ -55,6 +55,35 @@ SIGMA_MIN = 1e-4
 PHI_CUTOFF = 40.0  # ‖x − c‖² / 2σ² above which φ is taken as 0 (φ < 5e-18)
 
 
+@njit(cache=True, inline="always")
+def neg_exp(q):
+    """exp(−q) for 0 ≤ q ≤ 40 to within 3e-14 relative, in plain arithmetic that vectorises
+    (the library exponential is a scalar call): exp(−q/128)¹²⁸, the inner exponential by its
+    Taylor polynomial of degree 12 (remainder < 5e-17 on [0, 0.3125]), then squared 7 times."""
+    y = q * (-1.0 / 128.0)
+    p = 1.0 / 479001600.0
+    p = p * y + 1.0 / 39916800.0
+    p = p * y + 1.0 / 3628800.0
+    p = p * y + 1.0 / 362880.0
+    p = p * y + 1.0 / 40320.0
+    p = p * y + 1.0 / 5040.0
+    p = p * y + 1.0 / 720.0
+    p = p * y + 1.0 / 120.0
+    p = p * y + 1.0 / 24.0
+    p = p * y + 1.0 / 6.0
+    p = p * y + 0.5
+    p = p * y + 1.0
+    p = p * y + 1.0
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    return p
+
+
 @njit(cache=True)
 def rbf_forward(x, cT, isig, w, n_used, d2, phi):
     """ŷ_rbf(x) of the first ``n_used`` neurons; fills *squared* distances ``d2`` and activations
@@ -74,6 +103,11 @@ def rbf_forward(x, cT, isig, w, n_used, d2, phi):
         for i in range(n_used):
             diff = xj - row[i]
             d2[i] += diff * diff
+    # activations in a loop of their own with no reduction in it, so that it vectorises;
+    # beyond q = 40 the activation is below 5e-18 and is taken as 0
+    for i in range(n_used):
+        q = d2[i] * isig[i]
+        phi[i] = neg_exp(q) if q < PHI_CUTOFF else 0.0
     y = 0.0
     imin = 0
     d2min = np.inf
@@ -81,18 +115,11 @@ def rbf_forward(x, cT, isig, w, n_used, d2, phi):
     qmax = -1.0
     for i in range(n_used):
         s = d2[i]
+        y += w[i] * phi[i]
         q = s * isig[i]
         if q > qmax:
             qmax = q
             ifar = i
-        # beyond q = 40 the activation is below 5e-18: skip the exponential (most neurons of a
-        # trained network are that far from any one input)
-        if q < PHI_CUTOFF:
-            p = math.exp(-q)
-            phi[i] = p
-            y += w[i] * p
-        else:
-            phi[i] = 0.0
         if s < d2min:
             d2min = s
             imin = i
