@@ -8,14 +8,18 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sfdia.realtime.address import (
+    CANNOT_CLAIM_DELAY_STEP_S,
+    PGN_ACKNOWLEDGMENT,
     PGN_ADDRESS_CLAIMED,
     AddressClaimer,
     ClaimState,
     J1939Name,
     claim_frame,
+    commanded_address_frames,
+    nack_frame,
     request_frame,
 )
-from sfdia.realtime.j1939 import pgn_of
+from sfdia.realtime.j1939 import PGN_DM1, pgn_of
 
 from .run_support import SA, T0, dm1s, run_monitor
 
@@ -124,9 +128,103 @@ def test_cannot_claim_when_not_arbitrary_address_capable():
     out = c.feed(0.1, *_claim_from(0x80, LOWER))
     assert out == [(0x18EEFFFE, int(fixed).to_bytes(8, "little"))]  # from the null address
     assert c.state is ClaimState.LOST and c.address is None and not c.may_send(5.0)
-    # a request for the claim is answered with Cannot Claim; one to a specific address is not
-    assert c.feed(1.0, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x17)) == out
-    assert c.feed(1.1, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x17, da=0x80)) == []
+    # a request for the claim is answered with Cannot Claim (after its random delay, below);
+    # one to a specific address is not
+    assert c.feed(1.0, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x17)) == []
+    assert c.due(1.0 + 0.153) == out
+    assert c.feed(1.2, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x17, da=0x80)) == []
+    assert c.due(10.0) == []
+
+
+def _lost(name: J1939Name) -> AddressClaimer:
+    c = AddressClaimer(name, 0x80)
+    c.start(0.0)
+    c.feed(0.1, *_claim_from(0x80, LOWER))
+    assert c.lost
+    return c
+
+
+def _cannot_claim_delays(c: AddressClaimer, n: int) -> list[float]:
+    delays = []
+    for k in range(n):
+        t = 10.0 + k
+        assert c.feed(t, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x17)) == []
+        sent = None
+        for step in range(0, 260):  # poll every 0.6 ms from the request on
+            if c.due(t + step * CANNOT_CLAIM_DELAY_STEP_S):
+                sent = step
+                break
+        assert sent is not None, "Cannot Claim never sent"
+        delays.append(sent * CANNOT_CLAIM_DELAY_STEP_S)
+    return delays
+
+
+def test_cannot_claim_answers_after_a_pseudo_random_delay_of_0_to_153_ms():
+    """J1939-81: nodes that cannot claim all answer with the null address's identifier, so
+    each waits 0-153 ms (0.6 ms steps) drawn anew per request; seeded by the NAME."""
+    fixed = J1939Name(identity_number=5, arbitrary_address_capable=False)
+    d = _cannot_claim_delays(_lost(fixed), 60)
+    assert all(0.0 <= x <= 0.153 + 1e-12 for x in d)
+    assert len(set(d)) > 20 and max(d) > 0.1 and min(d) < 0.05  # spread over the window
+    assert _cannot_claim_delays(_lost(fixed), 60) == d  # reproducible for one NAME
+    other = J1939Name(identity_number=6, arbitrary_address_capable=False)
+    assert _cannot_claim_delays(_lost(other), 60) != d  # another node waits otherwise
+    # each answer is sent once
+    c = _lost(fixed)
+    c.feed(1.0, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x17))
+    c.feed(1.0, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x18))
+    assert len(c.due(2.0)) == 2 and c.due(3.0) == []
+
+
+def _command(c: AddressClaimer, t: float, name, new: int, by: int = 0x27):
+    from sfdia.realtime.transport import bam_frames
+
+    # built by hand: commanded_address_frames refuses an address outside 0..253
+    frames = bam_frames(0xFED8, int(name).to_bytes(8, "little") + bytes([new]), by, 6)
+    out = []
+    for k, (cid, data) in enumerate(frames):
+        out += c.feed(t + 0.05 * k, cid, data)
+    return out
+
+
+def test_commanded_address_frames_are_a_bam_of_name_and_address():
+    frames = commanded_address_frames(NAME, 0x91, 0x27)
+    assert [pgn_of(cid) for cid, _ in frames] == [0xEC00, 0xEB00, 0xEB00]
+    cm = frames[0][1]
+    assert cm[0] == 32 and cm[1:3] == b"\x09\x00" and cm[3] == 2  # BAM, 9 bytes, 2 packets
+    assert int.from_bytes(cm[5:8], "little") == 65240
+    body = frames[1][1][1:] + frames[2][1][1:]
+    assert body[:9] == NAME.to_bytes() + b"\x91" and body[9:] == b"\xff" * 5
+    with pytest.raises(ValueError):
+        commanded_address_frames(NAME, 254, 0x27)
+
+
+def test_commanded_address_moves_our_claim_and_ignores_other_names():
+    c = AddressClaimer(NAME, 0x80)
+    c.start(0.0)
+    assert c.may_send(0.3)
+    assert _command(c, 1.0, HIGHER, 0x91) == []  # for another node
+    assert c.address == 0x80
+    out = _command(c, 2.0, NAME, 0x91)
+    assert out == [claim_frame(NAME, 0x91)]
+    assert c.address == 0x91 and c.state is ClaimState.CLAIMING
+    assert not c.may_send(2.3) and c.may_send(2.1 + 0.25)  # a new hold-off from the last packet
+    assert _command(c, 3.0, NAME, 0x91) == [claim_frame(NAME, 0x91)]  # the same: said again
+    assert _command(c, 4.0, NAME, 0xFE) == [] and c.address == 0x91  # not an address
+    assert any("refused" in e for _, e in c.events)
+    assert c.summary()["commanded"] == 2
+    # the commanded address is contested like any claim
+    c.feed(5.0, *_claim_from(0x91, LOWER))
+    assert c.address == 0x92
+    # a node that had lost its address claims the one commanded
+    fixed = _lost(J1939Name(identity_number=5, arbitrary_address_capable=False))
+    fixed.feed(6.0, *request_frame(PGN_ADDRESS_CLAIMED, sa=0x17))  # a Cannot Claim waiting
+    assert _command(fixed, 6.001, fixed.name, 0x33) == [claim_frame(fixed.name, 0x33)]
+    assert fixed.due(7.0) == [] and fixed.may_send(6.5)  # the void Cannot Claim is not sent
+    # switched off
+    off = AddressClaimer(NAME, 0x80, commanded_address=False)
+    off.start(0.0)
+    assert _command(off, 1.0, NAME, 0x91) == [] and off.address == 0x80
 
 
 def test_cannot_claim_when_the_whole_range_is_taken():
@@ -182,6 +280,45 @@ def test_core_publishes_nothing_before_the_hold_off_and_nothing_after_losing():
     # decoding and the scheme go on
     assert core.snapshot.t > t_first + 11.0 and len(core.recorder) == core.steps
     assert core.steps >= 5 * 11
+
+
+def test_core_answers_requests_dm1_groups_nack_and_obeys_a_commanded_address():
+    core = _core(NAME)
+    core.start_claim(None)
+    frames = _synthetic(6.0)
+    for t, cid, data in frames[: len(frames) // 2]:
+        core.feed(t, cid, data)
+    t = frames[len(frames) // 2][0]
+    assert core.may_send(t)
+
+    def ask(pgn, da=0xFF, sa=0x17, dt=0.0):
+        return core.feed(t + dt, *request_frame(pgn, sa=sa, da=da))
+
+    # DM1 at once, from our address, global or to us
+    for da in (0xFF, SA):
+        out = ask(PGN_DM1, da=da)
+        assert [pgn_of(cid) for _, cid, _ in out if pgn_of(cid) == PGN_DM1] == [PGN_DM1]
+        assert all(cid & 0xFF == SA for _, cid, _ in out)
+    # a PGN we do not send: NACK when addressed to us, silence when global or for another node
+    out = ask(0xFEE5, da=SA, dt=0.001)
+    assert out == [(t + 0.001, *nack_frame(0xFEE5, 0x17, SA))]
+    cid, data = out[0][1:]
+    assert pgn_of(cid) == PGN_ACKNOWLEDGMENT and (cid >> 8) & 0xFF == 0xFF
+    assert data == bytes([1, 0xFF, 0xFF, 0xFF, 0x17, 0xE5, 0xFE, 0x00])
+    assert ask(0xFEE5, dt=0.002) == [] and ask(0xFEE5, da=0x33, dt=0.003) == []
+    assert ask(0xFEE5, da=SA, sa=SA, dt=0.004) == []  # our own request echoed
+    assert core.counters.extra["requests refused (NACK)"] == 1
+    # a commanded address: the claim moves, DM1 follows
+    out = []
+    for k, (cid, data) in enumerate(commanded_address_frames(NAME, 0x95, 0x27)):
+        out += core.feed(t + 0.01 + 0.05 * k, cid, data)
+    assert [(cid, d) for _, cid, d in out if pgn_of(cid) == PGN_ADDRESS_CLAIMED] == \
+        [claim_frame(NAME, 0x95)]
+    sent = []
+    for tt, cid, data in frames[len(frames) // 2:]:
+        sent += core.feed(tt + 0.2, cid, data)
+    dm1_from = {cid & 0xFF for _, cid, _ in sent if pgn_of(cid) == PGN_DM1}
+    assert dm1_from == {0x95}
 
 
 # --- sfdia run on the virtual bus ------------------------------------------------------------
@@ -265,6 +402,19 @@ def test_run_that_cannot_claim_keeps_decoding_and_logging(tmp_path):
     from sfdia.realtime.status import summary_lines
 
     assert any("cannot claim" in line for line in summary_lines(s))
+
+
+def test_run_obeys_a_commanded_address_and_publishes_from_it():
+    name = J1939Name(identity_number=80)
+    cmd = commanded_address_frames(name, 0x9A, 0x27)
+    extra = [(6.0 + 0.05 * k, cid, data) for k, (cid, data) in enumerate(cmd)]
+    run = run_monitor(16.0, bus_wrapper=lambda b: _Injector(b, extra), name=name)
+    moved = _claims(run.heard, 0x9A)
+    assert moved and bytes(moved[0].data) == name.to_bytes()
+    assert _late(run.heard, SA, 6.2, name) == []  # nothing more from the old address
+    assert dm1s(run.heard, sa=0x9A), "DM1 continues from the commanded address"
+    a = run.summary.address
+    assert a["address"] == 0x9A and a["state"] == "claimed" and a["commanded"] == 1
 
 
 def test_run_without_address_claim_sends_no_claim():

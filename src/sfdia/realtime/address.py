@@ -23,22 +23,38 @@ NAME layout (bit 0 the least significant; J1939-81 §4.1)::
 :class:`AddressClaimer` is pure protocol logic on a clock the caller chooses (``sfdia run`` uses
 the bus clock, like the rest of :mod:`sfdia.realtime`): it takes received frames and returns the
 frames to send, as ``(can_id, data)``. It keeps the addresses claimed by the other nodes
-(:attr:`AddressClaimer.others`). What it does *not* do: commanded address (PGN 65240), the
-pseudo-random 0-153 ms delay before a Cannot Claim answer (sent at once), and a NACK to requests
-for other PGNs.
+(:attr:`AddressClaimer.others`).
+
+Also from J1939-81: a node that cannot claim answers a Request for the claim with Cannot Claim
+after a **pseudo-random delay of 0-153 ms** (0.6 ms × a number 0-255), so that several such nodes,
+whose answers all carry the identifier of the null address, do not collide; the frames wait in
+the claimer and :meth:`AddressClaimer.due` hands them out when their time comes (the numbers are
+drawn from a generator seeded by the NAME: reproducible, different per node). A **Commanded
+Address** (PGN 65240 = 0xFED8: the 8-byte NAME of the node addressed, then the new address; 9
+bytes, so sent by BAM) with our NAME makes us claim the address commanded, contested like any
+claim. What it does not do: a commanded address by a connection-mode (RTS/CTS) transfer, which
+:mod:`sfdia.realtime.transport` counts and drops. Requests for the other PGNs are answered by
+the node that owns the claimer (:meth:`sfdia.realtime.monitor.ValidationCore.feed`:
+DM1 and the validated groups on request, a NACK, :func:`nack_frame`, to a request addressed to
+us for anything else).
 """
 
 from __future__ import annotations
 
 import enum
+import random
 import socket
 import zlib
 from dataclasses import dataclass
 
-from sfdia.realtime.j1939 import GLOBAL_ADDRESS, NULL_ADDRESS, pack_id, pgn_of
+from sfdia.realtime.j1939 import GLOBAL_ADDRESS, NULL_ADDRESS, PGN_TP_CM, PGN_TP_DT, pack_id, pgn_of
+from sfdia.realtime.transport import BamReassembler, bam_frames
 
 PGN_ADDRESS_CLAIMED = 0xEE00  # 60928
 PGN_REQUEST = 0xEA00  # 59904
+PGN_ACKNOWLEDGMENT = 0xE800  # 59392: ACK / NACK (J1939-21)
+PGN_COMMANDED_ADDRESS = 0xFED8  # 65240
+CANNOT_CLAIM_DELAY_STEP_S = 0.0006  # × 0..255: the 0-153 ms pseudo-random delay
 HOLDOFF_S = 0.25  # J1939-81: wait after a claim before other traffic
 SELF_CONFIGURABLE = (128, 247)  # the range an arbitrary-address-capable node may move within
 
@@ -137,9 +153,33 @@ def request_frame(pgn: int, sa: int, da: int = GLOBAL_ADDRESS,
     return pack_id(priority, PGN_REQUEST, sa, da), pgn.to_bytes(3, "little")
 
 
+def nack_frame(pgn: int, requester: int, sa: int, priority: int = 6) -> tuple[int, bytes]:
+    """Negative acknowledgment (J1939-21, PGN 59392, control byte 1) of a request for ``pgn``
+    from ``requester``, sent from ``sa`` to the global address."""
+    data = bytes([1, 0xFF, 0xFF, 0xFF, requester & 0xFF]) + (pgn & 0xFFFFFF).to_bytes(3, "little")
+    return pack_id(priority, PGN_ACKNOWLEDGMENT, sa, GLOBAL_ADDRESS), data
+
+
+def requested_pgn(data: bytes) -> int | None:
+    """The PGN a Request asks for (its first 3 data bytes), or None when it is too short."""
+    return int.from_bytes(data[:3], "little") if len(data) >= 3 else None
+
+
+def commanded_address_frames(name: J1939Name | int, new_address: int, sa: int,
+                             priority: int = 6) -> list[tuple[int, bytes]]:
+    """Commanded Address (PGN 65240) from ``sa``: the node with NAME ``name`` is to claim
+    ``new_address``; 9 bytes, so a BAM announce and two data packets (send them 50-200 ms
+    apart)."""
+    if not 0 <= new_address <= 253:
+        raise ValueError(f"a commanded address must be 0..253, got {new_address}")
+    payload = int(name).to_bytes(8, "little") + bytes([new_address])
+    return bam_frames(PGN_COMMANDED_ADDRESS, payload, sa, priority)
+
+
 def is_network_management(can_id: int) -> bool:
-    """True for the frames :class:`AddressClaimer` reads (Request, Address Claimed)."""
-    return pgn_of(can_id) in (PGN_ADDRESS_CLAIMED, PGN_REQUEST)
+    """True for the network-management frames a node answers or forwards to both sides of a
+    gateway (Request, Address Claimed, Acknowledgment)."""
+    return pgn_of(can_id) in (PGN_ADDRESS_CLAIMED, PGN_REQUEST, PGN_ACKNOWLEDGMENT)
 
 
 class AddressClaimer:
@@ -148,11 +188,13 @@ class AddressClaimer:
     ``start(t)`` returns the first claim; ``feed(t, can_id, data)`` every received frame (cheap
     for frames that are not network management) and returns the answers to send;
     ``may_send(t)`` says whether normal traffic is allowed at ``t`` (claimed and the hold-off
-    over). ``start(None)`` anchors the hold-off at the first time fed (a monitor that claims
-    before it has seen the bus clock)."""
+    over); ``due(t)`` the delayed answers whose time has come. ``start(None)`` anchors the
+    hold-off at the first time fed (a monitor that claims before it has seen the bus clock).
+    ``commanded_address=False`` ignores Commanded Address messages."""
 
     def __init__(self, name: J1939Name, preferred: int, *, holdoff_s: float = HOLDOFF_S,
-                 priority: int = 6, span: tuple[int, int] = SELF_CONFIGURABLE) -> None:
+                 priority: int = 6, span: tuple[int, int] = SELF_CONFIGURABLE,
+                 commanded_address: bool = True) -> None:
         if not 0 <= preferred <= 253:
             raise ValueError(f"preferred address must be 0..253, got {preferred}")
         self.name = name
@@ -167,8 +209,12 @@ class AddressClaimer:
         self.events: list[tuple[float | None, str]] = []
         self.same_name_claims = 0  # claims of our address with our own NAME (echo or clone)
         self.requests_answered = 0
+        self.commands_taken = 0  # Commanded Address messages obeyed
         self._ready_at: float | None = None
         self._anchor = False
+        self._rng = random.Random(self.value)  # the Cannot Claim delays, reproducible per NAME
+        self._pending: list[tuple[float, tuple[int, bytes]]] = []  # (due time, frame)
+        self._tp = BamReassembler() if commanded_address else None
 
     # --- our side -------------------------------------------------------------------------------
     def _claim(self, t: float | None, sa: int) -> list[tuple[int, bytes]]:
@@ -194,6 +240,14 @@ class AddressClaimer:
                 self.events.append((t, f"address {self.address:#04x} claimed"))
         return self.state is ClaimState.CLAIMED
 
+    def due(self, t: float) -> list[tuple[int, bytes]]:
+        """The delayed answers (Cannot Claim) due by ``t``, in order."""
+        if not self._pending or self._pending[0][0] > t + 1e-12:
+            return []
+        out = [f for when, f in self._pending if when <= t + 1e-12]
+        self._pending = [(when, f) for when, f in self._pending if when > t + 1e-12]
+        return out
+
     @property
     def lost(self) -> bool:
         return self.state is ClaimState.LOST
@@ -218,20 +272,42 @@ class AddressClaimer:
             self._ready_at = t + self.holdoff_s
             self._anchor = False
         if pgn == PGN_REQUEST:
-            return self._request(can_id, data)
+            return self._request(t, can_id, data)
         if pgn == PGN_ADDRESS_CLAIMED:
             return self._claimed(t, can_id, data)
+        if self._tp is not None and pgn in (PGN_TP_CM, PGN_TP_DT):
+            done = self._tp.feed(can_id, data, t)
+            if done is not None and done[1] == PGN_COMMANDED_ADDRESS:
+                return self._commanded(t, done[0], done[2])
         return []
 
-    def _request(self, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
-        if len(data) < 3 or int.from_bytes(data[:3], "little") != PGN_ADDRESS_CLAIMED:
+    def _commanded(self, t: float, by: int, payload: bytes) -> list[tuple[int, bytes]]:
+        if len(payload) < 9 or int.from_bytes(payload[:8], "little") != self.value:
+            return []  # addressed to another node
+        new = payload[8]
+        if new > 253:
+            self.events.append((t, f"commanded address {new:#04x} from {by:#04x} refused "
+                                   "(not 0..253)"))
+            return []
+        self.commands_taken += 1
+        self.events.append((t, f"commanded to address {new:#04x} by {by:#04x}"))
+        if new == self.address and self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED):
+            return [claim_frame(self.value, new, self.priority)]
+        self._pending.clear()  # a Cannot Claim still waiting is void once we claim again
+        return self._claim(t, new)
+
+    def _request(self, t: float, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
+        if requested_pgn(data) != PGN_ADDRESS_CLAIMED:
             return []
         da = (can_id >> 8) & 0xFF
         if self.state is ClaimState.LOST:
             if da != GLOBAL_ADDRESS:
                 return []
             self.requests_answered += 1
-            return [claim_frame(self.value, NULL_ADDRESS, self.priority)]
+            delay = CANNOT_CLAIM_DELAY_STEP_S * self._rng.randrange(256)
+            self._pending.append((t + delay, claim_frame(self.value, NULL_ADDRESS,
+                                                         self.priority)))
+            return []
         if self.address is None or self.state not in (ClaimState.CLAIMING, ClaimState.CLAIMED):
             return []
         if da not in (GLOBAL_ADDRESS, self.address):
@@ -287,12 +363,14 @@ class AddressClaimer:
             "others": {f"{a:#04x}": f"{v:016X}" for a, v in sorted(self.others.items())},
             "same_name_claims": self.same_name_claims,
             "requests_answered": self.requests_answered,
+            "commanded": self.commands_taken,
             "events": [(t, e) for t, e in self.events[-20:]],
         }
 
 
 __all__ = [
-    "HOLDOFF_S", "PGN_ADDRESS_CLAIMED", "PGN_REQUEST", "SELF_CONFIGURABLE", "AddressClaimer",
-    "ClaimState", "J1939Name", "claim_frame", "default_identity", "is_network_management",
-    "request_frame",
+    "CANNOT_CLAIM_DELAY_STEP_S", "HOLDOFF_S", "PGN_ACKNOWLEDGMENT", "PGN_ADDRESS_CLAIMED",
+    "PGN_COMMANDED_ADDRESS", "PGN_REQUEST", "SELF_CONFIGURABLE", "AddressClaimer", "ClaimState",
+    "J1939Name", "claim_frame", "commanded_address_frames", "default_identity",
+    "is_network_management", "nack_frame", "request_frame", "requested_pgn",
 ]

@@ -161,6 +161,11 @@ class DM1Publisher:
         lamps = Lamps(amber=LAMP_ON if (dtcs and self.amber_when_active) else LAMP_OFF)
         return DM1(lamps, dtcs)
 
+    def request(self) -> None:
+        """A Request for DM1 arrived: send it at the next :meth:`poll` (after a transfer in
+        progress), as on change."""
+        self._changed = True
+
     @property
     def busy(self) -> bool:
         """True while a BAM transfer is still being sent."""

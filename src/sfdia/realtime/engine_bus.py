@@ -19,7 +19,8 @@ milliseconds so they do not all fall on the same instant). A frame carries the l
   its address 0 (J1939-81, :mod:`sfdia.realtime.address`) with a claim stamped 250 ms before its
   first frame (and, paced, that long before it in wall time), answers requests for the claim, and
   on losing its address to a lower NAME (it is not arbitrary address capable) sends Cannot Claim
-  and publishes nothing more (counted in :attr:`EngineBus.suppressed`).
+  and publishes nothing more (counted in :attr:`EngineBus.suppressed`); a Commanded Address is
+  not obeyed (the engine keeps address 0).
 * **Closed loop**: with ``feedback_bus`` the EMS reads, instead of a monitored sensor's raw reading,
   the latest validated value received from ``feedback_sa`` (sfdia's address in monitor mode, or
   the engine's own address 0 on the EMS side of a gateway) while it is fresh: plant → bus →
@@ -148,7 +149,9 @@ class EngineBus:
         self.frames = 0
         self.failed_sends = 0
         self.suppressed = 0  # frames not sent: the address was lost
-        self.claimer = AddressClaimer(claim_name, self.sa) if claim_name is not None else None
+        # the engine keeps address 0: a Commanded Address is not obeyed
+        self.claimer = (AddressClaimer(claim_name, self.sa, commanded_address=False)
+                        if claim_name is not None else None)
         self._views: list[np.ndarray] = []
         self._readings: list[np.ndarray] = []
 
@@ -229,6 +232,8 @@ class EngineBus:
                 continue
             for cid, data in c.feed(self.t0 + t, m.arbitration_id, bytes(m.data)):
                 self._send(cid, data, self.t0 + t)
+        for cid, data in c.due(self.t0 + t):  # a Cannot Claim held back its random delay
+            self._send(cid, data, self.t0 + t)
 
     def step(self, wall0: float | None = None) -> None:
         """One plant sample: readings → faults → due frames sent → EMS view → advance."""

@@ -22,7 +22,10 @@ never by the machine's clock):
 With address claiming (``CoreOptions.claim_name``, :mod:`sfdia.realtime.address`) address claims
 and requests are answered from :meth:`ValidationCore.feed` too, and the core's own frames
 (validated groups, DM1) wait for the 250 ms hold-off after its claim and stop for good when the
-address is lost (the scheme, the DTCs and the status log go on).
+address is lost (the scheme, the DTCs and the status log go on). Requests (PGN 59904) are
+answered whether or not the core claims: DM1 and the validated groups it publishes are sent on
+request (DM1 at once, a group at the next sample), a request addressed to sfdia for any other PGN
+gets a NACK (J1939-21), a global one for a PGN it does not send gets no answer.
 
 DTCs: a sensor whose values are missing on the bus gets the FMI of the reason (9: message timed
 out, 19: error / not-available / reserved / short frames); a monitored sensor that the scheme
@@ -48,13 +51,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sfdia.realtime.address import AddressClaimer, J1939Name
+from sfdia.realtime.address import (
+    PGN_ADDRESS_CLAIMED,
+    PGN_REQUEST,
+    AddressClaimer,
+    J1939Name,
+    nack_frame,
+    requested_pgn,
+)
 from sfdia.realtime.channels import SensorMap
 from sfdia.realtime.codec import J1939Codec, Reason, default_codec
 from sfdia.realtime.dm1 import DM1Publisher
 from sfdia.realtime.encoder import ValidatedEncoder
 from sfdia.realtime.fmi import BAD_REASONS, FmiTracker, choose_fmi
-from sfdia.realtime.j1939 import pgn_of
+from sfdia.realtime.j1939 import GLOBAL_ADDRESS, PGN_DM1, pgn_of
 from sfdia.realtime.sampler import HoldSampler, Sample, SampleClock
 from sfdia.realtime.stats import LatencyStats, RunCounters
 from sfdia.scheme import Scheme, StepStatus
@@ -162,14 +172,38 @@ class ValidationCore:
         return self.claimer is None or self.claimer.may_send(t)
 
     def _claim_feed(self, t: float, can_id: int, data: bytes) -> list[Frame]:
+        """Network management: the claimer's answers (and its delayed ones due by ``t``), and
+        requests for the PGNs sfdia sends."""
         c = self.claimer
-        if c is None:
-            return []
-        before = c.address
-        out = c.feed(t, can_id, data)
-        if c.address is not None and c.address != before:
-            self._set_sa(c.address)
+        out: list[tuple[int, bytes]] = []
+        if c is not None:
+            before = c.address
+            out = c.feed(t, can_id, data) + c.due(t)
+            if c.address is not None and c.address != before:
+                self._set_sa(c.address)
+        if pgn_of(can_id) == PGN_REQUEST:
+            out += self._answer_request(t, can_id, data)
         return [(t, cid, d) for cid, d in out]
+
+    def _answer_request(self, t: float, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
+        pgn = requested_pgn(data)
+        da, requester = (can_id >> 8) & 0xFF, can_id & 0xFF
+        if (pgn is None or pgn == PGN_ADDRESS_CLAIMED or requester == self.opt.sa
+                or da not in (GLOBAL_ADDRESS, self.opt.sa) or not self.may_send(t)):
+            return []  # the claim is the claimer's; no answer without an address
+        self.counters.extra["requests received"] = (
+            self.counters.extra.get("requests received", 0) + 1)
+        if pgn == PGN_DM1:
+            self.dm1.request()  # sent by the DM1 poll that ends this feed
+            return []
+        if pgn in self._fresh:
+            self._fresh[pgn] = True  # published at the next sample
+            return []
+        if da == GLOBAL_ADDRESS:
+            return []  # J1939-21: a global request we cannot serve is not answered
+        self.counters.extra["requests refused (NACK)"] = (
+            self.counters.extra.get("requests refused (NACK)", 0) + 1)
+        return [nack_frame(pgn, requester, self.opt.sa)]
 
     def _set_sa(self, sa: int) -> None:
         # the address given up stays ignored: most likely another sfdia publishing validated
@@ -189,7 +223,8 @@ class ValidationCore:
         if self.t_first is None:
             self.t_first = t
             self.sampler.start_t = t
-        out: list[Frame] = self._claim_feed(t, can_id, data) if self.claimer else []
+        out: list[Frame] = (self._claim_feed(t, can_id, data)
+                            if self.claimer is not None or pgn_of(can_id) == PGN_REQUEST else [])
         later = []
         for tau in self.clock.due(t):
             if tau < t:
@@ -221,7 +256,8 @@ class ValidationCore:
         """Bus time ``t`` reached without a frame (a silent bus): steps due by then, DM1."""
         if self.t_first is None:
             return []
-        out: list[Frame] = []
+        out: list[Frame] = ([(t, cid, d) for cid, d in self.claimer.due(t)]
+                            if self.claimer is not None else [])
         for tau in self.clock.due(t):
             out += self._step(tau)
         self.t_last = t if self.t_last is None else max(self.t_last, t)

@@ -547,8 +547,11 @@ class Runner:
                         out = []
                     rw.snapshot = core.snapshot
                     self._send_own(out)
-            if core.claimer is not None and core.claimer.lost and rw.suspended is None:
-                rw.suspended = "no J1939 address (cannot claim)"
+            if core.claimer is not None:
+                if core.claimer.lost and rw.suspended is None:
+                    rw.suspended = "no J1939 address (cannot claim)"
+                elif not core.claimer.lost and rw.suspended is not None:
+                    rw.suspended = None  # an address again (commanded): rewriting resumes
             if stopping and not box:
                 break
 
