@@ -238,6 +238,36 @@ def test_can_capture_with_a_boost_failure_gives_spn_102(hd_model_dir, tmp_path, 
                       str(tmp_path / "t0.parquet"), "--source-address", "0", "-q"]) == 0
 
 
+@pytest.mark.parametrize("how, fmi, nature", [
+    ("error", 19, "error / not-available values received"),  # BP sent as the error indicator
+    ("stopped", 9, "message timed out"),  # IC1 (BP, BT) no longer sent
+])
+def test_can_capture_with_a_missing_boost_gives_the_live_fmi(hd_model_dir, tmp_path, how, fmi,
+                                                             nature):
+    """A missing reading in a CAN log keeps its reason, so the episode's DTC is the one the live
+    DM1 sends (FMI 19 for error values, 9 for a message that stopped), not FMI 2."""
+    import can
+
+    from sfdia.plant import EngineSimulator
+    from sfdia.realtime.engine_bus import EngineBus
+
+    log = tmp_path / f"{how}.log"
+    faults = [Fault("BP", "dropout", ONSET, end_s=ONSET + 20.0)] if how == "error" else []
+    silence = [("IC1", ONSET, ONSET + 20.0)] if how == "stopped" else []
+    with can.Logger(str(log)) as writer:
+        sim = EngineSimulator("whtc", rate_hz=5.0, seed=3, ambient_kpa=101.3, duration_s=260)
+        EngineBus(sim, _LogBus(writer), faults=faults, silence=silence, speed=None,
+                  t0=1_700_000_000.0).run()
+    summ = tmp_path / "s.json"
+    assert rc_of(["validate", "--model", str(hd_model_dir), str(log), "--out",
+                  str(tmp_path / "o.parquet"), "--summary", str(summ), "-q"]) == 0
+    f = json.loads(summ.read_text())["files"][0]
+    bp = [e for e in f["episodes"] if e["sensor"] == "BP"]
+    assert bp and ONSET <= bp[0]["start_s"] <= ONSET + 2.0  # 3 periods of IC1 at most (1.5 s)
+    assert (bp[0]["spn"], bp[0]["fmi"], bp[0]["fmi_nature"]) == (102, fmi, nature)
+    assert bp[0]["invalid_samples"] > 0
+
+
 def test_real_truck_capture_lacks_trusted_sensors(hd_model_dir, shared_data, tmp_path, capsys):
     log = shared_data / "j1939_truck" / "research_truck_drive_normal.log"
     if not log.is_file():

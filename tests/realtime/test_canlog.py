@@ -17,7 +17,9 @@ from sfdia.io.canlog import (
     CANDUMP_LOG,
     CANDUMP_PRETTY,
     can_log_to_table,
+    hold_reasons,
     hold_resample,
+    missing_runs,
     read_can_log,
 )
 
@@ -185,6 +187,24 @@ def test_hold_resample_with_staleness():
     out = hold_resample(t, v, g, stale_s=3.0)
     exp = [np.nan, 1, 1, np.nan, np.nan, np.nan, np.nan, 3, 3, np.nan]
     np.testing.assert_array_equal(out, exp)
+
+
+def test_hold_reasons_and_missing_runs_say_why_a_sample_has_no_value():
+    from sfdia.realtime.codec import Reason
+
+    t = np.array([0.0, 1.0, 5.0])
+    r = np.array([Reason.OK, Reason.ERROR, Reason.OK], dtype=np.uint8)
+    g = np.array([-0.5, 0.0, 0.5, 1.0, 2.0, 3.9, 4.5, 5.0, 7.0, 8.5])
+    got = hold_reasons(t, r, g, stale_s=3.0)
+    N, E, T, O = Reason.NO_DATA, Reason.ERROR, Reason.TIMEOUT, Reason.OK
+    np.testing.assert_array_equal(got, [N, O, O, E, E, E, T, O, O, T])
+    # the same samples are missing as in the held values
+    v = np.where(r == Reason.OK, 1.0, np.nan)
+    np.testing.assert_array_equal(got != 0, np.isnan(hold_resample(t, v, g, 3.0)))
+    assert missing_runs(g, got) == [[-0.5, -0.5, N], [1.0, 3.9, E], [4.5, 4.5, T], [8.5, 8.5, T]]
+    assert missing_runs(g, np.zeros(10, np.uint8)) == []
+    assert missing_runs(g, got, limit=2) == [[-0.5, -0.5, N], [1.0, 3.9, E]]
+    assert hold_reasons(np.array([]), np.array([], np.uint8), g, 3.0).tolist() == [N] * 10
 
 
 def _check_synthetic_table(tb):

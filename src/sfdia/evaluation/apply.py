@@ -28,9 +28,12 @@ AE accommodation (sensor i replaced by A_i), LE learning enable.
   would send, chosen by :func:`sfdia.realtime.fmi.choose_fmi` over the same window the live core
   uses (:mod:`sfdia.realtime.monitor`): from the estimated onset (the run of samples before the
   declaration whose filtered residual is above half its threshold) to the declaration, re-chosen
-  once ``fmi_settle_s`` later over the longer window. Offline there is no bus reason for a missing
-  value, so a missing reading is judged by its values like any other (FMI 2 when the window has no
-  valid value), where the live core would send FMI 9 or 19.
+  once ``fmi_settle_s`` later over the longer window. A CAN log keeps the reason of every missing
+  value (``meta["missing"]`` of :func:`sfdia.io.canlog.can_log_to_table`), so an episode declared
+  on a missing reading gets the live core's FMI: 9 when the message stopped, 19 for error /
+  not-available / reserved values or short frames (a table ``sfdia convert`` made keeps them).
+  Other tables have no such reasons: a missing reading there is judged by its values like any
+  other (FMI 2 when the window has no valid value).
 """
 
 from __future__ import annotations
@@ -258,16 +261,33 @@ def invalid_mask(S: np.ndarray, config: SensorConfig) -> np.ndarray:
         return ~np.isfinite(S) | (S < lo) | (S > hi)
 
 
+def reason_at(runs: Sequence[Sequence[float]] | None, t: float, tol: float):
+    """The :class:`~sfdia.realtime.codec.Reason` of a missing value at time ``t`` from a CAN log's
+    runs (``[t_start, t_end, code]``, see :func:`sfdia.io.canlog.missing_runs`); ``OK`` where no
+    run covers ``t`` (within ``tol``)."""
+    from sfdia.realtime.codec import Reason
+
+    for a, b, code in runs or ():
+        if a - tol <= t <= b + tol:
+            try:
+                return Reason(int(code))
+            except ValueError:
+                return Reason.OK  # a code this version does not know: judged by the values
+    return Reason.OK
+
+
 def episode_fmi(spec: SensorSpec, t: np.ndarray, y: np.ndarray, a: np.ndarray, rf: np.ndarray,
                 rs: np.ndarray, T_fast: float, T_slow: float, start: int, end: int,
                 rate_hz: float, *, lookback_s: float = FMI_LOOKBACK_S,
-                settle_s: float = FMI_SETTLE_S) -> tuple[Any, Any, int | None]:
+                settle_s: float = FMI_SETTLE_S, reason=None) -> tuple[Any, Any, int | None]:
     """The FMI the live core chooses for an episode [start, end) of one monitored sensor.
 
     ``y`` the raw readings, ``a`` the estimates, ``rf``/``rs`` the filtered residuals of the whole
-    recording. Returns (choice at the declaration, choice in force at the episode's end, index
-    of the sample where it was re-chosen or None), :class:`~sfdia.realtime.fmi.FmiChoice` each,
-    exactly as :class:`sfdia.realtime.monitor.ValidationCore` does on a live bus."""
+    recording; ``reason`` why the reading at the declaration is missing, if it is and that is
+    known (:func:`reason_at`; default ``Reason.OK``: judged by the values). Returns (choice at
+    the declaration, choice in force at the episode's end, index of the sample where it was
+    re-chosen or None), :class:`~sfdia.realtime.fmi.FmiChoice` each, exactly as
+    :class:`sfdia.realtime.monitor.ValidationCore` does on a live bus."""
     from sfdia.realtime.codec import Reason
     from sfdia.realtime.fmi import FmiTracker
 
@@ -275,7 +295,7 @@ def episode_fmi(spec: SensorSpec, t: np.ndarray, y: np.ndarray, a: np.ndarray, r
     trk = FmiTracker(spec, T_fast, T_slow, rate_hz, lookback_s, settle_s)
     for j in range(max(start + 1 - trk.n, 0), start + 1):
         trk.push(t[j], y[j], a[j], rf[j], rs[j])
-    first = trk.declare(t[start], Reason.OK)
+    first = trk.declare(t[start], Reason.OK if reason is None else reason)
     settled, at = first, None
     for j in range(start, end):
         if j > start:
@@ -329,6 +349,7 @@ def validate_table(
     if len(table) == 0:
         raise DataError(f"{src}: no samples")
     check_sensors(table, cfg, src)
+    missing = table.meta.get("missing") or {}  # a CAN log's reasons for missing values
     names, mon = cfg.names, cfg.monitored
     extra = [c for c in table.channels if c not in names]
     table = _only(table, names)
@@ -388,10 +409,12 @@ def validate_table(
                 "invalid_samples": int(bad[e.start_idx:end, c].sum()),
             }
             if spec.spn is not None:
+                why = (reason_at(missing.get(name), float(t[e.start_idx]), 0.5 * dt)
+                       if not math.isfinite(trace.S[e.start_idx, c]) else None)
                 first, fin, at = episode_fmi(
                     spec, t, trace.S[:, c], trace.A[:, i], trace.R_fast[:, i], trace.R_slow[:, i],
                     float(trace.T_fast[i]), float(trace.T_slow[i]), e.start_idx, end, rate,
-                    lookback_s=fmi_lookback_s, settle_s=fmi_settle_s)
+                    lookback_s=fmi_lookback_s, settle_s=fmi_settle_s, reason=why)
                 col = fmi_cols[name]
                 col[e.start_idx:end] = first.fmi
                 if at is not None:

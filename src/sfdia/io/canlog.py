@@ -501,6 +501,45 @@ def hold_resample(
     return out
 
 
+def hold_reasons(
+    t_src: np.ndarray, r_src: np.ndarray, grid: np.ndarray, stale_s: float
+) -> np.ndarray:
+    """The reason (:class:`sfdia.realtime.codec.Reason` code) of each held grid sample of
+    :func:`hold_resample`: the held frame's own reason, ``TIMEOUT`` where the latest frame is
+    older than ``stale_s``, ``NO_DATA`` before the first frame — what the live sampler reports."""
+    from sfdia.realtime.codec import Reason
+
+    out = np.full(grid.shape, int(Reason.NO_DATA), dtype=np.uint8)
+    if t_src.size == 0:
+        return out
+    k = np.searchsorted(t_src, grid, side="right") - 1
+    seen = k >= 0
+    kk = np.where(seen, k, 0)
+    fresh = seen & ((grid - t_src[kk]) <= stale_s)
+    out[fresh] = r_src[kk[fresh]]
+    out[seen & ~fresh] = int(Reason.TIMEOUT)
+    return out
+
+
+def missing_runs(t: np.ndarray, reasons: np.ndarray, limit: int = 10_000) -> list[list]:
+    """Runs of samples without a valid value, ``[t_start, t_end, reason code]`` (times of the
+    first and last sample of the run), at most ``limit`` (the first ones)."""
+    bad = reasons != 0
+    if not bad.any():
+        return []
+    # a run starts where the reason changes to a non-zero one
+    change = np.flatnonzero(np.diff(reasons.astype(np.int16), prepend=-1) != 0)
+    out = []
+    for j, a in enumerate(change):
+        if not bad[a]:
+            continue
+        b = (change[j + 1] if j + 1 < change.size else reasons.size) - 1
+        out.append([float(t[a]), float(t[b]), int(reasons[a])])
+        if len(out) >= limit:
+            break
+    return out
+
+
 def default_stale_s(period_s: float | None) -> float:
     """Staleness limit / timeout of a message: three nominal periods (3 s if the period is
     unknown)."""
@@ -602,7 +641,11 @@ def can_log_to_table(
     occur on several, a :class:`DataError` lists the channels: the same parameters from two buses
     (or both sides of a gateway, the same frames twice) cannot be merged into one value.
     ``source_address`` keeps the sensors' parameter groups of that sender only; without it, a
-    group that comes from several source addresses is refused the same way (:func:`_one_source`)."""
+    group that comes from several source addresses is refused the same way (:func:`_one_source`).
+    ``meta["missing"]`` keeps, per sensor, why its samples have no value: runs
+    ``[t_start, t_end, reason code]`` (:func:`missing_runs`, codes of
+    :class:`sfdia.realtime.codec.Reason`: timed out, error, not available, …), which
+    ``sfdia validate`` turns into the live core's FMI."""
     from sfdia.realtime.channels import SensorMap
     from sfdia.realtime.codec import J1939Codec, Reason, default_codec
     from sfdia.signals import SensorConfig, load_config
@@ -637,6 +680,8 @@ def can_log_to_table(
         lim = stale_s if stale_s is not None else default_stale_s(d.parameter.period_s)
         return hold_resample(frames.t[d.index], d.value, grid, lim), lim
 
+    missing: dict[str, list[list]] = {}  # why a sample has no value: sfdia validate's FMI
+
     baro = None
     if smap.needs_baro:
         b_arr = dec.get(smap.baro.spn) if smap.baro is not None else None
@@ -659,6 +704,9 @@ def can_log_to_table(
         v, lim = held(ch.spn)
         stale_used[ch.sensor] = lim
         columns[ch.sensor] = ch.to_sensor(v, baro) if ch.add_baro else ch.to_sensor(v)
+        runs = missing_runs(grid - t0, hold_reasons(frames.t[d.index], d.reason, grid, lim))
+        if runs:
+            missing[ch.sensor] = runs
         units[ch.sensor] = ch.unit
         p = d.parameter
         n_frames = int(d.index.size)
@@ -698,6 +746,7 @@ def can_log_to_table(
         "rate_hz": float(rate_hz),
         "stale_s": stale_used,
         "reason_counts": counts,
+        "missing": missing,
         "config": cfg.name,
     }
     return Table.from_arrays(grid - t0, columns, units, notes, meta)
