@@ -96,8 +96,9 @@ class Monitored:
 
 
 def run_monitor(duration_s: float = 90.0, faults=(), silence=(), bus_wrapper=None, speed=None,
-                status_log=None, scheme=None, **opts) -> Monitored:
-    """The plant on a virtual bus, ``sfdia run`` as a monitor, a listener; all in-process."""
+                status_log=None, scheme=None, recv_wrapper=None, **opts) -> Monitored:
+    """The plant on a virtual bus, ``sfdia run`` as a monitor, a listener; all in-process.
+    ``bus_wrapper`` wraps the engine's bus, ``recv_wrapper`` the one sfdia receives from."""
     from sfdia.faults import parse_fault_spec
     from sfdia.plant import EngineSimulator
     from sfdia.realtime.engine_bus import EngineBus
@@ -106,8 +107,10 @@ def run_monitor(duration_s: float = 90.0, faults=(), silence=(), bus_wrapper=Non
 
     ch = new_channel("mon")
     sch = scheme or Scheme(trained_model())
+    own_bus = vbus(ch) if recv_wrapper is not None else None
     runner = Runner(sch, RunOptions(channel=ch, duration_s=duration_s - 1.0,
-                                    idle_advance_s=None, status_log=status_log, **opts))
+                                    idle_advance_s=None, status_log=status_log, **opts),
+                    bus=recv_wrapper(own_bus) if own_bus is not None else None)
     listener = vbus(ch)
     ebus = vbus(ch)
     try:
@@ -123,6 +126,8 @@ def run_monitor(duration_s: float = 90.0, faults=(), silence=(), bus_wrapper=Non
         listener.shutdown()
         ebus.shutdown()
         runner.finish()
+        if own_bus is not None:
+            own_bus.shutdown()
     return Monitored(summary, res, heard, runner)
 
 

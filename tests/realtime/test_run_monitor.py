@@ -301,3 +301,38 @@ def test_a_silent_bus_still_times_out_by_the_wall_clock():
     assert {x.fmi for x in last.dtcs} == {9}
     assert {x.spn for x in last.dtcs} >= {190, 110, 102, 94, 100, 175, 105, 172, 103}
     assert s.scheme_error is None
+
+
+class _FlakyRecv:
+    """sfdia's side of the bus, whose receive fails: ``fail(k)`` says whether call k raises."""
+
+    def __init__(self, bus, fail) -> None:
+        self.bus, self.fail, self.calls = bus, fail, 0
+
+    def recv(self, timeout=None):
+        self.calls += 1
+        if self.fail(self.calls):
+            raise can.CanOperationError("Failed to receive: No buffer space available")
+        return self.bus.recv(timeout=timeout)
+
+    def send(self, msg, timeout=None):
+        self.bus.send(msg, timeout=timeout)
+
+
+def test_receive_errors_are_ridden_out_and_reported():
+    run = run_monitor(20.0, recv_wrapper=lambda b: _FlakyRecv(b, lambda k: 200 <= k < 203))
+    s = run.summary
+    assert s.counters["receive_errors"] == 3
+    assert any("3 receive error(s)" in p and "No buffer space" in p for p in s.problems)
+    # nothing was lost: the frames waited in the interface's queue, every sample was stepped
+    assert s.skipped == 0 and s.steps >= 5 * 18 and s.scheme_error is None
+    assert dm1s(run.heard)[-1][0] > T0 + 15.0
+
+
+def test_a_receive_that_keeps_failing_ends_the_run_with_the_reason():
+    run = run_monitor(20.0, recv_wrapper=lambda b: _FlakyRecv(b, lambda k: k >= 200),
+                      recv_error_limit_s=0.3)
+    s = run.summary
+    assert any("receive on the bus side failing for" in p for p in s.problems)
+    assert s.counters["receive_errors"] >= 2
+    assert s.steps > 0 and s.bus_s < 19.0  # ended early, with its summary

@@ -76,6 +76,9 @@ class RunOptions:
     address_claim: bool = True  # J1939-81: claim ``sa`` before sending (``--no-address-claim``)
     name: J1939Name | None = None  # default: sfdia's NAME with this machine's identity number
     sensor_sa: int | None = None  # read the sensors from this source address only (None: any)
+    # a receive that fails (CanError / OSError: a controller overflow, a bus-off recovery) is
+    # retried; failing without a frame in between for this long ends the run
+    recv_error_limit_s: float = 2.0
 
     @property
     def gateway(self) -> bool:
@@ -87,6 +90,9 @@ class RunOptions:
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and self.duration_s > 0):
             raise ConfigError(f"--duration-s: expected a positive number, got {self.duration_s}")
+        if not (math.isfinite(self.recv_error_limit_s) and self.recv_error_limit_s >= 0):
+            raise ConfigError(f"recv_error_limit_s: expected a number of seconds >= 0, got "
+                              f"{self.recv_error_limit_s!r}")
         if not (isinstance(self.status_chunk_rows, int) and self.status_chunk_rows > 0):
             raise ConfigError(f"status_chunk_rows: expected a positive number of rows, got "
                               f"{self.status_chunk_rows!r}")
@@ -197,6 +203,9 @@ class Runner:
         self.frames_out = 0
         self.dropped = 0
         self.send_errors: collections.deque[str] = collections.deque(maxlen=20)
+        self.recv_errors = 0
+        self.recv_error_texts: collections.deque[str] = collections.deque(maxlen=5)
+        self._recv_failing: dict[str, float] = {}  # side -> wall time of the first failure
         self.problems: list[str] = []
         self.scheme_error: str | None = None
         self.stop_event = threading.Event()
@@ -369,12 +378,35 @@ class Runner:
         quiet = time.perf_counter() - self._wall_last_frame
         return self._t_last_frame + quiet if quiet >= lim else None
 
+    def _recv(self, bus, timeout: float, side: str):
+        """``bus.recv``, riding out receive errors: each one is counted and kept for the summary
+        and reads as "no frame" (a short pause, so a failing interface is not spun on); one
+        that persists for ``recv_error_limit_s`` without a frame in between is raised, which
+        ends the run with the reason among its problems."""
+        import can
+
+        try:
+            msg = bus.recv(timeout=timeout)
+        except (can.CanError, OSError) as exc:
+            now = time.perf_counter()
+            self.recv_errors += 1
+            self.recv_error_texts.append(f"{side}: {type(exc).__name__}: {exc}")
+            since = self._recv_failing.setdefault(side, now)
+            if now - since >= self.opt.recv_error_limit_s:
+                raise can.CanError(f"receive on the {side} side failing for {now - since:.1f} s "
+                                   f"({self.recv_errors} errors; last: {exc})") from exc
+            self.stop_event.wait(min(timeout, 0.01))
+            return None
+        if self._recv_failing:
+            self._recv_failing.pop(side, None)
+        return msg
+
     # --- monitor mode ---------------------------------------------------------------------------
     def _monitor_loop(self) -> None:
         core, bus = self.core, self.bus
         timeout = self.opt.recv_timeout_s
         while not self.stop_event.is_set():
-            msg = bus.recv(timeout=timeout)
+            msg = self._recv(bus, timeout, "bus")
             w = time.perf_counter()
             if msg is None:
                 if self._silent_end():
@@ -433,7 +465,7 @@ class Runner:
         buf_all: list[float] = []
         buf_val: list[float] = []
         while not self.stop_event.is_set():
-            msg = src.recv(timeout=timeout)
+            msg = self._recv(src, timeout, "sensor")
             if msg is None:
                 self._wake.set()  # let the scheme thread advance a silent bus
                 if self._silent_end():
@@ -490,7 +522,7 @@ class Runner:
 
         src, dst = self.out_bus, self.bus
         while not self.stop_event.is_set():
-            msg = src.recv(timeout=self.opt.recv_timeout_s)
+            msg = self._recv(src, self.opt.recv_timeout_s, "EMS")
             if msg is None or msg.is_error_frame:
                 continue
             if msg.is_extended_id and is_network_management(msg.arbitration_id):
@@ -579,7 +611,11 @@ class Runner:
                              "passthrough_before_start": rw.before_start,
                              "rewrite_errors": rw.errors, "forward_overruns":
                              self.forward_latency.overruns, "max_backlog": self.max_backlog})
+        counters["receive_errors"] = self.recv_errors
         problems = list(self.problems)
+        if self.recv_errors:
+            problems.append(f"{self.recv_errors} receive error(s) on the bus, retried; last: "
+                            f"{self.recv_error_texts[-1]}")
         if self.send_errors:
             problems.append(f"{self.dropped} frame(s) could not be sent; last: "
                             f"{self.send_errors[-1]}")

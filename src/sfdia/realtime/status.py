@@ -111,6 +111,7 @@ def summary_lines(s, short: bool = False) -> list[str]:
         + f"  decode errors {c['decode_errors']}  non-J1939 {c['non_j1939_frames']}"
         f"  dropped {c['dropped']}  DM1 sent {c['dm1_messages']}"
         + (f"  skipped samples {s.skipped}" if s.skipped else "")
+        + (f"  receive errors {c['receive_errors']}" if c.get("receive_errors") else "")
     )
     if "rewritten" in c:
         out.append(f"rewritten {c['rewritten']}  passed unchanged (fail-open) "
