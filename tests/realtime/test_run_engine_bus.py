@@ -128,3 +128,36 @@ def test_closed_loop_plant_bus_monitor_bus_controller():
     err_view = np.abs(view[late] - res.table.array(["BP_true"])[late, 0])
     assert np.mean(err_view) < 0.25 * BP_H
     assert np.mean(np.abs(view[late] - (bp[late] + BP_H))) > 0.6 * BP_H  # not the faulty one
+
+
+def test_engine_keeps_publishing_through_receive_errors():
+    """Listening for address claims, a failing receive is counted and the engine goes on."""
+    import can
+
+    from sfdia.realtime.engine_bus import ENGINE_NAME
+
+    class Flaky:
+        def __init__(self, bus) -> None:
+            self.bus, self.calls = bus, 0
+
+        def recv(self, timeout=None):
+            self.calls += 1
+            if self.calls % 3 == 0:
+                raise can.CanOperationError("Failed to receive: Network is down")
+            return self.bus.recv(timeout=timeout)
+
+        def send(self, msg, timeout=None):
+            self.bus.send(msg, timeout=timeout)
+
+    ch = new_channel("engflaky")
+    tx, rx = vbus(ch), vbus(ch)
+    try:
+        sim = EngineSimulator("whtc", 20.0, seed=4, ambient_kpa=101.3, duration_s=5.0)
+        eng = EngineBus(sim, Flaky(tx), speed=None, t0=T0, claim_name=ENGINE_NAME)
+        res = eng.run()
+        got = drain(rx)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert eng.recv_errors > 10 and res.samples == 100
+    assert len(got) == res.frames + 1  # every group frame and the claim

@@ -148,6 +148,7 @@ class EngineBus:
         self._fb_lim = {c.sensor: 3 * self.period.get(c.pgn, 1.0) for c in self.smap.channels}
         self.frames = 0
         self.failed_sends = 0
+        self.recv_errors = 0  # receive errors while listening for address claims
         self.suppressed = 0  # frames not sent: the address was lost
         # the engine keeps address 0: a Commanded Address is not obeyed
         self.claimer = (AddressClaimer(claim_name, self.sa, commanded_address=False)
@@ -226,8 +227,17 @@ class EngineBus:
 
     def _listen(self, t: float) -> None:
         """Address claims and requests received on the bus (answered at engine time ``t``)."""
+        import can
+
         c = self.claimer
-        while (m := self.bus.recv(timeout=0)) is not None:
+        while True:
+            try:
+                m = self.bus.recv(timeout=0)
+            except (can.CanError, OSError):
+                self.recv_errors += 1  # claims are listened for again at the next sample
+                break
+            if m is None:
+                break
             if m.is_error_frame or not m.is_extended_id:
                 continue
             for cid, data in c.feed(self.t0 + t, m.arbitration_id, bytes(m.data)):
