@@ -460,3 +460,80 @@ def test_engine_claims_address_0_answers_requests_and_goes_silent_when_it_loses(
                      and pgn_of(m.arbitration_id) != PGN_ADDRESS_CLAIMED]
     assert max(m.timestamp for m in engine_frames) < T0 + 8.1
     assert eng.claimer.lost and eng.suppressed > 0 and res.frames == len(engine_frames)
+
+
+def _dm2s(msgs, sa: int = SA):
+    from sfdia.realtime.dm1 import DM1
+    from sfdia.realtime.j1939 import PGN_DM2
+    from sfdia.realtime.transport import BamReassembler
+
+    r, out = BamReassembler(), []
+    for m in msgs:
+        if m.arbitration_id & 0xFF != sa:
+            continue
+        if pgn_of(m.arbitration_id) == PGN_DM2:
+            out.append((m.timestamp, DM1.from_bytes(bytes(m.data))))
+        done = r.feed(m.arbitration_id, bytes(m.data), m.timestamp)
+        if done is not None and done[1] == PGN_DM2:
+            out.append((m.timestamp, DM1.from_bytes(done[2])))
+    return out
+
+
+def test_run_serves_dm2_dm3_and_dm11_like_a_diagnostic_tool_expects(tmp_path):
+    """A service tool on the bus: DM2 lists a code that was active, DM3 clears it, DM11 (after
+    a 'repair' that did not happen) clears the latched BP, which stays accommodated (its residual
+    is still high) and latches again after its episode has lasted t_persist (30 s)."""
+    from sfdia.io.formats import read_table
+    from sfdia.realtime.j1939 import PGN_DM2, PGN_DM3, PGN_DM11
+
+    from .run_support import BP_H
+
+    tool = 0x27
+    extra = [(50.0, *request_frame(PGN_DM2, tool, da=SA)),
+             (52.0, *request_frame(PGN_DM3, tool, da=SA)),
+             (54.0, *request_frame(PGN_DM2, tool)),
+             (100.0, *request_frame(PGN_DM11, tool, da=SA))]
+    log = tmp_path / "st.parquet"
+    run = run_monitor(140.0, faults=[f"BP:step:20:{BP_H}:end_s=30", f"BP:step:60:{BP_H}"],
+                      bus_wrapper=lambda b: _Injector(b, extra), status_log=log)
+    dm2 = _dm2s(run.heard)
+    assert [round(t - T0) for t, _ in dm2] == [50, 54]
+    first, second = dm2[0][1], dm2[1][1]
+    assert [(d.spn, d.oc) for d in first.dtcs] == [(102, 1)]  # BP, active once, not now
+    assert second.dtcs == ()  # cleared by DM3
+    acks = [bytes(m.data) for m in _own(run.heard, SA)
+            if pgn_of(m.arbitration_id) == PGN_ACKNOWLEDGMENT]
+    assert acks == [bytes([0, 0xFF, 0xFF, 0xFF, tool]) + PGN_DM3.to_bytes(3, "little"),
+                    bytes([0, 0xFF, 0xFF, 0xFF, tool]) + PGN_DM11.to_bytes(3, "little")]
+    tab = read_table(log)
+    t = tab.t + (run.summary.t0 - T0)  # bus time since T0
+    lat, acc = tab.array(["BP_latched", "BP_accommodated"]).T
+    assert lat[(t > 95.0) & (t < 100.0)].all()  # latched since the second step
+    after = (t > 100.5) & (t < 125.0)
+    assert not lat[after].any() and acc[after].all()  # cleared, still replaced: still failed
+    assert lat[t > 133.0].all()  # the new episode lasted t_persist: latched again
+    assert all(any(x.spn == 102 for x in d.dtcs) for tt, d in dm1s(run.heard)
+               if tt > T0 + 61.0)  # and the DTC never went off
+    ev = run.summary.service_events
+    assert [e[2].split(":")[0] for e in ev] == ["DM3", "DM11"] and "BP" in ev[1][2]
+
+
+def test_dm11_refused_when_clearing_is_off():
+    from sfdia.realtime.j1939 import PGN_DM11
+    from sfdia.realtime.monitor import CoreOptions, ValidationCore
+    from sfdia.scheme import Scheme
+
+    from .run_support import trained_model
+
+    core = ValidationCore(Scheme(trained_model()),
+                          options=CoreOptions(claim_name=NAME, accept_clear=False))
+    core.start_claim(None)
+    frames = _synthetic(2.0)
+    for t, cid, data in frames:
+        core.feed(t, cid, data)
+    t = frames[-1][0] + 0.01
+    out = core.feed(t, *request_frame(PGN_DM11, sa=0x27, da=SA))
+    assert out == [(t, *nack_frame(PGN_DM11, 0x27, SA))]
+    out = core.feed(t + 0.01, *request_frame(PGN_DM11, sa=0x27))
+    assert not [f for f in out if pgn_of(f[1]) == PGN_ACKNOWLEDGMENT]  # global: no answer
+    assert [e[2] for e in core.service_events] == ["DM11 refused (accept_clear off)"] * 2

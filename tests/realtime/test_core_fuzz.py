@@ -38,8 +38,15 @@ _ids = st.one_of(
               st.sampled_from([SA, 0xFF])),
     st.integers(0, (1 << 29) - 1),
 )
-_garbage = st.lists(st.tuples(st.floats(0.3, 3.0), _ids, st.binary(min_size=0, max_size=8)),
-                    min_size=1, max_size=80)
+# requests for what the core answers or acts on (DM1, DM2, DM3, DM11, the claim, a group)
+_requests = st.tuples(st.floats(0.3, 3.0),
+                      st.builds(lambda sa, da: pack_id(6, PGN_REQUEST, sa, da),
+                                st.sampled_from([0x17, 0, 0xFE]), st.sampled_from([SA, 0xFF])),
+                      st.sampled_from([PGN_DM1, 65227, 65228, 65235, PGN_ADDRESS_CLAIMED,
+                                       *TRUTH]).map(lambda p: p.to_bytes(3, "little")))
+_garbage = st.lists(st.one_of(
+    st.tuples(st.floats(0.3, 3.0), _ids, st.binary(min_size=0, max_size=8)), _requests),
+    min_size=1, max_size=80)
 
 
 def _core(name: J1939Name):

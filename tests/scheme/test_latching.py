@@ -81,3 +81,33 @@ def test_settings_validation_and_round_trip():
     assert SchemeSettings.from_dict(st.to_dict()) == st
     d = SchemeSettings().to_dict()
     assert d["latch_window_s"] == "inf" and SchemeSettings.from_dict(d).latch_window_s == math.inf
+
+
+def _stream(sch: Scheme, S: np.ndarray, t: np.ndarray, a: int, b: int):
+    rows = [sch.step(S[k], t[k])[1] for k in range(a, b)]
+    return np.array([r.AE[0] for r in rows]), np.array([r.latched[0] for r in rows]), \
+        np.array([r.learning for r in rows])
+
+
+def test_clear_decisions_passes_a_repaired_sensor_on_and_catches_one_still_failed(const_model):
+    """A service reset (J1939 DM11): episode, latch and count cleared; a failure still present
+    is caught again after its persistence, a repaired sensor stays passed on."""
+    S, t = pulses([50.0, 150.0, 250.0], width_s=60.0)  # the third pulse lasts to 310 s
+    st = ST.with_(online_learning=True, persist_s=2.0)
+    sch = Scheme(const_model, st)
+    ae, lat, _ = _stream(sch, S, t, 0, 2600)  # to 260 s: latched at the third episode
+    assert lat[-1] and ae[-1] and sch.latched_ever
+    assert sch.clear_decisions() == ["M1"]
+    assert not sch.latched_ever  # learning may resume once nothing is latched
+    # still failed (the pulse goes on to 310 s): passed on at once, caught again after 2 s
+    ae, lat, _ = _stream(sch, S, t, 2600, 2700)
+    first = np.flatnonzero(ae)[0]
+    assert not ae[0] and 19 <= first <= 22 and not lat[:first].any()
+    assert sch._istate[1, 0] == 1  # the count started anew: one episode, not four
+    # repaired (the pulse ended at 310 s): cleared again, it stays passed on and learning resumes
+    _stream(sch, S, t, 2700, 3200)
+    sch.clear_decisions(["M1"])
+    ae, lat, learn = _stream(sch, S, t, 3200, 3600)
+    assert not ae.any() and not lat.any() and learn[-1]
+    with pytest.raises(Exception, match="not monitored: M9"):
+        sch.clear_decisions(["M9"])

@@ -88,13 +88,16 @@ def _install_signals(runner) -> dict:
               help="Commissioning: for this many seconds after the warm-up the engine is taken "
                    "as healthy (no decision, no learning), then each estimate is re-calibrated "
                    "to this engine (docs/scheme.md). 0: none.")
+@click.option("--no-dtc-clear", is_flag=True,
+              help="Refuse J1939 DM11 (clear active DTCs) requests: by default a diagnostic "
+                   "tool's DM11 clears the scheme's episodes and latches (after a repair).")
 @click.option("--no-live", is_flag=True, help="No live terminal view (logs, CI).")
 def command(model_dir: str, interface: str, channel: str, out_channel: str | None,
             out_interface: str | None, bitrate: int | None, sa: str, no_address_claim: bool,
             name_identity: str | None, name_manufacturer: str | None, name_function: str | None,
             fixed_address: bool, rate_hz: float | None, duration_s: float | None,
             status_log: str | None, sensor_address: str | None, commission_s: float,
-            no_live: bool) -> None:
+            no_dtc_clear: bool, no_live: bool) -> None:
     """Run the scheme in real time on a CAN bus (monitor or gateway)."""
     from sfdia.cli.common import console, parse_address, quiet
     from sfdia.realtime.address import J1939Name, default_identity
@@ -114,7 +117,8 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
                       out_interface=out_interface, sa=parse_address(sa), duration_s=duration_s,
                       status_log=Path(status_log) if status_log else None, bitrate=bitrate,
                       address_claim=not no_address_claim, name=name,
-                      sensor_sa=parse_address(sensor_address, "--sensor-address"))
+                      sensor_sa=parse_address(sensor_address, "--sensor-address"),
+                      accept_clear=not no_dtc_clear)
     opts.check()
     model = load_model(model_dir)
     settings = model.settings.with_(commission_s=commission_s) if commission_s else None

@@ -153,11 +153,21 @@ def request_frame(pgn: int, sa: int, da: int = GLOBAL_ADDRESS,
     return pack_id(priority, PGN_REQUEST, sa, da), pgn.to_bytes(3, "little")
 
 
-def nack_frame(pgn: int, requester: int, sa: int, priority: int = 6) -> tuple[int, bytes]:
-    """Negative acknowledgment (J1939-21, PGN 59392, control byte 1) of a request for ``pgn``
+ACK, NACK = 0, 1  # control bytes of the Acknowledgment
+
+
+def ack_frame(pgn: int, requester: int, sa: int, control: int = ACK,
+              priority: int = 6) -> tuple[int, bytes]:
+    """Acknowledgment (J1939-21, PGN 59392; ``control`` 0 ACK, 1 NACK) of a request for ``pgn``
     from ``requester``, sent from ``sa`` to the global address."""
-    data = bytes([1, 0xFF, 0xFF, 0xFF, requester & 0xFF]) + (pgn & 0xFFFFFF).to_bytes(3, "little")
+    data = bytes([control, 0xFF, 0xFF, 0xFF, requester & 0xFF]) + \
+        (pgn & 0xFFFFFF).to_bytes(3, "little")
     return pack_id(priority, PGN_ACKNOWLEDGMENT, sa, GLOBAL_ADDRESS), data
+
+
+def nack_frame(pgn: int, requester: int, sa: int, priority: int = 6) -> tuple[int, bytes]:
+    """Negative acknowledgment of a request for ``pgn`` (:func:`ack_frame` with NACK)."""
+    return ack_frame(pgn, requester, sa, NACK, priority)
 
 
 def requested_pgn(data: bytes) -> int | None:
@@ -369,8 +379,9 @@ class AddressClaimer:
 
 
 __all__ = [
-    "CANNOT_CLAIM_DELAY_STEP_S", "HOLDOFF_S", "PGN_ACKNOWLEDGMENT", "PGN_ADDRESS_CLAIMED",
-    "PGN_COMMANDED_ADDRESS", "PGN_REQUEST", "SELF_CONFIGURABLE", "AddressClaimer", "ClaimState",
-    "J1939Name", "claim_frame", "commanded_address_frames", "default_identity",
-    "is_network_management", "nack_frame", "request_frame", "requested_pgn",
+    "ACK", "CANNOT_CLAIM_DELAY_STEP_S", "HOLDOFF_S", "NACK", "PGN_ACKNOWLEDGMENT",
+    "PGN_ADDRESS_CLAIMED", "PGN_COMMANDED_ADDRESS", "PGN_REQUEST", "SELF_CONFIGURABLE",
+    "AddressClaimer", "ClaimState", "J1939Name", "ack_frame", "claim_frame",
+    "commanded_address_frames", "default_identity", "is_network_management", "nack_frame",
+    "request_frame", "requested_pgn",
 ]

@@ -16,6 +16,11 @@ bytes of one frame; more are sent with the BAM transport protocol (:mod:`sfdia.r
 the set of active DTCs changes (a new set waits for a transfer in progress to finish), with the BAM
 data packets spaced :data:`~sfdia.realtime.transport.BAM_GAP_S` apart. Occurrence counts count
 inactive -> active transitions of each (SPN, FMI), as J1939-73 defines them.
+
+DM2 (PGN 65227, the *previously active* DTCs: every (SPN, FMI) that was active and is no longer,
+with its occurrence count; the same layout, lamps off) is sent on request, through the same queue
+(one transport session per sender at a time); DM3 clears that list and its counts
+(:meth:`DM1Publisher.clear_previous`).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from sfdia.errors import DataError
-from sfdia.realtime.j1939 import PGN_DM1, pack_id
+from sfdia.realtime.j1939 import PGN_DM1, PGN_DM2, pack_id
 from sfdia.realtime.transport import BAM_GAP_S, bam_frames
 
 LAMP_OFF, LAMP_ON, LAMP_RESERVED, LAMP_NA = 0, 1, 2, 3
@@ -117,12 +122,14 @@ class DM1:
         return cls(lamps, tuple(dtcs), flash)
 
 
-def dm1_frames(dm1: DM1, sa: int, priority: int = 6) -> list[tuple[int, bytes]]:
-    """Frames of one DM1: a single frame, or BAM announce + data packets for more than one DTC."""
+def dm1_frames(dm1: DM1, sa: int, priority: int = 6,
+               pgn: int = PGN_DM1) -> list[tuple[int, bytes]]:
+    """Frames of one DM1 (or of a message of its layout, ``pgn``: DM2): a single frame, or BAM
+    announce + data packets for more than one DTC."""
     payload = dm1.to_bytes()
     if len(payload) <= 8:
-        return [(pack_id(priority, PGN_DM1, sa), payload)]
-    return bam_frames(PGN_DM1, payload, sa)
+        return [(pack_id(priority, pgn, sa), payload)]
+    return bam_frames(pgn, payload, sa)
 
 
 @dataclass
@@ -143,6 +150,7 @@ class DM1Publisher:
     _next_periodic: float | None = field(default=None, init=False)
     _changed: bool = field(default=True, init=False)
     _queue: list[tuple[float, int, bytes]] = field(default_factory=list, init=False)
+    _dm2_at: float | None = field(default=None, init=False)  # a DM2 requested, not yet sent
     sent_messages: int = field(default=0, init=False)
 
     def set_active(self, faults: Iterable[tuple[int, int]]) -> None:
@@ -167,6 +175,25 @@ class DM1Publisher:
         self._changed = True
 
     @property
+    def previous(self) -> DM1:
+        """DM2: the previously active DTCs (active once, not now) with their counts."""
+        dtcs = tuple(DTC(s, f, n) for (s, f), n in sorted(self._counts.items())
+                     if (s, f) not in self._active)
+        return DM1(Lamps(), dtcs)
+
+    def request_previous(self, now: float) -> None:
+        """A Request for DM2 arrived: queue it (after a transfer in progress)."""
+        self._dm2_at = now
+
+    def clear_previous(self) -> int:
+        """DM3: forget the previously active DTCs and their counts (the active ones keep
+        theirs); returns how many were cleared."""
+        gone = [key for key in self._counts if key not in self._active]
+        for key in gone:
+            del self._counts[key]
+        return len(gone)
+
+    @property
     def busy(self) -> bool:
         """True while a BAM transfer is still being sent."""
         return bool(self._queue)
@@ -179,6 +206,14 @@ class DM1Publisher:
             out.append((cid, data))
         if self._queue:
             return out  # a transfer in progress finishes before the next message starts
+        if self._dm2_at is not None:
+            self._dm2_at = None
+            frames = dm1_frames(self.previous, self.sa, self.priority, PGN_DM2)
+            out.append(frames[0])
+            self._queue = [(now + k * self.gap_s, cid, d) for k, (cid, d) in
+                           enumerate(frames[1:], start=1)]
+            if self._queue:
+                return out
         due = self._next_periodic is None or now >= self._next_periodic - 1e-9
         if self._changed or due:
             frames = dm1_frames(self.message, self.sa, self.priority)

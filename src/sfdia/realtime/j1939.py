@@ -25,6 +25,9 @@ PGN_IC1 = 65270  # inlet / exhaust conditions 1: boost pressure and temperature
 PGN_AMB = 65269  # ambient conditions: barometric pressure, air inlet temperature
 PGN_TC = 65245  # turbocharger: turbo 1 speed
 PGN_DM1 = 65226  # active diagnostic trouble codes
+PGN_DM2 = 65227  # previously active diagnostic trouble codes (sent on request)
+PGN_DM3 = 65228  # clear previously active DTCs (requested)
+PGN_DM11 = 65235  # clear / reset active DTCs (requested)
 PGN_TP_CM = 60416  # transport protocol, connection management (BAM announce)
 PGN_TP_DT = 60160  # transport protocol, data transfer
 

@@ -25,7 +25,13 @@ and requests are answered from :meth:`ValidationCore.feed` too, and the core's o
 address is lost (the scheme, the DTCs and the status log go on). Requests (PGN 59904) are
 answered whether or not the core claims: DM1 and the validated groups it publishes are sent on
 request (DM1 at once, a group at the next sample), a request addressed to sfdia for any other PGN
-gets a NACK (J1939-21), a global one for a PGN it does not send gets no answer.
+gets a NACK (J1939-21), a global one for a PGN it does not send gets no answer. The J1939-73
+service messages a diagnostic tool sends are requests too: DM2 (previously active DTCs) is sent,
+DM3 clears the previously active DTCs, and DM11 (clear active DTCs, after a repair) clears the
+scheme's episodes and latches (:meth:`Scheme.clear_decisions <sfdia.scheme.Scheme.clear_decisions>`):
+every sensor is passed on again, and one still failed is caught again after its persistence.
+DM3 and DM11 addressed to sfdia are acknowledged (ACK); with ``CoreOptions.accept_clear`` off, a
+DM11 is refused (NACK, or nothing when global) and logged.
 
 DTCs: a sensor whose values are missing on the bus gets the FMI of the reason (9: message timed
 out, 19: error / not-available / reserved / short frames); a monitored sensor that the scheme
@@ -56,6 +62,7 @@ from sfdia.realtime.address import (
     PGN_REQUEST,
     AddressClaimer,
     J1939Name,
+    ack_frame,
     nack_frame,
     requested_pgn,
 )
@@ -64,7 +71,7 @@ from sfdia.realtime.codec import J1939Codec, Reason, default_codec
 from sfdia.realtime.dm1 import DM1Publisher
 from sfdia.realtime.encoder import ValidatedEncoder
 from sfdia.realtime.fmi import BAD_REASONS, FmiTracker, choose_fmi
-from sfdia.realtime.j1939 import GLOBAL_ADDRESS, PGN_DM1, pgn_of
+from sfdia.realtime.j1939 import GLOBAL_ADDRESS, PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11, pgn_of
 from sfdia.realtime.sampler import HoldSampler, Sample, SampleClock
 from sfdia.realtime.stats import LatencyStats, RunCounters
 from sfdia.scheme import Scheme, StepStatus
@@ -105,6 +112,7 @@ class CoreOptions:
     claim_name: J1939Name | None = None  # J1939-81 address claiming under this NAME (None: off)
     recorder_sink: object | None = None  # status rows streamed to this writer (StatusRecorder)
     recorder_chunk_rows: int | None = None  # rows per block (default StatusRecorder.CHUNK)
+    accept_clear: bool = True  # a DM11 request clears the scheme's episodes and latches
 
 
 class ValidationCore:
@@ -137,6 +145,7 @@ class ValidationCore:
         self.waiting_samples = 0  # samples before every sensor had data
         self.snapshot: Snapshot | None = None
         self.dtc_events: list[tuple[float, str, int, int, str]] = []  # (t, on/off, SPN, FMI, why)
+        self.service_events: list[tuple[float, int, str]] = []  # (t, requester, what): DM3, DM11
         self._col = {n: i for i, n in enumerate(self.names)}
         self._mon_col = [self._col[n] for n in self.monitored]
         self._on_bus = [c.index for c in self.smap.channels]
@@ -196,6 +205,24 @@ class ValidationCore:
         if pgn == PGN_DM1:
             self.dm1.request()  # sent by the DM1 poll that ends this feed
             return []
+        if pgn == PGN_DM2:
+            self.dm1.request_previous(t)  # through the DM1 queue: one transfer at a time
+            return []
+        if pgn == PGN_DM3:
+            n = self.dm1.clear_previous()
+            self.service_events.append((t, requester, f"DM3: {n} previously active DTC(s) "
+                                                      "cleared"))
+            return [ack_frame(pgn, requester, self.opt.sa)] if da != GLOBAL_ADDRESS else []
+        if pgn == PGN_DM11:
+            if not self.opt.accept_clear:
+                self.service_events.append((t, requester, "DM11 refused (accept_clear off)"))
+                return [nack_frame(pgn, requester, self.opt.sa)] if da != GLOBAL_ADDRESS else []
+            cleared = self.scheme.clear_decisions()
+            for tr in self._trackers:
+                tr.release()
+            self.service_events.append((t, requester, "DM11: episodes and latches cleared"
+                                        + (f" ({', '.join(cleared)})" if cleared else "")))
+            return [ack_frame(pgn, requester, self.opt.sa)] if da != GLOBAL_ADDRESS else []
         if pgn in self._fresh:
             self._fresh[pgn] = True  # published at the next sample
             return []

@@ -79,6 +79,7 @@ class RunOptions:
     # a receive that fails (CanError / OSError: a controller overflow, a bus-off recovery) is
     # retried; failing without a frame in between for this long ends the run
     recv_error_limit_s: float = 2.0
+    accept_clear: bool = True  # a J1939 DM11 request clears episodes and latches (--no-dtc-clear)
 
     @property
     def gateway(self) -> bool:
@@ -132,6 +133,7 @@ class RunSummary:
     status_rows: int = 0
     t0: float | None = None  # bus time of the first scheme sample (status log time 0)
     address: dict[str, Any] | None = None  # J1939-81 claim (AddressClaimer.summary), or None
+    service_events: list[tuple[float, int, str]] | None = None  # DM3 / DM11: (t, requester, what)
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -158,6 +160,7 @@ class Runner:
         core_opt.publish = not options.gateway
         core_opt.fmi_settle_s = options.fmi_settle_s
         core_opt.sensor_sa = options.sensor_sa
+        core_opt.accept_clear = options.accept_clear
         if options.address_claim:
             core_opt.claim_name = options.name or J1939Name(identity_number=default_identity())
         else:
@@ -657,6 +660,7 @@ class Runner:
             dtc_events=list(c.dtc_events), decode_breakdown=c.error_breakdown(),
             problems=problems, scheme_error=self.scheme_error, status_log=None, t0=c.t_start,
             address=cl.summary() if cl is not None else None,
+            service_events=list(c.service_events),
         )
 
 

@@ -116,6 +116,8 @@ def summary_lines(s, short: bool = False) -> list[str]:
     if "rewritten" in c:
         out.append(f"rewritten {c['rewritten']}  passed unchanged (fail-open) "
                    f"{c['passthrough_failopen']}  rewrite errors {c['rewrite_errors']}")
+    for t, who, what in getattr(s, "service_events", None) or []:
+        out.append(f"service request from {who:#04x} at {t - (s.t0 or 0.0):.1f} s: {what}")
     adr = getattr(s, "address", None)
     if adr is not None:
         where = f" {adr['address']:#04x}" if adr.get("address") is not None else ""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -348,6 +348,32 @@ class Scheme:
             "applied": bool(self._gflags[1]),
             "sensors": {n: sensor(i) for i, n in enumerate(self.monitored)},
         }
+
+    def clear_decisions(self, sensors: Sequence[str] | None = None) -> list[str]:
+        """A service reset, e.g. after a repair (the live core does it on a J1939 DM11 request):
+        the episode, the latch and the episode count of each monitored sensor in ``sensors``
+        (default: all) are cleared, so the sensor is passed on again from the next sample; the
+        filters, histories and networks are kept, so a failure that is still there opens a new
+        episode once its residual has persisted as usual. Once no sensor is latched, online
+        learning, stopped for good by the first latch (seed §3.3), is allowed again. Returns the
+        sensors that were accommodated or latched."""
+        names = list(self.monitored) if sensors is None else list(sensors)
+        unknown = [n for n in names if n not in self.monitored]
+        if unknown:
+            raise DataError(f"not monitored: {', '.join(unknown)}; monitored: "
+                            f"{', '.join(self.monitored)}")
+        cleared = []
+        for n in names:
+            i = self.monitored.index(n)
+            if self._istate[KN.S_ACTIVE, i] or self._istate[KN.S_LATCHED, i]:
+                cleared.append(n)
+            self._istate[KN.S_ACTIVE, i] = 0
+            self._istate[KN.S_LATCHED, i] = 0
+            self._istate[KN.S_EPISODES, i] = 0
+            self._fstate[KN.S_OVERSINCE, i] = np.nan
+        if not self._istate[KN.S_LATCHED].any():
+            self._gflags[0] = 0
+        return cleared
 
     @property
     def latched_ever(self) -> bool:
