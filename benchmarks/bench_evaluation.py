@@ -103,6 +103,82 @@ def main() -> None:
         print(f"write the validated table ({len(out.frame.columns)} columns) as Parquet: "
               f"{dt:.2f} s")
 
+    # sfdia validate over CAN logs, end to end
+    fleet(model_hd())
+
+
+def model_hd():
+    """A small model of the built-in engine (hdde9: sensors with J1939 SPNs)."""
+    from sfdia.plant import EngineSimulator
+    from sfdia.signals import load_config
+    from sfdia.training import SearchGrid, train, tune
+
+    tr = EngineSimulator("training", rate_hz=5.0, seed=1, ambient_kpa=101.3,
+                         duration_s=1800).run()
+    va = EngineSimulator("validation", rate_hz=5.0, seed=2, ambient_kpa=101.3,
+                         duration_s=600).run()
+    res = train(tr, va, load_config("hdde9"), grid=SearchGrid.single(0.05, 0.2, 0.6))
+    res.model.thresholds = tune(res.model, va).thresholds
+    return res.model
+
+
+def _bus_log(path: Path, seed: int, minutes: float, filler_fps: int) -> int:
+    """A candump log of the built-in engine's bus with ``filler_fps`` frames/s of other traffic
+    (a real J1939 bus carries far more than the engine's six groups); returns its frame count."""
+    from sfdia.plant import EngineSimulator
+    from sfdia.realtime.engine_bus import EngineBus
+
+    class Keep:
+        def __init__(self) -> None:
+            self.msgs: list = []
+
+        def send(self, msg, timeout=None) -> None:
+            self.msgs.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+
+        def recv(self, timeout=None):
+            return None
+
+    k = Keep()
+    sim = EngineSimulator("whtc", rate_hz=10.0, seed=seed, ambient_kpa=101.3,
+                          duration_s=60.0 * minutes)
+    EngineBus(sim, k, speed=None, t0=1_700_000_000.0).run()
+    rng = np.random.default_rng(seed)
+    n = int(filler_fps * 60.0 * minutes)
+    tf = 1_700_000_000.0 + np.sort(rng.random(n)) * 60.0 * minutes
+    ids = rng.choice([0x18FEF127, 0x0CF00327, 0x18FEF217, 0x18FECA31], n)
+    data = rng.integers(0, 256, (n, 8), dtype=np.uint8)
+    msgs = k.msgs + [(float(t), int(i), bytes(d)) for t, i, d in zip(tf, ids, data, strict=True)]
+    msgs.sort(key=lambda m: m[0])
+    with open(path, "w") as f:
+        for t, cid, d in msgs:
+            f.write(f"({t:.6f}) can0 {cid:08X}#{d.hex().upper()}\n")
+    return len(msgs)
+
+
+def fleet(model) -> None:
+    """sfdia validate's work per CAN log, end to end: read, decode, validate, write."""
+    from sfdia.evaluation.apply import FileJob, validate_file
+    from sfdia.training import save_model
+
+    with tempfile.TemporaryDirectory() as d:
+        root = Path(d)
+        save_model(model, root / "model")
+        logs, frames = [], 0
+        for k in range(4):
+            p = root / f"truck{k}.log"
+            frames += _bus_log(p, 10 + k, minutes=10.0, filler_fps=1000)
+            logs.append(p)
+        validate_file(model, FileJob(logs[0], root / "warm.parquet"), config=model.config,
+                      rate_hz=5.0)  # compile
+        t0 = time.perf_counter()
+        for p in logs:
+            validate_file(model, FileJob(p, root / f"{p.stem}.parquet"), config=model.config,
+                          rate_hz=5.0)
+        wall = time.perf_counter() - t0
+        print(f"sfdia validate, {len(logs)} CAN logs of 10 min (candump, about 1 000 frames/s; "
+              f"{frames:,} frames in all): {wall:.2f} s wall, {frames / wall:,.0f} frames/s, "
+              f"{len(logs) * 600 / wall:,.0f} × real time")
+
 
 if __name__ == "__main__":
     main()

@@ -157,6 +157,9 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<memory>") -> Sensor
         key = f"sensors.{sname}"
         if not isinstance(sd, Mapping):
             raise _fail(source, key, "expected a table")
+        if sname == "time_s" or "@" in str(sname):
+            # time_s is every table's time column; NAME@lp30s names a history input
+            raise _fail(source, key, "a sensor may not be called 'time_s' nor contain '@'")
         extra = set(sd) - _SENSOR_KEYS
         if extra:
             raise _fail(
@@ -204,9 +207,18 @@ def load_config(path_or_name: str | Path) -> SensorConfig:
             )
         text, source = res.read_text(encoding="utf-8"), f"<built-in {name}>"
     else:
+        if p.is_dir():
+            raise ConfigError(f"{p}: a directory, not a configuration file (a .toml file or a "
+                              f"built-in name: {', '.join(builtin_configs())})")
         if not p.is_file():
             raise ConfigError(f"{p}: no such configuration file")
-        text, source = p.read_text(encoding="utf-8"), str(p)
+        try:
+            text, source = p.read_text(encoding="utf-8"), str(p)
+        except UnicodeDecodeError:
+            raise ConfigError(f"{p}: not a text (UTF-8) file, so not a TOML configuration") \
+                from None
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot be read ({exc.strerror or exc})") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
-from collections.abc import Callable, Iterator
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 
 import click
 from rich.console import Console
@@ -40,6 +43,49 @@ def progress_bar(description: str, total: int | None = None
         yield update
 
 
+def check_output(path: str | Path, option: str, *, directory: bool = False) -> Path:
+    """Check before any work that ``path`` can be written: a file (or, with ``directory``, a
+    folder) whose nearest existing ancestor is a writable directory. Missing parent folders are
+    fine (the writers create them). Raises one :class:`ConfigError` naming the option."""
+    p = Path(path)
+    if not directory and p.is_dir():
+        raise ConfigError(f"{option} {p}: is a directory; give a file name")
+    if directory and p.exists() and not p.is_dir():
+        raise ConfigError(f"{option} {p}: exists and is not a directory")
+    anc = p if directory else p.parent
+    anc = anc if str(anc) else Path(".")
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ConfigError(f"{option} {p}: {anc} is a file, not a directory")
+    # access() says yes to root on read-only mounts and /proc: try for real
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".sfdia-probe.", dir=anc)
+    except OSError as exc:
+        raise ConfigError(f"{option} {p}: cannot write in {anc} ({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
+    return p
+
+
+def check_not_input(out: str | Path, inputs: Iterable[str | Path | None], option: str) -> None:
+    """``out`` must not be one of the input files, nor (for an output folder that is replaced
+    whole, a model directory) contain one: an output never overwrites what the command reads."""
+    o = Path(out).resolve()
+    for i in inputs:
+        if i is None:
+            continue
+        r = Path(i).resolve()
+        if r == o or o in r.parents:
+            raise ConfigError(f"{option} {out} would overwrite the input {i}")
+
+
+def check_rate(rate_hz: float | None, option: str = "--rate-hz", hi: float = 10000.0) -> None:
+    """A sample rate in (0, ``hi``] Hz (None: not given)."""
+    if rate_hz is not None and not (math.isfinite(rate_hz) and 0 < rate_hz <= hi):
+        raise ConfigError(f"{option} {rate_hz:g}: expected a rate in Hz in (0, {hi:g}]")
+
+
 def parse_floats(text: str | None, name: str) -> tuple[float, ...] | None:
     if text is None:
         return None
@@ -66,7 +112,7 @@ def parse_address(text: str | None, option: str = "--source-address") -> int | N
     return v
 
 
-def parse_factors(text: str | None) -> float | dict[str, float] | None:
+def parse_factors(text: str | None, option: str = "factor") -> float | dict[str, float] | None:
     """``1.15`` or ``BP=1.2,CT=1.15`` (sensors not named keep the method's default)."""
     if text is None:
         return None
@@ -74,14 +120,16 @@ def parse_factors(text: str | None) -> float | dict[str, float] | None:
         try:
             return float(text)
         except ValueError:
-            raise ConfigError(f"factor: expected a number or NAME=VALUE,..., got {text!r}") from None
+            raise ConfigError(f"{option}: expected a number or NAME=VALUE,..., got {text!r}") from None
     out = {}
     for part in text.split(","):
         k, _, v = part.partition("=")
+        if not k.strip():
+            raise ConfigError(f"{option} {part!r}: expected NAME=VALUE")
         try:
             out[k.strip()] = float(v)
         except ValueError:
-            raise ConfigError(f"factor {part!r}: expected NAME=VALUE") from None
+            raise ConfigError(f"{option} {part!r}: expected NAME=VALUE") from None
     return out
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import click
 
-from sfdia.cli.common import parse_address
+from sfdia.cli.common import check_not_input, check_output, parse_address
 from sfdia.errors import ConfigError, DataError
 
 OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
@@ -118,12 +118,17 @@ def command(log: Path, out: Path, config: str, rate_hz: float, stale_s: float | 
         raise ConfigError(f"--stale-s {stale_s}: expected a positive number of seconds")
     sa = parse_address(source_address)
     cfg = load_config(config)
-    SensorMap.from_config(cfg, default_codec() if dbc is None else J1939Codec(dbc))
     if not log.is_file():
         raise DataError(f"{log}: no such file")
+    check_output(out, "--out")
+    check_not_input(out, [log, dbc], "--out")
+    is_table = fmt == "auto" and log.suffix.lower() in DATA_SUFFIXES
+    maybe_table = is_table or (fmt == "auto" and log.suffix.lower() == ".mf4")
+    if not maybe_table:  # a CAN log needs the configuration's SPNs; a table does not
+        SensorMap.from_config(cfg, default_codec() if dbc is None else J1939Codec(dbc))
     quiet = quiet or bool(os.environ.get("SFDIA_QUIET"))
     console = Console(stderr=True, quiet=quiet)
-    if fmt == "auto" and log.suffix.lower() in DATA_SUFFIXES:
+    if is_table:
         # a table already (CSV, Parquet, MDF): the configuration's channels at the rate
         from sfdia.io.load import load_data
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import console, err_console, quiet
+from sfdia.cli.common import check_output, console, err_console, quiet
 
 
 def _default_cache() -> Path:
@@ -22,7 +22,8 @@ def _default_cache() -> Path:
 @click.option("--quick", is_flag=True, help="Smaller data and fewer search points (for tests).")
 @click.option("--cache", "cache_dir", default=None, type=click.Path(file_okay=False),
               help="Cache of generated data and trained models (default: ~/.cache/sfdia).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random thing.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of every random thing.")
 def command(out_dir, quick, cache_dir, seed) -> None:
     """Reproduce the seed's experiment on the built-in engine and write report.md / report.html."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -31,6 +32,9 @@ def command(out_dir, quick, cache_dir, seed) -> None:
 
     cfg = DemoConfig.make(quick, seed)
     cache = Path(cache_dir) if cache_dir else _default_cache()
+    # both folders are checked before the long run, not when the report is written at its end
+    check_output(out_dir, "--out", directory=True)
+    check_output(cache, "--cache", directory=True)
     show = err_console.is_terminal and not quiet()
     prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                     TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import console, progress_bar
+from sfdia.cli.common import check_not_input, check_output, console, progress_bar
 
 
 def fault_table(result: dict) -> RichTable:
@@ -40,12 +42,20 @@ def command(model_dir, scenario_path, json_out, plots_dir) -> None:
     from sfdia.evaluation.scenario import load_scenario
     from sfdia.training import load_model
 
+    check_output(json_out, "--json")
+    if plots_dir:
+        check_output(plots_dir, "--plots", directory=True)
     model = load_model(model_dir)
     scn = load_scenario(scenario_path, names=model.config.names, ranges=model.ranges())
+    inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",
+              Path(model_dir) / "networks.npz"]
+    check_not_input(json_out, inputs, "--json")
     with progress_bar("scenario") as upd:
         run = evaluate(model, scn, model_path=model_dir, progress=upd)
     write_result(json_out, run.result)
     r = run.result
+    for n in r.get("notes", []):
+        console.print(f"  note: {n}", markup=False, highlight=False)
     console.print(fault_table(r))
     console.print(f"false accommodations: {len(r['false_accommodations'])} "
                   f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "

@@ -108,18 +108,32 @@ def _show_model(path: Path, as_json: bool) -> None:
         doc = json.loads(manifest.read_text(encoding="utf-8"))
     except ValueError as exc:
         raise ModelError(f"{manifest}: not valid JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ModelError(f"{manifest}: expected a JSON object (a model manifest), got "
+                         f"{type(doc).__name__}")
+    # the full load checks what the listing does not (arrays, shapes, thresholds): a model that
+    # cannot be used is shown as it is, with the problem reported on stderr
+    from sfdia.training import load_model
+
+    problem: ModelError | None = None
+    try:
+        load_model(path)
+    except ModelError as exc:
+        problem = exc
     if as_json:
         click.echo(json.dumps(doc, indent=2))
-        return
-    from rich.console import Console
+    else:
+        from rich.console import Console
 
-    console = Console()
-    shown = _model_tables(doc, console, path)
-    rest = {k: v for k, v in doc.items() if k not in shown}
-    for key, val in rest.items():  # anything this view does not lay out, as it is
-        text = json.dumps(val) if not isinstance(val, str) else val
-        console.print(f"  {key}: {text if len(text) <= 100 else text[:97] + '...'}",
-                      markup=False, highlight=False)
+        console = Console()
+        shown = _model_tables(doc, console, path)
+        rest = {k: v for k, v in doc.items() if k not in shown}
+        for key, val in rest.items():  # anything this view does not lay out, as it is
+            text = json.dumps(val) if not isinstance(val, str) else val
+            console.print(f"  {key}: {text if len(text) <= 100 else text[:97] + '...'}",
+                          markup=False, highlight=False)
+    if problem is not None:
+        click.echo(f"sfdia: warning: this model cannot be used: {problem}", err=True)
 
 
 def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:

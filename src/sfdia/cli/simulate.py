@@ -14,22 +14,30 @@ import math
 import time
 import tomllib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
+from sfdia.cli.common import check_not_input, check_output
 from sfdia.cli.simulate_bus import bus_options
 from sfdia.errors import ConfigError
 
+if TYPE_CHECKING:
+    from sfdia.faults import Fault
+
 OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
+#: the longest run simulated in one go (the table is held in memory: ~40 columns a sample)
+MAX_SAMPLES = 10_000_000
 
 
-def _faults(specs: tuple[str, ...]) -> list:
-    """Faults from ``SENSOR:MODE:START[:AMPLITUDE][:k=v]`` shorthands or scenario TOML files."""
+def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]:
+    """(where, fault) from ``SENSOR:MODE:START[:AMPLITUDE][:k=v]`` shorthands or scenario TOML
+    files; every fault's sensor is one of ``names``."""
     if not specs:
         return []
     from sfdia import faults as F  # written alongside the plant; imported only when used
 
-    out = []
+    out: list[tuple[str, Fault]] = []
     for s in specs:
         if s.lower().endswith(".toml"):
             p = Path(s)
@@ -43,9 +51,13 @@ def _faults(specs: tuple[str, ...]) -> list:
             if not isinstance(entries, list) or not entries:
                 raise ConfigError(f"{p}: no [[fault]] tables")
             for k, d in enumerate(entries):
-                out.append(F.fault_from_dict(d, f"{p.name}: fault[{k}]"))
+                where = f"{p}: fault[{k}]"
+                out.append((where, F.fault_from_dict(d, where)))
         else:
-            out.append(F.parse_fault_spec(s))
+            out.append((f"--fault {s}", F.parse_fault_spec(s)))
+    for where, f in out:
+        if f.sensor not in names:
+            raise ConfigError(f"{where}: unknown sensor {f.sensor!r}; allowed: {', '.join(names)}")
     return out
 
 
@@ -55,8 +67,9 @@ def _faults(specs: tuple[str, ...]) -> list:
                    "file (time_s, speed_rpm, torque_nm[, motoring, ambient_c, ambient_kpa]).")
 @click.option("--rate-hz", type=float, default=10.0, show_default=True, help="Output rate.")
 @click.option("--duration-s", type=float, default=None,
-              help="Length: truncates the WHTC / a file, sets the length of generated cycles.")
-@click.option("--seed", type=int, default=0, show_default=True,
+              help="Length: truncates the WHTC / a file, sets the length of generated cycles "
+                   f"(at most {MAX_SAMPLES:,} samples at --rate-hz).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the generated cycle, sensor noise and fault noise.")
 @click.option("--ambient-c", type=float, default=None,
               help="Constant ambient temperature [degC] (default: the cycle's schedule, or 25).")
@@ -95,12 +108,22 @@ def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
         raise ConfigError(f"--rate-hz: expected a rate in [0.1, 1000] Hz, got {rate_hz}")
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         raise ConfigError(f"--duration-s: expected a positive number of seconds, got {duration_s}")
-    faults = _faults(fault_specs)
+    if duration_s is not None and duration_s * rate_hz > MAX_SAMPLES:
+        # the whole run is held in memory: a typo (1e9 s) must not exhaust it
+        raise ConfigError(f"--duration-s {duration_s:g}: {duration_s * rate_hz:.3g} samples at "
+                          f"{rate_hz:g} Hz; at most {MAX_SAMPLES:,} (split a longer run)")
+    if out is not None:
+        check_output(out, "--out")
+        check_not_input(out, [cycle if cycle.lower().endswith(".csv") else None,
+                              *(f for f in fault_specs if f.lower().endswith(".toml"))], "--out")
     from sfdia.plant import EngineSimulator, summarize
     from sfdia.plant.simulator import run_open_loop
     from sfdia.signals import load_config
 
-    ranges = {s.name: s.span for s in load_config("hdde9")}
+    hdde9 = load_config("hdde9")
+    ranges = {s.name: s.span for s in hdde9}
+    labelled = _faults(fault_specs, hdde9.names)
+    faults = [f for _, f in labelled]
     if hot and cold_start:
         raise ConfigError("--hot and --cold-start exclude each other")
     t0 = time.perf_counter()
@@ -114,6 +137,11 @@ def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
         duration_s = None
     sim = EngineSimulator(cyc, rate_hz, variant, ambient_c, ambient_kpa, seed, not no_noise,
                           quantise, cold_start, duration_s=duration_s)
+    run_s = sim.n_samples / sim.rate_hz
+    for where, f in labelled:
+        if not 0.0 <= f.start_s < run_s:
+            raise ConfigError(f"{where}: start_s {f.start_s:g} s is outside the run, which lasts "
+                              f"{run_s:g} s")
     if wants_bus(bus_kw):  # the engine on a CAN bus in real time (sfdia.cli.simulate_bus)
         run_on_bus(sim, faults, bus_kw, out)
         return

@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
 from pathlib import Path
 
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import config_option, console, parse_floats, progress_bar
-from sfdia.errors import ConfigError
+from sfdia.cli.common import (
+    check_not_input,
+    check_output,
+    check_rate,
+    config_option,
+    console,
+    parse_floats,
+    progress_bar,
+)
+from sfdia.errors import ConfigError, DataError
 
 
 def parse_settings(items: tuple[str, ...]) -> dict:
@@ -125,14 +134,25 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     from sfdia.training import SearchGrid, save_model, train
     from sfdia.training import tune as tune_fn
 
+    # every argument and the output folder are checked before the (long) training
+    check_rate(rate_hz)
+    if n_max < 1 or passes < 1:
+        raise ConfigError("--n-max and --passes must be ≥ 1")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs: expected a number of parallel fits >= 1, got {jobs}")
+    check_output(out, "--out", directory=True)
+    check_not_input(out, [*data, *val], "--out")
+    if Path(out).is_dir() and not (Path(out) / "manifest.json").exists() and any(
+            Path(out).iterdir()):
+        raise ConfigError(f"--out {out}: exists and is not a model directory; not overwriting it")
     cfg = load_config(config_name)
     feats = [Feature.parse(f) for f in features]
     for f in feats:
         cfg.index(f.source)
-    if n_max < 1 or passes < 1:
-        raise ConfigError("--n-max and --passes must be ≥ 1")
-    if rate_hz is not None and not rate_hz > 0:
-        raise ConfigError(f"--rate-hz must be > 0, got {rate_hz}")
+    names = [f.name for f in feats]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"--feature {dup[0]} is given more than once")
     g = SearchGrid() if grid == "full" else SearchGrid.quick()
     g = SearchGrid(parse_floats(e1, "E1") or g.E1, parse_floats(e2, "E2") or g.E2,
                    parse_floats(lam, "lambda") or g.lam)
@@ -143,7 +163,12 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
         from sfdia.io.resample import median_interval
 
         first = load_data(data[0], cfg)
-        rate_hz = round(1.0 / median_interval(first.t), 6)
+        dt = median_interval(first.t)
+        if not (math.isfinite(dt) and dt > 0):
+            raise DataError(f"{data[0]}: {len(first)} sample(s): the sample rate cannot be "
+                            "inferred; give --rate-hz")
+        rate_hz = round(1.0 / dt, 6)
+        check_rate(rate_hz, f"{data[0]}: sample rate")
     tr = load_many(list(data), cfg, rate_hz)
     va = load_many(list(val), cfg, rate_hz)
     console.print(f"training data: {len(tr)} samples at {rate_hz:g} Hz; validation: {len(va)}")
@@ -181,6 +206,12 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                     settings=settings, passes=passes, feature_search=feature_search, n_jobs=jobs,
                     progress=upd, train_mask=tr_mask, val_mask=va_mask, own_history=own_history)
     model = res.model
+    for label in ("train", "val"):
+        bad = model.training.get(f"{label}_out_of_range") or {}
+        if bad:
+            console.print(f"  note: {'training' if label == 'train' else 'validation'} data: "
+                          "samples with a value outside its sensor's range are not used ("
+                          + ", ".join(f"{n} {c}" for n, c in bad.items()) + ")")
     model.training["train_files"] = [str(Path(p)) for p in data]
     model.training["val_files"] = [str(Path(p)) for p in val]
     console.print(train_summary_table(res.table_rows()))

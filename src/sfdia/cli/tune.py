@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import click
 from rich.table import Table as RichTable
 
@@ -35,16 +37,32 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     from sfdia.io.load import load_many
     from sfdia.training import load_model, save_model, tune
 
+    slow = parse_factors(slow_factor, "--slow-factor")
+    bins = parse_bins(schedule_bins)
+    _check_factor("--fast-factor", fast_factor)
+    for name, v in (slow.items() if isinstance(slow, dict) else [("", slow)]):
+        _check_factor(f"--slow-factor {name}" if name else "--slow-factor", v)
+    if target_hours is not None:
+        if not (math.isfinite(target_hours) and target_hours > 0):
+            raise ConfigError(f"--target-hours: expected a positive number of hours, got "
+                              f"{target_hours:g}")
+        if method == "seed":
+            raise ConfigError("--target-hours: the seed method has no extreme-value floor; use it "
+                              "with --method ours or robust")
     model = load_model(model_dir)
+    # (--schedule-bins names are checked by the robust method itself)
+    unknown = sorted(set(slow) - set(model.monitored)) if isinstance(slow, dict) else []
+    if unknown:
+        raise ConfigError(f"--slow-factor: {unknown[0]} is not a monitored sensor of the model; "
+                          f"monitored: {', '.join(model.monitored)}")
     va = load_many(list(val), model.config, model.rate_hz)
     mask = None
     if method == "robust":
         from sfdia.training.robust import hygiene_mask
 
         mask = hygiene_mask(list(val), model.config, model.rate_hz)
-    res = tune(model, va, method=method, fast_factor=fast_factor,
-               slow_factor=parse_factors(slow_factor), target_hours=target_hours, mask=mask,
-               schedule_bins=parse_bins(schedule_bins))
+    res = tune(model, va, method=method, fast_factor=fast_factor, slow_factor=slow,
+               target_hours=target_hours, mask=mask, schedule_bins=bins)
     model.thresholds = res.thresholds
     save_model(model, model_dir)
     console.print(tune_summary_table(res.rows, method))
@@ -55,13 +73,19 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     console.print(f"thresholds written to {model_dir}")
 
 
+def _check_factor(option: str, v: float | None) -> None:
+    """A threshold factor is a finite number > 0 (a threshold of 0 or below flags everything)."""
+    if v is not None and not (math.isfinite(v) and v > 0):
+        raise ConfigError(f"{option}: expected a factor > 0 (e.g. 1.25), got {v:g}")
+
+
 def parse_bins(text: str | None) -> int | dict[str, int]:
     """``4`` or ``MAP=4,CT=2`` for ``--schedule-bins`` (None: 0, no schedule)."""
-    f = parse_factors(text)
+    f = parse_factors(text, "--schedule-bins")
     if f is None:
         return 0
     vals = f.values() if isinstance(f, dict) else [f]
-    if any(v != int(v) for v in vals):
+    if any(not math.isfinite(v) or v != int(v) for v in vals):
         raise ConfigError(f"--schedule-bins {text!r}: expected whole numbers of bins")
     return {k: int(v) for k, v in f.items()} if isinstance(f, dict) else int(f)
 

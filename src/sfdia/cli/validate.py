@@ -22,7 +22,7 @@ from typing import Any
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import console, err_console, parse_address, quiet
+from sfdia.cli.common import check_output, console, err_console, parse_address, quiet
 from sfdia.errors import ConfigError, ModelError, SfdiaError
 
 OUT_FORMATS = {"parquet": ".parquet", "csv": ".csv", "mf4": ".mf4"}
@@ -168,13 +168,12 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     bad input (one line naming it).
     """
     from sfdia.evaluation.apply import (
+        FileJob,
         build_summary,
         model_identity,
-        read_log,
-        validate_table,
+        validate_file,
         write_summary,
     )
-    from sfdia.io.formats import write_table
     from sfdia.training import load_model
 
     log_list = list(logs)
@@ -186,11 +185,15 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
                           f"{summary_path.suffix or '(none)'!r}; allowed: .json, .csv")
     _check_logs(log_list)
     outs, out_is_dir = output_paths(log_list, out, fmt)
+    check_output(out, "--out", directory=out_is_dir)
     if summary_path is not None:
+        check_output(summary_path, "--summary")
         r = summary_path.resolve()
         clash = [p for p in [*log_list, *outs] if p.resolve() == r]
         if clash:
             raise ConfigError(f"--summary {summary_path} would overwrite {clash[0]}")
+    if plots_dir is not None:
+        check_output(plots_dir, "--plots", directory=True)
     sa = parse_address(source_address)
     model = load_model(model_dir)
     settings = model.settings.with_(commission_s=commission_s) if commission_s else None
@@ -219,13 +222,13 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     summaries: list[dict[str, Any]] = []
     failed: list[dict[str, str]] = []
     for log, dst in zip(log_list, outs, strict=True):
+        job = FileJob(log, dst, None if plots_dir is None else
+                      (plots_dir / log.stem if len(log_list) > 1 else plots_dir))
         try:
-            with _status(status, f"reading {log.name} ..."):
-                table = read_log(log, cfg, rate, channel=channel, source_address=sa)
-            with _status(status, f"validating {log.name} ({len(table)} samples) ..."):
-                res = validate_table(model, table, settings=settings, rate_hz=rate,
-                                     source=str(log), config=cfg, hygiene=hygiene,
-                                     model_info=info)
+            with _status(status, f"validating {log.name} ..."):
+                res = validate_file(model, job, config=cfg, rate_hz=rate, settings=settings,
+                                    channel=channel, source_address=sa, hygiene=hygiene,
+                                    model_info=info)
         except SfdiaError as exc:
             if not keep_going:
                 raise
@@ -233,17 +236,7 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
             err_console.print(f"sfdia: {log}: skipped: {exc}", markup=False, highlight=False,
                               soft_wrap=True)
             continue
-        with _status(status, f"writing {dst} ..."):
-            write_table(res.table, dst)
-        s = dict(res.summary)
-        s["output"] = str(dst)
-        if plots_dir is not None:
-            from sfdia.evaluation.plots import write_plots
-
-            pdir = plots_dir / log.stem if len(log_list) > 1 else plots_dir
-            with _status(status, f"plotting {log.name} ..."):
-                s["plots"] = [str(p) for p in write_plots(
-                    res.trace, pdir, units={x.name: x.unit for x in model.config.sensors})]
+        s = res
         summaries.append(s)
         if show:
             for tab in file_tables(s):

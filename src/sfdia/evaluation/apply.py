@@ -41,7 +41,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
-import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -52,7 +51,7 @@ import numpy as np
 
 from sfdia.errors import DataError, ModelError
 from sfdia.evaluation.metrics import episodes
-from sfdia.io.load import on_grid
+from sfdia.io.load import grid_runs, on_grid
 from sfdia.io.table import Table
 from sfdia.provenance import jsonable, versions
 from sfdia.scheme import Model, Scheme, SchemeSettings, SchemeTrace
@@ -213,37 +212,10 @@ def model_identity(model_dir: str | Path) -> dict[str, Any]:
 
 
 # --- the run ------------------------------------------------------------------------------------
-def _segments(t: np.ndarray, rate_hz: float) -> list[tuple[int, int]]:
-    """[a, b) runs of the uniform grid, split at time gaps (a step longer than the sample time)."""
-    if t.size < 2:
-        return [(0, int(t.size))]
-    ts = 1.0 / rate_hz
-    cut = np.flatnonzero(np.abs(np.diff(t) - ts) > 1e-3 * ts + 1e-9) + 1
-    bounds = [0, *cut.tolist(), int(t.size)]
-    return list(itertools.pairwise(bounds))
-
-
-def _concat(parts: list[SchemeTrace]) -> SchemeTrace:
-    if len(parts) == 1:
-        return parts[0]
-    p0 = parts[0]
-
-    def cat(name: str) -> np.ndarray:
-        return np.concatenate([getattr(p, name) for p in parts], axis=0)
-
-    eff = None if p0.T_slow_eff is None else cat("T_slow_eff")
-    # the commissioning report after the last segment is the run's (the state is carried over)
-    return SchemeTrace(cat("t"), p0.names, p0.monitored, cat("S"), cat("V"), cat("A"), cat("G"),
-                       cat("R"), cat("R_fast"), cat("R_slow"), cat("LE"), cat("AE"),
-                       cat("latched"), cat("learning"), p0.T_fast, p0.T_slow, p0.T_release, eff,
-                       parts[-1].commissioning)
-
-
 def run_recording(scheme: Scheme, S: np.ndarray, t: np.ndarray) -> SchemeTrace:
-    """One recording through a fresh ``scheme``, segment after segment (state kept over gaps)."""
-    parts = [scheme.run(S[a:b], t[a:b], reset=(k == 0))
-             for k, (a, b) in enumerate(_segments(t, scheme.rate_hz)) if b > a]
-    return _concat(parts)
+    """One recording through a fresh ``scheme``, segment after segment (state kept over gaps):
+    :meth:`Scheme.run_recording <sfdia.scheme.Scheme.run_recording>`."""
+    return scheme.run_recording(S, t)
 
 
 def episode_threshold(trace: SchemeTrace) -> np.ndarray:
@@ -355,6 +327,9 @@ def validate_table(
     table = _only(table, names)
     if not on_grid(table.t, rate):
         table = resample(table, rate)
+    if len(table) < 2:
+        raise DataError(f"{src}: {len(table)} sample(s) at {rate:g} Hz; at least 2 are needed "
+                        "(is the rate too low for the log's length?)")
     notes = list(table.notes)
     if extra:
         notes.append(f"kept the {len(names)} sensors of the model; not used: {', '.join(extra)}")
@@ -443,7 +418,7 @@ def validate_table(
             per_sensor[s.name] = {"role": "trusted", "invalid_samples": int(bad[:, c].sum()),
                                   "spn": spn_cfg[s.name].spn}
     eps.sort(key=lambda d: (d["start_s"], mon.index(d["sensor"])))
-    segs = _segments(t, rate)
+    segs = grid_runs(t, rate)
     summary: dict[str, Any] = {
         "file": src,
         "samples": int(n),
@@ -488,6 +463,36 @@ def validate_table(
             "input_meta": jsonable(table.meta, strict=False), "rate_hz": rate}
     out = Table.from_arrays(t, cols, units, out_notes, meta)
     return Validated(out, jsonable(summary, strict=False), trace)
+
+
+class FileJob(NamedTuple):
+    """One log for :func:`validate_file`: where it is, where its table goes, its plots folder."""
+
+    log: Path
+    output: Path
+    plots: Path | None = None
+
+
+def validate_file(model: Model, job: FileJob, *, config: SensorConfig, rate_hz: float,
+                  settings: SchemeSettings | None = None, channel: str | None = None,
+                  source_address: int | None = None, hygiene: bool = False,
+                  model_info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Read one log, validate it (:func:`validate_table`), write its table (atomically) and, with
+    ``job.plots``, its plots; returns its summary with ``output`` (and ``plots``) added."""
+    from sfdia.io.formats import write_table
+
+    table = read_log(job.log, config, rate_hz, channel=channel, source_address=source_address)
+    res = validate_table(model, table, settings=settings, rate_hz=rate_hz, source=str(job.log),
+                         config=config, hygiene=hygiene, model_info=model_info)
+    write_table(res.table, job.output)
+    s = dict(res.summary)
+    s["output"] = str(job.output)
+    if job.plots is not None:
+        from sfdia.evaluation.plots import write_plots
+
+        s["plots"] = [str(p) for p in write_plots(
+            res.trace, job.plots, units={x.name: x.unit for x in model.config.sensors})]
+    return s
 
 
 def _only(table: Table, names: Sequence[str]) -> Table:

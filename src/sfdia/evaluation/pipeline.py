@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError
+from sfdia.errors import ConfigError, DataError
 from sfdia.evaluation.metrics import rms_pct
 from sfdia.evaluation.results import build_result
 from sfdia.evaluation.scenario import Scenario
@@ -28,6 +28,8 @@ from sfdia.faults import Fault, FaultInjector, inject
 from sfdia.io.table import Table
 from sfdia.scheme import Model, Scheme, SchemeSettings, SchemeTrace
 
+#: fewest samples a run needs (one sample has no rate, no time base for the metrics)
+MIN_SAMPLES = 2
 #: plant table columns compared with the baseline in the engine block
 ENGINE_SIGNALS = {"power": "power_kw", "nox": "nox_gps", "co": "co_gps", "hc": "hc_gps",
                   "co2": "co2_gps", "fuel": "fuel_gps", "torque": "torque_nm"}
@@ -143,6 +145,31 @@ def engine_block(run: Table, base: Table, trace: SchemeTrace, faults: Sequence[F
     return out
 
 
+def invalid_notes(X: np.ndarray, model: Model) -> list[str]:
+    """Notes on the recorded (fault-free) data the scheme will take as invalid before any fault
+    is injected: missing values and values outside the sensor's range, per sensor. Their
+    accommodations count as false ones; these notes say why."""
+    n = len(X)
+    miss, out = [], []
+    for j, s in enumerate(model.config.sensors):
+        x = X[:, j]
+        k_miss = int(np.sum(~np.isfinite(x)))
+        with np.errstate(invalid="ignore"):
+            k_out = int(np.sum(np.isfinite(x) & ((x < s.lo) | (x > s.hi))))
+        if k_miss:
+            miss.append(f"{s.name} {k_miss}")
+        if k_out:
+            out.append(f"{s.name} {k_out}")
+    notes = []
+    if miss:
+        notes.append(f"missing in the recorded data (invalid to the scheme), samples of {n}: "
+                     + ", ".join(miss))
+    if out:
+        notes.append(f"outside the sensor's range in the recorded data (invalid to the scheme), "
+                     f"samples of {n}: " + ", ".join(out))
+    return notes
+
+
 def trace_rate(trace: SchemeTrace) -> float:
     return float(1.0 / np.median(np.diff(trace.t))) if len(trace.t) > 1 else 1.0
 
@@ -160,8 +187,13 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
     t0 = time.perf_counter()
     if scenario.file is not None:
         data = load_data(scenario.file, model.config, rate_hz=rate)
+        if len(data) < MIN_SAMPLES:
+            raise DataError(f"{scenario.file}: {len(data)} sample(s) at the scheme's {rate:g} Hz; "
+                            f"a run needs at least {MIN_SAMPLES}")
+        notes = list(data.notes)
         scenario.check(names=names, span=(float(data.t[0]), float(data.t[-1])), ranges=model.ranges())
         truth = data.array(names)
+        notes += invalid_notes(truth, model)
         S = inject(data.t, truth, names, scenario.faults, ranges=model.ranges(), seed=scenario.seed)
         t_run = time.perf_counter()
         # time gaps of the recording (resample's gap policy): the state is carried over them
@@ -170,12 +202,16 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
         trace = run_recording(Scheme(model, st, rate_hz=rate), S, data.t)
         scheme_s = time.perf_counter() - t_run
     else:
+        notes = []
         plant = dict(scenario.plant or {})
         trace, truth, table = run_plant(model, st, plant, scenario.faults, rate_hz=rate,
                                         fault_seed=scenario.seed,
                                         closed_loop=scenario.closed_loop, progress=progress)
         scenario.check(names=names, span=(float(trace.t[0]), float(trace.t[-1])))
         scheme_s = time.perf_counter() - t0
+    if len(trace.t) < MIN_SAMPLES:
+        raise ConfigError(f"{scenario.source}: the run has {len(trace.t)} sample(s) at "
+                          f"{rate:g} Hz; at least {MIN_SAMPLES} are needed")
     engine = None
     if table is not None and scenario.closed_loop:
         if baseline is None:
@@ -192,6 +228,9 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
         timing={"samples_per_s": n / max(scheme_s, 1e-9), "wall_s": time.perf_counter() - t0,
                 "mode": "closed loop (streaming)" if table is not None and scenario.closed_loop
                 else "batch replay"})
+    # what the reader repaired or found (missing values, gaps, resampling): the numbers above
+    # are only read right with these beside them
+    result["notes"] = notes
     return EvaluationRun(scenario, st, trace, truth, result, table, baseline)
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from sfdia.errors import DataError
 from sfdia.evaluation.metrics import episodes
 from sfdia.evaluation.trace import SchemeTrace, monitored_index, sensor_index
 from sfdia.faults import Fault
@@ -191,8 +192,16 @@ def write_plots(
     ``<sensor>_fault<k>.png`` per fault on it around its window (detection in seconds is invisible
     on an hour-long axis). Returns the paths written."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    units = units or {}
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        return _write_plots(trace, out, true_values, faults, units or {}, zoom)
+    except OSError as exc:
+        raise DataError(f"{out}: cannot write the plots there ({exc.strerror or exc})") from None
+
+
+def _write_plots(trace: SchemeTrace, out: Path, true_values: np.ndarray | Mapping[str, np.ndarray]
+                 | None, faults: Sequence[Fault], units: Mapping[str, str], zoom: bool
+                 ) -> list[Path]:
     run_end = float(np.asarray(trace.t)[-1])
     written = []
     for s in trace.monitored:

@@ -88,8 +88,14 @@ def dumps(result: Mapping[str, Any]) -> str:
 
 def write_result(path: str | Path, result: Mapping[str, Any]) -> Path:
     """Write ``result`` as JSON to ``path`` atomically; return the path."""
+    from sfdia.errors import DataError
+
     path = Path(path)
-    write_text_atomic(path, dumps(result))
+    text = dumps(result)
+    try:
+        write_text_atomic(path, text)
+    except OSError as exc:
+        raise DataError(f"{path}: cannot write the result there ({exc.strerror or exc})") from None
     return path
 
 

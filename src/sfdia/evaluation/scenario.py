@@ -35,6 +35,8 @@ from sfdia.faults import Fault, fault_from_dict
 
 TOP_KEYS = ("name", "description", "seed", "data", "fault", "scheme")
 DATA_KEYS = ("file", "plant", "rate_hz", "closed_loop", "accommodation")
+#: The highest scheme rate a scenario may ask for (as ``sfdia validate`` / ``convert --rate-hz``).
+MAX_RATE_HZ = 10000.0
 #: Keys of the built-in plant's table (types checked here; values are the plant's business).
 PLANT_KEYS: dict[str, tuple[type, ...]] = {
     "cycle": (str,), "seed": (int,), "ambient_c": (int, float), "ambient_kpa": (int, float),
@@ -194,9 +196,9 @@ def scenario_from_dict(
     rate = data.get("rate_hz")
     if rate is not None:
         if isinstance(rate, bool) or not isinstance(rate, int | float) or not (
-                math.isfinite(rate) and rate > 0):
-            raise _fail(source, "data.rate_hz", f"expected a number of samples per second > 0, "
-                        f"got {rate!r}")
+                math.isfinite(rate) and 0 < rate <= MAX_RATE_HZ):
+            raise _fail(source, "data.rate_hz", f"expected a number of samples per second in "
+                        f"(0, {MAX_RATE_HZ:g}], got {rate!r}")
         rate = float(rate)
     closed = _bool(source, "data.closed_loop", data.get("closed_loop", True))
     acc = _bool(source, "data.accommodation", data.get("accommodation", True))

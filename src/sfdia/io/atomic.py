@@ -1,6 +1,8 @@
 """Write files atomically: to a temporary file beside the target, then rename.
 
 A crash or a full disk never leaves a half-written output; the old file (if any) stays intact.
+A target that cannot be written at all (read-only folder, a file where a folder should be) is
+one :class:`~sfdia.errors.DataError` naming it.
 """
 
 from __future__ import annotations
@@ -18,12 +20,17 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
 
     ``suffix`` defaults to the target's suffix, so writers that pick a format by suffix still work.
     """
+    from sfdia.errors import DataError
+
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=suffix if suffix is not None else target.suffix,
-        dir=target.parent,
-    )
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{target.name}.", suffix=suffix if suffix is not None else target.suffix,
+            dir=target.parent,
+        )
+    except OSError as exc:  # a read-only place, a file where a folder should be, a full disk
+        raise DataError(f"{target}: cannot write there ({exc.strerror or exc})") from None
     os.close(fd)
     tmp_path = Path(tmp)
     # mkstemp creates 0600; give the output the permissions a plain open() would

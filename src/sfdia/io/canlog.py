@@ -393,7 +393,10 @@ def _read_python_can(path: Path, fmt: str) -> CanFrames:
     sys.unraisablehook = lambda _: None
     try:
         try:
-            reader = can.LogReader(str(path))
+            # the reader of the format asked for: can.LogReader would go by the suffix and
+            # read (and label) a file given with --format as something else
+            reader = {"asc": can.ASCReader, "blf": can.BLFReader, "trc": can.TRCReader,
+                      "mf4": can.MF4Reader}[fmt](str(path))
         except Exception as exc:
             err = f"{type(exc).__name__}: {exc}" if not str(exc) else str(exc)
         gc.collect()

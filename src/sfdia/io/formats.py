@@ -177,8 +177,11 @@ def write_table(table: Table, path: str | Path) -> Path:
             f"{p}: cannot write file type {p.suffix or '(no suffix)'!r}; writable: "
             f"{', '.join(writable_suffixes())}"
         )
-    with atomic_path(p) as tmp:
-        writer(table, tmp)
+    try:
+        with atomic_path(p) as tmp:
+            writer(table, tmp)
+    except OSError as exc:  # a folder that cannot be made or written, a full disk
+        raise DataError(f"{p}: cannot write there ({exc.strerror or exc})") from None
     return p
 
 

@@ -4,6 +4,7 @@ so no estimator ever sees one recording run into the next."""
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -24,12 +25,33 @@ def on_grid(t: np.ndarray, rate_hz: float) -> bool:
     return bool(np.all(np.abs(dt - ts) <= 1e-3 * ts + 1e-9))
 
 
+def grid_runs(t: np.ndarray, rate_hz: float) -> list[tuple[int, int]]:
+    """[a, b) runs of samples on the uniform grid of ``rate_hz`` (steps of 1/``rate_hz`` to
+    0.1 %, as :func:`on_grid`), split where the time jumps over a gap (a resampled recording's
+    gaps, docs/data.md)."""
+    if t.size < 2:
+        return [(0, int(t.size))]
+    ts = 1.0 / rate_hz
+    cut = np.flatnonzero(np.abs(np.diff(t) - ts) > 1e-3 * ts + 1e-9) + 1
+    bounds = [0, *cut.tolist(), int(t.size)]
+    return [(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+
+
 def load_data(path: str | Path, config: SensorConfig, rate_hz: float | None = None) -> Table:
     """One file → a Table with exactly ``config``'s channels, resampled to ``rate_hz`` if given."""
     from sfdia.io.formats import read_table
 
     p = Path(path)
     table = read_table(p, config=config)
+    if rate_hz is not None and table.t.size:
+        # float64 carries ~16 digits: at 1e15 s a time step of 0.2 s is not representable, and
+        # every grid time would be off by up to a sample (a time unit read wrongly, usually)
+        t_max = float(np.max(np.abs(table.t)))
+        if np.spacing(t_max) > 0.25e-3 / rate_hz:
+            raise DataError(
+                f"{p}: time values reach {t_max:.6g} s, where a float64 time resolves only "
+                f"{np.spacing(t_max):.3g} s: too coarse for a {rate_hz:g} Hz grid; subtract the "
+                "start time, or check the time unit (milliseconds or microseconds read as s?)")
     if rate_hz is not None and not on_grid(table.t, rate_hz):
         from sfdia.io.resample import resample
 

@@ -199,7 +199,8 @@ def _parse_time(
         t, missing = _to_float_column(cells, lines, path, column, decimal_comma)
         if missing:
             i = int(np.flatnonzero(np.isnan(t))[0])
-            raise DataError(f"{path}: line {lines[i]}, time column {column!r}: missing time value")
+            raise DataError(f"{path}: line {lines[i]}, time column {column!r}: missing time "
+                            f"value {str(cells[i] or '').strip()!r} (empty, NaN or infinite)")
         scale = _TIME_SCALE.get(unit.lower(), None) if unit else 1.0
         if scale is None:
             raise DataError(

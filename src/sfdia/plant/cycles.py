@@ -42,6 +42,9 @@ N_PREF = 1225.0
 N_HI = 1922.0
 N_MIN = 500.0
 N_MAX = 2000.0
+#: ambient conditions the engine model covers (as the simulator's --ambient-c / --ambient-kpa)
+AMBIENT_C = (-50.0, 60.0)
+AMBIENT_KPA = (50.0, 110.0)
 
 #: default durations [s]
 DEFAULT_DURATION = {
@@ -365,13 +368,36 @@ def load_cycle_csv(path: str | Path) -> Cycle:
                 raise DataError(f"{p}: row {i + 2}, {name}: not a number: {s!r}") from None
         return np.array(out)
 
+    def within(name: str, x: np.ndarray, lo: float, hi: float, what: str) -> np.ndarray:
+        # the engine model is valid inside these bounds only: outside, it extrapolates to
+        # nonsense (oil at 250 degC at 5000 rpm) or divides by zero
+        with np.errstate(invalid="ignore"):
+            bad = np.flatnonzero(~(np.isfinite(x) & (x >= lo) & (x <= hi)))
+        if bad.size:
+            i = int(bad[0])
+            raise DataError(f"{p}: row {i + 2}, {name}: {x[i]:g} is outside {what} "
+                            f"[{lo:g}, {hi:g}]")
+        return x
+
     t = col("time_s")
+    if not np.all(np.isfinite(t)):
+        i = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise DataError(f"{p}: row {i + 2}, time_s: missing")
     t = t - t[0]
+    speed = within("speed_rpm", col("speed_rpm"), 0.0, N_MAX,
+                   "the engine's speed range (its full-load curve)")
     tq = col("torque_nm")
+    if np.any(np.isinf(tq)):
+        i = int(np.flatnonzero(np.isinf(tq))[0])
+        raise DataError(f"{p}: row {i + 2}, torque_nm: {tq[i]:g} is not a torque (empty: motoring)")
     mot = (col("motoring", 0.0) > 0.5) if "motoring" in rows[0] else ~np.isfinite(tq)
-    amb_t = col("ambient_c") if "ambient_c" in rows[0] else None
-    amb_p = col("ambient_kpa") if "ambient_kpa" in rows[0] else None
-    return Cycle(p.stem, t, col("speed_rpm"), np.where(mot, np.nan, tq), mot, amb_t, amb_p)
+    amb_t = (within("ambient_c", col("ambient_c"), AMBIENT_C[0], AMBIENT_C[1],
+                    "the ambient temperatures the engine model covers")
+             if "ambient_c" in rows[0] else None)
+    amb_p = (within("ambient_kpa", col("ambient_kpa"), AMBIENT_KPA[0], AMBIENT_KPA[1],
+                    "the ambient pressures the engine model covers")
+             if "ambient_kpa" in rows[0] else None)
+    return Cycle(p.stem, t, speed, np.where(mot, np.nan, tq), mot, amb_t, amb_p)
 
 
 def make_cycle(name: str, seed: int = 0, duration_s: float | None = None) -> Cycle:

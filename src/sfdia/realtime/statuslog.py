@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError
+from sfdia.errors import ConfigError, DataError
 from sfdia.io.atomic import atomic_path
 from sfdia.io.table import TIME, Table
 from sfdia.provenance import jsonable
@@ -71,10 +71,9 @@ class StatusLogWriter:
         self._cm = atomic_path(self.path)
         try:
             self.tmp = self._cm.__enter__()
-        except OSError as exc:
+        except DataError as exc:  # atomic_path: the folder cannot be made or written in
             self._cm = None
-            raise ConfigError(f"--status-log {self.path}: cannot write there: "
-                              f"{exc.strerror or exc}") from None
+            raise ConfigError(f"--status-log {exc}") from None
         if self.suffix == ".parquet":
             import pyarrow as pa
             import pyarrow.parquet as pq

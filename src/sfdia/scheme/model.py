@@ -46,12 +46,15 @@ class Feature:
             else:
                 src, tau = text.split(":")
             tau_s = float(tau)
+            if not src.strip():
+                raise ValueError(text)
         except ValueError:
             raise ConfigError(
                 f"history feature {text!r}: expected SENSOR@lpTAUs or SENSOR:TAU (e.g. RPM@lp30s)"
             ) from None
-        if not tau_s > 0:
-            raise ConfigError(f"history feature {text!r}: time constant must be > 0 s")
+        if not (math.isfinite(tau_s) and tau_s > 0):
+            raise ConfigError(f"history feature {text!r}: time constant must be a finite number "
+                              "of seconds > 0")
         return cls(src, tau_s)
 
 

@@ -22,7 +22,7 @@ from sfdia.nets.emran import inverse_widths
 from sfdia.scheme import kernel as KN
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
-from sfdia.scheme.trace import SchemeTrace
+from sfdia.scheme.trace import SchemeTrace, concat_traces
 
 
 @dataclass
@@ -259,7 +259,9 @@ class Scheme:
             if np.any(np.abs(dt - ts) > 1e-3 * ts + 1e-9):
                 raise DataError(
                     f"data is not sampled at the scheme's {self.rate_hz:g} Hz (time steps from "
-                    f"{dt.min():.4g} to {dt.max():.4g} s); resample it first (rate_hz in the scenario)"
+                    f"{dt.min():.4g} to {dt.max():.4g} s); resample it onto the scheme's grid first "
+                    "(a scenario's rate_hz; sfdia.io.load.load_data(..., rate_hz)), and run each "
+                    "stretch between time gaps on its own"
                 )
         if reset:
             self.reset()
@@ -275,6 +277,15 @@ class Scheme:
             self._first = False
             self._n_steps += n
         return self.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, act0)
+
+    def run_recording(self, S: np.ndarray, t: np.ndarray) -> SchemeTrace:
+        """One recording with time gaps (the resampler leaves no samples inside a gap) from a
+        fresh state: :meth:`run` on each stretch of the grid, the state carried over the gaps."""
+        from sfdia.io.load import grid_runs
+
+        parts = [self.run(S[a:b], t[a:b], reset=(k == 0))
+                 for k, (a, b) in enumerate(grid_runs(np.asarray(t), self.rate_hz))]
+        return concat_traces(parts)
 
     def trace_of(self, t: np.ndarray, S: np.ndarray, V: np.ndarray, A: np.ndarray,
                  G: np.ndarray, R: np.ndarray, RF: np.ndarray, RS: np.ndarray, LE: np.ndarray,

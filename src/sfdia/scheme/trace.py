@@ -58,3 +58,20 @@ class SchemeTrace:
         if sensor not in self.monitored:
             raise DataError(f"sensor {sensor!r} is not monitored; monitored: {', '.join(self.monitored)}")
         return self.monitored.index(sensor)
+
+
+def concat_traces(parts: list[SchemeTrace]) -> SchemeTrace:
+    """Consecutive runs of one scheme (its state carried from one to the next) as one trace;
+    thresholds from the first, the commissioning report from the last."""
+    if len(parts) == 1:
+        return parts[0]
+    p0 = parts[0]
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts], axis=0)
+
+    eff = None if p0.T_slow_eff is None else cat("T_slow_eff")
+    return SchemeTrace(cat("t"), p0.names, p0.monitored, cat("S"), cat("V"), cat("A"), cat("G"),
+                       cat("R"), cat("R_fast"), cat("R_slow"), cat("LE"), cat("AE"),
+                       cat("latched"), cat("learning"), p0.T_fast, p0.T_slow, p0.T_release, eff,
+                       parts[-1].commissioning)

@@ -14,12 +14,14 @@ import math
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sfdia.errors import ModelError
+from sfdia.errors import DataError, ModelError, SfdiaError
 from sfdia.nets import EmranConfig, HybridEstimator
 from sfdia.provenance import jsonable, versions
 from sfdia.scheme.model import Feature, Model, Thresholds
@@ -59,8 +61,11 @@ def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = No
     }
     if extra:
         manifest.update(extra)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    except OSError as exc:
+        raise DataError(f"{path}: cannot write the model there ({exc.strerror or exc})") from None
     try:
         np.savez(tmp / "networks.npz", **arrays)
         (tmp / "manifest.json").write_text(
@@ -74,6 +79,9 @@ def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = No
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, path)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise DataError(f"{path}: cannot write the model there ({exc.strerror or exc})") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -87,44 +95,138 @@ def _unclean(v: Any) -> Any:
 
 
 def load_model(path: str | Path) -> Model:
+    """Read a model directory back; a damaged or hand-edited one is one :class:`ModelError`
+    naming the file and what is wrong (never a model that silently computes nonsense)."""
     path = Path(path)
     mf = path / "manifest.json"
     if not mf.is_file():
         raise ModelError(f"{path}: not a model directory (no manifest.json); train one with `sfdia train`")
     try:
-        manifest = json.loads(mf.read_text())
-    except json.JSONDecodeError as exc:
+        manifest = json.loads(mf.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(f"{mf}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise ModelError(f"{mf}: expected a JSON object with format {FORMAT!r}, got "
+                         f"{type(manifest).__name__}")
     if manifest.get("format") != FORMAT:
         raise ModelError(f"{mf}: format {manifest.get('format')!r}; this version reads {FORMAT!r}")
+    npz = path / "networks.npz"
+    if not npz.is_file():
+        raise ModelError(f"{npz}: missing; the model directory is incomplete (train it again)")
     try:
-        arrays = dict(np.load(path / "networks.npz"))
-    except (OSError, ValueError) as exc:
-        raise ModelError(f"{path / 'networks.npz'}: cannot read ({exc})") from None
+        with np.load(npz) as z:  # allow_pickle stays off: arrays only
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ModelError(f"{npz}: not a readable array file ({exc}); the model is damaged") from None
     try:
-        config = config_from_dict(manifest["config"], str(mf))
-        features = [Feature(f["source"], float(f["tau_s"])) for f in manifest["features"]]
-        ests: dict[tuple[str, str], tuple[HybridEstimator, list[str]]] = {}
-        for net in manifest["networks"]:
-            hyper = {k: _unclean(v) for k, v in net["hyper"].items()}
-            state = {a: arrays[f"{net['key']}.{a}"] for a in ("p", "c", "sig", "w", "ef")}
-            ests[(net["bank"], net["sensor"])] = (
-                HybridEstimator.from_state(state, EmranConfig.from_dict(hyper)), net["inputs"])
-        mon = config.monitored
-        th = manifest.get("thresholds")
-        model = Model(
-            config=config, rate_hz=float(manifest["rate_hz"]), features=features,
-            lo=arrays["lo"], span=arrays["span"],
-            residual=[ests[("residual", n)][0] for n in mon],
-            residual_inputs=[ests[("residual", n)][1] for n in mon],
-            approximation=[ests[("approximation", n)][0] for n in mon],
-            approximation_inputs=[ests[("approximation", n)][1] for n in mon],
-            settings=SchemeSettings.from_dict(manifest["settings"]),
-            thresholds=None if th is None else Thresholds.from_dict(th, mon),
-            validation_range={n: tuple(v) for n, v in manifest.get("validation_range", {}).items()},
-            training=manifest.get("training", {}),
-            t_trained_s=float(manifest.get("t_trained_s", 0.0)),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
+        return _build(manifest, arrays, mf, npz)
+    except SfdiaError as exc:
+        msg = str(exc)
+        if msg.startswith((str(mf), str(npz))):
+            raise ModelError(msg) from None
+        raise ModelError(f"{mf}: {msg}") from None
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
         raise ModelError(f"{mf}: incomplete or inconsistent model ({type(exc).__name__}: {exc})") from None
+
+
+def _array(arrays: dict[str, np.ndarray], key: str, shape: tuple[int, ...], npz: Path,
+           why: str = "") -> np.ndarray:
+    """``arrays[key]`` as finite float64 of ``shape`` (-1: any length), else a ModelError."""
+    if key not in arrays:
+        raise ModelError(f"{npz}: array {key!r} is missing")
+    a = arrays[key]
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise ModelError(f"{npz}: array {key!r} holds {a.dtype}, expected numbers")
+    if a.ndim != len(shape) or any(w not in (-1, n) for w, n in zip(shape, a.shape, strict=True)):
+        want = "(" + ", ".join("n" if w == -1 else str(w) for w in shape) + (
+            ",)" if len(shape) == 1 else ")")
+        raise ModelError(f"{npz}: array {key!r} has shape {a.shape}, expected {want}{why}")
+    if not np.all(np.isfinite(a)):
+        raise ModelError(f"{npz}: array {key!r} holds NaN or infinite values")
+    return a.astype(np.float64)
+
+
+def _positive(mf: Path, key: str, v: Any) -> float:
+    try:
+        x = float(v) if not isinstance(v, bool) else math.nan
+    except (TypeError, ValueError):
+        x = math.nan
+    if not (math.isfinite(x) and x > 0):
+        raise ModelError(f"{mf}: {key}: expected a positive number, got {v!r}")
+    return x
+
+
+def _build(manifest: dict[str, Any], arrays: dict[str, np.ndarray], mf: Path, npz: Path) -> Model:
+    config = config_from_dict(manifest["config"], str(mf))
+    rate_hz = _positive(mf, "rate_hz", manifest["rate_hz"])
+    features = []
+    for k, f in enumerate(manifest["features"]):
+        if not isinstance(f, dict) or f.get("source") not in config.names:
+            raise ModelError(f"{mf}: features[{k}]: source must be one of the configuration's "
+                             f"sensors {', '.join(config.names)}, got {f!r}")
+        features.append(Feature(f["source"], _positive(mf, f"features[{k}].tau_s", f["tau_s"])))
+    fnames = config.names + [f.name for f in features]
+    nf = len(fnames)
+    lo = _array(arrays, "lo", (nf,), npz)
+    span = _array(arrays, "span", (nf,), npz)
+    if not np.all(span > 0):
+        raise ModelError(f"{npz}: array 'span' must be positive (the scaling of each input)")
+    mon = config.monitored
+    ests: dict[tuple[str, str], tuple[HybridEstimator, list[str]]] = {}
+    for net in manifest["networks"]:
+        bank, sensor = net["bank"], net["sensor"]
+        where = f"networks entry {bank}.{sensor}"
+        if bank not in ("residual", "approximation") or sensor not in mon:
+            raise ModelError(f"{mf}: {where}: expected bank residual or approximation and a "
+                             f"monitored sensor ({', '.join(mon)})")
+        if (bank, sensor) in ests:
+            raise ModelError(f"{mf}: {where}: given more than once")
+        inputs = net["inputs"]
+        if not isinstance(inputs, list) or not inputs or any(i not in fnames for i in inputs):
+            raise ModelError(f"{mf}: {where}: inputs must be features of this model "
+                             f"({', '.join(fnames)}), got {inputs!r}")
+        key, n_in = net["key"], len(inputs)
+        why = f" (for the {n_in} inputs of {where} in the manifest)"
+        sig = _array(arrays, f"{key}.sig", (-1,), npz)
+        n = sig.shape[0]
+        state = {"p": _array(arrays, f"{key}.p", (n_in + 1,), npz, why),
+                 "c": _array(arrays, f"{key}.c", (n, n_in), npz, why), "sig": sig,
+                 "w": _array(arrays, f"{key}.w", (n,), npz, why),
+                 "ef": _array(arrays, f"{key}.ef", (1,), npz)}
+        if not np.all(sig > 0):
+            raise ModelError(f"{npz}: array {key + '.sig'!r} must be positive (neuron widths)")
+        hyper = EmranConfig.from_dict({k: _unclean(v) for k, v in net["hyper"].items()})
+        if n > hyper.n_max:
+            raise ModelError(f"{mf}: {where}: {n} neurons, more than its n_max = {hyper.n_max}")
+        ests[(bank, sensor)] = (HybridEstimator.from_state(state, hyper), inputs)
+    missing = [f"{b}.{n}" for b in ("residual", "approximation") for n in mon if (b, n) not in ests]
+    if missing:
+        raise ModelError(f"{mf}: networks: no estimator for {', '.join(missing)}")
+    vrange = {}
+    for n, v in manifest.get("validation_range", {}).items():
+        if n not in config.names or not isinstance(v, list) or len(v) != 2 or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                for x in v) or not v[0] <= v[1]:
+            raise ModelError(f"{mf}: validation_range.{n}: expected [low, high] of a sensor of "
+                             f"the configuration, got {v!r}")
+        vrange[n] = (float(v[0]), float(v[1]))
+    th = manifest.get("thresholds")
+    model = Model(
+        config=config, rate_hz=rate_hz, features=features, lo=lo, span=span,
+        residual=[ests[("residual", n)][0] for n in mon],
+        residual_inputs=[ests[("residual", n)][1] for n in mon],
+        approximation=[ests[("approximation", n)][0] for n in mon],
+        approximation_inputs=[ests[("approximation", n)][1] for n in mon],
+        settings=SchemeSettings.from_dict(manifest["settings"]),
+        thresholds=None if th is None else Thresholds.from_dict(th, mon),
+        validation_range=vrange,
+        training=manifest.get("training", {}),
+        t_trained_s=float(manifest.get("t_trained_s", 0.0)),
+    )
+    if model.thresholds is not None:
+        for name, arr in (("T_fast", model.thresholds.T_fast), ("T_slow", model.thresholds.T_slow)):
+            bad = [n for n, v in zip(mon, arr, strict=True) if not v > 0]  # NaN, 0, < 0
+            if bad:
+                raise ModelError(f"{mf}: thresholds.{name}.{bad[0]}: expected a positive number; "
+                                 "run `sfdia tune` on the model again")
     return model

@@ -125,11 +125,29 @@ def default_inputs(config: SensorConfig, features: Sequence[Feature],
     return res, app
 
 
-def _usable(X: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
-    ok = np.all(np.isfinite(X), axis=1)
+def _usable(X: np.ndarray, mask: np.ndarray | None, config: SensorConfig) -> np.ndarray:
+    """Complete rows whose every value lies inside its sensor's valid range: the scheme takes a
+    value outside the range as invalid (accommodated, never learnt from), so training must not
+    fit it either, and one absurd value would wreck the [0, 1] scaling."""
+    lo = np.array([s.lo for s in config.sensors])
+    hi = np.array([s.hi for s in config.sensors])
+    with np.errstate(invalid="ignore"):
+        ok = np.all(np.isfinite(X) & (X >= lo) & (X <= hi), axis=1)
     if mask is not None:
         ok &= np.asarray(mask, dtype=bool)
     return ok
+
+
+def out_of_range_counts(X: np.ndarray, config: SensorConfig) -> dict[str, int]:
+    """Per sensor, the finite values of ``X`` outside the sensor's valid range (not trained on)."""
+    out = {}
+    for j, s in enumerate(config.sensors):
+        x = X[:, j]
+        with np.errstate(invalid="ignore"):
+            n = int(np.sum(np.isfinite(x) & ((x < s.lo) | (x > s.hi))))
+        if n:
+            out[s.name] = n
+    return out
 
 
 def train(
@@ -172,8 +190,8 @@ def train(
         rate_hz = float(round(1.0 / dt, 6))
     for f in features:
         config.index(f.source)
-    ok_tr = _usable(Xtr, train_mask)
-    ok_va = _usable(Xva, val_mask)
+    ok_tr = _usable(Xtr, train_mask, config)
+    ok_va = _usable(Xva, val_mask, config)
     if ok_tr.sum() < 50:
         raise DataError(f"only {int(ok_tr.sum())} usable (complete, fault-free) training samples")
     if ok_va.sum() < 10:
@@ -273,6 +291,8 @@ def train(
             "rms_pct_val": {f"{r.bank}.{r.sensor}": r.rms_pct_val for r in reports},
             "base": base.to_dict(), "passes": passes, "own_history": own_history,
             "train_notes": list(train_data.notes), "val_notes": list(val_data.notes),
+            "train_out_of_range": out_of_range_counts(Xtr, config),
+            "val_out_of_range": out_of_range_counts(Xva, config),
             "train_ranges": {n: [float(lo[j]), float(lo[j] + span[j])] for j, n in enumerate(names)},
         },
         t_trained_s=float(ttr[-1]) * passes if len(ttr) else 0.0,

@@ -178,12 +178,15 @@ def nominal_residuals(
     warm = max(settings.warmup_s, 10.0)  # filters start at zero: never less than 10 s
     rate = model.rate_hz
     per = [settings.for_sensor(n) for n in model.monitored]
+    from sfdia.training.tune import nominal_run
+
     for a, b in recording_ranges(val_data):
-        tr = Scheme(model, off, inf).run(S[a:b], t[a:b])
-        fast[a:b] = np.abs(tr.R_fast)
-        slow[a:b] = np.abs(tr.R_slow)
+        # time gaps inside a recording: the state is carried over them (sfdia.training.tune)
+        r_fast, r_slow, g = nominal_run(Scheme(model, off, inf), S[a:b], t[a:b])
+        fast[a:b] = np.abs(r_fast)
+        slow[a:b] = np.abs(r_slow)
         for i, si in enumerate(per):
-            act[a:b, i] = activity(tr.G[:, i], math.exp(-1.0 / (si.activity_tau_s * rate)))
+            act[a:b, i] = activity(g[:, i], math.exp(-1.0 / (si.activity_tau_s * rate)))
             if si.activity_gain > 0:
                 slow[a:b, i] -= si.activity_gain * rate * act[a:b, i]
         use[a:b] = t[a:b] - t[a] >= warm
@@ -235,9 +238,14 @@ def tune_robust(
     k = len(model.monitored)
     Tf, Ts, rows = np.empty(k), np.empty(k), []
     schedule: dict[str, tuple[list[float], list[float]]] = {}
+    from sfdia.training.tune import valid_samples
+
+    S_val = val_data.array(model.config.names)
     for i, name in enumerate(model.monitored):
         window = max(1, round(settings.for_sensor(name).persist_s * rate) + 1)
-        f = fast[use, i]
+        # peaks only where the sensor itself is valid (its residuals are held while it is not)
+        ok = use & valid_samples(model, S_val, name, use)
+        f = fast[ok, i]
         # the persistent level, computed per recording on the full series, then masked; and the
         # sample where each window's minimum sits (its act decides the bin of a schedule)
         s_all = np.full(len(use), np.nan)
@@ -245,7 +253,7 @@ def tune_robust(
         for a, b in recording_ranges(val_data):
             s_all[a:b], at[a:b] = persistent_argmin(np.nan_to_num(slow[a:b, i], nan=0.0), window)
             at[a:b] += a
-        s = s_all[use]
+        s = s_all[ok]
         g_fast = gumbel_level(f, block, nblocks) if target_hours else math.nan
         g_slow = gumbel_level(s, block, nblocks) if target_hours else math.nan
         q = resolution(val_data.array([name])[:, 0])
@@ -263,7 +271,7 @@ def tune_robust(
             "activity_gain": settings.for_sensor(name).activity_gain}
         if bins[name] >= 2:
             # act per second (|ΔG|/Ts): the stored edges hold at any rate the scheme runs at
-            edges, values, brows = _schedule(s, rate * act[at[use], i], bins[name], m_slow(name),
+            edges, values, brows = _schedule(s, rate * act[at[ok], i], bins[name], m_slow(name),
                                              block, nblocks, floor)
             schedule[name] = (edges, values)
             Ts[i] = values[0]

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError
+from sfdia.errors import ConfigError, DataError
 from sfdia.io.table import Table
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.runtime import Scheme
@@ -54,6 +54,36 @@ def gumbel_level(x: np.ndarray, block: int, target_blocks: float) -> float:
     beta = float(np.std(mx)) * math.sqrt(6.0) / math.pi
     mu = float(np.mean(mx)) - 0.5772156649 * beta
     return mu - beta * math.log(-math.log(1.0 - 1.0 / max(target_blocks, 1.0 + 1e-9)))
+
+
+def nominal_run(scheme: Scheme, S: np.ndarray, t: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(R_fast, R_slow, G) of one recording through a fresh ``scheme``, with the state carried
+    over its time gaps (:meth:`Scheme.run_recording`), as ``sfdia evaluate`` and ``sfdia
+    validate`` run a recording."""
+    tr = scheme.run_recording(S, t)
+    return tr.R_fast, tr.R_slow, tr.G
+
+
+#: fewest valid samples of a monitored sensor after the warm-ups to calibrate its thresholds on
+MIN_VALID = 10
+
+
+def valid_samples(model: Model, S: np.ndarray, name: str, use: np.ndarray | None = None
+                  ) -> np.ndarray:
+    """Where monitored sensor ``name`` reads a valid value (finite, inside its range) in ``S``;
+    with ``use``, raises a DataError naming the sensor when fewer than :data:`MIN_VALID` of the
+    ``use`` samples are valid (nothing to calibrate its thresholds on)."""
+    spec = model.config[name]
+    x = S[:, model.config.index(name)]
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(x) & (x >= spec.lo) & (x <= spec.hi)
+    if use is not None and int((ok & use).sum()) < MIN_VALID:
+        raise DataError(
+            f"validation data: {name} is missing or outside its range [{spec.lo:g}, "
+            f"{spec.hi:g}] {spec.unit} in all but {int((ok & use).sum())} sample(s) after the "
+            f"warm-ups; at least {MIN_VALID} valid ones are needed to calibrate its thresholds")
+    return ok
 
 
 def _step_delay(T: float, H: float, omega: float) -> float:
@@ -122,8 +152,7 @@ def tune(
     for a, b in recording_ranges(val_data):
         if b - a < 2:
             continue
-        part = sch.run(S_all[a:b], t[a:b])
-        R_fast[a:b], R_slow[a:b] = part.R_fast, part.R_slow
+        R_fast[a:b], R_slow[a:b], _ = nominal_run(sch, S_all[a:b], t[a:b])
         use[a:b] = t[a:b] - t[a] >= warm
 
     if mask is not None:
@@ -131,6 +160,8 @@ def tune(
     use &= np.all(np.isfinite(R_fast), axis=1)
     if use.sum() < 10:
         raise ConfigError("too few usable validation samples to calibrate thresholds")
+    for name in mon:
+        valid_samples(model, S_all, name, use)
 
     def factor(name: str, default: float) -> float:
         if isinstance(slow_factor, Mapping):
@@ -139,8 +170,11 @@ def tune(
 
     Tf, Ts, rows, trade = np.empty(k), np.empty(k), [], []
     for i, name in enumerate(mon):
-        fmax = float(np.max(np.abs(R_fast[use, i])))
-        smax = float(np.max(np.abs(R_slow[use, i])))
+        # the peaks only where the sensor itself reads a valid value: while it is missing or out
+        # of range the scheme holds its residuals, which would calibrate a threshold of zero
+        ok = use & valid_samples(model, S_all, name)
+        fmax = float(np.max(np.abs(R_fast[ok, i])))
+        smax = float(np.max(np.abs(R_slow[ok, i])))
         ks = factor(name, 1.15 if method == "seed" else 1.25)
         Tf[i] = fast_factor * fmax
         # ours: the slow filter's own peak, but never below SLOW_FLOOR of the fast peak — a
@@ -151,8 +185,8 @@ def tune(
         if method == "ours" and target_hours is not None:
             block = max(1, round(block_s * model.rate_hz))
             nblocks = target_hours * 3600.0 / block_s
-            g_fast = gumbel_level(np.abs(R_fast[use, i]), block, nblocks)
-            g_slow = gumbel_level(np.abs(R_slow[use, i]), block, nblocks)
+            g_fast = gumbel_level(np.abs(R_fast[ok, i]), block, nblocks)
+            g_slow = gumbel_level(np.abs(R_slow[ok, i]), block, nblocks)
             if np.isfinite(g_fast):
                 Tf[i] = max(Tf[i], g_fast)
             if np.isfinite(g_slow):
@@ -162,7 +196,7 @@ def tune(
         rows.append({
             "sensor": name, "unit": model.config[name].unit, "val_max": hi, "val_min": lo, "H": H,
             "max_fast": fmax, "max_slow": smax, "p999_fast": float(np.quantile(
-                np.abs(R_fast[use, i]), 0.999)),
+                np.abs(R_fast[ok, i]), 0.999)),
             "factor_fast": fast_factor, "factor_slow": ks, "gumbel_fast": g_fast,
             "gumbel_slow": g_slow, "T_fast": float(Tf[i]),
             "T_slow": float(Ts[i]),
