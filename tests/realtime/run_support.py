@@ -56,19 +56,19 @@ def drain(bus, timeout: float = 0.05) -> list[can.Message]:
     return out
 
 
-def dm1s(msgs, sa: int = SA) -> list[tuple[float, DM1]]:
-    """Every DM1 (single frame or BAM) from ``sa`` in ``msgs``: (bus time, DM1)."""
+def dm1s(msgs, sa: int = SA, pgn: int = PGN_DM1) -> list[tuple[float, DM1]]:
+    """Every DM1 (single frame or BAM) from ``sa`` in ``msgs``: (bus time, DM1); with ``pgn``
+    another message of its layout (DM2)."""
     r = BamReassembler()
     out = []
     for m in msgs:
         if m.arbitration_id & 0xFF != sa:
             continue
-        pgn = pgn_of(m.arbitration_id)
-        if pgn == PGN_DM1:
+        if pgn_of(m.arbitration_id) == pgn:
             out.append((m.timestamp, DM1.from_bytes(bytes(m.data))))
         else:
             got = r.feed(m.arbitration_id, bytes(m.data), m.timestamp)
-            if got is not None and got[1] == PGN_DM1:
+            if got is not None and got[1] == pgn:
                 out.append((m.timestamp, DM1.from_bytes(got[2])))
     return out
 

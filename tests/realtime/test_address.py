@@ -462,23 +462,6 @@ def test_engine_claims_address_0_answers_requests_and_goes_silent_when_it_loses(
     assert eng.claimer.lost and eng.suppressed > 0 and res.frames == len(engine_frames)
 
 
-def _dm2s(msgs, sa: int = SA):
-    from sfdia.realtime.dm1 import DM1
-    from sfdia.realtime.j1939 import PGN_DM2
-    from sfdia.realtime.transport import BamReassembler
-
-    r, out = BamReassembler(), []
-    for m in msgs:
-        if m.arbitration_id & 0xFF != sa:
-            continue
-        if pgn_of(m.arbitration_id) == PGN_DM2:
-            out.append((m.timestamp, DM1.from_bytes(bytes(m.data))))
-        done = r.feed(m.arbitration_id, bytes(m.data), m.timestamp)
-        if done is not None and done[1] == PGN_DM2:
-            out.append((m.timestamp, DM1.from_bytes(done[2])))
-    return out
-
-
 def test_run_serves_dm2_dm3_and_dm11_like_a_diagnostic_tool_expects(tmp_path):
     """A service tool on the bus: DM2 lists a code that was active, DM3 clears it, DM11 (after
     a 'repair' that did not happen) clears the latched BP, which stays accommodated (its residual
@@ -496,7 +479,7 @@ def test_run_serves_dm2_dm3_and_dm11_like_a_diagnostic_tool_expects(tmp_path):
     log = tmp_path / "st.parquet"
     run = run_monitor(140.0, faults=[f"BP:step:20:{BP_H}:end_s=30", f"BP:step:60:{BP_H}"],
                       bus_wrapper=lambda b: _Injector(b, extra), status_log=log)
-    dm2 = _dm2s(run.heard)
+    dm2 = dm1s(run.heard, pgn=PGN_DM2)
     assert [round(t - T0) for t, _ in dm2] == [50, 54]
     first, second = dm2[0][1], dm2[1][1]
     assert [(d.spn, d.oc) for d in first.dtcs] == [(102, 1)]  # BP, active once, not now
