@@ -353,7 +353,7 @@ def test_commissioning_per_log(wd, tmp_path, capsys):
     assert rc_of(["validate", "--model", str(wd / "model"), str(wd / "step.csv"), "--out",
                   str(tmp_path / "o.parquet"), "--summary", str(summ),
                   "--commission-s", "60"]) == 0
-    assert "commissioning: " in capsys.readouterr().out
+    assert "commissioning (60 s after the warm-up, applied): " in capsys.readouterr().out
     f = json.loads(summ.read_text())["files"][0]
     com = f["commissioning"]
     assert com["applied"] and com["commission_s"] == 60.0

@@ -81,10 +81,20 @@ def test_commissioning_reports_operation_outside_the_stretch():
     S[100:, 1] = 5.0 + 1.1 * S[100:, 0]
     sch = Scheme(pair_model(), BASE.with_(commission_s=COM))
     sch.run(S, t)
-    m1 = sch.commissioning()["sensors"]["M1"]
+    com = sch.commissioning()
+    m1 = com["sensors"]["M1"]
     hi = S[:60, 0].max()
     assert m1["outside_share"] == pytest.approx(np.mean(S[60:, 0] > hi))
     assert m1["outside_share"] > 0.3
+    # and warns, naming the sensor and the share
+    assert len(com["warnings"]) == 1
+    assert com["warnings"][0].startswith(
+        f"M1: the estimate was outside the commissioned range {100 * m1['outside_share']:.0f} %")
+    # the stretch that saw the whole operating range: no warning
+    S2, t2 = engine()
+    sch2 = Scheme(pair_model(), BASE.with_(commission_s=COM))
+    sch2.run(S2, t2)
+    assert sch2.commissioning()["warnings"] == []
 
 
 def test_commissioning_streaming_equals_batch():

@@ -137,3 +137,17 @@ config_option = click.option(
     "--config", "config_name", default="hdde9", show_default=True,
     help="Sensor configuration: a built-in name or a TOML file.",
 )
+
+
+def commissioning_lines(com: dict, what: str = "") -> list[str]:
+    """The commissioning report (``Scheme.commissioning()``, a result's or a summary's
+    ``commissioning`` block) as text lines: the corrections with their coverage, then warnings."""
+    head = f"commissioning ({com['commission_s']:g} s after the warm-up{what}"
+    if not com["applied"]:
+        return [head + ", not finished: no correction)"]
+    corr = ", ".join(
+        f"{n} G <- {v['residual_bank']['a']:.4g} + {v['residual_bank']['b']:.4f}·G"
+        + (f" (outside the stretch's range {100 * v['outside_share']:.0f} % of the time since)"
+           if v.get("outside_share") else "")
+        for n, v in com["sensors"].items())
+    return [f"{head}, applied): {corr}"] + [f"  warning: {w}" for w in com.get("warnings", [])]

@@ -61,13 +61,10 @@ def command(model_dir, scenario_path, json_out, plots_dir) -> None:
                   f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "
                   f"{r['false_learning_stops']}")
     if r.get("commissioning"):
-        c = r["commissioning"]
-        console.print(f"commissioning ({c['commission_s']:g} s after the warm-up, "
-                      f"{'applied' if c['applied'] else 'not finished'}): " + ", ".join(
-                          f"{n} G ← {v['residual_bank']['a']:.3g} + {v['residual_bank']['b']:.3f}·G"
-                          + (f" (outside the stretch's range {100 * v['outside_share']:.0f} % of "
-                             "the time since)" if v.get("outside_share") else "")
-                          for n, v in c["sensors"].items()), soft_wrap=True)
+        from sfdia.cli.common import commissioning_lines
+
+        for line in commissioning_lines(r["commissioning"]):
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
     if r.get("engine") and r["faults"]:
         e = r["engine"]
         console.print("engine vs. baseline: " + ", ".join(

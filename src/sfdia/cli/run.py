@@ -155,12 +155,9 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
     for line in summary_lines(summary):
         console.print(line, markup=False, highlight=False)
     if commission_s:
-        com = scheme.commissioning()
-        state = "applied" if com["applied"] else "not finished: no correction"
-        console.print(f"commissioning ({commission_s:g} s after the warm-up, {state}): " + ", ".join(
-            f"{n} G <- {v['residual_bank']['a']:.4g} + {v['residual_bank']['b']:.4f}·G"
-            + (f" (outside the stretch's range {100 * v['outside_share']:.0f} % of the time since)"
-               if v.get("outside_share") else "")
-            for n, v in com["sensors"].items()), markup=False, highlight=False, soft_wrap=True)
+        from sfdia.cli.common import commissioning_lines
+
+        for line in commissioning_lines(scheme.commissioning()):
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
     if summary.scheme_error:
         raise click.exceptions.Exit(1)

@@ -22,7 +22,14 @@ from typing import Any
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import check_output, console, err_console, parse_address, quiet
+from sfdia.cli.common import (
+    check_output,
+    commissioning_lines,
+    console,
+    err_console,
+    parse_address,
+    quiet,
+)
 from sfdia.errors import ConfigError, ModelError, SfdiaError
 
 OUT_FORMATS = {"parquet": ".parquet", "csv": ".csv", "mf4": ".mf4"}
@@ -245,13 +252,8 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
                 console.print(f"  note: {n}", markup=False, highlight=False)
             com = s.get("commissioning")
             if com:
-                console.print("  commissioning: " + ("; ".join(
-                    f"{n} G <- {v['residual_bank']['a']:.4g} + {v['residual_bank']['b']:.4f}·G"
-                    + (f" (outside the stretch's range {100 * v['outside_share']:.0f} %)"
-                       if v.get("outside_share") else "")
-                    for n, v in com["sensors"].items()) if com["applied"]
-                    else "not finished (the log is shorter): no correction"),
-                    markup=False, highlight=False, soft_wrap=True)
+                for line in commissioning_lines(com):
+                    console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
             if hygiene:
                 console.print(f"  hygiene: {s['hygiene']['notes'][0].removeprefix('hygiene: ')}",
                               markup=False, highlight=False)

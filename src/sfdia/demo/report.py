@@ -267,13 +267,16 @@ def _aged_section(res: DemoResult) -> str:
                if v.get("outside_share") else "")
             for n, v in com["sensors"].items()))
         rows.append([r.name, len(fa), where + (" …" if len(fa) > 6 else ""), corr or "—"])
+    warn = [w for r in runs for w in (r.result.get("commissioning") or {}).get("warnings", [])]
+    notes = "".join(f"\n\nWarning of the commissioned run: {w}." for w in warn)
     return ("## An engine the models never saw\n\nThe same WHTC on the built-in engine's *aged* "
             "variant (turbocharger efficiencies −6 %, EGR cooler fouled, oil and fuel pumps "
             "worn), closed loop, no fault: deciding from the end of the warm-up, and with "
             "commissioning (the first seconds after the warm-up declared healthy, then each "
             "estimate re-calibrated to this engine; docs/scheme.md). Check: commissioning never "
             "gives more false accommodations than deciding at once.\n\n"
-            + _table(["run", "false accommodations", "where", "commissioning correction"], rows))
+            + _table(["run", "false accommodations", "where", "commissioning correction"], rows)
+            + notes)
 
 
 def _verdict(res: DemoResult) -> str:

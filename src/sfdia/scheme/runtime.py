@@ -40,6 +40,11 @@ class StepStatus:
     learning: bool
 
 
+#: share of the samples after a commissioning stretch with the estimate outside the range the
+#: stretch covered, above which the commissioning report warns
+COVERAGE_WARN_SHARE = 0.10
+
+
 class Scheme:
     """SFDIA on one model. ``settings`` and ``thresholds`` default to those stored in the model."""
 
@@ -354,10 +359,20 @@ class Scheme:
                     "samples_after": int(after),
                     "outside_share": float(f[KN.S_COUT, i] / after) if after else None}
 
+        sensors = {n: sensor(i) for i, n in enumerate(self.monitored)}
+        # the correction was fitted on the stretch: where operation has mostly left the range it
+        # covered, it extrapolates; say so, with what to do
+        warnings = [
+            f"{n}: the estimate was outside the commissioned range {100 * v['outside_share']:.0f} % "
+            "of the time since; the correction extrapolates there (commission over a stretch "
+            "that covers the operating range, e.g. with motorway driving)"
+            for n, v in sensors.items()
+            if v["outside_share"] is not None and v["outside_share"] > COVERAGE_WARN_SHARE]
         return {
             "commission_s": float(self._fp[KN.F_COMMISSION]),
             "applied": bool(self._gflags[1]),
-            "sensors": {n: sensor(i) for i, n in enumerate(self.monitored)},
+            "sensors": sensors,
+            "warnings": warnings,
         }
 
     def clear_decisions(self, sensors: Sequence[str] | None = None) -> list[str]:
