@@ -180,9 +180,12 @@ class ValidationCore:
         """True when sfdia may send its own frames at bus time ``t``."""
         return self.claimer is None or self.claimer.may_send(t)
 
-    def _claim_feed(self, t: float, can_id: int, data: bytes) -> list[Frame]:
+    def _claim_feed(self, t: float, can_id: int, data: bytes,
+                    pgn: int | None = None) -> list[Frame]:
         """Network management: the claimer's answers (and its delayed ones due by ``t``), and
-        requests for the PGNs sfdia sends."""
+        requests for the PGNs sfdia sends (``pgn``: the frame's, if already known)."""
+        if pgn is None:
+            pgn = pgn_of(can_id)
         c = self.claimer
         out: list[tuple[int, bytes]] = []
         if c is not None:
@@ -190,7 +193,7 @@ class ValidationCore:
             out = c.feed(t, can_id, data) + c.due(t)
             if c.address is not None and c.address != before:
                 self._set_sa(c.address)
-        if pgn_of(can_id) == PGN_REQUEST:
+        if pgn == PGN_REQUEST:
             out += self._answer_request(t, can_id, data)
         return [(t, cid, d) for cid, d in out]
 
@@ -250,8 +253,9 @@ class ValidationCore:
         if self.t_first is None:
             self.t_first = t
             self.sampler.start_t = t
-        out: list[Frame] = (self._claim_feed(t, can_id, data)
-                            if self.claimer is not None or pgn_of(can_id) == PGN_REQUEST else [])
+        pgn = pgn_of(can_id)  # once per frame: network management and the publication below
+        out: list[Frame] = (self._claim_feed(t, can_id, data, pgn)
+                            if self.claimer is not None or pgn == PGN_REQUEST else [])
         later = []
         for tau in self.clock.due(t):
             if tau < t:
@@ -259,10 +263,8 @@ class ValidationCore:
             else:
                 later.append(tau)
         self.sampler.feed(t, can_id, data)
-        if self._pub_pgns and (can_id & 0xFF) != self.opt.sa:
-            pgn = pgn_of(can_id)
-            if pgn in self._fresh:
-                self._fresh[pgn] = True
+        if self._pub_pgns and (can_id & 0xFF) != self.opt.sa and pgn in self._fresh:
+            self._fresh[pgn] = True
         for tau in later:
             out += self._step(tau)
         self.t_last = t if self.t_last is None else max(self.t_last, t)
