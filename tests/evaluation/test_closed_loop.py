@@ -80,22 +80,30 @@ def test_commissioning_removes_the_false_accommodations_of_an_aged_engine(plant_
     healthy, re-calibrated) removes them, and a real BP step afterwards is still caught."""
     d = plant_model
     out = {}
-    for com in (0.0, 300.0):
-        for fault in ("", '[[fault]]\nsensor = "BP"\nmode = "step"\nstart_s = 500.0\n'
-                          'amplitude_pct_range = 25.0\n'):
-            p = d / f"aged_{com:g}_{bool(fault)}.toml"
-            p.write_text(f"""
+    for adapt in ("seed", "protected"):
+        for com in (0.0, 300.0):
+            for fault in ("", '[[fault]]\nsensor = "BP"\nmode = "step"\nstart_s = 500.0\n'
+                              'amplitude_pct_range = 25.0\n'):
+                p = d / f"aged_{adapt}_{com:g}_{bool(fault)}.toml"
+                p.write_text(f"""
 [data]
 plant = {{ cycle = "whtc", seed = 4, duration_s = 900.0, variant = "aged" }}
 rate_hz = 10.0
 closed_loop = true
 [scheme]
 commission_s = {com}
+adaptation = "{adapt}"
 {fault}""")
-            rj = d / f"aged_{com:g}_{bool(fault)}.json"
-            assert main(["evaluate", "--model", str(d / "model"), "--scenario", str(p),
-                         "--json", str(rj)]) == 0
-            out[com, bool(fault)] = json.loads(rj.read_text())
+                rj = d / f"aged_{adapt}_{com:g}_{bool(fault)}.json"
+                assert main(["evaluate", "--model", str(d / "model"), "--scenario", str(p),
+                             "--json", str(rj)]) == 0
+                key = (com, bool(fault)) if adapt == "seed" else (adapt, com, bool(fault))
+                out[key] = json.loads(rj.read_text())
+    # the protected adaptation learns nothing in the first minute after the stretch (samples
+    # wait confirm_s before they are learned): commissioning still removes most of them
+    n_prot = [len(out["protected", c, False]["false_accommodations"]) for c in (0.0, 300.0)]
+    assert n_prot[0] >= 1 and n_prot[1] < n_prot[0]
+    assert out["protected", 300.0, True]["faults"][0]["accommodated_s"] < 5.0
     assert len(out[0.0, False]["false_accommodations"]) >= 1
     assert out[300.0, False]["false_accommodations"] == []
     com = out[300.0, False]["commissioning"]

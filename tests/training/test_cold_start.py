@@ -117,10 +117,10 @@ def test_a_restart_after_a_soak_is_calibrated_as_a_recording_of_its_own(data, mo
     np.testing.assert_allclose(th.T_fast, 1.25 * np.nanmax(whole, axis=0))
 
 
-def _accommodated(model, tab, fault):
+def _accommodated(model, tab, fault, **settings):
     names = CFG.names
     S = inject(tab.t, tab.array(names), names, [fault] if fault else [], seed=0)
-    trace = Scheme(model, model.settings, rate_hz=RUN).run(S, tab.t)
+    trace = Scheme(model, model.settings.with_(**settings), rate_hz=RUN).run(S, tab.t)
     m = run_metrics(trace, [fault] if fault else [], tab.array([f"{n}_true" for n in names]))
     return m
 
@@ -138,7 +138,8 @@ def test_warmup_inputs_keep_the_coolant_threshold_tight_and_catch_ct_steps_at_on
     # on FP, on the cold-start run)
     for tab in (cold, hot):
         assert _accommodated(warm, tab, None)["false_accommodations"] == []
-    assert len(_accommodated(static, cold, None)["false_accommodations"]) >= 1
+    # (with the seed's online learning; the protected adaptation happens to ride this one out)
+    assert len(_accommodated(static, cold, None, adaptation="seed")["false_accommodations"]) >= 1
     amp = 0.25 * warm.ranges()["CT"]  # 25 % of the validation range: 23.8 °C
     for t0 in (300.0, 1300.0):  # during the warm-up (CT ≈ 39 °C) and on the warm engine
         f = Fault("CT", "step", t0, amplitude=amp)
@@ -146,19 +147,24 @@ def test_warmup_inputs_keep_the_coolant_threshold_tight_and_catch_ct_steps_at_on
         d_static = _accommodated(static, cold, f)["faults"][0]["accommodated_s"]
         assert d_warm is not None and d_warm < 1.0
         assert d_static is None or d_static > d_warm
-    # during the warm-up the static map needs more than a minute (81 s)
+    # during the warm-up the static map with the seed's online learning needs more than a
+    # minute (81 s: it learns the step); the protected adaptation does not learn it
     f = Fault("CT", "step", 300.0, amplitude=amp)
-    assert _accommodated(static, cold, f)["faults"][0]["accommodated_s"] > 60.0
+    assert _accommodated(static, cold, f, adaptation="seed")["faults"][0]["accommodated_s"] > 60.0
+    assert _accommodated(static, cold, f)["faults"][0]["accommodated_s"] < 5.0
 
 
 def test_the_limit_a_slow_ct_ramp_is_caught_late_or_never(data, models):
     """What still does not work: a CT ramp of 23.8 °C over 300 s on the warm engine. The warm-up
     inputs' estimate follows CT's own recent past (a drift as slow as a warm-up looks like one);
-    the static map's threshold is 11.6 °C. Neither accommodates it before 200 s."""
+    the static map's threshold is 11.6 °C. Neither accommodates it before 100 s (before 200 s
+    with the seed's online learning, which learns part of the drift)."""
     _, _, _, hot = data
     for model in models:
         f = Fault("CT", "ramp", 900.0, amplitude=0.25 * model.ranges()["CT"], ramp_s=300.0)
         d = _accommodated(model, hot, f)["faults"][0]["accommodated_s"]
+        assert d is None or d > 100.0
+        d = _accommodated(model, hot, f, adaptation="seed")["faults"][0]["accommodated_s"]
         assert d is None or d > 200.0
 
 

@@ -163,13 +163,16 @@ def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:
     nets = doc.get("networks")
     if isinstance(nets, list) and all(isinstance(n, dict) for n in nets):
         tab = RichTable(title="networks", title_justify="left")
-        for col in ("bank", "sensor", "inputs", "neurons", "E1", "E2", "λ"):
-            tab.add_column(col, justify="left" if col in ("bank", "sensor") else "right")
+        for col in ("bank", "sensor", "family", "inputs", "neurons", "E1", "E2", "λ", "ridge"):
+            tab.add_column(col, justify="left" if col in ("bank", "sensor", "family") else "right")
         for n in nets:
             hyper = n.get("hyper") or {}
-            tab.add_row(str(n.get("bank", "")), str(n.get("sensor", "")),
+            fam = str(n.get("family", "emran"))
+            rbf = "emran" in fam
+            tab.add_row(str(n.get("bank", "")), str(n.get("sensor", "")), fam,
                         str(len(n.get("inputs") or [])), str(n.get("neurons", "")),
-                        _g(hyper.get("E1")), _g(hyper.get("E2")), _g(hyper.get("lam")))
+                        _g(hyper.get("E1")) if rbf else "—", _g(hyper.get("E2")) if rbf else "—",
+                        _g(hyper.get("lam")) if rbf else "—", _g(n.get("ridge")))
         console.print(tab)
         shown |= {"networks", "features", "feature_names", "scaling", "memory_bytes"}
     th = doc.get("thresholds")

@@ -57,14 +57,20 @@ def parse_settings(items: tuple[str, ...]) -> dict:
 
 
 def train_summary_table(rows: list[dict]) -> RichTable:
-    tab = RichTable(title="Estimators (validation RMS % of range, seed eq. 26)")
-    for col in ("bank", "sensor", "inputs", "E1", "E2", "λ", "neurons", "RMS % val", "linear only",
-                "RMS % train"):
-        tab.add_column(col, justify="right" if col not in ("bank", "sensor") else "left")
+    tab = RichTable(title="Estimators (validation RMS % of range, seed eq. 26; detection peak "
+                          "max(|slow|, 0.75·|fast|) where the residual bank is chosen by it)")
+    for col in ("bank", "sensor", "family", "inputs", "E1", "E2", "λ", "ridge", "neurons",
+                "RMS % val", "linear only", "RMS % train", "peak val"):
+        tab.add_column(col, justify="right" if col not in ("bank", "sensor", "family") else "left")
     for r in rows:
-        tab.add_row(r["bank"], r["sensor"], str(r["inputs"]), f"{r['E1']:g}", f"{r['E2']:g}",
-                    f"{r['lambda']:g}", str(r["neurons"]), f"{r['rms_pct_val']:.2f}",
-                    f"{r['rms_pct_val_linear']:.2f}", f"{r['rms_pct_train']:.2f}")
+        rbf = "emran" in r.get("family", "emran")
+        peak = r.get("peak_val")
+        tab.add_row(r["bank"], r["sensor"], r.get("family", "emran"), str(r["inputs"]),
+                    f"{r['E1']:g}" if rbf else "—", f"{r['E2']:g}" if rbf else "—",
+                    f"{r['lambda']:g}" if rbf else "—", f"{r.get('ridge', 0):g}",
+                    str(r["neurons"]), f"{r['rms_pct_val']:.2f}",
+                    f"{r['rms_pct_val_linear']:.2f}", f"{r['rms_pct_train']:.2f}",
+                    "—" if peak is None or not math.isfinite(peak) else f"{peak:.3g}")
     return tab
 
 
@@ -124,8 +130,16 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 @click.option("--set", "sets", multiple=True, metavar="KEY[@SENSOR]=VALUE",
               help="Scheme setting stored with the model, e.g. omega_slow=0.1, or for one "
                    "monitored sensor, e.g. persist_s@COOLANT_TEMPERATURE=2 (repeatable).")
+@click.option("--family", "families", default="emran", show_default=True,
+              help="Comma-separated estimator families each network may take: emran (the "
+                   "seed's ADALINE + EMRAN), ridge, poly2 (quadratic ridge), poly2+emran.")
+@click.option("--select", type=click.Choice(["rms", "detection"]), default="rms",
+              show_default=True,
+              help="How each network is chosen: lowest validation RMS %, or (detection) the "
+                   "residual bank by its lowest nominal detection peak (docs/scheme.md).")
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, n_max, passes, jobs,
-            logic, tune, tune_method, own_history, hygiene, warmup_inputs, sets) -> None:
+            logic, tune, tune_method, own_history, hygiene, warmup_inputs, sets, families,
+            select) -> None:
     """Fit the residual and approximation banks on fault-free DATA files."""
     from sfdia.io.load import load_many
     from sfdia.nets import EmranConfig
@@ -157,6 +171,14 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     g = SearchGrid(parse_floats(e1, "E1") or g.E1, parse_floats(e2, "E2") or g.E2,
                    parse_floats(lam, "lambda") or g.lam)
     g.check()
+    from sfdia.nets.estimator import check_family
+
+    try:
+        fams = [check_family(f.strip()) for f in families.split(",") if f.strip()]
+    except ConfigError as exc:
+        raise ConfigError(f"--family: {exc}") from None
+    if not fams or len(set(fams)) != len(fams):
+        raise ConfigError(f"--family: expected distinct family names, got {families!r}")
     first = load_many(list(data[:1]), cfg, rate_hz) if rate_hz else None
     if rate_hz is None:
         from sfdia.io.load import load_data
@@ -200,11 +222,12 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
         va_mask = hygiene_mask(list(val), cfg, rate_hz)
         console.print(f"hygiene: training on {int(tr_mask.sum())} of {len(tr_mask)} samples, "
                       f"validating on {int(va_mask.sum())} of {len(va_mask)}")
-    with progress_bar("EMRAN search", len(g.points()) * 2 * len(cfg.monitored)) as upd:
+    with progress_bar("estimator search") as upd:
         res = train(tr, va, cfg, rate_hz=rate_hz, features=feats, grid=g,
                     base=EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=n_max),
                     settings=settings, passes=passes, feature_search=feature_search, n_jobs=jobs,
-                    progress=upd, train_mask=tr_mask, val_mask=va_mask, own_history=own_history)
+                    progress=upd, train_mask=tr_mask, val_mask=va_mask, own_history=own_history,
+                    families=fams, select=select)
     model = res.model
     for label in ("train", "val"):
         bad = model.training.get(f"{label}_out_of_range") or {}

@@ -6,8 +6,10 @@
 2. Two models, each trained with the EMRAN hyper-parameter search and tuned:
    *seed* — the seed's static inputs, its threshold rule (1.1 / 1.2 / 1.15 × max|fast|) and logics
    (FM1/FM2 latch at once, FM3 at the third pulse);
-   *ours* — history inputs (low-pass copies of load-related signals), our calibration and the
-   unified episode logic.
+   *ours* — history inputs (low-pass copies of load-related signals), every network choosing
+   its estimator family (the seed's EMRAN, ridge, quadratic ridge, quadratic ridge + EMRAN) —
+   the residual bank by its nominal detection peak, the approximation bank by RMS —, our
+   calibration, the unified episode logic and the protected online adaptation.
 3. The experiment matrix closed-loop on a hot WHTC at 10 Hz: fault-free baseline (EMS on the raw
    sensors), nominal runs with the scheme in the loop, a BP step alone without and with
    accommodation (seed Table 17 against Table 26), and — as in the seed's real-time test, one run
@@ -69,6 +71,9 @@ class DemoConfig:
                           lam=(0.3, 0.6, 1.0))
 
 
+#: the estimator families the *ours* model's networks choose from, and how (training.fit)
+OURS_FAMILIES = ("emran", "ridge", "poly2", "poly2+emran")
+OURS_SELECT = "detection"
 #: nominal hours per expected false alarm for our calibration's extreme-value floor
 OURS_TARGET_HOURS = 10.0
 #: commissioning stretch of the aged-engine run (the WHTC's urban part, after the warm-up)
@@ -191,7 +196,9 @@ class Demo:
                "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
                "sfdia": __version__, "plant": _code_hash(), "train_s": cfg.train_s,
                "val_s": cfg.val_s, "seed": cfg.seed, "feature_search": bool(feats),
-               "target_hours": OURS_TARGET_HOURS if variant == "ours" else None}
+               "target_hours": OURS_TARGET_HOURS if variant == "ours" else None,
+               "families": list(OURS_FAMILIES) if variant == "ours" else ["emran"],
+               "select": OURS_SELECT if variant == "ours" else "rms"}
         path = self.cache / "models" / f"{variant}-{_key(doc)}"
         t0 = time.perf_counter()
         if (path / "manifest.json").exists():
@@ -200,8 +207,11 @@ class Demo:
             self.stages.append(Stage(f"model: {variant}", time.perf_counter() - t0, True, str(path)))
             return model, None, rows
         hdde9 = load_config("hdde9")
+        ours = variant == "ours"
         res = train(tr, va, hdde9, rate_hz=cfg.data_rate_hz, features=feats, grid=grid,
                     feature_search=bool(feats),
+                    families=OURS_FAMILIES if ours else ("emran",),
+                    select=OURS_SELECT if ours else "rms",
                     settings=SchemeSettings.preset("seed-latch" if variant == "seed" else "unified"),
                     progress=lambda d, n, lab: self.progress(f"training ({variant}): {lab}", d, n))
         if variant == "seed":

@@ -131,13 +131,22 @@ def _models_section(res: DemoResult) -> str:
                 else:
                     rms = m.training.get("rms_pct_val", {}).get(f"{bank}.{s}")
                 c = est.config
-                row += [rms, est.neurons, f"{c.E1:g}/{c.E2:g}/{c.lam:g}"]
+                hyper = f"{c.E1:g}/{c.E2:g}/{c.lam:g}" if est.has_rbf else f"α {est.ridge:g}"
+                row += ([rms, est.neurons, hyper] if variant == "seed"
+                        else [est.family, rms, est.neurons, hyper])
             rows.append(row)
     head = ["bank", "sensor", "RMS % (seed paper)", "neurons (seed paper)", "E1/E2/λ (seed paper)",
-            "RMS % (our seed-style)", "neurons", "E1/E2/λ", "RMS % (ours)", "neurons", "E1/E2/λ"]
+            "RMS % (our seed-style)", "neurons", "E1/E2/λ", "family (ours)", "RMS % (ours)",
+            "neurons", "E1/E2/λ or ridge α"]
     return ("## Estimators (seed Tables 4, 6, 33, 34)\n\nValidation RMS % of range (seed eq. 26). "
-            "*seed-style*: the seed's static inputs; *ours*: each network with or without the "
-            f"history inputs ({', '.join(res.config.features)}), whichever validates better.\n\n"
+            "*seed-style*: the seed's static inputs and its ADALINE + EMRAN network; *ours*: each "
+            f"network with or without the history inputs ({', '.join(res.config.features)}) and "
+            "in the estimator family (emran: the seed's network; ridge, poly2: linear and "
+            "quadratic ridge regression; poly2+emran: quadratic ridge with an EMRAN network on "
+            "what it leaves) that does its job best on the validation data — the residual bank "
+            "by its nominal detection peak (what T_slow is scaled from), the approximation bank "
+            "by RMS. The choice is made on the validation data the thresholds are calibrated on; "
+            "the test runs below are on cycles that played no part in it.\n\n"
             + _table(head, rows))
 
 

@@ -1,10 +1,26 @@
-"""The hybrid ADALINE + EMRAN estimator of one output (seed eq. 11): ŷ = ŷ_lin(x) + ŷ_rbf(x).
+"""The estimators of one output: ŷ = ŷ_lin(x) + ŷ_rbf(x) (seed eq. 11, and its families).
+
+Every estimator of the scheme has this one shape: a linear-in-parameters part over a basis
+(:mod:`sfdia.nets.basis`) plus an optional EMRAN RBF network on what the linear part leaves. The
+*family* names the combination (:data:`FAMILIES`):
+
+* ``emran`` — the seed's hybrid: ADALINE (affine, least squares) + EMRAN RBF network, exactly;
+* ``ridge`` — affine ridge regression, no RBF;
+* ``poly2`` — quadratic ridge regression (every product of two inputs), no RBF;
+* ``poly2+emran`` — quadratic ridge + EMRAN RBF network on its residual.
+
+One interface for all (the discipline of scikit-learn and river): hyper-parameters only in the
+constructor (``n_inputs``, ``config``, ``family``, ``ridge``), learned state private to the object
+and saved/restored by :meth:`HybridEstimator.state` / :meth:`HybridEstimator.from_state`;
+``fit(X, y)`` offline, ``predict(X)`` pure, ``learn(X, y, t)`` the sequential online pass. The
+scheme's compiled step evaluates the same arrays (``p``, basis kind, RBF state), so an estimator
+of any family behaves the same in a batch call and inside the step.
 
 Works in *scaled* units: the caller (a bank of estimators) scales inputs and target to [0, 1] over
 the training data, because the thresholds E1 and E2 only make sense on inputs of order one.
-Hyper-parameters live in :class:`EmranConfig` (names as in the seed: E1, E2, E3, λ); learned state
-(ADALINE weights ``p``, RBF centres ``c``, widths ``sig``, weights ``w``, count ``N``, filtered
-error ``ef``) in :class:`HybridEstimator`.
+Hyper-parameters of the RBF part live in :class:`EmranConfig` (names as in the seed: E1, E2, E3,
+λ); learned state (basis weights ``p``, RBF centres ``c``, widths ``sig``, weights ``w``, count
+``N``, filtered error ``ef``) in :class:`HybridEstimator`.
 """
 
 from __future__ import annotations
@@ -14,9 +30,25 @@ from typing import Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError
+from sfdia.errors import ConfigError, DataError
 from sfdia.nets import emran as K
-from sfdia.nets.adaline import adaline_predict_batch, fit_adaline
+from sfdia.nets.basis import basis_kind, basis_predict_batch, basis_size, fit_basis
+
+#: estimator families: name → (basis of the linear part, with an EMRAN RBF part)
+FAMILIES: dict[str, tuple[str, bool]] = {
+    "emran": ("affine", True),
+    "ridge": ("affine", False),
+    "poly2": ("quadratic", False),
+    "poly2+emran": ("quadratic", True),
+}
+#: the seed's ADALINE: least squares with a ridge term only to stay well posed
+LSQ_RIDGE = 1e-9
+
+
+def check_family(family: str) -> str:
+    if family not in FAMILIES:
+        raise ConfigError(f"estimator family {family!r}; allowed: {', '.join(FAMILIES)}")
+    return family
 
 
 @dataclass(frozen=True)
@@ -99,18 +131,28 @@ class EmranConfig:
 
 
 class HybridEstimator:
-    """ADALINE + EMRAN RBF network for one output, in scaled units.
+    """One estimator of any family (module docstring), in scaled units.
 
-    ``fit`` solves the ADALINE by least squares, then runs one (or more) sequential EMRAN passes on
-    what the linear part leaves. ``predict`` is a pure batch forward pass.
+    ``fit`` solves the linear part by (ridge) least squares, then, for a family with an RBF part,
+    runs one (or more) sequential EMRAN passes on what the linear part leaves. ``predict`` is a
+    pure batch forward pass. ``ridge`` is the relative ridge penalty of the linear part
+    (:func:`sfdia.nets.basis.fit_basis`; default: plain least squares, the seed's ADALINE).
     """
 
-    def __init__(self, n_inputs: int, config: EmranConfig | None = None) -> None:
+    def __init__(self, n_inputs: int, config: EmranConfig | None = None, family: str = "emran",
+                 ridge: float = LSQ_RIDGE) -> None:
         self.config = config or EmranConfig()
+        self.family = check_family(family)
+        if not (isinstance(ridge, int | float) and np.isfinite(ridge) and ridge >= 0):
+            raise ConfigError(f"estimator ridge: expected a number ≥ 0, got {ridge!r}")
+        self.ridge = float(ridge)
         self.n_inputs = int(n_inputs)
+        self.kind = basis_kind(FAMILIES[family][0])
+        self.has_rbf = FAMILIES[family][1]
         n_max = int(self.config.n_max)
-        self.p = np.zeros(self.n_inputs + 1)
+        self.p = np.zeros(basis_size(self.kind, self.n_inputs))
         # initial state (emran.md): one neuron at 0 with σ = 1e-4 and w = 0 contributes nothing
+        # (a family without an RBF part keeps exactly that neuron)
         self.cT = np.zeros((self.n_inputs, n_max))  # centres, input-major (see nets.emran)
         self.sig = np.full(n_max, K.SIGMA_MIN)
         self.isig = K.inverse_widths(self.sig)  # 1/(2σ²), kept in step with sig by the kernels
@@ -125,7 +167,20 @@ class HybridEstimator:
 
     @property
     def neurons(self) -> int:
-        return int(self.count[0])
+        return int(self.count[0]) if self.has_rbf else 0
+
+    def online_vector(self, eta: float | None = None) -> np.ndarray:
+        """The EMRAN kernel's parameter vector for online learning at rate ``eta``; for a family
+        without an RBF part one that never grows nor updates (its RBF part stays empty)."""
+        P = self.config.vector(eta)
+        if not self.has_rbf:
+            P[K.P_E1] = np.inf
+            P[K.P_ETA_W] = P[K.P_ETA_S] = P[K.P_ETA_C] = 0.0
+        return P
+
+    @staticmethod
+    def _usable(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.isfinite(y) & np.all(np.isfinite(X), axis=1)
 
     def fit(
         self,
@@ -134,23 +189,34 @@ class HybridEstimator:
         t: np.ndarray | None = None,
         passes: int = 1,
         mask: np.ndarray | None = None,
+        linear: np.ndarray | None = None,
     ) -> HybridEstimator:
         """Fit on scaled inputs ``X`` (n, n_inputs) and target ``y`` (n,); ``t`` in seconds for the
-        E2 schedule (default: 0.2 s steps, the seed's 5 Hz); ``mask`` marks usable rows."""
+        E2 schedule (default: 0.2 s steps, the seed's 5 Hz); ``mask`` marks usable rows.
+        ``linear``: the linear part's weights when already fitted on the same rows with the same
+        basis and penalty (a search over the RBF part shares one solve)."""
         X = np.ascontiguousarray(X, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
-        ok = np.isfinite(y) & np.all(np.isfinite(X), axis=1)
+        ok = self._usable(X, y)
         if mask is not None:
             ok &= np.asarray(mask, dtype=bool)
-        if ok.sum() < self.n_inputs + 2:
-            from sfdia.errors import DataError
-
-            raise DataError(f"only {int(ok.sum())} usable training samples for {self.n_inputs} inputs")
-        self.p = fit_adaline(X[ok], y[ok])
+        if ok.sum() < self.p.shape[0] + 1:
+            raise DataError(f"only {int(ok.sum())} usable training samples for {self.n_inputs} "
+                            f"inputs ({self.p.shape[0]} weights of the {self.family} family)")
+        if linear is not None:
+            if np.shape(linear) != self.p.shape:
+                raise ConfigError(f"estimator fit: {np.shape(linear)} linear weights given, the "
+                                  f"{self.family} family of {self.n_inputs} inputs has "
+                                  f"{self.p.shape[0]}")
+            self.p = np.array(linear, dtype=np.float64)
+        else:
+            self.p = fit_basis(X[ok], y[ok], self.kind, self.ridge)
+        if not self.has_rbf:
+            return self
         if t is None:
             t = np.arange(X.shape[0]) * 0.2
         Xf = np.where(np.isfinite(X), X, 0.0)
-        y_lin = adaline_predict_batch(Xf, self.p)
+        y_lin = basis_predict_batch(Xf, self.p, self.kind)
         P = self.config.vector()
         for _ in range(int(passes)):
             K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.cT, self.sig,
@@ -158,33 +224,50 @@ class HybridEstimator:
         return self
 
     def learn(self, X: np.ndarray, y: np.ndarray, t: np.ndarray, eta: float | None = None) -> np.ndarray:
-        """Sequential predict-then-learn pass (online adaptation); returns the predictions."""
+        """Sequential predict-then-learn pass (online adaptation of the RBF part); returns the
+        predictions. A row with any NaN input or a NaN target is predicted (NaN where an input is
+        missing) and not learned, so one bad row cannot poison the weights."""
         X = np.ascontiguousarray(X, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
-        y_lin = adaline_predict_batch(X, self.p)
-        learn = np.isfinite(y)
-        return K.emran_pass(X, y, y_lin, np.asarray(t, dtype=np.float64), learn, self.cT,
-                            self.sig, self.isig, self.w, self.count, self.ef,
-                            self.config.vector(eta))
+        ok = self._usable(X, y)
+        Xf = np.where(np.isfinite(X), X, 0.0)
+        y_lin = basis_predict_batch(Xf, self.p, self.kind)
+        out = K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.cT,
+                           self.sig, self.isig, self.w, self.count, self.ef,
+                           self.online_vector(eta))
+        out[~np.all(np.isfinite(X), axis=1)] = np.nan
+        return out
 
     def predict_linear(self, X: np.ndarray) -> np.ndarray:
-        return adaline_predict_batch(np.ascontiguousarray(X, dtype=np.float64), self.p)
+        return basis_predict_batch(np.ascontiguousarray(X, dtype=np.float64), self.p, self.kind)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         X = np.ascontiguousarray(X, dtype=np.float64)
-        return adaline_predict_batch(X, self.p) + K.rbf_predict_batch(
-            X, self.cT, self.isig, self.w, int(self.count[0])
-        )
+        out = basis_predict_batch(X, self.p, self.kind)
+        if self.has_rbf:
+            out += K.rbf_predict_batch(X, self.cT, self.isig, self.w, int(self.count[0]))
+        return out
+
+    def describe(self) -> str:
+        """One line for reports: the family and its size."""
+        size = f"{self.p.shape[0]} weights"
+        if self.has_rbf:
+            size += f", {self.neurons} neurons"
+        return f"{self.family} ({size})"
 
     def state(self) -> dict[str, np.ndarray]:
-        n = self.neurons
+        n = int(self.count[0])
         return {"p": self.p.copy(), "c": self.cT[:, :n].T.copy(), "sig": self.sig[:n].copy(),
                 "w": self.w[:n].copy(), "ef": self.ef.copy()}
 
     @classmethod
-    def from_state(cls, state: dict[str, np.ndarray], config: EmranConfig) -> HybridEstimator:
-        n_inputs = state["p"].shape[0] - 1
-        est = cls(n_inputs, config)
+    def from_state(cls, state: dict[str, np.ndarray], config: EmranConfig, family: str = "emran",
+                   ridge: float = LSQ_RIDGE) -> HybridEstimator:
+        n_inputs = np.asarray(state["c"]).shape[1]
+        est = cls(n_inputs, config, family, ridge)
+        if np.asarray(state["p"]).shape != est.p.shape:
+            raise ConfigError(f"estimator state: {np.asarray(state['p']).shape[0]} basis weights, "
+                              f"the {family} family of {n_inputs} inputs has {est.p.shape[0]}")
         n = state["sig"].shape[0]
         est.p = np.array(state["p"], dtype=np.float64)
         est.cT[:, :n] = np.asarray(state["c"]).T

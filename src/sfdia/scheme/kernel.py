@@ -39,10 +39,25 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    networks to (S − a)/b, so the correction and the networks never learn the same error twice.
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
    monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
-7. *Online learning* of both banks (EMRAN step with the online rate) only while every LE_i = 1,
-   every raw residual of this sample is within 2·T_fast (so the first faulty samples, which the
-   filters have not yet caught, are not learned), nothing has ever latched, every input is valid
-   and (optionally) nothing is accommodated.
+7. *Online learning* (``adaptation``, I_ADAPT), of one of two kinds:
+
+   * ``seed`` (0): both banks learn this sample (EMRAN step with the online rate) while every
+     LE_i = 1, every raw residual of this sample is within 2·T_fast (so the first faulty samples,
+     which the filters have not yet caught, are not learned), nothing has ever latched, every
+     input is valid and (optionally) nothing is accommodated — the seed's scheme, exactly;
+   * ``protected`` (1): the trained networks stay as trained; what adapts is a bounded affine
+     correction of each network's output, δ = θ₀ + θ₁·ŷ (scaled units), clipped to ±B with B a
+     fraction of the sensor's T_slow, fitted by recursive least squares with forgetting. A sample
+     is learned only once it is *confirmed healthy*: it waits ``confirm_s`` seconds in a ring
+     buffer, and is learned only if nothing was suspect for that network from the sample until
+     now. Suspect, for sensor i: LE_i = 0, a raw residual beyond 2·T_fast,i, an episode or latch
+     of i, an invalid value, the training domain left; the residual net of i is gated by sensor
+     i alone (its inputs are trusted sensors), the approximation net of i by every monitored
+     sensor (its inputs are the validated others). So a failure that is detected within
+     ``confirm_s`` is never learned at all, by any network, whatever its size, sign or shape; one
+     that is not (below the thresholds, or a very slow drift) can move an estimate by at most B,
+     which leaves a fault of T_slow + B detectable for ever; and a latch on one sensor stops the
+     learning of that sensor's networks only, so the others keep tracking the engine.
 
 Estimator inputs are *features*: the m sensors followed by q low-pass filtered copies of chosen
 sensors (history features), all scaled to [0, 1] over the training data. While a monitored sensor is
@@ -59,7 +74,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sfdia.nets.adaline import adaline_forward
+from sfdia.nets.basis import basis_forward
 from sfdia.nets.emran import emran_learn, rbf_forward
 
 # integer parameters (iparams)
@@ -70,7 +85,8 @@ I_LEARN_ACC = 3  # 1: learning may continue while a sensor is accommodated (the 
 I_RELEASE_FAST = 4  # 1: episodes end on the fast residual (quicker hand-back), 0: on the slow one
 I_HANDBACK = 5  # 1: outside the training domain (F_DOMAIN), a sensor is handed back, not replaced
 I_INVALID_COUNTS = 6  # 1: an episode opened by an invalid value counts toward n_latch (the seed)
-N_IPARAMS = 7
+I_ADAPT = 7  # online learning: 0 seed (EMRAN step at once), 1 protected (module docstring)
+N_IPARAMS = 8
 # float parameters (fparams)
 F_AFAST = 0  # global values of the per-sensor rows below (the step reads ``sparams``)
 F_ASLOW = 1
@@ -82,6 +98,26 @@ F_DOMAIN = 6  # > 0: no new episode while a raw residual-bank input is this far 
 F_COMMISSION = 7  # seconds after the warm-up of commissioning (0: none)
 F_LATCHWIN = 8  # episodes count toward n_latch only while less than this apart (inf: always)
 N_FPARAMS = 9
+# per-network parameters of the protected correction (lparams, one row per network): columns
+L_BOUND = 0  # B: |δ| ≤ B (scaled units)
+L_FORGET = 1  # RLS forgetting factor per learned sample, exp(−Ts/τ)
+L_P0 = 2  # RLS covariance at the start and its ceiling (1 / prior weight in samples)
+N_LPARAMS = 3
+# per-network state of the protected correction (lstate): columns
+L_TH0 = 0  # δ = θ₀ + θ₁·ŷ
+L_TH1 = 1
+L_P00 = 2  # RLS covariance (symmetric 2×2)
+L_P01 = 3
+L_P11 = 4
+L_SUSPECT = 5  # last time the network's gate was closed (−inf: never)
+L_LEARNED = 6  # samples learned so far
+N_LSTATE = 7
+# global int flags (gflags)
+G_LATCHED = 0  # 1 once anything has latched (seed adaptation: learning off for good)
+G_COMMISSIONED = 1  # 1 once the commissioning correction has been applied
+G_HEAD = 2  # protected adaptation: next slot of the confirmation ring
+G_FILLED = 3  # samples in the ring
+N_GFLAGS = 4
 # per-sensor float parameters (sparams, one column per monitored sensor): rows
 P_AFAST = 0  # fast filter coefficient exp(−ω_fast·Ts)
 P_ASLOW = 1  # slow filter coefficient exp(−ω_slow·Ts)
@@ -184,6 +220,75 @@ def _fit_affine(n, sx, sxx, sxy, sy, lo_span):
 
 
 @njit(cache=True)
+def _correction(ls, lp, y):
+    """δ = clip(θ₀ + θ₁·ŷ, ±B): the protected correction of a network whose output is ``y``."""
+    d = ls[L_TH0] + ls[L_TH1] * y
+    b = lp[L_BOUND]
+    return min(max(d, -b), b)
+
+
+@njit(cache=True)
+def _rls_learn(ls, lp, y_base, y_target):
+    """One recursive-least-squares step with forgetting of δ = θ₀ + θ₁·ŷ on the error
+    y − (ŷ + δ), regressor φ = [1, ŷ]; the covariance is kept below its start value (no wind-up
+    while the regressor hardly moves) and each θ within ±B."""
+    lam = lp[L_FORGET]
+    p00, p01, p11 = ls[L_P00], ls[L_P01], ls[L_P11]
+    e = y_target - y_base - (ls[L_TH0] + ls[L_TH1] * y_base)
+    q0 = p00 + p01 * y_base  # P·φ
+    q1 = p01 + p11 * y_base
+    den = lam + q0 + q1 * y_base
+    k0 = q0 / den
+    k1 = q1 / den
+    b = lp[L_BOUND]
+    ls[L_TH0] = min(max(ls[L_TH0] + k0 * e, -b), b)
+    ls[L_TH1] = min(max(ls[L_TH1] + k1 * e, -b), b)
+    p00 = (p00 - k0 * q0) / lam
+    p01 = (p01 - k0 * q1) / lam
+    p11 = (p11 - k1 * q1) / lam
+    tr = p00 + p11
+    if tr > 2.0 * lp[L_P0]:
+        f = 2.0 * lp[L_P0] / tr
+        p00 *= f
+        p01 *= f
+        p11 *= f
+    ls[L_P00], ls[L_P01], ls[L_P11] = p00, p01, p11
+    ls[L_LEARNED] += 1.0
+
+
+@njit(cache=True)
+def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
+                        gflags, fstate):
+    """Step 7, ``protected``: close the gate of every suspect network (``gate[net]`` False: its
+    last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
+    sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since."""
+    nbuf = ring.shape[1]
+    for net in range(2 * k):
+        if not gate[net]:
+            lstate[net, L_SUSPECT] = t
+    h = gflags[G_HEAD]
+    if gflags[G_FILLED] == nbuf:
+        t_old = rtime[h]
+        for net in range(2 * k):
+            y_old = ring[net, h, 1]
+            if t_old > lstate[net, L_SUSPECT] and not math.isnan(y_old):
+                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old)
+    for net in range(2 * k):
+        i = net % k
+        j = mon[i]
+        # the target as the networks see it: the sensor mapped back through the commissioning
+        # correction, scaled (NaN while invalid: never learned)
+        ca, cb = ((fstate[S_GA, i], fstate[S_GB, i]) if net < k
+                  else (fstate[S_AA, i], fstate[S_AB, i]))
+        ring[net, h, 0] = ybase[net]
+        ring[net, h, 1] = ((s[j] - ca) / cb - lo[j]) / span[j] if gate[net] else np.nan
+    rtime[h] = t
+    gflags[G_HEAD] = (h + 1) % nbuf
+    if gflags[G_FILLED] < nbuf:
+        gflags[G_FILLED] += 1
+
+
+@njit(cache=True)
 def _net_input(F, idx, n_in, x):
     for j in range(n_in):
         x[j] = F[idx[j]]
@@ -194,21 +299,24 @@ def scheme_step(
     s, t, first,
     # constant configuration
     mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams, sparams,
-    in_idx, in_n, plin, P,
+    in_idx, in_n, plin, bkind, P, lparams,
     # network state (2k networks: 0..k-1 residual bank, k..2k-1 approximation bank)
-    C, SIG, ISIG, W, CNT, EF,
+    C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
     # scheme state
     held, zS, zU, fstate, istate, gflags, gtime,
     # work buffers
-    FS, FU, U, x, d, phi, dmin, inear, ifars, yhat,
+    FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
     # outputs for this sample
     V, A, G, R, RF, RS, LE, AE, LAT,
 ):
     """One SFDIA time step; see the module docstring. Returns 1 if learning was on at this step.
 
-    ``gflags``: [0] 1 once anything has latched (learning off for good). ``gtime``: [0] time of the
-    first sample (warm-up: residual filters and history features settle before any decision).
+    ``gflags``: see G_* (latched ever, commissioning applied, the confirmation ring's head and
+    fill). ``gtime``: [0] time of the first sample (warm-up: residual filters and history features
+    settle before any decision). ``ybase``/``gate``: per network its output before the protected
+    correction and whether it may learn this sample (work buffers).
     """
+    protected = iparams[I_ADAPT] == 1
     m = s.shape[0]
     k = mon.shape[0]
     if first:
@@ -221,8 +329,8 @@ def scheme_step(
     warm = t - gtime[0] >= fparams[F_WARMUP]
     # commissioning: decisions and learning wait, the re-calibration sums run (module docstring)
     commissioning = warm and t - gtime[0] < fparams[F_WARMUP] + fparams[F_COMMISSION]
-    if fparams[F_COMMISSION] > 0.0 and warm and not commissioning and gflags[1] == 0:
-        gflags[1] = 1
+    if fparams[F_COMMISSION] > 0.0 and warm and not commissioning and gflags[G_COMMISSIONED] == 0:
+        gflags[G_COMMISSIONED] = 1
         for i in range(k):
             j = mon[i]
             c = fstate[:, i]
@@ -256,7 +364,10 @@ def scheme_step(
         dmin[i] = dm
         inear[i] = im
         ifars[i] = ifar
-        g = adaline_forward(x[i, :n_in], plin[i, : n_in + 1]) + yr
+        g = basis_forward(x[i, :n_in], plin[i], bkind[i]) + yr
+        ybase[i] = g
+        if protected:
+            g += _correction(lstate[i], lparams[i], g)
         yhat[i] = g
         j = mon[i]
         G[i] = fstate[S_GA, i] + fstate[S_GB, i] * (lo[j] + span[j] * g)
@@ -337,7 +448,7 @@ def scheme_step(
                         istate[S_LATCHED, i] = 1
         if istate[S_LATCHED, i] == 1:
             istate[S_ACTIVE, i] = 1
-            gflags[0] = 1
+            gflags[G_LATCHED] = 1
         AE[i] = istate[S_ACTIVE, i] == 1
         if ood and valid and iparams[I_HANDBACK] == 1:
             AE[i] = False  # the episode (or latch) stands; its replacement waits for the domain
@@ -358,7 +469,10 @@ def scheme_step(
         dmin[b] = dm
         inear[b] = im
         ifars[b] = ifar
-        a = adaline_forward(x[b, :n_in], plin[b, : n_in + 1]) + yr
+        a = basis_forward(x[b, :n_in], plin[b], bkind[b]) + yr
+        ybase[b] = a
+        if protected:
+            a += _correction(lstate[b], lparams[b], a)
         yhat[b] = a
         j = mon[i]
         A[i] = fstate[S_AA, i] + fstate[S_AB, i] * (lo[j] + span[j] * a)
@@ -377,7 +491,7 @@ def scheme_step(
             fstate[S_CS, i] += sv
             fstate[S_CGMIN, i] = min(fstate[S_CGMIN, i], G[i])
             fstate[S_CGMAX, i] = max(fstate[S_CGMAX, i], G[i])
-        elif gflags[1] == 1:
+        elif gflags[G_COMMISSIONED] == 1:
             # coverage: how often the engine runs where the stretch never took the estimate
             # (in the corrected scale: the range maps through G ← a + b·G with b > 0)
             fstate[S_CAFTER, i] += 1.0
@@ -392,8 +506,24 @@ def scheme_step(
         if AE[i] and iparams[I_ACCOM] == 1:
             V[mon[i]] = A[i]
     # 7. online learning, only when nothing is suspect
-    learn = (iparams[I_LEARN] == 1 and inputs_ok and gflags[0] == 0 and warm and not outside
-             and not commissioning)
+    if protected:
+        if iparams[I_LEARN] == 0:
+            return False
+        # per network gates (module docstring, step 7); sample-wide conditions first
+        common = inputs_ok and warm and not commissioning and not outside
+        any_sus = False
+        for i in range(k):
+            sus = (not LE[i] or not abs(R[i]) <= 2.0 * Tf[i] or istate[S_ACTIVE, i] == 1
+                   or istate[S_LATCHED, i] == 1)
+            gate[i] = common and not sus
+            any_sus = any_sus or sus
+        for i in range(k):
+            gate[k + i] = common and not any_sus
+        _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
+                            gflags, fstate)
+        return common and not any_sus
+    learn = (iparams[I_LEARN] == 1 and inputs_ok and gflags[G_LATCHED] == 0 and warm
+             and not outside and not commissioning)
     for i in range(k):
         # LE uses the filtered residual, which lags a sudden fault by a few samples; the raw
         # residual of *this* sample must be plausible too (2·T_fast leaves room for noise), or the first faulty samples would be
@@ -424,8 +554,8 @@ def scheme_step(
 def scheme_run(
     S, t, first,
     mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams, sparams,
-    in_idx, in_n, plin, P,
-    C, SIG, ISIG, W, CNT, EF,
+    in_idx, in_n, plin, bkind, P, lparams,
+    C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
     held, zS, zU, fstate, istate, gflags, gtime,
     V, A, G, R, RF, RS, LE, AE, LAT, LEARN,
 ):
@@ -444,14 +574,16 @@ def scheme_run(
     inear = np.zeros(n_nets, dtype=np.int64)
     ifars = np.zeros(n_nets, dtype=np.int64)
     yhat = np.empty(n_nets)
+    ybase = np.empty(n_nets)
+    gate = np.zeros(n_nets, dtype=np.bool_)
     for r in range(n):
         init = first and r == 0
         LEARN[r] = scheme_step(
             S[r], t[r], init,
             mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams, sparams,
-            in_idx, in_n, plin, P,
-            C, SIG, ISIG, W, CNT, EF,
+            in_idx, in_n, plin, bkind, P, lparams,
+            C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
             held, zS, zU, fstate, istate, gflags, gtime,
-            FS, FU, U, x, d, phi, dmin, inear, ifars, yhat,
+            FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
             V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r],
         )

@@ -105,6 +105,7 @@ class Scheme:
         self._ip[KN.I_RELEASE_FAST] = int(st.release_on == "fast")
         self._ip[KN.I_HANDBACK] = int(st.domain_handback)
         self._ip[KN.I_INVALID_COUNTS] = int(st.invalid_counts)
+        self._ip[KN.I_ADAPT] = int(st.adaptation == "protected")
         self._fp = np.zeros(KN.N_FPARAMS)
         self._fp[KN.F_AFAST] = math.exp(-st.omega_fast / self.rate_hz)
         self._fp[KN.F_ASLOW] = math.exp(-st.omega_slow / self.rate_hz)
@@ -127,14 +128,25 @@ class Scheme:
             self._sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * self.rate_hz))
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
-        self._plin = np.zeros((2 * k, nf + 1))
+        self._plin = np.zeros((2 * k, max(e.p.shape[0] for e in nets)))
+        self._bkind = np.array([e.kind for e in nets], dtype=np.int64)
         self._P = np.zeros((2 * k, len(nets[0].config.vector())))
         for b, (est, names) in enumerate(zip(nets, inputs, strict=True)):
             idx = [model.feature_index(n) for n in names]
             self._in_idx[b, : len(idx)] = idx
             self._in_n[b] = len(idx)
-            self._plin[b, : len(idx) + 1] = est.p
-            self._P[b] = est.config.vector(st.eta_online)
+            self._plin[b, : est.p.shape[0]] = est.p
+            self._P[b] = est.online_vector(st.eta_online)
+        # protected adaptation (kernel step 7): the bound B of each network's correction, a
+        # fraction of its sensor's T_slow in scaled units; forgetting and prior per sample
+        self._lp = np.zeros((2 * k, KN.N_LPARAMS))
+        for b in range(2 * k):
+            i = b % k
+            j = cfg.index(self.monitored[i])
+            self._lp[b, KN.L_BOUND] = st.track_bound * float(self._Ts[i]) / float(self._span[j])
+            self._lp[b, KN.L_FORGET] = math.exp(-1.0 / (st.track_tau_s * self.rate_hz))
+            self._lp[b, KN.L_P0] = 1.0 / max(1.0, st.track_prior_s * self.rate_hz)
+        self._nbuf = max(1, math.ceil(st.confirm_s * self.rate_hz - 1e-9))
         self._nets0 = (nets, n_max, nf)
         self._t = 0.0
         self.reset()
@@ -169,7 +181,12 @@ class Scheme:
         self._fstate = np.zeros((KN.N_FSTATE, k))
         self._fstate[KN.S_OVERSINCE] = np.nan
         self._istate = np.zeros((KN.N_ISTATE, k), dtype=np.int64)
-        self._gflags = np.zeros(2, dtype=np.int64)  # [latched ever, commissioning applied]
+        self._gflags = np.zeros(KN.N_GFLAGS, dtype=np.int64)  # kernel G_*
+        self._lstate = np.zeros((2 * k, KN.N_LSTATE))
+        self._lstate[:, KN.L_P00] = self._lstate[:, KN.L_P11] = self._lp[:, KN.L_P0]
+        self._lstate[:, KN.L_SUSPECT] = -np.inf
+        self._ring = np.zeros((2 * k, self._nbuf, 2))
+        self._rtime = np.zeros(self._nbuf)
         self._gtime = np.zeros(1)
         self._first = True
         self._step_buf: tuple[np.ndarray, ...] | None = None
@@ -180,10 +197,11 @@ class Scheme:
         return (self._mon, self._vlo, self._vhi, self._lo, self._span, self._extra_src,
                 self._extra_a, self._Tf, self._sedge, self._sT, self._Tr, self._ip, self._fp,
                 self._sp,
-                self._in_idx, self._in_n, self._plin, self._P)
+                self._in_idx, self._in_n, self._plin, self._bkind, self._P, self._lp)
 
     def _state(self):
         return (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF,
+                self._lstate, self._ring, self._rtime,
                 self._held, self._zS, self._zU, self._fstate, self._istate, self._gflags,
                 self._gtime)
 
@@ -239,7 +257,7 @@ class Scheme:
         self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty((nn, nf)),
                           np.empty((nn, n_max)), np.empty((nn, n_max)), np.empty(nn),
                           np.zeros(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64),
-                          np.empty(nn))
+                          np.empty(nn), np.empty(nn), np.zeros(nn, dtype=np.bool_))
         self._step_out = (np.empty(m), *(np.empty(k) for _ in range(5)),
                           *(np.zeros(k, dtype=np.bool_) for _ in range(3)))
 
@@ -370,7 +388,7 @@ class Scheme:
             if v["outside_share"] is not None and v["outside_share"] > COVERAGE_WARN_SHARE]
         return {
             "commission_s": float(self._fp[KN.F_COMMISSION]),
-            "applied": bool(self._gflags[1]),
+            "applied": bool(self._gflags[KN.G_COMMISSIONED]),
             "sensors": sensors,
             "warnings": warnings,
         }
@@ -398,19 +416,38 @@ class Scheme:
             self._istate[KN.S_EPISODES, i] = 0
             self._fstate[KN.S_OVERSINCE, i] = np.nan
         if not self._istate[KN.S_LATCHED].any():
-            self._gflags[0] = 0
+            self._gflags[KN.G_LATCHED] = 0
         return cleared
 
     @property
     def latched_ever(self) -> bool:
-        return bool(self._gflags[0])
+        return bool(self._gflags[KN.G_LATCHED])
 
     def memory_bytes(self) -> int:
         arrs = self._const() + self._state()
         return int(sum(a.nbytes for a in arrs))
 
+    def corrections(self) -> dict[str, dict[str, dict[str, float]]]:
+        """The protected adaptation so far (``SchemeSettings.adaptation``): per bank and monitored
+        sensor, the correction δ = θ₀ + θ₁·ŷ in sensor units at the estimate's mid-range
+        (``offset``), its slope θ₁, the bound B and the samples learned."""
+        k = len(self.monitored)
+        out: dict[str, dict[str, dict[str, float]]] = {"residual": {}, "approximation": {}}
+        for b in range(2 * k):
+            i = b % k
+            j = self.names.index(self.monitored[i])
+            ls, sp = self._lstate[b], float(self._span[j])
+            mid = float(np.clip(ls[KN.L_TH0] + 0.5 * ls[KN.L_TH1], -self._lp[b, KN.L_BOUND],
+                                self._lp[b, KN.L_BOUND]))
+            out["residual" if b < k else "approximation"][self.monitored[i]] = {
+                "offset": mid * sp, "theta1": float(ls[KN.L_TH1]),
+                "bound": float(self._lp[b, KN.L_BOUND]) * sp, "samples": int(ls[KN.L_LEARNED])}
+        return out
+
     def adapted_model(self) -> Model:
-        """A copy of the model with the networks as adapted online so far."""
+        """A copy of the model with the networks as adapted online so far. A protected
+        correction δ = θ₀ + θ₁·ŷ is folded into the network's weights (ŷ ← (1 + θ₁)·ŷ + θ₀,
+        exact except for the clip of δ to ±B, which a folded network no longer has)."""
         mdl = copy.deepcopy(self.model)
         for b, est in enumerate(mdl.residual + mdl.approximation):
             n = int(self._CNT[b])
@@ -420,4 +457,9 @@ class Scheme:
             est.w[:n] = self._W[b, :n]
             est.count[0] = n
             est.ef[0] = self._EF[b]
+            th0, th1 = self._lstate[b, KN.L_TH0], self._lstate[b, KN.L_TH1]
+            if th0 or th1:
+                est.p *= 1.0 + th1
+                est.p[0] += th0
+                est.w[:n] *= 1.0 + th1
         return mdl

@@ -15,6 +15,22 @@ Three presets:
   no decision and no learning in the first ``warmup_s`` seconds, while filters and history
   features settle (the seed's presets have no warm-up).
 
+Online adaptation (``adaptation``): ``protected`` (default) or ``seed``. ``seed`` is the seed's
+online learning (every network learns each sample at once while nothing looks suspect, the first
+latch stops it for good): a mid-size failure the filters have not yet caught is learned, and an
+EMRAN network grows a neuron onto it. ``protected`` keeps the trained networks and adapts a
+bounded correction of each output (at most ``track_bound`` · T_slow of its sensor, recursive least
+squares with forgetting time ``track_tau_s`` and a prior worth ``track_prior_s`` of samples) from
+samples *confirmed healthy*: ``confirm_s`` seconds after them, nothing was suspect for that
+network (:mod:`sfdia.scheme.kernel`, step 7). A failure caught within ``confirm_s`` is never
+learned; one that is not can move an estimate by at most the bound. The seed's presets keep
+``seed``. The bound is the margin the calibration leaves: with T_slow = m · (nominal peak), a
+correction of the wrong sign at the nominal peak reaches m·peak·(1/m + b) ≤ T_slow only while
+b ≤ 1 − 1/m (0.2 for our m = 1.25), and a test cycle the validation data did not cover eats into
+that margin (measured on hot WHTCs: nominal peaks up to 0.95·T_slow), hence 0.1; the slow
+forgetting (4 h) and the prior (an hour of samples) make it follow the engine's slow changes, not
+the estimator's error in one stretch of a cycle.
+
 Per-sensor decision settings: ``sensors = {NAME: {key: value}}`` overrides, for one monitored
 sensor, any of :data:`PER_SENSOR` (filter bandwidths, persistence, the transient allowance); the
 other sensors keep the global values. :meth:`SchemeSettings.for_sensor` gives the settings one
@@ -42,6 +58,7 @@ import numpy as np
 from sfdia.errors import ConfigError
 
 LOGICS = ("unified", "seed-latch", "seed-intermittent")
+ADAPTATIONS = ("protected", "seed")
 RELEASE_ON = ("fast", "slow")
 #: settings a ``sensors`` entry may override for one monitored sensor
 PER_SENSOR = ("omega_fast", "omega_slow", "persist_s", "activity_gain", "activity_tau_s")
@@ -85,6 +102,16 @@ class SchemeSettings:
     #: learning; each estimate is then re-calibrated to this engine (G ← a + b·G, A likewise,
     #: least squares over the stretch; sfdia.scheme.kernel). 0 = none (the seed's behaviour)
     commission_s: float = 0.0
+    #: online learning: "protected" (bounded correction from confirmed samples) or "seed"
+    adaptation: str = "protected"
+    #: protected: a sample is learned only after this long with nothing suspect (seconds)
+    confirm_s: float = 60.0
+    #: protected: bound of each estimate's correction, as a fraction of its sensor's T_slow
+    track_bound: float = 0.1
+    #: protected: forgetting time constant of the correction's least squares (seconds)
+    track_tau_s: float = 14400.0
+    #: protected: weight of the prior "no correction", in seconds of samples
+    track_prior_s: float = 3600.0
     #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
     sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
 
@@ -124,6 +151,23 @@ class SchemeSettings:
                               f"{self.commission_s!r}")
         if not (self.warmup_s >= 0 and math.isfinite(self.warmup_s)):
             raise ConfigError(f"warmup_s: expected ≥ 0 seconds, got {self.warmup_s}")
+        if self.adaptation not in ADAPTATIONS:
+            raise ConfigError(f"adaptation {self.adaptation!r}; allowed: {', '.join(ADAPTATIONS)}")
+        for name, lo_ok in (("confirm_s", 0.0), ("track_bound", 0.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and v >= lo_ok
+                    and math.isfinite(v)):
+                raise ConfigError(f"{name}: expected a finite number ≥ 0, got {v!r}")
+        if self.confirm_s > 3600.0:
+            raise ConfigError(f"confirm_s: expected at most 3600 seconds, got {self.confirm_s}")
+        if self.track_bound > 1.0:
+            raise ConfigError(f"track_bound: expected a fraction of T_slow in [0, 1], got "
+                              f"{self.track_bound}")
+        for name in ("track_tau_s", "track_prior_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0
+                    and math.isfinite(v)):
+                raise ConfigError(f"{name}: expected a positive time in seconds, got {v!r}")
         if not self.eta_online >= 0:
             raise ConfigError(f"eta_online: expected ≥ 0, got {self.eta_online}")
         if not (isinstance(self.activity_gain, int | float) and self.activity_gain >= 0
@@ -176,11 +220,11 @@ class SchemeSettings:
         elif name == "seed-latch":
             base = cls(logic=name, n_latch=1, t_persist_s=math.inf, release_on="slow",
                        release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0,
-                       domain_margin=0.0)
+                       domain_margin=0.0, adaptation="seed")
         elif name == "seed-intermittent":
             base = cls(logic=name, n_latch=3, t_persist_s=math.inf, release_on="slow",
                        release_ratio=1.0, learn_while_accommodated=True, warmup_s=0.0,
-                       domain_margin=0.0)
+                       domain_margin=0.0, adaptation="seed")
         else:
             raise ConfigError(f"unknown scheme preset {name!r}; allowed: {', '.join(LOGICS)}")
         return replace(base, **overrides) if overrides else base

@@ -23,6 +23,8 @@ import numpy as np
 
 from sfdia.errors import DataError, ModelError, SfdiaError
 from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.nets.basis import basis_kind, basis_size
+from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE
 from sfdia.provenance import jsonable, versions
 from sfdia.scheme.model import Feature, Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
@@ -42,6 +44,7 @@ def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = No
             for a, v in est.state().items():
                 arrays[f"{key}.{a}"] = v
             nets.append({"bank": bank, "sensor": name, "key": key, "inputs": inp,
+                         "family": est.family, "ridge": est.ridge,
                          "neurons": est.neurons, "hyper": est.config.to_dict()})
     manifest = {
         "format": FORMAT,
@@ -186,10 +189,19 @@ def _build(manifest: dict[str, Any], arrays: dict[str, np.ndarray], mf: Path, np
             raise ModelError(f"{mf}: {where}: inputs must be features of this model "
                              f"({', '.join(fnames)}), got {inputs!r}")
         key, n_in = net["key"], len(inputs)
-        why = f" (for the {n_in} inputs of {where} in the manifest)"
+        # models written before the estimator families are the seed's hybrid
+        family = net.get("family", "emran")
+        if family not in FAMILIES:
+            raise ModelError(f"{mf}: {where}: family {family!r}; allowed: {', '.join(FAMILIES)}")
+        ridge = net.get("ridge", LSQ_RIDGE)
+        if isinstance(ridge, bool) or not isinstance(ridge, int | float) or not (
+                math.isfinite(ridge) and ridge >= 0):
+            raise ModelError(f"{mf}: {where}: ridge: expected a number ≥ 0, got {ridge!r}")
+        n_p = basis_size(basis_kind(FAMILIES[family][0]), n_in)
+        why = f" (for the {n_in} inputs of {where}, family {family}, in the manifest)"
         sig = _array(arrays, f"{key}.sig", (-1,), npz)
         n = sig.shape[0]
-        state = {"p": _array(arrays, f"{key}.p", (n_in + 1,), npz, why),
+        state = {"p": _array(arrays, f"{key}.p", (n_p,), npz, why),
                  "c": _array(arrays, f"{key}.c", (n, n_in), npz, why), "sig": sig,
                  "w": _array(arrays, f"{key}.w", (n,), npz, why),
                  "ef": _array(arrays, f"{key}.ef", (1,), npz)}
@@ -198,7 +210,8 @@ def _build(manifest: dict[str, Any], arrays: dict[str, np.ndarray], mf: Path, np
         hyper = EmranConfig.from_dict({k: _unclean(v) for k, v in net["hyper"].items()})
         if n > hyper.n_max:
             raise ModelError(f"{mf}: {where}: {n} neurons, more than its n_max = {hyper.n_max}")
-        ests[(bank, sensor)] = (HybridEstimator.from_state(state, hyper), inputs)
+        ests[(bank, sensor)] = (HybridEstimator.from_state(state, hyper, family, float(ridge)),
+                                inputs)
     missing = [f"{b}.{n}" for b in ("residual", "approximation") for n in mon if (b, n) not in ests]
     if missing:
         raise ModelError(f"{mf}: networks: no estimator for {', '.join(missing)}")

@@ -9,11 +9,28 @@ Each is ADALINE by least squares, then one sequential EMRAN pass (E3 = 0.01, η 
 training settings) for every point of a grid over E1, E2 and λ (seed Table 2 ranges); the point with
 the lowest RMS % error (seed eq. 26) on the validation data wins. Grid points run in parallel threads
 (the compiled passes release the GIL).
+
+Beyond the seed, every network may choose among estimator *families*
+(:data:`sfdia.nets.estimator.FAMILIES`: ``emran``, ``ridge``, ``poly2``, ``poly2+emran``), each with
+its own grid (E1/E2/λ for an RBF part, the ridge penalty α for a ridge family), and by what matters
+for its job (``select``):
+
+* ``rms`` — the lowest validation RMS % (the seed's rule);
+* ``detection`` (for the residual bank; the approximation bank, whose output replaces a failed
+  sensor, keeps ``rms``) — the lowest *detection peak* on the validation data: the residual
+  filtered as the scheme filters it (fast ω_fast, slow ω_slow, after a warm-up), peak =
+  max(max|slow|, 0.75·max|fast|), which is what the calibration (:mod:`sfdia.training.tune`)
+  scales T_slow from. The smallest fault a residual can show is set by that peak, not by the RMS:
+  a network with a low RMS and rare large excursions is a poor detector.
+
+The search picks on the validation data the thresholds are then calibrated on; say so where the
+figures are used (the held-out test runs are the honest check).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -27,6 +44,7 @@ from sfdia.errors import ConfigError, DataError
 from sfdia.evaluation.metrics import rms_pct
 from sfdia.io.table import Table
 from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE, check_family
 from sfdia.scheme.model import Feature, Model, feature_matrix
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig
@@ -64,6 +82,13 @@ class SearchGrid:
                 raise ConfigError(f"search grid {name}: expected values in ({lo}, {hi}], got {vals}")
 
 
+#: ridge penalties α (relative, :func:`sfdia.nets.basis.fit_basis`) tried for a ridge family
+RIDGE_GRID = (1e-8, 1e-6, 1e-4, 1e-3, 1e-2)
+SELECT = ("rms", "detection")
+#: seconds at the start of the validation data left out of the detection peak (filters settle)
+SELECT_WARMUP_S = 30.0
+
+
 @dataclass
 class NetReport:
     bank: str
@@ -77,6 +102,10 @@ class NetReport:
     rms_pct_val: float
     rms_pct_val_linear: float
     grid: list[dict[str, float]] = field(default_factory=list)
+    family: str = "emran"
+    ridge: float = LSQ_RIDGE
+    #: detection peak on the validation data in sensor units (module docstring); NaN if not used
+    peak_val: float = float("nan")
 
 
 @dataclass
@@ -87,9 +116,10 @@ class TrainResult:
 
     def table_rows(self) -> list[dict[str, Any]]:
         return [
-            {"bank": r.bank, "sensor": r.sensor, "inputs": len(r.inputs), "E1": r.E1, "E2": r.E2,
-             "lambda": r.lam, "neurons": r.neurons, "rms_pct_val": r.rms_pct_val,
-             "rms_pct_val_linear": r.rms_pct_val_linear, "rms_pct_train": r.rms_pct_train}
+            {"bank": r.bank, "sensor": r.sensor, "family": r.family, "inputs": len(r.inputs),
+             "E1": r.E1, "E2": r.E2, "lambda": r.lam, "ridge": r.ridge, "neurons": r.neurons,
+             "rms_pct_val": r.rms_pct_val, "rms_pct_val_linear": r.rms_pct_val_linear,
+             "rms_pct_train": r.rms_pct_train, "peak_val": r.peak_val}
             for r in self.reports
         ]
 
@@ -150,6 +180,31 @@ def out_of_range_counts(X: np.ndarray, config: SensorConfig) -> dict[str, int]:
     return out
 
 
+def detection_peak(y: np.ndarray, yhat: np.ndarray, ok: np.ndarray, rate_hz: float,
+                   omega_fast: float, omega_slow: float, warmup_s: float = SELECT_WARMUP_S
+                   ) -> float:
+    """max(max|slow|, 0.75·max|fast|) of the residual y − ŷ filtered as the scheme filters it
+    (first-order low-pass, a = exp(−ω/rate), from zero), over the ``ok`` samples after
+    ``warmup_s``; samples that are not ``ok`` hold the filters (a residual of the held value)."""
+    from scipy.signal import lfilter
+
+    r = np.where(ok, y - yhat, np.nan)
+    # hold: an unusable sample repeats the last usable residual (as the scheme holds a filter)
+    idx = np.where(np.isfinite(r), np.arange(len(r)), 0)
+    np.maximum.accumulate(idx, out=idx)
+    r = np.nan_to_num(r[idx])
+    use = ok & (np.arange(len(r)) >= round(warmup_s * rate_hz))
+    if not use.any():
+        return float("nan")
+    out = []
+    for omega in (omega_fast, omega_slow):
+        a = math.exp(-omega / rate_hz)
+        out.append(float(np.max(np.abs(lfilter([1.0 - a], [1.0, -a], r)[use]))))
+    from sfdia.training.tune import SLOW_FLOOR
+
+    return max(out[1], SLOW_FLOOR * out[0])
+
+
 def train(
     train_data: Table,
     val_data: Table,
@@ -167,16 +222,30 @@ def train(
     n_jobs: int | None = None,
     progress: Callable[[int, int, str], None] | None = None,
     own_history: bool | str = "none",
+    families: Sequence[str] = ("emran",),
+    select: str = "rms",
+    ridge_grid: Sequence[float] = RIDGE_GRID,
 ) -> TrainResult:
     """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
 
     ``own_history``: see :func:`default_inputs` (monitored sensors' own history features).
     ``feature_search``: every network also tries its inputs *without* the history features, and
     keeps whichever input set validates better (history helps thermal sensors, rarely pressures).
+    ``families``: the estimator families each network may take (module docstring), each over
+    its grid (``grid`` for an RBF part, ``ridge_grid`` for a ridge penalty); ``select``: ``rms``
+    or ``detection`` (the residual bank by its detection peak, module docstring).
     """
     t_start = time.perf_counter()
     grid = grid or SearchGrid()
     grid.check()
+    families = [check_family(f) for f in families]
+    if not families or len(set(families)) != len(families):
+        raise ConfigError(f"estimator families: expected distinct names among "
+                          f"{', '.join(FAMILIES)}, got {list(families)}")
+    if select not in SELECT:
+        raise ConfigError(f"network selection {select!r}; allowed: {', '.join(SELECT)}")
+    if not ridge_grid or any(not (isinstance(a, int | float) and 0 < a < 10) for a in ridge_grid):
+        raise ConfigError(f"ridge grid: expected penalties in (0, 10), got {list(ridge_grid)}")
     if settings is not None:
         settings.check_sensors(config.monitored)  # per-sensor settings name monitored sensors
     base = base or EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6)
@@ -224,21 +293,60 @@ def train(
             if feature_search and features and static[i] != ins[i]:
                 cands.append(static[i])
             jobs.append((bank, name, cands))
-    points = grid.points()
+    # every candidate of a network: (family, ridge α, (E1, E2, λ)); a family without an RBF part
+    # has no E1/E2/λ to search, a family with one keeps the seed's least squares for its linear
+    # part unless it is polynomial (many more weights: ridge-penalised)
+    points: list[tuple[str, float, tuple[float, float, float]]] = []
+    for fam in families:
+        basis, rbf = FAMILIES[fam]
+        alphas = [LSQ_RIDGE] if basis == "affine" and rbf else list(ridge_grid)
+        if rbf and basis != "affine":
+            alphas = [min(ridge_grid)]
+        pts = grid.points() if rbf else [grid.points()[0]]
+        points += [(fam, a, pt) for a in alphas for pt in pts]
     total = sum(len(c) for _, _, c in jobs) * len(points)
     done = [0]
+    st_sel = settings or SchemeSettings()
+    # the linear part depends on the inputs, basis and penalty only: one solve for every grid
+    # point of the RBF part (computed in the first call that needs it, shared by the others)
+    from threading import Lock
 
-    def fit_one(bank: str, name: str, ins: list[str], pt: tuple[float, float, float]):
+    from sfdia.nets.basis import basis_kind, fit_basis
+
+    linear_cache: dict[tuple, tuple[Lock, list]] = {}
+    cache_lock = Lock()
+
+    def linear_for(j: int, idx: list[int], fam: str, alpha: float) -> np.ndarray:
+        key = (j, tuple(idx), FAMILIES[fam][0], alpha)
+        with cache_lock:
+            lock, slot = linear_cache.setdefault(key, (Lock(), []))
+        with lock:
+            if not slot:
+                X = Ftr[:, idx]
+                y = Ftr[:, j]
+                ok = ok_tr & np.isfinite(y) & np.all(np.isfinite(X), axis=1)
+                slot.append(fit_basis(X[ok], y[ok], basis_kind(FAMILIES[fam][0]), alpha))
+            return slot[0]
+
+    def fit_one(bank: str, name: str, ins: list[str],
+                cand: tuple[str, float, tuple[float, float, float]]):
+        fam, alpha, pt = cand
         j = config.index(name)
         idx = [fnames.index(n) for n in ins]
         cfg = replace(base, E1=pt[0], E2=pt[1], lam=pt[2])
-        est = HybridEstimator(len(idx), cfg)
-        est.fit(Ftr[:, idx], Ftr[:, j], t=ttr, passes=passes, mask=ok_tr)
+        est = HybridEstimator(len(idx), cfg, family=fam, ridge=alpha)
+        est.fit(Ftr[:, idx], Ftr[:, j], t=ttr, passes=passes, mask=ok_tr,
+                linear=linear_for(j, idx, fam, alpha))
         yv = est.predict(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
         y_true = Xva[:, j]
         yhat = lo[j] + span[j] * yv
         r = _rms(np.where(ok_va, y_true, np.nan), yhat)
-        return est, r
+        peak = float("nan")
+        if select == "detection" and bank == "residual":
+            sj = st_sel.for_sensor(name)
+            peak = detection_peak(y_true, yhat, ok_va & np.isfinite(yhat), rate_hz,
+                                  sj.omega_fast, sj.omega_slow)
+        return est, r, peak
 
     n_jobs = n_jobs or os.cpu_count() or 1
     reports: list[NetReport] = []
@@ -246,18 +354,22 @@ def train(
     with ThreadPoolExecutor(max_workers=n_jobs) as pool:
         chosen_inputs: dict[tuple[str, str], list[str]] = {}
         for bank, name, cands in jobs:
-            futures = [(pool.submit(fit_one, bank, name, ins, pt), pt, ins)
-                       for ins in cands for pt in points]
+            futures = [(pool.submit(fit_one, bank, name, ins, cand), cand, ins)
+                       for ins in cands for cand in points]
             results = []
-            for fut, pt, ins in futures:
-                est, r = fut.result()
-                results.append((r if np.isfinite(r) else np.inf, pt, est, ins))
+            for fut, cand, ins in futures:
+                est, r, peak = fut.result()
+                results.append((r if np.isfinite(r) else np.inf, cand, est, ins,
+                                peak if np.isfinite(peak) else np.inf))
                 done[0] += 1
                 if progress:
                     progress(done[0], total, f"{bank} {name}")
-            best_r, best_pt, best, ins = min(results, key=lambda z: (z[0], z[2].neurons))
+            by_peak = select == "detection" and bank == "residual"
+            best_r, best_cand, best, ins, best_peak = min(
+                results, key=lambda z: ((z[4], z[0]) if by_peak else (z[0],)) + (z[2].neurons,))
+            best_fam, best_alpha, best_pt = best_cand
             chosen_inputs[(bank, name)] = ins
-            results = [z[:3] for z in results if z[3] == ins]
+            results = [z for z in results if z[3] == ins]
             j = config.index(name)
             idx = [fnames.index(n) for n in ins]
             ytr = lo[j] + span[j] * best.predict(np.where(np.isfinite(Ftr[:, idx]), Ftr[:, idx], 0.0))
@@ -266,8 +378,11 @@ def train(
                 bank, name, ins, best_pt[0], best_pt[1], best_pt[2], best.neurons,
                 _rms(np.where(ok_tr, Xtr[:, j], np.nan), ytr),
                 float(best_r), _rms(np.where(ok_va, Xva[:, j], np.nan), ylin),
-                [{"E1": p[0], "E2": p[1], "lambda": p[2], "rms_pct_val": float(r), "neurons": e.neurons}
-                 for r, p, e in results],
+                [{"family": c[0], "ridge": c[1], "E1": c[2][0], "E2": c[2][1], "lambda": c[2][2],
+                  "rms_pct_val": float(r), "neurons": e.neurons,
+                  **({"peak_val": float(pk)} if by_peak else {})}
+                 for r, c, e, _, pk in results],
+                best_fam, best_alpha, float(best_peak) if by_peak else float("nan"),
             ))
             estimators[(bank, name)] = best
     vrange = {n: (float(np.nanmin(Xva[ok_va, j])), float(np.nanmax(Xva[ok_va, j])))
@@ -288,6 +403,7 @@ def train(
             "val_source": val_data.meta.get("source", ""),
             "grid": {"E1": list(grid.E1), "E2": list(grid.E2), "lambda": list(grid.lam)},
             "feature_search": feature_search,
+            "families": list(families), "select": select, "ridge_grid": list(ridge_grid),
             "rms_pct_val": {f"{r.bank}.{r.sensor}": r.rms_pct_val for r in reports},
             "base": base.to_dict(), "passes": passes, "own_history": own_history,
             "train_notes": list(train_data.notes), "val_notes": list(val_data.notes),
