@@ -164,3 +164,85 @@ def test_trace_validation(blank_trace):
     tr.AE = tr.AE[:, :1]
     with pytest.raises(DataError, match=r"AE has shape \(100, 1\), expected \(100, 2\)"):
         run_metrics(tr, [], None)
+
+
+def test_isolation_of_the_right_sensor(trace, true_values, set_on):
+    f = Fault("BP", "step", 200.0, amplitude=100.0)
+    set_on(trace, "AE", "BP", 201.4, None)
+    r = run_metrics(trace, [f], true_values)
+    m = r["faults"][0]
+    assert m["isolation"] == {"BP": pytest.approx(1.4), "CT": None}
+    assert m["isolated_correctly"] is True
+    assert r["isolation_matrix"] == {"BP": {"BP": 1, "CT": 0}}
+    assert r["false_accommodations"] == []
+
+
+def test_isolation_of_the_wrong_sensor_is_a_false_accommodation(trace, true_values, set_on):
+    # BP fails; CT is replaced 3 s later and BP never: wrong isolation, and CT's episode is a
+    # false accommodation during the BP fault
+    f = Fault("BP", "step", 200.0, amplitude=100.0, end_s=300.0)  # window 200–310 s
+    set_on(trace, "AE", "CT", 203.0, 260.0)
+    r = run_metrics(trace, [f], true_values)
+    m = r["faults"][0]
+    assert m["isolation"] == {"BP": None, "CT": pytest.approx(3.0)}
+    assert m["isolated_correctly"] is False and m["accommodated_s"] is None
+    assert r["isolation_matrix"] == {"BP": {"BP": 0, "CT": 1}}
+    assert [(x["sensor"], x["during_fault_on"]) for x in r["false_accommodations"]] == [
+        ("CT", ["BP"])]
+
+
+def test_both_sensors_accommodated_is_not_a_correct_isolation(trace, true_values, set_on):
+    f = Fault("BP", "step", 200.0, amplitude=100.0)
+    set_on(trace, "AE", "BP", 201.0, None)
+    set_on(trace, "AE", "CT", 400.0, 410.0)  # much later, still inside the (open) window
+    r = run_metrics(trace, [f], true_values)
+    m = r["faults"][0]
+    assert m["isolation"] == {"BP": pytest.approx(1.0), "CT": pytest.approx(200.0)}
+    assert m["isolated_correctly"] is False
+    assert r["isolation_matrix"] == {"BP": {"BP": 1, "CT": 1}}
+    assert len(r["false_accommodations"]) == 1
+
+
+def test_episode_begun_before_the_window_counts_for_the_fault(trace, true_values, set_on):
+    # CT falsely accommodated from 150 s, still on when BP fails at 200 s: a false accommodation
+    # that overlaps the BP fault, and the BP fault's isolation sees CT at its onset
+    f = Fault("BP", "step", 200.0, amplitude=100.0)
+    set_on(trace, "AE", "CT", 150.0, 230.0)
+    set_on(trace, "AE", "BP", 201.0, None)
+    r = run_metrics(trace, [f], true_values)
+    m = r["faults"][0]
+    assert m["isolation"] == {"BP": pytest.approx(1.0), "CT": 0.0}
+    assert m["isolated_correctly"] is False
+    fa = r["false_accommodations"]
+    assert [(x["sensor"], x["start_s"], x["during_fault_on"]) for x in fa] == [
+        ("CT", pytest.approx(150.0), ["BP"])]
+
+
+def test_simultaneous_faults_each_isolated_correctly(trace, true_values, set_on):
+    faults = [Fault("BP", "step", 200.0, amplitude=100.0, end_s=300.0),
+              Fault("CT", "step", 250.0, amplitude=5.0, end_s=350.0)]
+    set_on(trace, "AE", "BP", 201.0, 301.0)
+    set_on(trace, "AE", "CT", 252.0, 351.0)
+    r = run_metrics(trace, faults, true_values)
+    bp, ct = r["faults"]
+    # each sensor accommodated inside its own window: neither isolation is wrong
+    assert bp["isolation"] == {"BP": pytest.approx(1.0), "CT": pytest.approx(52.0)}
+    assert ct["isolation"] == {"BP": 0.0, "CT": pytest.approx(2.0)}
+    assert bp["isolated_correctly"] is True and ct["isolated_correctly"] is True
+    assert r["isolation_matrix"] == {"BP": {"BP": 1, "CT": 1}, "CT": {"BP": 1, "CT": 1}}
+    assert r["false_accommodations"] == []
+
+
+def test_isolation_of_a_fault_on_a_trusted_sensor(trace, true_values, set_on):
+    f = Fault("RPM", "step", 100.0, amplitude=300.0)
+    set_on(trace, "AE", "CT", 105.0, 120.0)
+    m = run_metrics(trace, [f], true_values)["faults"][0]
+    assert m["isolation"] == {"BP": None, "CT": pytest.approx(5.0)}
+    assert m["isolated_correctly"] is None
+
+
+def test_fault_metrics_alone_has_the_isolation(trace, true_values, set_on):
+    set_on(trace, "AE", "BP", 100.5, None)
+    m = fault_metrics(trace, Fault("BP", "step", 100.0, amplitude=1.0), true_values)
+    assert m["isolation"] == {"BP": pytest.approx(0.5), "CT": None}
+    assert m["isolated_correctly"] is True

@@ -13,8 +13,9 @@ from sfdia.cli.common import check_not_input, check_output, console, progress_ba
 def fault_table(result: dict) -> RichTable:
     tab = RichTable(title="Faults")
     for col in ("sensor", "mode", "start s", "learning stopped s", "accommodated s", "latched s",
-                "episodes", "RMS % accommodated"):
-        tab.add_column(col, justify="left" if col in ("sensor", "mode") else "right")
+                "episodes", "RMS % accommodated", "isolated (s)", "correct"):
+        tab.add_column(col, justify="left" if col in ("sensor", "mode", "isolated (s)")
+                       else "right")
 
     def f(v, fmt="{:.2f}"):
         return "—" if v is None else fmt.format(v)
@@ -22,8 +23,15 @@ def fault_table(result: dict) -> RichTable:
     for fm in result["faults"]:
         tab.add_row(fm["sensor"], fm["mode"], f(fm["start_s"], "{:g}"), f(fm["learning_stopped_s"]),
                     f(fm["accommodated_s"]), f(fm["latched_s"]), str(len(fm["episodes"])),
-                    f(fm["rms_pct_accommodated"]))
+                    f(fm["rms_pct_accommodated"]), isolation_text(fm.get("isolation")),
+                    {True: "yes", False: "no"}.get(fm.get("isolated_correctly"), "—"))
     return tab
+
+
+def isolation_text(iso: dict | None) -> str:
+    """The sensors accommodated during a fault's window, with their first time after onset."""
+    got = [(s, v) for s, v in (iso or {}).items() if v is not None]
+    return ", ".join(f"{s} {v:.2f}" for s, v in sorted(got, key=lambda x: x[1])) if got else "none"
 
 
 @click.command("evaluate")

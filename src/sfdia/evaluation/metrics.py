@@ -12,13 +12,21 @@ for a fault that never clears):
 * ``latched_s`` — first t in W with sensor i latched, minus t₀; None = never;
 * ``learning_off_s`` (beyond the contract) — first t in W with online learning off, minus t₀;
 * ``rms_pct_accommodated`` — seed eq. 26 over the accommodated samples in W, validated output V
-  against the true fault-free value y, normalised by the range of y over the whole run.
+  against the true fault-free value y, normalised by the range of y over the whole run;
+* ``isolation`` (beyond the contract) — for every monitored sensor, the first t in W at which it is
+  accommodated, minus t₀ (None: not accommodated in W; 0 for a sensor already accommodated at the
+  onset), and ``isolated_correctly``: the faulted sensor was accommodated in W and no other sensor
+  was, except inside a window of a fault of its own (None for a fault on a sensor that is not
+  monitored: the scheme cannot isolate it).
 
 The searches stop at the end of W: a reaction after the window is not a detection of this fault (it
 is counted as a false accommodation instead). For the whole run:
 
 * ``false_accommodations`` — episodes of a sensor starting outside every window of a fault *on that
-  sensor* (a healthy sensor accommodated, including isolating the wrong sensor);
+  sensor* (a healthy sensor accommodated, including isolating the wrong sensor), each with
+  ``during_fault_on``: the sensors with a fault whose window the episode overlaps;
+* ``isolation_matrix`` — faulted sensor → monitored sensor → number of faults on the first that saw
+  the second accommodated in their window;
 * ``false_learning_stops`` — falling edges of the learning flag outside every fault window;
 * ``nominal_hours`` — time outside every fault window, and false accommodations per such hour.
 """
@@ -131,18 +139,72 @@ def _true_matrix(trace: SchemeTrace, true_values: np.ndarray | Mapping[str, np.n
     return y
 
 
+def _own_window_mask(t: np.ndarray, sensor: str, faults: Sequence[Fault], run_end: float
+                     ) -> np.ndarray:
+    """Samples inside a window of a fault on ``sensor``."""
+    m = np.zeros(t.shape, dtype=bool)
+    for f in faults:
+        if f.sensor == sensor:
+            a, b = f.window(run_end)
+            m |= (t >= a) & (t <= b)
+    return m
+
+
+def isolation_metrics(trace: SchemeTrace, fault: Fault, faults: Sequence[Fault] | None = None
+                      ) -> dict[str, Any]:
+    """Which monitored sensors were accommodated during ``fault``'s window.
+
+    Returns ``{"isolation": {sensor: first accommodation in the window minus the onset, or None},
+    "isolated_correctly": bool | None}`` (every monitored sensor a key, in the trace's order).
+    ``faults`` are all the faults of the run (default: this one alone): an accommodation of
+    another sensor inside a window of a fault of its own does not make this fault's isolation
+    wrong. ``isolated_correctly`` is None for a fault on a sensor that is not monitored.
+    """
+    t = np.asarray(trace.t, dtype=np.float64)
+    run_end = float(t[-1])
+    t0, t1 = fault.window(run_end)
+    faults = list(faults) if faults is not None else [fault]
+    AE = np.asarray(trace.AE, dtype=bool)
+    win = (t >= t0) & (t <= t1)
+    iso: dict[str, float | None] = {}
+    wrong = False
+    for j, s in enumerate(trace.monitored):
+        iso[s] = _first(t, AE[:, j], t0, t1)
+        if s != fault.sensor and iso[s] is not None:
+            wrong |= bool(np.any(AE[:, j] & win & ~_own_window_mask(t, s, faults, run_end)))
+    correct = None
+    if fault.sensor in trace.monitored:
+        correct = iso[fault.sensor] is not None and not wrong
+    return {"isolation": iso, "isolated_correctly": correct}
+
+
+def isolation_matrix(faults: Sequence[Fault], fault_results: Sequence[Mapping[str, Any]],
+                     monitored: Sequence[str]) -> dict[str, dict[str, int]]:
+    """Faulted sensor → monitored sensor → number of faults on the first whose ``isolation``
+    saw the second accommodated (rows in the order the faulted sensors first appear)."""
+    out: dict[str, dict[str, int]] = {}
+    for f, r in zip(faults, fault_results, strict=True):
+        row = out.setdefault(f.sensor, {s: 0 for s in monitored})
+        for s, v in (r.get("isolation") or {}).items():
+            if v is not None:
+                row[s] = row.get(s, 0) + 1
+    return out
+
+
 def fault_metrics(
     trace: SchemeTrace,
     fault: Fault,
     true_values: np.ndarray | Mapping[str, np.ndarray] | None,
     *,
     ranges: Mapping[str, float] | None = None,
+    faults: Sequence[Fault] | None = None,
 ) -> dict[str, Any]:
     """Every per-fault metric of evaluation.md for one fault, as a JSON-ready dict.
 
     ``true_values`` are the fault-free values, (n, m) in ``trace.names`` order (or a dict by
-    sensor); ``ranges`` resolve an ``amplitude_pct_range``. A fault on a sensor that is not
-    monitored has no LE/AE of its own: its scheme metrics are None.
+    sensor); ``ranges`` resolve an ``amplitude_pct_range``; ``faults`` are all the faults of the
+    run, for the isolation (default: this one alone). A fault on a sensor that is not monitored has
+    no LE/AE of its own: its scheme metrics are None.
     """
     t = np.asarray(trace.t, dtype=np.float64)
     run_end = float(t[-1])
@@ -167,6 +229,7 @@ def fault_metrics(
     if not out["monitored"]:
         out.update(learning_stopped_s=None, accommodated_s=None, latched_s=None, episodes=[],
                    rms_pct_accommodated=None, accommodated_samples=0)
+        out.update(isolation_metrics(trace, fault, faults))
         return out
 
     i = monitored_index(trace, fault.sensor)
@@ -219,6 +282,7 @@ def fault_metrics(
             rms = rms_pct(ytrue[sel], np.asarray(trace.V, dtype=np.float64)[sel, c],
                           span=float(fin.max() - fin.min()))
     out["rms_pct_accommodated"] = rms
+    out.update(isolation_metrics(trace, fault, faults))
     return out
 
 
@@ -244,8 +308,10 @@ def run_metrics(
         for e in episodes(t, AE[:, i]):
             if _in_any(e.start_s, own):
                 continue
+            # every other sensor's fault the episode overlaps (it may have begun before the
+            # window and still be on: the wrong sensor is isolated all the same)
             others = sorted({f.sensor for f, w in zip(faults, windows, strict=True)
-                             if f.sensor != s and w[0] <= e.start_s <= w[1]})
+                             if f.sensor != s and e.overlaps(w[0], w[1])})
             false_acc.append({"sensor": s, "start_s": e.start_s, "end_s": e.end_s,
                               "during_fault_on": others})
     false_acc.sort(key=lambda d: (d["start_s"], d["sensor"]))
@@ -259,13 +325,15 @@ def run_metrics(
         in_win |= (t >= a) & (t <= b)
     nominal_h = _s(float((~in_win).sum()) * dt) / 3600.0
 
+    per_fault = [fault_metrics(trace, f, true_values, ranges=ranges, faults=faults) for f in faults]
     return {
         "duration_s": _s(n * dt),
         "rate_hz": _s(1.0 / dt) if dt > 0 else None,
         "samples": int(n),
         "sensors": list(trace.names),
         "monitored": list(trace.monitored),
-        "faults": [fault_metrics(trace, f, true_values, ranges=ranges) for f in faults],
+        "faults": per_fault,
+        "isolation_matrix": isolation_matrix(faults, per_fault, trace.monitored),
         "false_accommodations": false_acc,
         "false_accommodations_per_hour": (len(false_acc) / nominal_h) if nominal_h > 0 else None,
         "false_learning_stops": len(stops),
@@ -274,4 +342,5 @@ def run_metrics(
     }
 
 
-__all__ = ["Episode", "episodes", "fault_metrics", "rms_pct", "run_metrics"]
+__all__ = ["Episode", "episodes", "fault_metrics", "isolation_matrix", "isolation_metrics",
+           "rms_pct", "run_metrics"]
