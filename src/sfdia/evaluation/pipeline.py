@@ -12,6 +12,7 @@ and seed.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -70,9 +71,12 @@ def _plant_kwargs(plant: dict[str, Any], rate_hz: float) -> dict[str, Any]:
 
 def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], faults: Sequence[Fault],
               *, rate_hz: float, fault_seed: int = 0, closed_loop: bool = True,
-              progress: Callable[[int, int], None] | None = None
+              progress: Callable[[int, int], None] | None = None, until_s: float | None = None,
               ) -> tuple[SchemeTrace, np.ndarray, Table]:
-    """Run the built-in engine with the scheme; returns (trace, true sensor values, plant table)."""
+    """Run the built-in engine with the scheme; returns (trace, true sensor values, plant table).
+
+    ``until_s``: stop after the last sample at or before this time (None: the whole cycle).
+    """
     from sfdia.plant import EngineSimulator
 
     names = model.config.names
@@ -82,13 +86,15 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
                           f"trained on {names}")
     scheme = Scheme(model, settings, rate_hz=rate_hz)
     if not closed_loop:
-        tab = sim.run(progress=progress)
+        tab = head(sim.run(progress=progress), until_s)
         truth = tab.array([f"{n}_true" for n in names])
         clean = tab.array(names)
         S = inject(tab.t, clean, names, faults, ranges=model.ranges(), seed=fault_seed)
         return scheme.run(S, tab.t), truth, tab
     inj = FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed) if faults else None
     n, m, k_mon = sim.n_samples, len(names), len(model.monitored)
+    if until_s is not None:
+        n = min(n, max(1, math.floor(until_s * rate_hz + 1e-9) + 1))
     S = np.empty((n, m))
     t = np.empty(n)
     V = np.empty((n, m))
@@ -96,7 +102,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     LE, AE, LAT = (np.zeros((n, k_mon), dtype=np.bool_) for _ in range(3))
     LEARN = np.zeros(n, dtype=np.bool_)
     step = max(1, n // 200)
-    while not sim.done:
+    while sim.sample_index < n:
         k = sim.sample_index
         t[k] = sim.time_s
         y = sim.measure()
@@ -104,7 +110,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
         LEARN[k] = scheme.step_into(S[k], t[k], (V[k], A[k], G[k], R[k], RF[k], RS[k], LE[k],
                                                  AE[k], LAT[k]))
         sim.advance(V[k])
-        if progress is not None and (k % step == 0 or sim.done):
+        if progress is not None and (k % step == 0 or k + 1 == n):
             progress(k + 1, n)
     trace = scheme.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN)
     table = sim.table()
@@ -174,49 +180,128 @@ def trace_rate(trace: SchemeTrace) -> float:
     return float(1.0 / np.median(np.diff(trace.t))) if len(trace.t) > 1 else 1.0
 
 
-def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None = None,
-             settings: SchemeSettings | None = None, baseline: Table | None = None,
-             progress: Callable[[int, int], None] | None = None) -> EvaluationRun:
-    """Run one scenario and build its result (``sfdia-evaluation/1``)."""
+@dataclass
+class ScenarioData:
+    """A scenario's fault-free data, read or simulated once, for any number of runs on it.
+
+    ``t`` the sample times, ``clean`` the readings before any fault (n, m), ``truth`` the true
+    values (a recording's readings; the plant's noise-free values), ``notes`` what reading the
+    recording found or repaired, ``table`` the plant's table (plant scenarios: the open-loop run,
+    which is also the closed loop's fault-free baseline).
+    """
+
+    t: np.ndarray
+    clean: np.ndarray
+    truth: np.ndarray
+    notes: list[str]
+    table: Table | None = None
+
+    @property
+    def span(self) -> tuple[float, float]:
+        """(first, last) sample time in seconds."""
+        return float(self.t[0]), float(self.t[-1])
+
+    def head(self, until_s: float | None) -> ScenarioData:
+        """The samples at or before ``until_s`` (None: all)."""
+        if until_s is None:
+            return self
+        n = _n_until(self.t, until_s)
+        return ScenarioData(self.t[:n], self.clean[:n], self.truth[:n], self.notes,
+                            head(self.table, until_s) if self.table is not None else None)
+
+
+def _n_until(t: np.ndarray, until_s: float) -> int:
+    """Samples at or before ``until_s`` (at least one; a microsecond of tolerance)."""
+    return max(1, int(np.searchsorted(t, until_s + 1e-6, side="right")))
+
+
+def head(table: Table, until_s: float | None) -> Table:
+    """The rows of ``table`` at or before ``until_s`` (None: the table itself)."""
+    if until_s is None:
+        return table
+    n = _n_until(table.t, until_s)
+    if n >= len(table):
+        return table
+    return Table(table.frame.head(n), dict(table.units), list(table.notes), dict(table.meta))
+
+
+def scenario_data(model: Model, scenario: Scenario, *,
+                  progress: Callable[[int, int], None] | None = None) -> ScenarioData:
+    """Read the scenario's recording at the scheme's rate, or run the built-in plant open loop
+    (fault-free), once: :func:`evaluate` takes the result as ``data`` for any number of runs."""
     from sfdia.io.load import load_data
 
-    st = scheme_settings(model, scenario, settings)
     rate = scenario.rate_hz or model.rate_hz
     names = model.config.names
-    table = None
-    t0 = time.perf_counter()
     if scenario.file is not None:
         data = load_data(scenario.file, model.config, rate_hz=rate)
         if len(data) < MIN_SAMPLES:
             raise DataError(f"{scenario.file}: {len(data)} sample(s) at the scheme's {rate:g} Hz; "
                             f"a run needs at least {MIN_SAMPLES}")
-        notes = list(data.notes)
-        scenario.check(names=names, span=(float(data.t[0]), float(data.t[-1])), ranges=model.ranges())
         truth = data.array(names)
-        notes += invalid_notes(truth, model)
-        S = inject(data.t, truth, names, scenario.faults, ranges=model.ranges(), seed=scenario.seed)
-        t_run = time.perf_counter()
-        # time gaps of the recording (resample's gap policy): the state is carried over them
-        from sfdia.evaluation.apply import run_recording
+        return ScenarioData(data.t, truth, truth, list(data.notes) + invalid_notes(truth, model))
+    from sfdia.plant import EngineSimulator
 
-        trace = run_recording(Scheme(model, st, rate_hz=rate), S, data.t)
+    sim = EngineSimulator(**_plant_kwargs(dict(scenario.plant or {}), rate))
+    if list(sim.sensor_names) != names:
+        raise ConfigError(f"the built-in engine provides sensors {sim.sensor_names}; the model was "
+                          f"trained on {names}")
+    tab = sim.run(progress=progress)
+    return ScenarioData(tab.t, tab.array(names), tab.array([f"{n}_true" for n in names]), [], tab)
+
+
+def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None = None,
+             settings: SchemeSettings | None = None, baseline: Table | None = None,
+             progress: Callable[[int, int], None] | None = None,
+             data: ScenarioData | None = None, until_s: float | None = None) -> EvaluationRun:
+    """Run one scenario and build its result (``sfdia-evaluation/1``).
+
+    ``data``: the scenario's fault-free data from :func:`scenario_data`, when several runs share
+    it (a recording is then not read again, an open-loop plant not simulated again; a closed loop
+    runs the plant again and takes ``data`` as its baseline). ``until_s``: the run stops after
+    the last sample at or before this time (None: the whole data).
+    """
+    st = scheme_settings(model, scenario, settings)
+    rate = scenario.rate_hz or model.rate_hz
+    names = model.config.names
+    table = None
+    t0 = time.perf_counter()
+    closed = scenario.file is None and scenario.closed_loop
+    if not closed:
+        if data is None:
+            data = scenario_data(model, scenario, progress=progress)
+        d = data.head(until_s)
+        notes = list(d.notes)
+        scenario.check(names=names, span=d.span, ranges=model.ranges())
+        truth = d.truth
+        S = inject(d.t, d.clean, names, scenario.faults, ranges=model.ranges(), seed=scenario.seed)
+        t_run = time.perf_counter()
+        scheme = Scheme(model, st, rate_hz=rate)
+        if scenario.file is not None:
+            # time gaps of the recording (resample's gap policy): the state is carried over them
+            trace = scheme.run_recording(S, d.t)
+        else:
+            trace = scheme.run(S, d.t)
+            table = d.table
         scheme_s = time.perf_counter() - t_run
     else:
         notes = []
         plant = dict(scenario.plant or {})
+        if baseline is None and data is not None:
+            baseline = data.table
         trace, truth, table = run_plant(model, st, plant, scenario.faults, rate_hz=rate,
-                                        fault_seed=scenario.seed,
-                                        closed_loop=scenario.closed_loop, progress=progress)
+                                        fault_seed=scenario.seed, closed_loop=True,
+                                        progress=progress, until_s=until_s)
         scenario.check(names=names, span=(float(trace.t[0]), float(trace.t[-1])))
         scheme_s = time.perf_counter() - t0
     if len(trace.t) < MIN_SAMPLES:
         raise ConfigError(f"{scenario.source}: the run has {len(trace.t)} sample(s) at "
                           f"{rate:g} Hz; at least {MIN_SAMPLES} are needed")
     engine = None
-    if table is not None and scenario.closed_loop:
+    if table is not None and closed:
         if baseline is None:
             baseline = baseline_run(scenario.plant or {}, rate)
-        engine = engine_block(table, baseline, trace, scenario.faults)
+        engine = engine_block(table, head(baseline, float(trace.t[-1])), trace, scenario.faults)
     n = len(trace.t)
     result = build_result(
         trace, scenario.faults, truth, ranges=model.ranges(), accommodation=st.accommodation,
@@ -226,8 +311,7 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
             "rate_hz": rate},
         seed=scenario.seed, engine=engine,
         timing={"samples_per_s": n / max(scheme_s, 1e-9), "wall_s": time.perf_counter() - t0,
-                "mode": "closed loop (streaming)" if table is not None and scenario.closed_loop
-                else "batch replay"})
+                "mode": "closed loop (streaming)" if closed else "batch replay"})
     # what the reader repaired or found (missing values, gaps, resampling): the numbers above
     # are only read right with these beside them
     result["notes"] = notes
