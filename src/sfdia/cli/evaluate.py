@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
@@ -34,17 +35,116 @@ def isolation_text(iso: dict | None) -> str:
     return ", ".join(f"{s} {v:.2f}" for s, v in sorted(got, key=lambda x: x[1])) if got else "none"
 
 
+def cell_table(doc: dict) -> RichTable:
+    """The sweep's cells: per sensor, mode, amplitude and sign."""
+    bound = doc.get("max_delay_s")
+    tab = RichTable(title="Sweep cells" + (f" (detected = accommodated within {bound:g} s)"
+                                           if bound else ""))
+    for col in ("sensor", "mode", "× T_slow", "% range", "sign", "detected", "median delay s",
+                "max delay s", "isolated right", "RMS % acc.", "false acc."):
+        tab.add_column(col, justify="left" if col in ("sensor", "mode") else "right")
+
+    def f(v, fmt="{:.2f}"):
+        return "—" if v is None else fmt.format(v)
+
+    for c in doc["cells"]:
+        sign = "" if c["sign"] is None else ("+" if c["sign"] > 0 else "−")
+        tab.add_row(c["sensor"], c["mode"], f(c["amplitude_T_slow"], "{:.3g}"),
+                    f(c["amplitude_pct_range"], "{:.3g}"), sign,
+                    f"{c['detected']}/{c['cases']}", f(c["delay_median_s"]), f(c["delay_max_s"]),
+                    f"{c['isolated_correctly']}/{c['cases']}", f(c["rms_pct_median"]),
+                    str(c["false_accommodations"]))
+    return tab
+
+
+def min_detectable_lines(doc: dict) -> list[str]:
+    """One line per sensor and mode: the minimum detectable fault of the sweep."""
+    units = doc.get("units") or {}
+    unit_key = "amplitude_T_slow" if doc.get("unit") == "T_slow" else "amplitude_pct_range"
+    out = []
+    for m in doc["min_detectable"]:
+        head = f"minimum detectable {m['sensor']} {m['mode']}: "
+        if "largest_swept" not in m:
+            out.append(head + f"no amplitude; {m['detected']} of {m['cases']} cases detected")
+        elif m["amplitude"] is None:
+            big = (f"{m['largest_swept']:g} × T_slow" if doc["unit"] == "T_slow"
+                   else f"{m['largest_swept']:g} % of range")
+            out.append(head + f"none within the sweep (not every case detected at any swept "
+                       f"amplitude up to {big}; {m['detected']} of {m['cases']} detected)")
+        else:
+            u = units.get(m["sensor"], "")
+            t_txt = f"{m['amplitude_T_slow']:.3g} × T_slow"
+            p_txt = f"{m['amplitude_pct_range']:.3g} % of range"
+            a, b = (t_txt, p_txt) if unit_key == "amplitude_T_slow" else (p_txt, t_txt)
+            size = f"{m['amplitude_units']:.4g} {u}".strip()
+            out.append(head + f"{a} ({b}, {size}; all {m['cases']} cases from there up "
+                       "detected)")
+    return out
+
+
+def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,
+           workers) -> None:
+    from sfdia.evaluation.sweep import csv_path, run_sweep, write_sweep
+
+    inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",
+              Path(model_dir) / "networks.npz"]
+    check_not_input(csv_path(json_out), inputs, "--json")
+    if cases_dir:
+        check_not_input(cases_dir, inputs, "--cases")
+    with progress_bar("sweep") as upd:
+        res = run_sweep(model, scn, model_path=model_dir, max_delay_s=max_delay_s,
+                        workers=workers, progress=upd)
+    doc = res.document()
+    written = write_sweep(json_out, doc, cases_dir=cases_dir)
+    first = doc["nominal_case"] or doc["cases"][0]
+    for n in first.get("notes", []):
+        console.print(f"  note: {n}", markup=False, highlight=False)
+    console.print(cell_table(doc))
+    for line in min_detectable_lines(doc):
+        console.print(line, markup=False, highlight=False)
+    nom = doc["nominal"]
+    if nom is not None:
+        console.print(f"nominal case: {nom['false_accommodations']} false accommodations "
+                      f"({nom['nominal_hours']:.3f} h), {nom['false_learning_stops']} false "
+                      "learning stops")
+    t = doc["timing"]
+    console.print(f"{t['cases']} cases in {t['wall_s']:.1f} s ({t['mode']}, {t['workers']} "
+                  f"thread{'s' if t['workers'] > 1 else ''})")
+    if plots_dir:
+        from sfdia.evaluation.plots import write_sweep_plots
+
+        paths = write_sweep_plots(doc, plots_dir)
+        console.print(f"{len(paths)} plots written to {plots_dir}")
+    if cases_dir:
+        console.print(f"{len(written['cases'])} case results written to {cases_dir}")
+    console.print(f"sweep written to {json_out}, its cells to {written['csv']}")
+
+
 @click.command("evaluate")
 @click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
               help="Model directory (from sfdia train).")
 @click.option("--scenario", "scenario_path", required=True, type=click.Path(dir_okay=False),
               help="Scenario TOML (docs/evaluation.md).")
 @click.option("--json", "json_out", required=True, type=click.Path(dir_okay=False),
-              help="Result file to write (sfdia-evaluation/1).")
+              help="Result file to write (sfdia-evaluation/1; a [sweep] scenario: sfdia-sweep/1, "
+                   "with its cell table as CSV beside it).")
 @click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
-              help="Directory for PNG plots per monitored sensor.")
-def command(model_dir, scenario_path, json_out, plots_dir) -> None:
-    """Run SCENARIO through MODEL and score detection, isolation and accommodation."""
+              help="Directory for PNG plots per monitored sensor (a sweep: per swept sensor).")
+@click.option("--cases", "cases_dir", default=None, type=click.Path(file_okay=False),
+              help="Sweep only: also write each case's result (sfdia-evaluation/1) here.")
+@click.option("--max-delay-s", "max_delay_s", default=None, type=float,
+              help="Sweep only: a case counts as detected only if accommodated within this "
+                   "many seconds of the onset (overrides the [sweep] table's max_delay_s).")
+@click.option("--workers", default=None, type=int,
+              help="Sweep only: threads for batch replays (default: the cores; a closed loop "
+                   "runs one case at a time).")
+def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,
+            workers) -> None:
+    """Run SCENARIO through MODEL and score detection, isolation and accommodation.
+
+    A scenario with a [sweep] table runs a grid of one-fault cases instead and writes a
+    sweep summary (docs/evaluation.md, "Sweeps")."""
+    from sfdia.errors import ConfigError
     from sfdia.evaluation.pipeline import evaluate
     from sfdia.evaluation.results import write_result
     from sfdia.evaluation.scenario import load_scenario
@@ -53,11 +153,26 @@ def command(model_dir, scenario_path, json_out, plots_dir) -> None:
     check_output(json_out, "--json")
     if plots_dir:
         check_output(plots_dir, "--plots", directory=True)
+    if cases_dir:
+        check_output(cases_dir, "--cases", directory=True)
+    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
+        raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers {workers}: expected a number of threads >= 1")
     model = load_model(model_dir)
     scn = load_scenario(scenario_path, names=model.config.names, ranges=model.ranges())
     inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",
               Path(model_dir) / "networks.npz"]
     check_not_input(json_out, inputs, "--json")
+    if scn.sweep is not None:
+        _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,
+               workers)
+        return
+    for opt, v in (("--cases", cases_dir), ("--max-delay-s", max_delay_s),
+                   ("--workers", workers)):
+        if v is not None:
+            raise ConfigError(f"{opt}: only for a scenario with a [sweep] table; "
+                              f"{scenario_path} has none")
     with progress_bar("scenario") as upd:
         run = evaluate(model, scn, model_path=model_dir, progress=upd)
     write_result(json_out, run.result)

@@ -233,4 +233,73 @@ def _zoom(f: Fault, run_end: float) -> tuple[float, float]:
     return a - 20.0, min(a + min(span, 600.0), run_end)
 
 
-__all__ = ["plot_sensor", "write_plots"]
+# --- sweeps -------------------------------------------------------------------------------------
+def plot_sweep_sensor(doc: Mapping, sensor: str, path: str | Path) -> Path:
+    """One sensor of a sweep document (``sfdia-sweep/1``): (a) detection share and (b) median
+    delay to accommodation against the amplitude, one line per mode and sign; the bottom axis in
+    multiples of the sensor's T_slow, the top axis in % of its validation range. Modes without
+    an amplitude (stuck, dropout) are drawn as horizontal dashed lines."""
+    cells = [c for c in doc["cells"] if c["sensor"] == sensor]
+    t_slow = float(doc["T_slow"][sensor])
+    rng = float(doc["ranges"][sensor])
+    k = 100.0 * t_slow / rng  # % of range per T_slow
+    unit = (doc.get("units") or {}).get(sensor, "")
+    fig = Figure(figsize=(8.0, 7.0), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_d, ax_t = fig.subplots(2, 1, sharex=True)
+    bound = doc.get("max_delay_s")
+    title = f"{sensor}: sensitivity (T_slow = {t_slow:.4g} {unit}, range {rng:.4g} {unit})"
+    fig.suptitle(title + (f", detected = within {bound:g} s" if bound else ""))
+    lines: dict[tuple, list[Mapping]] = {}
+    flat: dict[str, list[Mapping]] = {}
+    for c in cells:
+        if c.get("amplitude_T_slow") is None:
+            flat.setdefault(c["mode"], []).append(c)
+        else:
+            lines.setdefault((c["mode"], c.get("sign")), []).append(c)
+    styles = ["-o", "--s", "-^", "--v", "-D", "--x", "-P", "--*"]
+    for n, ((mode, sign), cs) in enumerate(lines.items()):
+        cs = sorted(cs, key=lambda c: c["amplitude_T_slow"])
+        x = [c["amplitude_T_slow"] for c in cs]
+        label = mode + ("" if sign is None else (" +" if sign > 0 else " −"))
+        color = f"C{list(dict.fromkeys(m for m, _ in lines)).index(mode)}"
+        ax_d.plot(x, [c["detection_share"] for c in cs], styles[n % len(styles)], color=color,
+                  label=label, ms=4)
+        ax_t.plot(x, [np.nan if c["delay_median_s"] is None else c["delay_median_s"] for c in cs],
+                  styles[n % len(styles)], color=color, label=label, ms=4)
+    for n, (mode, cs) in enumerate(flat.items()):
+        share = sum(c["detected"] for c in cs) / max(1, sum(c["cases"] for c in cs))
+        col = f"C{len(lines) + n + 1}"
+        ax_d.axhline(share, ls=":", color=col, label=f"{mode} (no amplitude)")
+        d = [c["delay_median_s"] for c in cs if c["delay_median_s"] is not None]
+        if d:
+            ax_t.axhline(float(np.median(d)), ls=":", color=col, label=f"{mode} (no amplitude)")
+    ax_d.set_ylabel("detection share")
+    ax_d.set_ylim(-0.05, 1.05)
+    ax_d.grid(alpha=0.3)
+    ax_t.set_ylabel("median delay to accommodation [s]")
+    ax_t.set_xlabel(f"amplitude [× T_slow of {sensor}]")
+    ax_t.grid(alpha=0.3)
+    if lines or flat:
+        ax_d.legend(fontsize=8, loc="lower right")
+    top = ax_d.secondary_xaxis("top", functions=(lambda a: a * k, lambda p: p / k))
+    top.set_xlabel("amplitude [% of the validation range]")
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def write_sweep_plots(doc: Mapping, out_dir: str | Path) -> list[Path]:
+    """``sweep_<sensor>.png`` per swept sensor of a sweep document (:func:`plot_sweep_sensor`).
+    Returns the paths written."""
+    out = Path(out_dir)
+    sensors = list(dict.fromkeys(c["sensor"] for c in doc["cells"]))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        return [plot_sweep_sensor(doc, s, out / f"sweep_{s}.png") for s in sensors]
+    except OSError as exc:
+        raise DataError(f"{out}: cannot write the plots there ({exc.strerror or exc})") from None
+
+
+__all__ = ["plot_sensor", "plot_sweep_sensor", "write_plots", "write_sweep_plots"]

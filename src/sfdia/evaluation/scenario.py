@@ -16,9 +16,11 @@ The format is the stable contract of ``docs/evaluation.md``::
     amplitude = 107.085
 
 Besides the contract, a scenario may carry top-level ``name``, ``description`` and ``seed`` (the
-seed of the noise fault mode; default 0), and a ``[scheme]`` table overriding the model's scheme
-settings (``preset = "seed-latch"`` and any :class:`~sfdia.scheme.settings.SchemeSettings` field). Every mistake is one :class:`~sfdia.errors.ConfigError`
-naming the file, the key and the allowed values.
+seed of the noise fault mode; default 0), a ``[scheme]`` table overriding the model's scheme
+settings (``preset = "seed-latch"`` and any :class:`~sfdia.scheme.settings.SchemeSettings` field),
+and, instead of ``[[fault]]`` tables, a ``[sweep]`` table (:mod:`sfdia.evaluation.sweep`): a grid
+of one-fault cases. Every mistake is one :class:`~sfdia.errors.ConfigError` naming the file, the
+key and the allowed values.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from typing import Any
 from sfdia.errors import ConfigError
 from sfdia.faults import Fault, fault_from_dict
 
-TOP_KEYS = ("name", "description", "seed", "data", "fault", "scheme")
+TOP_KEYS = ("name", "description", "seed", "data", "fault", "scheme", "sweep")
 DATA_KEYS = ("file", "plant", "rate_hz", "closed_loop", "accommodation")
 #: The highest scheme rate a scenario may ask for (as ``sfdia validate`` / ``convert --rate-hz``).
 MAX_RATE_HZ = 10000.0
@@ -60,11 +62,14 @@ class Scenario:
     description: str = ""
     scheme: dict[str, Any] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    #: a ``[sweep]`` table (:class:`~sfdia.evaluation.sweep.SweepSpec`): a grid of one-fault
+    #: cases instead of ``faults``
+    sweep: Any = None
 
     @property
     def nominal(self) -> bool:
-        """No fault injected: the run measures false alarms."""
-        return not self.faults
+        """No fault injected and no sweep: the run measures false alarms."""
+        return not self.faults and self.sweep is None
 
     def check(
         self,
@@ -104,9 +109,12 @@ class Scenario:
             data["plant"] = dict(self.plant)
         data.update(rate_hz=self.rate_hz, closed_loop=self.closed_loop,
                     accommodation=self.accommodation)
-        return {"source": self.source, "name": self.name, "description": self.description,
-                "seed": self.seed, "data": data, "fault": [f.to_dict() for f in self.faults],
-                "scheme": dict(self.scheme)}
+        out = {"source": self.source, "name": self.name, "description": self.description,
+               "seed": self.seed, "data": data, "fault": [f.to_dict() for f in self.faults],
+               "scheme": dict(self.scheme)}
+        if self.sweep is not None:
+            out["sweep"] = self.sweep.to_dict()
+        return out
 
 
 def _fail(source: str, key: str, msg: str) -> ConfigError:
@@ -224,9 +232,18 @@ def scenario_from_dict(
         except ConfigError as exc:
             raise ConfigError(f"{source}: scheme: {exc}") from None
 
+    sweep = None
+    if "sweep" in doc:
+        from sfdia.evaluation.sweep import SweepSpec
+
+        if raw_faults:
+            raise _fail(source, "sweep", "a sweep makes its own faults (one per case): remove "
+                        "the [[fault]] tables, or the [sweep] table to run those faults")
+        sweep = SweepSpec.from_dict(doc["sweep"], source)
+
     scn = Scenario(source=source, file=file, plant=plant, rate_hz=rate, closed_loop=closed,
                    accommodation=acc, faults=faults, seed=seed, name=name, description=desc,
-                   scheme=dict(scheme), raw=dict(doc))
+                   scheme=dict(scheme), raw=dict(doc), sweep=sweep)
     return scn.check(names=names, span=span, ranges=ranges)
 
 

@@ -1,0 +1,822 @@
+"""Sensitivity sweeps: a grid of one-fault cases on one scenario's data (``docs/evaluation.md``).
+
+A scenario with a ``[sweep]`` table (instead of ``[[fault]]`` tables) runs one case per sensor ×
+mode × amplitude × sign × onset, each with the ordinary evaluation machinery
+(:func:`~sfdia.evaluation.pipeline.evaluate`) and each scored in its own ``sfdia-evaluation/1``
+result, plus one nominal case (no fault) for the false accommodations::
+
+    [sweep]
+    sensors = ["BP", "CT", "FP"]       # default: every monitored sensor
+    modes = ["step", "ramp", "stuck"]  # any mode of sfdia.faults
+    amplitudes_T_slow = [1.5, 2, 3]    # × each sensor's T_slow (model), or
+    # amplitudes_pct_range = [10, 25]  # % of each sensor's validation range (model.ranges())
+    signs = [1, -1]
+    onsets = 6                         # evenly over [first_onset_s, last_onset_s], or
+    # onsets_s = [200.0, 600.0]        # the onset times themselves
+    first_onset_s = 200.0
+    last_onset_s = 1400.0              # default: the data's end minus window_s
+    window_s = 300.0                   # each case runs to onset + window_s (or the data's end)
+
+The data are read (a recording) or simulated (an open-loop plant) once and shared by every case;
+a closed-loop plant runs again per case, its fault-free run being the baseline. Batch replays run
+on a thread pool (the compiled scheme releases the GIL); closed loops one after the other.
+
+:func:`summarize` turns the case results into the cell table (per sensor, mode, amplitude, sign:
+detection share, delays, isolation, RMS %, false accommodations) and the minimum detectable fault
+per sensor and mode; it reads only the results, so a sweep file can be summarised again (another
+``max_delay_s``) without running anything.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import io
+import math
+import os
+import statistics
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sfdia.errors import ConfigError, DataError, ModelError
+from sfdia.faults import MODES, Fault
+
+FORMAT = "sfdia-sweep/1"
+
+SWEEP_KEYS = (
+    "sensors", "modes", "amplitudes_T_slow", "amplitudes_pct_range", "signs", "onsets",
+    "onsets_s", "first_onset_s", "last_onset_s", "window_s", "ramp_s", "ramp_slope", "pulse_s",
+    "gap_s", "pulses", "period_s", "max_delay_s", "nominal",
+)
+#: Modes without an amplitude: one case per onset (no amplitude, no sign).
+NO_AMPLITUDE_MODES = ("stuck", "dropout")
+#: Modes whose amplitude has no sign (the noise's standard deviation): one case per amplitude.
+UNSIGNED_MODES = ("noise", *NO_AMPLITUDE_MODES)
+#: Amplitude units of a sweep: the key that gives them.
+UNIT_KEYS = {"T_slow": "amplitudes_T_slow", "pct_range": "amplitudes_pct_range"}
+#: Columns of the cell table (the CSV beside the sweep file).
+CELL_FIELDS = (
+    "sensor", "mode", "amplitude_T_slow", "amplitude_pct_range", "amplitude_units", "sign",
+    "cases", "accommodated", "detected", "detection_share", "delay_median_s", "delay_max_s",
+    "isolated_correctly", "isolated_correctly_share", "rms_pct_median", "false_accommodations",
+)
+#: Default number of worker threads for batch replays (more rarely pays on a laptop).
+MAX_WORKERS = 8
+
+
+def _fail(source: str, key: str, msg: str) -> ConfigError:
+    return ConfigError(f"{source}: sweep.{key}: {msg}" if key else f"{source}: sweep: {msg}")
+
+
+def _number(source: str, key: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise _fail(source, key, f"expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _list(source: str, key: str, v: Any, allowed: Sequence[str] | None = None) -> list[Any]:
+    if not isinstance(v, list):
+        hint = f" of {', '.join(allowed)}" if allowed else ""
+        raise _fail(source, key, f"expected a list{hint}, got {v!r}")
+    if not v:
+        hint = f"; allowed: {', '.join(allowed)}" if allowed else ""
+        raise _fail(source, key, f"empty list: give at least one value{hint}")
+    seen = set()
+    for x in v:
+        h = repr(x)
+        if h in seen:
+            raise _fail(source, key, f"{x!r} is given twice")
+        seen.add(h)
+    return v
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed ``[sweep]`` table (see the module docstring); :meth:`from_dict` checks it.
+
+    ``sensors`` None = every monitored sensor of the model; ``unit`` says what ``amplitudes``
+    are in (``"T_slow"``: multiples of each sensor's T_slow; ``"pct_range"``: percent of its
+    validation range). Either ``onsets`` (a count spread evenly over ``first_onset_s`` ..
+    ``last_onset_s``, None = the data's end minus ``window_s``) or ``onsets_s`` is used.
+    ``ramp_slope`` (amplitude units per second) sets each ramp's duration to amplitude / slope
+    instead of ``ramp_s``. ``max_delay_s`` bounds the delay a detection may take (None: any
+    accommodation in the fault's window counts).
+    """
+
+    sensors: tuple[str, ...] | None = None
+    modes: tuple[str, ...] = ("step",)
+    amplitudes: tuple[float, ...] = ()
+    unit: str = "T_slow"
+    signs: tuple[int, ...] = (1, -1)
+    onsets: int | None = 5
+    onsets_s: tuple[float, ...] | None = None
+    first_onset_s: float = 200.0
+    last_onset_s: float | None = None
+    window_s: float = 300.0
+    ramp_s: float = 100.0
+    ramp_slope: float | None = None
+    pulse_s: float = 20.0
+    gap_s: float = 20.0
+    pulses: int = 3
+    period_s: float = 10.0
+    max_delay_s: float | None = None
+    nominal: bool = True
+    source: str = field(default="<sweep>", compare=False)
+
+    def __post_init__(self) -> None:
+        src = self.source
+        bad = [m for m in self.modes if m not in MODES]
+        if bad:
+            raise _fail(src, "modes", f"unknown mode {bad[0]!r}; allowed: {', '.join(MODES)}")
+        if self.unit not in UNIT_KEYS:
+            raise _fail(src, "unit", f"unknown amplitude unit {self.unit!r}; allowed: "
+                        f"{', '.join(UNIT_KEYS)}")
+        key = UNIT_KEYS[self.unit]
+        need = [m for m in self.modes if m not in NO_AMPLITUDE_MODES]
+        if need and not self.amplitudes:
+            raise _fail(src, key, f"required for mode{'s' if len(need) > 1 else ''} "
+                        f"{', '.join(need)}: give amplitudes_T_slow = [...] (multiples of each "
+                        "sensor's T_slow) or amplitudes_pct_range = [...] (% of its range); "
+                        f"modes without amplitude: {', '.join(NO_AMPLITUDE_MODES)}")
+        for a in self.amplitudes:
+            if not (math.isfinite(a) and a > 0):
+                raise _fail(src, key, f"amplitudes must be > 0 (the sign comes from signs), "
+                            f"got {a!r}")
+        for s in self.signs:
+            if s not in (1, -1):
+                raise _fail(src, "signs", f"expected 1 and/or -1, got {s!r}")
+        if self.onsets_s is None:
+            if self.onsets is None or isinstance(self.onsets, bool) or self.onsets < 1:
+                raise _fail(src, "onsets", f"expected a number of onsets >= 1, got {self.onsets!r}")
+            if self.last_onset_s is not None and self.last_onset_s < self.first_onset_s:
+                raise _fail(src, "last_onset_s", f"{self.last_onset_s:g} s is before "
+                            f"first_onset_s = {self.first_onset_s:g} s")
+        for k in ("window_s", "ramp_s", "pulse_s", "period_s"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise _fail(src, k, f"must be a number of seconds > 0, got {v!r}")
+        if not (math.isfinite(self.gap_s) and self.gap_s >= 0):
+            raise _fail(src, "gap_s", f"must be >= 0 s, got {self.gap_s!r}")
+        if isinstance(self.pulses, bool) or not isinstance(self.pulses, int) or self.pulses < 1:
+            raise _fail(src, "pulses", f"expected an integer >= 1, got {self.pulses!r}")
+        if self.ramp_slope is not None and not (math.isfinite(self.ramp_slope)
+                                                and self.ramp_slope > 0):
+            raise _fail(src, "ramp_slope", f"must be > 0 (amplitude units per second), got "
+                        f"{self.ramp_slope!r}")
+        if self.max_delay_s is not None and not (math.isfinite(self.max_delay_s)
+                                                 and self.max_delay_s > 0):
+            raise _fail(src, "max_delay_s", f"must be a number of seconds > 0, got "
+                        f"{self.max_delay_s!r}")
+
+    # --- TOML ---------------------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "<scenario>") -> SweepSpec:
+        """Build a spec from a ``[sweep]`` table; every mistake one :class:`ConfigError` naming
+        ``source`` and the key (``sweep.<key>``) with the allowed values."""
+        if not isinstance(d, Mapping):
+            raise _fail(source, "", f"expected a [sweep] table of keys ({', '.join(SWEEP_KEYS)})")
+        for k in d:
+            if k not in SWEEP_KEYS:
+                raise _fail(source, str(k), f"unknown key; allowed: {', '.join(SWEEP_KEYS)}")
+        kw: dict[str, Any] = {"source": source}
+        if "sensors" in d:
+            v = _list(source, "sensors", d["sensors"])
+            for s in v:
+                if not isinstance(s, str) or not s:
+                    raise _fail(source, "sensors", f"expected sensor names, got {s!r}")
+            kw["sensors"] = tuple(v)
+        if "modes" in d:
+            v = _list(source, "modes", d["modes"], MODES)
+            for m in v:
+                if not isinstance(m, str) or m not in MODES:
+                    raise _fail(source, "modes", f"unknown mode {m!r}; allowed: {', '.join(MODES)}")
+            kw["modes"] = tuple(v)
+        given = [u for u, k in UNIT_KEYS.items() if k in d]
+        if len(given) == 2:
+            raise _fail(source, "amplitudes_pct_range", "give either amplitudes_T_slow or "
+                        "amplitudes_pct_range, not both")
+        if given:
+            key = UNIT_KEYS[given[0]]
+            vals = [_number(source, key, x) for x in _list(source, key, d[key])]
+            for a in vals:
+                if a <= 0:
+                    raise _fail(source, key, f"amplitudes must be > 0 (the sign comes from "
+                                f"signs), got {a:g}")
+            kw["unit"] = given[0]
+            kw["amplitudes"] = tuple(sorted(vals))
+        if "signs" in d:
+            v = _list(source, "signs", d["signs"], ("1", "-1"))
+            for x in v:
+                if isinstance(x, bool) or x not in (1, -1):
+                    raise _fail(source, "signs", f"expected 1 and/or -1, got {x!r}")
+            kw["signs"] = tuple(int(x) for x in v)
+        if "onsets" in d and "onsets_s" in d:
+            raise _fail(source, "onsets_s", "give either onsets = N (spread evenly) or "
+                        "onsets_s = [...], not both")
+        if "onsets_s" in d:
+            for k in ("first_onset_s", "last_onset_s"):
+                if k in d:
+                    raise _fail(source, k, "only with onsets = N; onsets_s lists the onsets "
+                                "themselves")
+            vals = [_number(source, "onsets_s", x) for x in _list(source, "onsets_s", d["onsets_s"])]
+            kw["onsets_s"] = tuple(sorted(vals))
+            kw["onsets"] = None
+        if "onsets" in d:
+            n = d["onsets"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise _fail(source, "onsets", f"expected a number of onsets >= 1 (or onsets_s = "
+                            f"[...] for the times), got {n!r}")
+            kw["onsets"] = n
+        for k in ("first_onset_s", "last_onset_s", "window_s", "ramp_s", "ramp_slope",
+                  "pulse_s", "gap_s", "period_s", "max_delay_s"):
+            if k in d:
+                kw[k] = _number(source, k, d[k])
+        if "ramp_s" in d and "ramp_slope" in d:
+            raise _fail(source, "ramp_slope", "give either ramp_s (every ramp's duration) or "
+                        "ramp_slope (amplitude units per second), not both")
+        if "pulses" in d:
+            p = d["pulses"]
+            if isinstance(p, bool) or not isinstance(p, int):
+                raise _fail(source, "pulses", f"expected an integer >= 1, got {p!r}")
+            kw["pulses"] = p
+        if "nominal" in d:
+            if not isinstance(d["nominal"], bool):
+                raise _fail(source, "nominal", f"expected true or false, got {d['nominal']!r}")
+            kw["nominal"] = d["nominal"]
+        return cls(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The spec as a ``[sweep]`` table (what :meth:`from_dict` reads back)."""
+        d: dict[str, Any] = {}
+        if self.sensors is not None:
+            d["sensors"] = list(self.sensors)
+        d["modes"] = list(self.modes)
+        if self.amplitudes:
+            d[UNIT_KEYS[self.unit]] = list(self.amplitudes)
+        d["signs"] = list(self.signs)
+        if self.onsets_s is not None:
+            d["onsets_s"] = list(self.onsets_s)
+        else:
+            d["onsets"] = self.onsets
+            d["first_onset_s"] = self.first_onset_s
+            if self.last_onset_s is not None:
+                d["last_onset_s"] = self.last_onset_s
+        d["window_s"] = self.window_s
+        if "ramp" in self.modes:
+            if self.ramp_slope is not None:
+                d["ramp_slope"] = self.ramp_slope
+            else:
+                d["ramp_s"] = self.ramp_s
+        if "intermittent" in self.modes:
+            d.update(pulse_s=self.pulse_s, gap_s=self.gap_s, pulses=self.pulses)
+        if "spike" in self.modes:
+            d["period_s"] = self.period_s
+        if self.max_delay_s is not None:
+            d["max_delay_s"] = self.max_delay_s
+        d["nominal"] = self.nominal
+        return d
+
+    # --- against the model and the data -------------------------------------------------------
+    def sensor_list(self, monitored: Sequence[str]) -> list[str]:
+        """The sensors swept, checked against the model's monitored sensors."""
+        if self.sensors is None:
+            return list(monitored)
+        for s in self.sensors:
+            if s not in monitored:
+                raise _fail(self.source, "sensors", f"unknown sensor {s!r}: a sweep faults "
+                            f"monitored sensors; allowed: {', '.join(monitored)}")
+        return list(self.sensors)
+
+    def onset_times(self, span: tuple[float, float]) -> list[float]:
+        """The onsets on data that run from ``span[0]`` to ``span[1]`` seconds (checked)."""
+        a, b = float(span[0]), float(span[1])
+        where = f"the data run from {a:g} s to {b:g} s"
+        if self.onsets_s is not None:
+            for x in self.onsets_s:
+                if not a <= x < b:
+                    raise _fail(self.source, "onsets_s", f"onset {x:g} s is outside the data: "
+                                f"{where}")
+            return list(self.onsets_s)
+        first = self.first_onset_s
+        if not a <= first < b:
+            raise _fail(self.source, "first_onset_s", f"{first:g} s is outside the data: {where}")
+        if self.last_onset_s is not None:
+            last = self.last_onset_s
+            if not a <= last < b:
+                raise _fail(self.source, "last_onset_s", f"{last:g} s is outside the data: "
+                            f"{where}")
+        else:
+            last = b - self.window_s
+            if self.onsets == 1:
+                last = first
+            elif last < first:
+                raise _fail(self.source, "last_onset_s", f"{where}: with window_s = "
+                            f"{self.window_s:g} s the last onset would be {last:g} s, before "
+                            f"first_onset_s = {first:g} s; give last_onset_s, a shorter "
+                            "window_s or an earlier first_onset_s")
+        n = int(self.onsets or 1)
+        if n == 1:
+            return [round(first, 6)]
+        return [round(float(x), 6) for x in np.linspace(first, last, n)]
+
+
+@dataclass(frozen=True)
+class SweepCase:
+    """One case of a sweep: one fault (None: the nominal case) and how far the run goes.
+
+    ``amplitude`` is in the sweep's unit (None for a mode without amplitude); ``amplitude_units``
+    the size of the fault in sensor units (for ``gain``: the offset it makes at the sensor's mean
+    level); ``amplitude_T_slow`` and ``amplitude_pct_range`` the same size in both sweep units.
+    ``until_s``: the run ends at the last sample at or before it (None: the data's end).
+    """
+
+    index: int | None
+    sensor: str | None = None
+    mode: str | None = None
+    amplitude: float | None = None
+    amplitude_T_slow: float | None = None
+    amplitude_pct_range: float | None = None
+    amplitude_units: float | None = None
+    sign: int | None = None
+    onset_s: float | None = None
+    until_s: float | None = None
+    fault: Fault | None = None
+
+    @property
+    def nominal(self) -> bool:
+        return self.fault is None
+
+    @property
+    def label(self) -> str:
+        if self.fault is None:
+            return "nominal"
+        amp = "" if self.amplitude is None else f" {self.amplitude:g}"
+        sign = "" if self.sign is None else (" +" if self.sign > 0 else " −")
+        return f"{self.sensor} {self.mode}{amp}{sign} @ {self.onset_s:g} s"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``sweep_case`` block of the case's result."""
+        d = asdict(self)
+        d.pop("fault")
+        d["nominal"] = self.nominal
+        return d
+
+
+def _unit_sizes(model: Any, sensors: Sequence[str]) -> tuple[dict[str, float], dict[str, float]]:
+    """(T_slow, range) per swept sensor, from the model."""
+    if model.thresholds is None:
+        raise ModelError("the model has no thresholds yet: run `sfdia tune` on it first")
+    mon = list(model.monitored)
+    t_slow = {s: float(model.thresholds.T_slow[mon.index(s)]) for s in sensors}
+    ranges = model.ranges()
+    return t_slow, {s: float(ranges[s]) for s in sensors}
+
+
+def build_cases(spec: SweepSpec, model: Any, span: tuple[float, float],
+                levels: Mapping[str, float] | None = None) -> list[SweepCase]:
+    """Every case of ``spec`` on data spanning ``span`` (the nominal case not included), in
+    sensor, mode, amplitude, sign, onset order. ``levels``: each sensor's mean absolute true
+    value, which turns a ``gain`` amplitude into a relative gain (amplitude / level)."""
+    sensors = spec.sensor_list(list(model.monitored))
+    onsets = spec.onset_times(span)
+    t_slow, rng = _unit_sizes(model, sensors)
+    key = UNIT_KEYS[spec.unit]
+    cases: list[SweepCase] = []
+    for s in sensors:
+        for mode in spec.modes:
+            amps: Sequence[float | None] = (
+                [None] if mode in NO_AMPLITUDE_MODES else spec.amplitudes)
+            signs: Sequence[int | None] = [None] if mode in UNSIGNED_MODES else spec.signs
+            for a in amps:
+                if a is None:
+                    h = at = ap = None
+                elif spec.unit == "T_slow":
+                    h = a * t_slow[s]
+                    at, ap = a, 100.0 * h / rng[s]
+                else:
+                    h = a / 100.0 * rng[s]
+                    at, ap = h / t_slow[s], a
+                for sign in signs:
+                    for t0 in onsets:
+                        kw: dict[str, Any] = {}
+                        if h is not None:
+                            amp = h * (sign or 1)
+                            if mode == "gain":
+                                lvl = (levels or {}).get(s)
+                                if not lvl or not math.isfinite(lvl):
+                                    raise DataError(f"sweep: gain on {s}: the mean level of "
+                                                    f"{s} in the data is {lvl!r}; a gain needs "
+                                                    "a non-zero level")
+                                amp = amp / lvl
+                                if amp <= -1:
+                                    raise _fail(spec.source, key, f"{a:g} on {s} is a gain of "
+                                                f"{amp:+.3g} (an offset of {h:.4g} at the mean "
+                                                f"level {lvl:.4g}): a gain must be > -1")
+                            kw["amplitude"] = amp
+                        if mode == "ramp":
+                            kw["ramp_s"] = (a / spec.ramp_slope if spec.ramp_slope is not None
+                                            and a is not None else spec.ramp_s)
+                        if mode == "intermittent":
+                            kw.update(pulse_s=spec.pulse_s, gap_s=spec.gap_s, pulses=spec.pulses)
+                        if mode == "spike":
+                            kw["period_s"] = spec.period_s
+                        f = Fault(s, mode, float(t0), **kw)
+                        cases.append(SweepCase(
+                            len(cases), s, mode, a, at, ap, h, sign, float(t0),
+                            min(t0 + spec.window_s, float(span[1])), f))
+    return cases
+
+
+# --- the summary --------------------------------------------------------------------------------
+def _median(xs: Sequence[float]) -> float | None:
+    return float(statistics.median(xs)) if xs else None
+
+
+def _cell_key(c: Mapping[str, Any]) -> tuple:
+    return (c["sensor"], c["mode"], c.get("amplitude"), c.get("sign"))
+
+
+def _detected(fm: Mapping[str, Any], max_delay_s: float | None) -> bool:
+    d = fm.get("accommodated_s")
+    return d is not None and (max_delay_s is None or d <= max_delay_s)
+
+
+def cell_table(results: Sequence[Mapping[str, Any]], *, max_delay_s: float | None = None
+               ) -> list[dict[str, Any]]:
+    """One row per sensor × mode × amplitude × sign from case results (each an
+    ``sfdia-evaluation/1`` result with its ``sweep_case`` block; the nominal one is skipped).
+
+    A case is *detected* when its fault was accommodated in its window, within ``max_delay_s``
+    of the onset if given. ``detection_share`` = detected / cases; ``delay_median_s`` and
+    ``delay_max_s`` over the accommodated cases; ``isolated_correctly_share`` = cases isolated
+    correctly / cases; ``rms_pct_median`` the median RMS % while accommodated; and
+    ``false_accommodations`` the false accommodations starting at or after the onset (the
+    wrong sensor isolated, or a false alarm after the window; before the onset a case is the
+    nominal run and its false alarms are the nominal case's).
+    """
+    groups: dict[tuple, list[Mapping[str, Any]]] = {}
+    order: list[tuple] = []
+    for r in results:
+        c = r["sweep_case"]
+        if c.get("nominal"):
+            continue
+        k = _cell_key(c)
+        if k not in groups:
+            groups[k] = []
+            order.append(k)
+        groups[k].append(r)
+    cells = []
+    for k in order:
+        rs = groups[k]
+        c0 = rs[0]["sweep_case"]
+        fms = [r["faults"][0] for r in rs]
+        delays = [fm["accommodated_s"] for fm in fms if fm.get("accommodated_s") is not None]
+        det = sum(_detected(fm, max_delay_s) for fm in fms)
+        iso = sum(fm.get("isolated_correctly") is True for fm in fms)
+        rms = [fm["rms_pct_accommodated"] for fm in fms
+               if fm.get("rms_pct_accommodated") is not None]
+        false_acc = sum(1 for r in rs for e in r.get("false_accommodations", [])
+                        if e["start_s"] >= r["sweep_case"]["onset_s"])
+        n = len(rs)
+        cells.append({
+            "sensor": c0["sensor"], "mode": c0["mode"], "amplitude": c0.get("amplitude"),
+            "amplitude_T_slow": c0.get("amplitude_T_slow"),
+            "amplitude_pct_range": c0.get("amplitude_pct_range"),
+            "amplitude_units": c0.get("amplitude_units"), "sign": c0.get("sign"),
+            "cases": n, "accommodated": len(delays), "detected": det,
+            "detection_share": det / n, "delay_median_s": _median(delays),
+            "delay_max_s": max(delays) if delays else None,
+            "isolated_correctly": iso, "isolated_correctly_share": iso / n,
+            "rms_pct_median": _median(rms), "false_accommodations": false_acc,
+        })
+    return cells
+
+
+def min_detectable(cells: Sequence[Mapping[str, Any]], *, max_delay_s: float | None = None
+                   ) -> list[dict[str, Any]]:
+    """Per sensor × mode, the minimum detectable fault from the cell table: the smallest swept
+    amplitude from which on every case (every onset, every sign) was detected — at it *and at
+    every larger swept amplitude*, so a miss at a larger amplitude is never hidden. ``amplitude*``
+    fields None when no swept amplitude qualifies, or the mode has no amplitude (``stuck``,
+    ``dropout``: then ``all_detected`` says whether every case was detected). ``max_delay_s``
+    is recorded (the cells were counted with it)."""
+    groups: dict[tuple[str, str], dict[Any, list[Mapping[str, Any]]]] = {}
+    for c in cells:
+        groups.setdefault((c["sensor"], c["mode"]), {}).setdefault(c.get("amplitude"), []).append(c)
+    out = []
+    for (s, mode), by_amp in groups.items():
+        full = {a: all(c["detected"] == c["cases"] for c in cs) for a, cs in by_amp.items()}
+        entry: dict[str, Any] = {"sensor": s, "mode": mode, "amplitude": None,
+                                 "amplitude_T_slow": None, "amplitude_pct_range": None,
+                                 "amplitude_units": None}
+        amps = sorted(a for a in by_amp if a is not None)
+        if not amps:
+            entry["all_detected"] = all(full.values())
+        else:
+            best = None
+            for a in reversed(amps):
+                if not full[a]:
+                    break
+                best = a
+            entry["all_detected"] = best is not None
+            if best is not None:
+                c = by_amp[best][0]
+                entry.update(amplitude=best, amplitude_T_slow=c.get("amplitude_T_slow"),
+                             amplitude_pct_range=c.get("amplitude_pct_range"),
+                             amplitude_units=c.get("amplitude_units"))
+            entry["largest_swept"] = amps[-1]
+        entry["cases"] = sum(c["cases"] for cs in by_amp.values() for c in cs)
+        entry["detected"] = sum(c["detected"] for cs in by_amp.values() for c in cs)
+        entry["max_delay_s"] = max_delay_s
+        out.append(entry)
+    return out
+
+
+def sweep_isolation_matrix(results: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, int]]:
+    """The case results' isolation matrices summed: faulted sensor → monitored sensor → number
+    of cases that saw it accommodated in the fault's window."""
+    out: dict[str, dict[str, int]] = {}
+    for r in results:
+        for fs, row in (r.get("isolation_matrix") or {}).items():
+            acc = out.setdefault(fs, {})
+            for s, v in row.items():
+                acc[s] = acc.get(s, 0) + int(v)
+    return out
+
+
+def nominal_summary(result: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The false-alarm figures of the nominal case (None: no nominal case)."""
+    if result is None:
+        return None
+    return {"false_accommodations": len(result.get("false_accommodations", [])),
+            "false_accommodations_per_hour": result.get("false_accommodations_per_hour"),
+            "false_learning_stops": result.get("false_learning_stops"),
+            "nominal_hours": result.get("nominal_hours")}
+
+
+def summarize(results: Sequence[Mapping[str, Any]], *, max_delay_s: float | None = None
+              ) -> dict[str, Any]:
+    """The summary of a sweep from its case results (the nominal case's among them or not):
+    ``cells``, ``min_detectable``, ``isolation_matrix`` (summed over the fault cases, with
+    ``faults_per_sensor``) and ``nominal``."""
+    faulted = [r for r in results if not r["sweep_case"].get("nominal")]
+    nominal = next((r for r in results if r["sweep_case"].get("nominal")), None)
+    cells = cell_table(faulted, max_delay_s=max_delay_s)
+    per_sensor: dict[str, int] = {}
+    for r in faulted:
+        s = r["sweep_case"]["sensor"]
+        per_sensor[s] = per_sensor.get(s, 0) + 1
+    return {"max_delay_s": max_delay_s, "cells": cells,
+            "min_detectable": min_detectable(cells, max_delay_s=max_delay_s),
+            "isolation_matrix": sweep_isolation_matrix(faulted),
+            "faults_per_sensor": per_sensor, "nominal": nominal_summary(nominal)}
+
+
+# --- running ------------------------------------------------------------------------------------
+@dataclass
+class SweepResult:
+    """What a sweep produced: the cases, their results (``sfdia-evaluation/1``, each with its
+    ``sweep_case`` block; aligned with ``cases``), the nominal case's result, the summary
+    (:func:`summarize`) and the sweep document (:meth:`document`)."""
+
+    spec: SweepSpec
+    scenario: Any
+    cases: list[SweepCase]
+    results: list[dict[str, Any]]
+    nominal: dict[str, Any] | None
+    summary: dict[str, Any]
+    info: dict[str, Any]
+
+    @property
+    def cells(self) -> list[dict[str, Any]]:
+        return self.summary["cells"]
+
+    @property
+    def min_detectable(self) -> list[dict[str, Any]]:
+        return self.summary["min_detectable"]
+
+    def document(self) -> dict[str, Any]:
+        """The ``sfdia-sweep/1`` document: summary first, then every case's full result."""
+        from sfdia.provenance import jsonable
+
+        doc: dict[str, Any] = {"format": FORMAT}
+        doc.update(self.info["head"])
+        doc["sweep"] = self.spec.to_dict()
+        doc.update(self.summary)
+        doc["cases"] = self.results
+        doc["nominal_case"] = self.nominal
+        doc["timing"] = self.info["timing"]
+        doc["provenance"] = self.info["provenance"]
+        return jsonable(doc)
+
+
+def _sweep_of(scenario: Any) -> SweepSpec:
+    spec = getattr(scenario, "sweep", None)
+    if spec is None:
+        raise ConfigError(f"{getattr(scenario, 'source', '<scenario>')}: no [sweep] table: give "
+                          "the scenario a [sweep] table, or a SweepSpec as spec")
+    return spec
+
+
+def default_workers(closed_loop: bool) -> int:
+    """Threads for the cases: one for closed loops (the sample loop holds the GIL), else up to
+    the machine's cores (the compiled batch replay releases it)."""
+    if closed_loop:
+        return 1
+    return max(1, min(MAX_WORKERS, os.cpu_count() or 1))
+
+
+def run_sweep(
+    model: Any,
+    scenario: Any,
+    *,
+    spec: SweepSpec | None = None,
+    settings: Any = None,
+    model_path: str | Path | None = None,
+    max_delay_s: float | None = None,
+    workers: int | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> SweepResult:
+    """Run every case of a sweep on ``scenario``'s data and summarise them.
+
+    ``scenario``: a :class:`~sfdia.evaluation.scenario.Scenario` (its ``[data]`` and
+    ``[scheme]``; its ``sweep`` unless ``spec`` is given; it must have no faults of its own).
+    ``settings``: scheme settings overriding the model's (as :func:`evaluate`); ``max_delay_s``
+    overrides the spec's delay bound; ``workers``: threads for batch replays (None: see
+    :func:`default_workers`; a closed loop always runs one case at a time); ``progress(done,
+    total, label)`` is called after each case. Every check (sensors, amplitudes, onsets against
+    the data) is made before the first case runs.
+    """
+    from sfdia.evaluation.pipeline import evaluate, scenario_data
+    from sfdia.provenance import versions
+
+    spec = spec or _sweep_of(scenario)
+    source = getattr(scenario, "source", spec.source)
+    if scenario.faults:
+        raise ConfigError(f"{source}: sweep: a sweep makes its own faults; remove the [[fault]] "
+                          "tables (or the [sweep] table)")
+    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
+        raise ConfigError(f"max_delay_s: must be a number of seconds > 0, got {max_delay_s!r}")
+    bound = max_delay_s if max_delay_s is not None else spec.max_delay_s
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ConfigError(f"workers: expected a number of threads >= 1, got {workers!r}")
+    spec.sensor_list(list(model.monitored))
+    _unit_sizes(model, [])  # thresholds present
+    t_start = time.perf_counter()
+    closed = scenario.file is None and scenario.closed_loop
+    data = scenario_data(model, scenario)
+    names = model.config.names
+    levels = {}
+    for s in spec.sensor_list(list(model.monitored)):
+        y = data.truth[:, names.index(s)]
+        y = y[np.isfinite(y)]
+        levels[s] = float(np.mean(np.abs(y))) if y.size else math.nan
+    cases = build_cases(spec, model, data.span, levels)
+    base = replace(scenario, sweep=None, faults=())
+    n_workers = 1 if closed else (workers or default_workers(closed))
+    total = len(cases) + int(spec.nominal)
+    lock = threading.Lock()
+    done = [0]
+
+    def tick(label: str) -> None:
+        with lock:
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], total, label)
+
+    def run_case(case: SweepCase) -> dict[str, Any]:
+        scn = replace(base, faults=(case.fault,) if case.fault is not None else ())
+        ev = evaluate(model, scn, model_path=model_path, settings=settings, data=data,
+                      until_s=case.until_s)
+        res = ev.result
+        res["sweep_case"] = case.to_dict()
+        tick(case.label)
+        return res
+
+    if progress is not None:
+        progress(0, total, "")
+    # the nominal case first and alone: it also loads the compiled kernels before any thread
+    nominal = run_case(SweepCase(None)) if spec.nominal else None
+    results: list[dict[str, Any]]
+    if n_workers <= 1 or len(cases) <= 1:
+        results = [run_case(c) for c in cases]
+    else:
+        with cf.ThreadPoolExecutor(max_workers=n_workers) as pool:
+            futs = [pool.submit(run_case, c) for c in cases]
+            try:
+                results = [f.result() for f in futs]
+            except BaseException:
+                for f in futs:
+                    f.cancel()
+                raise
+    wall = time.perf_counter() - t_start
+    summary = summarize(results + ([nominal] if nominal is not None else []), max_delay_s=bound)
+    first = nominal if nominal is not None else results[0]
+    mon = list(model.monitored)
+    t_slow, rng = _unit_sizes(model, mon)
+    units = {s.name: s.unit for s in model.config.sensors}
+    info = {
+        "head": {
+            "name": getattr(scenario, "name", ""),
+            "description": getattr(scenario, "description", ""),
+            "data": {**scenario.to_dict()["data"], "samples": len(data.t),
+                     "duration_s": round(float(len(data.t) * np.median(np.diff(data.t))), 6)
+                     if len(data.t) > 1 else 0.0},
+            "unit": spec.unit,
+            "onsets_s": spec.onset_times(data.span),
+            "sensors": list(names), "monitored": mon,
+            "units": {s: units.get(s, "") for s in mon},
+            "T_slow": t_slow, "ranges": rng,
+            "accommodation": bool(getattr(scenario, "accommodation", True)),
+        },
+        "timing": {"wall_s": wall, "cases": total, "workers": n_workers,
+                   "mode": "closed loop (streaming), one case at a time" if closed
+                   else "batch replay of the data read once"},
+        "provenance": {
+            "versions": versions(),
+            "configuration": first["provenance"]["configuration"],
+            "seed": getattr(scenario, "seed", None),
+            "scenario": scenario.to_dict() if hasattr(scenario, "to_dict") else None,
+            "model": str(model_path) if model_path is not None else None,
+        },
+    }
+    return SweepResult(spec, scenario, cases, results, nominal, summary, info)
+
+
+# --- files --------------------------------------------------------------------------------------
+def csv_path(json_path: str | Path) -> Path:
+    """Where the cell table goes beside the sweep file: ``OUT.json`` → ``OUT.csv``."""
+    p = Path(json_path)
+    c = p.with_suffix(".csv")
+    return c if c != p else p.with_name(p.name + ".cells.csv")
+
+
+def cells_csv(cells: Sequence[Mapping[str, Any]]) -> str:
+    """The cell table as CSV text (``CELL_FIELDS``; empty where a value does not apply)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CELL_FIELDS)
+    for c in cells:
+        row = []
+        for k in CELL_FIELDS:
+            v = c.get(k)
+            row.append("" if v is None else (repr(v) if isinstance(v, float) else v))
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def write_sweep(path: str | Path, result: SweepResult | Mapping[str, Any], *,
+                cases_dir: str | Path | None = None) -> dict[str, Any]:
+    """Write the sweep document to ``path`` (JSON) and its cell table beside it (:func:`csv_path`),
+    each atomically; with ``cases_dir``, each case's result also as its own
+    ``sfdia-evaluation/1`` file (``case-0000.json``..., ``nominal.json``). Returns the paths
+    written: ``{"json": ..., "csv": ..., "cases": [...]}``."""
+    from sfdia.evaluation.results import dumps, write_result
+    from sfdia.io.atomic import write_text_atomic
+
+    doc = result.document() if isinstance(result, SweepResult) else dict(result)
+    path = Path(path)
+    written: dict[str, Any] = {"json": path, "csv": csv_path(path), "cases": []}
+    if cases_dir is not None:
+        d = Path(cases_dir)
+        for r in doc.get("cases", []):
+            written["cases"].append(write_result(d / f"case-{r['sweep_case']['index']:04d}.json", r))
+        if doc.get("nominal_case") is not None:
+            written["cases"].append(write_result(d / "nominal.json", doc["nominal_case"]))
+    try:
+        write_text_atomic(written["csv"], cells_csv(doc["cells"]))
+        write_text_atomic(path, dumps(doc))
+    except OSError as exc:
+        raise DataError(f"{path}: cannot write the sweep there ({exc.strerror or exc})") from None
+    return written
+
+
+def read_sweep(path: str | Path) -> dict[str, Any]:
+    """Read a sweep document back (checks the format)."""
+    import json
+
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"{p}: no such sweep file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{p}: not a JSON sweep file: {exc}") from None
+    fmt = doc.get("format") if isinstance(doc, dict) else None
+    if not isinstance(fmt, str) or not fmt.startswith("sfdia-sweep/"):
+        raise DataError(f"{p}: format is {fmt!r}, expected {FORMAT!r}")
+    return doc
+
+
+__all__ = [
+    "CELL_FIELDS", "FORMAT", "SWEEP_KEYS", "SweepCase", "SweepResult", "SweepSpec", "build_cases",
+    "cell_table", "cells_csv", "csv_path", "default_workers", "min_detectable", "read_sweep",
+    "run_sweep", "summarize", "write_sweep",
+]
