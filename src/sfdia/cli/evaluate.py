@@ -69,8 +69,8 @@ def min_detectable_lines(doc: dict) -> list[str]:
         elif m["amplitude"] is None:
             big = (f"{m['largest_swept']:g} × T_slow" if doc["unit"] == "T_slow"
                    else f"{m['largest_swept']:g} % of range")
-            out.append(head + f"none within the sweep (not every case detected at any swept "
-                       f"amplitude up to {big}; {m['detected']} of {m['cases']} detected)")
+            out.append(head + f"none within the sweep (at the largest swept amplitude, {big}, "
+                       f"{m['detected']} of {m['cases']} cases detected)")
         else:
             u = units.get(m["sensor"], "")
             t_txt = f"{m['amplitude_T_slow']:.3g} × T_slow"

@@ -350,11 +350,12 @@ class SweepCase:
 
     @property
     def nominal(self) -> bool:
-        return self.fault is None
+        """The nominal case: no sensor, no fault."""
+        return self.sensor is None
 
     @property
     def label(self) -> str:
-        if self.fault is None:
+        if self.sensor is None:
             return "nominal"
         amp = "" if self.amplitude is None else f" {self.amplitude:g}"
         sign = "" if self.sign is None else (" +" if self.sign > 0 else " −")
@@ -502,10 +503,16 @@ def min_detectable(cells: Sequence[Mapping[str, Any]], *, max_delay_s: float | N
                    ) -> list[dict[str, Any]]:
     """Per sensor × mode, the minimum detectable fault from the cell table: the smallest swept
     amplitude from which on every case (every onset, every sign) was detected — at it *and at
-    every larger swept amplitude*, so a miss at a larger amplitude is never hidden. ``amplitude*``
-    fields None when no swept amplitude qualifies, or the mode has no amplitude (``stuck``,
-    ``dropout``: then ``all_detected`` says whether every case was detected). ``max_delay_s``
-    is recorded (the cells were counted with it)."""
+    every larger swept amplitude*, so a miss at a larger amplitude is never hidden.
+
+    ``amplitude`` (in the sweep's unit), ``amplitude_T_slow``, ``amplitude_pct_range`` and
+    ``amplitude_units``: None when no swept amplitude qualifies, or the mode has none (stuck,
+    dropout). ``all_detected``: a qualifying amplitude exists (no-amplitude modes: every case
+    was detected). ``cases`` / ``detected``: the cases behind the verdict — those at and above the
+    minimum detectable amplitude; when none qualifies, those at the largest swept amplitude
+    (``largest_swept``); for a mode without amplitude, all of them. ``max_delay_s`` is recorded
+    (the cells were counted with it).
+    """
     groups: dict[tuple[str, str], dict[Any, list[Mapping[str, Any]]]] = {}
     for c in cells:
         groups.setdefault((c["sensor"], c["mode"]), {}).setdefault(c.get("amplitude"), []).append(c)
@@ -518,6 +525,7 @@ def min_detectable(cells: Sequence[Mapping[str, Any]], *, max_delay_s: float | N
         amps = sorted(a for a in by_amp if a is not None)
         if not amps:
             entry["all_detected"] = all(full.values())
+            behind = [c for cs in by_amp.values() for c in cs]
         else:
             best = None
             for a in reversed(amps):
@@ -530,9 +538,12 @@ def min_detectable(cells: Sequence[Mapping[str, Any]], *, max_delay_s: float | N
                 entry.update(amplitude=best, amplitude_T_slow=c.get("amplitude_T_slow"),
                              amplitude_pct_range=c.get("amplitude_pct_range"),
                              amplitude_units=c.get("amplitude_units"))
+                behind = [c for a in amps if a >= best for c in by_amp[a]]
+            else:
+                behind = list(by_amp[amps[-1]])
             entry["largest_swept"] = amps[-1]
-        entry["cases"] = sum(c["cases"] for cs in by_amp.values() for c in cs)
-        entry["detected"] = sum(c["detected"] for cs in by_amp.values() for c in cs)
+        entry["cases"] = sum(c["cases"] for c in behind)
+        entry["detected"] = sum(c["detected"] for c in behind)
         entry["max_delay_s"] = max_delay_s
         out.append(entry)
     return out
