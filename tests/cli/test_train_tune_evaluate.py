@@ -89,6 +89,123 @@ amplitude_pct_range = 50
     assert r["false_accommodations"] == []
     assert r["provenance"]["versions"]["sfdia"]
     assert (workdir / "plots" / "FUELP.png").stat().st_size > 10_000
+    assert f["isolation"] == {"PRES": None, "TEMP": None, "FUELP": f["accommodated_s"]}
+    assert f["isolated_correctly"] is True
+    assert r["isolation_matrix"] == {"FUELP": {"PRES": 0, "TEMP": 0, "FUELP": 1}}
+
+
+STEP = """
+[data]
+file = "{d}/test.parquet"
+rate_hz = 5.0
+[[fault]]
+sensor = "FUELP"
+mode = "step"
+start_s = 200.0
+amplitude_pct_range = 50
+"""
+
+
+def test_evaluate_prints_the_isolation(workdir, capsys):
+    out = workdir / "r2.json"
+    scn = _scenario(workdir, "step2", STEP.format(d=workdir))
+    assert main(["evaluate", "--model", str(workdir / "model"), "--scenario", str(scn),
+                 "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    acc = json.loads(out.read_text())["faults"][0]["accommodated_s"]
+    assert "isolated (s)" in text and f"FUELP {acc:.2f}" in text
+
+
+SWEEP = """
+[data]
+file = "{d}/test.parquet"
+rate_hz = 5.0
+
+[sweep]
+sensors = ["PRES", "FUELP"]
+modes = ["step", "stuck"]
+amplitudes_pct_range = [1, 50]
+signs = [1, -1]
+onsets = 2
+first_onset_s = 150.0
+last_onset_s = 400.0
+window_s = 120.0
+"""
+
+
+def test_evaluate_a_sweep(workdir, capsys):
+    scn = _scenario(workdir, "sweep", SWEEP.format(d=workdir))
+    out = workdir / "sweep" / "sweep.json"
+    rc = main(["evaluate", "--model", str(workdir / "model"), "--scenario", str(scn), "--json",
+               str(out), "--plots", str(workdir / "sweep_plots"), "--cases",
+               str(workdir / "sweep_cases")])
+    text = capsys.readouterr().out
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "sfdia-sweep/1" and doc["onsets_s"] == [150.0, 400.0]
+    # 2 sensors × (2 amplitudes × 2 signs × 2 onsets + 2 stuck onsets)
+    assert len(doc["cases"]) == 20 and doc["nominal_case"]["faults"] == []
+    assert all(c["format"] == "sfdia-evaluation/1" for c in doc["cases"])
+    md = {(m["sensor"], m["mode"]): m for m in doc["min_detectable"]}
+    assert md["PRES", "step"]["amplitude_pct_range"] == 50.0
+    assert md["FUELP", "step"]["amplitude_pct_range"] == 50.0
+    assert (workdir / "sweep" / "sweep.csv").read_text().startswith("sensor,mode,")
+    assert (workdir / "sweep_plots" / "sweep_PRES.png").stat().st_size > 20_000
+    assert len(list((workdir / "sweep_cases").glob("case-*.json"))) == 20
+    assert "Sweep cells" in text and "minimum detectable PRES step: 50 % of range" in text
+    assert "minimum detectable FUELP stuck: no amplitude" in text
+
+
+@pytest.mark.parametrize(
+    ("sweep", "extra", "match"),
+    [
+        ('modes = ["melt"]\namplitudes_T_slow = [1]', [],
+         "sweep.modes: unknown mode 'melt'; allowed: step, ramp"),
+        ('sensors = ["LOAD"]\namplitudes_T_slow = [1]', [],
+         "sweep.sensors: unknown sensor 'LOAD': a sweep faults monitored sensors; allowed: "
+         "PRES, TEMP, FUELP"),
+        ('amplitudes_T_slow = [1]\nonsets_s = [100.0, 9000.0]', [],
+         "sweep.onsets_s: onset 9000 s is outside the data"),
+        ('amplitudes_T_slow = [0]', [], "sweep.amplitudes_T_slow: amplitudes must be > 0"),
+        ('amplitudes_T_slow = [1]', ["--max-delay-s", "-1"],
+         "--max-delay-s -1: expected a number of seconds > 0"),
+    ],
+)
+def test_bad_sweep_gives_one_clear_error(workdir, capsys, sweep, extra, match):
+    scn = _scenario(workdir, "badsweep", f'[data]\nfile = "{workdir}/test.parquet"\n'
+                    f"[sweep]\n{sweep}\n")
+    out = workdir / "badsweep.json"
+    rc = main(["evaluate", "--model", str(workdir / "model"), "--scenario", str(scn), "--json",
+               str(out), *extra])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("sfdia: error: ") and match in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not out.exists() and not out.with_suffix(".csv").exists()
+
+
+def test_sweep_with_faults_and_sweep_options_without_a_sweep(workdir, capsys):
+    scn = _scenario(workdir, "both", f"""
+[data]
+file = "{workdir / 'test.parquet'}"
+[sweep]
+amplitudes_T_slow = [1]
+[[fault]]
+sensor = "PRES"
+mode = "step"
+start_s = 100.0
+amplitude = 1.0
+""")
+    rc = main(["evaluate", "--model", str(workdir / "model"), "--scenario", str(scn), "--json",
+               str(workdir / "both.json")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "both.toml: sweep: a sweep makes its own faults" in err
+    assert len(err.strip().splitlines()) == 1
+    rc = main(["evaluate", "--model", str(workdir / "model"), "--scenario",
+               str(_scenario(workdir, "step3", STEP.format(d=workdir))), "--json",
+               str(workdir / "x.json"), "--cases", str(workdir / "cases")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--cases: only for a scenario with a [sweep] table" in err
 
 
 def test_nominal_run_has_no_false_accommodation(workdir):
