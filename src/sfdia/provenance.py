@@ -4,6 +4,7 @@ to plain JSON types."""
 
 from __future__ import annotations
 
+import functools
 import math
 import platform
 from collections.abc import Mapping
@@ -23,11 +24,18 @@ def _version(dist: str) -> str | None:
 
 def versions() -> dict[str, str | None]:
     """Versions of sfdia and of the libraries its numbers depend on, and the platform."""
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> tuple[tuple[str, str | None], ...]:
+    # read once per process: package metadata is parsed from disk (milliseconds a call, which
+    # a sweep of hundreds of result files would pay each time)
     from sfdia import __version__
 
-    return {"sfdia": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "numba": _version("numba"), "scipy": _version("scipy"),
-            "platform": platform.platform()}
+    return (("sfdia", __version__), ("python", platform.python_version()),
+            ("numpy", np.__version__), ("numba", _version("numba")), ("scipy", _version("scipy")),
+            ("platform", platform.platform()))
 
 
 _TEXT = {math.inf: "inf", -math.inf: "-inf"}
