@@ -465,3 +465,15 @@ def test_plant_sweep_simulates_once_open_loop_and_reruns_closed(small_hdde9_mode
         assert all(x["samples"] == 1801 for x in r.results)  # 0 .. 180 s at 10 Hz
         assert ("engine" in r.results[0]) is closed
     assert res[True].info["timing"]["workers"] == 1
+
+
+def test_the_example_sweep_parses():
+    from pathlib import Path
+
+    from sfdia.evaluation.scenario import load_scenario
+
+    p = Path(__file__).resolve().parents[2] / "examples" / "sweep_bp.toml"
+    scn = load_scenario(p, check_file=False)
+    assert scn.sweep is not None and scn.faults == () and not scn.nominal
+    assert scn.sweep.modes == ("step", "ramp", "stuck") and scn.sweep.onsets == 6
+    assert scn.to_dict()["sweep"] == scn.sweep.to_dict()
