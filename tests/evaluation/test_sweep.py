@@ -107,6 +107,15 @@ def test_bad_sweep_tables_give_one_clear_error(sweep, match):
         _scn(sweep)
 
 
+def test_a_spec_built_in_python_is_checked_too():
+    with pytest.raises(ConfigError, match=r"mine: sweep\.sensors: empty"):
+        SweepSpec(sensors=(), amplitudes=(1.0,), source="mine")
+    with pytest.raises(ConfigError, match=r"sweep\.modes: unknown mode 'melt'"):
+        SweepSpec(modes=("melt",), amplitudes=(1.0,))
+    with pytest.raises(ConfigError, match=r"sweep\.amplitudes_pct_range: amplitudes must be > 0"):
+        SweepSpec(unit="pct_range", amplitudes=(-1.0,))
+
+
 def test_sweep_and_faults_together_are_refused():
     with pytest.raises(ConfigError, match=r"s\.toml: sweep: a sweep makes its own faults"):
         _scn({"amplitudes_T_slow": [1]},

@@ -40,12 +40,16 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sfdia.errors import ConfigError, DataError, ModelError
 from sfdia.faults import MODES, Fault
+
+if TYPE_CHECKING:
+    from sfdia.evaluation.scenario import Scenario
+    from sfdia.scheme import Model, SchemeSettings
 
 FORMAT = "sfdia-sweep/1"
 
@@ -131,6 +135,10 @@ class SweepSpec:
 
     def __post_init__(self) -> None:
         src = self.source
+        for key in ("sensors", "modes", "signs", "onsets_s"):
+            v = getattr(self, key)
+            if v is not None and len(v) == 0:
+                raise _fail(src, key, "empty: give at least one value")
         bad = [m for m in self.modes if m not in MODES]
         if bad:
             raise _fail(src, "modes", f"unknown mode {bad[0]!r}; allowed: {', '.join(MODES)}")
@@ -379,7 +387,7 @@ def _unit_sizes(model: Any, sensors: Sequence[str]) -> tuple[dict[str, float], d
     return t_slow, {s: float(ranges[s]) for s in sensors}
 
 
-def build_cases(spec: SweepSpec, model: Any, span: tuple[float, float],
+def build_cases(spec: SweepSpec, model: Model, span: tuple[float, float],
                 levels: Mapping[str, float] | None = None) -> list[SweepCase]:
     """Every case of ``spec`` on data spanning ``span`` (the nominal case not included), in
     sensor, mode, amplitude, sign, onset order. ``levels``: each sensor's mean absolute true
@@ -597,7 +605,7 @@ class SweepResult:
     (:func:`summarize`) and the sweep document (:meth:`document`)."""
 
     spec: SweepSpec
-    scenario: Any
+    scenario: Scenario
     cases: list[SweepCase]
     results: list[dict[str, Any]]
     nominal: dict[str, Any] | None
@@ -644,11 +652,11 @@ def default_workers(closed_loop: bool) -> int:
 
 
 def run_sweep(
-    model: Any,
-    scenario: Any,
+    model: Model,
+    scenario: Scenario,
     *,
     spec: SweepSpec | None = None,
-    settings: Any = None,
+    settings: SchemeSettings | None = None,
     model_path: str | Path | None = None,
     max_delay_s: float | None = None,
     workers: int | None = None,
