@@ -111,7 +111,8 @@ L_P01 = 3
 L_P11 = 4
 L_SUSPECT = 5  # last time the network's gate was closed (−inf: never)
 L_LEARNED = 6  # samples learned so far
-N_LSTATE = 7
+L_TLAST = 7  # time of the last sample learned (−inf: none)
+N_LSTATE = 8
 # global int flags (gflags)
 G_LATCHED = 0  # 1 once anything has latched (seed adaptation: learning off for good)
 G_COMMISSIONED = 1  # 1 once the commissioning correction has been applied
@@ -228,7 +229,7 @@ def _correction(ls, lp, y):
 
 
 @njit(cache=True)
-def _rls_learn(ls, lp, y_base, y_target):
+def _rls_learn(ls, lp, y_base, y_target, t_sample):
     """One recursive-least-squares step with forgetting of δ = θ₀ + θ₁·ŷ on the error
     y − (ŷ + δ), regressor φ = [1, ŷ]; the covariance is kept below its start value (no wind-up
     while the regressor hardly moves) and each θ within ±B."""
@@ -254,6 +255,7 @@ def _rls_learn(ls, lp, y_base, y_target):
         p11 *= f
     ls[L_P00], ls[L_P01], ls[L_P11] = p00, p01, p11
     ls[L_LEARNED] += 1.0
+    ls[L_TLAST] = t_sample
 
 
 @njit(cache=True)
@@ -272,7 +274,7 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
         for net in range(2 * k):
             y_old = ring[net, h, 1]
             if t_old > lstate[net, L_SUSPECT] and not math.isnan(y_old):
-                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old)
+                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, t_old)
     for net in range(2 * k):
         i = net % k
         j = mon[i]

@@ -184,7 +184,7 @@ class Scheme:
         self._gflags = np.zeros(KN.N_GFLAGS, dtype=np.int64)  # kernel G_*
         self._lstate = np.zeros((2 * k, KN.N_LSTATE))
         self._lstate[:, KN.L_P00] = self._lstate[:, KN.L_P11] = self._lp[:, KN.L_P0]
-        self._lstate[:, KN.L_SUSPECT] = -np.inf
+        self._lstate[:, KN.L_SUSPECT] = self._lstate[:, KN.L_TLAST] = -np.inf
         self._ring = np.zeros((2 * k, self._nbuf, 2))
         self._rtime = np.zeros(self._nbuf)
         self._gtime = np.zeros(1)
@@ -430,7 +430,8 @@ class Scheme:
     def corrections(self) -> dict[str, dict[str, dict[str, float]]]:
         """The protected adaptation so far (``SchemeSettings.adaptation``): per bank and monitored
         sensor, the correction δ = θ₀ + θ₁·ŷ in sensor units at the estimate's mid-range
-        (``offset``), its slope θ₁, the bound B and the samples learned."""
+        (``offset``), its slope θ₁, the bound B, the samples learned and the time of the last
+        one learned (``last_learned_s``, None: none yet)."""
         k = len(self.monitored)
         out: dict[str, dict[str, dict[str, float]]] = {"residual": {}, "approximation": {}}
         for b in range(2 * k):
@@ -441,7 +442,9 @@ class Scheme:
                                 self._lp[b, KN.L_BOUND]))
             out["residual" if b < k else "approximation"][self.monitored[i]] = {
                 "offset": mid * sp, "theta1": float(ls[KN.L_TH1]),
-                "bound": float(self._lp[b, KN.L_BOUND]) * sp, "samples": int(ls[KN.L_LEARNED])}
+                "bound": float(self._lp[b, KN.L_BOUND]) * sp, "samples": int(ls[KN.L_LEARNED]),
+                "last_learned_s": (float(ls[KN.L_TLAST]) if np.isfinite(ls[KN.L_TLAST])
+                                   else None)}
         return out
 
     def adapted_model(self) -> Model:
