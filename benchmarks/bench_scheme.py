@@ -60,12 +60,15 @@ def build_model(n_neurons: int = 150, seed: int = 0, synthetic: bool = False,
                  thresholds=Thresholds(np.full(k, 1e9), np.full(k, 1e9)))
 
 
-def replay(model: Model, S: np.ndarray, t: np.ndarray, learn: bool) -> float:
-    """Best of three batch replays, samples per second of CPU time (robust to a busy machine)."""
+def replay(model: Model, S: np.ndarray, t: np.ndarray, learn: bool,
+           adaptation: str = "seed") -> float:
+    """Best of three batch replays, samples per second of CPU time (robust to a busy machine).
+    ``adaptation`` ``seed``: every network takes an EMRAN step on every sample (the costliest
+    learning); ``protected``: the confirmation ring and the correction's least squares."""
     # domain check off: the random-data networks' scaling does not cover these inputs, and the
     # benchmark wants every sample learned
     sch = Scheme(model, SchemeSettings(eta_online=1e-4, online_learning=learn, warmup_s=0.0,
-                                       domain_margin=0.0), rate_hz=10.0)
+                                       domain_margin=0.0, adaptation=adaptation), rate_hz=10.0)
     sch.run(S[:100], t[:100])
     best = np.inf
     for _ in range(3):
@@ -77,10 +80,54 @@ def replay(model: Model, S: np.ndarray, t: np.ndarray, learn: bool) -> float:
     return len(t) / best
 
 
+def trained(path: str) -> Model:
+    """A trained model (e.g. the demo's, whose networks chose their families), its thresholds
+    lifted so that every sample is learned."""
+    from sfdia.training import load_model
+
+    model = load_model(path)
+    k = len(model.monitored)
+    model.thresholds = Thresholds(np.full(k, 1e9), np.full(k, 1e9))
+    return model
+
+
+def engine_replay(model: Model, n: int) -> tuple[np.ndarray, np.ndarray]:
+    from sfdia.plant import EngineSimulator
+
+    S = EngineSimulator("whtc", rate_hz=10.0, seed=5).run().array(model.config.names)
+    return np.tile(S, (n // len(S) + 1, 1))[:n], np.arange(n) / 10.0
+
+
 def main() -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", action="append", default=[],
+                    help="also replay a trained model directory (repeatable), e.g. the demo's")
+    args = ap.parse_args()
     print(f"# bench_scheme  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}  "
           f"python {platform.python_version()}  cores={os.cpu_count()}")
     n = 100_000
+    for path in args.model:
+        model = trained(path)
+        S, t = engine_replay(model, n)
+        fams = [e.describe() for e in model.residual + model.approximation]
+        print(f"model {path}: {fams}")
+        for adaptation in ("protected", "seed"):
+            print(f"  batch replay, learning on ({adaptation}): "
+                  f"{replay(model, S, t, True, adaptation):>9,.0f} samples/s  [target ≥ 100,000]")
+        print(f"  batch replay, learning off: {replay(model, S, t, False):>9,.0f} samples/s")
+        sch = Scheme(model, SchemeSettings(warmup_s=0.0, domain_margin=0.0), rate_hz=10.0)
+        for r in range(200):
+            sch.step(S[r], t[r])
+        lat = np.empty(20_000)
+        for r in range(lat.size):
+            a = time.perf_counter_ns()
+            sch.step(S[r], t[r])
+            lat[r] = (time.perf_counter_ns() - a) / 1e3
+        print(f"  streaming step latency (protected): p50 {np.percentile(lat, 50):.1f} µs, p99 "
+              f"{np.percentile(lat, 99):.1f} µs  [target p99 ≤ 50 µs]; running scheme "
+              f"{sch.memory_bytes() / 1024:.0f} KiB")
     cases = (("random-data networks", True, 0.01, 0.05),
              ("engine-trained networks, E1 = 0.05, E2 = 0.02 (growth online when the error "
               "exceeds 5 % of range)", False, 0.05, 0.02),
@@ -94,15 +141,15 @@ def main() -> None:
         rng = np.random.default_rng(1)
         if synthetic:
             S = lo + (hi - lo) * (0.3 + 0.4 * rng.random((n, 9)))
+            t = np.arange(n) / 10.0
         else:  # replay the engine itself: the inputs a deployed model sees
-            from sfdia.plant import EngineSimulator
-
-            S = EngineSimulator("whtc", rate_hz=10.0, seed=5).run().array(model.config.names)
-            S = np.tile(S, (n // len(S) + 1, 1))[:n]
-        t = np.arange(n) / 10.0
+            S, t = engine_replay(model, n)
         print(f"{label}: (neurons, inputs) per network {sizes}")
-        print(f"  batch replay, learning on : {replay(model, S, t, True):>9,.0f} samples/s "
-              "(CPU time, best of 3)  [target ≥ 100,000]")
+        print(f"  batch replay, learning on (seed: an EMRAN step per network and sample): "
+              f"{replay(model, S, t, True):>9,.0f} samples/s (CPU time, best of 3)  "
+              "[target ≥ 100,000]")
+        print(f"  batch replay, learning on (protected): "
+              f"{replay(model, S, t, True, 'protected'):>9,.0f} samples/s")
         print(f"  batch replay, learning off: {replay(model, S, t, False):>9,.0f} samples/s")
     st = SchemeSettings(eta_online=1e-4, warmup_s=0.0, domain_margin=0.0)
     # streaming

@@ -10,7 +10,13 @@
    its estimator family (the seed's EMRAN, ridge, quadratic ridge, quadratic ridge + EMRAN) —
    the residual bank by its nominal detection peak, the approximation bank by RMS —, our
    calibration, the unified episode logic and the protected online adaptation.
-3. The experiment matrix closed-loop on a hot WHTC at 10 Hz: fault-free baseline (EMS on the raw
+   *peer* — the obvious simple competitor on the same data, inputs and calibration rule: a
+   quadratic ridge regression (the ``poly2`` family) for every network, no online learning.
+3. Sensitivity sweeps (open loop, on a hot WHTC of another seed that played no part in anything
+   else): steps and stuck-at sensors over amplitude, sign and onset, ramps at the seed's slope and
+   half of it, for every model; and for *ours* the issue's target grid, steps of 1.5–3 × T_slow at
+   ten onsets (:mod:`sfdia.evaluation.sweep`).
+4. The experiment matrix closed-loop on a hot WHTC at 10 Hz: fault-free baseline (EMS on the raw
    sensors), nominal runs with the scheme in the loop, a BP step alone without and with
    accommodation (seed Table 17 against Table 26), and — as in the seed's real-time test, one run
    per failure mode — FM1, FM2 and FM3 on BP, CT and FP at the seed's onsets and amplitudes, with
@@ -127,6 +133,39 @@ class DemoResult:
     runs: list[RunRecord]
     baseline: Table
     seconds: float = 0.0
+    #: sensitivity sweeps: variant → sweep name → result (sfdia.evaluation.sweep.SweepResult)
+    sweeps: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+#: the models of the demo, in the order of the report's columns
+VARIANTS = ("seed", "ours", "peer")
+#: WHTC seed of the sensitivity sweeps (offset from the demo's seed): a cycle used nowhere else
+SWEEP_SEED_OFFSET = 200
+
+
+def sweep_specs(quick: bool) -> dict[str, dict[str, Any]]:
+    """The demo's sweeps (``[sweep]`` tables, docs/evaluation.md): name → (table, variants)."""
+    onsets = 2 if quick else 6
+    # onsets from 200 s to 1400 s of the WHTC (the quick demo's cycle is shorter: to its end
+    # minus the 300 s window)
+    last = {} if quick else {"last_onset_s": 1400.0}
+    return {
+        "steps and stuck-at, % of range": {
+            "variants": VARIANTS,
+            "sweep": {"modes": ["step", "stuck"], "amplitudes_pct_range": [5, 10, 25, 50],
+                      "onsets": onsets, "first_onset_s": 200.0, **last,
+                      "window_s": 300.0}},
+        "ramps over 100 s (50 % of range: the seed's slope; 25 %: half of it)": {
+            "variants": VARIANTS,
+            "sweep": {"modes": ["ramp"], "amplitudes_pct_range": [25, 50], "ramp_s": 100.0,
+                      "onsets": onsets, "first_onset_s": 200.0, **last,
+                      "window_s": 300.0}},
+        "steps of 1.5–3 × T_slow at ten onsets": {
+            "variants": ("ours",),
+            "sweep": {"modes": ["step"], "amplitudes_T_slow": [1.5, 2, 3],
+                      "onsets": 3 if quick else 10, "first_onset_s": 150.0,
+                      **({} if quick else {"last_onset_s": 1450.0}), "window_s": 300.0}},
+    }
 
 
 def seed_mode_faults(mode: str) -> list[Fault]:
@@ -190,15 +229,16 @@ class Demo:
     def _model(self, variant: str, tr: Table, va: Table) -> tuple[Model, TrainResult | None,
                                                                   list[dict[str, Any]]]:
         cfg = self.cfg
-        feats = [Feature.parse(f) for f in cfg.features] if variant == "ours" else []
+        feats = [Feature.parse(f) for f in cfg.features] if variant != "seed" else []
+        families = {"seed": ("emran",), "ours": OURS_FAMILIES, "peer": ("poly2",)}[variant]
+        select = OURS_SELECT if variant == "ours" else "rms"
         grid = cfg.grid()
         doc = {"variant": variant, "features": [f.name for f in feats], "grid": asdict(grid),
                "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
                "sfdia": __version__, "plant": _code_hash(), "train_s": cfg.train_s,
                "val_s": cfg.val_s, "seed": cfg.seed, "feature_search": bool(feats),
-               "target_hours": OURS_TARGET_HOURS if variant == "ours" else None,
-               "families": list(OURS_FAMILIES) if variant == "ours" else ["emran"],
-               "select": OURS_SELECT if variant == "ours" else "rms"}
+               "target_hours": OURS_TARGET_HOURS if variant != "seed" else None,
+               "families": list(families), "select": select}
         path = self.cache / "models" / f"{variant}-{_key(doc)}"
         t0 = time.perf_counter()
         if (path / "manifest.json").exists():
@@ -207,12 +247,13 @@ class Demo:
             self.stages.append(Stage(f"model: {variant}", time.perf_counter() - t0, True, str(path)))
             return model, None, rows
         hdde9 = load_config("hdde9")
-        ours = variant == "ours"
+        settings = {"seed": SchemeSettings.preset("seed-latch"),
+                    "ours": SchemeSettings.preset("unified"),
+                    # a static peer: it does not learn online
+                    "peer": SchemeSettings.preset("unified", online_learning=False)}[variant]
         res = train(tr, va, hdde9, rate_hz=cfg.data_rate_hz, features=feats, grid=grid,
-                    feature_search=bool(feats),
-                    families=OURS_FAMILIES if ours else ("emran",),
-                    select=OURS_SELECT if ours else "rms",
-                    settings=SchemeSettings.preset("seed-latch" if variant == "seed" else "unified"),
+                    feature_search=bool(feats), families=families, select=select,
+                    settings=settings,
                     progress=lambda d, n, lab: self.progress(f"training ({variant}): {lab}", d, n))
         if variant == "seed":
             tu = tune(res.model, va, method="seed", fast_factor=1.1,
@@ -261,7 +302,7 @@ class Demo:
         tr = self._plant_table("training", cfg.seed + 1, cfg.train_s, cfg.data_rate_hz)
         va = self._plant_table("validation", cfg.seed + 2, cfg.val_s, cfg.data_rate_hz)
         models, training, tuning = {}, {}, {}
-        for variant in ("seed", "ours"):
+        for variant in VARIANTS:
             models[variant], training[variant], tuning[variant] = self._model(variant, tr, va)
         from sfdia.plant import EngineSimulator
 
@@ -278,8 +319,8 @@ class Demo:
                      ours.with_(accommodation=False), bp))
         plan.append(("BP step with accommodation", "ours", "BP-step", "BP", ours, bp))
         for mode in ("FM1", "FM2", "FM3"):
-            for variant in ("seed", "ours"):
-                st = seed_settings(mode) if variant == "seed" else ours
+            for variant in VARIANTS:
+                st = seed_settings(mode) if variant == "seed" else models[variant].settings
                 plan.append((f"{variant} {mode}", variant, mode, None, st, seed_mode_faults(mode)))
         # an engine the models never saw (aged: turbocharger, EGR cooler, pumps), fault-free,
         # deciding from the warm-up on and with a commissioning stretch (docs/scheme.md)
@@ -297,8 +338,34 @@ class Demo:
         self.progress("experiment matrix", len(plan), len(plan))
         self.stages.append(Stage("experiment matrix", time.perf_counter() - t0, False,
                                  f"{len(plan)} closed-loop runs"))
+        sweeps = self._sweeps(models)
         return DemoResult(cfg, self.stages, training, tuning, models, runs, baseline,
-                          time.perf_counter() - t_start)
+                          time.perf_counter() - t_start, sweeps)
+
+    def _sweeps(self, models: dict[str, Model]) -> dict[str, dict[str, Any]]:
+        """The sensitivity sweeps of :func:`sweep_specs` (open loop, one WHTC read once)."""
+        from sfdia.evaluation.scenario import scenario_from_dict
+        from sfdia.evaluation.sweep import run_sweep
+
+        t0 = time.perf_counter()
+        plant = {**self._plant(), "seed": self.cfg.seed + SWEEP_SEED_OFFSET}
+        out: dict[str, dict[str, Any]] = {v: {} for v in VARIANTS}
+        n = 0
+        for name, doc in sweep_specs(self.cfg.quick).items():
+            for variant in doc["variants"]:
+                model = models[variant]
+                scn = scenario_from_dict(
+                    {"name": name, "data": {"plant": plant, "rate_hz": self.cfg.run_rate_hz,
+                                            "closed_loop": False},
+                     "sweep": doc["sweep"]}, f"demo sweep {name!r}", names=model.config.names,
+                    ranges=model.ranges())
+                res = run_sweep(model, scn, progress=lambda d, tot, lab, v=variant: self.progress(
+                    f"sweep ({v}): {lab}", d, tot))
+                out[variant][name] = res
+                n += len(res.results) + (res.nominal is not None)
+        self.stages.append(Stage("sensitivity sweeps", time.perf_counter() - t0, False,
+                                 f"{n} open-loop cases on WHTC seed {plant['seed']}"))
+        return out
 
 
 def summary_rows(res: DemoResult) -> list[dict[str, Any]]:
@@ -311,7 +378,7 @@ def summary_rows(res: DemoResult) -> list[dict[str, Any]]:
                                    "seed_paper_s": SEED.ACCOMMODATION_REALTIME[mode][sensor],
                                    "seed_paper_offline_s": SEED.ACCOMMODATION_OFFLINE[mode][sensor],
                                    "seed_paper_rms": SEED.RMS_ACCOMMODATED[mode][sensor]}
-            for variant in ("seed", "ours"):
+            for variant in VARIANTS:
                 r = by.get((variant, mode))
                 if r is None:
                     continue
@@ -334,7 +401,7 @@ def failed_checks(res: DemoResult) -> list[str]:
         fa = r.result["false_accommodations"]
         if r.mode == "nominal" and fa:
             problems.append(f"{r.name}: {len(fa)} false accommodation(s) on a fault-free run")
-        if r.mode in ("FM1", "FM2", "FM3", "BP-step"):
+        if r.mode in ("FM1", "FM2", "FM3", "BP-step") and r.variant != "peer":
             for f in r.result["faults"]:
                 if f["accommodated_s"] is None:
                     problems.append(f"{r.name}: the {f['sensor']} failure was never accommodated")
@@ -347,6 +414,18 @@ def failed_checks(res: DemoResult) -> list[str]:
         if n1 > n0:
             problems.append(f"commissioning on the aged engine gave more false accommodations "
                             f"({n1}) than deciding from the start ({n0})")
+    for variant, by_name in res.sweeps.items():
+        for name, sw in by_name.items():
+            nom = sw.nominal
+            if nom is not None and nom["false_accommodations"]:
+                problems.append(f"sweep {name!r} ({variant}): {len(nom['false_accommodations'])} "
+                                "false accommodation(s) on its nominal run")
+            if variant == "ours":
+                wrong = [r for r in sw.results for f in r["faults"]
+                         if f.get("accommodated_s") is not None and not f.get("isolated_correctly")]
+                if wrong:
+                    problems.append(f"sweep {name!r} (ours): {len(wrong)} case(s) where another "
+                                    "sensor was accommodated too")
     noacc = [r for r in res.runs if r.mode == "BP-step-noacc"]
     acc = [r for r in res.runs if r.mode == "BP-step"]
     if noacc and acc:

@@ -17,7 +17,7 @@ import numpy as np
 
 from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
-from sfdia.demo.experiment import DemoResult, failed_checks, summary_rows
+from sfdia.demo.experiment import VARIANTS, DemoResult, failed_checks, summary_rows
 from sfdia.io.atomic import write_text_atomic
 
 
@@ -156,7 +156,7 @@ def _tuning_section(res: DemoResult) -> str:
         p = SEED.TUNING[s]
         row = [s, p["unit"], f"{p['val_min']:g}–{p['val_max']:g}", p["H"], p["max_fast"],
                p["T_fast"], p["T_slow"]]
-        for variant in ("seed", "ours"):
+        for variant in VARIANTS:
             r = next((x for x in res.tuning[variant] if x["sensor"] == s), None)
             if r is None:
                 row += [None] * 4
@@ -166,7 +166,8 @@ def _tuning_section(res: DemoResult) -> str:
         rows.append(row)
     head = ["sensor", "unit", "val. range (seed paper)", "H (seed paper)", "max fast (seed paper)",
             "T_fast (seed paper)", "T_slow (seed paper)", "val. range (seed-style)", "max fast",
-            "T_fast", "T_slow", "val. range (ours)", "max fast", "T_fast", "T_slow"]
+            "T_fast", "T_slow", "val. range (ours)", "max fast", "T_fast", "T_slow",
+            "val. range (peer)", "max fast", "T_fast", "T_slow"]
     st = res.models["ours"].settings
     return ("## Settings and thresholds (seed Tables 8, 35)\n\nFilters ω_fast = "
             f"{st.omega_fast:g} rad/s, ω_slow = {st.omega_slow:g} rad/s (seed: 1 and 0.3). "
@@ -185,12 +186,13 @@ def _accommodation_section(res: DemoResult) -> str:
     rows = []
     for r in summary_rows(res):
         rows.append([r["mode"], r["sensor"], r["seed_paper_offline_s"], r["seed_paper_s"],
-                     r.get("seed_s"), r.get("ours_s"), r.get("seed_learning_stop_s"),
-                     r.get("ours_learning_stop_s"), r.get("seed_latched_s"),
-                     r.get("ours_latched_s")])
+                     r.get("seed_s"), r.get("ours_s"), r.get("peer_s"),
+                     r.get("seed_learning_stop_s"), r.get("ours_learning_stop_s"),
+                     r.get("seed_latched_s"), r.get("ours_latched_s")])
     head = ["mode", "sensor", "seed paper, offline (s)", "seed paper, real time (s)",
-            "our seed-style (s)", "ours (s)", "learning stop, seed-style (s)",
-            "learning stop, ours (s)", "latched, seed-style (s)", "latched, ours (s)"]
+            "our seed-style (s)", "ours (s)", "peer: quadratic ridge (s)",
+            "learning stop, seed-style (s)", "learning stop, ours (s)", "latched, seed-style (s)",
+            "latched, ours (s)"]
     return ("## Time to accommodate (seed Tables 10–13, 18, 20, 22) and to stop learning "
             "(seed Table 12)\n\nSeconds from failure onset; FM3 lists each pulse. Closed loop "
             f"on a hot WHTC at {res.config.run_rate_hz:g} Hz with the scheme between sensors and "
@@ -203,9 +205,10 @@ def _rms_section(res: DemoResult) -> str:
     rows = []
     for r in summary_rows(res):
         rows.append([r["mode"], r["sensor"], r["seed_paper_rms"], r.get("seed_rms"),
-                     r.get("ours_rms"), r.get("seed_release"), r.get("ours_release")])
+                     r.get("ours_rms"), r.get("peer_rms"), r.get("seed_release"),
+                     r.get("ours_release")])
     head = ["mode", "sensor", "seed paper RMS %", "our seed-style RMS %", "ours RMS %",
-            "release delay, seed-style (s)", "release delay, ours (s)"]
+            "peer RMS %", "release delay, seed-style (s)", "release delay, ours (s)"]
     return ("## RMS % of the validated signal during accommodation (seed Tables 19, 21, 23)\n\n"
             "Seed eq. 26 over the accommodated samples against the true (fault-free) value, "
             "range over the whole run. Release delay: episode end − pulse end (intermittent).\n\n"
@@ -248,6 +251,86 @@ def _engine_section(res: DemoResult) -> str:
     parts.append("RMS % against the baseline during accommodation, one run per mode with BP, CT "
                  "and FP failing (seed Table 26):\n\n" + _table(head, rows))
     return "\n\n".join(parts)
+
+
+def _sweep_figures(res: DemoResult, fig_dir: Path) -> dict[tuple[str, str], list[Path]]:
+    from sfdia.evaluation.plots import write_sweep_plots
+
+    out = {}
+    for variant, by_name in res.sweeps.items():
+        for k, (name, sw) in enumerate(by_name.items()):
+            d = fig_dir / f"sweep_{variant}_{k}"
+            out[(variant, name)] = [Path(p) for p in write_sweep_plots(sw.document(), d)]
+    return out
+
+
+def _sensitivity_section(res: DemoResult, figs: dict[tuple[str, str], list[Path]],
+                         base: Path) -> str:
+    if not res.sweeps:
+        return ""
+    from sfdia.demo.experiment import SWEEP_SEED_OFFSET, sweep_specs
+
+    parts = ["## Sensitivity: how small a fault each model catches, and how fast",
+             "Open-loop sweeps (docs/evaluation.md, *Sweeps*) on a hot WHTC of seed "
+             f"{res.config.seed + SWEEP_SEED_OFFSET}, a cycle that played no part in training, "
+             "calibration or the runs above: one fault per case, each amplitude of either sign "
+             "at several onsets, each case scored over 300 s from its onset; the nominal run of "
+             "the same cycle counts false accommodations. *peer*: a quadratic ridge regression "
+             "with the same inputs and the same calibration rule as ours, static. The minimum "
+             "detectable fault is the smallest amplitude from which every case, at every larger "
+             "amplitude too, was accommodated."]
+    names = list(sweep_specs(res.config.quick))
+    for name in names:
+        variants = [v for v in res.sweeps if name in res.sweeps[v]]
+        rows = []
+        for v in variants:
+            sw = res.sweeps[v][name]
+            for md in sw.min_detectable:
+                rows.append([v, md["sensor"], md["mode"], _md_amp(md)])
+            nom = sw.nominal
+            rows.append([v, "nominal run", "", f"{len(nom['false_accommodations'])} false "
+                         "accommodation(s)" if nom is not None else "—"])
+        parts.append(f"### {name}\n\nMinimum detectable fault per model:\n\n"
+                     + _table(["model", "sensor", "mode", "minimum detectable"], rows))
+        crow = []
+        for v in variants:
+            for c in res.sweeps[v][name].cells:
+                crow.append([v, c["sensor"], c["mode"], _cell_amp(c), _sign(c.get("sign")),
+                             f"{c['detected']}/{c['cases']}", c.get("delay_median_s"),
+                             c.get("delay_max_s"), f"{c['isolated_correctly']}/{c['cases']}",
+                             c.get("rms_pct_median")])
+        parts.append("Per cell: detection share, delays (s), isolated to the right sensor "
+                     "alone, median RMS % of the validated signal while accommodated:\n\n"
+                     + _table(["model", "sensor", "mode", "amplitude", "sign", "detected",
+                               "median delay", "max delay", "isolated right", "RMS %"], crow))
+        for v in variants:
+            for p in figs.get((v, name), []):
+                parts.append(f"![{name}, {v}: {p.stem}]({p.relative_to(base).as_posix()})")
+    return "\n\n".join(parts)
+
+
+def _md_amp(md: dict) -> str:
+    """The minimum detectable fault of a sweep's verdict, in sensor units, % of range and
+    multiples of T_slow, with the cases behind it."""
+    behind = f" ({md['detected']}/{md['cases']} cases)"
+    if md.get("largest_swept") is None:  # a mode without amplitude (stuck-at)
+        return ("every case detected" if md.get("all_detected") else "not every case detected") \
+            + behind
+    if md.get("amplitude_units") is None:
+        return f"none up to the largest swept{behind}"
+    return (f"{md['amplitude_units']:.4g} ({md['amplitude_pct_range']:.1f} % of range, "
+            f"{md['amplitude_T_slow']:.2f} × T_slow){behind}")
+
+
+def _cell_amp(c: dict) -> str:
+    if c.get("amplitude_units") is None:
+        return "—"
+    return (f"{c['amplitude_units']:.4g} ({c['amplitude_pct_range']:.0f} %, "
+            f"{c['amplitude_T_slow']:.2f} T_slow)")
+
+
+def _sign(v: Any) -> str:
+    return {1: "+", -1: "−"}.get(v, "")
 
 
 def _nominal_section(res: DemoResult) -> str:
@@ -336,8 +419,10 @@ def _header(res: DemoResult) -> str:
 def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     figs = _figures(res, out_dir / "figures")
+    sweep_figs = _sweep_figures(res, out_dir / "figures")
     sections = [_header(res), _verdict(res), _models_section(res), _tuning_section(res),
-                _accommodation_section(res), _rms_section(res), _engine_section(res),
+                _accommodation_section(res), _rms_section(res),
+                _sensitivity_section(res, sweep_figs, out_dir), _engine_section(res),
                 _nominal_section(res), _aged_section(res)]
     fig_md = "## Figures\n\n" + "\n\n".join(
         f"### {title}\n\n![{title}](figures/{p.name})" for title, p in figs)
