@@ -117,3 +117,10 @@ def test_bad_family_and_state_are_refused():
         HybridEstimator.from_state(est.state(), CFG, "poly2")
     with pytest.raises(DataError, match="usable training samples"):
         HybridEstimator(3, family="poly2").fit(*(a[:5] for a in _data()))
+
+
+def test_a_distance_floor_above_the_start_is_refused():
+    """E2(t) = max(E2·γᵗ, E2_min) starts at E2: E2_min > E2 used to be clamped silently."""
+    with pytest.raises(ConfigError, match="E2_min: expected ≤ E2"):
+        EmranConfig(E2=0.2, E2_min=0.3)
+    assert EmranConfig(E2=0.5, E2_min=0.2).vector()[2] == 0.2

@@ -92,13 +92,17 @@ class EmranConfig:
             raise ConfigError(f"EMRAN parameter pole: expected 0 ≤ pole < 1, got {self.pole}")
         if int(self.n_max) < 1:
             raise ConfigError(f"EMRAN parameter n_max: expected ≥ 1, got {self.n_max}")
+        if self.E2_min is not None and self.E2_min > self.E2:
+            # E2(t) = max(E2·γᵗ, E2_min) starts at E2: a floor above the start is no schedule
+            raise ConfigError(f"EMRAN parameter E2_min: expected ≤ E2 = {self.E2} (the floor of "
+                              f"the decaying distance threshold), got {self.E2_min}")
 
     def vector(self, eta: float | None = None) -> np.ndarray:
         """The kernel's parameter vector; ``eta`` overrides all three learning rates (online rate)."""
         P = np.zeros(K.N_PARAMS)
         P[K.P_E1] = self.E1
         P[K.P_E2MAX] = self.E2
-        P[K.P_E2MIN] = self.E2 if self.E2_min is None else min(self.E2_min, self.E2)
+        P[K.P_E2MIN] = self.E2 if self.E2_min is None else self.E2_min
         P[K.P_E2GAMMA] = self.E2_gamma
         P[K.P_E3] = self.E3
         P[K.P_POLE] = self.pole

@@ -211,7 +211,7 @@ def tune(
                                   T, H, settings.for_sensor(name).omega_slow)})
     details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
                "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
-               "rows": rows, "val_samples": int(use.sum()), "warmup_s": WARMUP_S}
+               "rows": rows, "val_samples": int(use.sum()), "warmup_s": warm}
     return TuneResult(Thresholds(Tf, Ts, method, details), rows, trade)
 
 
