@@ -28,7 +28,7 @@ learned; one that is not can move an estimate by at most the bound. The seed's p
 correction of the wrong sign at the nominal peak reaches m·peak·(1/m + b) ≤ T_slow only while
 b ≤ 1 − 1/m (0.2 for our m = 1.25), and a test cycle the validation data did not cover eats into
 that margin (measured on hot WHTCs: nominal peaks up to 0.95·T_slow), hence 0.1; the slow
-forgetting (4 h) and the prior (an hour of samples) make it follow the engine's slow changes, not
+forgetting (24 h) and the prior (4 h of samples) make it follow the engine's slow changes, not
 the estimator's error in one stretch of a cycle.
 
 Per-sensor decision settings: ``sensors = {NAME: {key: value}}`` overrides, for one monitored
@@ -109,9 +109,9 @@ class SchemeSettings:
     #: protected: bound of each estimate's correction, as a fraction of its sensor's T_slow
     track_bound: float = 0.1
     #: protected: forgetting time constant of the correction's least squares (seconds)
-    track_tau_s: float = 14400.0
+    track_tau_s: float = 86400.0
     #: protected: weight of the prior "no correction", in seconds of samples
-    track_prior_s: float = 3600.0
+    track_prior_s: float = 14400.0
     #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
     sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
 
