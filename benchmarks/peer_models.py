@@ -43,6 +43,14 @@ def rms(y: np.ndarray, yhat: np.ndarray) -> float:
     return math.inf if r is None or not math.isfinite(r) else float(r)
 
 
+def edges(chosen: dict[str, tuple[float, Sequence[float]]], upper_only: Sequence[str] = ()
+          ) -> list[str]:
+    """The hyper-parameters whose chosen value lies at an end of a grid of several values
+    (``upper_only``: only the upper end counts, e.g. a ridge α at its smallest is least squares)."""
+    return [k for k, (v, grid) in chosen.items()
+            if len(grid) > 1 and (v == max(grid) or (v == min(grid) and k not in upper_only))]
+
+
 class MinMax:
     """Inputs scaled to [0, 1] over the training data, as our estimators' inputs are."""
 
@@ -63,6 +71,7 @@ class Peer:
     def __init__(self, quick: bool = False) -> None:
         self.quick = quick
         self.chosen: dict[str, Any] = {}
+        self.edge: list[str] = []
         self.val_rms = math.nan
 
     def fit(self, Xtr: np.ndarray, ytr: np.ndarray, Xva: np.ndarray, yva: np.ndarray) -> Peer:
@@ -94,7 +103,7 @@ class RidgePeer(Peer):
     def _fit(self, Ztr, ytr, Zva, yva) -> None:
         self.poly = PolynomialFeatures(self.degree, include_bias=False).fit(Ztr)
         Ptr, Pva = self._expand(Ztr), self._expand(Zva)
-        alphas = (1e-6, 1e-3, 1.0) if self.quick else tuple(10.0 ** np.arange(-8, 3))
+        alphas = (1e-6, 1e-3, 1.0) if self.quick else tuple(10.0 ** np.arange(-8, 5))
         best = None
         for a in alphas:
             m = Ridge(alpha=a).fit(Ptr, ytr)
@@ -103,6 +112,7 @@ class RidgePeer(Peer):
                 best = (r, a, m)
         self.val_rms, alpha, self.model = best
         self.chosen = {"alpha": alpha, "terms": int(Ptr.shape[1])}
+        self.edge = edges({"alpha": (alpha, alphas)}, upper_only=("alpha",))
 
     def _predict(self, Z: np.ndarray) -> np.ndarray:
         return self.model.predict(self._expand(Z))
@@ -112,8 +122,8 @@ class GBTPeer(Peer):
     name = "gradient-boosted trees"
 
     def _fit(self, Ztr, ytr, Zva, yva) -> None:
-        leaves = (31,) if self.quick else (15, 31, 63)
-        n_iter = 100 if self.quick else 500
+        leaves = (31,) if self.quick else (7, 15, 31, 63)
+        n_iter = 100 if self.quick else 1000
         best = None
         for nl in leaves:
             m = HistGradientBoostingRegressor(
@@ -125,6 +135,7 @@ class GBTPeer(Peer):
                     best = (r, nl, k + 1, m)
         self.val_rms, nl, self.n_trees, self.model = best
         self.chosen = {"max_leaf_nodes": nl, "trees": self.n_trees, "learning_rate": 0.1}
+        self.edge = edges({"max_leaf_nodes": (nl, leaves), "trees": (self.n_trees, (1, n_iter))})
 
     def _predict(self, Z: np.ndarray) -> np.ndarray:
         # the first n_trees trees of the fitted ensemble (no subsampling: the same trees a fit
@@ -161,6 +172,7 @@ class PCAPeer(Peer):
                 best = (r, a, coef, float(C[-1, -1]))
         self.val_rms, a, self.coef, cjj = best
         self.chosen = {"components": a, "of": p, "C_jj": cjj}
+        self.edge = []  # every number of components is tried
         return self
 
     def predict(self, X: np.ndarray) -> np.ndarray:
@@ -197,8 +209,8 @@ class MSETPeer(Peer):
         # the memory covers the states of inputs and sensor together
         sel = memory_states(np.column_stack([Ztr, (ytr - ylo) / yspan]), M)
         self.D, self.yD = Ztr[sel], ytr[sel]
-        hs = (1.0,) if self.quick else (0.3, 0.6, 1.0, 1.6)
-        lams = (0.1,) if self.quick else (0.01, 0.1, 1.0)
+        hs = (1.0,) if self.quick else (0.3, 0.6, 1.0, 1.6, 2.5, 4.0)
+        lams = (0.1,) if self.quick else (1e-4, 1e-3, 1e-2, 0.1, 1.0)
         dDD = _sqdist(self.D, self.D)
         dVD = _sqdist(Zva, self.D)
         Y1 = np.column_stack([self.yD, np.ones(len(self.yD))])
@@ -217,6 +229,7 @@ class MSETPeer(Peer):
         # ŷ = (s·G⁻¹·y_D) / (s·G⁻¹·1): two vectors instead of the inverse
         self.wy, self.w1 = GY[:, 0], GY[:, 1]
         self.chosen = {"memory": len(self.D), "h": self.h, "lambda": self.lam}
+        self.edge = edges({"h": (self.h, hs), "lambda": (self.lam, lams)})
 
     def _predict(self, Z: np.ndarray) -> np.ndarray:
         out = np.empty(len(Z))

@@ -65,6 +65,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 from scipy.signal import lfilter
 
 import peer_models as PM
+from sfdia.errors import ConfigError, ModelError
 from sfdia.evaluation.metrics import rms_pct
 from sfdia.faults import Fault, inject
 from sfdia.io.formats import read_table
@@ -207,7 +208,7 @@ def fit_peers(tr: Table, va: Table, recs: list[Recording], quick: bool) -> list[
                 peer.fit(X[h][0], tr.array([s])[:, 0], X[h][1], va.array([s])[:, 0])
                 row.fit_s += time.perf_counter() - t0
                 row.inputs[s] = "history" if h else "static"
-                row.chosen[s] = peer.chosen
+                row.chosen[s] = {**peer.chosen, "at grid edge": peer.edge}
                 row.g_val[s] = peer.predict(X[h][1])
                 for r in recs:
                     row.g_test[(r.seed, s)] = peer.predict(Xt[(r.seed, h)])
@@ -225,10 +226,7 @@ def bank_estimates(model: Model, S: np.ndarray, t: np.ndarray, rate: float) -> n
     return nominal_run(sch, S, t)[2]
 
 
-def our_rows(path: Path, va: Table, recs: list[Recording]) -> list[Row]:
-    model = load_model(path)
-    if model.config.names != NAMES or model.monitored != MON:
-        raise SystemExit(f"peers.py: error: {path}: not a model of the hdde9 sensors")
+def our_rows(model: Model, path: Path, va: Table, recs: list[Recording]) -> list[Row]:
     name = path.name
     bank = Row(f"{name} bank", "bank", f"{name} bank", model=model)
     scheme = Row(f"{name} scheme", "scheme", f"{name} scheme", model=model)
@@ -472,8 +470,12 @@ def calibration_table(rows: list[Row], sensor: str) -> str:
         if row.kind == "scheme":
             continue
         c = row.calib[sensor]
+        chosen = dict(row.chosen[sensor])
+        edge = chosen.pop("at grid edge", [])
         ch = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
-                       for k, v in row.chosen[sensor].items())
+                       for k, v in chosen.items())
+        if edge:
+            ch += f" (at the grid's edge: {', '.join(edge)})"
         body.append([row.label, row.inputs[sensor], ch, _fmt(c["rms_val"], 2),
                      _fmt(c["max_fast"], 3), _fmt(c["max_slow"], 3),
                      _fmt(c["seed"]["T_fast"], 3), _fmt(c["seed"]["T_slow"], 3),
@@ -579,9 +581,21 @@ def main(argv: list[str] | None = None) -> int:
         p.parent for p in (CACHE / "models").glob("*/manifest.json"))
     if not model_dirs:
         ap.error(f"no model given and none in {CACHE / 'models'}: run `sfdia demo` first")
+    models: dict[Path, Model] = {}
     for p in model_dirs:
-        if not (p / "manifest.json").exists():
-            ap.error(f"--model {p}: not a model directory (no manifest.json)")
+        try:
+            m = load_model(p)
+            if m.config.names != NAMES or m.monitored != MON:
+                raise ModelError(f"{p}: not a model of the {CFG.name} sensors")
+        except (ModelError, ConfigError, OSError) as exc:
+            if args.model:
+                ap.error(f"--model {p}: {exc}")
+            print(f"note: skipping {p}: {str(exc)[:160]}", flush=True)
+            continue
+        models[p] = m
+    if not models:
+        ap.error("none of the models could be read")
+    model_dirs = list(models)
     onsets = [600.0] if args.quick else [float(x) for x in np.linspace(200, 1400, 6)]
 
     when = _dt.datetime.now().astimezone()
@@ -602,8 +616,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     log("peers:")
     rows = fit_peers(tr, va, recs, args.quick)
-    for p in model_dirs:
-        rows += our_rows(p, va, recs)
+    for p, m in models.items():
+        rows += our_rows(m, p, va, recs)
     log(f"estimators: {time.perf_counter() - t0:.1f} s")
     yv = {s: va.array([s])[:, 0] for s in MON}
     for row in rows:
