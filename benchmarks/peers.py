@@ -235,7 +235,7 @@ def our_rows(model: Model, path: Path, va: Table, recs: list[Recording]) -> list
     for i, s in enumerate(MON):
         for row in (bank, scheme):
             row.inputs[s] = input_label(model.residual_inputs[i])
-            row.chosen[s] = {"neurons": model.residual[i].neurons}
+            row.chosen[s] = {"neurons": getattr(model.residual[i], "neurons", "—")}
             row.g_val[s] = Gv[:, i]
             for r in recs:
                 row.g_test[(r.seed, s)] = Gt[r.seed][:, i]
