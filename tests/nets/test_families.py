@@ -83,7 +83,7 @@ def test_conformance(family):
     # state round trip, bit for bit
     back = HybridEstimator.from_state(est.state(), CFG, family, est.ridge)
     np.testing.assert_array_equal(back.predict(X), yhat)
-    assert back.family == family and back.has_rbf == FAMILIES[family][1]
+    assert back.family == family and back.has_rbf == (FAMILIES[family][1] is not None)
     # a family without an RBF part has no neurons, and online learning cannot give it any
     if not est.has_rbf:
         assert est.neurons == 0

@@ -168,11 +168,11 @@ def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:
         for n in nets:
             hyper = n.get("hyper") or {}
             fam = str(n.get("family", "emran"))
-            rbf = "emran" in fam
+            em = "emran" in fam  # E1, E2 belong to a sequentially fitted RBF part, λ to any
             tab.add_row(str(n.get("bank", "")), str(n.get("sensor", "")), fam,
                         str(len(n.get("inputs") or [])), str(n.get("neurons", "")),
-                        _g(hyper.get("E1")) if rbf else "—", _g(hyper.get("E2")) if rbf else "—",
-                        _g(hyper.get("lam")) if rbf else "—", _g(n.get("ridge")))
+                        _g(hyper.get("E1")) if em else "—", _g(hyper.get("E2")) if em else "—",
+                        _g(hyper.get("lam")) if em or "rbf" in fam else "—", _g(n.get("ridge")))
         console.print(tab)
         shown |= {"networks", "features", "feature_names", "scaling", "memory_bytes"}
     th = doc.get("thresholds")

@@ -63,11 +63,12 @@ def train_summary_table(rows: list[dict]) -> RichTable:
                 "RMS % val", "linear only", "RMS % train", "peak val"):
         tab.add_column(col, justify="right" if col not in ("bank", "sensor", "family") else "left")
     for r in rows:
-        rbf = "emran" in r.get("family", "emran")
+        fam = r.get("family", "emran")
+        em = "emran" in fam  # E1, E2 belong to a sequentially fitted RBF part, λ to any
         peak = r.get("peak_val")
-        tab.add_row(r["bank"], r["sensor"], r.get("family", "emran"), str(r["inputs"]),
-                    f"{r['E1']:g}" if rbf else "—", f"{r['E2']:g}" if rbf else "—",
-                    f"{r['lambda']:g}" if rbf else "—", f"{r.get('ridge', 0):g}",
+        tab.add_row(r["bank"], r["sensor"], fam, str(r["inputs"]),
+                    f"{r['E1']:g}" if em else "—", f"{r['E2']:g}" if em else "—",
+                    f"{r['lambda']:g}" if em or "rbf" in fam else "—", f"{r.get('ridge', 0):g}",
                     str(r["neurons"]), f"{r['rms_pct_val']:.2f}",
                     f"{r['rms_pct_val_linear']:.2f}", f"{r['rms_pct_train']:.2f}",
                     "—" if peak is None or not math.isfinite(peak) else f"{peak:.3g}")
@@ -132,7 +133,8 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
                    "monitored sensor, e.g. persist_s@COOLANT_TEMPERATURE=2 (repeatable).")
 @click.option("--family", "families", default="emran", show_default=True,
               help="Comma-separated estimator families each network may take: emran (the "
-                   "seed's ADALINE + EMRAN), ridge, poly2 (quadratic ridge), poly2+emran.")
+                   "seed's ADALINE + EMRAN), ridge, poly2 (quadratic ridge), poly2+emran, poly2+rbf "
+                   "(quadratic + an RBF network fitted in one batch).")
 @click.option("--select", type=click.Choice(["rms", "detection"]), default="rms",
               show_default=True,
               help="How each network is chosen: lowest validation RMS %, or (detection) the "

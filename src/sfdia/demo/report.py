@@ -131,7 +131,9 @@ def _models_section(res: DemoResult) -> str:
                 else:
                     rms = m.training.get("rms_pct_val", {}).get(f"{bank}.{s}")
                 c = est.config
-                hyper = f"{c.E1:g}/{c.E2:g}/{c.lam:g}" if est.has_rbf else f"α {est.ridge:g}"
+                hyper = (f"{c.E1:g}/{c.E2:g}/{c.lam:g}" if est.rbf_fit == "emran"
+                         else f"λ {c.lam:g}, α {est.ridge:g}" if est.rbf_fit == "ls"
+                         else f"α {est.ridge:g}")
                 row += ([rms, est.neurons, hyper] if variant == "seed"
                         else [est.family, rms, est.neurons, hyper])
             rows.append(row)

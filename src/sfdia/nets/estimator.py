@@ -7,7 +7,10 @@ Every estimator of the scheme has this one shape: a linear-in-parameters part ov
 * ``emran`` — the seed's hybrid: ADALINE (affine, least squares) + EMRAN RBF network, exactly;
 * ``ridge`` — affine ridge regression, no RBF;
 * ``poly2`` — quadratic ridge regression (every product of two inputs), no RBF;
-* ``poly2+emran`` — quadratic ridge + EMRAN RBF network on its residual.
+* ``poly2+emran`` — quadratic ridge + EMRAN RBF network on its residual;
+* ``poly2+rbf`` — quadratic + an RBF network fitted in one batch (k-means centres, widths from
+  their spacing, all weights by ridge regression: :mod:`sfdia.nets.rbfls`) — the same network
+  the step evaluates, fitted as a kernel regression instead of sequentially.
 
 One interface for all (the discipline of scikit-learn and river): hyper-parameters only in the
 constructor (``n_inputs``, ``config``, ``family``, ``ridge``), learned state private to the object
@@ -34,12 +37,14 @@ from sfdia.errors import ConfigError, DataError
 from sfdia.nets import emran as K
 from sfdia.nets.basis import basis_kind, basis_predict_batch, basis_size, fit_basis
 
-#: estimator families: name → (basis of the linear part, with an EMRAN RBF part)
-FAMILIES: dict[str, tuple[str, bool]] = {
-    "emran": ("affine", True),
-    "ridge": ("affine", False),
-    "poly2": ("quadratic", False),
-    "poly2+emran": ("quadratic", True),
+#: estimator families: name → (basis of the linear part, how its RBF part is fitted: "emran"
+#: sequentially, "ls" in one batch, None: no RBF part)
+FAMILIES: dict[str, tuple[str, str | None]] = {
+    "emran": ("affine", "emran"),
+    "ridge": ("affine", None),
+    "poly2": ("quadratic", None),
+    "poly2+emran": ("quadratic", "emran"),
+    "poly2+rbf": ("quadratic", "ls"),
 }
 #: the seed's ADALINE: least squares with a ridge term only to stay well posed
 LSQ_RIDGE = 1e-9
@@ -152,7 +157,8 @@ class HybridEstimator:
         self.ridge = float(ridge)
         self.n_inputs = int(n_inputs)
         self.kind = basis_kind(FAMILIES[family][0])
-        self.has_rbf = FAMILIES[family][1]
+        self.rbf_fit = FAMILIES[family][1]
+        self.has_rbf = self.rbf_fit is not None
         n_max = int(self.config.n_max)
         self.p = np.zeros(basis_size(self.kind, self.n_inputs))
         # initial state (emran.md): one neuron at 0 with σ = 1e-4 and w = 0 contributes nothing
@@ -194,11 +200,15 @@ class HybridEstimator:
         passes: int = 1,
         mask: np.ndarray | None = None,
         linear: np.ndarray | None = None,
+        rbf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> HybridEstimator:
         """Fit on scaled inputs ``X`` (n, n_inputs) and target ``y`` (n,); ``t`` in seconds for the
         E2 schedule (default: 0.2 s steps, the seed's 5 Hz); ``mask`` marks usable rows.
         ``linear``: the linear part's weights when already fitted on the same rows with the same
-        basis and penalty (a search over the RBF part shares one solve)."""
+        basis and penalty (a search over the RBF part shares one solve). ``rbf`` (``poly2+rbf``):
+        (centres, widths, AᵀA, Aᵀy) already computed for these rows (:meth:`ls_centres`,
+        :func:`sfdia.nets.rbfls.gram`), shared by a search over the penalty; by default
+        ``config.n_max`` k-means centres with widths λ = ``config.lam`` times their spacing."""
         X = np.ascontiguousarray(X, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
         ok = self._usable(X, y)
@@ -207,6 +217,8 @@ class HybridEstimator:
         if ok.sum() < self.p.shape[0] + 1:
             raise DataError(f"only {int(ok.sum())} usable training samples for {self.n_inputs} "
                             f"inputs ({self.p.shape[0]} weights of the {self.family} family)")
+        if self.rbf_fit == "ls":
+            return self._fit_ls(X[ok], y[ok], rbf)
         if linear is not None:
             if np.shape(linear) != self.p.shape:
                 raise ConfigError(f"estimator fit: {np.shape(linear)} linear weights given, the "
@@ -225,6 +237,32 @@ class HybridEstimator:
         for _ in range(int(passes)):
             K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.cT, self.sig,
                          self.isig, self.w, self.count, self.ef, P)
+        return self
+
+    def ls_centres(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(centres, widths) of a ``poly2+rbf`` fit on the usable rows ``X`` (seeded k-means)."""
+        from sfdia.nets import rbfls
+
+        C = rbfls.choose_centres(X, int(self.config.n_max), seed=0)
+        return C, rbfls.widths(C, self.config.lam)
+
+    def _fit_ls(self, X: np.ndarray, y: np.ndarray,
+                pre: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
+                ) -> HybridEstimator:
+        from sfdia.nets import rbfls
+
+        if pre is None:
+            C, sig = self.ls_centres(X)
+            G, b = rbfls.gram(X, y, self.kind, C, sig)
+        else:
+            C, sig, G, b = pre
+        self.p, w = rbfls.solve(G, b, self.p.shape[0], self.ridge)
+        n = len(C)
+        self.cT[:, :n] = C.T
+        self.sig[:n] = sig
+        self.isig[:] = K.inverse_widths(self.sig)
+        self.w[:n] = np.clip(w, -self.config.lim_w, self.config.lim_w)
+        self.count[0] = n
         return self
 
     def learn(self, X: np.ndarray, y: np.ndarray, t: np.ndarray, eta: float | None = None) -> np.ndarray:

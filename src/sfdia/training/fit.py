@@ -84,6 +84,9 @@ class SearchGrid:
 
 #: ridge penalties α (relative, :func:`sfdia.nets.basis.fit_basis`) tried for a ridge family
 RIDGE_GRID = (1e-8, 1e-6, 1e-4, 1e-3, 1e-2)
+#: a batch-fitted RBF part (``poly2+rbf``): width factors λ and penalties α tried
+LS_LAMBDAS = (0.5, 1.0, 2.0, 4.0)
+LS_RIDGE = (1e-7, 1e-5, 1e-3, 1e-2)
 SELECT = ("rms", "detection")
 #: seconds at the start of the validation data left out of the detection peak (filters settle)
 SELECT_WARMUP_S = 30.0
@@ -299,6 +302,10 @@ def train(
     points: list[tuple[str, float, tuple[float, float, float]]] = []
     for fam in families:
         basis, rbf = FAMILIES[fam]
+        if rbf == "ls":  # a batch RBF fit: over the widths λ and the penalty, not E1 / E2
+            points += [(fam, a, (grid.E1[0], grid.E2[0], lam)) for lam in LS_LAMBDAS
+                       for a in LS_RIDGE]
+            continue
         alphas = [LSQ_RIDGE] if basis == "affine" and rbf else list(ridge_grid)
         if rbf and basis != "affine":
             alphas = [min(ridge_grid)]
@@ -311,6 +318,7 @@ def train(
     # point of the RBF part (computed in the first call that needs it, shared by the others)
     from threading import Lock
 
+    from sfdia.nets import rbfls
     from sfdia.nets.basis import basis_kind, fit_basis
 
     linear_cache: dict[tuple, tuple[Lock, list]] = {}
@@ -328,6 +336,29 @@ def train(
                 slot.append(fit_basis(X[ok], y[ok], basis_kind(FAMILIES[fam][0]), alpha))
             return slot[0]
 
+    ls_cache: dict[tuple, tuple[Lock, list]] = {}
+
+    def shared(cache: dict, key: tuple, make: Callable[[], Any]) -> Any:
+        """``make()`` once per key, whichever thread asks first; the others wait for it."""
+        with cache_lock:
+            lock, slot = cache.setdefault(key, (Lock(), []))
+        with lock:
+            if not slot:
+                slot.append(make())
+            return slot[0]
+
+    def ls_for(est: HybridEstimator, j: int, idx: list[int]):
+        """Centres, widths and normal equations of a batch RBF fit, shared across penalties."""
+        X = Ftr[:, idx]
+        y = Ftr[:, j]
+        ok = ok_tr & np.isfinite(y) & np.all(np.isfinite(X), axis=1)
+        C = shared(ls_cache, (j, tuple(idx), "centres"),
+                   lambda: rbfls.choose_centres(X[ok], int(est.config.n_max), seed=0))
+        sig = rbfls.widths(C, est.config.lam)
+        G, b = shared(ls_cache, (j, tuple(idx), est.config.lam),
+                      lambda: rbfls.gram(X[ok], y[ok], est.kind, C, sig))
+        return C, sig, G, b
+
     def fit_one(bank: str, name: str, ins: list[str],
                 cand: tuple[str, float, tuple[float, float, float]]):
         fam, alpha, pt = cand
@@ -335,8 +366,11 @@ def train(
         idx = [fnames.index(n) for n in ins]
         cfg = replace(base, E1=pt[0], E2=pt[1], lam=pt[2])
         est = HybridEstimator(len(idx), cfg, family=fam, ridge=alpha)
-        est.fit(Ftr[:, idx], Ftr[:, j], t=ttr, passes=passes, mask=ok_tr,
-                linear=linear_for(j, idx, fam, alpha))
+        if est.rbf_fit == "ls":
+            est.fit(Ftr[:, idx], Ftr[:, j], mask=ok_tr, rbf=ls_for(est, j, idx))
+        else:
+            est.fit(Ftr[:, idx], Ftr[:, j], t=ttr, passes=passes, mask=ok_tr,
+                    linear=linear_for(j, idx, fam, alpha))
         yv = est.predict(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
         y_true = Xva[:, j]
         yhat = lo[j] + span[j] * yv
