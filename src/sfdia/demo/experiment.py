@@ -7,7 +7,8 @@
    *seed* — the seed's static inputs, its threshold rule (1.1 / 1.2 / 1.15 × max|fast|) and logics
    (FM1/FM2 latch at once, FM3 at the third pulse);
    *ours* — history inputs (low-pass copies of load-related signals), every network choosing
-   its estimator family (the seed's EMRAN, ridge, quadratic ridge, quadratic ridge + EMRAN) —
+   its estimator family (the seed's EMRAN, ridge, quadratic ridge, quadratic ridge + EMRAN,
+   quadratic + a batch-fitted RBF network) —
    the residual bank by its nominal detection peak, the approximation bank by RMS —, our
    calibration, the unified episode logic and the protected online adaptation.
    *peer* — the obvious simple competitor on the same data, inputs and calibration rule: a
@@ -78,7 +79,7 @@ class DemoConfig:
 
 
 #: the estimator families the *ours* model's networks choose from, and how (training.fit)
-OURS_FAMILIES = ("emran", "ridge", "poly2", "poly2+emran")
+OURS_FAMILIES = ("emran", "ridge", "poly2", "poly2+emran", "poly2+rbf")
 OURS_SELECT = "detection"
 #: nominal hours per expected false alarm for our calibration's extreme-value floor
 OURS_TARGET_HOURS = 10.0

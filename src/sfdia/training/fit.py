@@ -36,6 +36,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
+from threading import Lock
 from typing import Any
 
 import numpy as np
@@ -43,11 +44,13 @@ import numpy as np
 from sfdia.errors import ConfigError, DataError
 from sfdia.evaluation.metrics import rms_pct
 from sfdia.io.table import Table
-from sfdia.nets import EmranConfig, HybridEstimator
+from sfdia.nets import EmranConfig, HybridEstimator, rbfls
+from sfdia.nets.basis import basis_kind, fit_basis
 from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE, check_family
 from sfdia.scheme.model import Feature, Model, feature_matrix
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig
+from sfdia.training.tune import SLOW_FLOOR
 
 
 def _rms(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -203,8 +206,6 @@ def detection_peak(y: np.ndarray, yhat: np.ndarray, ok: np.ndarray, rate_hz: flo
     for omega in (omega_fast, omega_slow):
         a = math.exp(-omega / rate_hz)
         out.append(float(np.max(np.abs(lfilter([1.0 - a], [1.0, -a], r)[use]))))
-    from sfdia.training.tune import SLOW_FLOOR
-
     return max(out[1], SLOW_FLOOR * out[0])
 
 
@@ -314,32 +315,14 @@ def train(
     total = sum(len(c) for _, _, c in jobs) * len(points)
     done = [0]
     st_sel = settings or SchemeSettings()
-    # the linear part depends on the inputs, basis and penalty only: one solve for every grid
-    # point of the RBF part (computed in the first call that needs it, shared by the others)
-    from threading import Lock
-
-    from sfdia.nets import rbfls
-    from sfdia.nets.basis import basis_kind, fit_basis
-
-    linear_cache: dict[tuple, tuple[Lock, list]] = {}
+    # what several candidates of one network share is computed once, by the first thread that
+    # needs it, while the others wait: the linear part depends on the inputs, basis and penalty
+    # only (one solve for every grid point of an EMRAN part); a batch RBF fit's centres depend
+    # on the inputs, its normal equations on the inputs and λ (one for every penalty)
+    cache: dict[tuple, tuple[Lock, list]] = {}
     cache_lock = Lock()
 
-    def linear_for(j: int, idx: list[int], fam: str, alpha: float) -> np.ndarray:
-        key = (j, tuple(idx), FAMILIES[fam][0], alpha)
-        with cache_lock:
-            lock, slot = linear_cache.setdefault(key, (Lock(), []))
-        with lock:
-            if not slot:
-                X = Ftr[:, idx]
-                y = Ftr[:, j]
-                ok = ok_tr & np.isfinite(y) & np.all(np.isfinite(X), axis=1)
-                slot.append(fit_basis(X[ok], y[ok], basis_kind(FAMILIES[fam][0]), alpha))
-            return slot[0]
-
-    ls_cache: dict[tuple, tuple[Lock, list]] = {}
-
-    def shared(cache: dict, key: tuple, make: Callable[[], Any]) -> Any:
-        """``make()`` once per key, whichever thread asks first; the others wait for it."""
+    def shared(key: tuple, make: Callable[[], Any]) -> Any:
         with cache_lock:
             lock, slot = cache.setdefault(key, (Lock(), []))
         with lock:
@@ -347,16 +330,24 @@ def train(
                 slot.append(make())
             return slot[0]
 
-    def ls_for(est: HybridEstimator, j: int, idx: list[int]):
-        """Centres, widths and normal equations of a batch RBF fit, shared across penalties."""
+    def rows(j: int, idx: list[int]) -> tuple[np.ndarray, np.ndarray]:
         X = Ftr[:, idx]
         y = Ftr[:, j]
         ok = ok_tr & np.isfinite(y) & np.all(np.isfinite(X), axis=1)
-        C = shared(ls_cache, (j, tuple(idx), "centres"),
-                   lambda: rbfls.choose_centres(X[ok], int(est.config.n_max), seed=0))
+        return X[ok], y[ok]
+
+    def linear_for(j: int, idx: list[int], fam: str, alpha: float) -> np.ndarray:
+        basis = FAMILIES[fam][0]
+        return shared(("linear", j, tuple(idx), basis, alpha),
+                      lambda: fit_basis(*rows(j, idx), basis_kind(basis), alpha))
+
+    def ls_for(est: HybridEstimator, j: int, idx: list[int]):
+        """Centres, widths and normal equations of a batch RBF fit, shared across penalties."""
+        C = shared(("centres", j, tuple(idx)), lambda: rbfls.choose_centres(
+            rows(j, idx)[0], int(est.config.n_max), seed=0))
         sig = rbfls.widths(C, est.config.lam)
-        G, b = shared(ls_cache, (j, tuple(idx), est.config.lam),
-                      lambda: rbfls.gram(X[ok], y[ok], est.kind, C, sig))
+        G, b = shared(("gram", j, tuple(idx), est.config.lam),
+                      lambda: rbfls.gram(*rows(j, idx), est.kind, C, sig))
         return C, sig, G, b
 
     def fit_one(bank: str, name: str, ins: list[str],
