@@ -99,21 +99,27 @@ def write_result(path: str | Path, result: Mapping[str, Any]) -> Path:
     return path
 
 
-def read_result(path: str | Path) -> dict[str, Any]:
-    """Read a result file back (checks the format)."""
+def read_document(path: str | Path, fmt: str, what: str) -> dict[str, Any]:
+    """Read a JSON document of format family ``fmt`` (``"sfdia-evaluation/1"``: any
+    ``sfdia-evaluation/`` version) back; one DataError naming the file for anything else."""
     from sfdia.errors import DataError
 
     path = Path(path)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise DataError(f"{path}: no such result file") from None
+        raise DataError(f"{path}: no such {what} file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: not a JSON result file: {exc}") from None
-    fmt = doc.get("format") if isinstance(doc, dict) else None
-    if not isinstance(fmt, str) or not fmt.startswith("sfdia-evaluation/"):
-        raise DataError(f"{path}: format is {fmt!r}, expected {FORMAT!r}")
+        raise DataError(f"{path}: not a JSON {what} file: {exc}") from None
+    got = doc.get("format") if isinstance(doc, dict) else None
+    if not isinstance(got, str) or not got.startswith(fmt.split("/")[0] + "/"):
+        raise DataError(f"{path}: format is {got!r}, expected {fmt!r}")
     return doc
+
+
+def read_result(path: str | Path) -> dict[str, Any]:
+    """Read a result file back (checks the format)."""
+    return read_document(path, FORMAT, "result")
 
 
 __all__ = [

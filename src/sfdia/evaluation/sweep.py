@@ -819,19 +819,9 @@ def write_sweep(path: str | Path, result: SweepResult | Mapping[str, Any], *,
 
 def read_sweep(path: str | Path) -> dict[str, Any]:
     """Read a sweep document back (checks the format)."""
-    import json
+    from sfdia.evaluation.results import read_document
 
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"{p}: no such sweep file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{p}: not a JSON sweep file: {exc}") from None
-    fmt = doc.get("format") if isinstance(doc, dict) else None
-    if not isinstance(fmt, str) or not fmt.startswith("sfdia-sweep/"):
-        raise DataError(f"{p}: format is {fmt!r}, expected {FORMAT!r}")
-    return doc
+    return read_document(path, FORMAT, "sweep")
 
 
 __all__ = [
