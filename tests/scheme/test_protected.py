@@ -157,3 +157,24 @@ def test_settings_are_checked():
     assert SchemeSettings.preset("seed-latch").adaptation == "seed"
     assert SchemeSettings.preset("seed-intermittent").adaptation == "seed"
     assert SchemeSettings.preset("unified").adaptation == "protected"
+
+
+def test_learning_resumes_after_a_repair(synth_model, data):
+    """A latched sensor's networks learn nothing while it is failed; once repaired and cleared
+    (the DM11 service reset), they learn again after the confirmation horizon (seed rec. b)."""
+    model = synth_model
+    names = model.config.names
+    i = model.monitored.index("PRES")
+    ts = float(model.thresholds.T_slow[i])
+    f = Fault("PRES", "step", 200.0, amplitude=5.0 * ts, end_s=400.0)  # healed at 400 s
+    S = inject(data.t, data.array(names), names, [f], seed=0)
+    k_fix = int(np.searchsorted(data.t, 420.0))
+    sch = Scheme(model)
+    tr = sch.run(S[:k_fix], data.t[:k_fix])
+    assert tr.latched[-1, i]  # an episode longer than t_persist_s latched it
+    before = sch.corrections()["residual"]["PRES"]["last_learned_s"]
+    assert before < 200.0
+    assert sch.clear_decisions(["PRES"]) == ["PRES"]
+    sch.run(S[k_fix:], data.t[k_fix:], reset=False)
+    after = sch.corrections()["residual"]["PRES"]["last_learned_s"]
+    assert after > 420.0  # learning of the repaired sensor resumed
