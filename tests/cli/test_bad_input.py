@@ -239,6 +239,11 @@ def test_info_shows_a_damaged_model_and_warns(d, tmp_path, capsys):
     (["--feature", "LOAD@lp30s", "--feature", "LOAD@lp30s"], "--feature LOAD@lp30s is given more"),
     (["--feature", "LOAD@lpinfs"], "time constant must be a finite number"),
     (["--feature", "@lp30s"], "expected SENSOR@lpTAUs"),
+    (["--family", "cubic"], "--family: estimator family 'cubic'; allowed: emran, ridge, poly2"),
+    (["--family", "poly2,poly2"], "--family: expected distinct family names"),
+    (["--family", ","], "--family: expected distinct family names"),
+    (["--set", "adaptation=fast"], "adaptation 'fast'; allowed: protected, seed"),
+    (["--set", "track_bound=2"], "track_bound: expected a fraction of T_slow in [0, 1]"),
 ])
 def test_train_options_out_of_range(d, tmp_path, capsys, extra, needle):
     out = tmp_path / "m"
