@@ -146,7 +146,7 @@ SWEEP_SEED_OFFSET = 200
 
 def sweep_specs(quick: bool) -> dict[str, dict[str, Any]]:
     """The demo's sweeps (``[sweep]`` tables, docs/evaluation.md): name → (table, variants)."""
-    onsets = 2 if quick else 6
+    onsets = 2 if quick else 4
     # onsets from 200 s to 1400 s of the WHTC (the quick demo's cycle is shorter: to its end
     # minus the 300 s window)
     last = {} if quick else {"last_onset_s": 1400.0}
