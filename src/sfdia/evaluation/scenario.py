@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from sfdia.errors import ConfigError
+from sfdia.evaluation.sweep_spec import SweepSpec
 from sfdia.faults import Fault, fault_from_dict
 
 TOP_KEYS = ("name", "description", "seed", "data", "fault", "scheme", "sweep")
@@ -62,7 +63,7 @@ class Scenario:
     description: str = ""
     scheme: dict[str, Any] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
-    #: a ``[sweep]`` table (:class:`~sfdia.evaluation.sweep.SweepSpec`): a grid of one-fault
+    #: a ``[sweep]`` table (:class:`~sfdia.evaluation.sweep_spec.SweepSpec`): a grid of one-fault
     #: cases instead of ``faults``
     sweep: Any = None
 
@@ -234,8 +235,6 @@ def scenario_from_dict(
 
     sweep = None
     if "sweep" in doc:
-        from sfdia.evaluation.sweep import SweepSpec
-
         if raw_faults:
             raise _fail(source, "sweep", "a sweep makes its own faults (one per case): remove "
                         "the [[fault]] tables, or the [sweep] table to run those faults")
