@@ -10,7 +10,7 @@ import pytest
 from sfdia.errors import ConfigError
 from sfdia.nets import EmranConfig, HybridEstimator
 from sfdia.nets import emran as K
-from sfdia.nets.adaline import fit_adaline
+from sfdia.nets.basis import KIND_AFFINE, fit_basis
 
 
 def _state(n_max=4, n_in=2):
@@ -177,7 +177,7 @@ def test_adaline_least_squares_recovers_weights():
     rng = np.random.default_rng(0)
     X = rng.random((200, 3))
     y = 0.5 + X @ np.array([1.0, -2.0, 0.25])
-    np.testing.assert_allclose(fit_adaline(X, y), [0.5, 1.0, -2.0, 0.25], atol=1e-6)
+    np.testing.assert_allclose(fit_basis(X, y, KIND_AFFINE, 1e-9), [0.5, 1.0, -2.0, 0.25], atol=1e-6)
 
 
 def test_batch_pass_equals_stream_and_final_state():

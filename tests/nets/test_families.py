@@ -8,7 +8,6 @@ import pytest
 
 from sfdia.errors import ConfigError, DataError
 from sfdia.nets import EmranConfig, HybridEstimator
-from sfdia.nets.adaline import adaline_predict_batch, fit_adaline
 from sfdia.nets.basis import (
     KIND_AFFINE,
     KIND_QUADRATIC,
@@ -47,11 +46,22 @@ def test_quadratic_ridge_recovers_a_quadratic_exactly():
                                [1.0, 0.5, -1.0, 0.25, 2.0, -0.5], atol=1e-8)
 
 
+def _seed_adaline(X, y, ridge=1e-9):
+    """The seed's ADALINE as the project computed it before the families: least squares by the
+    normal equations with a tiny ridge, not on the bias."""
+    A = np.column_stack([np.ones(len(X)), X])
+    G = A.T @ A
+    reg = ridge * max(1.0, float(np.trace(G)) / G.shape[0]) * np.eye(G.shape[0])
+    reg[0, 0] = 0.0
+    return np.linalg.solve(G + reg, A.T @ y)
+
+
 def test_the_seed_family_keeps_the_seed_adaline_bit_for_bit():
     X, y = _data()
     est = HybridEstimator(3, CFG, family="emran").fit(X, y)
-    np.testing.assert_array_equal(est.p, fit_adaline(X, y))
-    np.testing.assert_array_equal(est.predict_linear(X), adaline_predict_batch(X, est.p))
+    p = _seed_adaline(X, y)
+    np.testing.assert_array_equal(est.p, p)
+    np.testing.assert_allclose(est.predict_linear(X), p[0] + X @ p[1:], rtol=1e-13)
 
 
 def test_a_stronger_ridge_shrinks_the_weights():

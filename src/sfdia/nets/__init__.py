@@ -1,4 +1,4 @@
-"""Estimators: ADALINE (least squares) + EMRAN RBF network, compiled kernels and thin classes."""
+"""Estimators: the linear bases (ADALINE, quadratic), EMRAN and batch-fitted RBF networks, their families."""
 
 from pathlib import Path as _Path
 
