@@ -87,13 +87,16 @@ OURS_TARGET_HOURS = 10.0
 AGED_COMMISSION_S = 300.0
 
 
-def _code_hash() -> str:
-    """Hash of the plant's source, so cached data are regenerated when the engine model changes."""
-    import sfdia.plant as plant
-
+def _code_hash(*packages: str) -> str:
+    """Hash of the source of sfdia's ``packages`` (default: the plant), so cached data and results
+    are made again when the code that made them changes."""
+    root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for p in sorted(Path(plant.__file__).parent.glob("*.py")):
-        h.update(p.read_bytes())
+    for pkg in packages or ("plant",):
+        base = root / pkg
+        files = sorted(base.glob("*.py")) if base.is_dir() else [root / f"{pkg}.py"]
+        for p in files:
+            h.update(p.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -134,7 +137,7 @@ class DemoResult:
     runs: list[RunRecord]
     baseline: Table
     seconds: float = 0.0
-    #: sensitivity sweeps: variant → sweep name → result (sfdia.evaluation.sweep.SweepResult)
+    #: sensitivity sweeps: variant → sweep name → its ``sfdia-sweep/1`` document
     sweeps: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
@@ -201,6 +204,7 @@ class Demo:
         self.progress = progress or (lambda stage, done, total: None)
         self.stages: list[Stage] = []
         self.names = load_config("hdde9").names
+        self.model_keys: dict[str, str] = {}  # variant → the cached model's folder name
 
     # --- data ------------------------------------------------------------------------------------
     def _plant_table(self, cycle: str, seed: int, duration_s: float | None, rate_hz: float) -> Table:
@@ -241,6 +245,7 @@ class Demo:
                "target_hours": OURS_TARGET_HOURS if variant != "seed" else None,
                "families": list(families), "select": select}
         path = self.cache / "models" / f"{variant}-{_key(doc)}"
+        self.model_keys[variant] = path.name
         t0 = time.perf_counter()
         if (path / "manifest.json").exists():
             model = load_model(path)
@@ -344,27 +349,39 @@ class Demo:
                           time.perf_counter() - t_start, sweeps)
 
     def _sweeps(self, models: dict[str, Model]) -> dict[str, dict[str, Any]]:
-        """The sensitivity sweeps of :func:`sweep_specs` (open loop, one WHTC read once)."""
+        """The sensitivity sweeps of :func:`sweep_specs` (open loop, one WHTC read once): variant
+        → name → its ``sfdia-sweep/1`` document, cached by the model, the sweep and the code."""
         from sfdia.evaluation.scenario import scenario_from_dict
-        from sfdia.evaluation.sweep import run_sweep
+        from sfdia.evaluation.sweep import read_sweep, run_sweep, write_sweep
 
         t0 = time.perf_counter()
         plant = {**self._plant(), "seed": self.cfg.seed + SWEEP_SEED_OFFSET}
         out: dict[str, dict[str, Any]] = {v: {} for v in VARIANTS}
-        n = 0
+        n = cached = 0
+        code = _code_hash("plant", "scheme", "nets", "evaluation", "faults")
         for name, doc in sweep_specs(self.cfg.quick).items():
             for variant in doc["variants"]:
                 model = models[variant]
-                scn = scenario_from_dict(
-                    {"name": name, "data": {"plant": plant, "rate_hz": self.cfg.run_rate_hz,
-                                            "closed_loop": False},
-                     "sweep": doc["sweep"]}, f"demo sweep {name!r}", names=model.config.names,
-                    ranges=model.ranges())
-                res = run_sweep(model, scn, progress=lambda d, tot, lab, v=variant: self.progress(
-                    f"sweep ({v}): {lab}", d, tot))
-                out[variant][name] = res
-                n += len(res.results) + (res.nominal is not None)
-        self.stages.append(Stage("sensitivity sweeps", time.perf_counter() - t0, False,
+                key = _key({"model": self.model_keys.get(variant, variant), "name": name,
+                            "sweep": doc["sweep"], "plant": plant, "sfdia": __version__,
+                            "code": code, "rate_hz": self.cfg.run_rate_hz})
+                path = self.cache / "sweeps" / f"{variant}-{key}.json"
+                if path.exists():
+                    sweep = read_sweep(path)
+                    cached += 1
+                else:
+                    scn = scenario_from_dict(
+                        {"name": name, "data": {"plant": plant, "rate_hz": self.cfg.run_rate_hz,
+                                                "closed_loop": False},
+                         "sweep": doc["sweep"]}, f"demo sweep {name!r}", names=model.config.names,
+                        ranges=model.ranges())
+                    res = run_sweep(model, scn, progress=lambda d, tot, lab, v=variant:
+                                    self.progress(f"sweep ({v}): {lab}", d, tot))
+                    sweep = res.document()
+                    write_sweep(path, sweep)
+                out[variant][name] = sweep
+                n += len(sweep["cases"]) + (sweep.get("nominal_case") is not None)
+        self.stages.append(Stage("sensitivity sweeps", time.perf_counter() - t0, cached > 0,
                                  f"{n} open-loop cases on WHTC seed {plant['seed']}"))
         return out
 
@@ -417,12 +434,12 @@ def failed_checks(res: DemoResult) -> list[str]:
                             f"({n1}) than deciding from the start ({n0})")
     for variant, by_name in res.sweeps.items():
         for name, sw in by_name.items():
-            nom = sw.nominal
+            nom = sw.get("nominal_case")
             if nom is not None and nom["false_accommodations"]:
                 problems.append(f"sweep {name!r} ({variant}): {len(nom['false_accommodations'])} "
                                 "false accommodation(s) on its nominal run")
             if variant == "ours":
-                wrong = [r for r in sw.results for f in r["faults"]
+                wrong = [r for r in sw["cases"] for f in r["faults"]
                          if f.get("accommodated_s") is not None and not f.get("isolated_correctly")]
                 if wrong:
                     problems.append(f"sweep {name!r} (ours): {len(wrong)} case(s) where another "

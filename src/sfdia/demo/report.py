@@ -263,7 +263,7 @@ def _sweep_figures(res: DemoResult, fig_dir: Path) -> dict[tuple[str, str], list
     for variant, by_name in res.sweeps.items():
         for k, (name, sw) in enumerate(by_name.items()):
             d = fig_dir / f"sweep_{variant}_{k}"
-            out[(variant, name)] = [Path(p) for p in write_sweep_plots(sw.document(), d)]
+            out[(variant, name)] = [Path(p) for p in write_sweep_plots(sw, d)]
     return out
 
 
@@ -288,16 +288,16 @@ def _sensitivity_section(res: DemoResult, figs: dict[tuple[str, str], list[Path]
         rows = []
         for v in variants:
             sw = res.sweeps[v][name]
-            for md in sw.min_detectable:
+            for md in sw["min_detectable"]:
                 rows.append([v, md["sensor"], md["mode"], _md_amp(md)])
-            nom = sw.nominal
+            nom = sw.get("nominal_case")
             rows.append([v, "nominal run", "", f"{len(nom['false_accommodations'])} false "
                          "accommodation(s)" if nom is not None else "—"])
         parts.append(f"### {name}\n\nMinimum detectable fault per model:\n\n"
                      + _table(["model", "sensor", "mode", "minimum detectable"], rows))
         crow = []
         for v in variants:
-            for c in res.sweeps[v][name].cells:
+            for c in res.sweeps[v][name]["cells"]:
                 crow.append([v, c["sensor"], c["mode"], _cell_amp(c), _sign(c.get("sign")),
                              f"{c['detected']}/{c['cases']}", c.get("delay_median_s"),
                              c.get("delay_max_s"), f"{c['isolated_correctly']}/{c['cases']}",
