@@ -95,6 +95,22 @@ def test_second_run_uses_the_cache(demo):
     stages = _table(md, "| stage |")
     cached = {r[0]: r[2] for r in stages[1:]}
     assert cached["data: training"] == "cached" and cached["model: ours"] == "cached"
+    assert cached["sensitivity sweeps"] == "cached" and cached["model: peer"] == "cached"
     # the cached models reproduce the first run's numbers exactly
     first = (demo / "out" / "report.md").read_text()
     assert _table(first, "## Time to accommodate") == _table(md, "## Time to accommodate")
+    sens = first[first.index("## Sensitivity"):first.index("## Engine")]
+    assert sens == md[md.index("## Sensitivity"):md.index("## Engine")]
+
+
+def test_sensitivity_section_has_every_model_and_a_clean_nominal_run(demo):
+    md = (demo / "out" / "report.md").read_text()
+    rows = _table(md, "### steps and stuck-at, % of range")
+    assert {r[0] for r in rows[1:]} == {"seed", "ours", "peer"}
+    nominal = [r for r in rows[1:] if r[1] == "nominal run"]
+    assert len(nominal) == 3 and all(r[3].startswith("0 false") for r in nominal)
+    # ours catches every step of 1.5 × T_slow and more, on every sensor, each isolated right
+    grid = md[md.index("### steps of 1.5"):]
+    cells = _table(grid, "Per cell")
+    assert cells[1:] and all(r[5].split("/")[0] == r[5].split("/")[1] for r in cells[1:])
+    assert all(r[8].split("/")[0] == r[8].split("/")[1] for r in cells[1:])
