@@ -80,6 +80,18 @@ def replay(model: Model, S: np.ndarray, t: np.ndarray, learn: bool,
     return len(t) / best
 
 
+def step_latency(sch: Scheme, S: np.ndarray, t: np.ndarray, n: int = 20_000) -> np.ndarray:
+    """Microseconds of each of ``n`` streaming ``Scheme.step`` calls, after 200 to warm up."""
+    for r in range(200):
+        sch.step(S[r], t[r])
+    lat = np.empty(n)
+    for r in range(n):
+        a = time.perf_counter_ns()
+        sch.step(S[r], t[r])
+        lat[r] = (time.perf_counter_ns() - a) / 1e3
+    return lat
+
+
 def trained(path: str) -> Model:
     """A trained model (e.g. the demo's, whose networks chose their families), its thresholds
     lifted so that every sample is learned."""
@@ -118,13 +130,7 @@ def main() -> None:
                   f"{replay(model, S, t, True, adaptation):>9,.0f} samples/s  [target ≥ 100,000]")
         print(f"  batch replay, learning off: {replay(model, S, t, False):>9,.0f} samples/s")
         sch = Scheme(model, SchemeSettings(warmup_s=0.0, domain_margin=0.0), rate_hz=10.0)
-        for r in range(200):
-            sch.step(S[r], t[r])
-        lat = np.empty(20_000)
-        for r in range(lat.size):
-            a = time.perf_counter_ns()
-            sch.step(S[r], t[r])
-            lat[r] = (time.perf_counter_ns() - a) / 1e3
+        lat = step_latency(sch, S, t)
         print(f"  streaming step latency (protected): p50 {np.percentile(lat, 50):.1f} µs, p99 "
               f"{np.percentile(lat, 99):.1f} µs  [target p99 ≤ 50 µs]; running scheme "
               f"{sch.memory_bytes() / 1024:.0f} KiB")
@@ -154,13 +160,7 @@ def main() -> None:
     st = SchemeSettings(eta_online=1e-4, warmup_s=0.0, domain_margin=0.0)
     # streaming
     sch2 = Scheme(model, st, rate_hz=10.0)
-    for r in range(200):
-        sch2.step(S[r], t[r])
-    lat = np.empty(20_000)
-    for r in range(lat.size):
-        a = time.perf_counter_ns()
-        sch2.step(S[r], t[r])
-        lat[r] = (time.perf_counter_ns() - a) / 1e3
+    lat = step_latency(sch2, S, t)
     print(f"streaming step latency (engine-trained): p50 {np.percentile(lat, 50):.1f} µs, p99 {np.percentile(lat, 99):.1f} µs, "
           f"max {lat.max():.1f} µs  [target p99 ≤ 50 µs]")
     # closed loop: the engine with the scheme between its sensors and its controller
