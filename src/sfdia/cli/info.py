@@ -164,7 +164,8 @@ def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:
     if isinstance(nets, list) and all(isinstance(n, dict) for n in nets):
         tab = RichTable(title="networks", title_justify="left")
         for col in ("bank", "sensor", "family", "inputs", "neurons", "E1", "E2", "λ", "ridge"):
-            tab.add_column(col, justify="left" if col in ("bank", "sensor", "family") else "right")
+            tab.add_column(col, justify="left" if col in ("bank", "sensor", "family") else "right",
+                           no_wrap=col == "family", min_width=11 if col == "family" else None)
         for n in nets:
             hyper = n.get("hyper") or {}
             fam = str(n.get("family", "emran"))
