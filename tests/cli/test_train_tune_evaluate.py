@@ -65,17 +65,20 @@ def _scenario(d, name, body):
     return p
 
 
-def test_evaluate_step_fault_and_plots(workdir):
-    scn = _scenario(workdir, "step", f"""
+STEP = """
 [data]
-file = "{workdir / 'test.parquet'}"
+file = "{d}/test.parquet"
 rate_hz = 5.0
 [[fault]]
 sensor = "FUELP"
 mode = "step"
 start_s = 200.0
 amplitude_pct_range = 50
-""")
+"""
+
+
+def test_evaluate_step_fault_and_plots(workdir):
+    scn = _scenario(workdir, "step", STEP.format(d=workdir))
     out = workdir / "r.json"
     rc = main(["evaluate", "--model", str(workdir / "model"), "--scenario", str(scn), "--json",
                str(out), "--plots", str(workdir / "plots")])
@@ -93,17 +96,6 @@ amplitude_pct_range = 50
     assert f["isolated_correctly"] is True
     assert r["isolation_matrix"] == {"FUELP": {"PRES": 0, "TEMP": 0, "FUELP": 1}}
 
-
-STEP = """
-[data]
-file = "{d}/test.parquet"
-rate_hz = 5.0
-[[fault]]
-sensor = "FUELP"
-mode = "step"
-start_s = 200.0
-amplitude_pct_range = 50
-"""
 
 
 def test_evaluate_prints_the_isolation(workdir, capsys):
