@@ -87,16 +87,27 @@ def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]
 @click.option("--fault", "fault_specs", multiple=True,
               help="Failure injected before the EMS: SENSOR:MODE:START[:AMPLITUDE][:key=value], "
                    "e.g. BP:step:200:107.085, or a scenario TOML with [[fault]] tables. Repeatable.")
+@click.option("--population", "population", default=None, metavar="N|FILE.toml",
+              help="A fleet in one table: N engines of the production spread and aging states, "
+                   "each run on a point of an ambient grid from a hot or a cold start, or a TOML "
+                   "file with a [population] table (docs/fleet-training.md). --cycle, "
+                   "--duration-s (per run) and --seed apply to it.")
 @click.option("--out", "out_path", required=False, type=click.Path(dir_okay=False),
               help="Output file: .parquet, .csv or .mf4 (optional with --interface).")
 @bus_options
-def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
+@click.pass_context
+def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | None, seed: int,
             ambient_c: float | None, ambient_kpa: float | None, variant: str, cold_start: bool,
-            hot: bool, quantise: bool, no_noise: bool, fault_specs: tuple[str, ...], out_path: str | None,
-            **bus_kw) -> None:
+            hot: bool, quantise: bool, no_noise: bool, fault_specs: tuple[str, ...],
+            population: str | None, out_path: str | None, **bus_kw) -> None:
     """Run the built-in engine model over a cycle and write a data file."""
     from sfdia.cli.common import console, progress_bar
     from sfdia.cli.simulate_bus import run_on_bus, wants_bus
+
+    if population is not None:
+        _population(ctx, population, cycle, rate_hz, duration_s, seed, quantise, no_noise,
+                    out_path, bus_kw)
+        return
 
     if out_path is None and not wants_bus(bus_kw):
         raise ConfigError("--out is required (or --interface and --channel to publish on a bus)")
@@ -168,3 +179,73 @@ def command(cycle: str, rate_hz: float, duration_s: float | None, seed: int,
         "ranges: " + ", ".join(f"{n} {s[n + '_min']:.0f}–{s[n + '_max']:.0f}"
                                for n in ("BP", "CT", "FP", "OP", "OT", "BT", "AT"))
     )
+
+
+def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
+                duration_s: float | None, seed: int, quantise: bool, no_noise: bool,
+                out_path: str | None, bus_kw: dict) -> None:
+    """``--population``: a fleet of engines simulated and joined into one table."""
+    from click.core import ParameterSource
+
+    from sfdia.cli.common import console, progress_bar
+    from sfdia.cli.simulate_bus import wants_bus
+    from sfdia.plant.population import Population, simulate_population
+
+    given = {k for k in ("variant", "ambient_c", "ambient_kpa", "cold_start", "hot", "fault_specs")
+             if ctx.get_parameter_source(k) not in (ParameterSource.DEFAULT, None)}
+    if given or wants_bus(bus_kw):
+        flags = sorted("--" + k.replace("_specs", "").replace("_", "-") for k in given)
+        raise ConfigError(f"--population sets the engines, ambients and starts itself; "
+                          f"{', '.join(flags) or 'a bus'} cannot be combined with it")
+    if out_path is None:
+        raise ConfigError("--population needs --out")
+    out = Path(out_path)
+    if out.suffix.lower() not in OUT_SUFFIXES:
+        raise ConfigError(f"--out {out}: unsupported file type {out.suffix or '(none)'!r}; "
+                          f"allowed: {', '.join(OUT_SUFFIXES)}")
+    if not (math.isfinite(rate_hz) and 0.1 <= rate_hz <= 1000.0):
+        raise ConfigError(f"--rate-hz: expected a rate in [0.1, 1000] Hz, got {rate_hz}")
+    doc: dict = {}
+    if spec.lower().endswith(".toml"):
+        p = Path(spec)
+        if not p.is_file():
+            raise ConfigError(f"--population {spec}: no such file")
+        try:
+            full = tomllib.loads(p.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+        if not isinstance(full.get("population"), dict):
+            raise ConfigError(f"{p}: no [population] table")
+        doc = dict(full["population"])
+        where = f"{p}: [population]"
+        check_not_input(out, [spec], "--out")
+    else:
+        try:
+            doc = {"engines": int(spec)}
+        except ValueError:
+            raise ConfigError(f"--population {spec!r}: expected a number of engines or a .toml "
+                              "file with a [population] table") from None
+        where = "--population"
+    if ctx.get_parameter_source("cycle") is not ParameterSource.DEFAULT:
+        doc["cycle"] = cycle  # else the population's (a seeded training cycle), not the WHTC
+    if duration_s is not None:
+        doc["run_s"] = duration_s
+    if ctx.get_parameter_source("seed") is not ParameterSource.DEFAULT:
+        doc["seed"] = seed
+    pop = Population.from_dict(doc, where)
+    from sfdia.plant.cycles import make_cycle
+
+    make_cycle(pop.cycle, seed=0, duration_s=60.0)  # an unknown cycle fails before any run
+    check_output(out, "--out")
+    t0 = time.perf_counter()
+    with progress_bar("population", pop.n_runs) as update:
+        table = simulate_population(pop, rate_hz, sensor_noise=not no_noise, quantise=quantise,
+                                    progress=lambda k, n, lab: update(k, n, lab))
+    from sfdia.io.formats import write_table
+
+    write_table(table, out)
+    console.print(
+        f"{out}: {pop.n_runs} runs of {pop.engines} engines, {pop.hours:.2f} h at {rate_hz:g} Hz "
+        f"({len(table)} samples) on the {pop.cycle} cycle, ambient {min(pop.ambient_c):g}…"
+        f"{max(pop.ambient_c):g} °C and {min(pop.ambient_kpa):g}…{max(pop.ambient_kpa):g} kPa, "
+        f"{'/'.join(pop.starts)} starts ({time.perf_counter() - t0:.1f} s)")

@@ -70,21 +70,40 @@ def load_many(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float)
     tables = [load_data(p, config, rate_hz) for p in paths]
     if len(tables) == 1:
         return tables[0]
+    return join_recordings(tables, [str(p) for p in paths], rate_hz)
+
+
+def join_recordings(tables: Sequence[Table], sources: Sequence[str], rate_hz: float,
+                    meta: dict | None = None) -> Table:
+    """Recordings (each on the ``rate_hz`` grid, the same channels) joined in time, one missing
+    sample between them, so no estimator's history and no filter runs from one into the next.
+
+    ``meta["parts"]`` keeps each recording's source (``file``), its own meta and its time offset
+    in the joined table (:func:`sfdia.training.robust.recording_ranges` splits on them again).
+    """
+    if not tables:
+        raise DataError("no recordings to join")
     dt = 1.0 / rate_hz
     frames, notes, t0 = [], [], 0.0
     parts = []
-    for p, tab in zip(paths, tables, strict=True):
+    for src, tab in zip(sources, tables, strict=True):
         t = tab.t - tab.t[0] + t0
-        parts.append({"file": str(p), "offset_s": float(t0 - tab.t[0]), "start_s": float(t[0]),
+        parts.append({"file": str(src), "offset_s": float(t0 - tab.t[0]), "start_s": float(t[0]),
                       "end_s": float(t[-1]), "meta": tab.meta})
         f = tab.frame.with_columns(pl.Series(TIME, t))
+        if frames and f.schema != frames[0].schema:
+            raise DataError(f"{src}: its channels {f.columns} differ from the first recording's "
+                            f"{frames[0].columns}; only recordings of the same channels join")
         frames.append(f)
         gap = {TIME: [t[-1] + dt]} | {c: [None] for c in tab.channels}
         frames.append(pl.DataFrame(gap, schema=f.schema))
-        notes.extend(f"{Path(p).name}: {n}" for n in tab.notes)
+        notes.extend(f"{Path(src).name}: {n}" for n in tab.notes)
         t0 = t[-1] + 2 * dt
     frame = pl.concat(frames[:-1])
-    notes.append(f"{len(tables)} files joined in time with one missing sample between them")
-    return Table(frame, dict(tables[0].units), notes,
-                 {"source": ", ".join(str(p) for p in paths), "files": [str(p) for p in paths],
-                  "rate_hz": rate_hz, "parts": parts})
+    notes.append(f"{len(tables)} recordings joined in time with one missing sample between them")
+    units: dict[str, str] = {}
+    for tab in tables:
+        units.update(tab.units)
+    return Table(frame, units, notes,
+                 {"source": ", ".join(str(s) for s in sources), "files": [str(s) for s in sources],
+                  "rate_hz": rate_hz, "parts": parts, **(meta or {})})

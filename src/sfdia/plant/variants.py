@@ -5,10 +5,11 @@ sensor calibration offsets (sensor units, added to the readings, never to the tr
 keeps its calibration of the nominal engine, so on a variant the controller is as mismatched as on
 a real engine that has aged or left the production line a little off.
 
-Specifications (``resolve_variant``): a preset name (``VARIANTS``), ``random:SEED`` (production
-spread: every parameter of ``SPREAD`` scaled by 1 + σ·z, z standard normal truncated to ±2, and
-sensor offsets of ``OFFSET_SPREAD``), or several joined with ``+`` (``aged+random:7``): factors
-multiply, offsets add.
+Specifications (``resolve_variant``): a preset name (``VARIANTS``), a preset at a fraction of its
+effect (``aged@0.5``: every factor f becomes 1 + 0.5·(f − 1), every offset half: an engine half way
+to the ``aged`` state), ``random:SEED`` (production spread: every parameter of ``SPREAD`` scaled by
+1 + σ·z, z standard normal truncated to ±2, and sensor offsets of ``OFFSET_SPREAD``), or several
+joined with ``+`` (``aged@0.3+random:7``): factors multiply, offsets add.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ def resolve_variant(spec: str | Variant) -> Variant:
     if isinstance(spec, Variant):
         return spec
     text = str(spec).strip()
-    allowed = f"{', '.join(VARIANTS)}, random:SEED, or several joined with '+'"
+    allowed = (f"{', '.join(VARIANTS)} (each also as NAME@FRACTION, e.g. aged@0.5), random:SEED, "
+               "or several joined with '+'")
     if not text:
         raise ConfigError(f"empty engine variant; allowed: {allowed}")
     parts = [p.strip() for p in text.split("+")]
@@ -120,6 +122,8 @@ def resolve_variant(spec: str | Variant) -> Variant:
                                   f"{allowed}") from None
         elif p.lower() in VARIANTS:
             v = VARIANTS[p.lower()]
+        elif "@" in p and p.split("@", 1)[0].strip().lower() in VARIANTS:
+            v = _fraction(VARIANTS[p.split("@", 1)[0].strip().lower()], p, allowed)
         else:
             raise ConfigError(f"unknown engine variant {p!r}; allowed: {allowed}")
         for k, f in v.scale.items():
@@ -127,5 +131,21 @@ def resolve_variant(spec: str | Variant) -> Variant:
         for k, o in v.offsets.items():
             offsets[k] = offsets.get(k, 0.0) + o
     return Variant("+".join(parts), scale, offsets,
-                   "; ".join(filter(None, (VARIANTS.get(p.lower(), Variant(p)).description
+                   "; ".join(filter(None, (VARIANTS.get(p.split("@", 1)[0].lower(),
+                                                        Variant(p)).description
                                            for p in parts))))
+
+
+def _fraction(v: Variant, spec: str, allowed: str) -> Variant:
+    """``v`` at a fraction ``a`` of its effect (``NAME@a``, 0 ≤ a ≤ 2): factors 1 + a·(f − 1),
+    offsets a·o."""
+    text = spec.split("@", 1)[1].strip()
+    try:
+        a = float(text)
+    except ValueError:
+        a = float("nan")
+    if not 0.0 <= a <= 2.0:  # NaN fails too
+        raise ConfigError(f"engine variant {spec!r}: the fraction after '@' must be a number in "
+                          f"[0, 2], got {text!r}; allowed: {allowed}")
+    return Variant(f"{v.name}@{a:g}", {k: 1.0 + a * (f - 1.0) for k, f in v.scale.items()},
+                   {k: a * o for k, o in v.offsets.items()}, v.description)

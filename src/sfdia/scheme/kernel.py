@@ -125,7 +125,8 @@ P_ASLOW = 1  # slow filter coefficient exp(−ω_slow·Ts)
 P_PERSIST = 2  # persistence (s) before an episode starts
 P_ACTGAIN = 3  # β/Ts: threshold allowance per unit of act (act is |ΔG| per sample, low-passed)
 P_AACT = 4  # act filter coefficient exp(−Ts/τ)
-N_SPARAMS = 5
+P_GUARD = 5  # guarded tracking: thresholds × g before the correction has learned (1: off)
+N_SPARAMS = 6
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -153,7 +154,8 @@ S_CGMIN = 20  # range of G over the commissioning stretch (what the correction w
 S_CGMAX = 21
 S_CAFTER = 22  # samples after the stretch, and how many of them had G outside that range
 S_COUT = 23
-N_FSTATE = 24
+S_WIDEN = 24  # w_i: the factor the sensor's thresholds stand widened by at this sample (guard)
+N_FSTATE = 25
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -226,6 +228,19 @@ def _correction(ls, lp, y):
     d = ls[L_TH0] + ls[L_TH1] * y
     b = lp[L_BOUND]
     return min(max(d, -b), b)
+
+
+@njit(cache=True)
+def _widening(ls, lp, y, guard):
+    """w = 1 + (g − 1)·u, u = the correction's standard error at the output ``y`` relative to its
+    prior one, sqrt(φᵀPφ / (P₀·φᵀφ)) with φ = [1, y] (1 before anything is learned, falling
+    as confirmed samples accumulate, rising again while nothing is learned and the forgetting
+    lets the covariance grow): guarded tracking widens a sensor's thresholds by the factor w
+    while its correction is still uncertain."""
+    v = ls[L_P00] + 2.0 * ls[L_P01] * y + ls[L_P11] * y * y
+    v0 = lp[L_P0] * (1.0 + y * y)
+    u = math.sqrt(max(v, 0.0) / v0) if v0 > 0.0 else 1.0
+    return 1.0 + (guard - 1.0) * min(u, 1.0)
 
 
 @njit(cache=True)
@@ -368,8 +383,12 @@ def scheme_step(
         ifars[i] = ifar
         g = basis_forward(x[i, :n_in], plin[i], bkind[i]) + yr
         ybase[i] = g
+        w = 1.0
         if protected:
+            if sparams[P_GUARD, i] > 1.0:
+                w = _widening(lstate[i], lparams[i], g, sparams[P_GUARD, i])
             g += _correction(lstate[i], lparams[i], g)
+        fstate[S_WIDEN, i] = w
         yhat[i] = g
         j = mon[i]
         G[i] = fstate[S_GA, i] + fstate[S_GB, i] * (lo[j] + span[j] * g)
@@ -399,7 +418,7 @@ def scheme_step(
         RF[i] = fstate[S_FAST, i]
         RS[i] = fstate[S_SLOW, i]
         # 4. learning enable
-        LE[i] = valid and abs(RF[i]) <= Tf[i]
+        LE[i] = valid and abs(RF[i]) <= Tf[i] * w
         # 5. episode logic
         b = 0  # threshold schedule: the bin of act (no edges: the constant T_slow)
         while b < sedge.shape[1] and fstate[S_ACT, i] >= sedge[i, b]:
@@ -407,6 +426,7 @@ def scheme_step(
         ts_i = sT[i, b]
         if sparams[P_ACTGAIN, i] > 0.0:
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
+        ts_i *= w
         hi = warm and not commissioning and abs(RS[i]) > ts_i
         # training-domain check: a trusted input outside its (scaled) training range by more
         # than the margin means the residual bank extrapolates; decide nothing new then, and
@@ -430,7 +450,7 @@ def scheme_step(
         rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
-                if valid and rel < Tr[i]:
+                if valid and rel < Tr[i] * w:
                     istate[S_ACTIVE, i] = 0
                     fstate[S_EPEND, i] = t
                     if iparams[I_RELEASE_FAST] == 1:
@@ -515,7 +535,8 @@ def scheme_step(
         common = inputs_ok and warm and not commissioning and not outside
         any_sus = False
         for i in range(k):
-            sus = (not LE[i] or not abs(R[i]) <= 2.0 * Tf[i] or istate[S_ACTIVE, i] == 1
+            sus = (not LE[i] or not abs(R[i]) <= 2.0 * Tf[i] * fstate[S_WIDEN, i]
+                   or istate[S_ACTIVE, i] == 1
                    or istate[S_LATCHED, i] == 1)
             gate[i] = common and not sus
             any_sus = any_sus or sus

@@ -126,6 +126,7 @@ class Scheme:
             self._sp[KN.P_PERSIST, i] = si.persist_s
             self._sp[KN.P_ACTGAIN, i] = si.activity_gain * self.rate_hz  # β / Ts
             self._sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * self.rate_hz))
+            self._sp[KN.P_GUARD, i] = si.track_guard
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
         self._plin = np.zeros((2 * k, max(e.p.shape[0] for e in nets)))
@@ -143,7 +144,9 @@ class Scheme:
         for b in range(2 * k):
             i = b % k
             j = cfg.index(self.monitored[i])
-            self._lp[b, KN.L_BOUND] = st.track_bound * float(self._Ts[i]) / float(self._span[j])
+            # guarded tracking: the correction may take up the whole widening, g − 1 of T_slow
+            bound = st.track_bound + st.for_sensor(self.monitored[i]).track_guard - 1.0
+            self._lp[b, KN.L_BOUND] = bound * float(self._Ts[i]) / float(self._span[j])
             self._lp[b, KN.L_FORGET] = math.exp(-1.0 / (st.track_tau_s * self.rate_hz))
             self._lp[b, KN.L_P0] = 1.0 / max(1.0, st.track_prior_s * self.rate_hz)
         self._nbuf = max(1, math.ceil(st.confirm_s * self.rate_hz - 1e-9))
@@ -446,6 +449,12 @@ class Scheme:
                 "last_learned_s": (float(ls[KN.L_TLAST]) if np.isfinite(ls[KN.L_TLAST])
                                    else None)}
         return out
+
+    def widening(self) -> dict[str, float]:
+        """Guarded tracking (``track_guard``): per monitored sensor the factor its thresholds stood
+        widened by at the last sample (1: not widened, or no sample yet)."""
+        return {name: float(self._fstate[KN.S_WIDEN, i]) if not self._first else 1.0
+                for i, name in enumerate(self.monitored)}
 
     def adapted_model(self) -> Model:
         """A copy of the model with the networks as adapted online so far. A protected

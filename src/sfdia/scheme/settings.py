@@ -31,8 +31,23 @@ that margin (measured on hot WHTCs: nominal peaks up to 0.95·T_slow), hence 0.1
 forgetting (24 h) and the prior (4 h of samples) make it follow the engine's slow changes, not
 the estimator's error in one stretch of a cycle.
 
+Guarded tracking (``track_guard`` g > 1, per sensor, with ``protected``): for a model meant for
+many engines. An engine the model never saw reads a little off its estimates everywhere (pump
+wear, turbocharger efficiency, sensor tolerances, altitude: boost scales with the ambient
+pressure); the correction δ = θ₀ + θ₁·ŷ can learn that, but only from samples it accepts, and a
+threshold tight enough for the engine the model was trained on rejects them from the first
+decision on. With g > 1 the sensor's thresholds (T_fast for LE and the learning gate, T_slow,
+T_release) are multiplied by w = 1 + (g − 1)·u, u = the correction's standard error at the current
+output relative to its prior one (1 at the start, falling as confirmed samples accumulate), and
+the correction's bound grows by (g − 1)·T_slow. g comes from the calibration on a population of
+engines (:func:`sfdia.training.tune.tune` with ``adapted=True``): the fleet-wide peak of the
+uncorrected residual over the peak that a per-engine affine correction leaves. The cost: a failure
+present from the first minutes, smaller than the widened thresholds, is learned as the engine's
+own difference (as with a commissioning stretch); a failure that begins once the correction has
+settled meets thresholds near T_slow.
+
 Per-sensor decision settings: ``sensors = {NAME: {key: value}}`` overrides, for one monitored
-sensor, any of :data:`PER_SENSOR` (filter bandwidths, persistence, the transient allowance); the
+sensor, any of :data:`PER_SENSOR` (filter bandwidths, persistence, the transient allowance, the guard); the
 other sensors keep the global values. :meth:`SchemeSettings.for_sensor` gives the settings one
 sensor sees. Sensor names are checked against the model when a scheme is built.
 
@@ -61,7 +76,8 @@ LOGICS = ("unified", "seed-latch", "seed-intermittent")
 ADAPTATIONS = ("protected", "seed")
 RELEASE_ON = ("fast", "slow")
 #: settings a ``sensors`` entry may override for one monitored sensor
-PER_SENSOR = ("omega_fast", "omega_slow", "persist_s", "activity_gain", "activity_tau_s")
+PER_SENSOR = ("omega_fast", "omega_slow", "persist_s", "activity_gain", "activity_tau_s",
+              "track_guard")
 
 
 @dataclass(frozen=True)
@@ -112,6 +128,10 @@ class SchemeSettings:
     track_tau_s: float = 86400.0
     #: protected: weight of the prior "no correction", in seconds of samples
     track_prior_s: float = 14400.0
+    #: protected: guarded tracking (≥ 1; 1 = off): a sensor's thresholds stand widened by up to
+    #: this factor while its correction is uncertain, and the correction may reach (g − 1)·T_slow
+    #: more (module docstring, "Guarded tracking")
+    track_guard: float = 1.0
     #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
     sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
 
@@ -163,6 +183,10 @@ class SchemeSettings:
         if self.track_bound > 1.0:
             raise ConfigError(f"track_bound: expected a fraction of T_slow in [0, 1], got "
                               f"{self.track_bound}")
+        if not (isinstance(self.track_guard, int | float) and not isinstance(self.track_guard, bool)
+                and 1.0 <= self.track_guard <= 100.0):
+            raise ConfigError(f"track_guard: expected a factor in [1, 100] (1 = off), got "
+                              f"{self.track_guard!r}")
         for name in ("track_tau_s", "track_prior_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0

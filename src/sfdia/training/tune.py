@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,40 @@ class TuneResult:
     thresholds: Thresholds
     rows: list[dict[str, Any]]
     tradeoff: list[dict[str, Any]]
+    #: ``adapted``: per monitored sensor the guard g of guarded tracking (``track_guard``)
+    guards: dict[str, float] = field(default_factory=dict)
+
+    def guarded_settings(self, settings: SchemeSettings) -> SchemeSettings:
+        """``settings`` with every sensor's ``track_guard`` set to the calibrated guard."""
+        sensors = {n: dict(v) for n, v in settings.sensors.items()}
+        for name, g in self.guards.items():
+            sensors.setdefault(name, {})["track_guard"] = float(g)
+        return settings.with_(sensors=sensors)
+
+
+def affine_corrected(S: np.ndarray, G: np.ndarray, use: np.ndarray, lo_span: float
+                     ) -> tuple[np.ndarray, float, float]:
+    """S − (a + b·G) with a, b the least-squares fit of S on G over ``use`` (the fit the scheme's
+    commissioning makes, :func:`sfdia.scheme.kernel._fit_affine`, with its fall-backs to an
+    offset only); returns the corrected residual over every sample and (a, b)."""
+    from sfdia.scheme.kernel import _fit_affine
+
+    ok = use & np.isfinite(S) & np.isfinite(G)
+    x, y = G[ok], S[ok]
+    a, b = _fit_affine(float(ok.sum()), float(x.sum()), float((x * x).sum()),
+                       float((x * y).sum()), float(y.sum()), float(lo_span))
+    return S - (a + b * G), float(a), float(b)
+
+
+def _filtered(r: np.ndarray, a: float) -> np.ndarray:
+    """The scheme's first-order residual filter from zero, holding over invalid samples."""
+    out = np.empty_like(r)
+    z = 0.0
+    for n, v in enumerate(r):
+        if np.isfinite(v):
+            z = a * z + (1.0 - a) * v
+        out[n] = z
+    return out
 
 
 def gumbel_level(x: np.ndarray, block: int, target_blocks: float) -> float:
@@ -105,6 +139,7 @@ def tune(
     h_pct: float = 50.0,
     mask: np.ndarray | None = None,
     schedule_bins: int | Mapping[str, int] = 0,
+    adapted: bool = False,
 ) -> TuneResult:
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
 
@@ -114,6 +149,12 @@ def tune(
     recording's peaks after its warm-up, persistence-aware, with the same optional floor.
     ``mask`` excludes samples (e.g. gaps). ``schedule_bins`` (robust only): T_slow per bin of
     the estimate's activity, operating-condition-dependent thresholds (:mod:`sfdia.training.robust`).
+    ``adapted`` (``ours`` only; validation data of many engines, each a recording of its own):
+    the thresholds are calibrated for a scheme that has adapted to the engine it runs on — on
+    each recording's residual after the affine correction fitted to that recording
+    (:func:`affine_corrected`, what guarded tracking converges to) — and each sensor's guard
+    (``guards``, :meth:`TuneResult.guarded_settings`) is the ratio of the thresholds the
+    uncorrected residuals would need to these (at least 1).
     """
     if fast_factor is None:
         fast_factor = 1.1 if method == "seed" else 1.25
@@ -132,6 +173,8 @@ def tune(
         return TuneResult(th, _robust_rows(model, th, rrows, settings, h_pct), [])
     if schedule_bins:
         raise ConfigError("threshold schedules (schedule_bins) need the robust tuning method")
+    if adapted and method != "ours":
+        raise ConfigError("adapted calibration (guarded tracking) needs the ours tuning method")
     mon = model.monitored
     k = len(mon)
     off = settings.with_(online_learning=False, accommodation=False)
@@ -149,11 +192,28 @@ def tune(
     warm = max(WARMUP_S, settings.warmup_s)
     use = np.zeros(len(t), dtype=bool)
     sch = Scheme(model, off, inf)
-    for a, b in recording_ranges(val_data):
-        if b - a < 2:
-            continue
-        R_fast[a:b], R_slow[a:b], _ = nominal_run(sch, S_all[a:b], t[a:b])
+    G_all = np.full((len(t), k), np.nan)
+    recs = [(a, b) for a, b in recording_ranges(val_data) if b - a >= 2]
+    for a, b in recs:
+        R_fast[a:b], R_slow[a:b], G_all[a:b] = nominal_run(sch, S_all[a:b], t[a:b])
         use[a:b] = t[a:b] - t[a] >= warm
+    raw_fast, raw_slow = R_fast, R_slow
+    if adapted:
+        # each recording's residual after its own affine correction, filtered anew
+        R_fast = np.full_like(raw_fast, np.nan)
+        R_slow = np.full_like(raw_slow, np.nan)
+        for i, name in enumerate(mon):
+            j = model.config.index(name)
+            si = settings.for_sensor(name)
+            a_f = math.exp(-si.omega_fast / model.rate_hz)
+            a_s = math.exp(-si.omega_slow / model.rate_hz)
+            for a, b in recs:
+                r, _, _ = affine_corrected(S_all[a:b, j], G_all[a:b, i], use[a:b],
+                                           float(model.span[j]))
+                ok_r = valid_samples(model, S_all[a:b], name)
+                r = np.where(ok_r, r, np.nan)
+                R_fast[a:b, i] = _filtered(r, a_f)
+                R_slow[a:b, i] = _filtered(r, a_s)
 
     if mask is not None:
         use &= np.asarray(mask, dtype=bool)
@@ -168,29 +228,42 @@ def tune(
             return float(slow_factor.get(name, default))
         return float(slow_factor)
 
-    Tf, Ts, rows, trade = np.empty(k), np.empty(k), [], []
-    for i, name in enumerate(mon):
-        # the peaks only where the sensor itself reads a valid value: while it is missing or out
-        # of range the scheme holds its residuals, which would calibrate a threshold of zero
-        ok = use & valid_samples(model, S_all, name)
-        fmax = float(np.max(np.abs(R_fast[ok, i])))
-        smax = float(np.max(np.abs(R_slow[ok, i])))
-        ks = factor(name, 1.15 if method == "seed" else 1.25)
-        Tf[i] = fast_factor * fmax
+    def levels(rf: np.ndarray, rs: np.ndarray, ks: float) -> tuple[float, float, float, float,
+                                                                    float, float]:
+        """(T_fast, T_slow, fmax, smax, Gumbel fast, Gumbel slow) of |rf|, |rs| by the rule."""
+        fmax = float(np.max(np.abs(rf)))
+        smax = float(np.max(np.abs(rs)))
+        tf = fast_factor * fmax
         # ours: the slow filter's own peak, but never below SLOW_FLOOR of the fast peak — a
         # residual with fast transients (fuel pressure) shows a small slow peak on the
         # calibration data that longer transients elsewhere exceed
-        Ts[i] = ks * (fmax if method == "seed" else max(smax, SLOW_FLOOR * fmax))
+        ts = ks * (fmax if method == "seed" else max(smax, SLOW_FLOOR * fmax))
         g_fast = g_slow = float("nan")
         if method == "ours" and target_hours is not None:
             block = max(1, round(block_s * model.rate_hz))
             nblocks = target_hours * 3600.0 / block_s
-            g_fast = gumbel_level(np.abs(R_fast[ok, i]), block, nblocks)
-            g_slow = gumbel_level(np.abs(R_slow[ok, i]), block, nblocks)
+            g_fast = gumbel_level(np.abs(rf), block, nblocks)
+            g_slow = gumbel_level(np.abs(rs), block, nblocks)
             if np.isfinite(g_fast):
-                Tf[i] = max(Tf[i], g_fast)
+                tf = max(tf, g_fast)
             if np.isfinite(g_slow):
-                Ts[i] = max(Ts[i], g_slow)
+                ts = max(ts, g_slow)
+        return tf, ts, fmax, smax, g_fast, g_slow
+
+    Tf, Ts, rows, trade = np.empty(k), np.empty(k), [], []
+    guards: dict[str, float] = {}
+    for i, name in enumerate(mon):
+        # the peaks only where the sensor itself reads a valid value: while it is missing or out
+        # of range the scheme holds its residuals, which would calibrate a threshold of zero
+        ok = use & valid_samples(model, S_all, name)
+        ks = factor(name, 1.15 if method == "seed" else 1.25)
+        Tf[i], Ts[i], fmax, smax, g_fast, g_slow = levels(R_fast[ok, i], R_slow[ok, i], ks)
+        extra: dict[str, float] = {}
+        if adapted:
+            tf_raw, ts_raw, *_ = levels(raw_fast[ok, i], raw_slow[ok, i], ks)
+            guards[name] = max(1.0, tf_raw / Tf[i], ts_raw / Ts[i])
+            extra = {"T_fast_unadapted": tf_raw, "T_slow_unadapted": ts_raw,
+                     "guard": guards[name]}
         lo, hi = model.validation_range.get(name, (np.nan, np.nan))
         H = h_pct / 100.0 * (hi - lo)
         rows.append({
@@ -202,6 +275,7 @@ def tune(
             "T_slow": float(Ts[i]),
             "predicted_step_delay_s": _step_delay(float(Ts[i]), H,
                                                   settings.for_sensor(name).omega_slow),
+            **extra,
         })
         for f in (1.0, 1.1, 1.2, 1.5, 2.0):
             for base_name, base in (("max_fast", fmax), ("max_slow", smax)):
@@ -211,8 +285,9 @@ def tune(
                                   T, H, settings.for_sensor(name).omega_slow)})
     details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
                "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
-               "rows": rows, "val_samples": int(use.sum()), "warmup_s": warm}
-    return TuneResult(Thresholds(Tf, Ts, method, details), rows, trade)
+               "rows": rows, "val_samples": int(use.sum()), "warmup_s": warm,
+               **({"adapted": True, "guards": guards} if adapted else {})}
+    return TuneResult(Thresholds(Tf, Ts, method, details), rows, trade, guards)
 
 
 def _robust_rows(model: Model, th: Thresholds, rows: list[dict[str, Any]],

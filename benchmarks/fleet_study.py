@@ -1,0 +1,118 @@
+"""Models on a fleet of engines they never saw (issue "one model, many engines"): the table of
+docs/benchmarks.md, "A fleet of engines the models never saw".
+
+The fleet (:class:`sfdia.plant.population.Population` with ``spread_base`` 100: spread seeds no
+training population uses): ``--engines`` engines of the production spread, every third new, half
+aged or aged (the ``aged`` preset at 0, 0.5 and 1), each on a hot WHTC at 10 Hz of its own seed
+at a point of the ambient grid −10 / 5 / 25 / 40 °C × 70 / 85 / 101.3 kPa from a hot or a cold
+start, visited so that every point is used before any again. Every engine runs closed loop three
+times: fault-free, the seed's FM1 (BP, CT and FP steps of the seed's H at 200 / 300 / 400 s) and
+FM2 (ramps at 0.01·H/s from 400 / 400 / 600 s), each model with its own settings (``--set``
+overrides them, e.g. ``commission_s=300``).
+
+Printed per model: false accommodations on the fault-free runs and on the fault runs (another
+sensor accommodated, or an episode outside the fault's window), engines with any, the share of
+samples inside the training range, and per fault set and sensor the median / max accommodation
+delay and the misses; ``--json OUT`` writes every run (``sfdia-fleet/1`` documents).
+
+Run: ``python benchmarks/fleet_study.py --model DIR [--model DIR ...] [--engines 24]`` (about
+1 s a run on 2 cores: 72 runs a model at 24 engines).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from sfdia.demo.experiment import seed_mode_faults
+from sfdia.evaluation.fleet import FleetResult, evaluate_fleet
+from sfdia.plant.population import Population
+from sfdia.scheme import SchemeSettings
+from sfdia.training import load_model
+
+#: the evaluation fleet's spread seeds start here (training populations use 10 000 and up)
+SPREAD_BASE = 100
+AMBIENT_C = (-10.0, 5.0, 25.0, 40.0)
+AMBIENT_KPA = (70.0, 85.0, 101.3)
+
+
+def fleet(engines: int, seed: int, ambient_c: tuple[float, ...] = AMBIENT_C,
+          ambient_kpa: tuple[float, ...] = AMBIENT_KPA,
+          starts: tuple[str, ...] = ("hot", "cold")) -> Population:
+    return Population(engines=engines, cycle="whtc", run_s=1800.0, seed=seed,
+                      spread_base=SPREAD_BASE, ambient_c=ambient_c, ambient_kpa=ambient_kpa,
+                      starts=starts)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in text.split(","))
+
+
+def print_result(name: str, res: FleetResult) -> None:
+    s = res.summary()
+    print(f"\n## {name}: {s['engines']} engines, {s['runs']} runs, {s['hours']:.1f} h "
+          f"({s['nominal_hours']:.1f} h fault-free), {res.seconds:.0f} s")
+    print(f"false accommodations: fault-free runs {s['false_accommodations_nominal']}, fault runs "
+          f"{s['false_accommodations_fault_runs']}; engines with any: "
+          f"{s['engines_with_false_accommodations']}; least in-domain share "
+          f"{s['in_domain_min']:.2f}")
+    print("| fault | sensor | median s | max s | missed | wrongly isolated |")
+    print("|---|---|---|---|---|---|")
+    for mode, per in s["delays"].items():
+        for sensor, d in per.items():
+            med = "—" if d["median_s"] is None else f"{d['median_s']:.1f}"
+            mx = "—" if d["max_s"] is None else f"{d['max_s']:.1f}"
+            print(f"| {mode} | {sensor} | {med} | {mx} | {d['missed']} of {d['cases']} | "
+                  f"{d['wrongly_isolated']} |")
+    print("\nper run (fault-free) with false accommodations:")
+    for r in res.rows():
+        if r["mode"] == "nominal" and r["false_accommodations"]:
+            print(f"  {r['variant']}, {r['ambient_c']:g} °C, {r['ambient_kpa']:g} kPa, "
+                  f"{r['start']}: {r['false_accommodations']} ({', '.join(r['false_sensors'])}), "
+                  f"in domain {r['in_domain']:.2f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", action="append", required=True, help="model directory (repeatable)")
+    ap.add_argument("--engines", type=int, default=24)
+    ap.add_argument("--seed", type=int, default=7, help="the fleet's cycle and design seed")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="scheme setting override for every model (repeatable)")
+    ap.add_argument("--no-faults", action="store_true", help="fault-free runs only")
+    ap.add_argument("--ambient-c", type=_floats, default=AMBIENT_C,
+                    help="ambient temperatures of the grid, comma-separated [degC]")
+    ap.add_argument("--ambient-kpa", type=_floats, default=AMBIENT_KPA,
+                    help="ambient pressures of the grid, comma-separated [kPa]")
+    ap.add_argument("--starts", default="hot,cold", help="hot, cold or hot,cold")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    from sfdia.cli.train import parse_settings
+
+    pop = fleet(args.engines, args.seed, args.ambient_c, args.ambient_kpa,
+                tuple(args.starts.split(",")))
+    sets = {} if args.no_faults else {"FM1": seed_mode_faults("FM1"),
+                                      "FM2": seed_mode_faults("FM2")}
+    docs = {}
+    t0 = time.perf_counter()
+    for path in args.model:
+        model = load_model(path)
+        st = model.settings
+        if args.sets:
+            st = SchemeSettings.from_dict({**st.to_dict(), **parse_settings(tuple(args.sets))})
+        res = evaluate_fleet(model, st, pop, sets)
+        print_result(Path(path).name, res)
+        docs[str(path)] = res.document(str(path))
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    if args.json is not None:
+        tmp = args.json.with_suffix(args.json.suffix + ".tmp")
+        tmp.write_text(json.dumps(docs, indent=1, default=str), encoding="utf-8")
+        tmp.replace(args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""A model on a fleet of engines it never saw: false accommodations and delays engine by engine.
+
+Every run of a :class:`~sfdia.plant.population.Population` (engines of the production spread and
+aging states, an ambient grid, hot and cold starts; for evaluation its ``spread_base`` keeps the
+engines apart from every training population's) runs closed loop with the scheme between the
+sensors and the EMS, once fault-free and once per fault set (e.g. the seed's FM1: BP, CT and FP
+failing at their own onsets). Per run the result keeps the false accommodations, each fault's
+accommodation delay and isolation, and the share of samples inside what the model's training
+covered (every sensor inside its training range).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sfdia import __version__
+from sfdia.evaluation.pipeline import run_plant
+from sfdia.evaluation.results import build_result
+from sfdia.faults import Fault
+from sfdia.plant.population import Population, PopulationRun
+from sfdia.scheme import Model, SchemeSettings
+
+SCHEMA = "sfdia-fleet/1"
+
+
+@dataclass
+class FleetCase:
+    """One closed-loop run of the fleet evaluation."""
+
+    run: PopulationRun
+    mode: str  # "nominal" or the name of a fault set
+    result: dict[str, Any]
+    in_domain: float  # share of samples with every sensor inside the model's validation range
+
+    def row(self) -> dict[str, Any]:
+        r = self.result
+        out: dict[str, Any] = {
+            **{k: v for k, v in asdict(self.run).items() if k != "duration_s"},
+            "mode": self.mode, "hours": self.run.duration_s / 3600.0,
+            "false_accommodations": len(r["false_accommodations"]),
+            "false_sensors": sorted({f["sensor"] for f in r["false_accommodations"]}),
+            "in_domain": self.in_domain,
+        }
+        for f in r["faults"]:
+            out[f"{f['sensor']}_accommodated_s"] = f["accommodated_s"]
+            out[f"{f['sensor']}_isolated"] = f.get("isolated_correctly")
+        return out
+
+
+@dataclass
+class FleetResult:
+    population: Population
+    settings: SchemeSettings
+    cases: list[FleetCase] = field(default_factory=list)
+    seconds: float = 0.0
+    fault_sets: dict[str, list[Fault]] = field(default_factory=dict)
+
+    def rows(self) -> list[dict[str, Any]]:
+        return [c.row() for c in self.cases]
+
+    def summary(self) -> dict[str, Any]:
+        """Totals: hours, false accommodations (nominal runs and fault runs), engines with any,
+        and per fault set and sensor the median / max delay and the misses."""
+        nominal = [c for c in self.cases if c.mode == "nominal"]
+        out: dict[str, Any] = {
+            "engines": self.population.engines, "runs": len(self.cases),
+            "hours": sum(c.run.duration_s for c in self.cases) / 3600.0,
+            "nominal_hours": sum(c.run.duration_s for c in nominal) / 3600.0,
+            "false_accommodations_nominal": sum(len(c.result["false_accommodations"])
+                                                for c in nominal),
+            "false_accommodations_fault_runs": sum(len(c.result["false_accommodations"])
+                                                   for c in self.cases if c.mode != "nominal"),
+            "engines_with_false_accommodations": len({c.run.engine for c in self.cases
+                                                      if c.result["false_accommodations"]}),
+            "in_domain_min": min((c.in_domain for c in self.cases), default=float("nan")),
+            "delays": {},
+        }
+        for mode in self.fault_sets:
+            per: dict[str, list[float | None]] = {}
+            wrong: dict[str, int] = {}
+            for c in self.cases:
+                if c.mode != mode:
+                    continue
+                for f in c.result["faults"]:
+                    per.setdefault(f["sensor"], []).append(f["accommodated_s"])
+                    if f["accommodated_s"] is not None and not f.get("isolated_correctly", True):
+                        wrong[f["sensor"]] = wrong.get(f["sensor"], 0) + 1
+            out["delays"][mode] = {
+                s: {"median_s": float(np.median(caught)) if caught else None,
+                    "max_s": max(caught) if caught else None,
+                    "missed": sum(d is None for d in ds), "cases": len(ds),
+                    "wrongly_isolated": wrong.get(s, 0)}
+                for s, ds in per.items() for caught in [[d for d in ds if d is not None]]}
+        return out
+
+    def document(self, model_path: str | None = None) -> dict[str, Any]:
+        import platform
+
+        return {
+            "schema": SCHEMA, "sfdia": __version__, "python": platform.python_version(),
+            "numpy": np.__version__, "model": model_path, "population": self.population.to_dict(),
+            "settings": self.settings.to_dict(),
+            "fault_sets": {k: [f.to_dict() for f in v] for k, v in self.fault_sets.items()},
+            "seconds": self.seconds, "summary": self.summary(), "runs": self.rows(),
+        }
+
+
+def in_domain(model: Model, S: np.ndarray) -> float:
+    """Share of the samples of ``S`` (n, m) whose every sensor reads inside the range its
+    training data covered (the model's input scaling ``lo`` … ``lo + span``)."""
+    m = S.shape[1]
+    lo, hi = model.lo[:m], model.lo[:m] + model.span[:m]
+    with np.errstate(invalid="ignore"):
+        out = (S < lo) | (S > hi)
+    return float((~out.any(axis=1)).mean()) if len(S) else float("nan")
+
+
+def evaluate_fleet(
+    model: Model,
+    settings: SchemeSettings,
+    population: Population,
+    fault_sets: Mapping[str, Sequence[Fault]] | None = None,
+    *,
+    rate_hz: float = 10.0,
+    closed_loop: bool = True,
+    fault_seed: int = 0,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> FleetResult:
+    """Every run of ``population`` fault-free, and once per fault set (module docstring)."""
+    t0 = time.perf_counter()
+    sets = {k: list(v) for k, v in (fault_sets or {}).items()}
+    res = FleetResult(population, settings, fault_sets=sets)
+    runs = population.runs()
+    modes: list[tuple[str, list[Fault]]] = [("nominal", []), *sets.items()]
+    total = len(runs) * len(modes)
+    for run in runs:
+        plant = {"cycle": run.cycle, "seed": run.cycle_seed, "ambient_c": run.ambient_c,
+                 "ambient_kpa": run.ambient_kpa, "variant": run.variant,
+                 "cold_start": run.cold_start, "duration_s": run.duration_s}
+        for mode, faults in modes:
+            if progress is not None:
+                progress(len(res.cases), total, f"{run.label()}, {mode}")
+            trace, truth, _ = run_plant(model, settings, plant, faults, rate_hz=rate_hz,
+                                        fault_seed=fault_seed, closed_loop=closed_loop)
+            result = build_result(trace, faults, truth, ranges=model.ranges(),
+                                  accommodation=settings.accommodation,
+                                  scenario={"fleet": run.label(), "plant": plant,
+                                            "closed_loop": closed_loop},
+                                  seed=fault_seed)
+            res.cases.append(FleetCase(run, mode, result, in_domain(model, trace.S)))
+    if progress is not None:
+        progress(total, total, "done")
+    res.seconds = time.perf_counter() - t0
+    return res
