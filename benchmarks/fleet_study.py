@@ -88,6 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ambient-kpa", type=_floats, default=AMBIENT_KPA,
                     help="ambient pressures of the grid, comma-separated [kPa]")
     ap.add_argument("--starts", default="hot,cold", help="hot, cold or hot,cold")
+    ap.add_argument("--history-s", type=float, action="append", default=None,
+                    help="seconds of fault-free service before each run (repeatable: one study "
+                         "each; default 0, the engine's first trip)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     from sfdia.cli.train import parse_settings
@@ -103,9 +106,12 @@ def main(argv: list[str] | None = None) -> int:
         st = model.settings
         if args.sets:
             st = SchemeSettings.from_dict({**st.to_dict(), **parse_settings(tuple(args.sets))})
-        res = evaluate_fleet(model, st, pop, sets)
-        print_result(Path(path).name, res)
-        docs[str(path)] = res.document(str(path))
+        for hist in args.history_s or [0.0]:
+            res = evaluate_fleet(model, st, pop, sets, history_s=hist)
+            label = Path(path).name + (f", after {hist:g} s in service" if hist else
+                                       ", first trip")
+            print_result(label, res)
+            docs[f"{path}@{hist:g}"] = res.document(str(path))
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     if args.json is not None:
         tmp = args.json.with_suffix(args.json.suffix + ".tmp")

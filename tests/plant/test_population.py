@@ -96,3 +96,42 @@ def test_population_table_joins_runs_that_restart(tmp_path):
     assert recording_ranges(back) == ranges
     assert back.meta["population"]["engines"] == 3
     assert back.meta["parts"][1]["meta"]["population_run"]["variant"] == pop.runs()[1].variant
+
+
+def test_simulate_population_then_train_adapted_on_the_command_line(tmp_path, capsys):
+    from sfdia.cli import main
+    from sfdia.training import load_model
+
+    tr, va = tmp_path / "fleet-train.parquet", tmp_path / "fleet-val.parquet"
+    assert main(["simulate", "--population", "3", "--duration-s", "240", "--rate-hz", "5",
+                 "--out", str(tr)]) == 0
+    assert "3 runs of 3 engines" in capsys.readouterr().out
+    toml = tmp_path / "val.toml"
+    toml.write_text("[population]\nengines = 2\nseed = 1\nrun_s = 240\n"
+                    "ambient_kpa = [90, 101.3]\n", encoding="utf-8")
+    assert main(["simulate", "--population", str(toml), "--rate-hz", "5", "--out", str(va)]) == 0
+    assert len(recording_ranges(read_table(va))) == 2
+    out = tmp_path / "model"
+    assert main(["train", str(tr), "--val", str(va), "--out", str(out), "--grid", "quick",
+                 "--family", "ridge", "--adapted"]) == 0
+    assert "Guarded tracking" in capsys.readouterr().out
+    model = load_model(out)
+    guards = {n: model.settings.for_sensor(n).track_guard for n in model.monitored}
+    assert all(g >= 1.0 for g in guards.values()) and max(guards.values()) > 1.0
+    assert model.thresholds.details["adapted"] is True
+
+
+def test_population_options_that_cannot_combine_are_one_clear_error(tmp_path, capsys):
+    from sfdia.cli import main
+
+    out = tmp_path / "p.parquet"
+    assert main(["simulate", "--population", "2", "--variant", "aged", "--out", str(out)]) == 2
+    assert "cannot be combined" in capsys.readouterr().err
+    assert main(["simulate", "--population", "two", "--out", str(out)]) == 2
+    assert "number of engines" in capsys.readouterr().err
+    assert main(["simulate", "--population", str(tmp_path / "none.toml"), "--out", str(out)]) == 2
+    assert main(["simulate", "--population", "2", "--cycle", "nosuch", "--out", str(out)]) == 2
+    assert "unknown cycle" in capsys.readouterr().err
+    assert main(["train", str(out), "--val", str(out), "--out", str(tmp_path / "m"),
+                 "--no-tune", "--adapted"]) == 2
+    assert not out.exists()

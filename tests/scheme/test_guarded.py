@@ -160,3 +160,24 @@ def test_affine_correction_by_hand():
     r2, a2, b2 = affine_corrected(G2 + 4.0, G2, np.ones(101, dtype=bool), lo_span=10.0)
     assert b2 == 1.0 and a2 == pytest.approx(4.0)
     np.testing.assert_allclose(r2, 0.0, atol=1e-9)
+
+
+def test_restart_keeps_what_the_engine_taught_and_starts_the_trip_afresh(synth_model, data):
+    S, _off = _offset_engine(synth_model, data, 2.0)
+    n = 6000
+    sch = Scheme(synth_model, _guarded(synth_model, 4.0))
+    sch.run(S[:n], data.t[:n])
+    before = sch.corrections()
+    w_before = sch.widening()[SENSOR]
+    sch.restart()
+    assert sch.corrections() == before  # the corrections and what they learned stay
+    fresh = Scheme(synth_model, _guarded(synth_model, 4.0))
+    t2 = data.t[:600] - data.t[0]
+    a = sch.run(S[:600], t2, reset=False)
+    b = fresh.run(S[:600], t2)
+    # a new trip: filters and warm-up start again (nothing decided in the warm-up) ...
+    warm = t2 < synth_model.settings.warmup_s
+    assert not a.AE[warm].any()
+    # ... with the thresholds as tight as the correction has earned, not the full guard
+    assert sch.widening()[SENSOR] <= w_before + 1e-9 < fresh.widening()[SENSOR]
+    assert np.abs(a.R_slow[-100:, 0]).max() < np.abs(b.R_slow[-100:, 0]).max()

@@ -115,6 +115,10 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="Calibrate thresholds on the validation data right away.")
 @click.option("--tune-method", type=click.Choice(["ours", "seed", "robust"]), default="ours",
               show_default=True, help="Calibration used with --tune (see `sfdia tune --help`).")
+@click.option("--adapted", is_flag=True, default=False,
+              help="With --tune (ours): validation data of many engines; calibrate for the "
+                   "scheme adapted to its engine, with guarded tracking (see `sfdia tune --help`, "
+                   "docs/fleet-training.md).")
 @click.option("--own-history", type=click.Choice(["none", "residual", "both"]), default="none",
               show_default=True,
               help="Give each monitored sensor's residual (or both) estimators its own history "
@@ -140,9 +144,12 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="How each network is chosen: lowest validation RMS %, or (detection) the "
                    "residual bank by its lowest nominal detection peak (docs/scheme.md).")
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, n_max, passes, jobs,
-            logic, tune, tune_method, own_history, hygiene, warmup_inputs, sets, families,
+            logic, tune, tune_method, adapted, own_history, hygiene, warmup_inputs, sets, families,
             select) -> None:
     """Fit the residual and approximation banks on fault-free DATA files."""
+    if adapted and not (tune and tune_method == "ours"):
+        raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
+                          "it cannot be combined with --no-tune or another method")
     from sfdia.io.load import load_many
     from sfdia.nets import EmranConfig
     from sfdia.scheme import Feature, SchemeSettings
@@ -242,9 +249,14 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     console.print(train_summary_table(res.table_rows()))
     if tune:
         tr_res = tune_fn(model, va, method=tune_method,
-                         mask=va_mask if tune_method == "robust" else None)
+                         mask=va_mask if tune_method == "robust" else None, adapted=adapted)
         model.thresholds = tr_res.thresholds
         console.print(tune_summary_table(tr_res.rows, tune_method))
+        if adapted:
+            from sfdia.cli.tune import guard_table
+
+            model.settings = tr_res.guarded_settings(model.settings)
+            console.print(guard_table(tr_res.rows))
         if wu_va:
             _warmup_note(model, va, wu_va, warmup_inputs)
     model.training["warmups"] = {"training": [asdict(w) for w in wu_tr],

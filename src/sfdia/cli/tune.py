@@ -31,8 +31,12 @@ from sfdia.errors import ConfigError
               help="robust: T_slow per bin of the estimate's activity (operating-condition-"
                    "dependent thresholds): one number of bins for every sensor or per sensor, "
                    "e.g. INTAKE_MANIFOLD_PRESSURE=4 (0 or 1: one constant T_slow; default).")
+@click.option("--adapted", is_flag=True, default=False,
+              help="ours, validation data of many engines (one file, or a population, each "
+                   "recording an engine): calibrate for a scheme adapted to its engine and set "
+                   "each sensor's track_guard (guarded tracking, docs/fleet-training.md).")
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
-            schedule_bins) -> None:
+            schedule_bins, adapted) -> None:
     """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it."""
     from sfdia.io.load import load_many
     from sfdia.training import load_model, save_model, tune
@@ -62,8 +66,11 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
 
         mask = hygiene_mask(list(val), model.config, model.rate_hz)
     res = tune(model, va, method=method, fast_factor=fast_factor, slow_factor=slow,
-               target_hours=target_hours, mask=mask, schedule_bins=bins)
+               target_hours=target_hours, mask=mask, schedule_bins=bins, adapted=adapted)
     model.thresholds = res.thresholds
+    if adapted:
+        model.settings = res.guarded_settings(model.settings)
+        console.print(guard_table(res.rows))
     save_model(model, model_dir)
     console.print(tune_summary_table(res.rows, method))
     if res.thresholds.schedule:
@@ -71,6 +78,20 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     if res.tradeoff:
         console.print(tradeoff_table(res.tradeoff))
     console.print(f"thresholds written to {model_dir}")
+
+
+def guard_table(rows: list[dict]) -> RichTable:
+    """Adapted calibration: the thresholds for the adapted scheme, those the fleet-blind one
+    would need, and the guard (their ratio) each sensor's tracking starts from."""
+    tab = RichTable(title="Guarded tracking: thresholds adapted to the engine, unadapted, and the "
+                          "guard (thresholds × guard until the correction settles)")
+    for c in ("sensor", "T_fast", "T_slow", "T_fast unadapted", "T_slow unadapted", "guard"):
+        tab.add_column(c, justify="left" if c == "sensor" else "right")
+    for r in rows:
+        tab.add_row(r["sensor"], f"{r['T_fast']:.3g}", f"{r['T_slow']:.3g}",
+                    f"{r['T_fast_unadapted']:.3g}", f"{r['T_slow_unadapted']:.3g}",
+                    f"{r['guard']:.2f}")
+    return tab
 
 
 def _check_factor(option: str, v: float | None) -> None:

@@ -58,6 +58,8 @@ class FleetResult:
     settings: SchemeSettings
     cases: list[FleetCase] = field(default_factory=list)
     seconds: float = 0.0
+    #: seconds of fault-free service before each run (0: every run is the engine's first trip)
+    history_s: float = 0.0
     fault_sets: dict[str, list[Fault]] = field(default_factory=dict)
 
     def rows(self) -> list[dict[str, Any]]:
@@ -69,6 +71,7 @@ class FleetResult:
         nominal = [c for c in self.cases if c.mode == "nominal"]
         out: dict[str, Any] = {
             "engines": self.population.engines, "runs": len(self.cases),
+            "history_s": self.history_s,
             "hours": sum(c.run.duration_s for c in self.cases) / 3600.0,
             "nominal_hours": sum(c.run.duration_s for c in nominal) / 3600.0,
             "false_accommodations_nominal": sum(len(c.result["false_accommodations"])
@@ -104,7 +107,7 @@ class FleetResult:
         return {
             "schema": SCHEMA, "sfdia": __version__, "python": platform.python_version(),
             "numpy": np.__version__, "model": model_path, "population": self.population.to_dict(),
-            "settings": self.settings.to_dict(),
+            "settings": self.settings.to_dict(), "history_s": self.history_s,
             "fault_sets": {k: [f.to_dict() for f in v] for k, v in self.fault_sets.items()},
             "seconds": self.seconds, "summary": self.summary(), "runs": self.rows(),
         }
@@ -129,12 +132,22 @@ def evaluate_fleet(
     rate_hz: float = 10.0,
     closed_loop: bool = True,
     fault_seed: int = 0,
+    history_s: float = 0.0,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> FleetResult:
-    """Every run of ``population`` fault-free, and once per fault set (module docstring)."""
+    """Every run of ``population`` fault-free, and once per fault set (module docstring).
+
+    ``history_s`` > 0: the engine *in service* — before each run the scheme has driven this
+    engine fault-free for that long (the population's cycle with another seed, at the run's
+    ambient), and starts the run as a new trip (:meth:`Scheme.restart`: what it learned of the
+    engine kept); 0: its *first trip*, from a fresh scheme."""
+    import copy
+
+    from sfdia.scheme import Scheme
+
     t0 = time.perf_counter()
     sets = {k: list(v) for k, v in (fault_sets or {}).items()}
-    res = FleetResult(population, settings, fault_sets=sets)
+    res = FleetResult(population, settings, fault_sets=sets, history_s=float(history_s))
     runs = population.runs()
     modes: list[tuple[str, list[Fault]]] = [("nominal", []), *sets.items()]
     total = len(runs) * len(modes)
@@ -142,11 +155,19 @@ def evaluate_fleet(
         plant = {"cycle": run.cycle, "seed": run.cycle_seed, "ambient_c": run.ambient_c,
                  "ambient_kpa": run.ambient_kpa, "variant": run.variant,
                  "cold_start": run.cold_start, "duration_s": run.duration_s}
+        served: Scheme | None = None
+        if history_s > 0:
+            served = Scheme(model, settings, rate_hz=rate_hz)
+            hist = {**plant, "seed": plant["seed"] + 500_000, "duration_s": history_s}
+            run_plant(model, settings, hist, [], rate_hz=rate_hz, closed_loop=closed_loop,
+                      scheme=served)
+            served.restart()
         for mode, faults in modes:
             if progress is not None:
                 progress(len(res.cases), total, f"{run.label()}, {mode}")
             trace, truth, _ = run_plant(model, settings, plant, faults, rate_hz=rate_hz,
-                                        fault_seed=fault_seed, closed_loop=closed_loop)
+                                        fault_seed=fault_seed, closed_loop=closed_loop,
+                                        scheme=copy.deepcopy(served) if served else None)
             result = build_result(trace, faults, truth, ranges=model.ranges(),
                                   accommodation=settings.accommodation,
                                   scenario={"fleet": run.label(), "plant": plant,

@@ -72,10 +72,12 @@ def _plant_kwargs(plant: dict[str, Any], rate_hz: float) -> dict[str, Any]:
 def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], faults: Sequence[Fault],
               *, rate_hz: float, fault_seed: int = 0, closed_loop: bool = True,
               progress: Callable[[int, int], None] | None = None, until_s: float | None = None,
-              ) -> tuple[SchemeTrace, np.ndarray, Table]:
+              scheme: Scheme | None = None) -> tuple[SchemeTrace, np.ndarray, Table]:
     """Run the built-in engine with the scheme; returns (trace, true sensor values, plant table).
 
     ``until_s``: stop after the last sample at or before this time (None: the whole cycle).
+    ``scheme``: run this scheme (its state carried on, e.g. :meth:`Scheme.restart` after an
+    earlier trip of the same engine) instead of a fresh one of ``model`` and ``settings``.
     """
     from sfdia.plant import EngineSimulator
 
@@ -84,13 +86,15 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     if list(sim.sensor_names) != names:
         raise ConfigError(f"the built-in engine provides sensors {sim.sensor_names}; the model was "
                           f"trained on {names}")
-    scheme = Scheme(model, settings, rate_hz=rate_hz)
+    fresh = scheme is None
+    if scheme is None:
+        scheme = Scheme(model, settings, rate_hz=rate_hz)
     if not closed_loop:
         tab = head(sim.run(progress=progress), until_s)
         truth = tab.array([f"{n}_true" for n in names])
         clean = tab.array(names)
         S = inject(tab.t, clean, names, faults, ranges=model.ranges(), seed=fault_seed)
-        return scheme.run(S, tab.t), truth, tab
+        return scheme.run(S, tab.t, reset=fresh), truth, tab
     inj = FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed) if faults else None
     n, m, k_mon = sim.n_samples, len(names), len(model.monitored)
     if until_s is not None:

@@ -196,6 +196,18 @@ class Scheme:
         self._step_out: tuple[np.ndarray, ...] = ()
         self._n_steps = 0
 
+    def restart(self) -> None:
+        """A new trip of the same engine: filters, history features, warm-up, decisions and the
+        confirmation ring start afresh, as at an engine start; what this engine taught the scheme
+        stays — the protected corrections with their covariance (so guarded thresholds stay as
+        tight as the correction has earned) and the networks as adapted online."""
+        keep = (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF, self._lstate)
+        self.reset()
+        (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF, self._lstate) = keep
+        # samples of the last trip waiting for confirmation are dropped with the ring; the new
+        # trip's clock starts again, so the suspect times of the old one no longer apply
+        self._lstate[:, KN.L_SUSPECT] = -np.inf
+
     def _const(self):
         return (self._mon, self._vlo, self._vhi, self._lo, self._span, self._extra_src,
                 self._extra_a, self._Tf, self._sedge, self._sT, self._Tr, self._ip, self._fp,
