@@ -131,6 +131,8 @@ class TrainResult:
 
 
 OWN_HISTORY = ("none", "residual", "both")
+#: what the input scaling (and the training domain) is taken over (:func:`train`)
+SCALE_ON = ("train", "train+val")
 
 
 def default_inputs(config: SensorConfig, features: Sequence[Feature],
@@ -229,6 +231,7 @@ def train(
     families: Sequence[str] = ("emran",),
     select: str = "rms",
     ridge_grid: Sequence[float] = RIDGE_GRID,
+    scale_on: str = "train",
 ) -> TrainResult:
     """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
 
@@ -238,6 +241,13 @@ def train(
     ``families``: the estimator families each network may take (module docstring), each over
     its grid (``grid`` for an RBF part, ``ridge_grid`` for a ridge penalty); ``select``: ``rms``
     or ``detection`` (the residual bank by its detection peak, module docstring).
+    ``scale_on``: the data the input scaling — and with it the training domain of the scheme's
+    domain check (``SchemeSettings.domain_margin``: a scaled input outside [−margin, 1 + margin])
+    — is taken over: ``"train"`` (the usable training samples) or ``"train+val"`` (the usable
+    training and validation samples). With ``"train+val"`` the domain is where the model has
+    been fitted *or* validated: the validation data are the calibration data, so their residuals
+    are what the thresholds cover, and a condition seen only there (a highway stretch, a
+    trip's own long-term fuel trim) no longer blocks every decision.
     """
     t_start = time.perf_counter()
     grid = grid or SearchGrid()
@@ -248,6 +258,8 @@ def train(
                           f"{', '.join(FAMILIES)}, got {list(families)}")
     if select not in SELECT:
         raise ConfigError(f"network selection {select!r}; allowed: {', '.join(SELECT)}")
+    if scale_on not in SCALE_ON:
+        raise ConfigError(f"scale_on {scale_on!r}; allowed: {', '.join(SCALE_ON)}")
     if not ridge_grid or any(not (isinstance(a, int | float) and 0 < a < 10) for a in ridge_grid):
         raise ConfigError(f"ridge grid: expected penalties in (0, 10), got {list(ridge_grid)}")
     if settings is not None:
@@ -274,8 +286,12 @@ def train(
     proto = Model(config, rate_hz, list(features), np.zeros(m + len(features)),
                   np.ones(m + len(features)), [], [], [], [])
     Ftr_raw = feature_matrix(proto, np.where(np.isfinite(Xtr), Xtr, np.nan))
-    lo = np.nanmin(Ftr_raw[ok_tr], axis=0)
-    hi = np.nanmax(Ftr_raw[ok_tr], axis=0)
+    F_dom = Ftr_raw[ok_tr]
+    if scale_on == "train+val":
+        Fva_raw = feature_matrix(proto, np.where(np.isfinite(Xva), Xva, np.nan))
+        F_dom = np.concatenate([F_dom, Fva_raw[ok_va]])
+    lo = np.nanmin(F_dom, axis=0)
+    hi = np.nanmax(F_dom, axis=0)
     span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
     # a sensor that never moves in the training data cannot be estimated
     flat = [names[j] for j in range(m) if hi[j] - lo[j] <= 1e-12]
@@ -431,6 +447,7 @@ def train(
             "families": list(families), "select": select, "ridge_grid": list(ridge_grid),
             "rms_pct_val": {f"{r.bank}.{r.sensor}": r.rms_pct_val for r in reports},
             "base": base.to_dict(), "passes": passes, "own_history": own_history,
+            "scale_on": scale_on,
             "train_notes": list(train_data.notes), "val_notes": list(val_data.notes),
             "train_out_of_range": out_of_range_counts(Xtr, config),
             "val_out_of_range": out_of_range_counts(Xva, config),
