@@ -20,14 +20,16 @@ The final fold (``FINAL_FOLD``) is kept out of development: ``--dev`` runs the o
 final fold's trips removed from every training set as well, so that nothing is chosen with those
 trips in view; without ``--dev`` all folds run on all 26 trips (the acceptance run).
 
-The recipe is the study's ``ours`` (``--recipe``); decision settings and calibration options can be
+The recipe (``--recipe``) is ``ours``: the study's documented "ours" with what this
+cross-validation chose (:data:`CHOSEN`); ``study`` is the study's recipe unchanged (the baseline).
+Decision settings and calibration options can be
 varied with ``--set KEY=VALUE`` (scheme settings; ``KEY@SENSOR=VALUE`` per sensor) and
 ``--calibrate`` (which trips the thresholds are calibrated on: ``cal``, the calibration trips, as in
 the study; ``all``, every training trip of the fold). Trained networks do not depend on either, so
 they are cached per fold (``--cache``, default ``~/.cache/sfdia/loto``).
 
-Run: ``python benchmarks/real_data_loto.py [--quick] [--dev] [--json OUT]`` (about 4 minutes on 2
-cores with the networks cached, about 10 without; ``--quick``: the linear estimators, which the
+Run: ``python benchmarks/real_data_loto.py [--quick] [--dev] [--json OUT]`` (about 5 minutes on 2
+cores with the networks cached, 6 without; ``--quick``: the linear estimators, which the
 study found equal to ours on these logs, 3 onsets per trip). Rows are samples (one per second of
 the logs' implicit time base; docs/real-data.md).
 """
@@ -125,16 +127,31 @@ class Recipe:
     scale_on: str = "train"
 
 
+#: what the leave-trips-out cross-validation chose on top of the study's recipe (docs/real-data.md,
+#: "Leave-trips-out"): the training domain over the fit and calibration trips, and a domain
+#: margin of 15 % of each input's span (5 %: onsets where a trip's long-term fuel trim or speed
+#: leaves the fit trips' range are never decided; 10 %: 3 CT/IAT steps missed; 20 %: 2 false MAP
+#: accommodations)
+CHOSEN: dict[str, Any] = {"scale_on": "train+val", "domain_margin": 0.15}
+RECIPES = ("ours", "study", "linear")
+
+
 def recipe(name: str) -> Recipe:
+    """``study``: the fixed-split study's documented "ours" (the full grid plus E1 = 10, its
+    settings and calibration); ``ours``: that with :data:`CHOSEN`; ``linear``: ours with ADALINE
+    only (E1 above any scaled residual: no neuron)."""
     settings = copy.deepcopy(study.OURS_SETTINGS)
-    if name == "ours":  # the study's documented "ours": the full grid plus E1 = 10
-        g = SearchGrid()
-        grid = SearchGrid((*g.E1, 10.0), g.E2, g.lam)
-    elif name == "linear":  # ADALINE only (E1 above any scaled residual: no neuron)
+    g = SearchGrid()
+    grid = SearchGrid((*g.E1, 10.0), g.E2, g.lam)
+    scale_on = "train"
+    if name in ("ours", "linear"):
+        settings["domain_margin"] = CHOSEN["domain_margin"]
+        scale_on = CHOSEN["scale_on"]
+    if name == "linear":
         grid = SearchGrid.single(10.0, 0.5, 0.8)
-    else:
-        raise SystemExit(f"unknown recipe {name!r}; allowed: ours, linear")
-    return Recipe(name, grid, settings, dict(study.SCHEDULE), study.TARGET_HOURS)
+    if name not in RECIPES:
+        raise SystemExit(f"unknown recipe {name!r}; allowed: {', '.join(RECIPES)}")
+    return Recipe(name, grid, settings, dict(study.SCHEDULE), study.TARGET_HOURS, scale_on)
 
 
 def parse_set(items: list[str], base: dict[str, Any]) -> dict[str, Any]:
@@ -433,7 +450,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="linear estimators (one grid point) and 3 onsets per trip")
     ap.add_argument("--dev", action="store_true",
                     help="development: leave the final fold out of everything")
-    ap.add_argument("--recipe", default="ours", choices=("ours", "linear"))
+    ap.add_argument("--recipe", default="ours", choices=RECIPES,
+                    help="ours (the chosen recipe), study (the fixed-split study's), linear")
     ap.add_argument("--folds", type=int, default=N_FOLDS)
     ap.add_argument("--only-folds", default=None, help="comma-separated fold numbers")
     ap.add_argument("--seed", type=int, default=SEED)

@@ -59,7 +59,7 @@ def test_the_domain_covers_the_validation_data_with_train_plus_val(models):
 
 
 def test_a_step_where_only_the_validation_data_went_is_caught_with_train_plus_val(models):
-    out, tr, va = models
+    out, _, va = models
     cfg = synthetic_config()
     j = cfg.index("SPEED")
     speed = va.array(["SPEED"])[:, 0]
