@@ -85,3 +85,26 @@ def test_scale_on_is_checked():
     with pytest.raises(ConfigError, match="scale_on"):
         train(synthetic_table(100, RATE, seed=1), synthetic_table(50, RATE, seed=2), cfg,
               grid=SearchGrid.single(10.0, 0.5, 0.8), scale_on="val")
+
+
+def test_scale_on_from_the_command_line(tmp_path):
+    """``sfdia train --scale-on train+val`` reaches the model; an unknown value is refused."""
+    from sfdia.cli import main
+    from sfdia.io.formats import write_table
+    from sfdia.synthetic import synthetic_table
+    from sfdia.training import load_model
+
+    tr, va = tmp_path / "tr.parquet", tmp_path / "va.parquet"
+    write_table(synthetic_table(600.0, 5.0, seed=3), tr)
+    write_table(synthetic_table(300.0, 5.0, seed=4), va)
+    cfg = tmp_path / "cfg.toml"
+    from sfdia.signals import config_to_toml
+    from sfdia.synthetic import synthetic_config
+
+    cfg.write_text(config_to_toml(synthetic_config()), encoding="utf-8")
+    out = tmp_path / "m"
+    assert main(["train", str(tr), "--val", str(va), "--config", str(cfg), "--out", str(out),
+                 "--grid", "quick", "--family", "ridge", "--scale-on", "train+val"]) == 0
+    assert load_model(out).training["scale_on"] == "train+val"
+    assert main(["train", str(tr), "--val", str(va), "--config", str(cfg), "--out",
+                 str(tmp_path / "m2"), "--scale-on", "val"]) == 2

@@ -115,6 +115,10 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="Calibrate thresholds on the validation data right away.")
 @click.option("--tune-method", type=click.Choice(["ours", "seed", "robust"]), default="ours",
               show_default=True, help="Calibration used with --tune (see `sfdia tune --help`).")
+@click.option("--scale-on", type=click.Choice(["train", "train+val"]), default="train",
+              show_default=True,
+              help="Data the input scaling and the training domain (domain_margin) are taken "
+                   "over: the training files, or the training and validation files.")
 @click.option("--adapted", is_flag=True, default=False,
               help="With --tune (ours): validation data of many engines; calibrate for the "
                    "scheme adapted to its engine, with guarded tracking (see `sfdia tune --help`, "
@@ -144,7 +148,7 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="How each network is chosen: lowest validation RMS %, or (detection) the "
                    "residual bank by its lowest nominal detection peak (docs/scheme.md).")
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, n_max, passes, jobs,
-            logic, tune, tune_method, adapted, own_history, hygiene, warmup_inputs, sets, families,
+            logic, tune, tune_method, scale_on, adapted, own_history, hygiene, warmup_inputs, sets, families,
             select) -> None:
     """Fit the residual and approximation banks on fault-free DATA files."""
     if adapted and not (tune and tune_method == "ours"):
@@ -236,7 +240,7 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                     base=EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=n_max),
                     settings=settings, passes=passes, feature_search=feature_search, n_jobs=jobs,
                     progress=upd, train_mask=tr_mask, val_mask=va_mask, own_history=own_history,
-                    families=fams, select=select)
+                    families=fams, select=select, scale_on=scale_on)
     model = res.model
     for label in ("train", "val"):
         bad = model.training.get(f"{label}_out_of_range") or {}
