@@ -8,7 +8,9 @@ at a point of the ambient grid −10 / 5 / 25 / 40 °C × 70 / 85 / 101.3 kPa fr
 start, visited so that every point is used before any again. Every engine runs closed loop three
 times: fault-free, the seed's FM1 (BP, CT and FP steps of the seed's H at 200 / 300 / 400 s) and
 FM2 (ramps at 0.01·H/s from 400 / 400 / 600 s), each model with its own settings (``--set``
-overrides them, e.g. ``commission_s=300``).
+overrides them, e.g. ``commission_s=300``). ``--history-s S`` (repeatable): the engine *in
+service*, the scheme having driven it fault-free for S seconds before each run
+(``Scheme.restart()`` between); 0 (default): its first trip.
 
 Printed per model: false accommodations on the fault-free runs and on the fault runs (another
 sensor accommodated, or an episode outside the fault's window), engines with any, the share of

@@ -61,6 +61,17 @@ def scheme_settings(model: Model, scenario: Scenario, override: SchemeSettings |
     return st.with_(accommodation=scenario.accommodation)
 
 
+def channel_index(sim: Any, names: Sequence[str]) -> np.ndarray:
+    """Where each of a model's sensors ``names`` is in the built-in engine's channel vector
+    (``EngineSimulator.channel_names``: its nine sensors, then the auxiliary channels)."""
+    chans = list(sim.channel_names)
+    missing = [n for n in names if n not in chans]
+    if missing:
+        raise ConfigError(f"the built-in engine provides channels {', '.join(chans)}; the model "
+                          f"needs {', '.join(missing)} too")
+    return np.array([chans.index(n) for n in names], dtype=np.int64)
+
+
 def _plant_kwargs(plant: dict[str, Any], rate_hz: float) -> dict[str, Any]:
     kw = {k: plant[k] for k in ("ambient_c", "ambient_kpa", "variant", "seed", "duration_s",
                                 "cold_start") if k in plant}
@@ -83,9 +94,12 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
 
     names = model.config.names
     sim = EngineSimulator(**_plant_kwargs(plant, rate_hz))
-    if list(sim.sensor_names) != names:
-        raise ConfigError(f"the built-in engine provides sensors {sim.sensor_names}; the model was "
-                          f"trained on {names}")
+    idx = channel_index(sim, names)
+    # what the EMS reads: the validated value of each of its sensors the model has, the raw
+    # reading of the others
+    ems = [(j, sim.sensor_names.index(n)) for j, n in enumerate(names) if n in sim.sensor_names]
+    direct = len(ems) == len(names) == len(sim.sensor_names) and all(
+        j == p for j, p in ems)
     fresh = scheme is None
     if scheme is None:
         scheme = Scheme(model, settings, rate_hz=rate_hz)
@@ -109,11 +123,21 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     while sim.sample_index < n:
         k = sim.sample_index
         t[k] = sim.time_s
-        y = sim.measure()
+        if direct:  # the model reads exactly the engine's nine sensors, in its order
+            y = sim.measure()
+        else:
+            full = sim.measure_channels()
+            y = full[idx]
         S[k] = inj.apply(t[k], y) if inj is not None else y
         LEARN[k] = scheme.step_into(S[k], t[k], (V[k], A[k], G[k], R[k], RF[k], RS[k], LE[k],
                                                  AE[k], LAT[k]))
-        sim.advance(V[k])
+        if direct:
+            sim.advance(V[k])
+        else:
+            view = full[: len(sim.sensor_names)].copy()
+            for j, p in ems:
+                view[p] = V[k, j]
+            sim.advance(view)
         if progress is not None and (k % step == 0 or k + 1 == n):
             progress(k + 1, n)
     trace = scheme.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN)
@@ -247,9 +271,7 @@ def scenario_data(model: Model, scenario: Scenario, *,
     from sfdia.plant import EngineSimulator
 
     sim = EngineSimulator(**_plant_kwargs(dict(scenario.plant or {}), rate))
-    if list(sim.sensor_names) != names:
-        raise ConfigError(f"the built-in engine provides sensors {sim.sensor_names}; the model was "
-                          f"trained on {names}")
+    channel_index(sim, names)
     tab = sim.run(progress=progress)
     return ScenarioData(tab.t, tab.array(names), tab.array([f"{n}_true" for n in names]), [], tab)
 

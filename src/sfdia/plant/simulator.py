@@ -40,6 +40,13 @@ from sfdia.plant.sensors import (
 )
 from sfdia.plant.variants import Variant, resolve_variant
 
+#: channels the engine provides beyond its nine sensors: read by a model that asks for them (e.g.
+#: the ``hdde10`` configuration), never fed to the EMS. AP: the barometric (ambient) pressure,
+#: J1939 SPN 108 in PGN 65269 — an accurate sensor (noise 0.1 kPa, J1939 resolution 0.5 kPa)
+AUX_NAMES: tuple[str, ...] = ("AP",)
+AUX_UNITS: dict[str, str] = {"AP": "kPa"}
+AP_NOISE_SD = 0.1
+AP_RESOLUTION = 0.5
 DEFAULT_AMBIENT_C = 25.0
 DEFAULT_AMBIENT_KPA = 101.3
 #: hot-engine initial thermal state (a hot start: thermostat regulating)
@@ -147,6 +154,12 @@ class EngineSimulator:
         if self.cold_start:
             self._soak[0] = True
         self._noise = make_noise(self.n_samples, self.rate_hz, self.seed, self.sensor_noise)
+        # the auxiliary channels' noise from a stream of its own: the nine sensors' draws (and
+        # every earlier result) stay exactly as they were
+        self._aux_noise = (np.random.default_rng(np.random.SeedSequence([self.seed, 0xA9B]))
+                           .normal(0.0, AP_NOISE_SD, self.n_samples) if self.sensor_noise
+                           else np.zeros(self.n_samples))
+        self.channel_names: list[str] = list(SENSOR_NAMES) + list(AUX_NAMES)
         self._offsets = self.variant.offset_vector()
         self._lag_a = np.exp(-self.dt_s / lag_tau())
         self._res = resolutions()
@@ -234,6 +247,22 @@ class EngineSimulator:
                      self.quantise, y)
         return y
 
+    def _ap(self, k: int | np.ndarray) -> np.ndarray:
+        """(true, reading) of the barometric pressure at sample(s) ``k``."""
+        kk = np.atleast_1d(np.asarray(k))
+        grid = np.arange(self._pa.size) * self.cycle.dt
+        true = np.interp(kk * self.period, grid, self._pa) * 1e-3  # Pa → kPa
+        read = true + self._aux_noise[kk]
+        if self.quantise:
+            read = np.round(read / AP_RESOLUTION) * AP_RESOLUTION
+        return true, read
+
+    def measure_channels(self) -> np.ndarray:
+        """Readings of every channel (``channel_names``: the nine sensors, then ``AUX_NAMES``)
+        at the current sample."""
+        y = self.measure()
+        return np.concatenate([y, self._ap(self._k)[1]])
+
     def true_values(self) -> np.ndarray:
         """True values (9,) at the current sample (no noise, lag, offset or fault)."""
         self._check_running("true_values")
@@ -297,6 +326,9 @@ class EngineSimulator:
         for i, name in enumerate(SENSOR_NAMES):
             cols[f"{name}_true"] = rec[:, I.R_TRUE + i]
             units[f"{name}_true"] = SENSOR_UNITS[name]
+        ap_true, ap_read = self._ap(np.arange(n)) if n else (np.empty(0), np.empty(0))
+        cols["AP"], cols["AP_true"] = ap_read, ap_true
+        units["AP"] = units["AP_true"] = AUX_UNITS["AP"]
         for j, (name, unit) in enumerate(I.REC_EXTRA):
             cols[name] = rec[:, I.R_X + j]
             units[name] = unit
