@@ -72,8 +72,10 @@ class Population:
     runs_per_engine: int = 1
     seed: int = 0
     aging: tuple[float, ...] = (0.0, 0.5, 1.0)
-    ambient_c: tuple[float, ...] = (-10.0, 5.0, 20.0, 35.0)
-    ambient_kpa: tuple[float, ...] = (75.0, 88.0, 101.3)
+    # the envelope a fleet model is certified for: its edges must be in the data (outside the
+    # training range the scheme's domain check decides nothing)
+    ambient_c: tuple[float, ...] = (-10.0, 5.0, 20.0, 40.0)
+    ambient_kpa: tuple[float, ...] = (70.0, 85.0, 101.3)
     starts: tuple[str, ...] = STARTS
     cycle: str = "training"
     run_s: float = 1080.0
