@@ -178,6 +178,15 @@ def run_trip(model: Model, settings: SchemeSettings, scheme: Scheme, plant: dict
                                 closed_loop=True, scheme=scheme)
     res = build_result(trace, faults, truth, ranges=model.ranges(),
                        accommodation=settings.accommodation, scenario={"soak": label}, seed=0)
+    onset = {f.sensor: f.start_s for f in faults}
+
+    def before_onset(sensor: str) -> bool:
+        # already replaced when the fault began: a delay of 0 that is no catch
+        if sensor not in trace.monitored or sensor not in onset:
+            return False
+        k = int(np.searchsorted(trace.t, onset[sensor])) - 1
+        return bool(k >= 0 and trace.AE[k, trace.monitored.index(sensor)])
+
     return {
         "false_accommodations": len(res["false_accommodations"]),
         "false_sensors": sorted({f["sensor"] for f in res["false_accommodations"]}),
@@ -185,7 +194,9 @@ def run_trip(model: Model, settings: SchemeSettings, scheme: Scheme, plant: dict
         "in_domain": in_domain(model, trace.S),
         "faults": [{"sensor": f["sensor"], "mode": f.get("mode"),
                     "accommodated_s": f["accommodated_s"],
-                    "isolated_correctly": f.get("isolated_correctly")} for f in res["faults"]],
+                    "isolated_correctly": f.get("isolated_correctly"),
+                    "accommodated_before_onset": before_onset(f["sensor"])}
+                   for f in res["faults"]],
         "wall_s": time.perf_counter() - t0,
     }
 
@@ -225,11 +236,24 @@ def probe_points(trips: list[Trip], n_between: int) -> dict[int, str]:
     return pts
 
 
+def fault_of(p: dict[str, Any], mode: str, sensor: str) -> dict[str, Any] | None:
+    return next((f for f in p["runs"][mode]["faults"] if f["sensor"] == sensor), None)
+
+
 def delay_of(p: dict[str, Any], mode: str, sensor: str) -> float | None:
-    for f in p["runs"][mode]["faults"]:
-        if f["sensor"] == sensor:
-            return f["accommodated_s"]
-    return None
+    """The fault's accommodation delay; None when missed, or when the sensor was accommodated
+    already before the fault began (no catch: a false accommodation running on)."""
+    f = fault_of(p, mode, sensor)
+    if f is None or f["accommodated_before_onset"]:
+        return None
+    return f["accommodated_s"]
+
+
+def _cell(p: dict[str, Any], mode: str, sensor: str) -> str:
+    f = fault_of(p, mode, sensor)
+    if f is not None and f["accommodated_before_onset"]:
+        return "pre-accommodated"
+    return _fmt(delay_of(p, mode, sensor))
 
 
 def summarise(rows: list[dict[str, Any]], probes: list[dict[str, Any]], rate_hz: float,
@@ -254,6 +278,13 @@ def summarise(rows: list[dict[str, Any]], probes: list[dict[str, Any]], rate_hz:
     growth = (rss_end - rss_ref) / rss_ref if rss_ref > 0 else float("nan")
     early = next((p for p in probes if p["point"] == "early"), None)
     late = next((p for p in probes if p["point"] == "late"), None)
+    for p in probes:
+        p["ratio_to_early"] = {
+            mode: {f.sensor: (d / e) if (d is not None and e) else None
+                   for f in seed_mode_faults(mode)
+                   for d, e in [(delay_of(p, mode, f.sensor),
+                                 delay_of(early, mode, f.sensor) if early else None)]}
+            for mode in FAULT_MODES}
     ratios: dict[str, dict[str, Any]] = {}
     for mode in FAULT_MODES:
         for f in seed_mode_faults(mode):
@@ -262,7 +293,8 @@ def summarise(rows: list[dict[str, Any]], probes: list[dict[str, Any]], rate_hz:
             ok = (e is not None and la is not None
                   and (la <= DELAY_RATIO * e or la - e <= 1.0 / rate_hz + 1e-9))
             ratios.setdefault(mode, {})[f.sensor] = {
-                "early_s": e, "late_s": la,
+                "early_s": e, "late_s": la, "early_cell": _cell(early, mode, f.sensor)
+                if early else "—", "late_cell": _cell(late, mode, f.sensor) if late else "—",
                 "ratio": (la / e) if (e is not None and la is not None and e > 0) else None,
                 "met": bool(ok)}
     targets = {
@@ -288,8 +320,8 @@ def _fmt(v: float | None, nd: int = 1) -> str:
     return "missed" if v is None else f"{v:.{nd}f}"
 
 
-def _sec(v: float | None) -> str:
-    return "missed" if v is None else f"{v:.1f} s"
+def _sec(cell: str) -> str:
+    return f"{cell} s" if cell[:1].isdigit() else cell
 
 
 def print_report(summary: dict[str, Any], probes: list[dict[str, Any]], wall_s: float) -> None:
@@ -309,7 +341,7 @@ def print_report(summary: dict[str, Any], probes: list[dict[str, Any]], wall_s: 
           + " | FA in fault runs | BP / CT / FP widening |")
     print("|---|---|---|---|" + "---|" * (len(FAULT_MODES) * len(sensors)) + "---|---|")
     for p in probes:
-        cells = [_fmt(delay_of(p, m, x)) for m in FAULT_MODES for x in sensors]
+        cells = [_cell(p, m, x) for m in FAULT_MODES for x in sensors]
         fa_f = sum(p["runs"][m]["false_accommodations"] for m in FAULT_MODES)
         w = p.get("widening", {})
         print(f"| {p['point']} | {p['hours']:.1f} | {p['aging']:.2f} | "
@@ -328,7 +360,7 @@ def print_report(summary: dict[str, Any], probes: list[dict[str, Any]], wall_s: 
         for sensor, v in per.items():
             r = "—" if v["ratio"] is None else f"{v['ratio']:.2f}"
             print(f"| late {mode} {sensor} within {100 * (DELAY_RATIO - 1):g} % of early | "
-                  f"early {_sec(v['early_s'])}, late {_sec(v['late_s'])}, ratio {r} | "
+                  f"early {_sec(v['early_cell'])}, late {_sec(v['late_cell'])}, ratio {r} | "
                   f"{yes[v['met']]} |")
     m = t["memory_flat"]
     print(f"| memory flat (±{100 * RSS_FLAT:g} %) | RSS {m['rss_ref_mb']:.0f} MB at 10 % → "
