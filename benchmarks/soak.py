@@ -42,6 +42,7 @@ import platform
 import resource
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -113,14 +114,15 @@ def variant_at(engine: str, aging: float) -> str:
 
 def plan_trips(hours: float, *, seed: int, engine: str, aging_end: float,
                ambient_c: tuple[float, float], ambient_kpa: tuple[float, float],
-               cycles: tuple[str, ...] = CYCLE_MIX) -> list[Trip]:
+               cycles: tuple[str, ...] = CYCLE_MIX,
+               trip_s: tuple[float, float] = (TRIP_MIN_S, TRIP_MAX_S)) -> list[Trip]:
     """The soak's trips, seeded (module docstring): enough to reach ``hours`` of engine time."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x50A4]))
     drawn: list[tuple[str, float]] = []
     total = 0.0
     while total < hours * 3600.0:
         cyc = cycles[int(rng.integers(len(cycles)))]
-        d = float(rng.uniform(TRIP_MIN_S, TRIP_MAX_S))
+        d = float(rng.uniform(*trip_s))
         if cyc == "whtc":
             d = min(d, WHTC_S)
         drawn.append((cyc, round(d)))
@@ -202,11 +204,13 @@ def run_trip(model: Model, settings: SchemeSettings, scheme: Scheme, plant: dict
 
 
 def probe(model: Model, settings: SchemeSettings, scheme: Scheme, trip: Trip, point: str,
-          rate_hz: float, ambient_c: float, ambient_kpa: float) -> dict[str, Any]:
+          rate_hz: float, ambient_c: float, ambient_kpa: float, *,
+          duration_s: float | None = None) -> dict[str, Any]:
     """Fault-free, FM1 and FM2 on a hot WHTC from copies of the carried scheme (the soak's own
     scheme is left as it is)."""
     plant = {"cycle": "whtc", "seed": SEED_BASE - 1, "ambient_c": ambient_c,
-             "ambient_kpa": ambient_kpa, "variant": trip.variant, "cold_start": False}
+             "ambient_kpa": ambient_kpa, "variant": trip.variant, "cold_start": False,
+             **({"duration_s": duration_s} if duration_s is not None else {})}
     out: dict[str, Any] = {"point": point, "after_trip": trip.index,
                            "hours": trip.start_h + trip.duration_s / 3600.0,
                            "variant": trip.variant, "aging": trip.aging, "runs": {}}
@@ -377,6 +381,46 @@ def _pair(text: str) -> tuple[float, float]:
     return vals[0], vals[1]
 
 
+def run_soak(model: Model, settings: SchemeSettings, trips: list[Trip], points: dict[int, str],
+             *, rate_hz: float, probe_ambient: tuple[float, float] = (25.0, 101.3),
+             probe_s: float | None = None,
+             progress: Callable[[float, int, int, float, float], None] | None = None
+             ) -> dict[str, Any]:
+    """Drive ``trips`` closed loop with one scheme carried across them (restarted between), and
+    probe copies of it after the trips of ``points`` (:func:`probe_points`). ``probe_s``
+    truncates the probes' WHTC (None: all of it). ``progress(hours, trips done, false
+    accommodations, RSS MB, wall s)`` about every 10 h. Returns the trips' rows, the probes, the
+    summary and the wall time."""
+    t_start = time.perf_counter()
+    scheme = Scheme(model, settings, rate_hz=rate_hz)
+    rows: list[dict[str, Any]] = []
+    probes: list[dict[str, Any]] = []
+    next_report = 10.0
+    for trip in trips:
+        if trip.index:
+            scheme.restart()
+        r = run_trip(model, settings, scheme, trip.plant(), [], rate_hz, f"trip {trip.index}")
+        r.pop("faults")
+        row = {**asdict(trip), **r, "widening": scheme.widening(),
+               "corrections": compact_corrections(scheme), "rss_mb": rss_mb(),
+               "scheme_bytes": scheme.memory_bytes()}
+        rows.append(row)
+        if trip.index in points:
+            p = probe(model, settings, scheme, trip, points[trip.index], rate_hz, *probe_ambient,
+                      duration_s=probe_s)
+            p["widening"], p["corrections"] = row["widening"], row["corrections"]
+            probes.append(p)
+        done_h = trip.start_h + trip.duration_s / 3600.0
+        if progress is not None and (done_h >= next_report or trip is trips[-1]):
+            progress(done_h, trip.index + 1, sum(x["false_accommodations"] for x in rows),
+                     row["rss_mb"], time.perf_counter() - t_start)
+            next_report = 10.0 * (math.floor(done_h / 10.0) + 1)
+    hours = sum(t.duration_s for t in trips) / 3600.0
+    summary = summarise(rows, probes, rate_hz, hours)
+    return {"trips": rows, "probes": probes, "summary": summary,
+            "wall_s": time.perf_counter() - t_start}
+
+
 def write_json(path: Path, doc: dict[str, Any]) -> None:
     # a temp file renamed: never a half-written result
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
@@ -413,7 +457,6 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--hours must be positive and --probes non-negative")
     from sfdia.cli.train import parse_settings
 
-    t_start = time.perf_counter()
     model = load_model(args.model)
     st = model.settings
     if args.sets:
@@ -423,37 +466,18 @@ def main(argv: list[str] | None = None) -> int:
                        aging_end=args.aging_end, ambient_c=args.ambient_c,
                        ambient_kpa=args.ambient_kpa)
     points = probe_points(trips, args.probes)
-    hours = sum(t.duration_s for t in trips) / 3600.0
-    print(f"soak: {args.model}, engine {args.engine}, {len(trips)} trips, {hours:.1f} h at "
-          f"{rate:g} Hz, aging 0 → {args.aging_end:g}, probes after trips "
-          f"{sorted(points)}", file=sys.stderr, flush=True)
-    scheme = Scheme(model, st, rate_hz=rate)
-    rows: list[dict[str, Any]] = []
-    probes: list[dict[str, Any]] = []
-    next_report = 10.0
-    for trip in trips:
-        if trip.index:
-            scheme.restart()
-        r = run_trip(model, st, scheme, trip.plant(), [], rate, f"trip {trip.index}")
-        r.pop("faults")
-        row = {**asdict(trip), **r, "widening": scheme.widening(),
-               "corrections": compact_corrections(scheme), "rss_mb": rss_mb(),
-               "scheme_bytes": scheme.memory_bytes()}
-        rows.append(row)
-        if trip.index in points:
-            p = probe(model, st, scheme, trip, points[trip.index], rate, args.probe_ambient_c,
-                      args.probe_ambient_kpa)
-            p["widening"], p["corrections"] = row["widening"], row["corrections"]
-            probes.append(p)
-        done_h = trip.start_h + trip.duration_s / 3600.0
-        if done_h >= next_report or trip is trips[-1]:
-            fa = sum(x["false_accommodations"] for x in rows)
-            print(f"  {done_h:6.1f} h, trip {trip.index + 1}/{len(trips)}, false accommodations "
-                  f"{fa}, RSS {row['rss_mb']:.0f} MB, {time.perf_counter() - t_start:.0f} s",
-                  file=sys.stderr, flush=True)
-            next_report = 10.0 * (math.floor(done_h / 10.0) + 1)
-    wall = time.perf_counter() - t_start
-    summary = summarise(rows, probes, rate, hours)
+
+    def progress(done_h: float, k: int, fa: int, rss: float, wall_s: float) -> None:
+        print(f"  {done_h:6.1f} h, trip {k}/{len(trips)}, false accommodations {fa}, RSS "
+              f"{rss:.0f} MB, {wall_s:.0f} s", file=sys.stderr, flush=True)
+
+    print(f"soak: {args.model}, engine {args.engine}, {len(trips)} trips, "
+          f"{sum(t.duration_s for t in trips) / 3600.0:.1f} h at {rate:g} Hz, aging 0 → "
+          f"{args.aging_end:g}, probes after trips {sorted(points)}", file=sys.stderr, flush=True)
+    res = run_soak(model, st, trips, points, rate_hz=rate,
+                   probe_ambient=(args.probe_ambient_c, args.probe_ambient_kpa),
+                   progress=progress)
+    rows, probes, summary, wall = res["trips"], res["probes"], res["summary"], res["wall_s"]
     print_report(summary, probes, wall)
     if args.json is not None:
         write_json(args.json, {
