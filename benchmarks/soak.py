@@ -140,7 +140,8 @@ def plan_trips(hours: float, *, seed: int, engine: str, aging_end: float,
         season = 0.5 * (lo_c + hi_c) - 0.5 * (hi_c - lo_c) * math.cos(2 * math.pi * done_s
                                                                        / total)
         ta = float(np.clip(season + AMBIENT_SCATTER_C * rng.standard_normal(), lo_c, hi_c))
-        pa = float(rng.uniform(lo_p, hi_p)) if hi_p > lo_p else float(lo_p)
+        # drawn even for a fixed pressure, so the rest of the plan does not depend on the range
+        pa = float(rng.uniform(lo_p, hi_p))
         a = aging_end * k / (n - 1) if n > 1 else 0.0
         out.append(Trip(k, cyc, SEED_BASE + k, float(d), done_s / 3600.0, stop_h, round(ta, 2),
                         round(pa, 2), "cold" if stop_h >= COLD_AFTER_H else "hot", round(a, 6),
