@@ -246,3 +246,14 @@ def test_fault_metrics_alone_has_the_isolation(trace, true_values, set_on):
     m = fault_metrics(trace, Fault("BP", "step", 100.0, amplitude=1.0), true_values)
     assert m["isolation"] == {"BP": pytest.approx(0.5), "CT": None}
     assert m["isolated_correctly"] is True
+
+
+def test_a_sensor_accommodated_before_the_onset_is_no_catch(trace, true_values, set_on):
+    f = Fault("BP", "step", 200.0, amplitude=50.0)
+    set_on(trace, "AE", "BP", 150.0, None)  # accommodated 50 s before the fault began
+    m = fault_metrics(trace, f, true_values)
+    assert m["accommodated_s"] == 0.0 and m["pre_accommodated"] is True
+    set_on(trace, "AE", "BP", 0.0, None, False)
+    set_on(trace, "AE", "BP", 201.0, None)
+    m2 = fault_metrics(trace, f, true_values)
+    assert m2["accommodated_s"] == pytest.approx(1.0) and m2["pre_accommodated"] is False

@@ -86,10 +86,17 @@ class FleetResult:
         for mode in self.fault_sets:
             per: dict[str, list[float | None]] = {}
             wrong: dict[str, int] = {}
+            pre: dict[str, int] = {}
             for c in self.cases:
                 if c.mode != mode:
                     continue
                 for f in c.result["faults"]:
+                    # a sensor already accommodated at the onset (a false accommodation that
+                    # lasted) is no catch of this fault
+                    if f.get("pre_accommodated"):
+                        pre[f["sensor"]] = pre.get(f["sensor"], 0) + 1
+                        per.setdefault(f["sensor"], []).append(None)
+                        continue
                     per.setdefault(f["sensor"], []).append(f["accommodated_s"])
                     if f["accommodated_s"] is not None and not f.get("isolated_correctly", True):
                         wrong[f["sensor"]] = wrong.get(f["sensor"], 0) + 1
@@ -97,7 +104,7 @@ class FleetResult:
                 s: {"median_s": float(np.median(caught)) if caught else None,
                     "max_s": max(caught) if caught else None,
                     "missed": sum(d is None for d in ds), "cases": len(ds),
-                    "wrongly_isolated": wrong.get(s, 0)}
+                    "pre_accommodated": pre.get(s, 0), "wrongly_isolated": wrong.get(s, 0)}
                 for s, ds in per.items() for caught in [[d for d in ds if d is not None]]}
         return out
 

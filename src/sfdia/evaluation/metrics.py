@@ -5,6 +5,8 @@ for a fault that never clears):
 
 * ``learning_stopped_s`` — first t in W with LE_i = 0 (fast residual above T_fast,i), minus t₀;
 * ``accommodated_s`` — first t in W with AE_i = 1 (sensor replaced by A_i), minus t₀; None = missed;
+  ``pre_accommodated`` (beyond the contract): the sensor was already accommodated at the onset
+  (its ``accommodated_s`` of 0 is then no catch of this fault);
 * ``episodes`` — runs of AE_i = 1 starting in W, absolute ``start_s``/``end_s`` (``end_s`` = the
   first sample handed back to the sensor, None if still accommodated at the end of the run); for a
   fault that clears (an intermittent pulse, or ``end_s``) each episode carries ``release_delay_s``
@@ -238,6 +240,8 @@ def fault_metrics(
     latched = np.asarray(trace.latched, dtype=bool)[:, i]
     out["learning_stopped_s"] = _first(t, ~LE, t0, t1)
     out["accommodated_s"] = _first(t, AE, t0, t1)
+    k0 = int(np.searchsorted(t, t0 - 1e-9))
+    out["pre_accommodated"] = bool(k0 > 0 and AE[k0 - 1]) if k0 < len(t) else False
     out["latched_s"] = _first(t, latched, t0, t1)
 
     # Each episode starting in the window; for faults that clear, measure the hand-back delay.

@@ -192,6 +192,7 @@ class Scheme:
         self._rtime = np.zeros(self._nbuf)
         self._gtime = np.zeros(1)
         self._first = True
+        self._widening_last: dict[str, float] | None = None
         self._step_buf: tuple[np.ndarray, ...] | None = None
         self._step_out: tuple[np.ndarray, ...] = ()
         self._n_steps = 0
@@ -202,7 +203,9 @@ class Scheme:
         stays — the protected corrections with their covariance (so guarded thresholds stay as
         tight as the correction has earned) and the networks as adapted online."""
         keep = (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF, self._lstate)
+        w = self.widening()
         self.reset()
+        self._widening_last = w
         (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF, self._lstate) = keep
         # samples of the last trip waiting for confirmation are dropped with the ring; the new
         # trip's clock starts again, so the suspect times of the old one no longer apply
@@ -465,8 +468,9 @@ class Scheme:
     def widening(self) -> dict[str, float]:
         """Guarded tracking (``track_guard``): per monitored sensor the factor its thresholds stood
         widened by at the last sample (1: not widened, or no sample yet)."""
-        return {name: float(self._fstate[KN.S_WIDEN, i]) if not self._first else 1.0
-                for i, name in enumerate(self.monitored)}
+        if self._first:  # nothing run since the start or a restart: what the last trip left
+            return dict(self._widening_last or dict.fromkeys(self.monitored, 1.0))
+        return {name: float(self._fstate[KN.S_WIDEN, i]) for i, name in enumerate(self.monitored)}
 
     def adapted_model(self) -> Model:
         """A copy of the model with the networks as adapted online so far. A protected
