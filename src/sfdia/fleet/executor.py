@@ -1,0 +1,279 @@
+"""The execution layer: the same ``map_unordered`` in this process, on a local cluster of worker
+processes, or on a running Dask cluster (``dask.distributed``).
+
+Choices (``docs/fleet.md``):
+
+* **Processes, one thread each.** sfdia's work is compiled numba loops (which hold the GIL) and
+  polars reading (which starts a thread pool of its own): threads in one process would serialise
+  on the GIL and multiply polars' pools. A local cluster therefore runs ``workers`` worker
+  processes with one thread each, and each worker process is told to keep polars, numba and the
+  BLAS to one thread (``POLARS_MAX_THREADS`` and friends, set before anything is imported there),
+  so N workers use N cores and no more.
+* **Spawn, never fork.** Worker processes are started with ``multiprocessing``'s *spawn* method
+  (a fresh interpreter): forking a process with live polars/numba thread pools can deadlock the
+  child. That is what Dask's nanny does by default; it is set explicitly here all the same.
+* **Failures are values.** A task that raises comes back as a failed :class:`Outcome` with one
+  line naming the problem, and the other tasks go on. A worker that dies (killed, out of memory)
+  takes its running tasks with it: the scheduler runs them again elsewhere (up to ``retries``
+  deaths per task), and each task is reported exactly once.
+* **No Dask unless asked.** Without ``workers`` > 1 and without a scheduler address the work runs
+  in this process, in order, and :mod:`dask` is never imported.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import traceback
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from sfdia.errors import ConfigError, SfdiaError
+
+#: The environment variable Dask itself reads for a scheduler's address.
+SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+#: Environment of each local worker process: one thread for every pool a worker could start.
+WORKER_ENV = {"POLARS_MAX_THREADS": "1", "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+              "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@dataclass
+class Outcome:
+    """What became of one item: ``value`` when it succeeded, else ``error`` (one line).
+
+    ``kind`` is ``"ok"``, ``"error"`` (an :class:`~sfdia.errors.SfdiaError`: bad input, explained
+    in ``error``), ``"crash"`` (any other exception: a bug; ``detail`` holds its traceback) or
+    ``"lost"`` (the task's workers kept dying, or its result could not be brought back).
+    ``exception`` is the exception itself where it could be carried back."""
+
+    index: int
+    item: Any
+    kind: str = "ok"
+    value: Any = None
+    error: str | None = None
+    detail: str | None = None
+    exception: BaseException | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.kind == "ok"
+
+
+def _call(fn: Callable[[Any], Any], item: Any) -> tuple[str, Any, str | None, Any]:
+    """Run ``fn(item)``, turning an exception into a value: (kind, value, detail, exception)."""
+    try:
+        return "ok", fn(item), None, None
+    except SfdiaError as exc:
+        return "error", str(exc), None, exc
+    except Exception as exc:
+        return ("crash", f"{type(exc).__name__}: {exc}", traceback.format_exc(),
+                _picklable(exc))
+
+
+def _picklable(exc: BaseException) -> BaseException | None:
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except Exception:
+        return None
+    return exc
+
+
+def _outcome(index: int, item: Any, res: tuple[str, Any, str | None, Any]) -> Outcome:
+    kind, value, detail, exc = res
+    if kind == "ok":
+        return Outcome(index, item, "ok", value)
+    return Outcome(index, item, kind, None, value, detail, exc)
+
+
+class Executor(Protocol):
+    """What :func:`executor` yields."""
+
+    kind: str  #: ``"in-process"``, ``"local"`` (a local cluster) or ``"cluster"`` (by address)
+    address: str | None  #: the scheduler's address (None in process)
+
+    @property
+    def workers(self) -> int: ...
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]
+                      ) -> Iterator[Outcome]: ...
+
+
+class InProcess:
+    """The work in this process, item after item, in order (no Dask)."""
+
+    kind = "in-process"
+    address = None
+
+    @property
+    def workers(self) -> int:
+        return 1
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+        for i, item in enumerate(items):
+            yield _outcome(i, item, _call(fn, item))
+
+
+class DaskExecutor:
+    """The work on a Dask cluster through a :class:`distributed.Client`."""
+
+    def __init__(self, client: Any, kind: str, retries: int) -> None:
+        self.client = client
+        self.kind = kind
+        self.address = client.scheduler.address
+        self.retries = retries
+
+    @property
+    def workers(self) -> int:
+        return sum(w.get("nthreads", 1)
+                   for w in self.client.scheduler_info()["workers"].values()) or 0
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+        from distributed import as_completed
+
+        items = list(items)
+        if not items:
+            return
+        tag = uuid.uuid4().hex[:12]
+        futures = [self.client.submit(_call, fn, item, key=f"sfdia-{tag}-{i}", pure=False,
+                                      retries=self.retries)
+                   for i, item in enumerate(items)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for fut in as_completed(futures, loop=self.client.loop):
+                i = index[fut.key]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # KilledWorker, a result that cannot be unpickled, ...
+                    yield Outcome(i, items[i], "lost", None,
+                                  f"the task was lost on the cluster: {type(exc).__name__}: {exc}")
+                else:
+                    yield _outcome(i, items[i], res)
+                fut.release()
+        finally:
+            self.client.cancel([f for f in futures if not f.done()])
+
+
+def resolve_scheduler(scheduler: str | None, workers: int | None) -> str | None:
+    """The scheduler's address to use: ``scheduler``, else ``$DASK_SCHEDULER_ADDRESS`` unless a
+    local cluster is asked for with ``workers``; None: no cluster by address."""
+    if scheduler is not None and workers is not None:
+        raise ConfigError("--workers and --scheduler: give one (--workers starts a local cluster; "
+                          "--scheduler uses a running one)")
+    if scheduler is not None:
+        return scheduler
+    if workers is None:
+        return os.environ.get(SCHEDULER_ENV) or None
+    return None
+
+
+@contextlib.contextmanager
+def executor(workers: int | None = None, scheduler: str | None = None, *,
+             warmup: Callable[[], None] | None = None, retries: int = 2,
+             timeout_s: float = 5.0) -> Iterator[Executor]:
+    """The execution layer for one run (a context manager).
+
+    ``scheduler`` (or ``$DASK_SCHEDULER_ADDRESS`` when ``workers`` is not given): a running Dask
+    cluster, e.g. ``tcp://10.0.0.5:8786``; one that does not answer within ``timeout_s`` is one
+    :class:`ConfigError`. ``workers`` > 1: a local cluster of that many single-threaded worker
+    processes, closed at the end. Neither (or ``workers`` = 1): in this process, without Dask.
+    ``warmup`` runs once on each worker as it joins (e.g. loading compiled numba kernels), not in
+    process. ``retries``: resubmissions of a task beyond the scheduler's own re-runs after worker
+    deaths (a task's own exception is never retried: it comes back as a failed :class:`Outcome`).
+    """
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1")
+    address = resolve_scheduler(scheduler, workers)
+    if address is None and (workers is None or workers == 1):
+        yield InProcess()
+        return
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ConfigError("--workers / --scheduler need Dask: pip install 'sfdia[fleet]' "
+                          "(dask[distributed])") from None
+    if address is not None:
+        with _client(address, timeout_s) as client:
+            _warm(client, warmup)
+            yield DaskExecutor(client, "cluster", retries)
+    else:
+        assert workers is not None
+        with _local_cluster(workers) as client:
+            _warm(client, warmup)
+            yield DaskExecutor(client, "local", retries)
+
+
+@contextlib.contextmanager
+def _client(address: str, timeout_s: float) -> Iterator[Any]:
+    from distributed import Client
+
+    try:
+        client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"--scheduler {address}: cannot reach the Dask scheduler within "
+                          f"{timeout_s:g} s ({msg})") from None
+    try:
+        yield client
+    finally:
+        with contextlib.suppress(Exception):
+            client.close()
+
+
+@contextlib.contextmanager
+def _local_cluster(workers: int) -> Iterator[Any]:
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
+                          "distributed.scheduler.allowed-failures": 3,
+                          "distributed.worker.daemon": False}), _quiet_dask():
+        try:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR,
+                                   env=dict(WORKER_ENV))
+        except Exception as exc:  # no sockets, no processes allowed, ...
+            raise ConfigError(f"--workers {workers}: cannot start a local Dask cluster "
+                              f"({type(exc).__name__}: {exc})") from None
+        try:
+            client = Client(cluster, set_as_default=False)
+            try:
+                yield client
+            finally:
+                with contextlib.suppress(Exception):
+                    client.close()
+        finally:
+            with contextlib.suppress(Exception):
+                cluster.close()
+
+
+@contextlib.contextmanager
+def _quiet_dask() -> Iterator[None]:
+    """Dask's own log lines (a worker restarted, a connection closed while shutting down) are for
+    the cluster's operator, not the command's output: only errors pass while the cluster runs."""
+    loggers = [logging.getLogger(n) for n in ("distributed", "tornado")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels, strict=True):
+            lg.setLevel(lv)
+
+
+def _warm(client: Any, warmup: Callable[[], None] | None) -> None:
+    if warmup is None:
+        return
+    from sfdia.fleet._dask import WarmupPlugin
+
+    client.register_plugin(WarmupPlugin(warmup), name="sfdia-warmup")
+
+
+__all__ = ["SCHEDULER_ENV", "WORKER_ENV", "DaskExecutor", "Executor", "InProcess", "Outcome",
+           "executor", "resolve_scheduler"]
