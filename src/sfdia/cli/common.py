@@ -43,6 +43,38 @@ def progress_bar(description: str, total: int | None = None
         yield update
 
 
+def ci() -> bool:
+    """Running under CI (``CI=true``, as CI services set it)."""
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+@contextlib.contextmanager
+def fleet_progress(description: str, total: int) -> Iterator[Callable[[int, int], None]]:
+    """The progress bar of a fleet run on stderr: tasks done and failed, throughput, elapsed
+    time and ETA; yields ``update(done, failed)``. Silent when stderr is not a terminal, under CI
+    (``CI=true``) or with SFDIA_QUIET."""
+    if quiet() or ci() or not err_console.is_terminal:
+        yield lambda done, failed: None
+        return
+    import time
+
+    t0 = time.perf_counter()
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                  TextColumn("{task.completed}/{task.total} done"),
+                  TextColumn("{task.fields[failed]}"), TextColumn("{task.fields[rate]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=err_console,
+                  transient=False) as prog:
+        task = prog.add_task(description, total=total, failed="", rate="")
+
+        def update(done: int, failed: int) -> None:
+            el = time.perf_counter() - t0
+            rate = f"{done / el:.3g}/s" if el > 0 and done else ""
+            prog.update(task, completed=done, failed=f"{failed} failed" if failed else "",
+                        rate=rate)
+
+        yield update
+
+
 def check_output(path: str | Path, option: str, *, directory: bool = False) -> Path:
     """Check before any work that ``path`` can be written: a file (or, with ``directory``, a
     folder) whose nearest existing ancestor is a writable directory. Missing parent folders are

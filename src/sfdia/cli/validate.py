@@ -15,6 +15,8 @@ Exit status: 0; 1 with ``--fail-on-accommodation`` when any sensor of any file w
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 from pathlib import Path
 from typing import Any
@@ -27,6 +29,7 @@ from sfdia.cli.common import (
     commissioning_lines,
     console,
     err_console,
+    fleet_progress,
     parse_address,
     quiet,
 )
@@ -36,11 +39,18 @@ OUT_FORMATS = {"parquet": ".parquet", "csv": ".csv", "mf4": ".mf4"}
 _OUT_SUFFIXES = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv", ".mf4": "mf4"}
 
 
-def output_paths(logs: list[Path], out: Path, fmt: str | None) -> tuple[list[Path], bool]:
+def vehicle_of(log: Path) -> str:
+    """The vehicle a log belongs to for ``--by-vehicle``: the name of its folder."""
+    return log.resolve().parent.name or "."
+
+
+def output_paths(logs: list[Path], out: Path, fmt: str | None,
+                 vehicles: list[str] | None = None) -> tuple[list[Path], bool]:
     """Where each log's validated table goes, and whether ``out`` is a directory.
 
     One log and ``out`` with a table suffix: ``out`` itself. Otherwise ``out`` is a directory and
-    each log gives ``<stem>.validated.<ext>`` (``ext`` from ``fmt``, default Parquet)."""
+    each log gives ``<stem>.validated.<ext>`` (``ext`` from ``fmt``, default Parquet), in
+    ``<vehicle>/`` below it when ``vehicles`` are given."""
     suf = out.suffix.lower()
     as_file = len(logs) == 1 and suf in _OUT_SUFFIXES and not out.is_dir()
     if as_file:
@@ -54,7 +64,8 @@ def output_paths(logs: list[Path], out: Path, fmt: str | None) -> tuple[list[Pat
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out}: exists and is not a directory")
         ext = OUT_FORMATS[fmt or "parquet"]
-        paths = [out / f"{p.stem}.validated{ext}" for p in logs]
+        paths = [(out / v if vehicles else out) / f"{p.stem}.validated{ext}"
+                 for p, v in zip(logs, vehicles or logs, strict=True)]
     seen: dict[Path, Path] = {}
     inputs = {p.resolve(): p for p in logs}
     for log, dst in zip(logs, paths, strict=True):
@@ -131,9 +142,10 @@ def file_tables(s: dict[str, Any]) -> list[RichTable]:
                    "OUT/<stem>.validated.<ext> per log.")
 @click.option("--format", "fmt", type=click.Choice(sorted(OUT_FORMATS)), default=None,
               help="Format of the tables in an --out directory (default parquet).")
-@click.option("--summary", "summary_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Summary over all files: .json (sfdia-validate/1) or .csv "
-                                 "(one row per episode).")
+@click.option("--summary", "summary_paths", type=click.Path(dir_okay=False, path_type=Path),
+              multiple=True, help="Summary over all files: .json (sfdia-validate/1), .csv (one "
+                                  "row per episode) or .parquet (one row per log); may be given "
+                                  "several times.")
 @click.option("--plots", "plots_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for the per-sensor plots (per log in DIR/<stem>/ "
                                  "when several logs are given).")
@@ -161,13 +173,27 @@ def file_tables(s: dict[str, Any]) -> list[RichTable]:
 @click.option("--keep-going", is_flag=True,
               help="A log that cannot be read or validated is reported (in the summary under "
                    "'failed') and the others are validated; the exit status is then 2.")
+@click.option("--workers", type=int, default=None, metavar="N",
+              help="Validate on a local Dask cluster of N worker processes (N > 1; docs/fleet.md)."
+                   " Implies --keep-going.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Validate on a running Dask cluster, e.g. tcp://HOST:8786 (default: "
+                   "$DASK_SCHEDULER_ADDRESS when set and --workers is not given). Implies "
+                   "--keep-going.")
+@click.option("--by-vehicle", is_flag=True,
+              help="The logs of one folder are one vehicle's trips: validated in file-name order "
+                   "by one scheme, restarted between them as a new trip of the same engine (what "
+                   "online learning taught it carries over); outputs in OUT/<folder>/.")
+@click.option("--resume", is_flag=True,
+              help="Keep each output that exists and was made from the same input content with "
+                   "the same model and options (its summary is read back); validate the others.")
 @click.option("--quiet", "-q", "be_quiet", is_flag=True, help="Print only errors.")
 def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
-            summary_path: Path | None, plots_dir: Path | None, rate_hz: float | None,
+            summary_paths: tuple[Path, ...], plots_dir: Path | None, rate_hz: float | None,
             hygiene: bool, fail_on_accommodation: bool, config_name: str | None,
             channel: str | None, source_address: str | None, commission_s: float,
-            keep_going: bool,
-            be_quiet: bool) -> None:
+            keep_going: bool, workers: int | None, scheduler: str | None, by_vehicle: bool,
+            resume: bool, be_quiet: bool) -> None:
     """Apply MODEL to recorded LOGs: validated signals, accommodation episodes, fault codes.
 
     LOGs: .csv, .parquet, .mf4, .mdf tables or CAN logs (.log candump, .asc, .blf, .trc, bus
@@ -175,28 +201,36 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     bad input (one line naming it).
     """
     from sfdia.evaluation.apply import (
-        FileJob,
+        SUMMARY_SUFFIXES,
         build_summary,
         model_identity,
-        validate_file,
         write_summary,
     )
+    from sfdia.fleet import executor, resolve_scheduler
+    from sfdia.fleet.validate import LogJob, ValidateSpec, remember_model, validate_logs, warmup
     from sfdia.training import load_model
 
     log_list = list(logs)
     # every argument is checked before anything is read or written
     if rate_hz is not None and not (math.isfinite(rate_hz) and 0 < rate_hz <= 10000):
         raise ConfigError(f"--rate-hz {rate_hz}: expected a rate in Hz in (0, 10000]")
-    if summary_path is not None and summary_path.suffix.lower() not in (".json", ".csv"):
-        raise ConfigError(f"--summary {summary_path}: unsupported file type "
-                          f"{summary_path.suffix or '(none)'!r}; allowed: .json, .csv")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1")
+    resolve_scheduler(scheduler, workers)
+    for summary_path in summary_paths:
+        if summary_path.suffix.lower() not in SUMMARY_SUFFIXES:
+            raise ConfigError(f"--summary {summary_path}: unsupported file type "
+                              f"{summary_path.suffix or '(none)'!r}; allowed: "
+                              f"{', '.join(SUMMARY_SUFFIXES)}")
     _check_logs(log_list)
-    outs, out_is_dir = output_paths(log_list, out, fmt)
+    vehicles = [vehicle_of(p) for p in log_list] if by_vehicle else None
+    outs, out_is_dir = output_paths(log_list, out, fmt, vehicles)
     check_output(out, "--out", directory=out_is_dir)
-    if summary_path is not None:
+    for summary_path in summary_paths:
         check_output(summary_path, "--summary")
         r = summary_path.resolve()
-        clash = [p for p in [*log_list, *outs] if p.resolve() == r]
+        clash = [p for p in [*log_list, *outs, *summary_paths] if p.resolve() == r
+                 and p is not summary_path]
         if clash:
             raise ConfigError(f"--summary {summary_path} would overwrite {clash[0]}")
     if plots_dir is not None:
@@ -224,49 +258,89 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     info = model_identity(model_dir)
     rate = float(rate_hz or model.rate_hz)
     show = not (be_quiet or quiet())
-    status = err_console if show else None
 
-    summaries: list[dict[str, Any]] = []
-    failed: list[dict[str, str]] = []
-    for log, dst in zip(log_list, outs, strict=True):
-        job = FileJob(log, dst, None if plots_dir is None else
-                      (plots_dir / log.stem if len(log_list) > 1 else plots_dir))
-        try:
-            with _status(status, f"validating {log.name} ..."):
-                res = validate_file(model, job, config=cfg, rate_hz=rate, settings=settings,
-                                    channel=channel, source_address=sa, hygiene=hygiene,
-                                    model_info=info)
-        except SfdiaError as exc:
-            if not keep_going:
-                raise
-            failed.append({"file": str(log), "error": str(exc)})
-            err_console.print(f"sfdia: {log}: skipped: {exc}", markup=False, highlight=False,
-                              soft_wrap=True)
-            continue
-        s = res
-        summaries.append(s)
-        if show:
-            for tab in file_tables(s):
-                console.print(tab)
-            for n in s["notes"]:
-                console.print(f"  note: {n}", markup=False, highlight=False)
-            com = s.get("commissioning")
-            if com:
-                for line in commissioning_lines(com):
-                    console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
-            if hygiene:
-                console.print(f"  hygiene: {s['hygiene']['notes'][0].removeprefix('hygiene: ')}",
+    def plots_of(k: int) -> Path | None:
+        if plots_dir is None:
+            return None
+        if vehicles:
+            return plots_dir / vehicles[k] / log_list[k].stem
+        return plots_dir / log_list[k].stem if len(log_list) > 1 else plots_dir
+
+    jobs = [LogJob(k, log, dst, plots_of(k), vehicles[k] if vehicles else None)
+            for k, (log, dst) in enumerate(zip(log_list, outs, strict=True))]
+    if vehicles:  # one task per vehicle, its logs in file-name order
+        groups: dict[str, list[LogJob]] = {}
+        for j in jobs:
+            groups.setdefault(j.vehicle or "", []).append(j)
+        tasks = [tuple(sorted(g, key=lambda j: (j.log.name, j.index))) for g in groups.values()]
+    else:
+        tasks = [(j,) for j in jobs]
+    spec = ValidateSpec(str(model_dir), info, cfg, rate, settings, channel, sa, hygiene, resume,
+                        carry=by_vehicle)
+    remember_model(spec, model)
+
+    results: dict[int, dict[str, Any]] = {}
+    with executor(workers=workers, scheduler=scheduler,
+                  warmup=functools.partial(warmup, spec)) as ex:
+        fleet = ex.kind != "in-process"
+        keep = keep_going or fleet
+        n_failed = 0
+        if fleet and show:
+            err_console.print(f"validating {len(log_list)} log(s) in {len(tasks)} task(s) on "
+                              f"{ex.workers} worker(s) ({ex.kind}, {ex.address})",
                               markup=False, highlight=False)
+        bar = (fleet_progress("validate", len(log_list)) if fleet and show
+               else contextlib.nullcontext(lambda done, failed: None))
+        spinner = (err_console.status(f"validating {len(log_list)} log(s) ...")
+                   if show and not fleet else contextlib.nullcontext())
+        with bar as update, spinner:
+            for outc in ex.map_unordered(functools.partial(validate_logs, spec), tasks):
+                if outc.ok:
+                    rs = outc.value
+                else:  # the whole task: a bug in it, or lost on the cluster
+                    if not keep and outc.exception is not None:
+                        raise outc.exception
+                    what = ("internal error: " if outc.kind == "crash" else "") + str(outc.error)
+                    rs = [{"index": j.index, "status": "failed", "error": what}
+                          for j in outc.item]
+                for r in sorted(rs, key=lambda r: r["index"]):
+                    results[r["index"]] = r
+                    log = log_list[r["index"]]
+                    if r["status"] == "failed":
+                        if not keep:
+                            raise r.get("exception") or SfdiaError(r["error"])
+                        n_failed += 1
+                        err_console.print(f"sfdia: {log}: skipped: {r['error']}", markup=False,
+                                          highlight=False, soft_wrap=True)
+                    elif show:
+                        _print_file(r["summary"], hygiene,
+                                    resumed=r["status"] == "resumed")
+                update(len(results), n_failed)
+        execution = {"kind": ex.kind, "workers": ex.workers, "by_vehicle": by_vehicle}
+
+    summaries = [results[k]["summary"] for k in sorted(results)
+                 if results[k]["status"] != "failed"]
+    failed = [{"file": str(log_list[k]), "error": results[k]["error"]}
+              | ({"vehicle": vehicles[k]} if vehicles else {})
+              for k in sorted(results) if results[k]["status"] == "failed"]
+    resumed = [str(log_list[k]) for k in sorted(results) if results[k]["status"] == "resumed"]
+    extra: dict[str, Any] = {"outputs": "directory" if out_is_dir else "file"}
+    if fleet or by_vehicle:
+        extra["execution"] = execution
+    if resume:
+        extra["resumed"] = resumed
     doc = build_summary(summaries, model_info=info, settings=settings or model.settings,
-                        rate_hz=rate,
-                        extra={"outputs": "directory" if out_is_dir else "file"}, failed=failed)
-    if summary_path is not None:
+                        rate_hz=rate, extra=extra, failed=failed)
+    for summary_path in summary_paths:
         write_summary(summary_path, doc)
     if show:
         n_acc = sum(1 for s in summaries if s["accommodated"])
-        console.print(f"{len(summaries)} log(s) validated, {doc['episodes']} accommodation "
+        console.print(f"{len(summaries)} log(s) validated"
+                      + (f" ({len(resumed)} kept from a previous run)" if resume else "")
+                      + f", {doc['episodes']} accommodation "
                       f"episode(s), {n_acc} log(s) with an accommodated sensor"
-                      + (f"; summary written to {summary_path}" if summary_path else ""))
+                      + (f"; summary written to {', '.join(map(str, summary_paths))}"
+                         if summary_paths else ""))
     if failed:
         if show:
             console.print(f"{len(failed)} log(s) could not be validated: "
@@ -274,6 +348,23 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
         raise click.exceptions.Exit(2)
     if fail_on_accommodation and doc["accommodated"]:
         raise click.exceptions.Exit(1)  # screening scripts rely on this status
+
+
+def _print_file(s: dict[str, Any], hygiene: bool, resumed: bool = False) -> None:
+    """The printed summary of one validated log."""
+    for tab in file_tables(s):
+        if resumed:
+            tab.title = f"{tab.title} (kept from a previous run)"
+        console.print(tab)
+    for n in s["notes"]:
+        console.print(f"  note: {n}", markup=False, highlight=False)
+    com = s.get("commissioning")
+    if com:
+        for line in commissioning_lines(com):
+            console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
+    if hygiene:
+        console.print(f"  hygiene: {s['hygiene']['notes'][0].removeprefix('hygiene: ')}",
+                      markup=False, highlight=False)
 
 
 class _status:

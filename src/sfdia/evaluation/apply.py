@@ -55,6 +55,7 @@ from sfdia.io.load import grid_runs, on_grid
 from sfdia.io.table import Table
 from sfdia.provenance import jsonable, versions
 from sfdia.scheme import Model, Scheme, SchemeSettings, SchemeTrace
+from sfdia.scheme.trace import concat_traces
 from sfdia.signals import SensorConfig, SensorSpec
 
 FORMAT = "sfdia-validate/1"
@@ -297,6 +298,8 @@ def validate_table(
     model_info: Mapping[str, Any] | None = None,
     fmi_lookback_s: float = FMI_LOOKBACK_S,
     fmi_settle_s: float = FMI_SETTLE_S,
+    scheme: Scheme | None = None,
+    continued: bool = False,
 ) -> Validated:
     """Run the scheme of ``model`` over one recording and return the validated table, a summary
     and the trace.
@@ -307,6 +310,12 @@ def validate_table(
     the model's configuration). ``hygiene`` adds the real-data hygiene findings
     (:func:`sfdia.io.hygiene.check`) to the summary; they do not change any decision.
     ``model_info`` (e.g. :func:`model_identity`) goes into the provenance.
+
+    ``scheme``: run this :class:`~sfdia.scheme.Scheme` (of ``model``, at the rate) instead of a
+    fresh one; with ``continued`` the recording is the next trip of the engine the scheme last
+    ran on: :meth:`Scheme.restart <sfdia.scheme.Scheme.restart>` (filters, histories, warm-up and
+    decisions anew; the online corrections and adapted networks kept) and run from that state
+    (``sfdia validate --by-vehicle``). ``settings`` are then the scheme's own.
     """
     from sfdia.io.resample import resample
 
@@ -333,11 +342,23 @@ def validate_table(
     notes = list(table.notes)
     if extra:
         notes.append(f"kept the {len(names)} sensors of the model; not used: {', '.join(extra)}")
-    st = settings or model.settings
-    scheme = Scheme(model, st, rate_hz=rate)
     S = table.array(names)
     t = table.t
-    trace = run_recording(scheme, S, t)
+    if scheme is None:
+        st = settings or model.settings
+        scheme = Scheme(model, st, rate_hz=rate)
+        trace = run_recording(scheme, S, t)
+    else:
+        st = scheme.settings
+        if abs(scheme.rate_hz - rate) > 1e-9 * rate:
+            raise DataError(f"{src}: the scheme carried over runs at {scheme.rate_hz:g} Hz, the "
+                            f"log at {rate:g} Hz")
+        if continued:
+            scheme.restart()
+            trace = concat_traces([scheme.run(S[a:b], t[a:b], reset=False)
+                                   for a, b in grid_runs(t, rate)])
+        else:
+            trace = run_recording(scheme, S, t)
     n = trace.n
     thr = episode_threshold(trace)
     bad = invalid_mask(trace.S, cfg)
@@ -476,15 +497,20 @@ class FileJob(NamedTuple):
 def validate_file(model: Model, job: FileJob, *, config: SensorConfig, rate_hz: float,
                   settings: SchemeSettings | None = None, channel: str | None = None,
                   source_address: int | None = None, hygiene: bool = False,
-                  model_info: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Read one log, validate it (:func:`validate_table`), write its table (atomically) and, with
-    ``job.plots``, its plots; returns its summary with ``output`` (and ``plots``) added."""
+                  model_info: Mapping[str, Any] | None = None, scheme: Scheme | None = None,
+                  continued: bool = False, record: Mapping[str, Any] | None = None
+                  ) -> dict[str, Any]:
+    """Read one log, validate it (:func:`validate_table`; ``scheme``, ``continued`` as there),
+    write its plots (with ``job.plots``) and then its table (atomically, last: a table that
+    exists is complete with its plots); returns its summary with ``output`` (and ``plots``)
+    added. ``record``: stored in the table's metadata as ``validate_job`` with the summary
+    (``sfdia validate --resume`` reads it back)."""
     from sfdia.io.formats import write_table
 
     table = read_log(job.log, config, rate_hz, channel=channel, source_address=source_address)
     res = validate_table(model, table, settings=settings, rate_hz=rate_hz, source=str(job.log),
-                         config=config, hygiene=hygiene, model_info=model_info)
-    write_table(res.table, job.output)
+                         config=config, hygiene=hygiene, model_info=model_info, scheme=scheme,
+                         continued=continued)
     s = dict(res.summary)
     s["output"] = str(job.output)
     if job.plots is not None:
@@ -492,6 +518,10 @@ def validate_file(model: Model, job: FileJob, *, config: SensorConfig, rate_hz: 
 
         s["plots"] = [str(p) for p in write_plots(
             res.trace, job.plots, units={x.name: x.unit for x in model.config.sensors})]
+    out = res.table
+    if record is not None:
+        out.meta["validate_job"] = jsonable({**dict(record), "summary": s}, strict=False)
+    write_table(out, job.output)
     return s
 
 
@@ -552,9 +582,72 @@ def _cell(v: Any) -> Any:
     return v
 
 
+#: Summary file types: JSON document, CSV of episodes, Parquet of logs.
+SUMMARY_SUFFIXES = (".json", ".csv", ".parquet")
+
+
+def summary_rows(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The fleet table of a summary: one row per log — the validated ones (``status`` ``ok``, or
+    ``resumed`` when ``sfdia validate --resume`` kept its output), then those that failed
+    (``status`` ``failed`` with the ``error``). Per monitored sensor ``<M>_episodes``,
+    ``<M>_accommodated_share``, ``<M>_latched_s`` and ``<M>_peak_slow_ratio``; the DTCs of the
+    log's episodes as ``SPN/FMI`` text in ``dtcs``."""
+    resumed = set(doc.get("provenance", {}).get("resumed", []))
+    mon: list[str] = []
+    for f in doc["files"]:
+        mon.extend(m for m in f["monitored"] if m not in mon)
+    rows = []
+    for f in doc["files"]:
+        ps = f["per_sensor"]
+        row: dict[str, Any] = {
+            "file": f["file"], "vehicle": f.get("vehicle"), "output": f.get("output"),
+            "status": "resumed" if f["file"] in resumed else "ok", "error": None,
+            "samples": f["samples"], "start_s": f["start_s"], "duration_s": f["duration_s"],
+            "rate_hz": f["rate_hz"], "time_gaps": f["time_gaps"],
+            "episodes": len(f["episodes"]), "accommodated": f["accommodated"],
+            "latched": any(ps[m].get("latched") for m in f["monitored"]),
+            "learning_share": f["learning_share"],
+            "dtcs": " ".join(sorted({f"{e['spn']}/{e['fmi']}" for e in f["episodes"]
+                                     if "spn" in e})) or None,
+        }
+        for m in mon:
+            p = ps.get(m) or {}
+            row[f"{m}_episodes"] = p.get("episodes")
+            row[f"{m}_accommodated_share"] = p.get("accommodated_share")
+            row[f"{m}_latched_s"] = p.get("latched_s")
+            row[f"{m}_peak_slow_ratio"] = p.get("peak_slow_ratio")
+        rows.append(row)
+    for f in doc.get("failed", []):
+        rows.append({"file": f["file"], "vehicle": f.get("vehicle"), "output": None,
+                     "status": "failed", "error": f["error"]})
+    return rows
+
+
+def _summary_parquet(doc: Mapping[str, Any], tmp: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = summary_rows(doc)
+    cols: list[str] = []
+    for r in rows:
+        cols.extend(k for k in r if k not in cols)
+    types = {"file": pa.string(), "vehicle": pa.string(), "output": pa.string(),
+             "status": pa.string(), "error": pa.string(), "dtcs": pa.string(),
+             "samples": pa.int64(), "time_gaps": pa.int64(), "episodes": pa.int64(),
+             "accommodated": pa.bool_(), "latched": pa.bool_()}
+    fields = [pa.field(c, types.get(c, pa.int64() if c.endswith("_episodes")
+                                    else pa.float64())) for c in cols]
+    meta = {k: v for k, v in doc.items() if k not in ("files", "failed")}
+    schema = pa.schema(fields, metadata={"sfdia": json.dumps(jsonable(meta))})
+    pq.write_table(pa.Table.from_pylist([{c: r.get(c) for c in cols} for r in rows],
+                                        schema=schema), tmp)
+
+
 def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
-    """Write the summary atomically: ``.json`` (strict JSON) or ``.csv`` (one row per episode)."""
-    from sfdia.io.atomic import write_text_atomic
+    """Write the summary atomically: ``.json`` (strict JSON), ``.csv`` (one row per episode) or
+    ``.parquet`` (one row per log, :func:`summary_rows`; the rest of the document as JSON in
+    the schema metadata ``sfdia``)."""
+    from sfdia.io.atomic import atomic_path, write_text_atomic
 
     p = Path(path)
     suf = p.suffix.lower()
@@ -562,15 +655,21 @@ def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
         text = json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
     elif suf == ".csv":
         text = summary_csv(doc)
+    elif suf == ".parquet":
+        with atomic_path(p) as tmp:
+            _summary_parquet(doc, tmp)
+        return p
     else:
-        raise DataError(f"{p}: summary file type {p.suffix or '(none)'!r}; allowed: .json, .csv")
+        raise DataError(f"{p}: summary file type {p.suffix or '(none)'!r}; allowed: "
+                        f"{', '.join(SUMMARY_SUFFIXES)}")
     write_text_atomic(p, text)
     return p
 
 
 __all__ = [
-    "CAN_SUFFIXES", "EPISODE_FIELDS", "FORMAT", "LOG_SUFFIXES", "TABLE_SUFFIXES", "Validated",
-    "build_summary", "check_sensors", "episode_fmi", "episode_threshold", "invalid_mask",
-    "model_identity", "read_log", "run_recording", "summary_csv", "validate_table",
+    "CAN_SUFFIXES", "EPISODE_FIELDS", "FORMAT", "LOG_SUFFIXES", "SUMMARY_SUFFIXES",
+    "TABLE_SUFFIXES", "Validated", "build_summary", "check_sensors", "episode_fmi",
+    "episode_threshold", "invalid_mask", "model_identity", "read_log", "run_recording",
+    "summary_csv", "summary_rows", "validate_table",
     "write_summary",
 ]

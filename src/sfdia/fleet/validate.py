@@ -1,0 +1,217 @@
+"""``sfdia validate`` as tasks of the execution layer (:mod:`sfdia.fleet.executor`).
+
+A task is one log, or with ``carry`` (``--by-vehicle``) the logs of one vehicle in time order:
+one scheme runs them one after the other, restarted between them as a new trip of the same
+engine (:meth:`sfdia.scheme.Scheme.restart`), so what online learning taught it carries over.
+Every log's table is written atomically by :func:`sfdia.evaluation.apply.validate_file`, with a
+record in its metadata (``validate_job``): the SHA-256 of the input's content, a key over
+everything that decides the output (input content, model, settings, rate, configuration,
+options; with ``carry`` also the key of the vehicle's previous log) and the log's summary.
+``--resume`` keeps an output whose record has the same key and reads its summary back instead
+of validating the log again.
+
+Everything a task needs travels with it (:class:`ValidateSpec`, :class:`LogJob`: paths and
+small settings); the model is loaded once per worker process from ``model_dir`` (a shared file
+system on a real cluster, ``docs/fleet.md``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sfdia.errors import SfdiaError
+from sfdia.scheme import Model, SchemeSettings
+from sfdia.signals import SensorConfig
+
+#: Version of the ``validate_job`` record (a change of it invalidates every record for --resume).
+RECORD_FORMAT = "sfdia-validate-job/1"
+
+_MODELS: dict[tuple[str, str], Model] = {}
+
+
+@dataclass(frozen=True)
+class ValidateSpec:
+    """What every task of one ``sfdia validate`` run shares."""
+
+    model_dir: str
+    model_info: dict[str, Any]
+    config: SensorConfig
+    rate_hz: float
+    settings: SchemeSettings | None = None
+    channel: str | None = None
+    source_address: int | None = None
+    hygiene: bool = False
+    resume: bool = False
+    carry: bool = False
+
+
+@dataclass(frozen=True)
+class LogJob:
+    """One log: its place in the command line, where it is and where its outputs go."""
+
+    index: int
+    log: Path
+    output: Path
+    plots: Path | None = None
+    vehicle: str | None = None
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's content."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def remember_model(spec: ValidateSpec, model: Model) -> None:
+    """Use ``model`` (already loaded) for the tasks of ``spec`` run in this process."""
+    _MODELS[(spec.model_dir, spec.model_info["sha256"])] = model
+
+
+def model_of(spec: ValidateSpec) -> Model:
+    """The model of ``spec``, loaded once per process (keyed by path and content hash)."""
+    key = (spec.model_dir, spec.model_info["sha256"])
+    if key not in _MODELS:
+        from sfdia.training import load_model
+
+        _MODELS[key] = load_model(spec.model_dir)
+    return _MODELS[key]
+
+
+def warmup(spec: ValidateSpec) -> None:
+    """Load the model and run its compiled scheme over a few samples (numba's kernels loaded
+    from their cache), so a worker's first log does not pay it."""
+    import numpy as np
+
+    from sfdia.scheme import Scheme
+
+    model = model_of(spec)
+    cfg = model.config
+    mid = np.array([(s.lo + s.hi) / 2 if np.isfinite(s.lo + s.hi) else 0.0 for s in cfg])
+    n = 20
+    Scheme(model, spec.settings, rate_hz=spec.rate_hz).run(
+        np.tile(mid, (n, 1)), np.arange(n) / spec.rate_hz)
+
+
+def _key(spec: ValidateSpec, job: LogJob, input_sha: str, prev: str | None) -> str:
+    from sfdia import __version__
+    from sfdia.signals import config_to_toml
+
+    model = model_of(spec)
+    st = spec.settings or model.settings
+    doc = {"format": RECORD_FORMAT, "sfdia": __version__, "input_sha256": input_sha,
+           "model_sha256": spec.model_info["sha256"], "settings": st.to_dict(),
+           "rate_hz": spec.rate_hz, "config": config_to_toml(spec.config),
+           "channel": spec.channel, "source_address": spec.source_address,
+           "hygiene": spec.hygiene, "plots": None if job.plots is None else str(job.plots),
+           "output": str(job.output), "previous": prev}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def output_record(path: str | Path) -> dict[str, Any] | None:
+    """The ``validate_job`` record of a validated table (None: none, or unreadable). Parquet and
+    CSV are read from their header only."""
+    p = Path(path)
+    try:
+        if not p.is_file():
+            return None
+        suf = p.suffix.lower()
+        if suf in (".parquet", ".pq"):
+            import pyarrow.parquet as pq
+
+            md = pq.read_schema(p).metadata or {}
+            meta = json.loads(md.get(b"sfdia", b"{}")).get("meta", {})
+        elif suf == ".csv":
+            meta = {}
+            with open(p, encoding="utf-8") as fh:
+                for line in fh:
+                    if not line.startswith("#"):
+                        break
+                    if line.startswith("# meta.validate_job:"):
+                        meta["validate_job"] = json.loads(line.split(":", 1)[1])
+        else:
+            from sfdia.io.formats import read_table
+
+            meta = read_table(p).meta
+        rec = meta.get("validate_job")
+        return rec if isinstance(rec, dict) else None
+    except Exception:  # an output we cannot read is simply made again
+        return None
+
+
+def validate_logs(spec: ValidateSpec, jobs: tuple[LogJob, ...]) -> list[dict[str, Any]]:
+    """One task: validate ``jobs`` (one log, or with ``spec.carry`` one vehicle's logs in
+    order). Returns one result per log: ``{"index", "status": "ok" | "resumed" | "failed",
+    "summary" | "error"}``; a log that fails does not stop the others (a carried scheme goes on
+    from the state it had)."""
+    from sfdia.evaluation.apply import FileJob, validate_file
+    from sfdia.scheme import Scheme
+
+    model = model_of(spec)
+    keys: list[str | None] = []
+    shas: list[str | None] = []
+    prev: str | None = None
+    for job in jobs:
+        try:
+            sha = file_sha256(job.log)
+        except OSError as exc:
+            sha = None
+            prev = f"unreadable:{exc}"
+        shas.append(sha)
+        keys.append(None if sha is None else _key(spec, job, sha, prev if spec.carry else None))
+        prev = keys[-1]
+    if spec.resume:
+        kept = [_resumed(job, k) for job, k in zip(jobs, keys, strict=True)]
+        if spec.carry and any(r is None for r in kept):
+            # a vehicle's state runs through all its logs: all of them again, or none
+            kept = [None] * len(jobs)
+    else:
+        kept = [None] * len(jobs)
+    scheme = (Scheme(model, spec.settings or model.settings, rate_hz=spec.rate_hz)
+              if spec.carry else None)
+    ran = False
+    out: list[dict[str, Any]] = []
+    for i, job in enumerate(jobs):
+        if kept[i] is not None:
+            s = kept[i]
+            if job.vehicle is not None:
+                s["vehicle"] = job.vehicle
+            out.append({"index": job.index, "status": "resumed", "summary": s})
+            continue
+        rec = None if shas[i] is None else {"format": RECORD_FORMAT, "key": keys[i],
+                                            "input_sha256": shas[i]}
+        try:
+            s = validate_file(model, FileJob(job.log, job.output, job.plots),
+                              config=spec.config, rate_hz=spec.rate_hz, settings=spec.settings,
+                              channel=spec.channel, source_address=spec.source_address,
+                              hygiene=spec.hygiene, model_info=spec.model_info, scheme=scheme,
+                              continued=ran, record=rec)
+        except SfdiaError as exc:
+            out.append({"index": job.index, "status": "failed", "error": str(exc),
+                        "exception": exc})
+            continue
+        ran = scheme is not None  # the next log of the vehicle goes on from this one's state
+        if job.vehicle is not None:
+            s["vehicle"] = job.vehicle
+        out.append({"index": job.index, "status": "ok", "summary": s})
+    return out
+
+
+def _resumed(job: LogJob, key: str | None) -> dict[str, Any] | None:
+    if key is None:
+        return None
+    rec = output_record(job.output)
+    if rec is None or rec.get("format") != RECORD_FORMAT or rec.get("key") != key:
+        return None
+    s = rec.get("summary")
+    return dict(s) if isinstance(s, dict) else None
+
+
+__all__ = ["RECORD_FORMAT", "LogJob", "ValidateSpec", "file_sha256", "model_of",
+           "output_record", "remember_model", "validate_logs", "warmup"]
