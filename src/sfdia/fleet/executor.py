@@ -27,6 +27,7 @@ import logging
 import os
 import traceback
 import uuid
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -234,9 +235,11 @@ def _local_cluster(workers: int) -> Iterator[Any]:
                           "distributed.scheduler.allowed-failures": 3,
                           "distributed.worker.daemon": False}), _quiet_dask():
         try:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR,
-                                   env=dict(WORKER_ENV))
+            with warnings.catch_warnings():  # "port 8787 in use": the HTTP server moves, fine
+                warnings.simplefilter("ignore", UserWarning)
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None,
+                                       silence_logs=logging.ERROR, env=dict(WORKER_ENV))
         except Exception as exc:  # no sockets, no processes allowed, ...
             raise ConfigError(f"--workers {workers}: cannot start a local Dask cluster "
                               f"({type(exc).__name__}: {exc})") from None
