@@ -1,0 +1,86 @@
+"""``sfdia validate`` in process vs on a local Dask cluster (``--workers N``): wall time of the
+same fleet of logs, and a check that the outputs are identical.
+
+    PYTHONPATH=src python benchmarks/bench_fleet.py --logs 40 --minutes 10 --workers 2
+
+Synthetic plant logs at 5 Hz and a small model trained on the same plant, in a temporary folder.
+The cluster's start (worker processes, imports, the compiled kernels loaded by the warm-up) is
+timed on its own and left out of the throughput: it is paid once per run, not per log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--logs", type=int, default=40)
+    ap.add_argument("--minutes", type=float, default=10.0, help="length of each log")
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args()
+
+    from sfdia.cli import main as cli
+    from sfdia.evaluation.apply import model_identity
+    from sfdia.fleet import executor
+    from sfdia.fleet.validate import LogJob, ValidateSpec, remember_model, validate_logs, warmup
+    from sfdia.io.formats import read_table, write_table
+    from sfdia.signals import config_to_toml
+    from sfdia.synthetic import synthetic_config, synthetic_table
+    from sfdia.training import load_model
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        (d / "cfg.toml").write_text(config_to_toml(synthetic_config()))
+        write_table(synthetic_table(1800, 5.0, seed=21), d / "train.parquet")
+        write_table(synthetic_table(600, 5.0, seed=22), d / "val.csv")
+        assert cli(["train", str(d / "train.parquet"), "--val", str(d / "val.csv"), "--config",
+                    str(d / "cfg.toml"), "--out", str(d / "model"), "--grid", "quick"]) == 0
+        assert cli(["tune", "--model", str(d / "model"), "--val", str(d / "val.csv")]) == 0
+        n = int(a.minutes * 60 * 5)
+        logs = []
+        for i in range(a.logs):
+            p = d / "logs" / f"log{i:04d}.parquet"
+            write_table(synthetic_table(n, 5.0, seed=1000 + i), p)
+            logs.append(p)
+        model = load_model(d / "model")
+        spec = ValidateSpec(str(d / "model"), model_identity(d / "model"), model.config,
+                            model.rate_hz)
+        remember_model(spec, model)
+        fn = functools.partial(validate_logs, spec)
+
+        def tasks(out: str):
+            return [(LogJob(i, p, d / out / f"{p.stem}.validated.parquet"),)
+                    for i, p in enumerate(logs)]
+
+        warmup(spec)
+        t0 = time.perf_counter()
+        with executor() as ex:
+            assert all(o.ok for o in ex.map_unordered(fn, tasks("a")))
+        t_in = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        with executor(workers=a.workers, warmup=functools.partial(warmup, spec)) as ex:
+            t_start = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            assert all(o.ok for o in ex.map_unordered(fn, tasks("b")))
+            t_run = time.perf_counter() - t1
+        same = all(read_table(d / "a" / f"{p.stem}.validated.parquet").frame.equals(
+            read_table(d / "b" / f"{p.stem}.validated.parquet").frame) for p in logs)
+
+    hours = a.logs * a.minutes / 60
+    print(f"{a.logs} logs of {a.minutes:g} min at 5 Hz ({hours:g} h of recording)")
+    print(f"in process        : {t_in:7.2f} s  ({a.logs / t_in:6.2f} logs/s, "
+          f"{hours * 3600 / t_in:7.0f} x real time)")
+    print(f"--workers {a.workers:<2}      : {t_run:7.2f} s  ({a.logs / t_run:6.2f} logs/s, "
+          f"{hours * 3600 / t_run:7.0f} x real time) + {t_start:.1f} s to start the cluster")
+    print(f"speed-up          : {t_in / t_run:.2f} x (with the start: {t_in / (t_run + t_start):.2f} x)")
+    print(f"outputs identical : {same}")
+
+
+if __name__ == "__main__":  # the workers are spawned: this module is imported again in each
+    main()
