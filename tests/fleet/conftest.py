@@ -4,6 +4,7 @@ tests skip, saying why, where Dask cannot start workers), a small trained model 
 from __future__ import annotations
 
 import logging
+import warnings
 
 import pytest
 
@@ -23,7 +24,9 @@ def cluster():
     from sfdia.fleet.executor import WORKER_ENV
 
     try:
-        with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+        with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}), \
+                warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # port 8787 taken: moved elsewhere
             lc = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                           dashboard_address=None, silence_logs=logging.ERROR,
                                           env=dict(WORKER_ENV))
