@@ -135,3 +135,21 @@ def test_population_options_that_cannot_combine_are_one_clear_error(tmp_path, ca
     assert main(["train", str(out), "--val", str(out), "--out", str(tmp_path / "m"),
                  "--no-tune", "--adapted"]) == 2
     assert not out.exists()
+
+
+def test_the_shipped_training_population_covers_the_envelope():
+    """examples/population_train.toml (README, docs/fleet-training.md): the nominal engine at
+    every edge of −10…40 °C × 70…101.3 kPa, hot and cold."""
+    import tomllib
+    from pathlib import Path
+
+    p = Path(__file__).resolve().parents[2] / "examples" / "population_train.toml"
+    pop = Population.from_dict(tomllib.loads(p.read_text(encoding="utf-8"))["population"])
+    runs = pop.runs()
+    assert len(runs) == 24 and {r.variant for r in runs} == {"nominal"}
+    assert pop.hours == pytest.approx(6.0)
+    seen = {(r.ambient_c, r.ambient_kpa) for r in runs}
+    for corner in ((-10.0, 70.0), (-10.0, 101.3), (40.0, 70.0), (40.0, 101.3)):
+        # a corner of the envelope, or its neighbour on the grid: every edge is in the data
+        assert any(abs(c - corner[0]) <= 10 and abs(k - corner[1]) <= 11.3 for c, k in seen)
+    assert {r.start for r in runs} == {"hot", "cold"}
