@@ -1,7 +1,7 @@
 """Models on a fleet of engines they never saw (issue "one model, many engines"): the table of
 docs/benchmarks.md, "A fleet of engines the models never saw".
 
-The fleet (:class:`sfdia.plant.population.Population` with ``spread_base`` 100: spread seeds no
+The fleet (:func:`sfdia.evaluation.fleet.evaluation_fleet`: spread seeds from 100, which no
 training population uses): ``--engines`` engines of the production spread, every third new, half
 aged or aged (the ``aged`` preset at 0, 0.5 and 1), each on a hot WHTC at 10 Hz of its own seed
 at a point of the ambient grid −10 / 5 / 25 / 40 °C × 70 / 85 / 101.3 kPa from a hot or a cold
@@ -28,23 +28,15 @@ import time
 from pathlib import Path
 
 from sfdia.demo.experiment import seed_mode_faults
-from sfdia.evaluation.fleet import FleetResult, evaluate_fleet
-from sfdia.plant.population import Population
+from sfdia.evaluation.fleet import (
+    EVAL_FLEET_AMBIENT_C,
+    EVAL_FLEET_AMBIENT_KPA,
+    FleetResult,
+    evaluate_fleet,
+    evaluation_fleet,
+)
 from sfdia.scheme import SchemeSettings
 from sfdia.training import load_model
-
-#: the evaluation fleet's spread seeds start here (training populations use 10 000 and up)
-SPREAD_BASE = 100
-AMBIENT_C = (-10.0, 5.0, 25.0, 40.0)
-AMBIENT_KPA = (70.0, 85.0, 101.3)
-
-
-def fleet(engines: int, seed: int, ambient_c: tuple[float, ...] = AMBIENT_C,
-          ambient_kpa: tuple[float, ...] = AMBIENT_KPA,
-          starts: tuple[str, ...] = ("hot", "cold")) -> Population:
-    return Population(engines=engines, cycle="whtc", run_s=1800.0, seed=seed,
-                      spread_base=SPREAD_BASE, ambient_c=ambient_c, ambient_kpa=ambient_kpa,
-                      starts=starts)
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -83,9 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="scheme setting override for every model (repeatable)")
     ap.add_argument("--no-faults", action="store_true", help="fault-free runs only")
-    ap.add_argument("--ambient-c", type=_floats, default=AMBIENT_C,
+    ap.add_argument("--ambient-c", type=_floats, default=EVAL_FLEET_AMBIENT_C,
                     help="ambient temperatures of the grid, comma-separated [degC]")
-    ap.add_argument("--ambient-kpa", type=_floats, default=AMBIENT_KPA,
+    ap.add_argument("--ambient-kpa", type=_floats, default=EVAL_FLEET_AMBIENT_KPA,
                     help="ambient pressures of the grid, comma-separated [kPa]")
     ap.add_argument("--starts", default="hot,cold", help="hot, cold or hot,cold")
     ap.add_argument("--history-s", type=float, action="append", default=None,
@@ -95,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from sfdia.cli.train import parse_settings
 
-    pop = fleet(args.engines, args.seed, args.ambient_c, args.ambient_kpa,
+    pop = evaluation_fleet(args.engines, args.seed, args.ambient_c, args.ambient_kpa,
                 tuple(args.starts.split(",")))
     sets = {} if args.no_faults else {"FM1": seed_mode_faults("FM1"),
                                       "FM2": seed_mode_faults("FM2")}

@@ -26,6 +26,25 @@ from sfdia.plant.population import Population, PopulationRun
 from sfdia.scheme import Model, SchemeSettings
 
 SCHEMA = "sfdia-fleet/1"
+#: the evaluation fleet's spread seeds start here (training populations use 10 000 and up)
+EVAL_FLEET_SPREAD_BASE = 100
+#: the evaluation fleet's ambient grid: wider than a training population's at both ends
+EVAL_FLEET_AMBIENT_C = (-10.0, 5.0, 25.0, 40.0)
+EVAL_FLEET_AMBIENT_KPA = (70.0, 85.0, 101.3)
+
+
+def evaluation_fleet(engines: int, seed: int,
+                     ambient_c: tuple[float, ...] = EVAL_FLEET_AMBIENT_C,
+                     ambient_kpa: tuple[float, ...] = EVAL_FLEET_AMBIENT_KPA,
+                     starts: tuple[str, ...] = ("hot", "cold"),
+                     run_s: float = 1800.0) -> Population:
+    """The fleet the models are evaluated on (benchmarks/fleet_study.py, ``sfdia demo --fleet``):
+    ``engines`` engines of the production spread with spread seeds no training population uses,
+    aging 0 / 0.5 / 1 in turn, each on a WHTC (``run_s`` of it) of its own seed at a point of the
+    ambient grid, from a hot or a cold start."""
+    return Population(engines=engines, cycle="whtc", run_s=run_s, seed=seed,
+                      spread_base=EVAL_FLEET_SPREAD_BASE, ambient_c=ambient_c,
+                      ambient_kpa=ambient_kpa, starts=starts)
 
 
 @dataclass
@@ -100,6 +119,26 @@ class FleetResult:
                     "wrongly_isolated": wrong.get(s, 0)}
                 for s, ds in per.items() for caught in [[d for d in ds if d is not None]]}
         return out
+
+    def dump(self) -> dict[str, Any]:
+        """Everything to rebuild this result with :meth:`load` (a cache: every run's whole
+        result, not only its row)."""
+        return {"population": self.population.to_dict(), "settings": self.settings.to_dict(),
+                "history_s": self.history_s, "seconds": self.seconds,
+                "fault_sets": {k: [f.to_dict() for f in v] for k, v in self.fault_sets.items()},
+                "cases": [{"run": asdict(c.run), "mode": c.mode, "result": c.result,
+                           "in_domain": c.in_domain} for c in self.cases]}
+
+    @classmethod
+    def load(cls, doc: Mapping[str, Any]) -> FleetResult:
+        from sfdia.faults import fault_from_dict
+
+        return cls(Population.from_dict(doc["population"]),
+                   SchemeSettings.from_dict(doc["settings"]),
+                   [FleetCase(PopulationRun(**c["run"]), c["mode"], c["result"],
+                              float(c["in_domain"])) for c in doc["cases"]],
+                   float(doc["seconds"]), float(doc["history_s"]),
+                   {k: [fault_from_dict(f) for f in v] for k, v in doc["fault_sets"].items()})
 
     def document(self, model_path: str | None = None) -> dict[str, Any]:
         import platform
