@@ -24,13 +24,18 @@ def _default_cache() -> Path:
               help="Cache of generated data and trained models (default: ~/.cache/sfdia).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of every random thing.")
-def command(out_dir, quick, cache_dir, seed) -> None:
+@click.option("--fleet", is_flag=True,
+              help="Add the section 'A fleet of engines the model never saw' (a fleet model "
+                   "trained and calibrated on populations of engines, 20 engines × FM1/FM2 "
+                   "closed loop; well beyond the default run's 5 minutes; with --quick: 3 "
+                   "engines, short runs).")
+def command(out_dir, quick, cache_dir, seed, fleet) -> None:
     """Reproduce the seed's experiment on the built-in engine and write report.md / report.html."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from sfdia.demo import Demo, DemoConfig, failed_checks, summary_rows, write_report
 
-    cfg = DemoConfig.make(quick, seed)
+    cfg = DemoConfig.make(quick, seed, fleet=fleet)
     cache = Path(cache_dir) if cache_dir else _default_cache()
     # both folders are checked before the long run, not when the report is written at its end
     check_output(out_dir, "--out", directory=True)

@@ -22,6 +22,12 @@
    accommodation (seed Table 17 against Table 26), and — as in the seed's real-time test, one run
    per failure mode — FM1, FM2 and FM3 on BP, CT and FP at the seed's onsets and amplitudes, with
    accommodation, once per model.
+5. Opt-in (``sfdia demo --fleet``): a fleet of engines the models never saw. A *fleet* model
+   trained on the nominal engine at many ambient temperatures and calibrated on a population of
+   engines (production spread, aging, altitude; ``tune(..., adapted=True)``, guarded tracking),
+   and the *ours* test-cell model, closed loop on an evaluation fleet
+   (:func:`sfdia.evaluation.fleet.evaluation_fleet`): fault-free, FM1 and FM2 per engine, on the
+   engine's first trip and (fleet model) after some fault-free service.
 """
 
 from __future__ import annotations
@@ -40,11 +46,13 @@ import numpy as np
 
 from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
+from sfdia.evaluation.fleet import FleetResult, evaluate_fleet, evaluation_fleet
 from sfdia.evaluation.pipeline import engine_block, run_plant
 from sfdia.evaluation.results import build_result
 from sfdia.faults import Fault
 from sfdia.io.formats import read_table, write_table
 from sfdia.io.table import Table
+from sfdia.plant.population import Population
 from sfdia.scheme import Feature, Model, SchemeSettings, SchemeTrace
 from sfdia.signals import load_config
 from sfdia.training import SearchGrid, TrainResult, load_model, save_model, train, tune
@@ -64,12 +72,36 @@ class DemoConfig:
     ambient_kpa: float = 101.3
     # load history at three time scales: coolant and oil temperatures integrate the heat input
     features: tuple[str, ...] = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s")
+    #: the opt-in fleet stage (module docstring, 5.): it costs far more than the 5-minute budget
+    fleet: bool = False
 
     @classmethod
-    def make(cls, quick: bool, seed: int = 0) -> DemoConfig:
+    def make(cls, quick: bool, seed: int = 0, fleet: bool = False) -> DemoConfig:
         if quick:
-            return cls(quick=True, seed=seed, test_s=800.0)
-        return cls(seed=seed)
+            return cls(quick=True, seed=seed, test_s=800.0, fleet=fleet)
+        return cls(seed=seed, fleet=fleet)
+
+    def fleet_populations(self) -> dict[str, Population]:
+        """The fleet stage's populations: ``training`` (the nominal engine, hot and cold, at six
+        ambient temperatures in the test cell's pressure), ``validation`` (the fleet's
+        distribution: spread, aging, altitude; the adapted calibration's data) and
+        ``evaluation`` (engines of spread seeds no training population uses, a wider grid)."""
+        n_tr, n_va, run_s = (4, 3, 300.0) if self.quick else (12, 8, 1080.0)
+        return {
+            "training": Population(engines=n_tr, run_s=run_s, seed=self.seed, spread=False,
+                                   aging=(0.0,), ambient_kpa=(101.3,),
+                                   ambient_c=(-10.0, 0.0, 10.0, 20.0, 30.0, 40.0)),
+            "validation": Population(engines=n_va, run_s=run_s, seed=self.seed + 1),
+            # quick: 800 s still hold every FM1 and FM2 onset (the last at 600 s) and the ramp
+            "evaluation": evaluation_fleet(3 if self.quick else 20,
+                                           self.seed + FLEET_EVAL_SEED_OFFSET,
+                                           run_s=800.0 if self.quick else 1800.0),
+        }
+
+    @property
+    def fleet_history_s(self) -> float:
+        """Fault-free service before each run of the fleet model *in service*."""
+        return 300.0 if self.quick else 1800.0
 
     def grid(self) -> SearchGrid:
         if self.quick:
@@ -85,6 +117,19 @@ OURS_SELECT = "detection"
 OURS_TARGET_HOURS = 10.0
 #: commissioning stretch of the aged-engine run (the WHTC's urban part, after the warm-up)
 AGED_COMMISSION_S = 300.0
+#: the evaluation fleet's seed, offset from the demo's (7: benchmarks/fleet_study.py's default)
+FLEET_EVAL_SEED_OFFSET = 7
+#: the fleet model's prior "no correction", in seconds of samples: each engine is learned within
+#: minutes of service rather than the test-cell model's hours
+FLEET_TRACK_PRIOR_S = 600.0
+#: the fleet stage's studies: label → (model, in service?)
+#: the issue's targets for a fleet model: accommodation within these seconds of onset (and no
+#: false accommodation anywhere)
+FLEET_TARGET_DELAY_S = {"FM1": {"BP": 1.0, "CT": 5.0, "FP": 1.0},
+                        "FM2": {"BP": 30.0, "CT": 60.0, "FP": 30.0}}
+FLEET_STUDIES = {"ours (test cell), first trip": ("ours", False),
+                 "fleet, first trip": ("fleet", False),
+                 "fleet, in service": ("fleet", True)}
 
 
 def _code_hash(*packages: str) -> str:
@@ -139,6 +184,26 @@ class DemoResult:
     seconds: float = 0.0
     #: sensitivity sweeps: variant → sweep name → its ``sfdia-sweep/1`` document
     sweeps: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: the opt-in fleet stage (empty without ``--fleet``)
+    fleet: list[FleetStudy] = field(default_factory=list)
+    #: the fleet model (``--fleet``), and its adapted calibration's guards g per sensor
+    fleet_model: Model | None = None
+    fleet_guards: dict[str, float] = field(default_factory=dict)
+
+    def fleet_documents(self) -> dict[str, dict[str, Any]]:
+        """Label → the study's ``sfdia-fleet/1`` document."""
+        return {f.label: f.result.document(f.model_key) for f in self.fleet}
+
+
+@dataclass
+class FleetStudy:
+    """One model on the evaluation fleet, first trip or in service."""
+
+    label: str
+    model: str  # "ours" or "fleet"
+    model_key: str  # the cached model's folder name
+    result: FleetResult
+    cached: bool = False
 
 
 #: the models of the demo, in the order of the report's columns
@@ -345,8 +410,109 @@ class Demo:
         self.stages.append(Stage("experiment matrix", time.perf_counter() - t0, False,
                                  f"{len(plan)} closed-loop runs"))
         sweeps = self._sweeps(models)
+        fleet: list[FleetStudy] = []
+        fleet_model, guards = None, {}
+        if cfg.fleet:
+            fleet_model, guards = self._fleet_model()
+            fleet = self._fleet_studies({**models, "fleet": fleet_model})
         return DemoResult(cfg, self.stages, training, tuning, models, runs, baseline,
-                          time.perf_counter() - t_start, sweeps)
+                          time.perf_counter() - t_start, sweeps, fleet, fleet_model, guards)
+
+    # --- the fleet stage (--fleet) ---------------------------------------------------------------
+    def _population_table(self, name: str, pop: Population) -> Table:
+        from sfdia.plant.population import simulate_population
+
+        doc = {"population": pop.to_dict(), "rate_hz": self.cfg.data_rate_hz,
+               "sfdia": __version__, "plant": _code_hash()}
+        key = _key(doc)
+        path = self.cache / "data" / f"fleet-{name}-{key}.parquet"
+        t0 = time.perf_counter()
+        if path.exists():
+            tab = read_table(path)
+            cached, detail = True, str(path)
+        else:
+            tab = simulate_population(pop, self.cfg.data_rate_hz, progress=lambda d, n, lab:
+                                      self.progress(f"simulating fleet {name}", d, n))
+            write_table(tab, path)
+            cached, detail = False, (f"{pop.n_runs} runs, {pop.hours:.2f} h at "
+                                     f"{self.cfg.data_rate_hz:g} Hz")
+        tab.meta["cache_key"] = key
+        self.stages.append(Stage(f"data: fleet {name}", time.perf_counter() - t0, cached, detail))
+        return tab
+
+    def _fleet_model(self) -> tuple[Model, dict[str, float]]:
+        """The *fleet* model: our training on the training population, the adapted calibration
+        on the validation population, guarded tracking with a short prior."""
+        cfg = self.cfg
+        pops = cfg.fleet_populations()
+        tr = self._population_table("training", pops["training"])
+        va = self._population_table("validation", pops["validation"])
+        feats = [Feature.parse(f) for f in cfg.features]
+        grid = cfg.grid()
+        doc = {"variant": "fleet", "features": [f.name for f in feats], "grid": asdict(grid),
+               "train": tr.meta["cache_key"], "val": va.meta["cache_key"], "sfdia": __version__,
+               "code": _code_hash("plant", "scheme", "nets", "training"), "seed": cfg.seed,
+               "target_hours": OURS_TARGET_HOURS, "families": list(OURS_FAMILIES),
+               "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S}
+        path = self.cache / "models" / f"fleet-{_key(doc)}"
+        self.model_keys["fleet"] = path.name
+        t0 = time.perf_counter()
+        if (path / "manifest.json").exists():
+            model = load_model(path)
+            self.stages.append(Stage("model: fleet", time.perf_counter() - t0, True, str(path)))
+            return model, dict(model.training.get("fleet_guards", {}))
+        res = train(tr, va, load_config("hdde9"), rate_hz=cfg.data_rate_hz, features=feats,
+                    grid=grid, feature_search=True, families=OURS_FAMILIES, select=OURS_SELECT,
+                    settings=SchemeSettings.preset("unified"),
+                    progress=lambda d, n, lab: self.progress(f"training (fleet): {lab}", d, n))
+        model = res.model
+        tu = tune(model, va, method="ours", target_hours=OURS_TARGET_HOURS, adapted=True)
+        model.thresholds = tu.thresholds
+        model.settings = tu.guarded_settings(
+            model.settings.with_(track_prior_s=FLEET_TRACK_PRIOR_S))
+        model.training["fleet_guards"] = dict(tu.guards)
+        save_model(model, path)
+        self.stages.append(Stage("model: fleet", time.perf_counter() - t0, False,
+                                 f"{res.seconds:.1f} s search, adapted calibration"))
+        return model, dict(tu.guards)
+
+    def _fleet_studies(self, models: dict[str, Model]) -> list[FleetStudy]:
+        """:data:`FLEET_STUDIES` on the evaluation fleet, each cached by its model, fleet,
+        faults, history and the code."""
+        from sfdia.io.atomic import write_text_atomic
+        from sfdia.provenance import jsonable
+
+        cfg = self.cfg
+        pop = cfg.fleet_populations()["evaluation"]
+        sets = {m: seed_mode_faults(m) for m in ("FM1", "FM2")}
+        code = _code_hash("plant", "scheme", "nets", "evaluation", "faults")
+        out = []
+        t0 = time.perf_counter()
+        for label, (variant, in_service) in FLEET_STUDIES.items():
+            model = models[variant]
+            hist = cfg.fleet_history_s if in_service else 0.0
+            mkey = self.model_keys.get(variant, variant)
+            key = _key({"model": mkey, "population": pop.to_dict(),
+                        "faults": {k: [f.to_dict() for f in v] for k, v in sets.items()},
+                        "history_s": hist, "settings": model.settings.to_dict(),
+                        "rate_hz": cfg.run_rate_hz, "seed": cfg.seed, "sfdia": __version__,
+                        "code": code})
+            path = self.cache / "fleet" / f"{variant}-{key}.json"
+            if path.exists():
+                res = FleetResult.load(json.loads(path.read_text(encoding="utf-8")))
+                out.append(FleetStudy(label, variant, mkey, res, True))
+                continue
+            res = evaluate_fleet(model, model.settings, pop, sets, rate_hz=cfg.run_rate_hz,
+                                 fault_seed=cfg.seed, history_s=hist,
+                                 progress=lambda d, n, lab, x=label:
+                                 self.progress(f"fleet ({x})", d, n))
+            write_text_atomic(path, json.dumps(jsonable(res.dump()), allow_nan=False))
+            out.append(FleetStudy(label, variant, mkey, res))
+        cached = sum(f.cached for f in out)
+        self.stages.append(Stage("fleet evaluation", time.perf_counter() - t0, cached == len(out),
+                                 f"{len(out)} studies of {pop.engines} engines × "
+                                 f"{1 + len(sets)} runs ({cached} cached)"))
+        return out
 
     def _sweeps(self, models: dict[str, Model]) -> dict[str, dict[str, Any]]:
         """The sensitivity sweeps of :func:`sweep_specs` (open loop, one WHTC read once): variant
@@ -384,6 +550,31 @@ class Demo:
         self.stages.append(Stage("sensitivity sweeps", time.perf_counter() - t0, cached > 0,
                                  f"{n} open-loop cases on WHTC seed {plant['seed']}"))
         return out
+
+
+def fleet_targets(summary: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """(met, not met) against :data:`FLEET_TARGET_DELAY_S` and zero false accommodations, from
+    a :meth:`FleetResult.summary`: every delay target must hold on every engine (the maximum,
+    no miss)."""
+    met, unmet = [], []
+    for key, what in (("false_accommodations_nominal", "on the fault-free runs"),
+                      ("false_accommodations_fault_runs", "on the fault runs")):
+        n = summary[key]
+        (met if n == 0 else unmet).append(f"{n} false accommodation(s) {what} (target 0)")
+    for mode, per in FLEET_TARGET_DELAY_S.items():
+        for sensor, limit in per.items():
+            d = summary["delays"].get(mode, {}).get(sensor)
+            if d is None:
+                continue
+            if d["missed"]:
+                unmet.append(f"{mode} {sensor}: {d['missed']} of {d['cases']} never accommodated "
+                             f"(target ≤ {limit:g} s)")
+            elif d["max_s"] is not None and d["max_s"] > limit:
+                unmet.append(f"{mode} {sensor}: up to {d['max_s']:.2f} s (median "
+                             f"{d['median_s']:.2f} s; target ≤ {limit:g} s)")
+            else:
+                met.append(f"{mode} {sensor}: at most {d['max_s']:.2f} s (target ≤ {limit:g} s)")
+    return met, unmet
 
 
 def summary_rows(res: DemoResult) -> list[dict[str, Any]]:
