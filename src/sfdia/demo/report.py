@@ -17,7 +17,14 @@ import numpy as np
 
 from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
-from sfdia.demo.experiment import VARIANTS, DemoResult, failed_checks, summary_rows
+from sfdia.demo.experiment import (
+    FLEET_TARGET_DELAY_S,
+    VARIANTS,
+    DemoResult,
+    failed_checks,
+    fleet_targets,
+    summary_rows,
+)
 from sfdia.io.atomic import write_text_atomic
 
 
@@ -374,6 +381,154 @@ def _aged_section(res: DemoResult) -> str:
             + notes)
 
 
+FLEET_HEADING = "## A fleet of engines the model never saw"
+
+
+def _fleet_figure(res: DemoResult, path: Path) -> Path | None:
+    """False accommodations on each engine's fault-free run, one bar per study."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from sfdia.io.atomic import atomic_path
+
+    if not res.fleet:
+        return None
+    fig = Figure(figsize=(11, 3.6), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    n = len(res.fleet)
+    width = 0.8 / n
+    for k, st in enumerate(res.fleet):
+        rows = [r for r in st.result.rows() if r["mode"] == "nominal"]
+        x = np.array([r["engine"] for r in rows], dtype=float)
+        ax.bar(x + (k - (n - 1) / 2) * width, [r["false_accommodations"] for r in rows], width,
+               label=st.label)
+    ax.set_xlabel("engine of the evaluation fleet")
+    ax.set_ylabel("false accommodations\n(fault-free run)")
+    ax.yaxis.get_major_locator().set_params(integer=True)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def _fleet_section(res: DemoResult, fig_dir: Path, base: Path) -> str:
+    """The opt-in fleet stage (``sfdia demo --fleet``): totals and delays per study, what the
+    issue's targets say, and engine by engine the fleet model in service."""
+    if not res.fleet:
+        return ""
+    cfg = res.config
+    pops = cfg.fleet_populations()
+    ev, tr, va = pops["evaluation"], pops["training"], pops["validation"]
+    guards = ", ".join(f"{k} {v:.2f}" for k, v in res.fleet_guards.items()) or "—"
+    parts = [FLEET_HEADING,
+             f"The evaluation fleet: {ev.engines} engines of the built-in engine's production "
+             "spread (spread seeds no training population uses), new, half aged and aged in "
+             f"turn, each on a WHTC ({ev.run_s:g} s) of its own seed at {cfg.run_rate_hz:g} Hz, "
+             f"closed loop, at a point of the ambient grid "
+             f"{' / '.join(f'{v:g}' for v in ev.ambient_c)} °C × "
+             f"{' / '.join(f'{v:g}' for v in ev.ambient_kpa)} kPa from a hot or a cold start. "
+             "Every engine runs three times: fault-free, the seed's FM1 (BP, CT and FP steps) "
+             "and its FM2 (ramps), at the seed's onsets and amplitudes.",
+             "Two models. *ours (test cell)*: the model of the sections above, trained and "
+             "calibrated on one hot engine at one ambient, with its own settings. *fleet*: the "
+             f"same training (features, families, search) on {tr.engines} runs of "
+             f"{tr.run_s:g} s of the nominal engine at "
+             f"{' / '.join(f'{v:g}' for v in tr.ambient_c)} °C, hot and cold, and the adapted "
+             f"calibration on a population of {va.engines} other engines (production spread, "
+             f"aging, {' / '.join(f'{v:g}' for v in va.ambient_kpa)} kPa; "
+             "`tune(..., adapted=True)`), with guarded tracking. *First trip*: the scheme meets "
+             "the engine fresh at the run's start; *in service*: it has first driven this engine "
+             f"fault-free for {cfg.fleet_history_s:g} s (another cycle seed, the same ambient) "
+             "and starts the run as a new trip, keeping what it learned (`Scheme.restart`).",
+             "Guarded tracking (docs/scheme.md, `track_guard`): an engine the model never saw "
+             "reads off its estimates everywhere, and thresholds tight enough for the training "
+             "engine would reject every sample its correction could learn from. Each sensor's "
+             "thresholds are widened by w = 1 + (g − 1)·u, u the correction's standard error "
+             "relative to its prior one: g at the start, falling towards 1 as the correction "
+             "learns the engine. The thresholds come from each validation engine's residual "
+             "after its own affine correction, g from what the uncorrected residuals would need "
+             f"(this run's g: {guards}; prior of the correction {_fleet_prior(res)} s of samples). "
+             "The price: a failure on a first trip meets wide thresholds. "
+             "docs/fleet-training.md tells the whole story."]
+    rows, drows = [], []
+    for st in res.fleet:
+        s = st.result.summary()
+        rows.append([st.label, s["engines"], s["runs"], round(s["hours"], 2),
+                     s["false_accommodations_nominal"], s["false_accommodations_fault_runs"],
+                     s["engines_with_false_accommodations"], s["in_domain_min"]])
+        for mode, per in s["delays"].items():
+            for sensor, d in per.items():
+                limit = FLEET_TARGET_DELAY_S.get(mode, {}).get(sensor)
+                ok = (d["missed"] == 0 and d["max_s"] is not None and limit is not None
+                      and d["max_s"] <= limit)
+                drows.append([st.label, mode, sensor, d["median_s"], d["max_s"],
+                              f"{d['missed']} of {d['cases']}", d["wrongly_isolated"],
+                              limit, "met" if ok else "not met"])
+    parts.append("Totals per model and condition (false accommodations: an episode outside a "
+                 "fault's window or on another sensor; in-domain share: samples with every "
+                 "sensor inside the model's training range, the least of any run):\n\n"
+                 + _table(["model, condition", "engines", "runs", "hours",
+                           "false acc., fault-free runs", "false acc., fault runs",
+                           "engines with any", "least in-domain share"], rows))
+    parts.append("Accommodation delays (s from onset) over the fleet, against the issue's "
+                 "targets (met: every engine within the target, none missed):\n\n"
+                 + _table(["model, condition", "fault", "sensor", "median s", "max s", "missed",
+                           "wrongly isolated", "target s", "target"], drows))
+    verdict = []
+    for st in res.fleet:
+        met, unmet = fleet_targets(st.result.summary())
+        verdict.append(f"- {st.label}: " + ("every target met" if not unmet else
+                       "NOT MET: " + "; ".join(unmet))
+                       + (f". Met: {'; '.join(met)}" if met and unmet else ""))
+    parts.append("The issue's targets (0 false accommodations; FM1 ≤ 1 s on BP and FP, ≤ 5 s "
+                 "on CT; FM2 ≤ 30 s on BP and FP, ≤ 60 s on CT), said plainly:\n\n"
+                 + "\n".join(verdict))
+    served = next((st for st in res.fleet if st.model == "fleet" and st.result.history_s > 0),
+                  None)
+    if served is not None:
+        parts.append(f"Engine by engine, *{served.label}*:\n\n"
+                     + _table(["engine", "variant", "ambient", "start", "in-domain share",
+                               "false acc., fault-free", "false acc., FM1 / FM2 runs",
+                               "FM1 BP s", "FM1 CT s", "FM1 FP s", "FM2 BP s", "FM2 CT s",
+                               "FM2 FP s"], fleet_engine_rows(served.result)))
+    p = _fleet_figure(res, fig_dir / "fleet_false_accommodations.png")
+    if p is not None:
+        parts.append(f"![False accommodations per engine, fault-free runs]"
+                     f"({p.relative_to(base).as_posix()})")
+    parts.append("Every run of every study, as `sfdia-fleet/1` documents: `fleet.json` beside "
+                 "this report.")
+    return "\n\n".join(parts)
+
+
+def _fleet_prior(res: DemoResult) -> str:
+    m = res.fleet_model
+    return "—" if m is None else f"{m.settings.track_prior_s:g}"
+
+
+def fleet_engine_rows(result: Any) -> list[list[Any]]:
+    """One row per run of a fleet study: the engine, where and how it started, its false
+    accommodations and its FM1 / FM2 delays per sensor."""
+    by: dict[int, dict[str, dict[str, Any]]] = {}
+    for r in result.rows():
+        by.setdefault(r["index"], {})[r["mode"]] = r
+    out = []
+    for _i, modes in sorted(by.items()):
+        nom = modes["nominal"]
+        fa = nom["false_accommodations"]
+        fa_cell = str(fa) + (f" ({', '.join(nom['false_sensors'])})" if fa else "")
+        row = [nom["engine"], nom["variant"], f"{nom['ambient_c']:g} °C, {nom['ambient_kpa']:g} kPa",
+               nom["start"], nom["in_domain"], fa_cell,
+               " / ".join(str(modes[m]["false_accommodations"]) if m in modes else "—"
+                          for m in ("FM1", "FM2"))]
+        for m in ("FM1", "FM2"):
+            for sensor in SEED.MONITORED:
+                row.append(modes.get(m, {}).get(f"{sensor}_accommodated_s"))
+        out.append(row)
+    return out
+
+
 def _verdict(res: DemoResult) -> str:
     lines = ["## Where we stand against the seed"]
     better, worse = [], []
@@ -426,7 +581,8 @@ def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
     sections = [_header(res), _verdict(res), _models_section(res), _tuning_section(res),
                 _accommodation_section(res), _rms_section(res),
                 _sensitivity_section(res, sweep_figs, out_dir), _engine_section(res),
-                _nominal_section(res), _aged_section(res)]
+                _nominal_section(res), _aged_section(res),
+                _fleet_section(res, out_dir / "figures", out_dir)]
     fig_md = "## Figures\n\n" + "\n\n".join(
         f"### {title}\n\n![{title}](figures/{p.name})" for title, p in figs)
     md = "\n\n".join([*(x for x in sections if x), fig_md]) + "\n"
@@ -434,6 +590,13 @@ def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
     write_text_atomic(md_path, md)
     html_path = out_dir / "report.html"
     write_text_atomic(html_path, _to_html(md, out_dir))
+    if res.fleet:
+        import json
+
+        from sfdia.provenance import jsonable
+
+        write_text_atomic(out_dir / "fleet.json",
+                          json.dumps(jsonable(res.fleet_documents()), indent=1, allow_nan=False))
     return md_path, html_path
 
 
