@@ -114,3 +114,68 @@ def test_sensitivity_section_has_every_model_and_a_clean_nominal_run(demo):
     cells = _table(grid, "Per cell")
     assert cells[1:] and all(r[5].split("/")[0] == r[5].split("/")[1] for r in cells[1:])
     assert all(r[8].split("/")[0] == r[8].split("/")[1] for r in cells[1:])
+
+
+def test_default_demo_has_no_fleet_section(demo):
+    from sfdia.demo.report import FLEET_HEADING
+
+    assert FLEET_HEADING not in (demo / "out" / "report.md").read_text()
+    assert not (demo / "out" / "fleet.json").exists()
+
+
+@pytest.fixture(scope="module")
+def fleet_demo(demo):
+    # the default quick demo's cache: only the matrix and the fleet stage run again
+    out = demo / "out-fleet"
+    rc = main(["demo", "--quick", "--fleet", "--out", str(out), "--cache", str(demo / "cache")])
+    assert rc == 0, "the demo's own checks failed"
+    return out
+
+
+def test_fleet_section_matches_the_fleet_results(fleet_demo):
+    import json
+
+    from sfdia.demo import DemoConfig
+    from sfdia.demo.experiment import FLEET_STUDIES
+    from sfdia.demo.report import FLEET_HEADING
+
+    md = (fleet_demo / "report.md").read_text()
+    assert FLEET_HEADING in md and FLEET_HEADING in (fleet_demo / "report.html").read_text() \
+        .replace("<h2>", "## ").replace("</h2>", "")
+    sec = md[md.index(FLEET_HEADING):]
+    docs = json.loads((fleet_demo / "fleet.json").read_text())
+    assert list(docs) == list(FLEET_STUDIES)
+    engines = DemoConfig.make(quick=True, fleet=True).fleet_populations()["evaluation"].engines
+    totals = {r[0]: r for r in _table(sec, "Totals per model")[1:]}
+    for label, doc in docs.items():
+        s, runs = doc["summary"], doc["runs"]
+        assert s["engines"] == engines and len(runs) == 3 * engines  # nominal, FM1, FM2
+        # the document's summary is its runs' (FleetResult.summary over the same cases)
+        nominal = [r for r in runs if r["mode"] == "nominal"]
+        assert s["false_accommodations_nominal"] == sum(r["false_accommodations"] for r in nominal)
+        row = totals[label]
+        assert int(row[1]) == engines and int(row[2]) == len(runs)
+        assert int(row[4]) == s["false_accommodations_nominal"]
+        assert int(row[5]) == s["false_accommodations_fault_runs"]
+        assert int(row[6]) == s["engines_with_false_accommodations"]
+        assert float(row[7]) == pytest.approx(s["in_domain_min"], abs=0.006)
+    delays = _table(sec, "Accommodation delays")
+    assert len(delays) - 1 == len(docs) * 2 * 3  # studies × FM1/FM2 × BP/CT/FP
+    for row in delays[1:]:
+        d = docs[row[0]]["summary"]["delays"][row[1]][row[2]]
+        for cell, v in ((row[3], d["median_s"]), (row[4], d["max_s"])):
+            assert (cell == "—") if v is None else float(cell) == pytest.approx(v, abs=0.006)
+        assert row[5] == f"{d['missed']} of {d['cases']}"
+        assert row[8] == ("met" if d["missed"] == 0 and d["max_s"] <= float(row[7]) else "not met")
+    served = next(k for k, (m, svc) in FLEET_STUDIES.items() if m == "fleet" and svc)
+    per_engine = _table(sec, "Engine by engine")
+    assert len(per_engine) - 1 == engines
+    runs = docs[served]["runs"]
+    for row in per_engine[1:]:
+        fm1 = next(r for r in runs if r["engine"] == int(row[0]) and r["mode"] == "FM1")
+        nom = next(r for r in runs if r["engine"] == int(row[0]) and r["mode"] == "nominal")
+        assert row[1] == nom["variant"] and row[3] == nom["start"]
+        assert int(row[5].split()[0]) == nom["false_accommodations"]
+        v = fm1["BP_accommodated_s"]
+        assert (row[7] == "—") if v is None else float(row[7]) == pytest.approx(v, abs=0.006)
+    assert (fleet_demo / "figures" / "fleet_false_accommodations.png").stat().st_size > 5_000

@@ -67,3 +67,23 @@ def test_in_domain_is_the_share_inside_the_training_ranges(small_hdde9_model):
     S[1, 0] = model.lo[0] - 1.0  # below the training range
     S[2, 3] = model.lo[3] + model.span[3] + 1.0  # above it
     assert in_domain(model, S) == pytest.approx(0.5)
+
+
+def test_dump_and_load_rebuild_the_same_result(fleet_result):
+    from sfdia.evaluation.fleet import FleetResult
+
+    _model, _pop, res = fleet_result
+    back = FleetResult.load(json.loads(json.dumps(res.dump())))
+    assert back.rows() == res.rows() and back.summary() == res.summary()
+    assert back.document("m") == res.document("m")
+
+
+def test_the_evaluation_fleet_keeps_apart_from_training_populations():
+    from sfdia.evaluation.fleet import EVAL_FLEET_SPREAD_BASE, evaluation_fleet
+    from sfdia.plant.population import EVAL_SPREAD_BASE
+
+    pop = evaluation_fleet(5, 7, run_s=600.0)
+    assert EVAL_FLEET_SPREAD_BASE + pop.engines <= EVAL_SPREAD_BASE
+    runs = pop.runs()
+    assert [r.variant.split("random:")[1] for r in runs] == [str(100 + e) for e in range(5)]
+    assert {r.duration_s for r in runs} == {600.0} and {r.cycle for r in runs} == {"whtc"}
