@@ -473,7 +473,12 @@ def _fleet_section(res: DemoResult, fig_dir: Path, base: Path) -> str:
                            "false acc., fault-free runs", "false acc., fault runs",
                            "engines with any", "least in-domain share"], rows))
     parts.append("Accommodation delays (s from onset) over the fleet, against the issue's "
-                 "targets (met: every engine within the target, none missed):\n\n"
+                 "targets (met: every engine within the target, none missed). A delay of 0 s: "
+                 "the sensor was already being accommodated at the onset, a false episode "
+                 "still running; wrongly isolated: another sensor was accommodated in the "
+                 "fault's window too"
+                 + (" — quick mode: a tiny fleet and little data, the numbers say little"
+                    if cfg.quick else "") + ":\n\n"
                  + _table(["model, condition", "fault", "sensor", "median s", "max s", "missed",
                            "wrongly isolated", "target s", "target"], drows))
     verdict = []

@@ -136,7 +136,8 @@ class FleetResult:
         return cls(Population.from_dict(doc["population"]),
                    SchemeSettings.from_dict(doc["settings"]),
                    [FleetCase(PopulationRun(**c["run"]), c["mode"], c["result"],
-                              float(c["in_domain"])) for c in doc["cases"]],
+                              float("nan") if c["in_domain"] is None else float(c["in_domain"]))
+                    for c in doc["cases"]],
                    float(doc["seconds"]), float(doc["history_s"]),
                    {k: [fault_from_dict(f) for f in v] for k, v in doc["fault_sets"].items()})
 
