@@ -88,10 +88,18 @@ def test_estimators_and_thresholds_are_sensible(demo):
         assert all(v > 0 for v in nums)
 
 
-def test_second_run_uses_the_cache(demo):
-    rc = main(["demo", "--quick", "--out", str(demo / "out2"), "--cache", str(demo / "cache")])
-    assert rc == 0
-    md = (demo / "out2" / "report.md").read_text()
+@pytest.fixture(scope="module")
+def second_run(demo):
+    """A second quick run on the first one's cache, with the fleet section on: everything the
+    first run made is taken from the cache, only the matrix and the fleet stage run."""
+    out = demo / "out2"
+    rc = main(["demo", "--quick", "--fleet", "--out", str(out), "--cache", str(demo / "cache")])
+    assert rc == 0, "the demo's own checks failed"
+    return out
+
+
+def test_second_run_uses_the_cache(demo, second_run):
+    md = (second_run / "report.md").read_text()
     stages = _table(md, "| stage |")
     cached = {r[0]: r[2] for r in stages[1:]}
     assert cached["data: training"] == "cached" and cached["model: ours"] == "cached"
@@ -123,27 +131,18 @@ def test_default_demo_has_no_fleet_section(demo):
     assert not (demo / "out" / "fleet.json").exists()
 
 
-@pytest.fixture(scope="module")
-def fleet_demo(demo):
-    # the default quick demo's cache: only the matrix and the fleet stage run again
-    out = demo / "out-fleet"
-    rc = main(["demo", "--quick", "--fleet", "--out", str(out), "--cache", str(demo / "cache")])
-    assert rc == 0, "the demo's own checks failed"
-    return out
-
-
-def test_fleet_section_matches_the_fleet_results(fleet_demo):
+def test_fleet_section_matches_the_fleet_results(second_run):
     import json
 
     from sfdia.demo import DemoConfig
     from sfdia.demo.experiment import FLEET_STUDIES
     from sfdia.demo.report import FLEET_HEADING
 
-    md = (fleet_demo / "report.md").read_text()
-    assert FLEET_HEADING in md and FLEET_HEADING in (fleet_demo / "report.html").read_text() \
-        .replace("<h2>", "## ").replace("</h2>", "")
+    md = (second_run / "report.md").read_text()
+    assert FLEET_HEADING in md
+    assert f"<h2>{FLEET_HEADING.removeprefix('## ')}</h2>" in (second_run / "report.html").read_text()
     sec = md[md.index(FLEET_HEADING):]
-    docs = json.loads((fleet_demo / "fleet.json").read_text())
+    docs = json.loads((second_run / "fleet.json").read_text())
     assert list(docs) == list(FLEET_STUDIES)
     engines = DemoConfig.make(quick=True, fleet=True).fleet_populations()["evaluation"].engines
     totals = {r[0]: r for r in _table(sec, "Totals per model")[1:]}
@@ -178,4 +177,4 @@ def test_fleet_section_matches_the_fleet_results(fleet_demo):
         assert int(row[5].split()[0]) == nom["false_accommodations"]
         v = fm1["BP_accommodated_s"]
         assert (row[7] == "—") if v is None else float(row[7]) == pytest.approx(v, abs=0.006)
-    assert (fleet_demo / "figures" / "fleet_false_accommodations.png").stat().st_size > 5_000
+    assert (second_run / "figures" / "fleet_false_accommodations.png").stat().st_size > 5_000

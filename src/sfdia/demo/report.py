@@ -403,6 +403,8 @@ def _fleet_figure(res: DemoResult, path: Path) -> Path | None:
         x = np.array([r["engine"] for r in rows], dtype=float)
         ax.bar(x + (k - (n - 1) / 2) * width, [r["false_accommodations"] for r in rows], width,
                label=st.label)
+    engines = sorted({r["engine"] for st in res.fleet for r in st.result.rows()})
+    ax.set_xticks(engines)
     ax.set_xlabel("engine of the evaluation fleet")
     ax.set_ylabel("false accommodations\n(fault-free run)")
     ax.yaxis.get_major_locator().set_params(integer=True)
