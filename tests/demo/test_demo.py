@@ -107,8 +107,11 @@ def test_second_run_uses_the_cache(demo, second_run):
     # the cached models reproduce the first run's numbers exactly
     first = (demo / "out" / "report.md").read_text()
     assert _table(first, "## Time to accommodate") == _table(md, "## Time to accommodate")
-    sens = first[first.index("## Sensitivity"):first.index("## Engine")]
-    assert sens == md[md.index("## Sensitivity"):md.index("## Engine")]
+    def sensitivity(text: str) -> str:  # up to the next section (the second run adds one)
+        a = text.index("## Sensitivity")
+        return text[a:text.index("\n## ", a + 1)]
+
+    assert sensitivity(first) == sensitivity(md)
 
 
 def test_sensitivity_section_has_every_model_and_a_clean_nominal_run(demo):
