@@ -82,20 +82,25 @@ class DemoConfig:
         return cls(seed=seed, fleet=fleet)
 
     def fleet_populations(self) -> dict[str, Population]:
-        """The fleet stage's populations: ``training`` (the nominal engine, hot and cold, at six
-        ambient temperatures in the test cell's pressure), ``validation`` (the fleet's
+        """The fleet stage's populations: ``training`` (the nominal engine, hot and cold, over
+        the envelope: six ambient temperatures × four ambient pressures), ``validation`` (the fleet's
         distribution: spread, aging, altitude; the adapted calibration's data) and
         ``evaluation`` (engines of spread seeds no training population uses, a wider grid)."""
-        n_tr, n_va, run_s = (4, 3, 300.0) if self.quick else (12, 8, 1080.0)
+        # training: the nominal engine over the whole envelope (examples/population_train.toml)
+        n_tr, tr_s = (4, 300.0) if self.quick else (24, 900.0)
+        n_va, va_s = (3, 300.0) if self.quick else (8, 1080.0)
         return {
-            "training": Population(engines=n_tr, run_s=run_s, seed=self.seed, spread=False,
-                                   aging=(0.0,), ambient_kpa=(101.3,),
+            "training": Population(engines=n_tr, run_s=tr_s, seed=self.seed, spread=False,
+                                   aging=(0.0,), ambient_kpa=(70.0, 80.0, 90.0, 101.3),
                                    ambient_c=(-10.0, 0.0, 10.0, 20.0, 30.0, 40.0)),
-            "validation": Population(engines=n_va, run_s=run_s, seed=self.seed + 1),
-            # quick: 800 s still hold every FM1 and FM2 onset (the last at 600 s) and the ramp
+            "validation": Population(engines=n_va, run_s=va_s, seed=self.seed + 1),
+            # quick: 800 s still hold every FM1 and FM2 onset (the last at 600 s) and the ramp;
+            # engines of their own (spread seeds from FLEET_SPREAD_BASE): none of the design
+            # choices of the fleet model looked at them (benchmarks/fleet_study.py's fleet did)
             "evaluation": evaluation_fleet(3 if self.quick else 20,
                                            self.seed + FLEET_EVAL_SEED_OFFSET,
-                                           run_s=800.0 if self.quick else 1800.0),
+                                           run_s=800.0 if self.quick else 1800.0,
+                                           spread_base=FLEET_SPREAD_BASE),
         }
 
     @property
@@ -117,8 +122,13 @@ OURS_SELECT = "detection"
 OURS_TARGET_HOURS = 10.0
 #: commissioning stretch of the aged-engine run (the WHTC's urban part, after the warm-up)
 AGED_COMMISSION_S = 300.0
-#: the evaluation fleet's seed, offset from the demo's (7: benchmarks/fleet_study.py's default)
-FLEET_EVAL_SEED_OFFSET = 7
+#: the evaluation fleet's seed, offset from the demo's, and its engines' spread seeds: neither
+#: benchmarks/fleet_study.py's development fleet (seed 7, spread seeds from 100) nor a training
+#: population's
+FLEET_EVAL_SEED_OFFSET = 300
+FLEET_SPREAD_BASE = 500
+#: the fleet model's sensors: the seed's nine and the barometric pressure (docs/fleet-training.md)
+FLEET_CONFIG = "hdde10"
 #: the fleet model's prior "no correction", in seconds of samples: each engine is learned within
 #: minutes of service rather than the test-cell model's hours
 FLEET_TRACK_PRIOR_S = 600.0
@@ -453,7 +463,8 @@ class Demo:
                "train": tr.meta["cache_key"], "val": va.meta["cache_key"], "sfdia": __version__,
                "code": _code_hash("plant", "scheme", "nets", "training"), "seed": cfg.seed,
                "target_hours": OURS_TARGET_HOURS, "families": list(OURS_FAMILIES),
-               "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S}
+               "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S,
+               "config": FLEET_CONFIG}
         path = self.cache / "models" / f"fleet-{_key(doc)}"
         self.model_keys["fleet"] = path.name
         t0 = time.perf_counter()
@@ -461,7 +472,7 @@ class Demo:
             model = load_model(path)
             self.stages.append(Stage("model: fleet", time.perf_counter() - t0, True, str(path)))
             return model, dict(model.training.get("fleet_guards", {}))
-        res = train(tr, va, load_config("hdde9"), rate_hz=cfg.data_rate_hz, features=feats,
+        res = train(tr, va, load_config(FLEET_CONFIG), rate_hz=cfg.data_rate_hz, features=feats,
                     grid=grid, feature_search=True, families=OURS_FAMILIES, select=OURS_SELECT,
                     settings=SchemeSettings.preset("unified"),
                     progress=lambda d, n, lab: self.progress(f"training (fleet): {lab}", d, n))

@@ -37,13 +37,16 @@ def evaluation_fleet(engines: int, seed: int,
                      ambient_c: tuple[float, ...] = EVAL_FLEET_AMBIENT_C,
                      ambient_kpa: tuple[float, ...] = EVAL_FLEET_AMBIENT_KPA,
                      starts: tuple[str, ...] = ("hot", "cold"),
-                     run_s: float = 1800.0) -> Population:
+                     run_s: float = 1800.0,
+                     spread_base: int = EVAL_FLEET_SPREAD_BASE) -> Population:
     """The fleet the models are evaluated on (benchmarks/fleet_study.py, ``sfdia demo --fleet``):
     ``engines`` engines of the production spread with spread seeds no training population uses,
     aging 0 / 0.5 / 1 in turn, each on a WHTC (``run_s`` of it) of its own seed at a point of the
-    ambient grid, from a hot or a cold start."""
+    ambient grid, from a hot or a cold start. ``spread_base``: the engines' spread seeds
+    ``spread_base + e`` (below :data:`~sfdia.plant.population.SPREAD_BASE`, never a training
+    population's); the benchmark's development fleet uses the default, the demo its own."""
     return Population(engines=engines, cycle="whtc", run_s=run_s, seed=seed,
-                      spread_base=EVAL_FLEET_SPREAD_BASE, ambient_c=ambient_c,
+                      spread_base=spread_base, ambient_c=ambient_c,
                       ambient_kpa=ambient_kpa, starts=starts)
 
 
