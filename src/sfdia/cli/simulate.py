@@ -244,8 +244,10 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
     from sfdia.io.formats import write_table
 
     write_table(table, out)
+    which = (f"{pop.engines} engines" if pop.spread or any(a > 0 for a in pop.aging)
+             else "the nominal engine")
     console.print(
-        f"{out}: {pop.n_runs} runs of {pop.engines} engines, {pop.hours:.2f} h at {rate_hz:g} Hz "
+        f"{out}: {pop.n_runs} runs of {which}, {pop.hours:.2f} h at {rate_hz:g} Hz "
         f"({len(table)} samples) on the {pop.cycle} cycle, ambient {min(pop.ambient_c):g}…"
         f"{max(pop.ambient_c):g} °C and {min(pop.ambient_kpa):g}…{max(pop.ambient_kpa):g} kPa, "
         f"{'/'.join(pop.starts)} starts ({time.perf_counter() - t0:.1f} s)")
