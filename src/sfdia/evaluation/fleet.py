@@ -57,7 +57,7 @@ class FleetCase:
     run: PopulationRun
     mode: str  # "nominal" or the name of a fault set
     result: dict[str, Any]
-    in_domain: float  # share of samples with every sensor inside the model's validation range
+    in_domain: float  # share of samples with every sensor inside the model's training range
 
     def row(self) -> dict[str, Any]:
         r = self.result
