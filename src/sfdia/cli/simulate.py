@@ -30,6 +30,16 @@ OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
 MAX_SAMPLES = 10_000_000
 
 
+def _read_toml(p: Path, missing: str) -> dict:
+    """The TOML document of ``p``; one clear error (``missing`` when there is no such file)."""
+    if not p.is_file():
+        raise ConfigError(missing)
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+
+
 def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]:
     """(where, fault) from ``SENSOR:MODE:START[:AMPLITUDE][:k=v]`` shorthands or scenario TOML
     files; every fault's sensor is one of ``names``."""
@@ -41,12 +51,7 @@ def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]
     for s in specs:
         if s.lower().endswith(".toml"):
             p = Path(s)
-            if not p.is_file():
-                raise ConfigError(f"--fault {s}: no such scenario file")
-            try:
-                doc = tomllib.loads(p.read_text(encoding="utf-8"))
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-                raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+            doc = _read_toml(p, f"--fault {s}: no such scenario file")
             entries = doc.get("fault", [])
             if not isinstance(entries, list) or not entries:
                 raise ConfigError(f"{p}: no [[fault]] tables")
@@ -208,12 +213,7 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
     doc: dict = {}
     if spec.lower().endswith(".toml"):
         p = Path(spec)
-        if not p.is_file():
-            raise ConfigError(f"--population {spec}: no such file")
-        try:
-            full = tomllib.loads(p.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+        full = _read_toml(p, f"--population {spec}: no such file")
         if not isinstance(full.get("population"), dict):
             raise ConfigError(f"{p}: no [population] table")
         doc = dict(full["population"])
