@@ -181,3 +181,14 @@ def test_restart_keeps_what_the_engine_taught_and_starts_the_trip_afresh(synth_m
     # ... with the thresholds as tight as the correction has earned, not the full guard
     assert sch.widening()[SENSOR] <= w_before + 1e-9 < fresh.widening()[SENSOR]
     assert np.abs(a.R_slow[-100:, 0]).max() < np.abs(b.R_slow[-100:, 0]).max()
+
+
+@pytest.mark.parametrize("bad", [0.5, 0.0, -1.0, 101.0, float("nan"), "2", True])
+def test_a_bad_guard_is_one_clear_error(bad):
+    from sfdia.errors import ConfigError
+    from sfdia.scheme import SchemeSettings
+
+    with pytest.raises(ConfigError, match="track_guard"):
+        SchemeSettings(track_guard=bad)
+    with pytest.raises(ConfigError, match="track_guard"):
+        SchemeSettings(sensors={"PRES": {"track_guard": bad}})
