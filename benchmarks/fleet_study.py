@@ -7,7 +7,8 @@ aged or aged (the ``aged`` preset at 0, 0.5 and 1), each on a hot WHTC at 10 Hz 
 at a point of the ambient grid −10 / 5 / 25 / 40 °C × 70 / 85 / 101.3 kPa from a hot or a cold
 start, visited so that every point is used before any again. Every engine runs closed loop three
 times: fault-free, the seed's FM1 (BP, CT and FP steps of the seed's H at 200 / 300 / 400 s) and
-FM2 (ramps at 0.01·H/s from 400 / 400 / 600 s), each model with its own settings (``--set``
+FM2 (ramps at 0.01·H/s from 400 / 400 / 600 s; ``--faults`` adds FM2/10, the same drift at a
+tenth of the slope), each model with its own settings (``--set``
 overrides them, e.g. ``commission_s=300``). ``--history-s S`` (repeatable): the engine *in
 service*, the scheme having driven it fault-free for S seconds before each run
 (``Scheme.restart()`` between); 0 (default): its first trip.
@@ -39,6 +40,18 @@ from sfdia.evaluation.fleet import (
 )
 from sfdia.scheme import SchemeSettings
 from sfdia.training import load_model
+
+
+def fault_set(name: str) -> list:
+    """FM1, FM2 (the seed's, at its onsets and H) or FM2/10: the seed's drift at a tenth of its
+    slope (the ramp to H over 1000 s instead of 100 s)."""
+    import dataclasses
+
+    if name in ("FM1", "FM2"):
+        return seed_mode_faults(name)
+    if name == "FM2/10":
+        return [dataclasses.replace(f, ramp_s=10.0 * f.ramp_s) for f in seed_mode_faults("FM2")]
+    raise SystemExit(f"--faults: unknown fault set {name!r}; allowed: FM1, FM2, FM2/10")
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -77,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="scheme setting override for every model (repeatable)")
     ap.add_argument("--no-faults", action="store_true", help="fault-free runs only")
+    ap.add_argument("--faults", default="FM1,FM2",
+                    help="fault sets, comma-separated: FM1, FM2, FM2/10 (a tenth of the slope)")
     ap.add_argument("--ambient-c", type=_floats, default=EVAL_FLEET_AMBIENT_C,
                     help="ambient temperatures of the grid, comma-separated [degC]")
     ap.add_argument("--ambient-kpa", type=_floats, default=EVAL_FLEET_AMBIENT_KPA,
@@ -91,8 +106,7 @@ def main(argv: list[str] | None = None) -> int:
 
     pop = evaluation_fleet(args.engines, args.seed, args.ambient_c, args.ambient_kpa,
                 tuple(args.starts.split(",")))
-    sets = {} if args.no_faults else {"FM1": seed_mode_faults("FM1"),
-                                      "FM2": seed_mode_faults("FM2")}
+    sets = {} if args.no_faults else {k: fault_set(k) for k in args.faults.split(",")}
     docs = {}
     t0 = time.perf_counter()
     for path in args.model:
