@@ -479,7 +479,10 @@ def main(argv: list[str] | None = None) -> int:
     res["seconds"] = time.perf_counter() - t0
     print_tables(res)
     if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=1, default=float) + "\n")
+        # a temporary file renamed: an interrupted run leaves no half-written JSON
+        tmp = Path(a.json).with_name(Path(a.json).name + ".tmp")
+        tmp.write_text(json.dumps(res, indent=1, default=float) + "\n")
+        tmp.replace(a.json)
     return 0
 
 
