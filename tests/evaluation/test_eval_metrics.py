@@ -257,3 +257,28 @@ def test_a_sensor_accommodated_before_the_onset_is_no_catch(trace, true_values, 
     set_on(trace, "AE", "BP", 201.0, None)
     m2 = fault_metrics(trace, f, true_values)
     assert m2["accommodated_s"] == pytest.approx(1.0) and m2["pre_accommodated"] is False
+
+
+def test_false_accommodation_events_merge_flicker_of_one_sensor():
+    from sfdia.evaluation.metrics import merge_events
+
+    eps = [
+        {"sensor": "BP", "start_s": 100.0, "end_s": 101.0},
+        {"sensor": "BP", "start_s": 105.0, "end_s": 106.0},   # 4 s later: the same event
+        {"sensor": "BP", "start_s": 135.9, "end_s": 140.0},   # 29.9 s after 106: still the same
+        {"sensor": "BP", "start_s": 170.0, "end_s": 171.0},   # 30 s after 140: a new event
+        {"sensor": "CT", "start_s": 105.0, "end_s": None},    # another sensor: its own event
+        {"sensor": "CT", "start_s": 900.0, "end_s": 901.0},   # swallowed: CT never handed back
+    ]
+    assert merge_events(eps) == 3
+    assert merge_events(eps, gap_s=0.5) == 5
+    assert merge_events([]) == 0
+
+
+def test_run_metrics_reports_events_beside_episodes(trace, set_on):
+    for a in (20.0, 24.0, 28.0, 120.0):  # three flickers within 10 s, one far later
+        set_on(trace, "AE", "BP", a, a + 1.0)
+    set_on(trace, "AE", "CT", 22.0, 23.0)  # another sensor at the same time: its own event
+    m = run_metrics(trace, [], None)
+    assert len(m["false_accommodations"]) == 5
+    assert m["false_accommodation_events"] == 3

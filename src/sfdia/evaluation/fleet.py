@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from sfdia import __version__
+from sfdia.evaluation.metrics import merge_events
 from sfdia.evaluation.pipeline import run_plant
 from sfdia.evaluation.results import build_result
 from sfdia.faults import Fault
@@ -65,6 +66,7 @@ class FleetCase:
             **{k: v for k, v in asdict(self.run).items() if k != "duration_s"},
             "mode": self.mode, "hours": self.run.duration_s / 3600.0,
             "false_accommodations": len(r["false_accommodations"]),
+            "false_events": merge_events(r["false_accommodations"]),
             "false_sensors": sorted({f["sensor"] for f in r["false_accommodations"]}),
             "in_domain": self.in_domain,
         }
@@ -100,6 +102,11 @@ class FleetResult:
                                                 for c in nominal),
             "false_accommodations_fault_runs": sum(len(c.result["false_accommodations"])
                                                    for c in self.cases if c.mode != "nominal"),
+            # hand-back flicker merged (metrics.merge_events): what a driver or a DTC log sees
+            "false_events_nominal": sum(merge_events(c.result["false_accommodations"])
+                                        for c in nominal),
+            "false_events_fault_runs": sum(merge_events(c.result["false_accommodations"])
+                                           for c in self.cases if c.mode != "nominal"),
             "engines_with_false_accommodations": len({c.run.engine for c in self.cases
                                                       if c.result["false_accommodations"]}),
             "in_domain_min": min((c.in_domain for c in self.cases), default=float("nan")),

@@ -27,6 +27,10 @@ is counted as a false accommodation instead). For the whole run:
 * ``false_accommodations`` — episodes of a sensor starting outside every window of a fault *on that
   sensor* (a healthy sensor accommodated, including isolating the wrong sensor), each with
   ``during_fault_on``: the sensors with a fault whose window the episode overlaps;
+* ``false_accommodation_events`` (beyond the contract) — the same episodes of one sensor merged
+  when one starts less than :data:`EVENT_GAP_S` after the previous one ended: a sensor handed
+  back and re-accommodated within seconds (a residual hovering at its threshold) is one event to
+  the driver and one DTC, not many, so this is the count to compare fleets by;
 * ``isolation_matrix`` — faulted sensor → monitored sensor → number of faults on the first that saw
   the second accommodated in their window;
 * ``false_learning_stops`` — falling edges of the learning flag outside every fault window;
@@ -103,6 +107,28 @@ def episodes(t: np.ndarray, flag: np.ndarray) -> list[Episode]:
         Episode(_s(t[a]), None if b >= n else _s(t[b]), int(a), None if b >= n else int(b))
         for a, b in zip(starts, ends, strict=True)
     ]
+
+
+#: Episodes of one sensor closer than this (end of one to start of the next) are one event.
+EVENT_GAP_S = 30.0
+
+
+def merge_events(false_acc: Sequence[Mapping[str, Any]], gap_s: float = EVENT_GAP_S) -> int:
+    """Number of events in a list of false-accommodation episodes (``sensor``, ``start_s``,
+    ``end_s``): episodes of one sensor merge when the next starts within ``gap_s`` of the end
+    of the previous one (an episode still on, ``end_s`` None, swallows every later one)."""
+    by: dict[str, list[tuple[float, float]]] = {}
+    for e in false_acc:
+        end = math.inf if e["end_s"] is None else float(e["end_s"])
+        by.setdefault(str(e["sensor"]), []).append((float(e["start_s"]), end))
+    n = 0
+    for eps in by.values():
+        last_end = -math.inf
+        for a, b in sorted(eps):
+            if a - last_end >= gap_s:
+                n += 1
+            last_end = max(last_end, b)
+    return n
 
 
 #: Decimals kept for times in seconds: a microsecond, far below any sample time, and no float dust
@@ -340,6 +366,7 @@ def run_metrics(
         "isolation_matrix": isolation_matrix(faults, per_fault, trace.monitored),
         "false_accommodations": false_acc,
         "false_accommodations_per_hour": (len(false_acc) / nominal_h) if nominal_h > 0 else None,
+        "false_accommodation_events": merge_events(false_acc),
         "false_learning_stops": len(stops),
         "false_learning_stop_times_s": stops,
         "nominal_hours": nominal_h,
