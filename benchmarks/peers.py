@@ -65,6 +65,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 from scipy.signal import lfilter
 
 import peer_models as PM
+from sfdia.demo.experiment import DemoConfig
 from sfdia.errors import ConfigError, ModelError
 from sfdia.evaluation.metrics import rms_pct
 from sfdia.faults import Fault, inject
@@ -80,10 +81,9 @@ CFG = load_config("hdde9")
 NAMES = CFG.names
 MON = CFG.monitored
 TRUSTED = [n for n in NAMES if n not in MON]
-#: the demo's load history (sfdia.demo.experiment.DemoConfig.features), the inputs of the `ours`
-#: model's feature search
-HISTORY = tuple(Feature.parse(f) for f in ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s",
-                                            "RPM@lp120s"))
+#: the demo's history inputs (one owner: sfdia.demo.experiment.DemoConfig.features), the inputs
+#: of the `ours` model's feature search: every peer gets the same ones
+HISTORY = tuple(Feature.parse(f) for f in DemoConfig.features)
 DATA_RATE, TEST_RATE = 5.0, 10.0
 OMEGA_FAST, OMEGA_SLOW = 1.0, 0.3
 WARMUP_S = 30.0

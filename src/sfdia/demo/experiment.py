@@ -70,8 +70,15 @@ class DemoConfig:
     test_s: float | None = None  # None: the whole WHTC (1800 s)
     ambient_c: float = 25.0
     ambient_kpa: float = 101.3
-    # load history at three time scales: coolant and oil temperatures integrate the heat input
-    features: tuple[str, ...] = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s")
+    #: history inputs of the *ours* and *peer* models (each network's feature search keeps them
+    #: or not): load history at three time scales (coolant and oil temperatures integrate the
+    #: heat input), the oil temperature's recent history (the coolant's closest trusted
+    #: neighbour), and 1–3 s low-passes of the speeds, which with the raw speeds give a linear
+    #: estimator their rates of change: the fuel flow that sets FP and the transient heat input
+    #: follow the turbocharger's acceleration, not its speed (the BP, CT and FP thresholds fell
+    #: 0 / 27 / 34 % with them, docs/benchmarks.md)
+    features: tuple[str, ...] = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s",
+                                 "VTS@lp1s", "VTS@lp3s", "RPM@lp1s", "OT@lp30s", "OT@lp120s")
     #: the opt-in fleet stage (module docstring, 5.): it costs far more than the 5-minute budget
     fleet: bool = False
 
@@ -115,8 +122,14 @@ class DemoConfig:
                           lam=(0.3, 0.6, 1.0))
 
 
-#: the estimator families the *ours* model's networks choose from, and how (training.fit)
-OURS_FAMILIES = ("emran", "ridge", "poly2", "poly2+emran", "poly2+rbf")
+#: the estimator families the *ours* model's networks choose from, and how (training.fit): the
+#: polynomial families (the seed's pure EMRAN is the *seed* model's; plain ridge never won a
+#: network and a pure EMRAN search is the costliest part of the five-family search)
+OURS_FAMILIES = ("poly2", "poly2+emran", "poly2+rbf")
+#: the fleet model's history inputs and families: those its fleet study and evaluation were
+#: measured with (docs/fleet-training.md); the demo's newer ones are not yet measured on a fleet
+FLEET_FEATURES = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s")
+FLEET_FAMILIES = ("emran", "ridge", "poly2", "poly2+emran", "poly2+rbf")
 OURS_SELECT = "detection"
 #: nominal hours per expected false alarm for our calibration's extreme-value floor
 OURS_TARGET_HOURS = 10.0
@@ -457,12 +470,12 @@ class Demo:
         pops = cfg.fleet_populations()
         tr = self._population_table("training", pops["training"])
         va = self._population_table("validation", pops["validation"])
-        feats = [Feature.parse(f) for f in cfg.features]
+        feats = [Feature.parse(f) for f in FLEET_FEATURES]
         grid = cfg.grid()
         doc = {"variant": "fleet", "features": [f.name for f in feats], "grid": asdict(grid),
                "train": tr.meta["cache_key"], "val": va.meta["cache_key"], "sfdia": __version__,
                "code": _code_hash("plant", "scheme", "nets", "training"), "seed": cfg.seed,
-               "target_hours": OURS_TARGET_HOURS, "families": list(OURS_FAMILIES),
+               "target_hours": OURS_TARGET_HOURS, "families": list(FLEET_FAMILIES),
                "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S,
                "config": FLEET_CONFIG}
         path = self.cache / "models" / f"fleet-{_key(doc)}"
@@ -473,7 +486,7 @@ class Demo:
             self.stages.append(Stage("model: fleet", time.perf_counter() - t0, True, str(path)))
             return model, dict(model.training.get("fleet_guards", {}))
         res = train(tr, va, load_config(FLEET_CONFIG), rate_hz=cfg.data_rate_hz, features=feats,
-                    grid=grid, feature_search=True, families=OURS_FAMILIES, select=OURS_SELECT,
+                    grid=grid, feature_search=True, families=FLEET_FAMILIES, select=OURS_SELECT,
                     settings=SchemeSettings.preset("unified"),
                     progress=lambda d, n, lab: self.progress(f"training (fleet): {lab}", d, n))
         model = res.model
