@@ -2,8 +2,24 @@
 
 The scheme runs at a fixed sample time T (the seed's 0.2 s; any rate here). :func:`resample` puts a
 :class:`~sfdia.io.table.Table` on the grid ``t_k = t_0 + k / rate`` (``t_0`` = the first sample) by
-linear interpolation (``method="linear"``), zero-order hold (``"previous"``) or cell means for
-downsampling (``"mean"``: the average of the source samples in ``[t_k - T/2, t_k + T/2)``).
+one of these methods:
+
+* ``"cell"``: the mean over the output cell ``[t_k - T/2, t_k + T/2]`` of the source's linear
+  interpolation: the anti-alias step of decimation (a moving average of one output period, so a
+  component at the output rate and its multiples, which would alias onto zero frequency, is
+  removed, and one above the new Nyquist frequency is attenuated: by 10 → 5 Hz, 0.5 at 2.5 Hz,
+  0.1 at 4 Hz). It is centred on ``t_k`` (no delay), keeps a constant exactly and a linear signal
+  exactly, and the integral (so a step's mean over the record); for an integer ratio M with
+  regular samples it is the mean of the M + 1 samples of the cell, the two on its edges counted
+  half (10 → 5 Hz: weights 1/4, 1/2, 1/4), for a non-integer ratio or irregular samples the
+  same integral. At a time gap, a missing value or the ends of the record the cell shrinks
+  symmetrically about ``t_k`` (nothing from across a gap, still no delay).
+* ``"linear"``: linear interpolation (upsampling, or re-gridding at the same rate);
+* ``"previous"``: zero-order hold (the latest sample at or before ``t_k``);
+* ``"mean"``: the plain average of the source samples in ``[t_k - T/2, t_k + T/2)`` (downsampling
+  only; NaN when one of them is missing);
+* ``"auto"`` (the default): ``"cell"`` when the rate is below the source's (median interval),
+  ``"linear"`` otherwise.
 
 Gap and NaN policy (the same for every method):
 
@@ -35,8 +51,8 @@ from numba import njit
 from sfdia.errors import DataError
 from sfdia.io.table import Table
 
-Method = Literal["linear", "previous", "mean"]
-METHODS = ("linear", "previous", "mean")
+Method = Literal["auto", "cell", "linear", "previous", "mean"]
+METHODS = ("auto", "cell", "linear", "previous", "mean")
 
 # --- reasons a sample is not usable (bit flags, OR-ed) ---------------------------------------
 MISSING = 1 << 0
@@ -181,6 +197,84 @@ def _mean_channel(ts: np.ndarray, x: np.ndarray, grid: np.ndarray, dt: float,
         out[k] = s / cnt if (cnt > 0 and not bad) else np.nan
 
 
+@njit(cache=True)
+def _cell_channel(ts: np.ndarray, x: np.ndarray, grid: np.ndarray, dt: float, gap_s: float,
+                  bridge_s: float, eps: float, out: np.ndarray, bridged: np.ndarray) -> None:
+    """Mean over each output cell [t_k - dt/2, t_k + dt/2] of the linear interpolation of the
+    valid samples (see :func:`resample`, method ``"cell"``); the cell shrinks symmetrically at a
+    time gap or missing value, NaN where linear interpolation would give none."""
+    v = np.flatnonzero(np.isfinite(x))
+    nv = v.size
+    if nv == 0:
+        out[:] = np.nan
+        return
+    tv = ts[v]
+    xv = x[v]
+    # segment p joins valid samples p and p + 1: usable (normal or bridged) or a break
+    ok = np.zeros(max(nv - 1, 0), np.bool_)
+    br = np.zeros(max(nv - 1, 0), np.bool_)
+    for p in range(nv - 1):
+        span = tv[p + 1] - tv[p]
+        normal = v[p + 1] == v[p] + 1 and span <= gap_s
+        ok[p] = normal or span <= bridge_s
+        br[p] = ok[p] and not normal
+    # the run of usable segments each valid sample belongs to: [tv[lo[p]], tv[hi[p]]]
+    lo = np.empty(nv, np.int64)
+    hi = np.empty(nv, np.int64)
+    lo[0] = 0
+    for p in range(1, nv):
+        lo[p] = lo[p - 1] if ok[p - 1] else p
+    hi[nv - 1] = nv - 1
+    for p in range(nv - 2, -1, -1):
+        hi[p] = hi[p + 1] if ok[p] else p
+    j = 0
+    for k in range(grid.size):
+        tk = grid[k]
+        while j + 1 < nv and tv[j + 1] <= tk + eps:
+            j += 1
+        if abs(tv[j] - tk) <= eps:
+            c = j  # on a valid sample
+        elif j + 1 < nv and abs(tv[j + 1] - tk) <= eps:
+            c = j + 1
+        elif tv[j] < tk and j + 1 < nv and ok[j]:
+            c = -1  # inside usable segment j
+        else:
+            out[k] = np.nan  # before the first, after the last, or in a break
+            continue
+        p0 = c if c >= 0 else j
+        rs, re = tv[lo[p0]], tv[hi[p0]]
+        h = min(0.5 * dt, tk - rs, re - tk)
+        if c >= 0 and h <= eps:
+            out[k] = xv[c]
+            continue
+        ref = xv[c] if c >= 0 else xv[j]
+        a, b = tk - h, tk + h
+        # the first segment reaching into [a, b]
+        q = p0
+        while q > lo[p0] and tv[q] > a:
+            q -= 1
+        num = 0.0
+        den = 0.0
+        flag = False
+        while q < hi[p0] and tv[q] < b:
+            s0 = max(a, tv[q])
+            s1 = min(b, tv[q + 1])
+            if s1 > s0:
+                w = s1 - s0
+                mid = 0.5 * (s0 + s1)
+                val = xv[q] + (xv[q + 1] - xv[q]) * (mid - tv[q]) / (tv[q + 1] - tv[q])
+                num += w * (val - ref)
+                den += w
+                if br[q]:
+                    flag = True
+            q += 1
+        if den > 0.0:
+            out[k] = ref + num / den
+        else:
+            out[k] = ref
+        bridged[k] = flag
+
+
 # --- resampling ----------------------------------------------------------------------------------
 def runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) index runs where ``mask`` is True."""
@@ -201,11 +295,12 @@ def resample(
     table: Table,
     rate_hz: float,
     *,
-    method: Method = "linear",
+    method: Method = "auto",
     gap_s: float | None = None,
     bridge_s: float = 0.0,
 ) -> Table:
-    """Put ``table`` on a fixed-rate grid; the gap/NaN policy is in the module docstring.
+    """Put ``table`` on a fixed-rate grid; the methods and the gap/NaN policy are in the module
+    docstring (``"auto"``: the anti-aliased ``"cell"`` mean when downsampling, else linear).
 
     ``gap_s``: a source interval longer than this is a time gap (default 1.5 × the median source
     interval). ``bridge_s``: the longest gap (seconds between the valid samples either side) that
@@ -229,6 +324,9 @@ def resample(
         gap_s = 1.5 * src_dt if math.isfinite(src_dt) else math.inf
     elif not (gap_s > 0):
         raise DataError(f"gap_s must be a positive number of seconds, got {gap_s!r}")
+    if method == "auto":
+        # downsampling needs the anti-alias step; up (or same-rate re-gridding) interpolates
+        method = "cell" if math.isfinite(src_dt) and dt > src_dt * 1.001 else "linear"
     if method == "mean" and math.isfinite(src_dt) and dt < src_dt * 0.999:
         raise DataError(
             f"method 'mean' only downsamples: {rate_hz:g} Hz is faster than the data "
@@ -251,6 +349,9 @@ def resample(
         if method == "mean":
             _mean_channel(ts, x, grid_k, dt, out)
             br = np.zeros(grid_k.size, np.bool_)
+        elif method == "cell":
+            br = np.zeros(grid_k.size, np.bool_)
+            _cell_channel(ts, x, grid_k, dt, gap_s, bridge_s, eps, out, br)
         else:
             br = np.zeros(grid_k.size, np.bool_)
             _interp_channel(ts, x, grid_k, idx_k, on_k, gap_s, bridge_s, method == "previous",
@@ -267,8 +368,9 @@ def resample(
     gaps = np.flatnonzero((d > gap_s) & (d > bridge_s))
     notes = list(table.notes)
     src_rate = f"{1 / src_dt:g} Hz" if math.isfinite(src_dt) and src_dt > 0 else "one sample"
+    how = {"cell": "cell mean, anti-aliased", "previous": "zero-order hold"}.get(method, method)
     notes.append(
-        f"resampled from {src_rate} to {rate_hz:g} Hz ({method}): {ts.size} -> {grid_k.size} samples"
+        f"resampled from {src_rate} to {rate_hz:g} Hz ({how}): {ts.size} -> {grid_k.size} samples"
     )
     if gaps.size:
         notes.append(
