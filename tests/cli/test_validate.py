@@ -84,9 +84,10 @@ def test_several_logs_a_directory_a_csv_summary_and_plots(wd, tmp_path):
     assert not nom.array(["PRES_accommodated", "TEMP_accommodated",
                           "FUELP_accommodated"]).any()
     lines = (tmp_path / "s.csv").read_text().splitlines()
-    assert lines[0] == "# sfdia-validate/1"
-    assert sum(ln.startswith("# file: ") for ln in lines) == 2
-    rows = [ln for ln in lines[1:] if not ln.startswith("#")][1:]
+    assert lines[0].startswith("file,sensor,start_s,")
+    side = json.loads((tmp_path / "s.csv.meta.json").read_text())
+    assert side["format"] == "sfdia-validate/1" and len(side["files"]) == 2
+    rows = lines[1:]
     assert rows and all(r.startswith(f"{wd / 'step.csv'},FUELP,") for r in rows)
     for stem in ("nominal", "step"):
         assert sorted(p.name for p in (plots / stem).iterdir()) == ["FUELP.png", "PRES.png",
@@ -345,7 +346,8 @@ def test_keep_going_validates_the_others_and_reports_the_failed_log(wd, bad_inpu
     csv_summ = tmp_path / "s.csv"
     assert rc_of(["validate", "--model", str(wd / "model"), *logs, "--out", str(out),
                   "--summary", str(csv_summ), "--keep-going", "-q"]) == 2
-    assert f"# failed: {logs[1]}: " in csv_summ.read_text()
+    side = json.loads((tmp_path / "s.csv.meta.json").read_text())  # the CSV's sidecar
+    assert side["failed"][0]["file"] == logs[1] and "lacks sensor" in side["failed"][0]["error"]
 
 
 def test_commissioning_per_log(wd, tmp_path, capsys):

@@ -213,12 +213,14 @@ def test_summary_files(model, nominal, stepped, tmp_path):
     back = json.loads(p.read_text())
     assert [f["file"] for f in back["files"]] == ["a.parquet", "b.parquet"]
     assert back["files"][1]["episodes"][0]["start_s"] == b["episodes"][0]["start_s"]
-    c = write_summary(tmp_path / "s.csv", doc).read_text().splitlines()
-    assert c[0] == f"# {FORMAT}" and c[1].startswith("# file: a.parquet: 3000 samples, 0 ")
-    body = [ln for ln in c if not ln.startswith("#")]
-    assert body[0] == ",".join(EPISODE_FIELDS)
+    body = write_summary(tmp_path / "s.csv", doc).read_text().splitlines()
+    assert body[0] == ",".join(EPISODE_FIELDS)  # a plain CSV: the header, one row per episode
     assert len(body) - 1 == doc["episodes"]
     assert body[1].startswith("b.parquet,FUELP,")
+    side = json.loads((tmp_path / "s.csv.meta.json").read_text())  # the rest: the sidecar
+    assert side["format"] == FORMAT and side["csv"] == "s.csv"
+    assert [(f["file"], f["samples"]) for f in side["files"]] == [("a.parquet", 3000),
+                                                                  ("b.parquet", 3000)]
     with pytest.raises(DataError, match=r"allowed: \.json, \.csv"):
         write_summary(tmp_path / "s.txt", doc)
 

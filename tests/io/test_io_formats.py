@@ -28,9 +28,12 @@ def _table() -> Table:
     )
 
 
-def _same(a: Table, b: Table) -> None:
+def _same(a: Table, b: Table, csv: bool = False) -> None:
+    """Same channels, values (bit for bit), units; times bit for bit too, except that a CSV
+    prints them as the rate implies (within 1 µs)."""
     assert a.channels == b.channels
-    assert np.array_equal(a.t, b.t)
+    assert np.array_equal(formats.csv_times(a.t) if csv else a.t, b.t)
+    assert np.all(np.abs(a.t - b.t) <= 1e-6)
     for c in a.channels:
         assert np.array_equal(a.array([c]), b.array([c]), equal_nan=True), c
         assert a.units.get(c, "") == b.units.get(c, ""), c
@@ -41,19 +44,28 @@ def test_round_trip_keeps_values_units_notes_meta(tmp_path: Path, suffix: str) -
     tab = _table()
     p = write_table(tab, tmp_path / f"x{suffix}")
     back = read_table(p)
-    _same(tab, back)
+    _same(tab, back, csv=suffix == ".csv")
     assert back.notes == tab.notes
     assert back.meta["k"] == [1, 2] and back.meta["s"] == "v"
     assert not [f for f in tmp_path.iterdir() if f.name.startswith(".")]  # no temp file left
 
 
 def test_csv_header_convention(tmp_path: Path) -> None:
+    import json
+
     p = write_table(_table(), tmp_path / "x.csv")
     lines = p.read_text().splitlines()
-    header = next(line for line in lines if not line.startswith("#"))
-    # unit in brackets; a unitless name that ends in a bracket gets an explicit empty unit
-    assert header == "time_s [s],BP [kPa],CT [degC],flag (x) []"
-    assert "# note: one repair" in lines
+    # a plain CSV: the header first, no comment lines; unit in brackets; a unitless name that
+    # ends in a bracket gets an explicit empty unit
+    assert lines[0] == "time_s [s],BP [kPa],CT [degC],flag (x) []"
+    assert not [ln for ln in lines if ln.startswith("#")] and len(lines) == 9
+    # times as the rate implies: 3 * 0.2 is 0.6000000000000001 in float64, printed 0.6
+    assert [ln.split(",")[0] for ln in lines[1:]] == ["0.0", "0.2", "0.4", "0.6", "0.8", "1.0",
+                                                       "1.2", "1.4"]
+    side = json.loads((tmp_path / "x.csv.meta.json").read_text())
+    assert side["notes"] == ["one repair", "another"] and side["meta"] == {"k": [1, 2], "s": "v"}
+    assert side["csv"] == "x.csv" and side["rows"] == 8
+    assert [c["header"] for c in side["columns"]] == lines[0].split(",")
 
 
 def test_parquet_units_in_field_metadata(tmp_path: Path) -> None:
@@ -248,5 +260,5 @@ def test_csv_round_trip_property(tmp_path: Path, names: list[str], data) -> None
     tab = Table.from_arrays(t, cols, units)
     back = read_table(write_table(tab, tmp_path / "p.csv"))
     # a name ending in a bracketed unit-like text stays a name: the writer adds "[]"
-    _same(tab, back)
+    _same(tab, back, csv=True)
     assert all(math.isfinite(x) or math.isnan(x) for x in back.array(back.channels).ravel())

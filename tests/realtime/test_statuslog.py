@@ -55,9 +55,10 @@ def test_streamed_log_reads_back_as_the_whole_run_table(tmp_path, suffix):
     a, b = read_table(streamed), read_table(ref)
     assert a.frame.equals(b.frame, null_equal=True)
     assert a.units == b.units and a.notes == b.notes
-    assert {k: v for k, v in a.meta.items() if k != "source"} == \
-        {k: v for k, v in b.meta.items() if k != "source"}
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([streamed.name, ref.name])
+    assert {k: v for k, v in a.meta.items() if k not in ("source", "sidecar")} == \
+        {k: v for k, v in b.meta.items() if k not in ("source", "sidecar")}
+    side = [f"{p.name}.meta.json" for p in (streamed, ref)] if suffix == ".csv" else []
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([streamed.name, ref.name, *side])
 
 
 def test_an_unfinished_log_never_appears_under_its_name(tmp_path):

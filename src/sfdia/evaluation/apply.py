@@ -480,8 +480,12 @@ def validate_table(
     out_notes = [*notes, f"validated by sfdia at {rate:g} Hz"
                  + (f" with the model {model_info['path']}" if model_info else "")
                  + f": {len(eps)} accommodation episode(s)"]
+    from sfdia.io.describe import describe_columns
+
     meta = {"provenance": jsonable(provenance, strict=False),
-            "input_meta": jsonable(table.meta, strict=False), "rate_hz": rate}
+            "input_meta": jsonable(table.meta, strict=False), "rate_hz": rate,
+            # what each column is: the MF4 channel comments, the CSV sidecar
+            "channel_info": describe_columns(cols, spn_cfg, source=f"sfdia validate of {src}")}
     out = Table.from_arrays(t, cols, units, out_notes, meta)
     return Validated(out, jsonable(summary, strict=False), trace)
 
@@ -552,18 +556,11 @@ def build_summary(files: Sequence[Mapping[str, Any]], *, model_info: Mapping[str
 
 
 def summary_csv(doc: Mapping[str, Any]) -> str:
-    """The summary as CSV text: one row per episode (:data:`EPISODE_FIELDS`; an empty cell for
-    "none", ``true``/``false`` for flags), after ``#`` comment lines naming the format and every
-    file with its accommodated shares (a file without episodes has no row)."""
+    """The summary as CSV text: a header line and one row per episode (:data:`EPISODE_FIELDS`;
+    an empty cell for "none", ``true``/``false`` for flags). A file without episodes has no row:
+    the files, their accommodated shares and the logs that failed are in the sidecar
+    (:func:`write_summary`)."""
     buf = io.StringIO()
-    buf.write(f"# {FORMAT}\n")
-    for f in doc.get("failed", []):
-        buf.write(f"# failed: {f['file']}: {f['error']}\n")
-    for f in doc["files"]:
-        acc = ", ".join(f"{s} {100 * v['accommodated_share']:.3g} %"
-                        for s, v in f["per_sensor"].items() if v["role"] == "monitored")
-        buf.write(f"# file: {f['file']}: {f['samples']} samples, {len(f['episodes'])} "
-                  f"episode(s); accommodated: {acc}\n")
     w = csv.DictWriter(buf, fieldnames=EPISODE_FIELDS, lineterminator="\n", extrasaction="ignore")
     w.writeheader()
     for f in doc["files"]:
@@ -644,9 +641,11 @@ def _summary_parquet(doc: Mapping[str, Any], tmp: Path) -> None:
 
 
 def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
-    """Write the summary atomically: ``.json`` (strict JSON), ``.csv`` (one row per episode) or
-    ``.parquet`` (one row per log, :func:`summary_rows`; the rest of the document as JSON in
-    the schema metadata ``sfdia``)."""
+    """Write the summary atomically: ``.json`` (strict JSON), ``.csv`` (one row per episode; the
+    whole document in the sidecar ``FILE.csv.meta.json``, written before the CSV is renamed, as
+    :func:`sfdia.io.formats.write_csv_sidecar` does for tables) or ``.parquet`` (one row per
+    log, :func:`summary_rows`; the rest of the document as JSON in the schema metadata
+    ``sfdia``)."""
     from sfdia.io.atomic import atomic_path, write_text_atomic
 
     p = Path(path)
@@ -654,7 +653,12 @@ def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
     if suf == ".json":
         text = json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
     elif suf == ".csv":
-        text = summary_csv(doc)
+        from sfdia.io.formats import write_csv_sidecar
+
+        with atomic_path(p) as tmp:
+            tmp.write_text(summary_csv(doc), encoding="utf-8")
+            write_csv_sidecar({"columns": list(EPISODE_FIELDS), **jsonable(doc)}, tmp, p)
+        return p
     elif suf == ".parquet":
         with atomic_path(p) as tmp:
             _summary_parquet(doc, tmp)

@@ -6,11 +6,21 @@ One registry maps a suffix to a reader and (where supported) a writer, in the ma
 ================  ======  ======  ===============================================================
 suffix            read    write   units kept in
 ================  ======  ======  ===============================================================
-``.csv``          yes     yes     the header: ``name [unit]`` (notes as leading ``# note:`` lines)
+``.csv``          yes     yes     the header: ``name [unit]``; notes/meta in ``OUT.csv.meta.json``
 ``.parquet/.pq``  yes     yes     field metadata ``unit`` + schema metadata ``sfdia`` (JSON)
-``.mf4``          yes     yes     the MDF4 channel unit; notes/meta as JSON in the header comment
+``.mf4``          yes     yes     the MDF4 channel unit and comment; notes/meta in the header
 ``.mdf``          yes     no      the MDF channel unit
 ================  ======  ======  ===============================================================
+
+Every file written opens with its format's standard reader and no options: a CSV is one header
+line and the rows (``pandas.read_csv``, ``polars.read_csv``); what does not fit in it (notes,
+metadata, the channels' descriptions) goes to the **sidecar** ``OUT.csv.meta.json``
+(:func:`csv_sidecar_path`), which names the CSV's SHA-256 so that a sidecar left from another
+version of the file is recognised and not used. CSVs written by earlier versions of sfdia
+(leading ``# note:`` / ``# meta.KEY:`` lines) are still read. An MF4 carries the recording's
+start time in its header (:func:`sfdia.io.describe.recording_start`; 1970-01-01 UTC where the
+recording has no absolute time), a comment and a source per channel (description, unit, SPN,
+source; :func:`sfdia.io.describe.channel_info`) and invalidation bits for missing samples.
 
 Every writer writes through :func:`sfdia.io.atomic.atomic_path`: a crash never leaves a half-written
 file. :func:`read_table` always returns a :class:`~sfdia.io.table.Table` (``time_s`` + float64
@@ -20,26 +30,33 @@ one :class:`~sfdia.errors.DataError` naming the file and the missing channels.
 
 The CSV unit convention: a header cell ``BP [kPa]`` is channel ``BP`` in ``kPa``; a bare ``BP`` has
 no unit (a unitless name that itself ends in a bracket is written ``name []``); ``BP (kPa)`` is also
-understood on reading (OBD loggers write ``NAME ()``). The time column
-is written as ``time_s [s]``. Missing values are empty cells. Numbers are written in the shortest
-form that reads back to the same float64.
+understood on reading (OBD loggers write ``NAME ()``). The time column is written as
+``time_s [s]``, each time with the fewest decimals that keep it within 1 µs (and 10⁻⁴ of the
+smallest time step) of its value (:func:`csv_times`: ``0.1``, not ``0.09999990463256836`` left by
+subtracting a CAN log's absolute start). Missing values are empty cells. Other numbers are written
+in the shortest form that reads back to the same float64.
 """
 
 from __future__ import annotations
 
+import hashlib
 import html
 import json
 import math
 import re
-from collections.abc import Callable
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Mapping
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+from xml.sax.saxutils import escape
 
 import numpy as np
 import polars as pl
 
 from sfdia.errors import DataError
-from sfdia.io.atomic import atomic_path
+from sfdia.io.atomic import atomic_path, write_text_atomic
+from sfdia.io.describe import channel_info, recording_start
 from sfdia.io.obd import TIME_NAMES, read_wide_csv
 from sfdia.io.table import TIME, Table, first_non_increasing
 from sfdia.provenance import jsonable
@@ -49,9 +66,12 @@ TABLE_FORMAT = "sfdia-table/1"
 
 Reader = Callable[..., Table]
 Writer = Callable[[Table, Path], None]
+#: ``finish(table, tmp, target)``: files beside the target, written before it is renamed
+Finisher = Callable[[Table, Path, Path], None]
 
 _READERS: dict[str, Reader] = {}
 _WRITERS: dict[str, Writer] = {}
+_FINISHERS: dict[str, Finisher] = {}
 
 
 def register_reader(suffixes: tuple[str, ...], reader: Reader) -> None:
@@ -60,10 +80,17 @@ def register_reader(suffixes: tuple[str, ...], reader: Reader) -> None:
         _READERS[s.lower()] = reader
 
 
-def register_writer(suffixes: tuple[str, ...], writer: Writer) -> None:
-    """Register ``writer(table, tmp_path)``; it is always called on a temporary path."""
+def register_writer(suffixes: tuple[str, ...], writer: Writer,
+                    finish: Finisher | None = None) -> None:
+    """Register ``writer(table, tmp_path)``; it is always called on a temporary path. ``finish``
+    (optional) writes what goes beside the file (the CSV sidecar) once the temporary file is
+    complete and before it is renamed onto the target."""
     for s in suffixes:
         _WRITERS[s.lower()] = writer
+        if finish is not None:
+            _FINISHERS[s.lower()] = finish
+        else:
+            _FINISHERS.pop(s.lower(), None)
 
 
 def readable_suffixes() -> list[str]:
@@ -177,9 +204,12 @@ def write_table(table: Table, path: str | Path) -> Path:
             f"{p}: cannot write file type {p.suffix or '(no suffix)'!r}; writable: "
             f"{', '.join(writable_suffixes())}"
         )
+    finish = _FINISHERS.get(_suffix(p))
     try:
         with atomic_path(p) as tmp:
             writer(table, tmp)
+            if finish is not None:
+                finish(table, tmp, p)
     except OSError as exc:  # a folder that cannot be made or written, a full disk
         raise DataError(f"{p}: cannot write there ({exc.strerror or exc})") from None
     return p
@@ -220,9 +250,52 @@ def _find_time_column(columns: list[str], time_column: str | None, path: Path) -
 
 
 # --- CSV -----------------------------------------------------------------------------------
+SIDECAR_SUFFIX = ".meta.json"
+
+
+def csv_sidecar_path(path: str | Path) -> Path:
+    """The sidecar JSON of a CSV: ``out.csv`` -> ``out.csv.meta.json`` beside it."""
+    p = Path(path)
+    return p.with_name(p.name + SIDECAR_SUFFIX)
+
+
+def csv_times(t: np.ndarray) -> np.ndarray:
+    """Times as the sample rate implies, for printing: each rounded to the fewest decimals
+    (0..9) that move it by at most ``min(1 µs, 1e-4 × the smallest time step)``, else kept.
+
+    ``0.09999990463256836`` (0.1 s after a CAN log's absolute start of 1.5e9 s, subtracted in
+    float64) becomes ``0.1``; a time that needs all its digits keeps them. Nothing moves by more
+    than 1e-4 of a step, so the order of the times and a uniform grid's spacing are kept."""
+    t = np.asarray(t, dtype=np.float64)
+    out = t.copy()
+    if t.size == 0:
+        return out
+    step = float(np.min(np.diff(t))) if t.size > 1 else math.inf
+    tol = min(1e-6, 1e-4 * step) if step > 0 else 0.0
+    todo = np.flatnonzero(np.isfinite(t))
+    for d in range(10):
+        if not todo.size or tol <= 0:
+            break
+        r = np.round(t[todo], d)
+        ok = np.abs(r - t[todo]) <= tol
+        out[todo[ok]] = r[ok]
+        todo = todo[~ok]
+    return out
+
+
 def _read_csv(path: Path, *, time_column: str | None = None, rate_hz: float | None = None) -> Table:
-    table = read_wide_csv(path, time_column=time_column, rate_hz=rate_hz)
-    # write_csv stores meta values as JSON text in "# meta.KEY: VALUE" lines.
+    doc, why = read_csv_sidecar(path)
+    table = read_wide_csv(path, time_column=time_column, rate_hz=rate_hz, own=doc is not None)
+    if doc is not None:
+        table.notes[:0] = [str(n) for n in doc.get("notes", [])]
+        meta = dict(doc.get("meta", {}))
+        meta.update({k: table.meta[k] for k in ("source", "format") if k in table.meta})
+        table.meta = meta
+        table.meta["sidecar"] = str(csv_sidecar_path(path))
+        return table
+    if why:
+        table.notes.append(why)
+    # sfdia before the sidecar stored meta values as JSON text in "# meta.KEY: VALUE" lines.
     for k, v in list(table.meta.items()):
         if isinstance(v, str) and k not in ("source", "format"):
             try:
@@ -232,7 +305,35 @@ def _read_csv(path: Path, *, time_column: str | None = None, rate_hz: float | No
     return table
 
 
-def _csv_header_name(name: str, unit: str) -> str:
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_csv_sidecar(path: str | Path) -> tuple[dict[str, Any] | None, str | None]:
+    """The sidecar document of the CSV ``path`` if it belongs to it, else None and, when a
+    sidecar is there but cannot be used, a note saying why."""
+    p = Path(path)
+    side = csv_sidecar_path(p)
+    if not side.is_file():
+        return None, None
+    try:
+        doc = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        return None, f"sidecar {side.name} not used: not readable JSON ({exc})"
+    if not isinstance(doc, dict) or doc.get("format") != TABLE_FORMAT:
+        return None, f"sidecar {side.name} not used: not an {TABLE_FORMAT} document"
+    if doc.get("sha256") != _sha256(p):
+        return None, (f"sidecar {side.name} not used: it describes another version of "
+                      f"{p.name} (SHA-256 differs; the CSV was edited or rewritten)")
+    return doc, None
+
+
+def csv_header_name(name: str, unit: str) -> str:
+    """The header cell of a channel: ``name [unit]``, a bare ``name`` without a unit."""
     # A unitless name that itself ends in brackets gets an explicit empty unit, so that reading
     # it back cannot take its last bracket for a unit.
     if unit or name.rstrip().endswith(("]", ")")):
@@ -240,21 +341,53 @@ def _csv_header_name(name: str, unit: str) -> str:
     return name
 
 
-def _write_csv(table: Table, tmp: Path) -> None:
-    frame = table.frame.rename(
-        {c: (f"{TIME} [s]" if c == TIME else _csv_header_name(c, table.units.get(c, "")))
-         for c in table.frame.columns}
+def csv_frame(table: Table) -> pl.DataFrame:
+    """The frame as written: header names with units, times as the rate implies."""
+    frame = table.frame.with_columns(pl.Series(TIME, csv_times(table.t)))
+    return frame.rename(
+        {c: (f"{TIME} [s]" if c == TIME else csv_header_name(c, table.units.get(c, "")))
+         for c in frame.columns}
     )
-    with open(tmp, "w", encoding="utf-8", newline="") as f:
-        f.write(f"# {TABLE_FORMAT}\n")
-        for note in table.notes:
-            f.write("# note: " + note.replace("\n", " ") + "\n")
-        for k, v in jsonable(table.meta, strict=False).items():
-            if k in ("source", "format"):
-                continue
-            f.write(f"# meta.{k}: " + json.dumps(v) + "\n")
-        # polars writes floats in their shortest round-trip form; nulls as empty cells.
-        frame.write_csv(f, null_value="")
+
+
+def csv_sidecar_doc(table: Table, rows: int | None = None) -> dict[str, Any]:
+    """The sidecar of ``table`` (without the CSV's name and digest): format, the columns (name,
+    header cell, unit, description, SPN, source), the recording's start, units, notes, meta."""
+    info = channel_info(table)
+    cols: list[dict[str, Any]] = [{"name": TIME, "header": f"{TIME} [s]", "unit": "s",
+                                   "description": "time since the recording's start"}]
+    for c in table.channels:
+        u = table.units.get(c, "")
+        cols.append({"name": c, "header": csv_header_name(c, u), "unit": u, **info.get(c, {})})
+    start = recording_start(table.meta)
+    return {
+        "format": TABLE_FORMAT,
+        "rows": len(table) if rows is None else int(rows),
+        "recording_start": start.isoformat() if start is not None else None,
+        "columns": jsonable(cols, strict=False),
+        **_header_doc(table),
+    }
+
+
+def write_csv_sidecar(doc: Mapping[str, Any], csv_file: Path, target: Path) -> Path:
+    """Write the sidecar of ``target`` (atomically) for the complete CSV ``csv_file`` (the
+    temporary file about to be renamed onto ``target``): ``doc`` (its ``format`` first, by
+    default :data:`TABLE_FORMAT`) plus the CSV's name, size and SHA-256."""
+    full = {"format": doc.get("format", TABLE_FORMAT), "csv": target.name,
+            "bytes": csv_file.stat().st_size, "sha256": _sha256(csv_file),
+            **{k: v for k, v in doc.items() if k != "format"}}
+    side = csv_sidecar_path(target)
+    write_text_atomic(side, json.dumps(full, indent=1, allow_nan=False) + "\n")
+    return side
+
+
+def _write_csv(table: Table, tmp: Path) -> None:
+    # polars writes floats in their shortest round-trip form; nulls as empty cells.
+    csv_frame(table).write_csv(tmp, null_value="")
+
+
+def _finish_csv(table: Table, tmp: Path, target: Path) -> None:
+    write_csv_sidecar(csv_sidecar_doc(table), tmp, target)
 
 
 # --- Parquet -------------------------------------------------------------------------------
@@ -341,6 +474,8 @@ def _write_parquet(table: Table, tmp: Path) -> None:
 
 # --- MDF (asammdf) ---------------------------------------------------------------------------
 _TX_RE = re.compile(r"<TX>(.*?)</TX>", re.S)
+#: The header start time of a recording without absolute time (time 0 of the Unix clock).
+NO_START = datetime(1970, 1, 1, tzinfo=UTC)
 
 
 def _read_mdf(path: Path, *, time_column: str | None = None, rate_hz: float | None = None) -> Table:
@@ -356,22 +491,69 @@ def _read_mdf(path: Path, *, time_column: str | None = None, rate_hz: float | No
         mdf.close()
 
 
-def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
-    doc: dict[str, Any] = {}
-    comment = getattr(mdf.header, "comment", "") or ""
+def _xml_root(comment: str) -> ET.Element | None:
+    try:
+        return ET.fromstring(comment.replace(' xmlns="http://www.asam.net/mdf/v4"', ""))
+    except ET.ParseError:
+        return None
+
+
+def _mdf_header_doc(comment: str) -> dict[str, Any]:
+    """sfdia's document in an MDF header comment: ``<e name="sfdia">`` among the common
+    properties, or (files of earlier versions) the JSON text of ``<TX>``."""
+    root = _xml_root(comment) if comment.lstrip().startswith("<") else None
+    if root is not None:
+        for e in root.iter("e"):
+            if e.get("name") == "sfdia" and e.text:
+                try:
+                    return json.loads(e.text)
+                except ValueError:
+                    return {}
     m = _TX_RE.search(comment)
     text = html.unescape(m.group(1)) if m else comment
     if text.strip().startswith("{"):
         try:
-            doc = json.loads(text)
+            return json.loads(text)
         except ValueError:
-            doc = {}
-    notes = list(doc.get("notes", [])) if doc.get("format") == TABLE_FORMAT else []
-    meta = dict(doc.get("meta", {})) if doc.get("format") == TABLE_FORMAT else {}
+            return {}
+    return {}
+
+
+def _mdf_channel_info(comment: str) -> dict[str, Any]:
+    """Description (``<TX>``) and SPN (a common property) of a foreign MDF channel's comment."""
+    if not comment:
+        return {}
+    root = _xml_root(comment) if comment.lstrip().startswith("<") else None
+    if root is None:
+        return {"description": comment.strip()} if comment.strip() else {}
+    out: dict[str, Any] = {}
+    tx = root.find(".//TX")
+    if tx is not None and (tx.text or "").strip():
+        out["description"] = tx.text.strip()
+    for e in root.iter("e"):
+        if e.get("name") == "spn" and (e.text or "").strip().isdigit():
+            out["spn"] = int(e.text.strip())
+    return out
+
+
+def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
+    doc = _mdf_header_doc(getattr(mdf.header, "comment", "") or "")
+    own = doc.get("format") == TABLE_FORMAT
+    notes = list(doc.get("notes", [])) if own else []
+    meta = dict(doc.get("meta", {})) if own else {}
     meta["source"], meta["format"] = str(path), "mdf"
+    if not own:
+        try:
+            start = mdf.header.start_time
+        except Exception:  # a damaged header time: the data are still readable
+            start = None
+        if isinstance(start, datetime) and start.replace(tzinfo=UTC) != NO_START:
+            meta["start_time"] = start.isoformat()
+    foreign_info: dict[str, dict[str, Any]] = {}
     groups: list[tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]] = []
     seen: set[str] = set()
     skipped: list[str] = []
+    invalid = 0
     for gi, grp in enumerate(mdf.groups):
         master = mdf.masters_db.get(gi)
         names = [ch.name for ch in grp.channels]
@@ -386,7 +568,8 @@ def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
         for ci, name in enumerate(names):
             if ci == master:
                 continue
-            sig = mdf.get(group=gi, index=ci)
+            # every record, with the invalidation bits: an invalid sample is a missing value
+            sig = mdf.get(group=gi, index=ci, ignore_invalidation_bits=True)
             x = np.asarray(sig.samples)
             if x.ndim != 1 or not (np.issubdtype(x.dtype, np.number) or x.dtype == np.bool_):
                 skipped.append(name)
@@ -395,14 +578,29 @@ def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
                 skipped.append(f"{name} (duplicate in group {gi})")
                 continue
             seen.add(name)
-            cols[name] = x.astype(np.float64)
+            x = x.astype(np.float64)
+            bits = getattr(sig, "invalidation_bits", None)
+            if bits is not None:
+                bad = np.asarray(bits, dtype=bool)
+                if bad.shape == x.shape and bad.any():
+                    x[bad] = np.nan
+                    invalid += int(bad.sum())
+            cols[name] = x
             units[name] = str(sig.unit or "")
+            if not own:
+                ci_info = _mdf_channel_info(str(getattr(sig, "comment", "") or ""))
+                if ci_info:
+                    foreign_info[name] = ci_info
             t = np.asarray(sig.timestamps, dtype=np.float64)
         if cols and t is not None:
             _check_time(t, path, f"channel group {gi}")
             groups.append((t, cols, units))
     if skipped:
         notes.append("MDF channels not read (not numeric scalars or duplicates): " + ", ".join(skipped))
+    if invalid and not own:
+        notes.append(f"{invalid} sample(s) marked invalid in the MDF (invalidation bits): missing")
+    if foreign_info:
+        meta["channel_info"] = foreign_info
     if not groups:
         raise DataError(f"{path}: no numeric channels")
     if all(g[0].shape == groups[0][0].shape and np.array_equal(g[0], groups[0][0]) for g in groups):
@@ -436,28 +634,102 @@ def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
     return Table.from_arrays(t, cols, units, notes, meta)
 
 
-def _write_mf4(table: Table, tmp: Path) -> None:
-    from asammdf import MDF, Signal
+def mf4_set_header(mdf: Any, doc: Mapping[str, Any], meta: Mapping[str, Any]) -> None:
+    """The MDF4 header: the recording's start time (:func:`~sfdia.io.describe.recording_start`;
+    :data:`NO_START` where it is not known) and a comment whose text says what the file is
+    (and its notes) and whose common property ``sfdia`` holds ``doc`` as JSON."""
+    start = recording_start(meta)
+    mdf.header.start_time = start if start is not None else NO_START
+    when = (f"recording start {start.isoformat()}" if start is not None else
+            "recording start unknown (the log has relative times): header time 1970-01-01 UTC")
+    text = "\n".join([f"sfdia table ({TABLE_FORMAT}); {when}", *doc.get("notes", [])])
+    mdf.header.comment = (
+        f"<HDcomment><TX>{escape(text)}</TX><common_properties>"
+        f'<e name="sfdia">{escape(json.dumps(doc))}</e>'
+        "</common_properties></HDcomment>"
+    )
 
-    t = table.t
-    mdf = MDF(version="4.10")
-    mdf.header.comment = json.dumps(_header_doc(table))
-    sigs = [
-        Signal(samples=table.frame[c].cast(pl.Float64).fill_null(np.nan).to_numpy(), timestamps=t,
-               name=c, unit=table.units.get(c, ""))
-        for c in table.channels
-    ]
-    if sigs:
-        mdf.append(sigs, comment="sfdia table")
+
+def _mf4_source(info: Mapping[str, Any], meta: Mapping[str, Any]) -> Any:
+    from asammdf.blocks.source_utils import Source
+
+    spn = info.get("spn")
+    origin = str(info.get("source") or meta.get("source") or "sfdia")
+    if spn and meta.get("frames") is not None:  # decoded from a CAN log by sfdia
+        from sfdia.realtime.codec import default_codec
+
+        p = default_codec().by_spn.get(int(spn))
+        if p is not None:
+            return Source(f"J1939 PGN {p.pgn} ({p.message})", origin,
+                          f"SPN {spn} decoded by sfdia", Source.SOURCE_BUS, Source.BUS_TYPE_CAN)
+    return Source("sfdia", origin, "", Source.SOURCE_TOOL, Source.BUS_TYPE_NONE)
+
+
+def mf4_channel_comment(name: str, unit: str, info: Mapping[str, Any]) -> str:
+    """A channel's MDF4 comment (``CNcomment``): one line of text (description, unit, SPN,
+    source) and the same as common properties."""
+    desc = str(info.get("description") or name)
+    spn, src = info.get("spn"), info.get("source")
+    text = f"{name}: {desc}" + (f" [{unit}]" if unit else "")
+    if spn:
+        text += f"; J1939 SPN {spn}"
+    if src:
+        text += f"; source: {src}"
+    props = [("name", name), ("description", desc), ("unit", unit)]
+    props += [("spn", str(spn))] if spn else []
+    props += [("source", str(src))] if src else []
+    body = "".join(f'<e name="{k}">{escape(v)}</e>' for k, v in props)
+    return (f"<CNcomment><TX>{escape(text)}</TX><common_properties>{body}</common_properties>"
+            "</CNcomment>")
+
+
+def mf4_signals(table: Table, *, mask_always: bool = False) -> list[Any]:
+    """The table's channels as asammdf Signals: unit, comment, source, and invalidation bits
+    where a sample is missing (its stored value is NaN as well, for readers that ignore the
+    bits). ``mask_always``: give every channel invalidation bits (a file extended later)."""
+    from asammdf import Signal
+
+    t = np.ascontiguousarray(table.t)
+    info = channel_info(table)
+    out = []
+    for c in table.channels:
+        x = np.ascontiguousarray(table.frame[c].cast(pl.Float64).fill_null(np.nan).to_numpy())
+        bad = np.isnan(x)
+        unit = table.units.get(c, "")
+        ci = info.get(c, {})
+        out.append(Signal(samples=x, timestamps=t, name=c, unit=unit,
+                          invalidation_bits=bad if (mask_always or bad.any()) else None,
+                          comment=mf4_channel_comment(c, unit, ci),
+                          source=_mf4_source(ci, table.meta)))
+    return out
+
+
+def mf4_save(mdf: Any, tmp: Path) -> None:
     out = mdf.save(tmp, overwrite=True)
     mdf.close()
     if Path(out) != tmp:  # asammdf may adjust the name; keep the atomic rename working
         Path(out).replace(tmp)
 
 
+def _write_mf4(table: Table, tmp: Path) -> None:
+    from asammdf import MDF
+
+    mdf = MDF(version="4.10")
+    mf4_set_header(mdf, _header_doc(table), table.meta)
+    sigs = mf4_signals(table)
+    if sigs:
+        mdf.append(sigs, comment=_group_comment(table.meta))
+    mf4_save(mdf, tmp)
+
+
+def _group_comment(meta: Mapping[str, Any]) -> str:
+    src = meta.get("source")
+    return f"sfdia table of {src}" if src else "sfdia table"
+
+
 register_reader((".csv",), _read_csv)
 register_reader((".parquet", ".pq"), _read_parquet)
 register_reader((".mf4", ".mdf"), _read_mdf)
-register_writer((".csv",), _write_csv)
+register_writer((".csv",), _write_csv, _finish_csv)
 register_writer((".parquet", ".pq"), _write_parquet)
 register_writer((".mf4",), _write_mf4)

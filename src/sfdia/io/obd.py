@@ -234,6 +234,7 @@ def read_wide_csv(
     rate_hz: float | None = None,
     bad_rows: BadRows = "error",
     clock_jump_s: float = 3.0,
+    own: bool = False,
 ) -> Table:
     """Read a wide CSV (one column per channel, with or without a time column) into a Table.
 
@@ -242,6 +243,8 @@ def read_wide_csv(
     A time column in ``s``, ``ms``, ``us``, ``min`` or ``h`` (from its header unit) or of ISO 8601
     date-times is converted to seconds. ``bad_rows``: what to do with a row of the wrong length
     that is not the last line: ``"error"`` (default) or ``"blank"`` (a missing sample, reported).
+    ``own``: the file is one sfdia wrote (its sidecar says so, :mod:`sfdia.io.formats`): its
+    units are complete and an empty last cell is a missing value, not a trailing delimiter.
     """
     path = Path(path)
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -259,10 +262,11 @@ def read_wide_csv(
     text, notes = _decode(path, raw)
     all_lines = text.splitlines()
 
-    # Leading '#' lines: free comments; "# note: ..." and "# meta.KEY: ..." are what write_csv keeps.
+    # Leading '#' lines: free comments; "# note: ..." and "# meta.KEY: ..." are what sfdia's CSV
+    # writer kept there before its sidecar JSON (still read).
     file_notes: list[str] = []
     file_meta: dict[str, str] = {}
-    own = False  # a file written by sfdia.io.formats: units and notes are complete already
+    # own: a file written by sfdia.io.formats: units and notes are complete already
     k = 0
     while k < len(all_lines) and (all_lines[k].lstrip().startswith("#") or not all_lines[k].strip()):
         s = all_lines[k].lstrip()[1:].strip()

@@ -406,7 +406,7 @@ class StatusRecorder:
     DTC's FMI (empty when none); ``learning`` and ``compute_ms`` (scheme step + encoding).
 
     Rows fill a block of ``chunk_rows`` NumPy rows. With a ``sink`` (a
-    :class:`~sfdia.realtime.statuslog.StatusLogWriter`: ``sink.open(columns)``,
+    :class:`~sfdia.realtime.statuslog.StatusLogWriter`: ``sink.open(columns, info)``,
     ``sink.write(block)``) each full block is written out and reused, so memory holds one block
     whatever the run's length; without one, the blocks are kept (:meth:`table`; a 200 Hz hour is
     about 200 MB).
@@ -431,12 +431,16 @@ class StatusRecorder:
         cols += [(f"{s.name}_fmi", "-") for s in cfg.sensors]
         cols += [("learning", "-"), ("compute_ms", "ms")]
         self.columns = cols
+        from sfdia.io.describe import describe_columns
+
+        # what each column is, for the status log's channel comments / CSV sidecar
+        self.channel_info = describe_columns([c for c, _ in cols], cfg, source="sfdia run")
         self._spn = [s.spn for s in cfg.sensors]
         self._chunks: list[np.ndarray] = []
         self._buf = np.empty((self.chunk, 1 + len(cols)))
         self._n = 0
         if sink is not None:
-            sink.open(cols)
+            sink.open(cols, self.channel_info)
 
     def add(self, t: float, smp: Sample, V: np.ndarray, st: StepStatus,
             active: dict[int, tuple[int, str]], compute_s: float) -> None:
@@ -499,4 +503,5 @@ class StatusRecorder:
         units = dict(self.columns)
         m = dict(meta or {})
         m.setdefault("t0_bus", self.core.t_start)
+        m.setdefault("channel_info", self.channel_info)
         return Table.from_arrays(a[:, 0], cols, units, notes=list(notes), meta=m)

@@ -12,9 +12,13 @@ of the whole run would write (the summary in its metadata, written at the end):
 * ``.parquet``: one row group per block (``pyarrow.parquet.ParquetWriter``); the Arrow schema
   with its ``sfdia`` metadata (units, notes, meta) is added to the footer at the end;
 * ``.csv``: the blocks are appended to a body file beside the target; at the end the header
-  (format line, notes, meta, column names) is written and the body copied after it (a copy in
-  bounded memory), the body removed;
-* ``.mf4``: the first block creates the channel group (asammdf), the next ones extend it; asammdf
+  line (the column names) is written and the body copied after it (a copy in bounded memory),
+  the body removed, and the sidecar ``FILE.csv.meta.json`` (notes, meta, the columns'
+  descriptions) written beside it before the rename: a plain CSV, as
+  :func:`sfdia.io.formats.write_table` writes it;
+* ``.mf4``: the first block creates the channel group (asammdf; every channel with invalidation
+  bits, set where a value is missing), the next ones extend it; at the end the header gets the
+  run's start time (the bus time of its first step, ``meta["t0_bus"]``) and comment; asammdf
   keeps the data blocks in its own temporary file (the system temporary directory) and writes
   the file at the end, so memory stays bounded but the end of the run costs a copy.
 """
@@ -41,9 +45,11 @@ SUFFIXES = (".parquet", ".csv", ".mf4")
 class StatusLogWriter:
     """Blocks of status rows appended to ``path`` (see the module docstring).
 
-    ``open(columns)`` (``[(name, unit)]``, after ``time_s``) starts the file; ``write(block)`` a
-    ``(n, 1 + len(columns))`` array; ``close(notes, meta)`` finishes and renames it; ``abort()``
-    removes the temporary file. Also a context manager (``abort`` on an exception)."""
+    ``open(columns, info)`` (``[(name, unit)]``, after ``time_s``; ``info``: the columns'
+    descriptions, :func:`sfdia.io.describe.describe_columns`) starts the file; ``write(block)``
+    a ``(n, 1 + len(columns))`` array; ``close(notes, meta)`` finishes and renames it;
+    ``abort()`` removes the temporary file. Also a context manager (``abort`` on an
+    exception)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -52,6 +58,7 @@ class StatusLogWriter:
             raise ConfigError(f"--status-log {self.path}: unsupported file type "
                               f"{self.suffix or '(none)'!r}; allowed: {', '.join(SUFFIXES)}")
         self.columns: list[tuple[str, str]] = []
+        self.info: dict[str, dict[str, Any]] = {}
         self.rows = 0  # rows written so far
         self.blocks = 0
         self.max_block = 0  # the largest block handed over (the memory bound)
@@ -65,9 +72,11 @@ class StatusLogWriter:
         self.closed = False
 
     # --- life cycle -----------------------------------------------------------------------------
-    def open(self, columns: list[tuple[str, str]]) -> None:
+    def open(self, columns: list[tuple[str, str]],
+             info: dict[str, dict[str, Any]] | None = None) -> None:
         """Start the temporary file beside the target (raises a ConfigError if it cannot)."""
         self.columns = list(columns)
+        self.info = dict(info or {})
         self._cm = atomic_path(self.path)
         try:
             self.tmp = self._cm.__enter__()
@@ -106,7 +115,10 @@ class StatusLogWriter:
                       for j in range(block.shape[1])]
             self._pq.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
         elif self.suffix == ".csv":
-            self._table(block).frame.write_csv(self._body, include_header=False, null_value="")
+            from sfdia.io.formats import csv_frame
+
+            csv_frame(self._table(block)).write_csv(self._body, include_header=False,
+                                                    null_value="")
         else:
             self._write_mf4(block)
         self.rows += n
@@ -114,27 +126,34 @@ class StatusLogWriter:
 
     def _table(self, block: np.ndarray, notes=(), meta=None) -> Table:
         cols = {name: block[:, 1 + i] for i, (name, _) in enumerate(self.columns)}
-        return Table.from_arrays(block[:, 0], cols, dict(self.columns), list(notes),
-                                 dict(meta or {}))
+        m = dict(meta or {})
+        if self.info:
+            m.setdefault("channel_info", self.info)
+        return Table.from_arrays(block[:, 0], cols, dict(self.columns), list(notes), m)
 
     def _write_mf4(self, block: np.ndarray) -> None:
-        from asammdf import MDF, Signal
+        from asammdf import MDF
 
-        t = np.ascontiguousarray(block[:, 0])
+        from sfdia.io.formats import mf4_signals
+
         if self._mdf is None:
             self._mdf = MDF(version="4.10")
-            sigs = [Signal(samples=np.ascontiguousarray(block[:, 1 + i]), timestamps=t, name=n,
-                           unit=u) for i, (n, u) in enumerate(self.columns)]
-            self._mdf.append(sigs, comment="sfdia table")
+            # invalidation bits on every channel: a later block may miss values
+            self._mdf.append(mf4_signals(self._table(block), mask_always=True),
+                             comment="sfdia table")
         else:
-            self._mdf.extend(0, [(t, None)] + [(np.ascontiguousarray(block[:, 1 + i]), None)
-                                               for i in range(len(self.columns))])
+            cols = [np.ascontiguousarray(block[:, 1 + i]) for i in range(len(self.columns))]
+            self._mdf.extend(0, [(np.ascontiguousarray(block[:, 0]), None)]
+                             + [(x, np.isnan(x)) for x in cols])
 
     def _header_doc(self, notes: list[str], meta: dict[str, Any]) -> dict[str, Any]:
         from sfdia.io.formats import TABLE_FORMAT
 
+        m = dict(meta)
+        if self.info:
+            m.setdefault("channel_info", self.info)
         return {"format": TABLE_FORMAT, "units": dict(self.columns), "notes": list(notes),
-                "meta": jsonable(meta, strict=False)}
+                "meta": jsonable(m, strict=False)}
 
     def close(self, notes: list[str] | None = None, meta: dict[str, Any] | None = None) -> Path:
         """Finish the file (metadata, notes) and rename it onto the target; returns the path."""
@@ -162,7 +181,7 @@ class StatusLogWriter:
         return self.path
 
     def _finish_csv(self, notes: list[str], meta: dict[str, Any]) -> None:
-        from sfdia.io.formats import _write_csv
+        from sfdia.io.formats import _write_csv, csv_sidecar_doc, write_csv_sidecar
 
         self._body.close()
         self._body = None
@@ -173,17 +192,17 @@ class StatusLogWriter:
                 open(self._body_path, encoding="utf-8", newline="") as body:
             shutil.copyfileobj(body, out, 1 << 20)
         self._body_path.unlink()
+        write_csv_sidecar(csv_sidecar_doc(empty, rows=self.rows), self.tmp, self.path)
 
     def _finish_mf4(self, notes: list[str], meta: dict[str, Any]) -> None:
         from asammdf import MDF
 
+        from sfdia.io.formats import mf4_save, mf4_set_header
+
         mdf = self._mdf if self._mdf is not None else MDF(version="4.10")
-        mdf.header.comment = json.dumps(self._header_doc(notes, meta))
-        out = mdf.save(self.tmp, overwrite=True)
-        mdf.close()
         self._mdf = None
-        if Path(out) != self.tmp:  # asammdf may adjust the name; keep the atomic rename working
-            Path(out).replace(self.tmp)
+        mf4_set_header(mdf, self._header_doc(notes, meta), meta)
+        mf4_save(mdf, self.tmp)
 
     def abort(self, exc: BaseException | None = None) -> None:
         """Drop the temporary file(s): nothing appears under the final name."""
