@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "convert": ("sfdia.cli.convert", "Convert a CAN log or a data file into a table of sensor channels."),
     "run": ("sfdia.cli.run", "Run the scheme in real time on a CAN bus (monitor or gateway)."),
     "info": ("sfdia.cli.info", "Show built-in configurations, a model directory or a data file."),
+    "dbc": ("sfdia.cli.dbc", "Write a DBC of the J1939 frames sfdia publishes (validated groups, DM1)."),
 }
 
 

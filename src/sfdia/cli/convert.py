@@ -14,7 +14,6 @@ is already a table (CSV, Parquet, MDF, or an MF4 without bus frames) is read wit
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -28,50 +27,11 @@ OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
 DATA_SUFFIXES = (".parquet", ".pq", ".csv", ".mdf")  # inputs that are tables, not CAN logs
 
 
-def write_table_fallback(table, path: Path) -> None:
-    """Parquet / CSV / MF4 writer used when :mod:`sfdia.io.formats` is not available."""
-    from sfdia.io.atomic import atomic_path
+def write_table(table, path: Path) -> None:
+    """Write the table atomically in the format of the suffix (:mod:`sfdia.io.formats`)."""
+    from sfdia.io.formats import write_table as generic
 
-    suf = path.suffix.lower()
-    with atomic_path(path) as tmp:
-        if suf == ".parquet":
-            import pyarrow.parquet as pq
-
-            at = table.frame.to_arrow()
-            meta = dict(at.schema.metadata or {})
-            meta[b"sfdia"] = json.dumps(
-                {"units": table.units, "notes": table.notes, "meta": table.meta}, default=str
-            ).encode()
-            pq.write_table(at.replace_schema_metadata(meta), tmp)
-        elif suf == ".csv":
-            table.frame.write_csv(tmp)
-        elif suf == ".mf4":
-            from asammdf import MDF, Signal
-
-            t = table.t
-            mdf = MDF(version="4.10")
-            sigs = [
-                Signal(table.frame[c].cast(float).fill_null(math.nan).to_numpy(), t, name=c,
-                       unit=table.units.get(c, ""))
-                for c in table.channels
-            ]
-            if sigs:
-                mdf.append(sigs, comment="; ".join(table.notes)[:4000])
-            mdf.save(tmp, overwrite=True)
-            mdf.close()
-        else:  # pragma: no cover - checked by the command
-            raise ConfigError(f"{path}: unsupported output suffix")
-
-
-def write_table(table, path: Path) -> str:
-    """Write through the project's generic writer when present, else the fallback; returns which."""
-    try:
-        from sfdia.io.formats import write_table as generic
-    except ImportError:
-        write_table_fallback(table, path)
-        return "fallback"
     generic(table, path)
-    return "sfdia.io.formats"
 
 
 @click.command("convert")
@@ -150,6 +110,11 @@ def command(log: Path, out: Path, config: str, rate_hz: float, stale_s: float | 
     with console.status(f"decoding {len(frames)} frames ..."):
         table = can_log_to_table(frames, cfg, rate_hz=rate_hz, stale_s=stale_s, dbc=dbc,
                                  source_address=sa)
+    from sfdia.io.describe import describe_columns
+
+    # the channels' descriptions and SPNs for the MF4 comments / the CSV sidecar
+    table.meta.setdefault("channel_info", describe_columns(table.channels, cfg, plain="measured",
+                                                           source=str(log)))
     with console.status(f"writing {out} ..."):
         write_table(table, out)
     if quiet:

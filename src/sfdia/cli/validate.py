@@ -150,7 +150,9 @@ def file_tables(s: dict[str, Any]) -> list[RichTable]:
               default=None, help="Directory for the per-sensor plots (per log in DIR/<stem>/ "
                                  "when several logs are given).")
 @click.option("--rate-hz", type=float, default=None, metavar="HZ",
-              help="The scheme's rate (default: the model's); logs are resampled to it.")
+              help="The scheme's rate (default: the model's); table logs are resampled to it "
+                   "(a faster log decimated with an anti-alias cell mean, a slower one "
+                   "interpolated linearly), CAN logs held at it (docs/validate.md).")
 @click.option("--hygiene", is_flag=True,
               help="Add the real-data hygiene findings of each log to the summary (reported "
                    "only; the decisions do not change).")

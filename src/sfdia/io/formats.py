@@ -151,6 +151,10 @@ def _apply_config(table: Table, config: SensorConfig, path: Path) -> Table:
     frame = table.frame.select([TIME, *config.names])
     meta = dict(table.meta)
     meta["config"] = config.name
+    if "channel_info" not in meta:  # the configuration's descriptions and SPNs, for writers
+        from sfdia.io.describe import describe_columns
+
+        meta["channel_info"] = describe_columns(config.names, config, plain="measured")
     return Table(frame, units, notes, meta)
 
 
