@@ -71,14 +71,13 @@ class DemoConfig:
     ambient_c: float = 25.0
     ambient_kpa: float = 101.3
     #: history inputs of the *ours* and *peer* models (each network's feature search keeps them
-    #: or not): load history at three time scales (coolant and oil temperatures integrate the
-    #: heat input), the oil temperature's recent history (the coolant's closest trusted
-    #: neighbour), and 1–3 s low-passes of the speeds, which with the raw speeds give a linear
-    #: estimator their rates of change: the fuel flow that sets FP and the transient heat input
-    #: follow the turbocharger's acceleration, not its speed (the BP, CT and FP thresholds fell
-    #: 0 / 27 / 34 % with them, docs/benchmarks.md)
-    features: tuple[str, ...] = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s",
-                                 "VTS@lp1s", "VTS@lp3s", "RPM@lp1s", "OT@lp30s", "OT@lp120s")
+    #: or not): load history at three time scales, since coolant and oil temperatures integrate
+    #: the heat input. 1–3 s low-passes of the speeds (rates of change for a linear estimator)
+    #: lowered the FP and CT thresholds on the validation data by a third and a quarter but
+    #: raised FP's nominal fast residual on hot WHTCs by a quarter (false accommodations on the
+    #: demo's nominal run): they fit the training cycles' transients, not the WHTC's
+    #: (docs/benchmarks.md, "History inputs that did not generalise")
+    features: tuple[str, ...] = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s")
     #: the opt-in fleet stage (module docstring, 5.): it costs far more than the 5-minute budget
     fleet: bool = False
 
@@ -123,11 +122,11 @@ class DemoConfig:
 
 
 #: the estimator families the *ours* model's networks choose from, and how (training.fit): the
-#: polynomial families (the seed's pure EMRAN is the *seed* model's; plain ridge never won a
-#: network and a pure EMRAN search is the costliest part of the five-family search)
+#: polynomial families (the seed's pure EMRAN is the *seed* model's; neither it nor plain ridge
+#: won a network of the five-family search, and its pure EMRAN part was the costliest)
 OURS_FAMILIES = ("poly2", "poly2+emran", "poly2+rbf")
 #: the fleet model's history inputs and families: those its fleet study and evaluation were
-#: measured with (docs/fleet-training.md); the demo's newer ones are not yet measured on a fleet
+#: measured with (docs/fleet-training.md)
 FLEET_FEATURES = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s")
 FLEET_FAMILIES = ("emran", "ridge", "poly2", "poly2+emran", "poly2+rbf")
 OURS_SELECT = "detection"
