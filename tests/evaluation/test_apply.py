@@ -4,6 +4,7 @@ codes; streaming equals batch; the checks on the input."""
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -156,12 +157,21 @@ def test_faster_log_is_resampled_with_notes(model, nominal):
 
 
 def test_activity_allowance_threshold_is_the_one_in_force(model, nominal):
-    st = model.settings.with_(activity_gain=2.0)
+    """With a transient allowance β the episode threshold is T_slow + (β/Ts)·act, act the
+    low-passed movement |ΔG| of the residual-bank estimate (docs/scheme.md): the column holds
+    that, recomputed here sample by sample from the estimates, not the trace's own record."""
+    beta = 2.0
+    st = model.settings.with_(activity_gain=beta)
     out, _, trace = validate_table(model, nominal, settings=st)
-    assert trace.T_slow_eff is not None
     th = out.array(["PRES_threshold"])[:, 0]
-    np.testing.assert_array_equal(th, trace.T_slow_eff[:, 0])
-    assert th.min() >= model.thresholds.T_slow[0] and np.ptp(th) > 0
+    G = trace.G[:, 0]  # PRES is the first monitored sensor
+    a = math.exp(-1.0 / (st.for_sensor("PRES").activity_tau_s * RATE))
+    act = np.zeros(len(G))
+    for r in range(1, len(G)):
+        act[r] = a * act[r - 1] + (1.0 - a) * abs(G[r] - G[r - 1])
+    want = model.thresholds.T_slow[0] + beta * RATE * act
+    np.testing.assert_allclose(th, want, rtol=1e-12, atol=0.0)
+    assert th[0] == model.thresholds.T_slow[0] and np.ptp(th) > 0.1 * model.thresholds.T_slow[0]
 
 
 def test_invalid_samples_are_accommodated_and_counted(model, nominal):

@@ -2,10 +2,22 @@
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
 
 from sfdia.plant.core import steady_state
-from sfdia.plant.params import CORE_NAMES, core_parameters, default_parameters, to_vector
+from sfdia.plant.params import (
+    CORE_NAMES,
+    N_PARAMS,
+    NAMES,
+    core_parameters,
+    data_path,
+    default_parameters,
+    idx,
+    to_vector,
+)
 
 # n_e, u_delta, u_egr, u_vgt -> p_im kPa, p_em kPa, omega_t rad/s, X_Oim, M_e Nm (plant.md §1)
 REFERENCE = [
@@ -46,8 +58,25 @@ def test_parameter_file_complete_and_vector_roundtrip():
     p = core_parameters()
     assert set(CORE_NAMES) <= set(p)
     assert p["V_d"] == pytest.approx(0.01274)
-    v = to_vector(default_parameters())
-    assert v.size == len(default_parameters())
+    # the file's vector entries are flattened in order onto their numbered names
+    raw = json.loads(data_path("wahlstrom_eriksson_parameters.json").read_text())
+    assert [p["c_wpsi1"], p["c_wpsi2"], p["c_wpsi3"]] == raw["c_wpsiVec"]
+    assert [p["c_fr1"], p["c_fr2"], p["c_fr3"]] == raw["c_fricVec"]
+    assert (p["Q_c11"], p["Q_c12"], p["Q_c22"]) == (raw["Q_c"][0][0], raw["Q_c"][0][1],
+                                                    raw["Q_c"][1][1])
+    assert p["n_cyl"] == raw["n_cyl"] == 6
+    d = default_parameters()
+    assert d["C_cool"] == 3.0e5 and d["T_th_open"] == 355.15  # add-ons: docs/plant.md §2
+    # vector and back: every value in its own slot, none lost, none moved
+    v = to_vector(d)
+    assert v.shape == (N_PARAMS,) and len(NAMES) == N_PARAMS == len(d)
+    assert dict(zip(NAMES, v.tolist(), strict=True)) == d
+    assert v[idx("V_d")] == p["V_d"] and v[idx("c_wpsi2")] == raw["c_wpsiVec"][1]
+    # a partial set: the given values in their slots, every other one the default
+    w = to_vector({"V_d": 0.02, "UA_fan": 1234.5})
+    assert w[idx("V_d")] == 0.02 and w[idx("UA_fan")] == 1234.5
+    changed = np.flatnonzero(w != v)
+    assert sorted(NAMES[i] for i in changed) == ["UA_fan", "V_d"]
 
 
 def test_unknown_parameter_is_a_clear_error():

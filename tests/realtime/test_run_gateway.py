@@ -1,9 +1,12 @@
 """``sfdia run`` as an inline gateway (sensor bus → sfdia → EMS bus) on python-can's virtual bus.
 
 The gateway's forwarder and its scheme run in separate threads and the rewrite uses the scheme's
-output only while it is fresh on the bus clock, so here the plant is paced (40 times faster than
-real time) rather than unthrottled: the scheme thread must be able to keep up, as it does on a
-real bus. Assertions are on what must hold whatever the thread timing.
+output only while it is fresh on the bus clock. On a real bus the scheme keeps up because frames
+come no faster than the bus carries them; here the engine publishes as fast as it can, and the
+gateway's sensor side is a :class:`KeepUp` bus that hands the forwarder the next frame only once
+the scheme's latest output is fresh for it (or the scheme has failed, or is held on purpose).
+The threads are then in step whatever the machine's load: no wall-clock pacing, no sleeps, and
+what is rewritten, passed through or reported is the same on every run.
 """
 
 from __future__ import annotations
@@ -32,24 +35,85 @@ from .run_support import (
     vbus,
 )
 
-SPEED = 40.0
+#: how long a frame may wait for the scheme before the test gives up on it (a hang, not a pace)
+PATIENCE_S = 60.0
 
 
-def run_gateway(duration_s: float, faults=(), scheme=None, speed=SPEED, back=(), **opts):
+class KeepUp:
+    """The gateway's sensor-side bus: ``recv`` hands over the next frame only once the output
+    the forwarder will rewrite it with is fresh — the scheme's latest sample at most two sample
+    periods before the frame (the rewrite's limit is three). Before the scheme has started (its
+    first samples wait for every sensor) it waits until the scheme has taken in the frames
+    handed so far. It does not wait once the scheme failed or the run is stopping, nor for a
+    frame up to ``hold_until`` (bus time, set by a stalled scheme): those flow as they would past
+    a scheme that stalls."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.runner: Runner | None = None
+        self.given: list[float] = []  # bus times of the frames handed to the forwarder
+        self.hold_until: float | None = None
+        self.waiting_for: float | None = None  # the frame held back, while it is
+        self.gave_up = 0
+
+    def _ready(self, t: float) -> bool:
+        r = self.runner
+        if r.stop_event.is_set() or r.scheme_error is not None:
+            return True
+        if self.hold_until is not None and t <= self.hold_until:
+            return True
+        # t_last first: once it covers the frames handed, t_start tells whether that feed began
+        # the scheme (it is set before t_last within a feed)
+        fed = r.core.t_last is not None and bool(self.given) and r.core.t_last >= self.given[-1]
+        if r.core.t_start is None:
+            return fed or not self.given
+        snap = r.rewriter.snapshot
+        return snap is not None and t - snap.t <= 2.0 * r.period_s + 1e-9
+
+    def recv(self, timeout: float | None = None):
+        msg = self.bus.recv(timeout=timeout)
+        if msg is None:
+            return None
+        t = float(msg.timestamp)
+        limit = time.monotonic() + PATIENCE_S
+        while not self._ready(t):
+            self.waiting_for = t
+            if time.monotonic() > limit:
+                self.gave_up += 1
+                break
+            time.sleep(0.0002)  # waits on the scheme's state, not a pace: no outcome depends on it
+        self.waiting_for = None
+        self.given.append(t)
+        return msg
+
+    def send(self, msg, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout=timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def run_gateway(duration_s: float, faults=(), scheme=None, back=(), **opts):
     from sfdia.faults import parse_fault_spec
     from sfdia.plant import EngineSimulator
     from sfdia.realtime.engine_bus import EngineBus
 
     ch = new_channel("gw")
     sch = scheme or Scheme(trained_model())
+    side_in = KeepUp(vbus(ch + "-in"))
+    side_out = vbus(ch + "-out")
     runner = Runner(sch, RunOptions(channel=ch + "-in", out_channel=ch + "-out",
-                                    duration_s=duration_s - 1.0, idle_advance_s=None, **opts))
+                                    duration_s=duration_s - 1.0, idle_advance_s=None, **opts),
+                    bus=side_in, out_bus=side_out)
+    side_in.runner = runner
+    if isinstance(sch, Failing):
+        sch.keep_up = side_in
     ems = vbus(ch + "-out")
     sensors = vbus(ch + "-in")
     tap = vbus(ch + "-in")  # what the sensor side sees (frames sent back by the gateway)
     try:
         sim = EngineSimulator("whtc", 20.0, seed=3, ambient_kpa=101.3, duration_s=duration_s)
-        eng = EngineBus(sim, sensors, faults=[parse_fault_spec(f) for f in faults], speed=speed,
+        eng = EngineBus(sim, sensors, faults=[parse_fault_spec(f) for f in faults], speed=None,
                         t0=T0)
         runner.start()
         for m in back:
@@ -59,9 +123,10 @@ def run_gateway(duration_s: float, faults=(), scheme=None, speed=SPEED, back=(),
         out = drain(ems)
         seen_in = drain(tap)
     finally:
-        for b in (ems, sensors, tap):
-            b.shutdown()
         runner.finish()
+        for b in (ems, sensors, tap, side_in, side_out):
+            b.shutdown()
+    assert side_in.gave_up == 0, "the scheme never caught up with a frame"
     return summary, res, out, seen_in, runner
 
 
@@ -105,10 +170,9 @@ def test_gateway_forwards_every_frame_and_rewrites_accommodated_bp(gw_step):
         elif a.timestamp > t_dtc + 0.5:
             unchanged_late += 1
     assert len(rewritten) == summary.counters["rewritten"]
-    # after the DTC every IC1 frame is rewritten, unless the scheme's output was stale (a loaded
-    # machine): then it passed unchanged, and was counted as such
-    assert unchanged_late <= summary.counters["passthrough_failopen"]
-    assert len(rewritten) > 2 * unchanged_late and len(rewritten) > 30
+    # a scheme that keeps up: after the DTC every IC1 frame is rewritten, none passed unchanged
+    assert unchanged_late == 0 and summary.counters["passthrough_failopen"] == 0
+    assert len(rewritten) > 30
     # the EMS reads an estimate close to the truth instead of the faulty reading
     t_b = np.array([t for t, _ in rewritten])
     v_b = np.array([v for _, v in rewritten])
@@ -125,18 +189,34 @@ def test_gateway_forwards_the_ems_side_back_unchanged(gw_step):
 
 
 class Failing(Scheme):
-    """A scheme that raises at its ``n``-th step (or stalls there for ``stall_s`` of wall time)."""
+    """A scheme that raises at its ``n``-th step, or (``stall_s``) stalls there: the frames of
+    the next ``stall_s`` of bus time flow past it to the EMS side (:attr:`KeepUp.hold_until`)
+    while it is stuck, for at least two sample periods of wall time (a deadline overrun)."""
 
     def __init__(self, model, n, stall_s=None):
         super().__init__(model)
         self.n, self.k, self.stall_s = n, 0, stall_s
+        self.keep_up: KeepUp | None = None
+        self.t_stalled: float | None = None
 
     def step(self, sample, t=None):
         self.k += 1
         if self.k == self.n:
             if self.stall_s is None:
                 raise RuntimeError("numerical trouble")
-            time.sleep(self.stall_s)
+            w0 = time.perf_counter()
+            gate = self.keep_up
+            self.t_stalled = gate.runner.core.t_start + t  # bus time of the stalled sample
+            gate.hold_until = self.t_stalled + self.stall_s
+            limit = time.monotonic() + PATIENCE_S
+            # stuck until every frame of the stall went past and the next one waits for us
+            while not (gate.waiting_for is not None and gate.waiting_for > gate.hold_until):
+                assert time.monotonic() < limit, "no frame came past the stalled scheme"
+                time.sleep(0.0002)
+            rest = 2.0 / self.rate_hz - (time.perf_counter() - w0)
+            if rest > 0:
+                time.sleep(rest)  # a floor on the stall's length, which the overrun needs
+            gate.hold_until = None
         return super().step(sample, t)
 
 
@@ -164,9 +244,12 @@ def test_gateway_fails_open_when_the_scheme_raises():
 
 
 def test_gateway_fails_open_when_the_scheme_stalls():
-    # a 1.5 s stall of the scheme thread = 60 s of bus time at 40x: the rewrite must not wait
+    # BP accommodated from ~30.5 s (after the scheme's 30 s warm-up); the scheme stalls at its
+    # 175th step (~35 s) while 5 s of bus time flows past it: the rewrite must not wait for it,
+    # and forwards the stale-output frames unchanged
+    sch = Failing(trained_model(), 175, stall_s=5.0)
     summary, _res, out, seen_in, _runner = run_gateway(
-        40.0, faults=[f"BP:step:10:{BP_H}"], scheme=Failing(trained_model(), 100, stall_s=1.5))
+        50.0, faults=[f"BP:step:10:{BP_H}"], scheme=sch)
     src = _engine_frames(seen_in)
     fwd = [m for m in out if m.arbitration_id & 0xFF == 0]
     assert len(fwd) == summary.counters["frames_in"]
@@ -174,6 +257,13 @@ def test_gateway_fails_open_when_the_scheme_stalls():
     assert summary.counters["passthrough_failopen"] > 0
     assert any("stale" in p for p in summary.problems)
     assert summary.sample_latency["overruns"] >= 1 or summary.skipped >= 1
+    # the accommodated BP: unchanged while the output is stale, rewritten once caught up
+    ic1 = [(a, b) for a, b in zip(src, fwd, strict=False) if pgn_of(a.arbitration_id) == PGN_IC1]
+    t_s = sch.t_stalled
+    stale = [(a, b) for a, b in ic1 if t_s + 1.0 < a.timestamp <= t_s + 5.0]
+    again = [(a, b) for a, b in ic1 if a.timestamp > t_s + 6.0]
+    assert stale and all(bytes(a.data) == bytes(b.data) for a, b in stale)
+    assert again and all(bytes(a.data) != bytes(b.data) for a, b in again)
 
 
 def test_gateway_that_cannot_claim_forwards_unchanged_and_sends_nothing_of_its_own():
