@@ -1,14 +1,17 @@
 """EMRAN radial-basis-function network: compiled kernels over plain arrays.
 
 The growing RBF network of the seed (§2.4, eq. 2–10), as the reference "GRBF"/EMRAN S-function
-computes it (see ``docs/scheme.md`` for the choices where the literature differs)::
+computes it (see ``docs/scheme.md`` for the choices where the literature differs, and the two
+documented differences from the reference: the activation cut-off and, on underflow, which
+neuron is replaced, :func:`emran_learn`)::
 
     ŷ_rbf(x) = Σᵢ wᵢ · exp(−‖x − cᵢ‖² / (2 σᵢ²)),   i = 1..N ≤ N_max     (no bias)
 
 One learning step on (x, e = y − ŷ(x)) when the learning enable LE is 1:
 
 1. filtered error  e_f ← p·e_f + (1 − p)·e
-2. distance threshold  E2(t) = max(E2_max · γ^t, E2_min), t in seconds
+2. distance threshold  E2(t) = max(E2_max · γ^t, E2_min), t in seconds (:func:`distance_threshold`;
+   constant E2 unless E2_min < E2_max is set: ``EmranConfig.E2_min``, ``sfdia train --E2-min``)
 3. growth when |e| > E1 and d_min > E2(t) and |e_f| > E3:
    add a neuron (c = x, σ = λ·d_min, w = e) or, when full and pruning is on, *replace* the least
    activated neuron by it;
@@ -131,20 +134,38 @@ def _clip(v, lo, hi):
     return lo if v < lo else (hi if v > hi else v)
 
 
+@njit(cache=True, inline="always")
+def distance_threshold(P, t):
+    """The growth test's distance threshold at learning time ``t`` [s], the reference's
+    E2(t) = max(E2_max · γᵗ, E2_min). With E2_min = E2_max (the default, a constant E2 as the
+    seed reports one per model) and γ ≤ 1 it is E2_max at every t, taken without the power."""
+    if P[P_E2MAX] <= P[P_E2MIN] and P[P_E2GAMMA] <= 1.0:
+        return P[P_E2MIN]
+    return max(P[P_E2MAX] * P[P_E2GAMMA] ** t, P[P_E2MIN])
+
+
 @njit(cache=True)
 def emran_learn(x, e, t, cT, sig, isig, w, count, ef, P, d2, phi, dmin, imin, ifar):
     """One EMRAN learning step. ``d2``/``phi``/``dmin``/``imin``/``ifar`` must come from
     ``rbf_forward`` at this ``x``
     with the current state, and ``e = y − ŷ(x)``. Updates the state in place; returns the action:
-    1 added, 2 replaced, 3 updated."""
+    1 added, 2 replaced, 3 updated, 0 nothing (a non-finite ``e``, which is never learned).
+
+    *Replaced* is the neuron of largest ‖x − c‖²/2σ² (``ifar``; on equal values the first),
+    which is the reference's argmin φ wherever the reference's activations exp(−‖x − c‖²/2σ²)
+    differ. Where several of them underflow to the same double (‖x − c‖²/2σ² ≳ 708, all but
+    zero), the reference, by its strict ``<``, replaces the first of them; here the one farthest
+    from x in that measure. Both are neurons that contribute nothing at x; this rule is kept
+    (and documented in docs/scheme.md) so that every trained model behaves as before."""
     n_used = count[0]
     n_max = sig.shape[0]
     n_in = x.shape[0]
+    if not math.isfinite(e):
+        # never a non-finite error into the state: one would turn e_f, w and σ into NaN for
+        # good (the callers mask such samples; this is the last line of defence)
+        return 0
     ef[0] = P[P_POLE] * ef[0] + (1.0 - P[P_POLE]) * e
-    if P[P_E2MAX] <= P[P_E2MIN] and P[P_E2GAMMA] <= 1.0:
-        e2 = P[P_E2MIN]  # a constant E2 (the seed's): the same value without the power
-    else:
-        e2 = max(P[P_E2MAX] * P[P_E2GAMMA] ** t, P[P_E2MIN])
+    e2 = distance_threshold(P, t)
     lim_c = P[P_LIM_C]
     grow = abs(e) > P[P_E1] and dmin > e2 and abs(ef[0]) > P[P_E3]
     if grow and (n_used < n_max or P[P_PRUNE] > 0.5):
@@ -153,7 +174,8 @@ def emran_learn(x, e, t, cT, sig, isig, w, count, ef, P, d2, phi, dmin, imin, if
             count[0] = n_used + 1
             action = 1
         else:
-            # replace the neuron least activated at this x (found by the forward pass)
+            # replace the neuron least activated at this x (found by the forward pass; where
+            # the reference's activations tie on underflow, see the docstring)
             k = ifar
             action = 2
         for j in range(n_in):

@@ -28,6 +28,7 @@ Hyper-parameters of the RBF part live in :class:`EmranConfig` (names as in the s
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -60,8 +61,12 @@ def check_family(family: str) -> str:
 class EmranConfig:
     """EMRAN hyper-parameters (seed §2.4 and Table 2; defaults: the seed's training settings).
 
-    ``E2`` is the distance threshold; with ``E2_min`` unset it is constant (the seed reports a single
-    E2 per model); set ``E2_min < E2`` for the reference code's decay E2(t) = max(E2·γᵗ, E2_min).
+    ``E2`` is the distance threshold of the growth test. With ``E2_min`` unset (the default) it is
+    constant, as the seed reports one E2 per model. Set ``E2_min`` below ``E2`` for the reference
+    code's decay with learning time t in seconds, E2(t) = max(E2 · E2_gammaᵗ, E2_min)
+    (:meth:`E2_at`): the network places neurons coarsely at first, then finer down to the floor
+    ``E2_min`` (the reference's defaults: E2 0.3, E2_min 0.2, E2_gamma 0.999). ``E2_gamma`` is
+    the decay per second, 0 < E2_gamma ≤ 1; it has no effect while ``E2_min`` is unset.
     """
 
     E1: float = 0.2
@@ -101,6 +106,23 @@ class EmranConfig:
             # E2(t) = max(E2·γᵗ, E2_min) starts at E2: a floor above the start is no schedule
             raise ConfigError(f"EMRAN parameter E2_min: expected ≤ E2 = {self.E2} (the floor of "
                               f"the decaying distance threshold), got {self.E2_min}")
+        if not 0 < self.E2_gamma <= 1:
+            raise ConfigError(f"EMRAN parameter E2_gamma: expected 0 < E2_gamma ≤ 1 (the decay "
+                              f"of E2 per second), got {self.E2_gamma}")
+
+    @property
+    def decays(self) -> bool:
+        """True when E2 decays with time (``E2_min`` below ``E2``, ``E2_gamma`` below 1)."""
+        return self.E2_min is not None and self.E2_min < self.E2 and self.E2_gamma < 1
+
+    def E2_at(self, t: float | np.ndarray) -> float | np.ndarray:
+        """The distance threshold at learning time ``t`` [s], as the learning step computes it
+        (:func:`sfdia.nets.emran.distance_threshold`): E2 at every t unless it decays."""
+        P = self.vector()
+        if np.ndim(t) == 0:
+            return float(K.distance_threshold(P, float(t)))
+        return np.array([K.distance_threshold(P, float(v)) for v in np.ravel(t)]).reshape(
+            np.shape(t))
 
     def vector(self, eta: float | None = None) -> np.ndarray:
         """The kernel's parameter vector; ``eta`` overrides all three learning rates (online rate)."""
@@ -169,6 +191,9 @@ class HybridEstimator:
         self.w = np.zeros(n_max)
         self.count = np.ones(1, dtype=np.int64)
         self.ef = np.zeros(1)
+        #: rows :meth:`learn` did not learn (a non-finite input or target): in all, last call
+        self.rows_skipped = 0
+        self.last_skipped = 0
 
     @property
     def c(self) -> np.ndarray:
@@ -203,7 +228,8 @@ class HybridEstimator:
         rbf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> HybridEstimator:
         """Fit on scaled inputs ``X`` (n, n_inputs) and target ``y`` (n,); ``t`` in seconds for the
-        E2 schedule (default: 0.2 s steps, the seed's 5 Hz); ``mask`` marks usable rows.
+        E2 schedule (default: 0.2 s steps, the seed's 5 Hz; with several ``passes`` the learning
+        clock runs on, pass p at ``t + p·(t[-1] − t[0])``); ``mask`` marks usable rows.
         ``linear``: the linear part's weights when already fitted on the same rows with the same
         basis and penalty (a search over the RBF part shares one solve). ``rbf`` (``poly2+rbf``):
         (centres, widths, AᵀA, Aᵀy) already computed for these rows (:meth:`ls_centres`,
@@ -229,15 +255,24 @@ class HybridEstimator:
             self.p = fit_basis(X[ok], y[ok], self.kind, self.ridge)
         if not self.has_rbf:
             return self
-        if t is None:
-            t = np.arange(X.shape[0]) * 0.2
+        t = (np.arange(X.shape[0]) * 0.2 if t is None
+             else self._times(t, X.shape[0]))
         Xf = np.where(np.isfinite(X), X, 0.0)
         y_lin = basis_predict_batch(Xf, self.p, self.kind)
         P = self.config.vector()
-        for _ in range(int(passes)):
-            K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.cT, self.sig,
+        span = float(t[-1] - t[0]) if len(t) else 0.0
+        for k in range(int(passes)):
+            # time runs on over the passes (E2(t) decays with learning time; a constant E2 does
+            # not depend on it), as the model's online clock continues from t_trained_s
+            K.emran_pass(Xf, y, y_lin, t + k * span if k else t, ok, self.cT, self.sig,
                          self.isig, self.w, self.count, self.ef, P)
         return self
+
+    def _times(self, t: np.ndarray, n: int) -> np.ndarray:
+        t = np.ascontiguousarray(t, dtype=np.float64)
+        if t.shape != (n,):
+            raise DataError(f"estimator: {np.size(t)} time stamps for {n} rows")
+        return t
 
     def ls_centres(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(centres, widths) of a ``poly2+rbf`` fit on the usable rows ``X`` (seeded k-means)."""
@@ -266,18 +301,33 @@ class HybridEstimator:
         return self
 
     def learn(self, X: np.ndarray, y: np.ndarray, t: np.ndarray, eta: float | None = None) -> np.ndarray:
-        """Sequential predict-then-learn pass (online adaptation of the RBF part); returns the
-        predictions. A row with any NaN input or a NaN target is predicted (NaN where an input is
-        missing) and not learned, so one bad row cannot poison the weights."""
+        """Sequential predict-then-learn pass (online adaptation of the RBF part) over the rows
+        of ``X`` (n, n_inputs), targets ``y`` (n,) at learning times ``t`` (n,) [s]; ``eta``
+        overrides the learning rates. Returns the predictions made before each update.
+
+        A row with a non-finite input (NaN, ±inf) or target is *skipped*: predicted (NaN where
+        an input is not finite), never learned, so it changes no weight, width, centre nor the
+        filtered error — the state is exactly that of learning without the row. Skipped rows
+        are counted in :attr:`rows_skipped` (over the estimator's life) and
+        :attr:`last_skipped` (this call)."""
         X = np.ascontiguousarray(X, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.n_inputs or y.shape != (X.shape[0],):
+            raise DataError(f"estimator learn: expected X of (n, {self.n_inputs}) and y of (n,), "
+                            f"got {X.shape} and {y.shape}")
+        t = self._times(t, X.shape[0])
+        if eta is not None and not (isinstance(eta, int | float) and not isinstance(eta, bool)
+                                    and math.isfinite(eta) and eta >= 0):
+            raise ConfigError(f"estimator learn: eta (online learning rate) expected a number "
+                              f"≥ 0, got {eta!r}")
         ok = self._usable(X, y)
         Xf = np.where(np.isfinite(X), X, 0.0)
         y_lin = basis_predict_batch(Xf, self.p, self.kind)
-        out = K.emran_pass(Xf, y, y_lin, np.asarray(t, dtype=np.float64), ok, self.cT,
-                           self.sig, self.isig, self.w, self.count, self.ef,
-                           self.online_vector(eta))
+        out = K.emran_pass(Xf, y, y_lin, t, ok, self.cT, self.sig, self.isig, self.w,
+                           self.count, self.ef, self.online_vector(eta))
         out[~np.all(np.isfinite(X), axis=1)] = np.nan
+        self.last_skipped = int(len(ok) - ok.sum())
+        self.rows_skipped += self.last_skipped
         return out
 
     def predict_linear(self, X: np.ndarray) -> np.ndarray:
