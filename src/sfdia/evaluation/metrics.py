@@ -35,7 +35,6 @@ is counted as a false accommodation instead). For the whole run:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -51,26 +50,7 @@ from sfdia.evaluation.trace import (
     validate_trace,
 )
 from sfdia.faults import Fault
-
-
-def rms_pct(y: np.ndarray, yhat: np.ndarray, span: float | None = None) -> float | None:
-    """Seed eq. 26: 100 · sqrt(mean((y − ŷ)²)) / (max y − min y).
-
-    Samples where either value is missing (NaN) are left out. ``span`` overrides the normaliser
-    (max y − min y of the samples given). None when no sample is left or the range is zero.
-    """
-    y = np.asarray(y, dtype=np.float64).ravel()
-    yhat = np.asarray(yhat, dtype=np.float64).ravel()
-    if y.shape != yhat.shape:
-        raise DataError(f"rms_pct: y has {y.size} samples, the estimate {yhat.size}")
-    ok = np.isfinite(y) & np.isfinite(yhat)
-    if not ok.any():
-        return None
-    if span is None:
-        span = float(y[ok].max() - y[ok].min())
-    if not span > 0:
-        return None
-    return float(100.0 * math.sqrt(float(np.mean((y[ok] - yhat[ok]) ** 2))) / span)
+from sfdia.nets.accuracy import rms_pct
 
 
 @dataclass(frozen=True)

@@ -214,11 +214,11 @@ def _write_plots(trace: SchemeTrace, out: Path, true_values: np.ndarray | Mappin
                 continue
             written.append(plot_sensor(trace, s, out / f"{s}_fault{k}.png",
                                        true_values=true_values, faults=faults,
-                                       unit=units.get(s, ""), xlim=_zoom(f, run_end)))
+                                       unit=units.get(s, ""), xlim=fault_zoom(f, run_end)))
     return written
 
 
-def _zoom(f: Fault, run_end: float) -> tuple[float, float]:
+def fault_zoom(f: Fault, run_end: float) -> tuple[float, float]:
     """Time span of a fault's close-up: an abrupt fault's first minute (detection takes seconds),
     a ramp's rise, every pulse of an intermittent one; and the hand-back if the fault clears."""
     a, b = f.window(run_end)
@@ -231,6 +231,9 @@ def _zoom(f: Fault, run_end: float) -> tuple[float, float]:
     if f.end_s is not None:
         span = max(span, b - a + 20.0)
     return a - 20.0, min(a + min(span, 600.0), run_end)
+
+
+_zoom = fault_zoom  # the former private name, still imported by sfdia.demo.report
 
 
 # --- sweeps -------------------------------------------------------------------------------------
@@ -302,4 +305,4 @@ def write_sweep_plots(doc: Mapping, out_dir: str | Path) -> list[Path]:
         raise DataError(f"{out}: cannot write the plots there ({exc.strerror or exc})") from None
 
 
-__all__ = ["plot_sensor", "plot_sweep_sensor", "write_plots", "write_sweep_plots"]
+__all__ = ["fault_zoom", "plot_sensor", "plot_sweep_sensor", "write_plots", "write_sweep_plots"]

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from sfdia.errors import DataError, ModelError, SfdiaError
+from sfdia.errors import ConfigError, DataError, ModelError, SfdiaError
 from sfdia.nets import EmranConfig, HybridEstimator
 from sfdia.nets.basis import basis_kind, basis_size
 from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE
@@ -207,7 +207,10 @@ def _build(manifest: dict[str, Any], arrays: dict[str, np.ndarray], mf: Path, np
                  "ef": _array(arrays, f"{key}.ef", (1,), npz)}
         if not np.all(sig > 0):
             raise ModelError(f"{npz}: array {key + '.sig'!r} must be positive (neuron widths)")
-        hyper = EmranConfig.from_dict({k: _unclean(v) for k, v in net["hyper"].items()})
+        try:
+            hyper = EmranConfig.from_dict({k: _unclean(v) for k, v in net["hyper"].items()})
+        except ConfigError as exc:  # e.g. an E2_min above E2: named with its network
+            raise ModelError(f"{mf}: {where}: hyper: {exc}") from None
         if n > hyper.n_max:
             raise ModelError(f"{mf}: {where}: {n} neurons, more than its n_max = {hyper.n_max}")
         ests[(bank, sensor)] = (HybridEstimator.from_state(state, hyper, family, float(ridge)),

@@ -7,7 +7,9 @@ For every monitored sensor i, two hybrid estimators are fitted:
 
 Each is ADALINE by least squares, then one sequential EMRAN pass (E3 = 0.01, η = 1e-6, the seed's
 training settings) for every point of a grid over E1, E2 and λ (seed Table 2 ranges); the point with
-the lowest RMS % error (seed eq. 26) on the validation data wins. Grid points run in parallel threads
+the lowest RMS % error (seed eq. 26) on the validation data wins. E2 is constant (the seed's one
+value per model) unless ``base.E2_min`` is set: then each grid E2 is the start of the reference's
+decay E2(t) = max(E2·γᵗ, E2_min) over the training time (``sfdia train --E2-min``). Grid points run in parallel threads
 (the compiled passes release the GIL).
 
 Beyond the seed, every network may choose among estimator *families*
@@ -42,9 +44,9 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError, DataError
-from sfdia.evaluation.metrics import rms_pct
 from sfdia.io.table import Table
 from sfdia.nets import EmranConfig, HybridEstimator, rbfls
+from sfdia.nets.accuracy import rms_pct
 from sfdia.nets.basis import basis_kind, fit_basis
 from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE, check_family
 from sfdia.scheme.model import Feature, Model, feature_matrix
@@ -54,7 +56,7 @@ from sfdia.training.tune import SLOW_FLOOR
 
 
 def _rms(y: np.ndarray, yhat: np.ndarray) -> float:
-    """Seed eq. 26 (:func:`sfdia.evaluation.metrics.rms_pct`), NaN when nothing is comparable."""
+    """Seed eq. 26 (:func:`sfdia.nets.accuracy.rms_pct`), NaN when nothing is comparable."""
     r = rms_pct(y, yhat)
     return float("nan") if r is None else r
 
@@ -83,6 +85,19 @@ class SearchGrid:
             vals = getattr(self, name)
             if not vals or any(not (lo < v <= hi) for v in vals):
                 raise ConfigError(f"search grid {name}: expected values in ({lo}, {hi}], got {vals}")
+
+
+def check_e2_floor(base: EmranConfig, grid: SearchGrid) -> None:
+    """With a decaying E2 (``base.E2_min`` set), every E2 of the grid is where E2(t) =
+    max(E2·γᵗ, E2_min) starts: a grid value below the floor is refused, naming both."""
+    if base.E2_min is None:
+        return
+    low = [e for e in grid.E2 if e < base.E2_min]
+    if low:
+        raise ConfigError(f"E2_min = {base.E2_min:g} is above the search grid's E2 = "
+                          f"{', '.join(f'{e:g}' for e in low)}: the decaying distance threshold "
+                          "E2(t) = max(E2·γᵗ, E2_min) starts at each grid E2 and falls to "
+                          "E2_min; give E2_min ≤ every E2 of the grid")
 
 
 #: ridge penalties α (relative, :func:`sfdia.nets.basis.fit_basis`) tried for a ridge family
@@ -265,6 +280,7 @@ def train(
     if settings is not None:
         settings.check_sensors(config.monitored)  # per-sensor settings name monitored sensors
     base = base or EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6)
+    check_e2_floor(base, grid)
     names = config.names
     Xtr = train_data.array(names)
     Xva = val_data.array(names)

@@ -15,7 +15,7 @@ the seed's rule T = factor · max|fast| (seed §5.2, Table 35) does not survive:
 * the tails are heavy: the largest nominal residual of a few hours is not the largest of a
   thousand. Each threshold is ``margin`` times the largest filtered residual seen, and at least
   the level a Gumbel fit of per-block maxima (``block_s``) predicts is exceeded once in
-  ``target_hours`` of operation (:func:`sfdia.training.tune.gumbel_level`; None: no floor), and
+  ``target_hours`` of operation (:func:`sfdia.training.nominal.gumbel_level`; None: no floor), and
   never below ``resolution_steps`` quantisation steps of the sensor.
 
 T_fast (learning enable, and the release level ``release_ratio`` · T_fast) is calibrated on the fast
@@ -65,41 +65,14 @@ from sfdia.scheme.model import Feature, Model, Thresholds
 from sfdia.scheme.runtime import Scheme
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig
-
-
-def engine_starts(table: Table) -> list[float]:
-    """Times in ``table`` where the engine starts again after standing (``meta["soak_s"]`` of the
-    built-in engine's tables: a soak, the engine cooled to ambient; of each joined file's own
-    meta too, shifted by its offset). A logger would have started a new recording there."""
-    out = [float(s) for s in table.meta.get("soak_s") or []]
-    for p in table.meta.get("parts") or []:
-        meta = p.get("meta") or {}
-        out += [float(s) + float(p.get("offset_s", 0.0)) for s in meta.get("soak_s") or []]
-    return sorted(out)
-
-
-def recording_ranges(table: Table) -> list[tuple[int, int]]:
-    """[start, stop) sample ranges of the recordings joined in ``table`` (one if not joined),
-    each split again where the engine restarts after a soak (:func:`engine_starts`)."""
-    t = table.t
-    parts = table.meta.get("parts") or []
-    if not parts:
-        out = [(0, len(t))]
-    else:
-        out = []
-        for p in parts:
-            a = int(np.searchsorted(t, float(p["start_s"]) - 1e-9))
-            b = int(np.searchsorted(t, float(p["end_s"]) + 1e-9))
-            if b > a:
-                out.append((a, b))
-    cuts = [int(np.searchsorted(t, s - 1e-9)) for s in engine_starts(table)]
-    if not cuts:
-        return out
-    split = []
-    for a, b in out:
-        inner = sorted({c for c in cuts if a < c < b})
-        split += [(x, y) for x, y in zip([a, *inner], [*inner, b], strict=True)]
-    return split
+from sfdia.training.nominal import (  # noqa: F401 - engine_starts: this module's API too
+    calibration_warmup,
+    engine_starts,
+    gumbel_level,
+    nominal_run,
+    recording_ranges,
+    valid_samples,
+)
 
 
 def hygiene_mask(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float) -> np.ndarray:
@@ -175,13 +148,11 @@ def nominal_residuals(
     slow = np.full((n, k), np.nan)
     act = np.zeros((n, k))
     use = np.zeros(n, dtype=bool)
-    warm = max(settings.warmup_s, 10.0)  # filters start at zero: never less than 10 s
+    warm = calibration_warmup(settings)  # filters start at zero: never less than 10 s
     rate = model.rate_hz
     per = [settings.for_sensor(n) for n in model.monitored]
-    from sfdia.training.tune import nominal_run
-
     for a, b in recording_ranges(val_data):
-        # time gaps inside a recording: the state is carried over them (sfdia.training.tune)
+        # time gaps inside a recording: the state is carried over them (nominal_run)
         r_fast, r_slow, g = nominal_run(Scheme(model, off, inf), S[a:b], t[a:b])
         fast[a:b] = np.abs(r_fast)
         slow[a:b] = np.abs(r_slow)
@@ -217,8 +188,6 @@ def tune_robust(
     ``schedule_bins``: N ≥ 2 (one number, or per sensor) calibrates T_slow per activity bin
     (module docstring); 0 or 1: one constant T_slow.
     """
-    from sfdia.training.tune import gumbel_level
-
     settings = settings or model.settings
     def m_slow(name: str) -> float:
         if isinstance(margin_slow, Mapping):
@@ -238,8 +207,6 @@ def tune_robust(
     k = len(model.monitored)
     Tf, Ts, rows = np.empty(k), np.empty(k), []
     schedule: dict[str, tuple[list[float], list[float]]] = {}
-    from sfdia.training.tune import valid_samples
-
     S_val = val_data.array(model.config.names)
     for i, name in enumerate(model.monitored):
         window = max(1, round(settings.for_sensor(name).persist_s * rate) + 1)
@@ -281,7 +248,8 @@ def tune_robust(
     return Thresholds(Tf, Ts, "robust", {
         "margin_fast": margin_fast,
         "margin_slow": dict(margin_slow) if isinstance(margin_slow, Mapping) else margin_slow, "target_hours": target_hours,
-        "block_s": block_s, "persist_s": settings.persist_s, "warmup_s": settings.warmup_s,
+        "block_s": block_s, "persist_s": settings.persist_s,
+        "warmup_s": calibration_warmup(settings),  # what nominal_residuals skipped
         "recordings": len(recording_ranges(val_data)), "val_samples": int(use.sum()), "rows": rows,
         "schedule_bins": {n: b for n, b in bins.items() if b >= 2}}, schedule), rows
 
@@ -307,8 +275,6 @@ def _schedule(level: np.ndarray, act: np.ndarray, nbins: int, margin: float, blo
               nblocks: float, floor: float) -> tuple[list[float], list[float], list[dict]]:
     """Edges and T_slow per act bin from the persistent levels ``level`` and the act of the
     sample where each level's window has its minimum (module docstring)."""
-    from sfdia.training.tune import gumbel_level
-
     q = np.quantile(act, np.arange(1, nbins) / nbins)
     edges = [float(e) for e in np.unique(q) if e > 1e-12]  # ties (act 0 at rest) merge bins
     b = np.searchsorted(np.asarray(edges), act, side="right")

@@ -26,14 +26,22 @@ from typing import Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError, DataError
+from sfdia.errors import ConfigError
 from sfdia.io.table import Table
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.runtime import Scheme
 from sfdia.scheme.settings import SchemeSettings
+from sfdia.training.nominal import (  # noqa: F401 - MIN_VALID: this module's API too
+    MIN_VALID,
+    calibration_warmup,
+    gumbel_level,
+    nominal_run,
+    recording_ranges,
+    valid_samples,
+)
+from sfdia.training.robust import tune_robust
 
 METHODS = ("seed", "ours", "robust")  # robust: sfdia.training.robust (real logs)
-WARMUP_S = 10.0  # filters start at zero: skip their first seconds
 SLOW_FLOOR = 0.75  # ours: T_slow ≥ factor · 0.75 · max|fast|
 
 
@@ -76,48 +84,6 @@ def _filtered(r: np.ndarray, a: float) -> np.ndarray:
             z = a * z + (1.0 - a) * v
         out[n] = z
     return out
-
-
-def gumbel_level(x: np.ndarray, block: int, target_blocks: float) -> float:
-    """Level exceeded once in ``target_blocks`` blocks, from a Gumbel fit (method of moments) of the
-    maxima of ``x`` over consecutive blocks of ``block`` samples; NaN with fewer than 5 blocks."""
-    nb = len(x) // block
-    if nb < 5:
-        return float("nan")
-    mx = x[: nb * block].reshape(nb, block).max(axis=1)
-    beta = float(np.std(mx)) * math.sqrt(6.0) / math.pi
-    mu = float(np.mean(mx)) - 0.5772156649 * beta
-    return mu - beta * math.log(-math.log(1.0 - 1.0 / max(target_blocks, 1.0 + 1e-9)))
-
-
-def nominal_run(scheme: Scheme, S: np.ndarray, t: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(R_fast, R_slow, G) of one recording through a fresh ``scheme``, with the state carried
-    over its time gaps (:meth:`Scheme.run_recording`), as ``sfdia evaluate`` and ``sfdia
-    validate`` run a recording."""
-    tr = scheme.run_recording(S, t)
-    return tr.R_fast, tr.R_slow, tr.G
-
-
-#: fewest valid samples of a monitored sensor after the warm-ups to calibrate its thresholds on
-MIN_VALID = 10
-
-
-def valid_samples(model: Model, S: np.ndarray, name: str, use: np.ndarray | None = None
-                  ) -> np.ndarray:
-    """Where monitored sensor ``name`` reads a valid value (finite, inside its range) in ``S``;
-    with ``use``, raises a DataError naming the sensor when fewer than :data:`MIN_VALID` of the
-    ``use`` samples are valid (nothing to calibrate its thresholds on)."""
-    spec = model.config[name]
-    x = S[:, model.config.index(name)]
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(x) & (x >= spec.lo) & (x <= spec.hi)
-    if use is not None and int((ok & use).sum()) < MIN_VALID:
-        raise DataError(
-            f"validation data: {name} is missing or outside its range [{spec.lo:g}, "
-            f"{spec.hi:g}] {spec.unit} in all but {int((ok & use).sum())} sample(s) after the "
-            f"warm-ups; at least {MIN_VALID} valid ones are needed to calibrate its thresholds")
-    return ok
 
 
 def _step_delay(T: float, H: float, omega: float) -> float:
@@ -165,8 +131,6 @@ def tune(
     settings = settings or model.settings
     if method == "robust":
         # per recording, warm-up and persistence aware, heavy-tail floor: see training/robust.py
-        from sfdia.training.robust import tune_robust
-
         th, rrows = tune_robust(model, val_data, settings=settings, margin_fast=fast_factor,
                                 margin_slow=slow_factor, target_hours=target_hours,
                                 block_s=block_s, mask=mask, schedule_bins=schedule_bins)
@@ -182,14 +146,12 @@ def tune(
     # every recording joined into the validation data runs from a fresh scheme (filters and
     # history features start anew, as at an engine start); each one's warm-up is skipped. An
     # engine restart after a soak inside one table (the built-in engine's cold starts) is a
-    # recording of its own too (sfdia.training.robust.recording_ranges)
-    from sfdia.training.robust import recording_ranges
-
+    # recording of its own too (sfdia.training.nominal.recording_ranges)
     S_all = val_data.array(model.config.names)
     t = val_data.t
     R_fast = np.full((len(t), k), np.nan)
     R_slow = np.full((len(t), k), np.nan)
-    warm = max(WARMUP_S, settings.warmup_s)
+    warm = calibration_warmup(settings)  # skipped, and recorded as such in the details
     use = np.zeros(len(t), dtype=bool)
     sch = Scheme(model, off, inf)
     G_all = np.full((len(t), k), np.nan)
