@@ -106,6 +106,13 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 @click.option("--E1", "e1", default=None, help="Comma-separated E1 values (overrides the grid).")
 @click.option("--E2", "e2", default=None, help="Comma-separated E2 values.")
 @click.option("--lambda", "lam", default=None, help="Comma-separated overlap factors λ.")
+@click.option("--E2-min", "e2_min", type=float, default=None,
+              help="Let E2 decay with training time, as the reference EMRAN code does: E2(t) = "
+                   "max(E2·γᵗ, E2-min), t in seconds, each --E2 value the start (≥ E2-min). "
+                   "Default: a constant E2, the seed's one value per model.")
+@click.option("--E2-gamma", "e2_gamma", type=float, default=None,
+              help="With --E2-min: the decay γ of E2 per second, 0 < γ ≤ 1 (default 0.999, "
+                   "the reference's).")
 @click.option("--n-max", type=int, default=200, show_default=True, help="Maximum neurons per network.")
 @click.option("--passes", type=int, default=1, show_default=True, help="EMRAN passes over the data.")
 @click.option("--jobs", type=int, default=None, help="Parallel fits (default: all cores).")
@@ -147,15 +154,14 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               show_default=True,
               help="How each network is chosen: lowest validation RMS %, or (detection) the "
                    "residual bank by its lowest nominal detection peak (docs/scheme.md).")
-def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, n_max, passes, jobs,
-            logic, tune, tune_method, scale_on, adapted, own_history, hygiene, warmup_inputs, sets, families,
-            select) -> None:
+def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, e2_min,
+            e2_gamma, n_max, passes, jobs, logic, tune, tune_method, scale_on, adapted, own_history,
+            hygiene, warmup_inputs, sets, families, select) -> None:
     """Fit the residual and approximation banks on fault-free DATA files."""
     if adapted and not (tune and tune_method == "ours"):
         raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
                           "it cannot be combined with --no-tune or another method")
     from sfdia.io.load import load_many
-    from sfdia.nets import EmranConfig
     from sfdia.scheme import Feature, SchemeSettings
     from sfdia.signals import load_config
     from sfdia.training import SearchGrid, save_model, train
@@ -184,6 +190,7 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     g = SearchGrid(parse_floats(e1, "E1") or g.E1, parse_floats(e2, "E2") or g.E2,
                    parse_floats(lam, "lambda") or g.lam)
     g.check()
+    base = _emran_base(n_max, e2_min, e2_gamma, g)
     from sfdia.nets.estimator import check_family
 
     try:
@@ -237,7 +244,7 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                       f"validating on {int(va_mask.sum())} of {len(va_mask)}")
     with progress_bar("estimator search") as upd:
         res = train(tr, va, cfg, rate_hz=rate_hz, features=feats, grid=g,
-                    base=EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=n_max),
+                    base=base,
                     settings=settings, passes=passes, feature_search=feature_search, n_jobs=jobs,
                     progress=upd, train_mask=tr_mask, val_mask=va_mask, own_history=own_history,
                     families=fams, select=select, scale_on=scale_on)
@@ -268,6 +275,32 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     save_model(model, out)
     console.print(f"model written to {out} ({model.memory_bytes() / 1024:.0f} KiB of networks; "
                   f"{res.seconds:.1f} s)")
+
+
+def _emran_base(n_max: int, e2_min: float | None, e2_gamma: float | None, grid):
+    """The EMRAN settings every grid point shares (the seed's training settings), with the
+    decaying E2 of ``--E2-min`` / ``--E2-gamma``; a bad combination is one error naming the
+    flags, before any data is read."""
+    from sfdia.nets import EmranConfig
+
+    if e2_gamma is not None and e2_min is None:
+        raise ConfigError("--E2-gamma sets the decay of E2 and needs --E2-min (the floor it "
+                          "decays to); without --E2-min, E2 is constant")
+    if e2_min is not None:
+        if not (math.isfinite(e2_min) and e2_min > 0):
+            raise ConfigError(f"--E2-min: expected a positive distance, got {e2_min:g}")
+        low = [v for v in grid.E2 if v < e2_min]
+        if low:
+            raise ConfigError(f"--E2-min {e2_min:g} is above --E2 {', '.join(f'{v:g}' for v in low)}"
+                              ": E2(t) = max(E2·γᵗ, E2-min) starts at each --E2 value and decays "
+                              "to --E2-min; give --E2-min ≤ every --E2 value")
+    if e2_gamma is not None and not (math.isfinite(e2_gamma) and 0 < e2_gamma <= 1):
+        raise ConfigError(f"--E2-gamma: expected the decay per second, 0 < γ ≤ 1, got "
+                          f"{e2_gamma:g}")
+    # each grid point sets its own E2; the shared one only has to sit above the floor
+    decay = {} if e2_min is None else {"E2": max(grid.E2), "E2_min": e2_min,
+                                       **({} if e2_gamma is None else {"E2_gamma": e2_gamma})}
+    return EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=n_max, **decay)
 
 
 def _warmup_note(model, va, warmups, warmup_inputs: bool) -> None:
