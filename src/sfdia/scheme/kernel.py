@@ -204,7 +204,7 @@ def _features_hold(src, zf, extra_src, extra_a, init, lo, span, out, mon, active
 
 
 @njit(cache=True)
-def _fit_affine(n, sx, sxx, sxy, sy, lo_span):
+def fit_affine(n, sx, sxx, sxy, sy, lo_span):
     """a, b of the sensor y ≈ a + b·x, x its estimate, from the sums over the stretch: the
     least-squares fit of y on x, the best affine predictor of the sensor from its estimate (it
     minimises the residual the decisions use). Offset only (b = 1) when the estimate hardly moved
@@ -351,9 +351,9 @@ def scheme_step(
         for i in range(k):
             j = mon[i]
             c = fstate[:, i]
-            fstate[S_GA, i], fstate[S_GB, i] = _fit_affine(c[S_CN], c[S_CG], c[S_CGG], c[S_CGS],
+            fstate[S_GA, i], fstate[S_GB, i] = fit_affine(c[S_CN], c[S_CG], c[S_CGG], c[S_CGS],
                                                            c[S_CS], span[j])
-            fstate[S_AA, i], fstate[S_AB, i] = _fit_affine(c[S_CN], c[S_CA], c[S_CAA], c[S_CAS],
+            fstate[S_AA, i], fstate[S_AB, i] = fit_affine(c[S_CN], c[S_CA], c[S_CAA], c[S_CAS],
                                                            c[S_CS], span[j])
             fstate[S_FAST, i] = 0.0
             fstate[S_SLOW, i] = 0.0

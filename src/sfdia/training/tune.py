@@ -28,6 +28,7 @@ import numpy as np
 
 from sfdia.errors import ConfigError
 from sfdia.io.table import Table
+from sfdia.scheme.kernel import fit_affine
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.runtime import Scheme
 from sfdia.scheme.settings import SchemeSettings
@@ -64,14 +65,12 @@ class TuneResult:
 def affine_corrected(S: np.ndarray, G: np.ndarray, use: np.ndarray, lo_span: float
                      ) -> tuple[np.ndarray, float, float]:
     """S − (a + b·G) with a, b the least-squares fit of S on G over ``use`` (the fit the scheme's
-    commissioning makes, :func:`sfdia.scheme.kernel._fit_affine`, with its fall-backs to an
+    commissioning makes, :func:`sfdia.scheme.kernel.fit_affine`, with its fall-backs to an
     offset only); returns the corrected residual over every sample and (a, b)."""
-    from sfdia.scheme.kernel import _fit_affine
-
     ok = use & np.isfinite(S) & np.isfinite(G)
     x, y = G[ok], S[ok]
-    a, b = _fit_affine(float(ok.sum()), float(x.sum()), float((x * x).sum()),
-                       float((x * y).sum()), float(y.sum()), float(lo_span))
+    a, b = fit_affine(float(ok.sum()), float(x.sum()), float((x * x).sum()),
+                      float((x * y).sum()), float(y.sum()), float(lo_span))
     return S - (a + b * G), float(a), float(b)
 
 
