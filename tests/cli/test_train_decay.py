@@ -30,8 +30,10 @@ def _train(d: Path, out: Path, *extra: str) -> int:
                  str(d / "cfg.toml"), "--out", str(out), *GRID, "--no-tune", *extra])
 
 
-def test_the_decay_option_is_stored_in_every_network(d, tmp_path):
+def test_the_decay_option_is_stored_in_every_network(d, tmp_path, capsys):
     assert _train(d, tmp_path / "m", "--E2-min", "0.15", "--E2-gamma", "0.995") == 0
+    # at the floor after ln(0.15/0.2)/ln(0.995) = 57.4 s and ln(0.15/0.4)/ln(0.995) = 195.7 s
+    assert "E2(t) = max(E2·0.995^t, 0.15), at its floor after 57–196 s" in capsys.readouterr().out
     mf = json.loads((tmp_path / "m" / "manifest.json").read_text())
     for net in mf["networks"]:
         h = net["hyper"]
@@ -43,8 +45,9 @@ def test_the_decay_option_is_stored_in_every_network(d, tmp_path):
     assert {n["hyper"]["E2_gamma"] for n in mf["networks"]} == {0.999}
 
 
-def test_without_the_option_e2_is_constant(d, tmp_path):
+def test_without_the_option_e2_is_constant(d, tmp_path, capsys):
     assert _train(d, tmp_path / "m") == 0
+    assert "E2 decays" not in capsys.readouterr().out
     mf = json.loads((tmp_path / "m" / "manifest.json").read_text())
     assert {n["hyper"]["E2_min"] for n in mf["networks"]} == {None}
 

@@ -258,6 +258,14 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     model.training["train_files"] = [str(Path(p)) for p in data]
     model.training["val_files"] = [str(Path(p)) for p in val]
     console.print(train_summary_table(res.table_rows()))
+    if base.decays:
+        # where in the training data the decaying threshold reached its floor
+        at = [math.log(base.E2_min / e) / math.log(base.E2_gamma) for e in g.E2
+              if e > base.E2_min]
+        console.print(f"E2 decays with learning time: E2(t) = max(E2·{base.E2_gamma:g}^t, "
+                      f"{base.E2_min:g}), at its floor after {min(at):.0f}–{max(at):.0f} s "
+                      f"(training data: {model.training['train_duration_s'] * passes:.0f} s "
+                      f"over {passes} pass(es))")
     if tune:
         tr_res = tune_fn(model, va, method=tune_method,
                          mask=va_mask if tune_method == "robust" else None, adapted=adapted)

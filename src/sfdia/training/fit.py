@@ -250,6 +250,10 @@ def train(
 ) -> TrainResult:
     """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
 
+    ``base``: the EMRAN settings every grid point shares (E1, E2 and λ are the grid's; default
+    the seed's training settings, a constant E2); with ``base.E2_min`` each grid E2 decays to
+    that floor over the training time (:class:`sfdia.nets.EmranConfig`), and an E2 of the grid
+    below the floor is refused.
     ``own_history``: see :func:`default_inputs` (monitored sensors' own history features).
     ``feature_search``: every network also tries its inputs *without* the history features, and
     keeps whichever input set validates better (history helps thermal sensors, rarely pressures).
