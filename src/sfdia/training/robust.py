@@ -8,8 +8,9 @@ the seed's rule T = factor · max|fast| (seed §5.2, Table 35) does not survive:
   scheme never decides on (``SchemeSettings.warmup_s``). Here the scheme restarts at every
   recording (``meta["parts"]`` of :func:`sfdia.io.load.load_many`) and the first
   max(``warmup_s``, 10 s) of each are left out (:func:`sfdia.training.nominal.calibration_warmup`),
-  exactly as a run of the scheme on each recording would see them. An engine restart after a soak inside one table (``meta["soak_s"]`` of the built-in engine's tables) is a
-  recording of its own: a logger would have stopped while the engine stood;
+  exactly as a run of the scheme on each recording would see them. An engine restart after a
+  soak inside one table (``meta["soak_s"]`` of the built-in engine's tables) is a recording of
+  its own: a logger would have stopped while the engine stood;
 * samples the hygiene check excludes (``mask``: engine off, stale rows, glitches) are left out of
   the statistics (the scheme still runs through them, so the filters see what they would see);
 * the tails are heavy: the largest nominal residual of a few hours is not the largest of a
