@@ -6,16 +6,17 @@ the seed's rule T = factor · max|fast| (seed §5.2, Table 35) does not survive:
 * the validation data are several recordings; joined into one table, the residual filters of one
   recording would run on into the next, and every recording's engine start is a transient the
   scheme never decides on (``SchemeSettings.warmup_s``). Here the scheme restarts at every
-  recording (``meta["parts"]`` of :func:`sfdia.io.load.load_many`) and the first ``warmup_s`` of
-  each are left out, exactly as a run of the scheme on each recording would see them. An engine
-  restart after a soak inside one table (``meta["soak_s"]`` of the built-in engine's tables) is a
-  recording of its own: a logger would have stopped while the engine stood;
+  recording (``meta["parts"]`` of :func:`sfdia.io.load.load_many`) and the first
+  max(``warmup_s``, 10 s) of each are left out (:func:`sfdia.training.nominal.calibration_warmup`),
+  exactly as a run of the scheme on each recording would see them. An engine restart after a
+  soak inside one table (``meta["soak_s"]`` of the built-in engine's tables) is a recording of
+  its own: a logger would have stopped while the engine stood;
 * samples the hygiene check excludes (``mask``: engine off, stale rows, glitches) are left out of
   the statistics (the scheme still runs through them, so the filters see what they would see);
 * the tails are heavy: the largest nominal residual of a few hours is not the largest of a
   thousand. Each threshold is ``margin`` times the largest filtered residual seen, and at least
   the level a Gumbel fit of per-block maxima (``block_s``) predicts is exceeded once in
-  ``target_hours`` of operation (:func:`sfdia.training.tune.gumbel_level`; None: no floor), and
+  ``target_hours`` of operation (:func:`sfdia.training.nominal.gumbel_level`; None: no floor), and
   never below ``resolution_steps`` quantisation steps of the sensor.
 
 T_fast (learning enable, and the release level ``release_ratio`` · T_fast) is calibrated on the fast
@@ -65,41 +66,14 @@ from sfdia.scheme.model import Feature, Model, Thresholds
 from sfdia.scheme.runtime import Scheme
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig
-
-
-def engine_starts(table: Table) -> list[float]:
-    """Times in ``table`` where the engine starts again after standing (``meta["soak_s"]`` of the
-    built-in engine's tables: a soak, the engine cooled to ambient; of each joined file's own
-    meta too, shifted by its offset). A logger would have started a new recording there."""
-    out = [float(s) for s in table.meta.get("soak_s") or []]
-    for p in table.meta.get("parts") or []:
-        meta = p.get("meta") or {}
-        out += [float(s) + float(p.get("offset_s", 0.0)) for s in meta.get("soak_s") or []]
-    return sorted(out)
-
-
-def recording_ranges(table: Table) -> list[tuple[int, int]]:
-    """[start, stop) sample ranges of the recordings joined in ``table`` (one if not joined),
-    each split again where the engine restarts after a soak (:func:`engine_starts`)."""
-    t = table.t
-    parts = table.meta.get("parts") or []
-    if not parts:
-        out = [(0, len(t))]
-    else:
-        out = []
-        for p in parts:
-            a = int(np.searchsorted(t, float(p["start_s"]) - 1e-9))
-            b = int(np.searchsorted(t, float(p["end_s"]) + 1e-9))
-            if b > a:
-                out.append((a, b))
-    cuts = [int(np.searchsorted(t, s - 1e-9)) for s in engine_starts(table)]
-    if not cuts:
-        return out
-    split = []
-    for a, b in out:
-        inner = sorted({c for c in cuts if a < c < b})
-        split += [(x, y) for x, y in zip([a, *inner], [*inner, b], strict=True)]
-    return split
+from sfdia.training.nominal import (  # noqa: F401 - engine_starts: this module's API too
+    calibration_warmup,
+    engine_starts,
+    gumbel_level,
+    nominal_run,
+    recording_ranges,
+    valid_samples,
+)
 
 
 def hygiene_mask(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float) -> np.ndarray:
@@ -175,13 +149,11 @@ def nominal_residuals(
     slow = np.full((n, k), np.nan)
     act = np.zeros((n, k))
     use = np.zeros(n, dtype=bool)
-    warm = max(settings.warmup_s, 10.0)  # filters start at zero: never less than 10 s
+    warm = calibration_warmup(settings)  # filters start at zero: never less than 10 s
     rate = model.rate_hz
     per = [settings.for_sensor(n) for n in model.monitored]
-    from sfdia.training.tune import nominal_run
-
     for a, b in recording_ranges(val_data):
-        # time gaps inside a recording: the state is carried over them (sfdia.training.tune)
+        # time gaps inside a recording: the state is carried over them (nominal_run)
         r_fast, r_slow, g = nominal_run(Scheme(model, off, inf), S[a:b], t[a:b])
         fast[a:b] = np.abs(r_fast)
         slow[a:b] = np.abs(r_slow)
@@ -217,8 +189,6 @@ def tune_robust(
     ``schedule_bins``: N ≥ 2 (one number, or per sensor) calibrates T_slow per activity bin
     (module docstring); 0 or 1: one constant T_slow.
     """
-    from sfdia.training.tune import gumbel_level
-
     settings = settings or model.settings
     def m_slow(name: str) -> float:
         if isinstance(margin_slow, Mapping):
@@ -238,8 +208,6 @@ def tune_robust(
     k = len(model.monitored)
     Tf, Ts, rows = np.empty(k), np.empty(k), []
     schedule: dict[str, tuple[list[float], list[float]]] = {}
-    from sfdia.training.tune import valid_samples
-
     S_val = val_data.array(model.config.names)
     for i, name in enumerate(model.monitored):
         window = max(1, round(settings.for_sensor(name).persist_s * rate) + 1)
@@ -281,7 +249,8 @@ def tune_robust(
     return Thresholds(Tf, Ts, "robust", {
         "margin_fast": margin_fast,
         "margin_slow": dict(margin_slow) if isinstance(margin_slow, Mapping) else margin_slow, "target_hours": target_hours,
-        "block_s": block_s, "persist_s": settings.persist_s, "warmup_s": settings.warmup_s,
+        "block_s": block_s, "persist_s": settings.persist_s,
+        "warmup_s": calibration_warmup(settings),  # what nominal_residuals skipped
         "recordings": len(recording_ranges(val_data)), "val_samples": int(use.sum()), "rows": rows,
         "schedule_bins": {n: b for n, b in bins.items() if b >= 2}}, schedule), rows
 
@@ -307,8 +276,6 @@ def _schedule(level: np.ndarray, act: np.ndarray, nbins: int, margin: float, blo
               nblocks: float, floor: float) -> tuple[list[float], list[float], list[dict]]:
     """Edges and T_slow per act bin from the persistent levels ``level`` and the act of the
     sample where each level's window has its minimum (module docstring)."""
-    from sfdia.training.tune import gumbel_level
-
     q = np.quantile(act, np.arange(1, nbins) / nbins)
     edges = [float(e) for e in np.unique(q) if e > 1e-12]  # ties (act 0 at rest) merge bins
     b = np.searchsorted(np.asarray(edges), act, side="right")
