@@ -61,3 +61,48 @@ ENGINE_RMS = {"nox": {"FM1": 1.41, "FM2": 1.36, "FM3": 1.38},
               "co": {"FM1": 1.75, "FM2": 3.37, "FM3": 1.72},
               "co2": {"FM1": 0.56, "FM2": 0.52, "FM3": 0.56},
               "power": {"FM1": 0.64, "FM2": 0.61, "FM3": 0.64}}
+
+#: Tables 14, 15 and 16 (seed §5.4.1–5.4.2): repeat hot-start FTPs of the real engine — without
+#: the breakout panels (14), with them (15), and the later baseline of the failure study (16).
+#: Quantities: total work [bhp-hr], brake-specific HC, NOx, CO, CO2 [g/bhp-hr]; "limits" are the
+#: ASTM E178 outlier limits at 1 % significance (maximum, minimum), as printed
+REPEAT_QUANTITIES = ("work", "hc", "nox", "co", "co2")
+REPEATS = {
+    "14": {"title": "without breakout panels",
+           "runs": ((24.35, 0.118, 2.50, 1.12, 559.65), (24.33, 0.118, 2.51, 1.09, 560.21),
+                    (24.32, 0.119, 2.56, 1.08, 560.63)),
+           "average": (24.33, 0.118, 2.53, 1.10, 560.16),
+           "sd": (0.015, 0.001, 0.033, 0.017, 0.495),
+           "cov_pct": (0.06, 0.62, 1.32, 1.54, 0.09),
+           "max": (24.35, 0.119, 2.56, 1.12, 560.73),
+           "min": (24.31, 0.118, 2.49, 1.08, 559.59)},
+    "15": {"title": "with breakout panels",
+           "runs": ((24.33, 0.120, 2.52, 1.08, 559.87), (24.32, 0.118, 2.55, 1.07, 560.50),
+                    (24.33, 0.117, 2.49, 1.08, 559.45)),
+           "average": (24.32, 0.118, 2.52, 1.08, 559.94),
+           "sd": (5.92e-3, 1.15e-3, 0.030, 0.010, 0.53),
+           "cov_pct": (0.02, 0.98, 1.19, 0.97, 0.09),
+           "max": (24.33, 0.120, 2.56, 1.09, 560.55),
+           "min": (24.32, 0.117, 2.49, 1.07, 559.33)},
+    "16": {"title": "baseline of the failure study (panels and DAQ attached)",
+           "runs": ((24.23, 0.140, 2.54, 1.09, 560.37), (24.24, 0.140, 2.54, 1.09, 560.35),
+                    (24.24, 0.140, 2.54, 1.07, 560.78)),
+           "average": (24.23, 0.140, 2.54, 1.09, 560.50),
+           "sd": (2.59e-3, 3.61e-4, 2.70e-3, 0.011, 0.24),
+           "cov_pct": (0.01, 0.26, 0.11, 1.01, 0.04),
+           "max": (24.24, 0.141, 2.54, 1.10, 560.78),
+           "min": (24.23, 0.140, 2.54, 1.07, 560.22)},
+}
+#: Table 37 (appendix G): 40 CFR regression of the FTP run with the BP failure at 200 s and no
+#: accommodation — (minimum, cycle value, maximum) per statistic; intercept and SEE in rpm,
+#: ft-lb and bhp; work in bhp-hr (the run's, with the ±5 % band around the reference's)
+CYCLE_REGRESSION = {
+    "speed": {"intercept": (-65.200, 13.301, 65.200), "slope": (0.950, 0.992, 1.030),
+              "r2": (0.970, 0.999, 1.000), "see": (0.000, 9.251, 105.000)},
+    "torque": {"intercept": (-28.338, 13.051, 28.338), "slope": (0.830, 0.935, 1.030),
+               "r2": (0.850, 0.914, 1.000), "see": (0.000, 116.818, 141.690)},
+    "power": {"intercept": (-7.532, 4.144, 7.532), "slope": (0.830, 0.955, 1.030),
+              "r2": (0.850, 0.917, 1.000), "see": (0.000, 33.554, 37.660)},
+}
+CYCLE_WORK = {"actual": (23.679, 24.267, 26.171), "reference": 24.925}
+CYCLE_UNITS = {"speed": "rpm", "torque": "ft-lb", "power": "bhp"}
