@@ -127,6 +127,26 @@ def test_sensitivity_section_has_every_model_and_a_clean_nominal_run(demo):
     assert all(r[8].split("/")[0] == r[8].split("/")[1] for r in cells[1:])
 
 
+def test_cycle_statistics_section(demo):
+    """Seed Tables 14–16: three repeat runs each, COV small, sfdia in the loop inside the E178
+    limits of the runs without it; Table 37: every failed run regressed, ours all within."""
+    md = (demo / "out" / "report.md").read_text()
+    without = _table(md, "### Without sfdia")
+    assert sum(r[0].startswith("run ") for r in without) == 3
+    cov = next(r for r in without if r[0] == "COV %")
+    assert all(0.0 <= float(c) < 1.0 for c in cov[1:])  # the seed's are 0.01–1.5 %
+    with_ = _table(md, "### With sfdia in the loop")
+    inside = next(r for r in with_ if r[0].startswith("inside"))
+    assert all(c == "yes, yes, yes" for c in inside[1:])
+    t37 = _table(md, "### 40 CFR 1065.514 cycle validation")
+    assert len(t37) > 12 and all(r[4] in ("yes", "**no**", "") for r in t37[1:])
+    runs = _table(md, "Every failed run")
+    names = {r[0]: r[-1] for r in runs[1:]}
+    for name in ("BP step with accommodation", "ours FM1", "ours FM2", "ours FM3"):
+        assert names[name] == "all met", (name, names[name])
+    assert {"seed FM1", "peer FM3", "BP step without accommodation"} <= set(names)
+
+
 def test_default_demo_has_no_fleet_section(demo):
     from sfdia.demo.report import FLEET_HEADING
 

@@ -71,6 +71,13 @@ def test_closed_loop_bp_step_with_and_without_accommodation(plant_model):
     assert e_off["co_rms_pct"] > 2 * e_on["co_rms_pct"]
     assert e_on["power_rms_pct"] < 3.0
     assert on["timing"]["mode"].startswith("closed loop")
+    # 40 CFR 1065.514 against the WHTC's first 420 s (seed Table 37): the accommodated run is a
+    # valid test cycle; the regressions cover every reference point not omitted
+    cv = e_on["cycle_validation"]
+    assert cv["standard"] == "40 CFR 1065.514" and cv["points"] == 420
+    assert cv["passed"], cv["failures"]
+    assert cv["signals"]["torque"]["n"] + cv["signals"]["torque"]["omitted"] == 420
+    assert 0.97 <= cv["signals"]["speed"]["r2"] <= 1.0
     assert on["provenance"]["scenario"]["data"]["plant"]["cycle"] == "whtc"
 
 

@@ -193,6 +193,12 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
         console.print("engine vs. baseline: " + ", ".join(
             f"{k} {e[k + '_rms_pct']:.2f} %" for k in ("power", "nox", "co", "hc")
             if e.get(k + "_rms_pct") is not None) + f"  (RMS % over {e['phase']})")
+    cv = (r.get("engine") or {}).get("cycle_validation")
+    if cv:
+        verdict = (cv["error"] if "error" in cv else "all limits met" if cv["passed"]
+                   else "outside: " + ", ".join(cv["failures"]))
+        console.print(f"cycle validation (40 CFR 1065.514): {verdict}", markup=False,
+                      highlight=False)
     if plots_dir:
         from sfdia.evaluation.plots import write_plots
 

@@ -22,7 +22,11 @@
    accommodation (seed Table 17 against Table 26), and — as in the seed's real-time test, one run
    per failure mode — FM1, FM2 and FM3 on BP, CT and FP at the seed's onsets and amplitudes, with
    accommodation, once per model.
-5. Opt-in (``sfdia demo --fleet``): a fleet of engines the models never saw. A *fleet* model
+5. The seed's cycle statistics (Tables 14–16, 37; :mod:`sfdia.evaluation.cyclestats`): repeat
+   runs of the fault-free engine with other sensor-noise seeds, without sfdia (the EMS on the raw
+   sensors) and with *ours* in the loop — COV and ASTM E178 outlier limits of cycle work, fuel
+   and the emission proxies — and the 40 CFR 1065.514 regressions of every failed run.
+6. Opt-in (``sfdia demo --fleet``): a fleet of engines the models never saw. A *fleet* model
    trained on the nominal engine at many ambient temperatures and calibrated on a population of
    engines (production spread, aging, altitude; ``tune(..., adapted=True)``, guarded tracking),
    and the *ours* test-cell model, closed loop on an evaluation fleet
@@ -46,6 +50,12 @@ import numpy as np
 
 from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
+from sfdia.evaluation.cyclestats import (
+    CycleValidation,
+    OutlierTest,
+    repeatability,
+    validate_plant_run,
+)
 from sfdia.evaluation.fleet import FleetResult, evaluate_fleet, evaluation_fleet
 from sfdia.evaluation.pipeline import engine_block, run_plant
 from sfdia.evaluation.results import build_result
@@ -199,6 +209,12 @@ class DemoResult:
     #: the fleet model (``--fleet``), and its adapted calibration's guards g per sensor
     fleet_model: Model | None = None
     fleet_guards: dict[str, float] = field(default_factory=dict)
+    #: the seed's Tables 14–16: repeat runs of the fault-free engine, ``"baseline"`` (the EMS on
+    #: the raw sensors) and ``"sfdia"`` (*ours* in the loop), one :func:`summarize` dict per run
+    #: (with ``noise_seed`` and, for sfdia, ``accommodated_s``)
+    repeats: dict[str, list[dict[str, float]]] = field(default_factory=dict)
+    #: the seed's Table 37: run name → its 40 CFR 1065.514 cycle validation
+    cycle_validation: dict[str, CycleValidation] = field(default_factory=dict)
 
     def fleet_documents(self) -> dict[str, dict[str, Any]]:
         """Label → the study's ``sfdia-fleet/1`` document."""
@@ -220,6 +236,18 @@ class FleetStudy:
 VARIANTS = ("seed", "ours", "peer")
 #: WHTC seed of the sensitivity sweeps (offset from the demo's seed): a cycle used nowhere else
 SWEEP_SEED_OFFSET = 200
+#: repeat runs of the fault-free engine per set for the seed's Tables 14–16 (the seed ran three);
+#: the first is the demo's own run, the others differ only in their sensor-noise seeds
+REPEAT_RUNS = 3
+#: the other repeats' noise seeds: the test cycle's seed + this + 1, + 2, …
+REPEAT_NOISE_OFFSET = 900
+#: the seed's repeat quantities (Tables 14–17) → the column of :func:`summarize`
+REPEAT_QUANTITIES = {"work": "work_kwh", "hc": "hc_g_kwh", "nox": "nox_g_kwh", "co": "co_g_kwh",
+                     "co2": "co2_g_kwh", "fuel": "bsfc_g_kwh"}
+#: significance of the seed's E178 test; two-sided: an outlier either way would matter
+REPEAT_ALPHA = 0.01
+#: the runs given the 1065.514 cycle validation (seed Table 37): every failed one
+CYCLE_VALIDATION_MODES = ("BP-step-noacc", "BP-step", "FM1", "FM2", "FM3")
 
 
 def sweep_specs(quick: bool) -> dict[str, dict[str, Any]]:
@@ -419,6 +447,8 @@ class Demo:
         self.progress("experiment matrix", len(plan), len(plan))
         self.stages.append(Stage("experiment matrix", time.perf_counter() - t0, False,
                                  f"{len(plan)} closed-loop runs"))
+        repeats = self._repeats(models["ours"], baseline, runs)
+        validation = self._cycle_validation(baseline, runs)
         sweeps = self._sweeps(models)
         fleet: list[FleetStudy] = []
         fleet_model, guards = None, {}
@@ -426,7 +456,60 @@ class Demo:
             fleet_model, guards = self._fleet_model()
             fleet = self._fleet_studies({**models, "fleet": fleet_model})
         return DemoResult(cfg, self.stages, training, tuning, models, runs, baseline,
-                          time.perf_counter() - t_start, sweeps, fleet, fleet_model, guards)
+                          time.perf_counter() - t_start, sweeps, fleet, fleet_model, guards,
+                          repeats=repeats, cycle_validation=validation)
+
+    # --- the seed's cycle statistics (Tables 14–16, 37) ----------------------------------------
+    def repeat_noise_seeds(self) -> list[int]:
+        """Sensor-noise seeds of the repeat runs: the test cycle's own, then new ones."""
+        s0 = int(self._plant()["seed"])
+        return [s0] + [s0 + REPEAT_NOISE_OFFSET + k for k in range(1, REPEAT_RUNS)]
+
+    def _repeats(self, model: Model, baseline: Table, runs: list[RunRecord]
+                 ) -> dict[str, list[dict[str, float]]]:
+        """Repeat runs of the fault-free engine (seed Tables 14–16): the demo's baseline and
+        *ours nominal* are the first of each set; the others run the same cycle with other
+        sensor-noise seeds, open loop (the EMS on the raw sensors) and with *ours* in the loop."""
+        from sfdia.plant import EngineSimulator, make_cycle
+        from sfdia.plant.simulator import summarize
+
+        t0 = time.perf_counter()
+        plant = self._plant()
+        # the cycle drawn once with the test's seed: the repeats change the noise, not the cycle
+        cyc = make_cycle(plant["cycle"], seed=plant["seed"], duration_s=plant.get("duration_s"))
+        nominal = next(r for r in runs if r.variant == "ours" and r.mode == "nominal")
+        seeds = self.repeat_noise_seeds()
+        base = [{**summarize(baseline), "noise_seed": seeds[0]}]
+        loop = [{**summarize(nominal.table), "noise_seed": seeds[0],
+                 "accommodated_s": _accommodated_s(nominal.trace)}]
+        for k, s in enumerate(seeds[1:], start=1):
+            self.progress("repeat runs", k - 1, len(seeds) - 1)
+            kw = {key: v for key, v in plant.items() if key not in ("cycle", "seed", "duration_s")}
+            tab = EngineSimulator(cyc, rate_hz=self.cfg.run_rate_hz, seed=s, **kw).run()
+            base.append({**summarize(tab), "noise_seed": s})
+            trace, _truth, tab = run_plant(model, model.settings, {**kw, "cycle": cyc, "seed": s},
+                                           [], rate_hz=self.cfg.run_rate_hz,
+                                           fault_seed=self.cfg.seed, closed_loop=True)
+            loop.append({**summarize(tab), "noise_seed": s,
+                         "accommodated_s": _accommodated_s(trace)})
+        self.progress("repeat runs", len(seeds) - 1, len(seeds) - 1)
+        others = ", ".join(map(str, seeds[1:]))
+        self.stages.append(Stage("repeat runs", time.perf_counter() - t0, False,
+                                 f"{2 * (len(seeds) - 1)} runs (noise seeds {others})"))
+        return {"baseline": base, "sfdia": loop}
+
+    def _cycle_validation(self, baseline: Table, runs: list[RunRecord]
+                          ) -> dict[str, CycleValidation]:
+        """40 CFR 1065.514 (seed Table 37) of the baseline and of every failed run."""
+        from sfdia.plant import make_cycle
+
+        plant = self._plant()
+        cyc = make_cycle(plant["cycle"], seed=plant["seed"], duration_s=plant.get("duration_s"))
+        out = {"baseline (no sfdia, no failure)": validate_plant_run(baseline, cyc)}
+        for r in runs:
+            if r.mode in CYCLE_VALIDATION_MODES and r.table is not None:
+                out[r.name] = validate_plant_run(r.table, cyc)
+        return out
 
     # --- the fleet stage (--fleet) ---------------------------------------------------------------
     def _population_table(self, name: str, pop: Population) -> Table:
@@ -563,6 +646,21 @@ class Demo:
         return out
 
 
+def _accommodated_s(trace: SchemeTrace | None) -> float:
+    """Seconds during which any monitored sensor was accommodated."""
+    if trace is None or len(trace.t) < 2:
+        return 0.0
+    return float(np.sum(trace.AE.any(axis=1)) * float(np.median(np.diff(trace.t))))
+
+
+def repeat_statistics(res: DemoResult) -> dict[str, dict[str, OutlierTest]]:
+    """Set (``baseline``, ``sfdia``) → quantity → ASTM E178 at :data:`REPEAT_ALPHA`, two-sided
+    (seed Tables 14–16), over the demo's repeat runs."""
+    return {name: repeatability({q: [r[col] for r in runs] for q, col in REPEAT_QUANTITIES.items()},
+                                REPEAT_ALPHA, "two")
+            for name, runs in res.repeats.items() if len(runs) >= 3}
+
+
 def fleet_targets(summary: dict[str, Any]) -> tuple[list[str], list[str]]:
     """(met, not met) against :data:`FLEET_TARGET_DELAY_S` and zero false accommodations, from
     a :meth:`FleetResult.summary`: every delay target must hold on every engine (the maximum,
@@ -646,6 +744,21 @@ def failed_checks(res: DemoResult) -> list[str]:
                 if wrong:
                     problems.append(f"sweep {name!r} (ours): {len(wrong)} case(s) where another "
                                     "sensor was accommodated too")
+    for name, v in res.cycle_validation.items():
+        run = next((r for r in res.runs if r.name == name), None)
+        # our accommodated runs must still be valid test cycles (seed Table 37's criterion)
+        if (run is not None and run.variant == "ours" and run.mode != "BP-step-noacc"
+                and not v.passed):
+            problems.append(f"{name}: outside the 40 CFR 1065.514 limits ({', '.join(v.failures)})")
+    stats = repeat_statistics(res)
+    if "baseline" in stats:
+        for r in res.repeats.get("sfdia", []):
+            out = [q for q, col in REPEAT_QUANTITIES.items()
+                   if not stats["baseline"][q].within(r[col])]
+            if out:
+                problems.append(f"fault-free run with sfdia in the loop (noise seed "
+                                f"{r['noise_seed']}): {', '.join(out)} outside the baseline "
+                                "runs' E178 limits")
     noacc = [r for r in res.runs if r.mode == "BP-step-noacc"]
     acc = [r for r in res.runs if r.mode == "BP-step"]
     if noacc and acc:

@@ -19,10 +19,13 @@ from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
 from sfdia.demo.experiment import (
     FLEET_TARGET_DELAY_S,
+    REPEAT_ALPHA,
+    REPEAT_QUANTITIES,
     VARIANTS,
     DemoResult,
     failed_checks,
     fleet_targets,
+    repeat_statistics,
     summary_rows,
 )
 from sfdia.io.atomic import write_text_atomic
@@ -381,6 +384,174 @@ def _aged_section(res: DemoResult) -> str:
             + notes)
 
 
+#: the repeat quantities' labels and display decimals in the cycle-statistics tables
+_REPEAT_LABELS = {"work": ("total work (kWh)", 3), "hc": ("HC proxy (g/kWh)", 4),
+                  "nox": ("NOx proxy (g/kWh)", 4), "co": ("CO proxy (g/kWh)", 4),
+                  "co2": ("CO2 (g/kWh)", 2), "fuel": ("fuel, BSFC (g/kWh)", 2)}
+_SIGNAL_UNITS = {"speed": "rpm", "torque": "N·m", "power": "kW"}
+_STAT_LABELS = {"slope": "slope a1", "intercept": "intercept a0", "see": "SEE", "r2": "r²"}
+
+
+def _num(v: float | None, nd: int) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.{nd}f}"
+
+
+def _repeat_table(runs: list[dict[str, Any]], stats: dict[str, Any], with_sfdia: bool,
+                  inside: dict[str, list[bool]] | None = None) -> str:
+    """One of the seed's Tables 14–16: the runs, average, SD, COV, E178 limits and test."""
+    qs = list(REPEAT_QUANTITIES)
+    head = [""] + [_REPEAT_LABELS[q][0] for q in qs]
+    rows = []
+    for k, r in enumerate(runs, start=1):
+        lab = f"run {k} (noise seed {r['noise_seed']})"
+        if with_sfdia:
+            lab += f", accommodated {r.get('accommodated_s', 0.0):g} s"
+        rows.append([lab] + [_num(r[REPEAT_QUANTITIES[q]], _REPEAT_LABELS[q][1]) for q in qs])
+
+    def row(label: str, f: Any) -> list[str]:
+        return [label] + [f(q, stats[q]) for q in qs]
+
+    rows.append(row("average", lambda q, o: _num(o.mean, _REPEAT_LABELS[q][1])))
+    rows.append(row("standard deviation", lambda q, o: f"{o.sd:.3g}"))
+    rows.append(row("COV %", lambda q, o: _num(o.cov_pct, 3)))
+    rows.append(row(f"E178 outlier limit, maximum ({100 * REPEAT_ALPHA:g} %)",
+                    lambda q, o: _num(o.upper, _REPEAT_LABELS[q][1])))
+    rows.append(row(f"E178 outlier limit, minimum ({100 * REPEAT_ALPHA:g} %)",
+                    lambda q, o: _num(o.lower, _REPEAT_LABELS[q][1])))
+    rows.append(row("Grubbs T (critical)", lambda q, o: f"{o.statistic:.3f} ({o.critical:.3f})"))
+    rows.append(row("outlier", lambda q, o: "yes" if o.outlier else "no"))
+    if inside is not None:
+        rows.append(row("inside the runs without sfdia's limits",
+                        lambda q, o: ", ".join("yes" if x else "**no**" for x in inside[q])))
+    return _table(head, rows)
+
+
+def _cyclestats_section(res: DemoResult) -> str:
+    """The seed's Tables 14–16 (repeatability, COV, ASTM E178) and 37 (40 CFR 1065.514)."""
+    stats = repeat_statistics(res)
+    if not stats and not res.cycle_validation:
+        return ""
+    parts = ["## Cycle statistics: repeatability and cycle validation (seed Tables 14–16, 37)"]
+    if stats:
+        base, loop = res.repeats.get("baseline", []), res.repeats.get("sfdia", [])
+        n = len(base)
+        parts.append(
+            f"The seed checked that its hardware did not change the engine: {n} repeat runs "
+            "each without and with it, the coefficient of variation (seed eq. 27, COV = 100 · "
+            "s / x̄, s with N − 1) and the ASTM E178 outlier limits x̄ ± T_crit · s at 1 % "
+            "significance. Here: the same hot WHTC with other sensor-noise seeds (the first "
+            "run of each set is the demo's own baseline and *ours nominal*), without sfdia "
+            "(the EMS on the raw sensors) and with *ours* in the loop, paired by noise seed. "
+            f"T_crit from E178's formula (Student's t), two-sided at {100 * REPEAT_ALPHA:g} %: "
+            f"{stats['baseline']['work'].critical:.4f} for {n} runs — with three runs Grubbs' "
+            "statistic cannot exceed 2/√3 = 1.1547, so three runs never show an outlier at "
+            "1 %; the limits still bound a further run. Cycle work and brake-specific values "
+            "of the built-in engine (kWh, g/kWh; emission proxies, not certification values); "
+            "the seed's are bhp-hr and g/bhp-hr on the FTP, so compare COVs, not levels.")
+        parts.append("### Without sfdia (the EMS on the raw sensors; seed Tables 14 and 16)\n\n"
+                     + _repeat_table(base, stats["baseline"], False))
+        if "sfdia" in stats:
+            inside = {q: [stats["baseline"][q].within(r[REPEAT_QUANTITIES[q]]) for r in loop]
+                      for q in REPEAT_QUANTITIES}
+            parts.append("### With sfdia in the loop, no failure (*ours*; seed Table 15)\n\n"
+                         + _repeat_table(loop, stats["sfdia"], True, inside))
+            same = all(a[c] == b[c] for a, b in zip(loop, base, strict=False)
+                       for c in REPEAT_QUANTITIES.values())
+            if same:
+                parts.append("Identical to the runs without sfdia, number for number: with "
+                             "nothing accommodated the scheme hands every reading to the EMS "
+                             "unchanged, so the engine runs exactly as without it.")
+            rows = []
+            for q, col in REPEAT_QUANTITIES.items():
+                diff = max(abs(a[col] - b[col]) / abs(b[col]) * 100
+                           for a, b in zip(loop, base, strict=False))
+                seed_cov = [SEED.REPEATS[t]["cov_pct"][SEED.REPEAT_QUANTITIES.index(q)]
+                            if q in SEED.REPEAT_QUANTITIES else None for t in ("14", "15", "16")]
+                rows.append([_REPEAT_LABELS[q][0].split(" (")[0],
+                             _num(stats["baseline"][q].cov_pct, 3),
+                             _num(stats["sfdia"][q].cov_pct, 3), f"{diff:.2g}",
+                             *(_num(c, 2) for c in seed_cov)])
+            parts.append("COV % side by side, and the largest difference between the paired "
+                         "runs with and without sfdia (same noise seed):\n\n" + _table(
+                             ["quantity", "ours, without sfdia", "ours, with sfdia",
+                              "paired difference, max %", "seed paper Table 14 (without panels)",
+                              "seed paper Table 15 (with panels)",
+                              "seed paper Table 16 (baseline, later)"], rows))
+    if res.cycle_validation:
+        parts.append(_regression_part(res))
+    return "\n\n".join(parts)
+
+
+def _regression_part(res: DemoResult) -> str:
+    """Seed Table 37 side by side with ours, and every failed run's regressions."""
+    vals = res.cycle_validation
+    first = next(iter(vals.values()))
+    lim = first.limits
+    out = [f"### 40 CFR 1065.514 cycle validation (seed Table 37)\n\n"
+           "Least-squares regressions of the feedback (the dynamometer's engine speed, the brake "
+           "torque, their power) on the reference cycle at its 1 Hz points (1065.602), no time "
+           "shift, the points 1065.514 Table 1 allows to omit left out (motoring; idle within "
+           "2 % of T_max; feedback above the reference at minimum demand, below it at maximum — "
+           "the EMS limiting fuel); slope and r² rounded to three decimals before the "
+           "comparison. Table 2 limits for the built-in engine: warm idle "
+           f"{lim.warm_idle_rpm:g} rpm, maximum test speed {lim.max_test_speed_rpm:.0f} rpm "
+           f"(1065.610(a)), maximum mapped torque {lim.max_torque_nm:.1f} N·m and power "
+           f"{lim.max_power_kw:.1f} kW. The seed's limit for power r² (0.850) is torque's; "
+           "today's Table 2 asks 0.910, used here. Work: feedback against the reference "
+           "cycle's positive work; the seed's table shows a ±5 % band around it (not a "
+           "criterion of today's 1065.514)."]
+    noacc = next((name for name in vals
+                  if any(r.name == name and r.mode == "BP-step-noacc" for r in res.runs)), None)
+    if noacc is not None:
+        v = vals[noacc]
+        rows = []
+        for sig in ("speed", "torque", "power"):
+            sv = v.signals[sig]
+            for stat in ("intercept", "slope", "r2", "see"):
+                lo, hi = sv.limits[stat]
+                nd = 3 if stat in ("slope", "r2") else 2
+                slo, sval, shi = SEED.CYCLE_REGRESSION[sig][stat]
+                u = f" ({_SIGNAL_UNITS[sig]} / {SEED.CYCLE_UNITS[sig]})" if stat in (
+                    "intercept", "see") else ""
+                rows.append([f"{sig} {_STAT_LABELS[stat]}{u}", _num(lo, nd),
+                             _num(getattr(sv.regression, stat), nd),
+                             _num(hi, nd) if hi is not None else "—",
+                             "yes" if sv.passed[stat] else "**no**",
+                             f"{slo:.3f}", f"{sval:.3f}", f"{shi:.3f}"])
+        wl, wv, wh = SEED.CYCLE_WORK["actual"]
+        if v.work_kwh is not None and v.reference_work_kwh:
+            rows.append(["work, actual (kWh / bhp-hr)", _num(0.95 * v.reference_work_kwh, 3),
+                         _num(v.work_kwh, 3), _num(1.05 * v.reference_work_kwh, 3),
+                         "yes" if abs(v.work_ratio - 1.0) <= 0.05 else "**no**",
+                         f"{wl:.3f}", f"{wv:.3f}", f"{wh:.3f}"])
+            rows.append(["work, reference (kWh / bhp-hr)", "", _num(v.reference_work_kwh, 3), "",
+                         "", "", f"{SEED.CYCLE_WORK['reference']:.3f}", ""])
+        out.append(f"*{noacc}* (BP step of H = {SEED.TUNING['BP']['H']:g} kPa at "
+                   f"{SEED.ONSET['FM1']['BP']:g} s), side by side with the seed's Table 37 (its "
+                   "BP failure at 200 s on the FTP, no accommodation):\n\n" + _table(
+                       ["parameter", "minimum", "cycle value", "maximum", "within",
+                        "seed paper minimum", "seed paper cycle value", "seed paper maximum"],
+                       rows))
+    rows = []
+    for name, v in vals.items():
+        row = [name]
+        for sig in ("speed", "torque", "power"):
+            r = v.signals[sig].regression
+            row += [f"{r.slope:.3f}", f"{r.intercept:.2f}", f"{r.see:.2f}", f"{r.r2:.3f}"]
+        ratio = v.work_ratio
+        row.append(_num(None if ratio is None else 100.0 * ratio, 1))
+        row.append("all met" if v.passed else "**outside: " + ", ".join(v.failures) + "**")
+        rows.append(row)
+    head = ["run"] + [f"{sig} {k}" for sig in ("speed", "torque", "power")
+                      for k in ("a1", f"a0 ({_SIGNAL_UNITS[sig]})",
+                                f"SEE ({_SIGNAL_UNITS[sig]})", "r²")]
+    out.append("Every failed run (and the fault-free baseline), the same regressions; work as % "
+               "of the reference's. Check: every run of *ours* with a failure meets every "
+               "Table 2 criterion.\n\n" + _table([*head, "work % of reference", "1065.514"],
+                                                     rows))
+    return "\n\n".join(out)
+
+
 FLEET_HEADING = "## A fleet of engines the model never saw"
 
 
@@ -591,7 +762,7 @@ def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
     sections = [_header(res), _verdict(res), _models_section(res), _tuning_section(res),
                 _accommodation_section(res), _rms_section(res),
                 _sensitivity_section(res, sweep_figs, out_dir), _engine_section(res),
-                _nominal_section(res), _aged_section(res),
+                _cyclestats_section(res), _nominal_section(res), _aged_section(res),
                 _fleet_section(res, out_dir / "figures", out_dir)]
     fig_md = "## Figures\n\n" + "\n\n".join(
         f"### {title}\n\n![{title}](figures/{p.name})" for title, p in figs)

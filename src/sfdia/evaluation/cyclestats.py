@@ -118,9 +118,12 @@ def grubbs_statistics(values: Sequence[float] | np.ndarray) -> tuple[float, floa
     """(T_n, T_1): Grubbs' statistics of the largest, (x_max − x̄)/s, and of the smallest,
     (x̄ − x_min)/s, observation (s with N − 1). Both 0 when every value is the same."""
     x = _values(values, "Grubbs' statistic", 3)
-    if float(np.ptp(x)) == 0.0:
+    span = float(np.ptp(x))
+    if span == 0.0:
         return 0.0, 0.0
-    d = x - x[0]  # centred first: equal values far from zero give no rounding noise
+    # shifted and scaled first (the statistics are invariant): values far from zero give no
+    # rounding noise, tiny ones no underflow
+    d = (x - x[0]) / span
     s = float(np.std(d, ddof=1))
     m = float(np.mean(d))
     return (float(np.max(d)) - m) / s, (m - float(np.min(d))) / s

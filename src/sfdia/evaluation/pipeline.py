@@ -179,6 +179,26 @@ def engine_block(run: Table, base: Table, trace: SchemeTrace, faults: Sequence[F
     return out
 
 
+def cycle_validation_block(plant: dict[str, Any], table: Table) -> dict[str, Any]:
+    """40 CFR 1065.514 of a closed-loop run against its reference cycle (the seed's Table 37,
+    ``docs/cycle-statistics.md``); a cycle it cannot validate gives ``{"error": why}``."""
+    from sfdia.errors import SfdiaError
+    from sfdia.evaluation.cyclestats import validate_plant_run
+    from sfdia.plant import make_cycle
+    from sfdia.plant.cycles import Cycle
+
+    kw = _plant_kwargs(dict(plant), 1.0)
+    try:
+        cyc, dur = kw["cycle"], kw.get("duration_s")
+        if isinstance(cyc, Cycle):  # the run's own cycle, as EngineSimulator takes it
+            cyc = cyc.truncated(dur) if dur is not None else cyc
+        else:
+            cyc = make_cycle(str(cyc), seed=int(kw.get("seed", 0)), duration_s=dur)
+        return validate_plant_run(table, cyc).to_dict()
+    except SfdiaError as e:
+        return {"standard": "40 CFR 1065.514", "error": str(e)}
+
+
 def invalid_notes(X: np.ndarray, model: Model) -> list[str]:
     """Notes on the recorded (fault-free) data the scheme will take as invalid before any fault
     is injected: missing values and values outside the sensor's range, per sensor. Their
@@ -328,6 +348,7 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
         if baseline is None:
             baseline = baseline_run(scenario.plant or {}, rate)
         engine = engine_block(table, head(baseline, float(trace.t[-1])), trace, scenario.faults)
+        engine["cycle_validation"] = cycle_validation_block(scenario.plant or {}, table)
     n = len(trace.t)
     result = build_result(
         trace, scenario.faults, truth, ranges=model.ranges(), accommodation=st.accommodation,
