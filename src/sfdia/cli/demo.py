@@ -30,7 +30,11 @@ def _default_cache() -> Path:
                    "closed loop; well beyond the default run's 5 minutes; with --quick: 3 "
                    "engines, short runs).")
 def command(out_dir, quick, cache_dir, seed, fleet) -> None:
-    """Reproduce the seed's experiment on the built-in engine and write report.md / report.html."""
+    """Reproduce the seed's experiment on the built-in engine and write report.md / report.html.
+
+    Data, models and sweeps are cached; the closed-loop runs (the experiment matrix, and the
+    repeat runs and 40 CFR 1065.514 regressions of the seed's cycle statistics) are made every
+    time (docs/cycle-statistics.md). Exit status 1 when one of the report's checks fails."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from sfdia.demo import Demo, DemoConfig, failed_checks, summary_rows, write_report
