@@ -32,11 +32,15 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sfdia.errors import ConfigError, DataError
+
+if TYPE_CHECKING:
+    from sfdia.io.table import Table
+    from sfdia.plant.cycles import Cycle
 
 #: the three regressions of 40 CFR 1065.514(e), in the order of its Table 2
 SIGNALS = ("speed", "torque", "power")
@@ -531,7 +535,7 @@ def builtin_limits() -> CycleLimits:
     return CycleLimits.from_map(n, m, N_IDLE)
 
 
-def validate_plant_run(table: Any, cycle: Any, *, limits: CycleLimits | None = None,
+def validate_plant_run(table: Table, cycle: Cycle, *, limits: CycleLimits | None = None,
                        omit: bool | Iterable[str] = True, shift_s: float = 0.0
                        ) -> CycleValidation:
     """1065.514 on a run of the built-in engine (an ``EngineSimulator`` table) against its
@@ -574,7 +578,7 @@ def validate_plant_run(table: Any, cycle: Any, *, limits: CycleLimits | None = N
                           work_kwh=summarize(table)["work_kwh"], reference_work_kwh=ref_work)
 
 
-def _reference_work(cycle: Any, duration_s: float) -> float:
+def _reference_work(cycle: Cycle, duration_s: float) -> float:
     """The reference's positive work over the run's duration (kWh)."""
     if duration_s + 1e-9 < float(cycle.duration_s):
         cycle = cycle.truncated(duration_s)
