@@ -142,8 +142,10 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
             workers) -> None:
     """Run SCENARIO through MODEL and score detection, isolation and accommodation.
 
-    A scenario with a [sweep] table runs a grid of one-fault cases instead and writes a
-    sweep summary (docs/evaluation.md, "Sweeps")."""
+    A closed-loop plant scenario also scores the engine against its baseline run and
+    validates the run against its reference cycle with the 40 CFR 1065.514 regressions
+    (docs/cycle-statistics.md). A scenario with a [sweep] table runs a grid of one-fault cases
+    instead and writes a sweep summary (docs/evaluation.md, "Sweeps")."""
     from sfdia.errors import ConfigError
     from sfdia.evaluation.pipeline import evaluate
     from sfdia.evaluation.results import write_result
@@ -193,6 +195,12 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
         console.print("engine vs. baseline: " + ", ".join(
             f"{k} {e[k + '_rms_pct']:.2f} %" for k in ("power", "nox", "co", "hc")
             if e.get(k + "_rms_pct") is not None) + f"  (RMS % over {e['phase']})")
+    cv = (r.get("engine") or {}).get("cycle_validation")
+    if cv:
+        verdict = (cv["error"] if "error" in cv else "all limits met" if cv["passed"]
+                   else "outside: " + ", ".join(cv["failures"]))
+        console.print(f"cycle validation (40 CFR 1065.514): {verdict}", markup=False,
+                      highlight=False)
     if plots_dir:
         from sfdia.evaluation.plots import write_plots
 
