@@ -39,6 +39,7 @@ is counted as a false accommodation instead). For the whole run:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
