@@ -99,7 +99,7 @@ def _engine_figure(res: DemoResult, path: Path) -> Path | None:
 
 
 def _figures(res: DemoResult, fig_dir: Path) -> list[tuple[str, Path]]:
-    from sfdia.evaluation.plots import _zoom as zoom
+    from sfdia.evaluation.plots import fault_zoom as zoom
     from sfdia.evaluation.plots import plot_sensor
 
     fig_dir.mkdir(parents=True, exist_ok=True)

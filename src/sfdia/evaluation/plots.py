@@ -233,7 +233,6 @@ def fault_zoom(f: Fault, run_end: float) -> tuple[float, float]:
     return a - 20.0, min(a + min(span, 600.0), run_end)
 
 
-_zoom = fault_zoom  # the former private name, still imported by sfdia.demo.report
 
 
 # --- sweeps -------------------------------------------------------------------------------------
