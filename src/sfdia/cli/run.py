@@ -150,6 +150,8 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
         summary = runner.finish()
         for sig, h in old.items():
             signal.signal(sig, h)
+    if runner.fatal is not None and not summary.counters.get("frames_in"):
+        raise ConfigError(runner.fatal)  # nothing ran: one line, exit status 2
     console.print(f"sfdia run ({mode}): {summary.bus_s:.1f} s of bus time in "
                   f"{summary.wall_s:.1f} s, {summary.steps} samples")
     for line in summary_lines(summary):
@@ -159,5 +161,7 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
 
         for line in commissioning_lines(scheme.commissioning()):
             console.print(line, markup=False, highlight=False, soft_wrap=True)
+    if runner.fatal is not None:
+        raise ConfigError(runner.fatal)
     if summary.scheme_error:
         raise click.exceptions.Exit(1)

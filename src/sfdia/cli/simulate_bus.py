@@ -62,6 +62,20 @@ def _address(text: str) -> int:
     return v
 
 
+def _check_virtual(bus, channel: str, wait_s: float = 1.0) -> None:
+    """A virtual bus that no other bus of this process listens to (within ``wait_s``): nothing
+    would ever hear the engine (python-can's virtual bus stays inside one process)."""
+    import time
+
+    from sfdia.realtime.bus import virtual_alone_message, virtual_peers
+
+    end = time.monotonic() + wait_s
+    while (n := virtual_peers(bus)) == 0 and time.monotonic() < end:
+        time.sleep(0.01)
+    if n == 0:
+        raise ConfigError(virtual_alone_message(channel, "be heard from"))
+
+
 def wants_bus(kw: dict[str, Any]) -> bool:
     return bool(kw.get("bus_interface") or kw.get("bus_channel"))
 
@@ -89,6 +103,7 @@ def run_on_bus(sim, faults: list, kw: dict[str, Any], out: Path | None = None) -
     bus = open_bus(interface, channel, kw.get("bus_bitrate"), **extra)
     fb_bus = None
     try:
+        _check_virtual(bus, channel)
         if fb_sa is not None:
             fb_bus = open_bus(interface, fb_ch or channel, kw.get("bus_bitrate"))
         eng = EngineBus(sim, bus, faults=faults, speed=speed or None, silence=silence,

@@ -50,6 +50,7 @@ message stopped keeps being published, from the estimate).
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Iterable
@@ -246,6 +247,20 @@ class ValidationCore:
         """A network-management frame from another segment (a gateway's EMS side): address
         claims and requests only, no sensor values."""
         return self._claim_feed(t, can_id, data)
+
+    # --- start-up -------------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Run the per-sample path once on dummy data before the loop opens: the scheme's
+        compiled step (numba compiles it, or loads it from its cache, at the first call: hundreds
+        of milliseconds, more than a sample period) on a throwaway copy of the scheme, at every
+        sensor's mid-range, then the encoder. The live scheme's state is not touched."""
+        scratch = copy.deepcopy(self.scheme)
+        x = np.array([0.5 * (s.lo + s.hi) for s in self.config.sensors])
+        V = x
+        for k in range(2):  # the first step and a later one (the kernel's two start paths)
+            V, _ = scratch.step(x, k / scratch.rate_hz)
+        if self._pub_pgns or self.encoder.pgns:
+            self.encoder.frames(V, self.opt.sa, self.opt.priority, 101.3)
 
     # --- frames ---------------------------------------------------------------------------------
     def feed(self, t: float, can_id: int, data: bytes) -> list[Frame]:

@@ -24,6 +24,17 @@ in blocks during the run to a temporary file beside the target by
 (:mod:`sfdia.realtime.address`; the core holds its own frames for the 250 ms hold-off and stops
 them if the address is lost).
 
+Buses (:mod:`sfdia.realtime.bus`): a bus that hands sfdia's own frames back (``udp_multicast``)
+is wrapped in an :class:`~sfdia.realtime.bus.EchoFilter`, so the monitor never reads its own
+claims and the gateway never forwards its own frames again; a gateway whose sensor side still
+receives the frames it forwarded to the EMS side (the two channels are one bus, or bridged) stops
+with that reason (``loop_limit``). On python-can's in-process ``virtual`` bus, a run that has
+heard nothing after ``virtual_grace_s`` while no other bus of this process is on its channel
+stops with the reason (:attr:`Runner.fatal`): nothing could ever arrive. Before the loop opens,
+the compiled scheme step and the encoder are run once on a throwaway copy
+(:meth:`~sfdia.realtime.monitor.ValidationCore.warm_up`), so the first live sample does not pay
+numba's compilation.
+
 Latencies (constant-memory :class:`~sfdia.realtime.stats.LatencyStats`): *sample* latency, from
 receiving the frame that made a sample due to having sent that sample's frames (deadline: the
 sample period); *forward* latency in gateway mode, from receiving a frame to having sent it on
@@ -80,6 +91,14 @@ class RunOptions:
     # retried; failing without a frame in between for this long ends the run
     recv_error_limit_s: float = 2.0
     accept_clear: bool = True  # a J1939 DM11 request clears episodes and latches (--no-dtc-clear)
+    warm_up: bool = True  # compile the scheme step before the loop (the first sample on time)
+    # a virtual bus with no other bus of this process on its channel: stop after this long
+    virtual_grace_s: float | None = 2.0
+    # gateway: frames forwarded to the EMS side that come back on the sensor side within
+    # ``loop_window_s``; more than ``loop_limit`` in a second, and more than half the frames
+    # received in it, end the run (the two sides are one bus)
+    loop_window_s: float = 0.005
+    loop_limit: int = 200
 
     @property
     def gateway(self) -> bool:
@@ -148,12 +167,28 @@ def _open(interface: str, channel: str, bitrate: int | None):
     return open_bus(interface, channel, bitrate, **kw)
 
 
+def _filtered(bus):
+    """``bus``, wrapped in an :class:`~sfdia.realtime.bus.EchoFilter` if its interface hands a
+    node's own frames back (a ``udp_multicast`` bus given by the caller)."""
+    from sfdia.realtime.bus import EchoFilter, echoes_own_frames
+
+    return EchoFilter(bus) if echoes_own_frames(bus) else bus
+
+
+def virtual_alone_message(channel: str) -> str:
+    """Why a run on a virtual bus with no other bus of its process on ``channel`` hears nothing."""
+    from sfdia.realtime.bus import virtual_alone_message as msg
+
+    return msg(channel, "arrive on")
+
+
 class Runner:
     """A live run of ``scheme`` (see the module docstring). Buses are opened from ``options``
     unless given (``bus``: the sensor side; ``out_bus``: the EMS side in gateway mode)."""
 
     def __init__(self, scheme: Scheme, options: RunOptions, *, bus=None, out_bus=None) -> None:
         options.check()
+        self.fatal: str | None = None  # why the run could not work at all (the CLI's error)
         self.opt = options
         core_opt = options.core or CoreOptions()
         core_opt.sa = options.sa
@@ -192,12 +227,14 @@ class Runner:
         if bus is None:
             bus = _open(options.interface, options.channel, options.bitrate)
             self._own.append(bus)
-        self.bus = bus
+        self.bus = _filtered(bus)
         if options.gateway and out_bus is None:
             out_bus = _open(options.out_interface or options.interface, options.out_channel,
                             options.bitrate)
             self._own.append(out_bus)
-        self.out_bus = out_bus
+        self.out_bus = _filtered(out_bus) if out_bus is not None else None
+        self._forwarded: dict[tuple[int, bytes], float] = {}  # gateway: sent on the EMS side
+        self.loop_frames = 0  # gateway: forwarded frames seen again on the sensor side
         self.sample_latency = LatencyStats(deadline_s=self.period_s)
         self.forward_latency = LatencyStats(deadline_s=options.forward_deadline_s)
         self.forward_validated = LatencyStats(deadline_s=options.forward_deadline_s)
@@ -235,6 +272,8 @@ class Runner:
         if self.opt.switch_interval_s:
             self._old_switch = sys.getswitchinterval()
             sys.setswitchinterval(self.opt.switch_interval_s)
+        if self.opt.warm_up:
+            self.core.warm_up()  # numba compiles (or loads) the step now, not at sample 1
         self._wall0 = time.perf_counter()
         claim = [(time.time(), cid, d) for cid, d in self.core.start_claim(None)]
         if claim:  # J1939-81: the claim goes first; the core holds its traffic 250 ms
@@ -362,6 +401,21 @@ class Runner:
         return (d is not None and self._t_first_frame is None
                 and time.perf_counter() - self._wall0 >= d)
 
+    def _alone_on_virtual(self) -> bool:
+        """No frame yet, ``virtual_grace_s`` passed, and no other bus of this process on the
+        virtual channel: nothing can ever arrive. Sets :attr:`fatal` with the reason."""
+        g = self.opt.virtual_grace_s
+        if (g is None or self._t_first_frame is not None
+                or time.perf_counter() - self._wall0 < g):
+            return False
+        from sfdia.realtime.bus import virtual_peers
+
+        if virtual_peers(self.bus) != 0:
+            return False
+        self.fatal = virtual_alone_message(self.opt.channel)
+        self.problems.append(self.fatal)
+        return True
+
     def _idle_end(self, t: float) -> bool:
         d, t0 = self.opt.duration_s, self._t_first_frame
         return d is not None and t0 is not None and t - t0 >= d - 1e-9
@@ -412,7 +466,7 @@ class Runner:
             msg = self._recv(bus, timeout, "bus")
             w = time.perf_counter()
             if msg is None:
-                if self._silent_end():
+                if self._silent_end() or self._alone_on_virtual():
                     break
                 t = self._idle_time()
                 if t is not None:
@@ -467,16 +521,38 @@ class Runner:
         # latencies in batches: a histogram update per frame would cost more than the forwarding
         buf_all: list[float] = []
         buf_val: list[float] = []
+        loop_window, fwd = self.opt.loop_window_s, self._forwarded
+        loop_t0, loop_n0, loop_in0 = time.perf_counter(), 0, 0
         while not self.stop_event.is_set():
             msg = self._recv(src, timeout, "sensor")
             if msg is None:
                 self._wake.set()  # let the scheme thread advance a silent bus
-                if self._silent_end():
+                if self._silent_end() or self._alone_on_virtual():
                     self.stop_event.set()
                 continue
             w = time.perf_counter()
             self.frames_in += 1
             t = float(msg.timestamp)
+            key = (msg.arbitration_id, bytes(msg.data))
+            sent = fwd.get(key)
+            if sent is not None and w - sent < loop_window:
+                self.loop_frames += 1  # a frame we forwarded, back on the sensor side
+            if w - loop_t0 >= 1.0:  # once a second: a loop? and forget old forwards
+                n, m = self.loop_frames - loop_n0, self.frames_in - loop_in0
+                if n > self.opt.loop_limit and 2 * n > m:
+                    self.fatal = (
+                        f"the gateway's sensor side ({self.opt.interface}:{self.opt.channel}) "
+                        f"receives the frames it forwards to the EMS side ({n} of {m} frames in "
+                        f"the last second): the two channels are one bus, or connected (a "
+                        f"bridge, a loop-back, another gateway); stopped instead of forwarding "
+                        f"them again and again. A gateway needs two separate buses")
+                    self.problems.append(self.fatal)
+                    self.stop_event.set()
+                    break
+                loop_t0, loop_n0, loop_in0 = w, self.loop_frames, self.frames_in
+                old = [k for k, v in fwd.items() if w - v >= loop_window]
+                for k in old:
+                    del fwd[k]
             validated = False
             out = msg
             if msg.is_extended_id and not msg.is_remote_frame and not msg.is_error_frame:
@@ -493,6 +569,7 @@ class Runner:
                     with self._lock:
                         dst.send(out, timeout=self.opt.send_timeout_s)
                     self.frames_out += 1
+                    fwd[key if out is msg else (cid, bytes(out.data))] = w
                 except can.CanError as exc:
                     self.dropped += 1
                     self.send_errors.append(str(exc))
@@ -615,6 +692,13 @@ class Runner:
                              "rewrite_errors": rw.errors, "forward_overruns":
                              self.forward_latency.overruns, "max_backlog": self.max_backlog})
         counters["receive_errors"] = self.recv_errors
+        echoes = sum(getattr(b, "echoes", 0) for b in {id(self.bus): self.bus,
+                                                        id(self.out_bus): self.out_bus}.values()
+                     if b is not None)
+        if echoes:
+            counters["own_echoes_dropped"] = echoes
+        if self.opt.gateway and self.loop_frames:
+            counters["looped_frames"] = self.loop_frames
         problems = list(self.problems)
         if self.recv_errors:
             problems.append(f"{self.recv_errors} receive error(s) on the bus, retried; last: "
@@ -629,8 +713,12 @@ class Runner:
                    f"the scheme's output was stale (> {self.stale_s * 1e3:.0f} ms) or failed")
             problems.append(f"{self.rewriter.passthrough} frame(s) forwarded unchanged because "
                             f"{why}")
-        if self._t_first_frame is None and self._wall0:
-            problems.append("no frame received on the bus")
+        if self._t_first_frame is None and self._wall0 and self.fatal is None:
+            from sfdia.realtime.bus import virtual_peers
+
+            problems.append("no frame received on the bus" + (
+                " (a virtual bus: only buses of this process can send to it)"
+                if virtual_peers(self.bus) is not None else ""))
         problems += c.sampler.sender_problems()
         cl = c.claimer
         if cl is not None and cl.lost:

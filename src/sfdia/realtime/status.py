@@ -112,6 +112,8 @@ def summary_lines(s, short: bool = False) -> list[str]:
         f"  dropped {c['dropped']}  DM1 sent {c['dm1_messages']}"
         + (f"  skipped samples {s.skipped}" if s.skipped else "")
         + (f"  receive errors {c['receive_errors']}" if c.get("receive_errors") else "")
+        + (f"  own echoes dropped {c['own_echoes_dropped']}" if c.get("own_echoes_dropped")
+           else "")
     )
     if "rewritten" in c:
         out.append(f"rewritten {c['rewritten']}  passed unchanged (fail-open) "
