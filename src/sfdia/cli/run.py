@@ -7,6 +7,11 @@ for failed sensors. Gateway (``--out-channel``): forwards every frame between th
 (``--channel``) and the EMS side, with accommodated parameters rewritten in place; it fails open. Ctrl-C or SIGTERM ends the run
 cleanly: the status log (streamed to a temporary file) is renamed onto its name and a summary
 printed. See ``docs/realtime.md``.
+
+OBD-II (``--obd``, ``--elm327 PORT``): polls a car's service 01 PIDs (ISO 15765-4 on the CAN bus
+of ``--interface`` / ``--channel``, or through an ELM327 adapter) and runs the scheme on them, as
+a monitor only: no gateway on a diagnostic port. ``--simulate-ecu TRIP.csv`` answers from a logged
+trip in this process. See ``docs/obd-live.md``.
 """
 
 from __future__ import annotations
@@ -48,11 +53,24 @@ def _install_signals(runner) -> dict:
     return old
 
 
+def _refuse_obd_model(config) -> None:
+    """A model of OBD-II PIDs (no J1939 SPN at all) on a J1939 run: it would wait forever."""
+    from sfdia.obd.pids import pid_for_sensor
+
+    if all(s.spn is None for s in config.sensors) and all(
+            pid_for_sensor(s.name) is not None for s in config.sensors):
+        raise ConfigError(f"the model's configuration {config.name!r} is OBD-II PIDs, none with "
+                          "a J1939 SPN: add --obd (CAN, ISO 15765-4) or --elm327 PORT")
+
+
 @click.command("run")
 @click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
               help="Model directory (from `sfdia train` + `sfdia tune`).")
 @click.option("--interface", default="socketcan", show_default=True,
-              help="python-can interface: socketcan, virtual, pcan, kvaser, vector, ...")
+              help="python-can interface: socketcan, pcan, kvaser, vector, ...; udp_multicast "
+                   "between processes on one machine (channel: a multicast address such as "
+                   "239.74.163.2; pip install \"sfdia[live]\"); virtual only within this process "
+                   "(--simulate-ecu, or the Python API).")
 @click.option("--channel", default="can0", show_default=True,
               help="Bus channel (sensor side in gateway mode), e.g. can0, vcan0.")
 @click.option("--out-channel", default=None,
@@ -92,13 +110,40 @@ def _install_signals(runner) -> dict:
               help="Refuse J1939 DM11 (clear active DTCs) requests: by default a diagnostic "
                    "tool's DM11 clears the scheme's episodes and latches (after a repair).")
 @click.option("--no-live", is_flag=True, help="No live terminal view (logs, CI).")
+@click.option("--obd", is_flag=True,
+              help="OBD-II: poll the car's service 01 PIDs (ISO 15765-4: functional requests "
+                   "on 0x7DF, answers 0x7E8-0x7EF, 500 kbit/s) on --interface/--channel instead "
+                   "of reading J1939. Monitor only. Needs pip install \"sfdia[obd]\".")
+@click.option("--elm327", "elm_port", default=None, metavar="PORT",
+              help="OBD-II through an ELM327 adapter on this serial port (/dev/ttyUSB0, "
+                   "/dev/rfcomm0, COM3; 'auto' to scan); implies --obd.")
+@click.option("--elm-baud", type=int, default=None, help="ELM327 baud rate (default: probed).")
+@click.option("--simulate-ecu", "sim_trip", type=click.Path(dir_okay=False), default=None,
+              metavar="TRIP.csv",
+              help="OBD-II: a simulated engine ECU in this process on the same bus, answering "
+                   "service 01 from a logged trip (with --interface virtual: no hardware).")
+@click.option("--ecu-reply-ms", default="2-8", show_default=True, metavar="LO-HI",
+              help="--simulate-ecu: its answer delay, uniform in LO-HI ms.")
+@click.option("--ecu-miss", type=float, default=0.005, show_default=True,
+              help="--simulate-ecu: share of requests it does not answer.")
+@click.option("--ecu-rows-per-s", type=float, default=None,
+              help="--simulate-ecu: rows of the trip per second (default: the rate the logger "
+                   "wrote them, from its run-time counter; 2.03 for the Etios trips).")
+@click.option("--step-hz", type=float, default=None,
+              help="OBD-II: scheme samples per second of wall time (default: the model's rate). "
+                   "Scheme time stays the model's: a model trained on a logger's rows at 1 'Hz' "
+                   "(the Etios trips) keeps its per-row dynamics; 2.03 steps it once per logged "
+                   "row period.")
 def command(model_dir: str, interface: str, channel: str, out_channel: str | None,
             out_interface: str | None, bitrate: int | None, sa: str, no_address_claim: bool,
             name_identity: str | None, name_manufacturer: str | None, name_function: str | None,
             fixed_address: bool, rate_hz: float | None, duration_s: float | None,
             status_log: str | None, sensor_address: str | None, commission_s: float,
-            no_dtc_clear: bool, no_live: bool) -> None:
-    """Run the scheme in real time on a CAN bus (monitor or gateway)."""
+            no_dtc_clear: bool, no_live: bool, obd: bool, elm_port: str | None,
+            elm_baud: int | None, sim_trip: str | None, ecu_reply_ms: str, ecu_miss: float,
+            ecu_rows_per_s: float | None, step_hz: float | None) -> None:
+    """Run the scheme in real time on a CAN bus (J1939 monitor or gateway) or on a car's OBD-II
+    port (--obd, --elm327: monitor only)."""
     from sfdia.cli.common import console, parse_address, quiet
     from sfdia.realtime.address import J1939Name, default_identity
     from sfdia.realtime.run import Runner, RunOptions
@@ -108,6 +153,28 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
 
     if rate_hz is not None and not (rate_hz > 0 and rate_hz <= 2000):
         raise ConfigError(f"--rate-hz: expected a rate in (0, 2000] Hz, got {rate_hz}")
+    obd = obd or elm_port is not None or sim_trip is not None
+    if obd:
+        from sfdia.cli.run_obd import run_obd
+
+        if out_channel is not None:
+            raise ConfigError("--out-channel with --obd: no gateway on a car's diagnostic port "
+                              "(sfdia would have to stand between the ECUs and the tester and "
+                              "rewrite their answers); OBD-II runs are monitor only")
+        if sensor_address is not None:
+            raise ConfigError("--sensor-address is a J1939 option; with --obd the answering ECU "
+                              "is found from its supported-PID bitmaps")
+        if step_hz is not None and not (0 < step_hz <= 1000):
+            raise ConfigError(f"--step-hz: expected a rate in (0, 1000] Hz, got {step_hz}")
+        run_obd(model_dir=model_dir, interface=interface, channel=channel, bitrate=bitrate,
+                rate_hz=rate_hz, duration_s=duration_s, status_log=status_log,
+                commission_s=commission_s, no_live=no_live, elm_port=elm_port,
+                elm_baud=elm_baud, sim_trip=sim_trip, ecu_reply_ms=ecu_reply_ms,
+                ecu_miss=ecu_miss, ecu_rows_per_s=ecu_rows_per_s, step_hz=step_hz)
+        return
+    if step_hz is not None:
+        raise ConfigError("--step-hz is an OBD-II option (with --obd): a J1939 run is paced by "
+                          "the bus clock at --rate-hz")
     ident = _number("--name-identity", name_identity, 21)
     name = J1939Name(identity_number=default_identity() if ident is None else ident,
                      manufacturer_code=_number("--name-manufacturer", name_manufacturer, 11) or 0,
@@ -121,6 +188,7 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
                       accept_clear=not no_dtc_clear)
     opts.check()
     model = load_model(model_dir)
+    _refuse_obd_model(model.config)
     settings = model.settings.with_(commission_s=commission_s) if commission_s else None
     scheme = Scheme(model, settings, rate_hz=rate_hz)
     runner = Runner(scheme, opts)
