@@ -164,19 +164,27 @@ class CanObdLink:
             return True
 
     def discover(self, wait_s: float = 0.2) -> dict[int, set[int]]:
-        """Ask the bitmaps 0x00, 0x20, … of every ECU (waiting ``wait_s`` for each) and keep
-        the stacks of the ECUs that answered; response id -> supported PIDs."""
+        """Ask the bitmaps 0x00, 0x20, … of every ECU (waiting ``wait_s`` for each, asking a
+        bitmap up to 3 times) and keep the stacks of the ECUs that answered; response id ->
+        supported PIDs."""
         sup: dict[int, set[int]] = {}
         todo = {rid: 0x00 for rid in self.stacks}
+        tries: dict[tuple[int, int], int] = {}
         while todo:
             bases = sorted(set(todo.values()))
             base = bases[0]
             ask = [r for r, b in todo.items() if b == base]
             _, got, _ = self._ask(P.request([base]), ask, wait_all_s=wait_s)
             for rid in ask:
-                todo.pop(rid)
                 if rid not in got:
+                    # a car may miss a request: asked up to 3 times (an absent ECU costs
+                    # 3 waits at start-up)
+                    n = tries[(rid, base)] = tries.get((rid, base), 0) + 1
+                    if n < 3:
+                        continue
+                    todo.pop(rid)
                     continue
+                todo.pop(rid)
                 try:
                     ans = P.parse_response(got[rid][1])
                 except P.ObdError:

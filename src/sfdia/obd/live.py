@@ -18,7 +18,10 @@ Figures (:class:`ObdSummary`): requests sent, answered, timed out (an ECU that s
 asked and did not answer within P2), negative and malformed answers, per PID the answers, the
 rate (Hz) and the misses; the *response latency* (request sent → its values decoded and in the
 scheme's input), the *sample latency* (sample instant → validated output; deadline: the step
-period), the *age* of the values a sample used; accommodation episodes with their times. Nothing
+period), the *age* of the values a sample used; the *end-to-end latency* of a sample, the response latency
+of its slowest value plus the time from the sample instant to the validated output (what sfdia
+and the car add between a request and the validated value; the value's wait for the next sample
+instant, at most one polling cycle, is its age); accommodation episodes with their times. Nothing
 is sent to the car but service 01 requests: no gateway on a diagnostic port.
 """
 
@@ -99,6 +102,7 @@ class ObdSummary:
     response_latency: dict[str, Any]
     sample_latency: dict[str, Any]
     value_age: dict[str, Any]
+    end_to_end: dict[str, Any]
     compute: dict[str, Any]
     accommodation_events: list[tuple[float, str, str]]  # (scheme time, sensor, "on"/"off")
     ecus: dict[str, list[str]]
@@ -153,6 +157,7 @@ class ObdRunner:
         self._val = np.full(m, np.nan)
         self._t_val = np.full(m, -np.inf)  # perf_counter of the answer
         self._lat_of = np.full(m, np.nan)  # response latency of the request that brought it
+        self._lat_used = self._lat_of
         self._lock = threading.Lock()
         self.stop_event = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -161,6 +166,7 @@ class ObdRunner:
         self.response_latency = LatencyStats(deadline_s=0.050)
         self.sample_latency = LatencyStats(deadline_s=self.period_s)
         self.value_age = LatencyStats()
+        self.end_to_end = LatencyStats(deadline_s=0.050)
         self.compute = LatencyStats(deadline_s=self.period_s)
         self.requests = self.answered = self.timeouts = self.negative = self.malformed = 0
         self.answers = dict.fromkeys(self.names, 0)
@@ -299,6 +305,7 @@ class ObdRunner:
         with self._lock:
             v = self._val.copy()
             age = now - self._t_val
+            self._lat_used = self._lat_of.copy()
         reasons = np.zeros(len(v), dtype=np.uint8)
         never = ~np.isfinite(age)
         stale = (age > self.opt.stale_s) & ~never
@@ -347,6 +354,9 @@ class ObdRunner:
             done = time.perf_counter()
             self.compute.add(done - w)
             self.sample_latency.add(done - due)
+            lat = self._lat_used[np.isfinite(self._lat_used)]
+            if lat.size:  # the slowest answer of the sample + the step after its instant
+                self.end_to_end.add(float(lat.max()) + (done - due))
             self.value_age.add_many(age[np.isfinite(age)])
             ae = np.asarray(st.AE, dtype=bool)
             for i in np.flatnonzero(ae != prev_ae):
@@ -437,6 +447,7 @@ class ObdRunner:
             malformed=self.malformed, late=late, pids=pids,
             response_latency=self.response_latency.summary(),
             sample_latency=self.sample_latency.summary(), value_age=self.value_age.summary(),
+            end_to_end=self.end_to_end.summary(),
             compute=self.compute.summary(), accommodation_events=list(self.acc_events),
             ecus=getattr(self, "ecus", {}), problems=problems)
 
@@ -458,6 +469,7 @@ def summary_lines(s: ObdSummary) -> list[str]:
         f"response latency (request -> value in the scheme's input) {_ms(s.response_latency)}",
         f"sample latency (sample instant -> validated output) {_ms(s.sample_latency)}",
         f"age of the values at each sample {_ms(s.value_age)}",
+        f"end to end (slowest answer of a sample + its step) {_ms(s.end_to_end)}",
         f"scheme step {_ms(s.compute)}",
         "ECUs: " + "; ".join(f"{rid} supports {len(v)} PIDs" for rid, v in s.ecus.items()),
         "PIDs (answers/s): " + ", ".join(
