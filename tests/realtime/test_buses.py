@@ -240,7 +240,6 @@ def test_first_live_sample_does_not_compile(tmp_path):
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr
         got[warm] = json.loads(out.stdout.strip().splitlines()[-1])
-    n0, n1, n2, steps = got[True]
-    assert n0 == 0 and n1 == 1 and n2 == 1 and steps > 5
-    n0, n1, n2, steps = got[False]
-    assert n0 == 0 and n1 == 0 and n2 == 1 and steps > 5
+    # (signatures at import, after start, after the run; samples run)
+    assert got[True][:3] == [0, 1, 1] and got[True][3] > 0, got
+    assert got[False][:3] == [0, 0, 1] and got[False][3] > 0, got

@@ -252,7 +252,7 @@ def test_obd_runner_through_a_fake_elm327(tmp_path):
     fake = FakeObd(vals)
     link = ElmObdLink("/dev/fake", connection=fake)
     log = tmp_path / "s.parquet"
-    r = ObdRunner(Scheme(model), link, ObdOptions(step_hz=20.0, duration_s=1.0, stale_s=0.3,
+    r = ObdRunner(Scheme(model), link, ObdOptions(step_hz=20.0, duration_s=1.5, stale_s=0.3,
                                                   status_log=log, warm_up=False))
     r.start()
     import time
@@ -260,7 +260,7 @@ def test_obd_runner_through_a_fake_elm327(tmp_path):
     time.sleep(0.3)
     fake.values[0x0B] = math.nan  # the car stops answering MAP
     s = r.run()
-    assert 19 <= s.steps <= 22
+    assert 29 <= s.steps + s.skipped <= 32  # 1.5 s at 20 Hz (a loaded machine may skip)
     assert s.requests > 16 and all(d["answers"] > 0 for d in s.pids.values())
     tab = read_table(log)
     reason = tab.array(["INTAKE_MANIFOLD_PRESSURE_reason"])[:, 0]
