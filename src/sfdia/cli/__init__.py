@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("sfdia.cli.evaluate", "Run a scenario (data + injected faults) and score the scheme."),
     "validate": ("sfdia.cli.validate", "Apply a model to recorded logs: validated signals, episodes, fault codes."),
     "convert": ("sfdia.cli.convert", "Convert a CAN log or a data file into a table of sensor channels."),
-    "run": ("sfdia.cli.run", "Run the scheme in real time on a CAN bus (monitor or gateway)."),
+    "run": ("sfdia.cli.run", "Run the scheme in real time on a CAN bus (J1939 monitor or gateway) or a car's OBD-II port."),
     "ecu": ("sfdia.cli.ecu", "A simulated engine ECU answering OBD-II service 01 from a logged trip."),
     "info": ("sfdia.cli.info", "Show built-in configurations, a model directory or a data file."),
 }
