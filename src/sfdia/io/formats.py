@@ -385,7 +385,10 @@ def write_csv_sidecar(doc: Mapping[str, Any], csv_file: Path, target: Path) -> P
     return side
 
 
-def _write_csv(table: Table, tmp: Path) -> None:
+def write_csv_body(table: Table, tmp: Path) -> None:
+    """The CSV itself (header line and rows, no sidecar) of ``table`` to ``tmp``: the writer of
+    whole tables and of the streamed status log (which appends its rows after an empty table's
+    header) share it, so both write the same header."""
     # polars writes floats in their shortest round-trip form; nulls as empty cells.
     csv_frame(table).write_csv(tmp, null_value="")
 
@@ -734,6 +737,6 @@ def _group_comment(meta: Mapping[str, Any]) -> str:
 register_reader((".csv",), _read_csv)
 register_reader((".parquet", ".pq"), _read_parquet)
 register_reader((".mf4", ".mdf"), _read_mdf)
-register_writer((".csv",), _write_csv, _finish_csv)
+register_writer((".csv",), write_csv_body, _finish_csv)
 register_writer((".parquet", ".pq"), _write_parquet)
 register_writer((".mf4",), _write_mf4)

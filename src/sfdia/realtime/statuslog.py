@@ -181,13 +181,13 @@ class StatusLogWriter:
         return self.path
 
     def _finish_csv(self, notes: list[str], meta: dict[str, Any]) -> None:
-        from sfdia.io.formats import _write_csv, csv_sidecar_doc, write_csv_sidecar
+        from sfdia.io.formats import csv_sidecar_doc, write_csv_body, write_csv_sidecar
 
         self._body.close()
         self._body = None
         # the header exactly as the whole-table writer makes it: an empty table, then the body
         empty = self._table(np.empty((0, 1 + len(self.columns))), notes, meta)
-        _write_csv(empty, self.tmp)
+        write_csv_body(empty, self.tmp)
         with open(self.tmp, "a", encoding="utf-8", newline="") as out, \
                 open(self._body_path, encoding="utf-8", newline="") as body:
             shutil.copyfileobj(body, out, 1 << 20)
