@@ -17,17 +17,95 @@ from sfdia.realtime.j1939 import pack_id
 CODEC = default_codec()
 PARAMS = CODEC.parameters
 
-# the table of docs/j1939.md: spn -> (pgn, first byte 1-based, bytes, resolution, offset)
-TABLE = {
+# the table of docs/j1939.md (the seed's signals): spn -> (pgn, first byte 1-based, bytes,
+# resolution, offset)
+SEED_TABLE = {
     190: (61444, 4, 2, 0.125, 0), 110: (65262, 1, 1, 1, -40), 175: (65262, 3, 2, 0.03125, -273),
     94: (65263, 1, 1, 4, 0), 100: (65263, 4, 1, 4, 0), 102: (65270, 2, 1, 2, 0),
     105: (65270, 3, 1, 1, -40), 172: (65269, 6, 1, 1, -40), 171: (65269, 4, 2, 0.03125, -273),
     108: (65269, 1, 1, 0.5, 0), 103: (65245, 2, 2, 4, 0),
 }
+# every parameter of the DBC, from SAE J1939-71 (the table of docs/realtime.md, "The J1939
+# database"), in the same layout
+TABLE = {
+    # EEC1
+    512: (61444, 2, 1, 1, -125), 513: (61444, 3, 1, 1, -125), 190: (61444, 4, 2, 0.125, 0),
+    2432: (61444, 8, 1, 1, -125),
+    # EEC2
+    91: (61443, 2, 1, 0.4, 0), 92: (61443, 3, 1, 1, 0), 974: (61443, 4, 1, 0.4, 0),
+    29: (61443, 5, 1, 0.4, 0), 3357: (61443, 7, 1, 0.4, 0),
+    # EEC3
+    514: (65247, 1, 1, 1, -125), 515: (65247, 2, 2, 0.125, 0), 2978: (65247, 5, 1, 1, -125),
+    3236: (65247, 6, 2, 0.2, 0),
+    # ET1
+    110: (65262, 1, 1, 1, -40), 174: (65262, 2, 1, 1, -40), 175: (65262, 3, 2, 0.03125, -273),
+    176: (65262, 5, 2, 0.03125, -273), 52: (65262, 7, 1, 1, -40), 1134: (65262, 8, 1, 0.4, 0),
+    # ET2
+    1135: (65188, 1, 2, 0.03125, -273), 1136: (65188, 3, 2, 0.03125, -273),
+    411: (65188, 5, 2, 0.0078125, 0), 412: (65188, 7, 2, 0.03125, -273),
+    # EFL_P1
+    94: (65263, 1, 1, 4, 0), 22: (65263, 2, 1, 0.05, 0), 98: (65263, 3, 1, 0.4, 0),
+    100: (65263, 4, 1, 4, 0), 101: (65263, 5, 2, 0.0078125, -250), 109: (65263, 7, 1, 2, 0),
+    111: (65263, 8, 1, 0.4, 0),
+    # EFL_P2
+    164: (65243, 1, 2, 0.00390625, 0), 157: (65243, 3, 2, 0.00390625, 0),
+    156: (65243, 5, 2, 0.00390625, 0), 1349: (65243, 7, 2, 0.00390625, 0),
+    # IC1
+    81: (65270, 1, 1, 0.5, 0), 102: (65270, 2, 1, 2, 0), 105: (65270, 3, 1, 1, -40),
+    106: (65270, 4, 1, 2, 0), 107: (65270, 5, 1, 0.05, 0), 173: (65270, 6, 2, 0.03125, -273),
+    112: (65270, 8, 1, 0.5, 0),
+    # LFE
+    183: (65266, 1, 2, 0.05, 0), 184: (65266, 3, 2, 0.001953125, 0),
+    185: (65266, 5, 2, 0.001953125, 0), 51: (65266, 7, 1, 0.4, 0), 3673: (65266, 8, 1, 0.4, 0),
+    # HOURS
+    247: (65253, 1, 4, 0.05, 0), 249: (65253, 5, 4, 1000, 0),
+    # LFC
+    182: (65257, 1, 4, 0.5, 0), 250: (65257, 5, 4, 0.5, 0),
+    # AMB
+    108: (65269, 1, 1, 0.5, 0), 170: (65269, 2, 2, 0.03125, -273),
+    171: (65269, 4, 2, 0.03125, -273), 172: (65269, 6, 1, 1, -40),
+    79: (65269, 7, 2, 0.03125, -273),
+    # CCVS
+    84: (65265, 2, 2, 0.00390625, 0), 86: (65265, 6, 1, 1, 0),
+    # VD
+    244: (65248, 1, 4, 0.125, 0), 245: (65248, 5, 4, 0.125, 0),
+    # TC
+    104: (65245, 1, 1, 4, 0), 103: (65245, 2, 2, 4, 0),
+    # EGF1
+    2659: (61450, 1, 2, 0.05, 0), 132: (61450, 3, 2, 0.05, 0),
+    # EEC7
+    27: (64916, 1, 2, 0.0025, 0),
+    # EI
+    1209: (65170, 2, 2, 0.0078125, -250),
+    # VEP1
+    114: (65271, 1, 1, 1, -125), 115: (65271, 2, 1, 1, 0), 167: (65271, 3, 2, 0.05, 0),
+    168: (65271, 5, 2, 0.05, 0), 158: (65271, 7, 2, 0.05, 0),
+    # DD
+    80: (65276, 1, 1, 0.4, 0), 96: (65276, 2, 1, 0.4, 0), 95: (65276, 3, 1, 2, 0),
+    99: (65276, 4, 1, 0.5, 0), 38: (65276, 7, 1, 0.4, 0),
+    # ETC1
+    191: (61442, 2, 2, 0.125, 0), 522: (61442, 4, 1, 0.4, 0), 161: (61442, 6, 2, 0.125, 0),
+    # ETC2
+    524: (61445, 1, 1, 1, -125), 526: (61445, 2, 2, 0.001, 0), 523: (61445, 4, 1, 1, -125),
+    # AT1IG1
+    3216: (61454, 1, 2, 0.05, -200), 3217: (61454, 3, 2, 0.000514, -12),
+    # AT1OG1
+    3226: (61455, 1, 2, 0.05, -200), 3227: (61455, 3, 2, 0.000514, -12),
+    # AT1IG2
+    3241: (64948, 1, 2, 0.03125, -273), 3242: (64948, 3, 2, 0.03125, -273),
+    # AT1IMG
+    3249: (64946, 1, 2, 0.03125, -273), 3250: (64946, 3, 2, 0.03125, -273),
+    3251: (64946, 5, 2, 0.1, 0),
+    # AT1OG2
+    3245: (64947, 1, 2, 0.03125, -273), 3246: (64947, 3, 2, 0.03125, -273),
+    # AT1T1I
+    1761: (65110, 1, 1, 0.4, 0), 3031: (65110, 2, 1, 1, -40),
+}
 
 
 def test_dbc_matches_the_table():
     assert {p.spn for p in PARAMS} == set(TABLE)
+    assert all(TABLE[k] == v for k, v in SEED_TABLE.items())
     for p in PARAMS:
         pgn, byte1, nbytes, res, off = TABLE[p.spn]
         assert (p.pgn, p.start, p.length, p.scale, p.offset) == (pgn, (byte1 - 1) * 8, nbytes * 8,
@@ -125,16 +203,21 @@ def test_vectorised_equals_per_frame_and_cantools(frames):
 
 
 def test_match_by_pgn_from_any_source_and_priority():
-    payload = bytes.fromhex("219B9BDD2F000F9B")
+    payload = bytes.fromhex("219B9BDD2F000F9B")  # an EEC1 frame of the research truck
     for cid in (0x0CF00400, 0x18F00431, 0x0CF004FE, 0x00F00403):
-        (d,) = CODEC.decode(cid, payload)
-        assert d.spn == 190 and d.value == pytest.approx(0x2FDD * 0.125)
-    assert CODEC.decode(0x0CF00300, payload) == []  # another PGN
+        d = {x.spn: x for x in CODEC.decode(cid, payload)}
+        assert d[190].value == pytest.approx(0x2FDD * 0.125)  # 1531.625 rpm
+        # driver's demand, actual and engine demand torque: 0x9B - 125 = 30 %
+        assert d[512].value == d[513].value == d[2432].value == 30.0
+    assert {x.spn for x in CODEC.decode(0x0CF00300, payload)} == {91, 92, 974, 29, 3357}  # EEC2
+    assert CODEC.decode(0x0CFFFF00, payload) == []  # a PGN the database does not have
 
 
 def test_short_frame_is_missing_with_reason():
-    (d,) = CODEC.decode(0x0CF00400, bytes.fromhex("219B9BDD"))
-    assert d.reason == Reason.SHORT_FRAME and math.isnan(d.value)
+    d = {x.spn: x for x in CODEC.decode(0x0CF00400, bytes.fromhex("219B9BDD"))}
+    assert d[190].reason == Reason.SHORT_FRAME and math.isnan(d[190].value)  # bytes 4-5
+    assert d[513].reason == Reason.OK and d[513].value == 30.0  # byte 3 is there
+    assert d[2432].reason == Reason.SHORT_FRAME
     a = CODEC.decode_arrays(np.array([0x0CF00400]), np.full((1, 8), 0x10, np.uint8),
                             np.array([4]))[190]
     assert a.reason[0] == Reason.SHORT_FRAME

@@ -91,6 +91,21 @@ class Parameter:
     message: str
     period_s: float | None = None  # nominal transmission period of its message
     pressure_ref: str = "none"  # "gauge" / "absolute" for pressures whose reference matters
+    #: what the value is (DBC attribute ``SignalKind``): "measured" (a sensor), "computed" (the
+    #: controller's estimate: torque, load, fuel rate), "counter" (an accumulating total: hours,
+    #: distance, fuel used) or "setting" (a set point or selection)
+    kind: str = "measured"
+    short_name: str = ""  # DBC attribute ``ShortName``: the sensor name ``sfdia config`` gives it
+
+    @property
+    def resolution(self) -> float:
+        """One raw step in the parameter's unit."""
+        return abs(self.scale)
+
+    @property
+    def sensor_name(self) -> str:
+        """The name of the sensor built from this parameter: its short name, else the signal's."""
+        return self.short_name or self.name
 
     @property
     def n_bytes_needed(self) -> int:
@@ -246,6 +261,8 @@ def load_parameters(dbc: str | Path | None = None) -> list[Parameter]:
                     ),
                     unit=sig.unit or "", message=msg.name, period_s=period,
                     pressure_ref=_enum_attr(sig, defs, "PressureReference", "none"),
+                    kind=_enum_attr(sig, defs, "SignalKind", "measured"),
+                    short_name=_enum_attr(sig, defs, "ShortName", ""),
                 )
             )
     if not params:
