@@ -27,9 +27,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tune": ("sfdia.cli.tune", "Calibrate the thresholds of a model on fault-free validation data."),
     "evaluate": ("sfdia.cli.evaluate", "Run a scenario (data + injected faults) and score the scheme."),
     "validate": ("sfdia.cli.validate", "Apply a model to recorded logs: validated signals, episodes, fault codes."),
+    "config": ("sfdia.cli.config", "Build a sensor configuration from what a CAN log carries."),
     "convert": ("sfdia.cli.convert", "Convert a CAN log or a data file into a table of sensor channels."),
     "run": ("sfdia.cli.run", "Run the scheme in real time on a CAN bus (monitor or gateway)."),
-    "info": ("sfdia.cli.info", "Show built-in configurations, a model directory or a data file."),
+    "info": ("sfdia.cli.info", "Show built-in configurations, a model directory, a data file or a CAN log."),
 }
 
 

@@ -10,6 +10,12 @@ table is written atomically as Parquet, CSV or MF4 by the suffix of ``--out``; i
 counts, the barometric pressure used) are printed and stored with the table. A data file that
 is already a table (CSV, Parquet, MDF, or an MF4 without bus frames) is read with
 :func:`sfdia.io.load.load_data` and written with the configuration's channels at the chosen rate.
+
+``--all-spns`` decodes every parameter of the database that has a valid value in the log, named
+by its short name in the DBC's units (the configuration ``sfdia config --from-log`` would build
+with every such parameter in it: boost absolute, as there). ``--start-s`` / ``--end-s`` keep a
+stretch of the recording (seconds from its first frame), to train on one part of a log and
+validate another.
 """
 
 from __future__ import annotations
@@ -78,8 +84,10 @@ def write_table(table, path: Path) -> str:
 @click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "-o", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output table: .parquet, .csv or .mf4.")
-@click.option("--config", "config", default="hdde9", show_default=True,
-              help="Sensor configuration: built-in name or TOML path (names, units, SPNs).")
+@click.option("--config", "config", default=None,
+              help="Sensor configuration: built-in name or TOML path (names, units, SPNs); "
+                   "default hdde9. `sfdia config --from-log LOG` builds one of what a log "
+                   "carries.")
 @click.option("--rate-hz", type=float, default=10.0, show_default=True,
               help="Sample rate of the output grid.")
 @click.option("--stale-s", type=float, default=None,
@@ -96,10 +104,17 @@ def write_table(table, path: Path) -> str:
 @click.option("--source-address", "source_address", default=None, metavar="SA",
               help="Keep the sensors' parameter groups of this sender only (e.g. 0 or 0x00, the "
                    "engine). Without it, a group sent from several source addresses is refused.")
+@click.option("--all-spns", "all_spns", is_flag=True,
+              help="Decode every J1939 parameter of the database with a valid value in the log "
+                   "(short names, DBC units) instead of a configuration's sensors.")
+@click.option("--start-s", type=float, default=None,
+              help="Keep the recording from this time (s from its first frame).")
+@click.option("--end-s", type=float, default=None,
+              help="Keep the recording up to this time (s from its first frame, exclusive).")
 @click.option("--quiet", "-q", is_flag=True, help="Print only errors.")
-def command(log: Path, out: Path, config: str, rate_hz: float, stale_s: float | None, fmt: str,
-            dbc: Path | None, channel: str | None, source_address: str | None,
-            quiet: bool) -> None:
+def command(log: Path, out: Path, config: str | None, rate_hz: float, stale_s: float | None,
+            fmt: str, dbc: Path | None, channel: str | None, source_address: str | None,
+            all_spns: bool, start_s: float | None, end_s: float | None, quiet: bool) -> None:
     """Convert a CAN log (J1939) or a data file into a table of sensor channels at a uniform
     rate."""
     from rich.console import Console
@@ -117,14 +132,23 @@ def command(log: Path, out: Path, config: str, rate_hz: float, stale_s: float | 
     if stale_s is not None and not (math.isfinite(stale_s) and stale_s > 0):
         raise ConfigError(f"--stale-s {stale_s}: expected a positive number of seconds")
     sa = parse_address(source_address)
-    cfg = load_config(config)
+    if all_spns and config is not None:
+        raise ConfigError("--all-spns decodes every parameter of the log; it takes no --config")
+    for opt, v in (("--start-s", start_s), ("--end-s", end_s)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"{opt} {v}: expected a time in seconds >= 0")
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        raise ConfigError(f"--end-s {end_s} must be after --start-s {start_s}")
+    cfg = load_config(config or "hdde9")
     if not log.is_file():
         raise DataError(f"{log}: no such file")
     check_output(out, "--out")
     check_not_input(out, [log, dbc], "--out")
     is_table = fmt == "auto" and log.suffix.lower() in DATA_SUFFIXES
     maybe_table = is_table or (fmt == "auto" and log.suffix.lower() == ".mf4")
-    if not maybe_table:  # a CAN log needs the configuration's SPNs; a table does not
+    if all_spns and is_table:
+        raise ConfigError(f"{log}: --all-spns decodes a CAN log; this is a table already")
+    if not maybe_table and not all_spns:  # a CAN log needs the configuration's SPNs
         SensorMap.from_config(cfg, default_codec() if dbc is None else J1939Codec(dbc))
     quiet = quiet or bool(os.environ.get("SFDIA_QUIET"))
     console = Console(stderr=True, quiet=quiet)
@@ -133,7 +157,7 @@ def command(log: Path, out: Path, config: str, rate_hz: float, stale_s: float | 
         from sfdia.io.load import load_data
 
         with console.status(f"reading {log.name} ..."):
-            table = load_data(log, cfg, rate_hz)
+            table = _window(load_data(log, cfg, rate_hz), start_s, end_s)
         with console.status(f"writing {out} ..."):
             write_table(table, out)
         console.print(f"{log} -> {out}: {len(table)} samples of {', '.join(table.channels)}")
@@ -143,18 +167,52 @@ def command(log: Path, out: Path, config: str, rate_hz: float, stale_s: float | 
     if len(frames) == 0 and fmt == "auto" and log.suffix.lower() == ".mf4":
         from sfdia.io.load import load_data  # an MF4 of channels rather than of bus frames
 
-        table = load_data(log, cfg, rate_hz)
+        if all_spns:
+            raise ConfigError(f"{log}: an MF4 of channels, not of CAN frames: nothing to decode "
+                              "with --all-spns")
+        table = _window(load_data(log, cfg, rate_hz), start_s, end_s)
         write_table(table, out)
         console.print(f"{log} (channels, no CAN frames) -> {out}: {len(table)} samples")
         return
+    if all_spns:
+        from sfdia.io.canconfig import config_from_log
+
+        cfg, _ = config_from_log(frames, codec=None if dbc is None else J1939Codec(dbc),
+                                 everything=True)
     with console.status(f"decoding {len(frames)} frames ..."):
-        table = can_log_to_table(frames, cfg, rate_hz=rate_hz, stale_s=stale_s, dbc=dbc,
-                                 source_address=sa)
+        table = _window(can_log_to_table(frames, cfg, rate_hz=rate_hz, stale_s=stale_s, dbc=dbc,
+                                         source_address=sa), start_s, end_s)
     with console.status(f"writing {out} ..."):
         write_table(table, out)
     if quiet:
         return
     _summary(console, frames, table, out)
+
+
+def _window(table, start_s: float | None, end_s: float | None):
+    """The samples of ``table`` with ``start_s <= time_s - time_s[0] < end_s`` (None: open)."""
+    if start_s is None and end_s is None:
+        return table
+    import numpy as np
+
+    from sfdia.io.table import Table
+
+    t = table.t - (table.t[0] if len(table) else 0.0)
+    keep = np.ones(t.shape, dtype=bool)
+    if start_s is not None:
+        keep &= t >= start_s - 1e-9
+    if end_s is not None:
+        keep &= t < end_s - 1e-9
+    if not keep.any():
+        raise DataError(f"no sample between --start-s {start_s} and --end-s {end_s}: the "
+                        f"recording lasts {float(t[-1]) if t.size else 0.0:g} s")
+    a = int(np.argmax(keep))
+    b = a + int(keep.sum())
+    notes = [*table.notes, f"kept {float(t[a]):g} s to {float(t[b - 1]):g} s of the recording "
+                           f"(--start-s {start_s}, --end-s {end_s})"]
+    meta = dict(table.meta)
+    meta["window_s"] = [start_s, end_s]
+    return Table(table.frame.slice(a, b - a), dict(table.units), notes, meta)
 
 
 def _summary(console, frames, table, out: Path) -> None:

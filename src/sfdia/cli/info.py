@@ -5,7 +5,13 @@
   and missing values, sample rate, duration, time gaps and the reader's notes (what it repaired);
   with ``--config`` it reads the file through that configuration and adds the real-data hygiene
   report (:mod:`sfdia.io.hygiene`): how much of the file is fit for training and why the rest is not;
-* ``sfdia info CONFIG.toml`` shows a configuration; ``sfdia info MODEL_DIR`` the manifest of a model.
+* ``sfdia info CONFIG.toml`` shows a configuration; ``sfdia info MODEL_DIR`` the manifest of a model;
+* ``sfdia info LOG`` (a CAN log: candump ``.log`` in either text format, ``.asc``, ``.blf``,
+  ``.trc``, a bus-logging ``.mf4``) what is on the bus: duration, bus load at ``--bitrate``, the
+  parameter groups per source address with names and rates, the source addresses, every J1939
+  parameter of sfdia's database (or ``--dbc``) the log carries with its range and its share of
+  valid / not-available / error values, and the errors found
+  (:func:`sfdia.io.canlog.summarise_frames`).
 
 ``--json`` prints the same as one JSON document.
 """
@@ -238,6 +244,112 @@ def _fmt(v: float | None) -> str:
     return "" if v is None else f"{v:.6g}"
 
 
+CAN_LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc")
+
+
+def _show_can_log(path: Path, frames: Any, bitrate: float, dbc: Path | None, as_json: bool,
+                  all_groups: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table as RichTable
+
+    from sfdia.io.canlog import summarise_frames
+    from sfdia.realtime.codec import J1939Codec, default_codec
+
+    codec = default_codec() if dbc is None else J1939Codec(dbc)
+    info = summarise_frames(frames, codec, bitrate)
+    if as_json:
+        click.echo(json.dumps(info, indent=2, default=str))
+        return
+    import sys
+
+    # tables of a bus are wide: a terminal keeps its width, a pipe or a file gets 140 columns
+    console = Console(width=None if sys.stdout.isatty() else 140)
+
+    def pr(text: str) -> None:
+        console.print(text, markup=False, highlight=False)
+
+    console.print(f"[bold]{path}[/bold]  ({info['format']}, {info['frames']} frames"
+                  + (f" in {info['lines']} lines" if info["lines"] != info["frames"] else "") + ")")
+    when = f", starting {info['start']}" if info["start"] else " (relative timestamps)"
+    pr(f"  {info['duration_s']:.3f} s{when}; channels: "
+       + ", ".join(f"{k or '(unnamed)'} {v}" for k, v in info["channels"].items()))
+    bl = info["bus_load"]
+    if bl["mean_pct"] is not None:
+        pr(f"  bus load at {info['bitrate'] / 1000:g} kbit/s: {bl['mean_pct']:.1f} % mean "
+           f"({bl['mean_worst_stuffing_pct']:.1f} % with worst-case bit stuffing)"
+           + (f", busiest second {bl['peak_1s_pct']:.1f} % at {bl['peak_1s_at_s']:g} s"
+              if bl["peak_1s_pct"] is not None else ""))
+    if info.get("longest_silence_s") is not None:
+        pr(f"  longest silence: {info['longest_silence_s']:.3f} s at "
+           f"{info['longest_silence_at_s']:.3f} s")
+    tab = RichTable(title="source addresses", title_justify="left", show_edge=False)
+    for col in ("SA", "preferred use (J1939)", "frames", "groups"):
+        tab.add_column(col, justify="right" if col != "preferred use (J1939)" else "left")
+    for a in info["source_addresses"]:
+        tab.add_row(f"{a['sa']} (0x{a['sa']:02X})", a["name"], str(a["frames"]), str(a["pgns"]))
+    console.print(tab)
+    groups = info["groups"]
+    tab = RichTable(title=f"parameter groups ({len({g['pgn'] for g in groups})} PGNs, "
+                          f"{len(groups)} with their sender)", title_justify="left",
+                    show_edge=False)
+    for col in ("PGN", "acronym", "name", "SA", "frames", "Hz", "max gap s", "decoded"):
+        tab.add_column(col, justify="left" if col in ("PGN", "acronym", "name", "decoded")
+                       else "right", no_wrap=True,
+                       overflow="ellipsis", max_width=40 if col == "name" else None)
+    for g in groups:
+        nom = g["nominal_period_s"]
+        late = nom is not None and g["max_gap_s"] is not None and g["max_gap_s"] > 3 * nom
+        tab.add_row(f"{g['pgn']} ({g['pgn_hex']})", g["acronym"], g["name"] or "(unknown)",
+                    str(g["sa"]), str(g["frames"]),
+                    "" if g["rate_hz"] is None else f"{g['rate_hz']:.3g}",
+                    "" if g["max_gap_s"] is None else f"{g['max_gap_s']:.3g}" + (" late" if late
+                                                                                else ""),
+                    "yes" if g["decoded"] else "")
+    console.print(tab)
+    rows = info["parameters"]
+    shown = rows if all_groups else [r for r in rows if r["valid"]]
+    tab = RichTable(title=f"J1939 parameters ({len({r['spn'] for r in rows if r['valid']})} SPNs "
+                          f"with valid values, {len({r['spn'] for r in rows})} carried)",
+                    title_justify="left", show_edge=False)
+    for col in ("SPN", "short", "name", "group", "SA", "unit", "min", "max", "valid%", "n/a%",
+                "err%", "kind"):
+        tab.add_column(col, justify="left" if col in ("short", "name", "group", "unit", "kind")
+                       else "right", no_wrap=True, overflow="ellipsis",
+                       max_width=32 if col == "name" else None,
+                       min_width=8 if col in ("kind", "min", "max") else None)
+    for r in shown:
+        f = r["frames"]
+        tab.add_row(str(r["spn"]), r["short_name"], r["name"], r["message"], str(r["sa"]),
+                    r["unit"],
+                    _fmt(r["min"]), _fmt(r["max"]), f"{100 * r['valid'] / f:.0f}",
+                    f"{100 * r['not_available'] / f:.0f}",
+                    f"{100 * (r['error'] + r['reserved'] + r['short_frame']) / f:.0f}", r["kind"])
+    console.print(tab)
+    hidden = len(rows) - len(shown)
+    if hidden:
+        pr(f"  {hidden} parameter(s) carried but never valid (not available or error) not "
+           "shown: --all to list them")
+    e = info["errors"]
+    pr("errors and notes:")
+    items = [f"{e['garbage']} malformed line(s)/record(s)" + (
+        " (" + "; ".join(f"line {x['line']}: {x['text'][:60]!r}" if x["line"] > 0 else
+                         repr(x["text"][:80]) for x in e["garbage_examples"]) + ")"
+        if e["garbage_examples"] else ""),
+        f"{e['out_of_order']} frame(s) out of time order (sorted)",
+        f"{e['standard_frames']} standard (11-bit) frame(s), not J1939",
+        f"{e['frames_not_decoded']} frame(s) of {e['groups_not_decoded']} group(s) sfdia's "
+        "database does not decode (named above where known)"]
+    items += [f"{v} {k} skipped" for k, v in e["skipped"].items()]
+    if e["truncated"]:
+        items.append(f"truncated at {e['truncated']}")
+    for x in items:
+        pr(f"  - {x}")
+    for note in e["notes"]:
+        pr(f"  - {note}")
+    pr("next: sfdia config --from-log LOG -o CONFIG.toml builds a sensor configuration of what "
+       "this log carries")
+
+
 def _show_data(path: Path, config_name: str | None, time_column: str | None,
                rate_hz: float | None, as_json: bool) -> None:
     from rich.console import Console
@@ -297,13 +409,26 @@ def _show_data(path: Path, config_name: str | None, time_column: str | None,
 @click.option("--time-column", metavar="NAME", help="Name of the time column if not time_s/time/t.")
 @click.option("--rate-hz", type=float, metavar="HZ",
               help="Sample rate of a file without a time column (default 1 Hz, reported).")
+@click.option("--bitrate", type=float, default=250.0, show_default=True, metavar="KBIT/S",
+              help="CAN logs: the bus bit rate in kbit/s the bus load is computed at (J1939: 250 "
+                   "or 500).")
+@click.option("--channel", default=None,
+              help="CAN logs: only this bus channel (candump interface name, or the channel "
+                   "number of .asc/.blf/.trc).")
+@click.option("--dbc", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="CAN logs: a J1939 DBC to decode with instead of sfdia's own.")
+@click.option("--all", "all_rows", is_flag=True,
+              help="CAN logs: list also the parameters that are never valid.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
 def command(target: str | None, config_name: str | None, time_column: str | None,
-            rate_hz: float | None, as_json: bool) -> None:
-    """Show built-in configurations, a data file, a configuration or a model directory.
+            rate_hz: float | None, bitrate: float, channel: str | None, dbc: Path | None,
+            all_rows: bool, as_json: bool) -> None:
+    """Show built-in configurations, a data file, a CAN log, a configuration or a model directory.
 
     Without TARGET: the built-in sensor configurations. TARGET may be a data file (.csv, .parquet,
-    .mf4, .mdf), a configuration (.toml or a built-in name) or a model directory.
+    .mf4, .mdf), a CAN log (.log candump, .asc, .blf, .trc, bus-logging .mf4: groups, source
+    addresses, rates, bus load, J1939 parameters and their ranges, errors), a configuration
+    (.toml or a built-in name) or a model directory.
     """
     if target is None:
         if config_name:
@@ -319,4 +444,19 @@ def command(target: str | None, config_name: str | None, time_column: str | None
     elif not p.exists():
         raise DataError(f"{p}: no such file")
     else:
+        if not (math.isfinite(bitrate) and 0 < bitrate <= 10_000):
+            raise DataError(f"--bitrate {bitrate}: expected a bit rate in kbit/s, e.g. 250")
+        suf = p.suffix.lower()
+        if suf in CAN_LOG_SUFFIXES or suf == ".mf4":
+            from sfdia.io.canlog import read_can_log
+
+            if suf in CAN_LOG_SUFFIXES:
+                frames = read_can_log(p, channel=channel)
+            else:  # an MF4 is a bus log or a table of channels
+                frames = read_can_log(p, "mf4", channel=channel)
+                if len(frames) == 0:
+                    frames = None
+            if frames is not None:
+                _show_can_log(p, frames, bitrate * 1000.0, dbc, as_json, all_rows)
+                return
         _show_data(p, config_name, time_column, rate_hz, as_json)

@@ -76,6 +76,7 @@ class CanFrames:
     channel: np.ndarray = field(default_factory=lambda: np.empty(0, np.uint16))
     channel_names: list[str] = field(default_factory=list)
     truncated: str | None = None  # where a truncated file ends (.blf), else None
+    out_of_order: int = 0  # frames whose timestamp was earlier than the previous frame's (sorted)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -93,7 +94,7 @@ class CanFrames:
         return CanFrames(self.t[mask], self.can_id[mask], self.extended[mask], self.dlc[mask],
                          self.data[mask], self.source, self.format, self.lines, self.garbage,
                          list(self.garbage_examples), Counter(self.skipped), list(self.notes),
-                         ch, list(self.channel_names), self.truncated)
+                         ch, list(self.channel_names), self.truncated, self.out_of_order)
 
     def only_channel(self, name: str) -> CanFrames:
         """The frames of channel ``name``; a :class:`DataError` listing the channels if the log
@@ -331,6 +332,7 @@ def _sort_by_time(frames: CanFrames) -> None:
     t = frames.t
     if t.size > 1 and np.any(np.diff(t) < 0):
         n_back = int(np.count_nonzero(np.diff(t) < 0))
+        frames.out_of_order += n_back
         order = np.argsort(t, kind="stable")
         frames.t, frames.can_id = t[order], frames.can_id[order]
         frames.extended, frames.dlc, frames.data = (
@@ -587,7 +589,10 @@ def _one_source(frames: CanFrames, smap, source_address: int | None) -> CanFrame
     so a group sent by two nodes (two engine controllers, or sfdia's own validated groups logged
     beside the engine's) would interleave two values into one channel. With ``source_address``
     only that node's frames of the sensors' groups are kept; without it, a group of the sensors
-    sent from several addresses is refused with the addresses and counts."""
+    sent from several addresses is refused with the addresses and counts, unless only one of
+    them carries valid values of the sensors' parameters (a cab controller repeating a group with
+    every field "not available", as the research truck's SA 49 does with LFE and CCVS): the
+    others' frames of that group are then left out, noted."""
     from sfdia.realtime.j1939 import pgns_of
 
     wanted = {c.pgn for c in smap.channels}
@@ -611,18 +616,56 @@ def _one_source(frames: CanFrames, smap, source_address: int | None) -> CanFrame
             out.notes.append(f"{frames.source}: {n} frame(s) of the sensors' parameter groups "
                              f"from other source addresses than {int(source_address)} left out")
         return out
-    clash = []
+    clash, drop, dropped = [], np.zeros(len(frames), dtype=bool), []
+    params = [c.parameter for c in smap.channels] + ([smap.baro] if smap.baro is not None else [])
     for g in sorted(wanted):
         m = relevant & (pgn == g)
         senders = np.unique(sa[m])
-        if senders.size > 1:
-            counts = ", ".join(f"SA {int(a)}: {int(np.count_nonzero(sa[m] == a))}" for a in senders)
-            clash.append(f"PGN {g} ({counts})")
+        if senders.size <= 1:
+            continue
+        # a sender whose frames of the group carry no valid value of the sensors' parameters
+        # (a cab controller repeating the group with every field "not available") adds nothing
+        # and is left out; two senders with values cannot be merged
+        live = [int(a) for a in senders if _any_valid(frames, m & (sa == a), params, g)]
+        if len(live) == 1:
+            out_of = m & (sa != live[0])
+            drop |= out_of
+            dropped.append(f"PGN {g} from SA {', '.join(str(int(a)) for a in senders if a != live[0])}"
+                           f" ({int(out_of.sum())} frame(s), no valid value)")
+            continue
+        if not live:
+            continue  # nothing valid from anyone: the channel is missing either way
+        counts = ", ".join(f"SA {int(a)}: {int(np.count_nonzero(sa[m] == a))}" for a in senders)
+        clash.append(f"PGN {g} ({counts})")
     if clash:
         raise DataError(f"{frames.source}: parameter groups of the sensors come from several "
                         f"source addresses, {'; '.join(clash)}: their values cannot be merged "
                         "into one channel; choose the sender with --source-address")
+    if dropped:
+        out = frames.select(~drop)
+        out.notes.append(f"{frames.source}: left out the frames of other senders that carry none "
+                         "of the sensors' values: " + "; ".join(dropped))
+        return out
     return frames
+
+
+def _any_valid(frames: CanFrames, mask: np.ndarray, params, pgn: int) -> bool:
+    """True if a frame of ``mask`` carries a valid value of one of ``params`` of group ``pgn``."""
+    from sfdia.realtime.codec import Reason
+
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return False
+    word = np.ascontiguousarray(frames.data[idx]).view("<u8").reshape(-1)
+    dlc = frames.dlc[idx]
+    for p in params:
+        if p.pgn != pgn:
+            continue
+        raw = (word >> np.uint64(p.start)) & np.uint64(p.raw_mask)
+        ok = (p.classify_array(raw) == Reason.OK) & (dlc >= p.n_bytes_needed)
+        if ok.any():
+            return True
+    return False
 
 
 def can_log_to_table(
@@ -753,3 +796,145 @@ def can_log_to_table(
         "config": cfg.name,
     }
     return Table.from_arrays(grid - t0, columns, units, notes, meta)
+
+
+# --- what is in a log (sfdia info LOG) ------------------------------------------------------------
+
+DEFAULT_BITRATE = 250_000  # bit/s: J1939-11/-15; 500 kbit/s (J1939-14) is the other common one
+
+
+def frame_bits(extended: np.ndarray, dlc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bits on the wire of classic CAN data frames: (without stuffing, with the worst-case
+    stuffing). A frame is SOF, identifier (11 or 29 bits with SRR and IDE), RTR, two reserved
+    bits, DLC (4), data (8 per byte), CRC (15) and its delimiter, ACK slot and delimiter, end of
+    frame (7) and the interframe space (3): 47 + 8·n bits standard, 67 + 8·n extended. Stuffing
+    (a bit after 5 equal ones) applies from SOF to the CRC, 34 + 8·n or 54 + 8·n bits, at most
+    one stuff bit per 4 bits after the first."""
+    n = dlc.astype(np.int64)
+    ext = np.asarray(extended, dtype=bool)
+    base = np.where(ext, 67, 47) + 8 * n
+    stuffed_region = np.where(ext, 54, 34) + 8 * n
+    return base, base + (stuffed_region - 1) // 4
+
+
+def summarise_frames(frames: CanFrames, codec=None, bitrate: float = DEFAULT_BITRATE) -> dict:
+    """What is in a CAN log, for ``sfdia info LOG``: duration and timing, bus load at
+    ``bitrate``, the parameter groups per source address with their names and rates, the source
+    addresses, every parameter of the J1939 database the log carries (per sender: frames, valid /
+    not available / error shares, min and max of the valid values), and the errors found
+    (garbage lines, skipped frames, out-of-order timestamps, groups the database does not know,
+    standard-id frames, a truncated file). A JSON-ready dict."""
+    from sfdia.realtime.codec import Reason, default_codec
+    from sfdia.realtime.j1939 import pgns_of
+    from sfdia.realtime.pgn_names import SA_NAMES, pgn_name
+
+    if not (isinstance(bitrate, int | float) and math.isfinite(bitrate) and bitrate > 0):
+        raise DataError(f"bit rate must be a positive number of bit/s, got {bitrate!r}")
+    codec = codec or default_codec()
+    n = len(frames)
+    t = frames.t
+    duration = float(t[-1] - t[0]) if n > 1 else 0.0
+    out: dict = {
+        "file": frames.source, "format": frames.format, "frames": n, "lines": frames.lines,
+        "duration_s": duration,
+        "start": None, "timestamps": "none" if n == 0 else (
+            "absolute" if float(t[0]) > 1e8 else "relative"),
+        "channels": frames.channel_counts(),
+        "bitrate": float(bitrate),
+    }
+    if n and float(t[0]) > 1e8:  # seconds since 1970 (candump -t a, .blf, .asc with a date)
+        import datetime as dt
+
+        out["start"] = dt.datetime.fromtimestamp(float(t[0]), dt.UTC).isoformat()
+    ext = frames.extended
+    bits, bits_worst = frame_bits(ext, frames.dlc)
+    load = {"mean_pct": None, "mean_worst_stuffing_pct": None, "peak_1s_pct": None,
+            "peak_1s_at_s": None}
+    if duration > 0:
+        load["mean_pct"] = 100.0 * float(bits.sum()) / (duration * bitrate)
+        load["mean_worst_stuffing_pct"] = 100.0 * float(bits_worst.sum()) / (duration * bitrate)
+        if duration >= 1.0:
+            sec = np.floor(t - t[0]).astype(np.int64)
+            per = np.bincount(sec, weights=bits)[: max(1, math.floor(duration))]
+            k = int(np.argmax(per))
+            load["peak_1s_pct"] = 100.0 * float(per[k]) / bitrate
+            load["peak_1s_at_s"] = float(k)
+    out["bus_load"] = load
+    if n > 1:  # the longest time without any frame: a logger dropout or the bus going quiet
+        d_all = np.diff(t)
+        k = int(np.argmax(d_all))
+        out["longest_silence_s"] = float(d_all[k])
+        out["longest_silence_at_s"] = float(t[k] - t[0])
+    pgn = pgns_of(frames.can_id)
+    sa = (frames.can_id & 0xFF).astype(np.int64)
+    groups = []
+    keys = np.where(ext, pgn.astype(np.int64) * 256 + sa, -1)
+    for key in np.unique(keys[ext]):
+        m = keys == key
+        g, a = int(key) // 256, int(key) % 256
+        tt = t[m]
+        d = np.diff(tt)
+        acr, name = pgn_name(g)
+        params = codec.by_pgn.get(g, [])
+        if not name and params:
+            name = params[0].message
+        period = params[0].period_s if params else None
+        groups.append({
+            "pgn": g, "pgn_hex": f"0x{g:04X}", "acronym": acr, "name": name, "sa": a,
+            "frames": int(m.sum()),
+            "rate_hz": float(d.size / (tt[-1] - tt[0])) if d.size and tt[-1] > tt[0] else None,
+            "median_period_s": float(np.median(d)) if d.size else None,
+            "max_gap_s": float(d.max()) if d.size else None,
+            "nominal_period_s": period,
+            "dlc": sorted({int(x) for x in frames.dlc[m]}),
+            "decoded": bool(params),
+        })
+    out["groups"] = groups
+    sas = []
+    for a in np.unique(sa[ext]):
+        m = ext & (sa == a)
+        sas.append({"sa": int(a), "name": SA_NAMES.get(int(a), ""), "frames": int(m.sum()),
+                    "pgns": len(np.unique(pgn[m]))})
+    out["source_addresses"] = sas
+    dec = codec.decode_arrays(frames.can_id, frames.data, frames.dlc, ext) if n else {}
+    rows = []
+    for spn, arr in dec.items():
+        if arr.index.size == 0:
+            continue
+        p = arr.parameter
+        senders = sa[arr.index]
+        for a in np.unique(senders):
+            k = senders == a
+            r, v = arr.reason[k], arr.value[k]
+            ok = r == Reason.OK
+            cnt = np.bincount(r, minlength=len(Reason))
+            rows.append({
+                "spn": int(spn), "name": p.name, "short_name": p.short_name, "kind": p.kind,
+                "unit": p.unit, "pgn": p.pgn, "message": p.message, "sa": int(a),
+                "frames": int(k.sum()),
+                "valid": int(cnt[Reason.OK]), "not_available": int(cnt[Reason.NOT_AVAILABLE]),
+                "error": int(cnt[Reason.ERROR]), "reserved": int(cnt[Reason.RESERVED]),
+                "short_frame": int(cnt[Reason.SHORT_FRAME]),
+                "valid_share": float(ok.mean()),
+                "min": float(v[ok].min()) if ok.any() else None,
+                "max": float(v[ok].max()) if ok.any() else None,
+                "distinct": int(np.unique(v[ok]).size),
+                "dbc_range": [p.minimum, p.maximum],
+            })
+    out["parameters"] = sorted(rows, key=lambda r: (r["pgn"], r["spn"], r["sa"]))
+    unknown = sorted({int(g) for g in np.unique(pgn[ext]) if int(g) not in codec.by_pgn})
+    errors = {
+        "garbage": frames.garbage,
+        "garbage_examples": [{"line": ln, "text": txt} for ln, txt in frames.garbage_examples],
+        "skipped": dict(frames.skipped),
+        "out_of_order": frames.out_of_order,
+        "standard_frames": int(np.count_nonzero(~ext)),
+        "groups_not_decoded": len(unknown),
+        "frames_not_decoded": int(np.count_nonzero(ext & ~np.isin(pgn, np.array(
+            sorted(codec.by_pgn), dtype=np.uint32)))),
+        "truncated": frames.truncated,
+        "notes": frames.report(),
+    }
+    out["errors"] = errors
+    return out
+

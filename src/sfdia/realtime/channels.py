@@ -53,6 +53,8 @@ _CONVERSIONS: dict[tuple[str, str], tuple[float, float]] = {
 
 def _norm_unit(u: str) -> tuple[str, bool]:
     low = u.strip().lower()
+    if low in ("", "1", "-"):  # dimensionless (gear ratio, a count)
+        return "1", False
     gauge = low in _GAUGE_MARKS
     if gauge:
         return "kPa", True
@@ -122,9 +124,10 @@ class SensorMap:
             p = codec.by_spn[s.spn]
             j_unit, _ = _norm_unit(p.unit)
             s_unit, s_gauge = _norm_unit(s.unit)
-            conv = _CONVERSIONS.get((j_unit, s_unit))
+            # the same unit on both sides needs no conversion (%, L/h, kg/h, V, ...)
+            conv = (1.0, 0.0) if j_unit == s_unit else _CONVERSIONS.get((j_unit, s_unit))
             if conv is None:
-                allowed = sorted({b for a, b in _CONVERSIONS if a == j_unit})
+                allowed = sorted({b for a, b in _CONVERSIONS if a == j_unit} | {p.unit or "1"})
                 raise ConfigError(
                     f"{config.source}: sensors.{s.name}.unit = {s.unit!r} cannot be converted from "
                     f"SPN {s.spn}'s unit {p.unit!r}; allowed: {', '.join(allowed)}"
