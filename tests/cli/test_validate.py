@@ -277,6 +277,8 @@ def test_real_truck_capture_lacks_trusted_sensors(hd_model_dir, shared_data, tmp
     err = capsys.readouterr().err
     # AT and OT are "not available" on that truck: the estimates cannot be built without them
     assert "trusted sensor(s) AT, OT never have a valid value" in err
+    # and the next step: a configuration of what this truck sends
+    assert f"sfdia config --from-log {log} -o CONFIG.toml" in err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
 
 

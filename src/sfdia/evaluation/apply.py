@@ -175,15 +175,21 @@ def check_sensors(table: Table, config: SensorConfig, source: str) -> None:
              and not same_unit(table.units[s.name], s.unit)]
     problems.extend(units)
     present = [s for s in config if s.name in table.channels and not s.monitored]
+    hint = ""
     if present:
         X = table.array([s.name for s in present])
         dead = [s.name for k, s in enumerate(present) if not np.isfinite(X[:, k]).any()]
         if dead:
             problems.append(f"trusted sensor(s) {', '.join(dead)} never have a valid value "
                             "(the estimates need them)")
+            hint = (f"this model's configuration {config.name!r} does not fit this recording: "
+                    f"`sfdia info {source}` lists what it carries, `sfdia config --from-log "
+                    f"{source} -o CONFIG.toml` builds a configuration of its sensors to train a "
+                    "model with (docs/real-data.md, 'A real truck')")
     if problems:
         have = f"; it has: {', '.join(table.channels)}" if missing else ""
-        raise DataError(f"{source}: " + "; ".join(problems) + have)
+        raise DataError(f"{source}: " + "; ".join(problems) + have + (f". Next: {hint}" if hint
+                                                                          else ""))
 
 
 def model_identity(model_dir: str | Path) -> dict[str, Any]:
