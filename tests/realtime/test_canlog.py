@@ -249,6 +249,9 @@ def test_table_time_and_meta(messages, tmp_path):
             lg.on_message_received(m)
     tb = can_log_to_table(p, rate_hz=4.0, stale_s=0.6)
     assert tb.t[0] == 0.0 and tb.meta["t0_s"] == pytest.approx(T0)
+    # times from the log's start exactly k / rate, not t0 + k/rate − t0 (absolute stamps ~1.7e9 s)
+    tb10 = can_log_to_table(p, rate_hz=10.0)
+    np.testing.assert_array_equal(tb10.t, np.arange(len(tb10)) / 10.0)
     assert tb.meta["stale_s"]["CT"] == 0.6
     # CT (1 s period) with a 0.6 s staleness limit is missing part of the time
     assert 0 < tb.frame["CT"].null_count() < len(tb)

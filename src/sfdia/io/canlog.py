@@ -715,7 +715,10 @@ def can_log_to_table(
     dec = codec.decode_arrays(frames.can_id, frames.data, frames.dlc, frames.extended, smap.spns)
     t0, t1 = float(frames.t[0]), float(frames.t[-1])
     n = math.floor((t1 - t0) * rate_hz + 1e-9) + 1
-    grid = t0 + np.arange(n) / rate_hz
+    # times from the log's start exactly k / rate (t0 + k/rate − t0 would carry the rounding of
+    # an absolute timestamp, ~1e-7 s at 1.7e9 s, into every time and gap of the table)
+    rel = np.arange(n) / rate_hz
+    grid = t0 + rel
     columns: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     counts: dict[str, dict[str, int]] = {}
@@ -750,7 +753,7 @@ def can_log_to_table(
         v, lim = held(ch.spn)
         stale_used[ch.sensor] = lim
         columns[ch.sensor] = ch.to_sensor(v, baro) if ch.add_baro else ch.to_sensor(v)
-        runs = missing_runs(grid - t0, hold_reasons(frames.t[d.index], d.reason, grid, lim))
+        runs = missing_runs(rel, hold_reasons(frames.t[d.index], d.reason, grid, lim))
         if runs:
             missing[ch.sensor] = runs
         units[ch.sensor] = ch.unit
@@ -795,7 +798,7 @@ def can_log_to_table(
         "missing": missing,
         "config": cfg.name,
     }
-    return Table.from_arrays(grid - t0, columns, units, notes, meta)
+    return Table.from_arrays(rel, columns, units, notes, meta)
 
 
 # --- what is in a log (sfdia info LOG) ------------------------------------------------------------
