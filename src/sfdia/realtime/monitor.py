@@ -50,7 +50,6 @@ message stopped keeps being published, from the estimate).
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Iterable
@@ -254,7 +253,10 @@ class ValidationCore:
         compiled step (numba compiles it, or loads it from its cache, at the first call: hundreds
         of milliseconds, more than a sample period) on a throwaway copy of the scheme, at every
         sensor's mid-range, then the encoder. The live scheme's state is not touched."""
-        scratch = copy.deepcopy(self.scheme)
+        # a fresh plain Scheme of the same model, settings, thresholds and rate compiles the same
+        # step (a deep copy of the live one would copy whatever a subclass holds: locks, buses)
+        sch = self.scheme
+        scratch = Scheme(sch.model, sch.settings, sch.thresholds, sch.rate_hz)
         x = np.array([0.5 * (s.lo + s.hi) for s in self.config.sensors])
         V = x
         for k in range(2):  # the first step and a later one (the kernel's two start paths)
