@@ -20,15 +20,17 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from sfdia.electrical import TransferFunction, electrical_from_dict
 from sfdia.errors import ConfigError
 
 ROLES = ("monitored", "trusted")
-_SENSOR_KEYS = {"unit", "range", "role", "spn", "description"}
+_SENSOR_KEYS = {"unit", "range", "role", "spn", "description", "electrical"}
 
 
 @dataclass(frozen=True)
 class SensorSpec:
-    """One signal: name, unit, valid range [lo, hi], role and optional J1939 SPN."""
+    """One signal: name, unit, valid range [lo, hi], role, optional J1939 SPN and optional
+    electrical transfer function (``[sensors.NAME.electrical]``, :mod:`sfdia.electrical`)."""
 
     name: str
     unit: str
@@ -37,6 +39,7 @@ class SensorSpec:
     role: str = "trusted"
     spn: int | None = None
     description: str = ""
+    electrical: TransferFunction | None = None
 
     @property
     def span(self) -> float:
@@ -55,6 +58,8 @@ class SensorSpec:
         }
         if self.spn is not None:
             d["spn"] = self.spn
+        if self.electrical is not None:
+            d["electrical"] = self.electrical.to_dict()
         return d
 
 
@@ -91,6 +96,11 @@ class SensorConfig:
     @property
     def trusted(self) -> list[str]:
         return [s.name for s in self.sensors if not s.monitored]
+
+    @property
+    def electrical(self) -> dict[str, TransferFunction]:
+        """Sensor name → transfer function, for the sensors whose table gives one."""
+        return {s.name: s.electrical for s in self.sensors if s.electrical is not None}
 
     def index(self, name: str) -> int:
         try:
@@ -184,7 +194,9 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<memory>") -> Sensor
         desc = sd.get("description", "")
         if not isinstance(desc, str):
             raise _fail(source, f"{key}.description", "expected a string")
-        specs.append(SensorSpec(str(sname), unit, lo, hi, role, spn, desc))
+        elec = sd.get("electrical")
+        tf = None if elec is None else electrical_from_dict(elec, f"{source}: {key}.electrical")
+        specs.append(SensorSpec(str(sname), unit, lo, hi, role, spn, desc, tf))
     return SensorConfig(name, tuple(specs), str(meta.get("description", "")), source)
 
 
@@ -239,4 +251,9 @@ def config_to_toml(config: SensorConfig) -> str:
         if s.spn is not None:
             lines.append(f"spn = {s.spn}")
         lines.append("")
+        if s.electrical is not None:
+            lines.append(f"[sensors.{q(s.name)}.electrical]")
+            for k, v in s.electrical.to_dict().items():
+                lines.append(f"{k} = {q(v) if isinstance(v, str) else repr(v)}")
+            lines.append("")
     return "\n".join(lines)
