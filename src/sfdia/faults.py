@@ -20,6 +20,18 @@ The modes engineers meet in the field go beyond additive ones:
 * ``spike``: single-sample spikes of height H, one every ``period_s`` from the onset;
 * ``dropout``: the sensor is unavailable, its value missing (NaN).
 
+Electrical modes act on the sensor's voltage, through its transfer function
+(:mod:`sfdia.electrical`: the configuration's ``[sensors.NAME.electrical]`` table, else the
+built-in figures for BP, CT and FP), and give the engineering value the EMS's conversion computes
+from the faulty voltage:
+
+* ``open``: the signal wire is open, the input shows its pull resistor's voltage (``open_v``:
+  0 V for the linear transducers, the supply for an NTC divider);
+* ``short_gnd`` / ``short_supply``: the signal is shorted to ground (0 V) / to the sensor supply;
+* ``supply_shift``: the sensor's supply (its reference) is off by H volts (H = −0.5: 4.5 V instead
+  of 5 V) while the EMS converts against its own nominal reference: a ratiometric output, and an
+  NTC divider's, scale by (supply + H) / supply.
+
 Every mode is active on [start_s, end_s) (``end_s`` None = to the end: the sensor never heals). An
 amplitude is given in sensor units or as ``amplitude_pct_range`` percent of a range passed in
 (normally the validation-data range stored with the model, as the seed's H = 50 % of that range).
@@ -38,11 +50,15 @@ from typing import Any
 
 import numpy as np
 
+from sfdia.electrical import TransferFunction, transfer_for
 from sfdia.errors import ConfigError, DataError
 
-MODES = ("step", "ramp", "intermittent", "stuck", "gain", "noise", "spike", "dropout")
-#: Modes that need an amplitude.
-AMPLITUDE_MODES = ("step", "ramp", "intermittent", "gain", "noise", "spike")
+#: Modes acting on the sensor's voltage through its transfer function (sfdia.electrical).
+ELECTRICAL_MODES = ("open", "short_gnd", "short_supply", "supply_shift")
+MODES = ("step", "ramp", "intermittent", "stuck", "gain", "noise", "spike", "dropout",
+         *ELECTRICAL_MODES)
+#: Modes that need an amplitude (``supply_shift``: in volts).
+AMPLITUDE_MODES = ("step", "ramp", "intermittent", "gain", "noise", "spike", "supply_shift")
 #: Extra parameters, and the modes they apply to.
 MODE_PARAMS: dict[str, tuple[str, ...]] = {
     "ramp_s": ("ramp",),
@@ -183,7 +199,8 @@ def _check(f: Fault, where: str) -> None:
     if f.mode in AMPLITUDE_MODES:
         given = [k for k in ("amplitude", "amplitude_pct_range") if getattr(f, k) is not None]
         if not given:
-            unit = "relative, e.g. 0.15 for +15 %" if f.mode == "gain" else "sensor units"
+            unit = {"gain": "relative, e.g. 0.15 for +15 %",
+                    "supply_shift": "volts, e.g. -0.5"}.get(f.mode, "sensor units")
             raise _err(where, "amplitude",
                        f"mode {f.mode} needs amplitude ({unit}) or amplitude_pct_range "
                        "(percent of the sensor's range)")
@@ -193,6 +210,10 @@ def _check(f: Fault, where: str) -> None:
         if f.mode == "gain" and f.amplitude_pct_range is not None:
             raise _err(where, "amplitude_pct_range",
                        "not for mode gain: its amplitude is relative (0.15 = reads 15 % high)")
+        if f.mode == "supply_shift" and f.amplitude_pct_range is not None:
+            raise _err(where, "amplitude_pct_range",
+                       "not for mode supply_shift: its amplitude is in volts (-0.5 = 4.5 V "
+                       "instead of 5 V)")
         val = _num(where, given[0], getattr(f, given[0]))
         if f.mode == "noise" and val < 0:
             raise _err(where, given[0], f"noise standard deviation must be >= 0, got {val}")
@@ -352,6 +373,40 @@ def _resolve_all(faults: Sequence[Fault], ranges: Mapping[str, float] | None) ->
     return out
 
 
+def _transfers(faults: Sequence[Fault], electrical: Mapping[str, TransferFunction] | None
+               ) -> list[TransferFunction | None]:
+    """The transfer function of each electrical fault's sensor (None for the other modes)."""
+    out: list[TransferFunction | None] = []
+    for f in faults:
+        if f.mode not in ELECTRICAL_MODES:
+            out.append(None)
+            continue
+        try:
+            tf = transfer_for(f.sensor, electrical)
+        except ConfigError as exc:
+            raise ConfigError(f"fault on {f.sensor}: mode {f.mode} acts on the voltage; {exc}") \
+                from None
+        if f.mode == "supply_shift" and not tf.supply_v + float(f.amplitude or 0.0) > 0:
+            raise ConfigError(f"fault on {f.sensor}: supply_shift of {f.amplitude} V leaves no "
+                              f"supply (nominal {tf.supply_v} V); the amplitude must be > "
+                              f"{-tf.supply_v}")
+        out.append(tf)
+    return out
+
+
+def _electrical(f: Fault, tf: TransferFunction, y: np.ndarray) -> np.ndarray:
+    """The value the EMS converts from the faulty voltage of an electrical mode (``y``: readings)."""
+    if f.mode == "open":
+        v = np.full(y.shape, float(tf.open_v))
+    elif f.mode == "short_gnd":
+        v = np.zeros(y.shape)
+    elif f.mode == "short_supply":
+        v = np.full(y.shape, tf.supply_v)
+    else:  # supply_shift: a ratiometric output follows its supply, the EMS's reference does not
+        v = tf.to_volts(y) * ((tf.supply_v + float(f.amplitude or 0.0)) / tf.supply_v)
+    return tf.to_value(v)
+
+
 def inject(
     t: np.ndarray,
     values: np.ndarray,
@@ -360,11 +415,14 @@ def inject(
     *,
     ranges: Mapping[str, float] | None = None,
     seed: int = 0,
+    electrical: Mapping[str, TransferFunction] | None = None,
 ) -> np.ndarray:
     """Return a copy of ``values`` (n samples × m sensors, columns named ``names``) with ``faults``.
 
     ``t`` are the sample times in seconds (the time axis ``start_s``/``end_s`` refer to). ``ranges``
     maps sensor → range for ``amplitude_pct_range``. ``seed`` drives the ``noise`` mode.
+    ``electrical``: sensor → transfer function for the electrical modes (missing sensors: the
+    built-in figures of :data:`sfdia.electrical.SEED_ELECTRICAL`).
     """
     t = np.asarray(t, dtype=np.float64)
     out = np.array(values, dtype=np.float64, copy=True)
@@ -378,6 +436,7 @@ def inject(
         raise ConfigError(f"inject: values have {out.shape[1]} columns but {len(names)} names")
     resolved = _resolve_all(faults, ranges)
     check_sensors(resolved, names)
+    tfs = _transfers(resolved, electrical)
     for k, f in enumerate(resolved):
         col = names.index(f.sensor)
         y = out[:, col]
@@ -398,6 +457,8 @@ def inject(
             y[hit] = y[hit] + H
         elif f.mode == "dropout":
             y[act] = np.nan
+        elif f.mode in ELECTRICAL_MODES:
+            y[act] = _electrical(f, tfs[k], y[act])
         elif f.mode == "stuck":
             idx = np.flatnonzero(act)
             if idx.size:
@@ -422,10 +483,12 @@ class FaultInjector:
         *,
         ranges: Mapping[str, float] | None = None,
         seed: int = 0,
+        electrical: Mapping[str, TransferFunction] | None = None,
     ) -> None:
         self.names = list(names)
         self.faults = _resolve_all(faults, ranges)
         check_sensors(self.faults, self.names)
+        self._tfs = _transfers(self.faults, electrical)
         self.seed = int(seed)
         self._cols = [self.names.index(f.sensor) for f in self.faults]
         self._iv = [f._intervals() for f in self.faults]
@@ -479,10 +542,13 @@ class FaultInjector:
                 out[c] = v + H * float(self._rngs[k].standard_normal())
             elif mode == "dropout":
                 out[c] = math.nan
+            elif mode in ELECTRICAL_MODES:
+                # the same array operation as the batch path, on one sample
+                out[c] = float(_electrical(f, self._tfs[k], np.array([v]))[0])
         return out
 
 
 __all__ = [
-    "FAULT_KEYS", "MODES", "Fault", "FaultInjector", "check_sensors", "fault_from_dict", "inject",
+    "ELECTRICAL_MODES", "FAULT_KEYS", "MODES", "Fault", "FaultInjector", "check_sensors", "fault_from_dict", "inject",
     "parse_fault_spec",
 ]

@@ -182,6 +182,10 @@ ALL = [
     Fault("CT", "spike", 33.3, amplitude=7.0, period_s=7.7),
     Fault("AT", "dropout", 400.0, end_s=410.0),
     Fault("BP", "stuck", 405.0),  # stuck after a dropout on another sensor, over a step
+    Fault("CT", "supply_shift", 100.0, amplitude=-0.4, end_s=130.0),
+    Fault("CT", "open", 610.0, end_s=620.0),
+    Fault("BP", "short_gnd", 620.0, end_s=640.0),
+    Fault("CT", "short_supply", 650.0),
 ]
 
 
@@ -308,6 +312,8 @@ def faults(draw):
         kw["amplitude"] = draw(st.floats(-0.99, 10))
     elif mode == "noise":
         kw["amplitude"] = draw(st.floats(0, 1e3))
+    elif mode == "supply_shift":
+        kw["amplitude"] = draw(finite)
     if draw(st.booleans()):
         kw["end_s"] = start + draw(st.floats(1e-3, 1e5))
     if mode == "ramp":

@@ -24,7 +24,7 @@ SWEEP_KEYS = (
     "gap_s", "pulses", "period_s", "max_delay_s", "nominal",
 )
 #: Modes without an amplitude: one case per onset (no amplitude, no sign).
-NO_AMPLITUDE_MODES = ("stuck", "dropout")
+NO_AMPLITUDE_MODES = ("stuck", "dropout", "open", "short_gnd", "short_supply")
 #: Modes whose amplitude has no sign (the noise's standard deviation): one case per amplitude.
 UNSIGNED_MODES = ("noise", *NO_AMPLITUDE_MODES)
 #: Amplitude units of a sweep: the key that gives them.
@@ -99,6 +99,10 @@ class SweepSpec:
         bad = [m for m in self.modes if m not in MODES]
         if bad:
             raise sweep_error(src, "modes", f"unknown mode {bad[0]!r}; allowed: {', '.join(MODES)}")
+        if "supply_shift" in self.modes:
+            # its amplitude is in volts, not in T_slow nor in % of the range
+            raise sweep_error(src, "modes", "supply_shift cannot be swept (its amplitude is in "
+                              "volts); give it as a [[fault]] of a scenario")
         if self.unit not in UNIT_KEYS:
             raise sweep_error(src, "unit", f"unknown amplitude unit {self.unit!r}; allowed: "
                         f"{', '.join(UNIT_KEYS)}")
