@@ -200,6 +200,35 @@ def value_limits(tf: TransferFunction) -> tuple[float, float] | None:
     return (min(a, b), max(a, b))
 
 
+def describe_code(tf: TransferFunction, value: float, code: int) -> str:
+    """One line for a range-check code: the voltage and the limit it crossed."""
+    v = float(tf.to_volts(value))
+    lo, hi = tf.limits_v or (math.nan, math.nan)
+    if code == FMI_VOLTAGE_HIGH:
+        return f"voltage above normal ({v:.3f} V > {hi:g} V)"
+    return f"voltage below normal ({v:.3f} V < {lo:g} V)"
+
+
+def range_events(t: Any, codes: Any) -> list[dict[str, Any]]:
+    """Runs of equal non-zero codes: ``{"fmi", "start_s", "end_s", "samples"}`` each (``end_s``:
+    the first sample back in range, or the last sample's time when the run lasts to the end)."""
+    t = np.asarray(t, dtype=np.float64)
+    c = np.asarray(codes, dtype=np.int64)
+    out: list[dict[str, Any]] = []
+    k, n = 0, c.size
+    while k < n:
+        if c[k] == 0:
+            k += 1
+            continue
+        j = k
+        while j < n and c[j] == c[k]:
+            j += 1
+        out.append({"fmi": int(c[k]), "start_s": float(t[k]),
+                    "end_s": float(t[j] if j < n else t[-1]), "samples": int(j - k)})
+        k = j
+    return out
+
+
 #: The seed's three monitored sensors with typical transfer functions and the seed's EMS limits.
 SEED_ELECTRICAL: dict[str, TransferFunction] = {
     "BP": LinearTransducer(offset_v=0.0, slope_v=0.01, limits_v=(0.1, 4.55)),

@@ -72,9 +72,15 @@ def channel_index(sim: Any, names: Sequence[str]) -> np.ndarray:
     return np.array([chans.index(n) for n in names], dtype=np.int64)
 
 
-def _plant_kwargs(plant: dict[str, Any], rate_hz: float) -> dict[str, Any]:
+def _plant_kwargs(plant: dict[str, Any], rate_hz: float,
+                  electrical: dict[str, Any] | None = None) -> dict[str, Any]:
     kw = {k: plant[k] for k in ("ambient_c", "ambient_kpa", "variant", "seed", "duration_s",
                                 "cold_start") if k in plant}
+    if plant.get("ems_range_check"):
+        # the EMS checks its channels with the model's transfer functions, else the built-in ones
+        from sfdia.electrical import SEED_ELECTRICAL
+
+        kw["ems_range_check"] = {**SEED_ELECTRICAL, **(electrical or {})}
     kw["cycle"] = plant.get("cycle", "whtc")
     kw["rate_hz"] = rate_hz
     return kw
@@ -93,7 +99,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     from sfdia.plant import EngineSimulator
 
     names = model.config.names
-    sim = EngineSimulator(**_plant_kwargs(plant, rate_hz))
+    sim = EngineSimulator(**_plant_kwargs(plant, rate_hz, model.config.electrical))
     idx = channel_index(sim, names)
     # what the EMS reads: the validated value of each of its sensors the model has, the raw
     # reading of the others
@@ -107,9 +113,11 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
         tab = head(sim.run(progress=progress), until_s)
         truth = tab.array([f"{n}_true" for n in names])
         clean = tab.array(names)
-        S = inject(tab.t, clean, names, faults, ranges=model.ranges(), seed=fault_seed)
+        S = inject(tab.t, clean, names, faults, ranges=model.ranges(), seed=fault_seed,
+                   electrical=model.config.electrical)
         return scheme.run(S, tab.t, reset=fresh), truth, tab
-    inj = FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed) if faults else None
+    inj = (FaultInjector(list(faults), names, ranges=model.ranges(), seed=fault_seed,
+                         electrical=model.config.electrical) if faults else None)
     n, m, k_mon = sim.n_samples, len(names), len(model.monitored)
     if until_s is not None:
         n = min(n, max(1, math.floor(until_s * rate_hz + 1e-9) + 1))
@@ -290,7 +298,7 @@ def scenario_data(model: Model, scenario: Scenario, *,
         return ScenarioData(data.t, truth, truth, list(data.notes) + invalid_notes(truth, model))
     from sfdia.plant import EngineSimulator
 
-    sim = EngineSimulator(**_plant_kwargs(dict(scenario.plant or {}), rate))
+    sim = EngineSimulator(**_plant_kwargs(dict(scenario.plant or {}), rate, model.config.electrical))
     channel_index(sim, names)
     tab = sim.run(progress=progress)
     return ScenarioData(tab.t, tab.array(names), tab.array([f"{n}_true" for n in names]), [], tab)
@@ -320,7 +328,8 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
         notes = list(d.notes)
         scenario.check(names=names, span=d.span, ranges=model.ranges())
         truth = d.truth
-        S = inject(d.t, d.clean, names, scenario.faults, ranges=model.ranges(), seed=scenario.seed)
+        S = inject(d.t, d.clean, names, scenario.faults, ranges=model.ranges(), seed=scenario.seed,
+                   electrical=model.config.electrical)
         t_run = time.perf_counter()
         scheme = Scheme(model, st, rate_hz=rate)
         if scenario.file is not None:
@@ -362,7 +371,51 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
     # what the reader repaired or found (missing values, gaps, resampling): the numbers above
     # are only read right with these beside them
     result["notes"] = notes
+    elec = electrical_block(model, scenario, trace, table if closed else None)
+    if elec is not None:
+        result["electrical"] = elec
     return EvaluationRun(scenario, st, trace, truth, result, table, baseline)
+
+
+def electrical_block(model: Model, scenario: Scenario, trace: SchemeTrace,
+                     table: Table | None) -> dict[str, Any] | None:
+    """The electrical layer of a run (docs/electrical.md), None when it plays no part.
+
+    It plays a part when the model's configuration gives transfer functions, a fault is an
+    electrical mode, or the plant's EMS checks its ranges. ``sfdia``: per sensor with limits, the
+    runs of samples whose reading (what sfdia received) has its voltage out of range, with FMI 3 /
+    4: the check sfdia makes at once, apart from the analytical redundancy. ``ems``: the same seen
+    by the built-in engine's EMS on what it was fed (closed loop with ``ems_range_check``; None
+    otherwise), with the substitute value it used.
+    """
+    from sfdia.electrical import SEED_ELECTRICAL, range_codes, range_events
+    from sfdia.faults import ELECTRICAL_MODES
+    from sfdia.plant.ems import EMS_SUBSTITUTES
+
+    own = model.config.electrical
+    plant = dict(scenario.plant or {})
+    uses = (bool(own) or any(f.mode in ELECTRICAL_MODES for f in scenario.faults)
+            or bool(plant.get("ems_range_check")))
+    if not uses:
+        return None
+    tfs = {n: tf for n, tf in {**SEED_ELECTRICAL, **own}.items()
+           if n in trace.names and tf.limits_v is not None}
+    sfdia = {}
+    for n, tf in tfs.items():
+        codes = range_codes(tf, trace.S[:, trace.names.index(n)])
+        sfdia[n] = range_events(trace.t, codes)
+    ems = None
+    if table is not None and plant.get("ems_range_check"):
+        ems = {}
+        for n in tfs:
+            col = f"ems_fmi_{n}"
+            if col in table.channels:
+                codes = table.array([col])[: len(trace.t), 0]
+                ems[n] = {"substitute": EMS_SUBSTITUTES[n][0],
+                          "events": range_events(trace.t[: len(codes)], codes)}
+    return {"transfer_functions": {n: tf.to_dict() for n, tf in tfs.items()},
+            "source": {n: "configuration" if n in own else "built-in" for n in tfs},
+            "sfdia": sfdia, "ems": ems}
 
 
 def baseline_run(plant: dict[str, Any], rate_hz: float) -> Table:

@@ -44,6 +44,7 @@ MAX_RATE_HZ = 10000.0
 PLANT_KEYS: dict[str, tuple[type, ...]] = {
     "cycle": (str,), "seed": (int,), "ambient_c": (int, float), "ambient_kpa": (int, float),
     "variant": (str,), "duration_s": (int, float), "cold_start": (bool,),
+    "ems_range_check": (bool,),
 }
 
 

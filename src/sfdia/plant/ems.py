@@ -318,3 +318,69 @@ def ems_update(E: np.ndarray, c: np.ndarray, v: np.ndarray, motoring: bool, dt: 
     c[C_UEGR] = _clip(u_e, 0.0, 80.0)
     # --- injection timing ---
     c[C_THETA] = timing_map(E, n, load, bp, ct)
+
+
+# --- the EMS's own out-of-range check (seed §4.1) -----------------------------------------------
+#: What the EMS uses instead of a reading whose voltage is out of range, and why (docs/electrical.md).
+EMS_SUBSTITUTES: dict[str, tuple[float, str]] = {
+    "BP": (100.0, "kPa: atmospheric, no boost credit: the smoke limiter fuels as a naturally "
+                  "aspirated engine (the limp-home power cut) and the boost loop is frozen"),
+    "CT": (90.0, "degC: a warm engine: no cold-start timing advance nor EGR cut, no "
+                 "over-temperature derate"),
+    "FP": (400.0, "kPa: the nominal supply pressure: no low-fuel-pressure derate"),
+}
+#: EMS calibration entries zeroed while BP is out of range: the boost loop runs on its map only and
+#: the EGR boost correction is off (they would act on a substituted value).
+_BP_LOOP = ("kp_vgt", "ki_vgt", "kd_vgt", "k_egr_bp")
+
+
+class EmsRangeCheck:
+    """The EMS's out-of-range check on the channels of its view (AT BP OP OT CT FP BT RPM VTS).
+
+    A reading whose voltage (through the sensor's transfer function) is below / above the
+    channel's ``limits_v`` sets that channel's code to FMI 4 / 3 at once (no debounce) and the EMS
+    uses the channel's substitute value (:data:`EMS_SUBSTITUTES`) for as long as it lasts; back in
+    range, the reading is used again. A missing reading (NaN) is no range fault (the EMS keeps the
+    last valid one). ``electrical``: sensor → transfer function; only those with ``limits_v`` and
+    a substitute are checked.
+    """
+
+    def __init__(self, names: list[str], electrical: dict) -> None:
+        from sfdia.electrical import value_limits
+
+        self.names = list(names)
+        self.channels: list[tuple[int, str, float, float, float]] = []
+        for name, tf in electrical.items():
+            lim = value_limits(tf)
+            if lim is None or name not in self.names:
+                continue
+            if name not in EMS_SUBSTITUTES:
+                from sfdia.errors import ConfigError
+
+                raise ConfigError(f"the built-in EMS has no substitute value for {name}; its range "
+                                  f"check covers {', '.join(EMS_SUBSTITUTES)}")
+            self.channels.append((self.names.index(name), name, lim[0], lim[1],
+                                  EMS_SUBSTITUTES[name][0]))
+        self._tfs = {name: electrical[name] for _, name, *_ in self.channels}
+
+    def apply(self, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the view the EMS uses, the FMI code per channel: 0, 3 or 4)."""
+        from sfdia.electrical import range_codes
+
+        out = np.array(view, dtype=np.float64, copy=True)
+        codes = np.zeros(len(self.names), dtype=np.int8)
+        for i, name, _lo, _hi, sub in self.channels:
+            code = int(range_codes(self._tfs[name], out[i]))
+            if code:
+                codes[i] = code
+                out[i] = sub
+        return out, codes
+
+    def calibration(self, E: np.ndarray, codes: np.ndarray) -> np.ndarray:
+        """The calibration vector for this tick: the boost loop frozen while BP is out of range."""
+        if "BP" not in self.names or not codes[self.names.index("BP")]:
+            return E
+        E2 = E.copy()
+        for k in _BP_LOOP:
+            E2[_EI[k]] = 0.0
+        return E2

@@ -28,7 +28,7 @@ from sfdia.errors import ConfigError, SfdiaError
 from sfdia.io.table import Table
 from sfdia.plant import integrate as I
 from sfdia.plant.cycles import Cycle, make_cycle
-from sfdia.plant.ems import C_LASTV, C_STEP, N_CTL, ems_vector
+from sfdia.plant.ems import C_LASTV, C_STEP, N_CTL, EmsRangeCheck, ems_vector
 from sfdia.plant.params import default_parameters, idx, to_vector
 from sfdia.plant.sensors import (
     SENSOR_NAMES,
@@ -94,7 +94,11 @@ class EngineSimulator:
         dt_s: float = 1e-3,
         params: Mapping[str, float] | None = None,
         ems_params: Mapping[str, float] | None = None,
+        ems_range_check: bool | Mapping[str, Any] = False,
     ) -> None:
+        """``ems_range_check``: the EMS's own out-of-range voltage check (:class:`EmsRangeCheck`);
+        True: on BP, CT and FP with the built-in transfer functions and the seed's limits; a
+        mapping sensor → transfer function: on those; False (default): none, as before."""
         self.sensor_names: list[str] = list(SENSOR_NAMES)
         self.sensor_units: dict[str, str] = dict(SENSOR_UNITS)
         self.seed = int(seed)
@@ -118,6 +122,16 @@ class EngineSimulator:
         self.params = self.variant.apply(base)
         self.P = to_vector(self.params)
         self.E = ems_vector(dict(ems_params or {}))
+        self._range: EmsRangeCheck | None = None
+        if ems_range_check is True:
+            from sfdia.electrical import SEED_ELECTRICAL
+
+            self._range = EmsRangeCheck(list(SENSOR_NAMES), dict(SEED_ELECTRICAL))
+        elif isinstance(ems_range_check, Mapping):
+            self._range = EmsRangeCheck(list(SENSOR_NAMES), dict(ems_range_check))
+        elif ems_range_check is not False:
+            raise ConfigError(f"ems_range_check: expected true, false or a table of transfer "
+                              f"functions, got {ems_range_check!r}")
         # ambient on the cycle grid
         nc = self.cycle.t.size
         if ambient_c is not None:
@@ -164,6 +178,8 @@ class EngineSimulator:
         self._lag_a = np.exp(-self.dt_s / lag_tau())
         self._res = resolutions()
         self._rec = np.full((self.n_samples, I.N_REC), np.nan)
+        # the EMS's range-check codes per sample and channel (0, FMI 3, FMI 4)
+        self._ems_codes = np.zeros((self.n_samples, 9), dtype=np.int8)
         self._k = 0
         self._y = np.zeros(9)
         self._view = np.zeros((1, 9))
@@ -277,29 +293,55 @@ class EngineSimulator:
         self._check_running("advance")
         self._prepare()
         if ems_view is None:
-            self._run(self._k + 1, None)
-            return
+            if self._range is None:
+                self._run(self._k + 1, None)
+                return
+            ems_view = self.measure()
         v = np.asarray(ems_view, dtype=np.float64)
         if v.shape != (9,):
             raise ConfigError(f"advance: ems_view must have 9 values "
                               f"({' '.join(SENSOR_NAMES)}), got shape {v.shape}")
+        E = None
+        if self._range is not None:
+            v, codes = self._range.apply(v)
+            self._ems_codes[self._k] = codes
+            E = self._range.calibration(self.E, codes)
         self._view[0] = v
-        self._run(self._k + 1, self._view)
+        self._run(self._k + 1, self._view, E)
 
     def run(self, progress: Callable[[int, int], None] | None = None,
             chunk: int = 2000) -> Table:
         """Open loop to the end of the cycle (EMS reads the readings); returns :meth:`table`."""
         while not self.done:
+            if self._range is not None:
+                # the range check looks at every reading: one sample at a time
+                self.advance()
+                if progress is not None and (self._k % chunk == 0 or self.done):
+                    progress(self._k, self.n_samples)
+                continue
             self._prepare()
             self._run(min(self.n_samples, self._k + chunk), None)
             if progress is not None:
                 progress(self._k, self.n_samples)
         return self.table()
 
-    def _run(self, k1: int, views: np.ndarray | None) -> None:
+    @property
+    def ems_range_check(self) -> EmsRangeCheck | None:
+        """The EMS's out-of-range check, None when off."""
+        return self._range
+
+    def ems_fault_codes(self) -> dict[str, np.ndarray]:
+        """Per checked channel, the EMS's range-check code of every sample so far (0: in range,
+        3: voltage above its high limit, 4: below its low one). Empty when the check is off."""
+        if self._range is None:
+            return {}
+        return {name: self._ems_codes[: self._k, i].astype(np.int64)
+                for i, name, *_ in self._range.channels}
+
+    def _run(self, k1: int, views: np.ndarray | None, E: np.ndarray | None = None) -> None:
         I.run_samples(
             self._k, k1, 0.0, self.period, self.n_sub, self._x, self._c, self._ring_egr,
-            self._ring_vgt, self.P, self.E, 0.0, self.cycle.dt, self._cn, self._cm, self._cmot,
+            self._ring_vgt, self.P, self.E if E is None else E, 0.0, self.cycle.dt, self._cn, self._cm, self._cmot,
             self._ta, self._pa, self._soak, views if views is not None else self._view,
             views is not None, self._noise, self._offsets, self._lag_a, self._res,
             self.quantise, self._rec,
@@ -332,6 +374,10 @@ class EngineSimulator:
         for j, (name, unit) in enumerate(I.REC_EXTRA):
             cols[name] = rec[:, I.R_X + j]
             units[name] = unit
+        for name, codes in self.ems_fault_codes().items():
+            # only with the range check on: the tables of every earlier run stay as they were
+            cols[f"ems_fmi_{name}"] = codes.astype(np.float64)
+            units[f"ems_fmi_{name}"] = "-"
         return Table.from_arrays(t, cols, units, notes=self._notes(), meta=self.meta())
 
     def _notes(self) -> list[str]:
@@ -359,6 +405,9 @@ class EngineSimulator:
             "sensor_noise": self.sensor_noise,
             "quantise": self.quantise,
             "cold_start": self.cold_start,
+            **({"ems_range_check": {name: self._range._tfs[name].to_dict()
+                                    for _, name, *_ in self._range.channels}}
+               if self._range is not None else {}),
             "soak_s": list(self.cycle.soak_s),
             "versions": {"sfdia": __version__, "numpy": np.__version__,
                          "numba": numba.__version__},

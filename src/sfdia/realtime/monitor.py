@@ -38,8 +38,10 @@ out, 19: error / not-available / reserved / short frames); a monitored sensor th
 accommodates gets the FMI of the failure's nature (:func:`choose_fmi`) over the window since the
 estimated onset (the contiguous run of samples, ending at the declaration, whose filtered residual
 is above half its threshold), chosen at once and re-chosen once ``fmi_settle_s`` later over the
-longer window, then kept until the sensor is handed back. The amber warning lamp is on while any
-DTC is active.
+longer window, then kept until the sensor is handed back. A sensor whose configuration gives an
+electrical transfer function with limits (``[sensors.NAME.electrical]``, docs/electrical.md) gets
+FMI 3 / 4 at once when its reading's voltage is above / below those limits, before and apart from
+the scheme's decision. The amber warning lamp is on while any DTC is active.
 
 The scheme is only started once every sensor on the bus has sent a value or timed out (no spurious
 accommodation episode at start-up because IC1 arrives half a second after EEC1). Published
@@ -58,6 +60,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sfdia.electrical import describe_code, range_codes
 from sfdia.realtime.address import (
     PGN_ADDRESS_CLAIMED,
     PGN_REQUEST,
@@ -128,6 +131,8 @@ class ValidationCore:
         self.smap = smap or SensorMap.from_config(self.config, self.codec)
         self.names = list(self.config.names)
         self.monitored = list(self.config.monitored)
+        self._electrical = [(self.names.index(n), tf) for n, tf in self.config.electrical.items()
+                            if tf.limits_v is not None]
         self.sampler = HoldSampler(self.smap, self.codec, self.opt.timeout_s,
                                    ignore_sa=[self.opt.sa, *self.opt.extra_ignore_sa],
                                    sensor_sa=self.opt.sensor_sa)
@@ -366,6 +371,14 @@ class ValidationCore:
             if r in BAD_REASONS and spec.spn:
                 ch = choose_fmi(spec, reason=r)
                 new[spec.spn] = (ch.fmi, f"{ch.nature.value}")
+        # the electrical check (only for sensors whose configuration gives a transfer function
+        # with limits): a reading whose voltage is out of range is a circuit fault at once, FMI 3
+        # / 4, ahead of and independent of the analytical-redundancy decision below
+        for c, tf in self._electrical:
+            spec = self.config.sensors[c]
+            code = int(range_codes(tf, smp.values[c]))
+            if code and spec.spn and spec.spn not in new:
+                new[spec.spn] = (code, describe_code(tf, float(smp.values[c]), code))
         for i, tr in enumerate(self._trackers):
             c = self._mon_col[i]
             tr.push(tau, smp.values[c], float(st.A[i]), float(st.R_fast[i]), float(st.R_slow[i]))
