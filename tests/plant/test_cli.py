@@ -41,3 +41,19 @@ def test_simulate_hot_drops_the_soak_events(tmp_path):
     assert ct.min() > 75.0  # never a cold engine
     assert read_table(out).meta["soak_s"] == []
     assert main(["simulate", "--hot", "--cold-start", "--out", str(tmp_path / "x.csv")]) == 2
+
+
+def test_simulate_ems_range_check_reports_the_electrical_fault(tmp_path, capsys):
+    out = tmp_path / "e.csv"
+    assert main(["simulate", "--duration-s", "40", "--fault", "FP:short_supply:20:end_s=25",
+                 "--ems-range-check", "--out", str(out)]) == 0
+    # 5 V on FP: above 4.75 V, FMI 3 for exactly the 5 s of the short
+    assert "EMS range check: FP FMI 3 20–25 s" in capsys.readouterr().out
+    from sfdia.io.formats import read_table
+
+    tab = read_table(out)
+    assert tab.array(["ems_fmi_FP"]).sum() == 3 * 50 and tab.array(["ems_fmi_CT"]).sum() == 0
+    assert tab.array(["FP"])[220, 0] == 1125.0  # what the software sees at 22 s
+    assert main(["simulate", "--population", "2", "--ems-range-check",
+                 "--out", str(tmp_path / "p.csv")]) == 2
+    assert "--ems-range-check cannot be combined" in capsys.readouterr().err

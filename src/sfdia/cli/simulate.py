@@ -91,7 +91,13 @@ def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]
 @click.option("--no-noise", is_flag=True, help="Sensors without measurement noise.")
 @click.option("--fault", "fault_specs", multiple=True,
               help="Failure injected before the EMS: SENSOR:MODE:START[:AMPLITUDE][:key=value], "
-                   "e.g. BP:step:200:107.085, or a scenario TOML with [[fault]] tables. Repeatable.")
+                   "e.g. BP:step:200:107.085, CT:open:900:end_s=1000 (electrical modes: open, "
+                   "short_gnd, short_supply, supply_shift; docs/electrical.md), or a scenario TOML "
+                   "with [[fault]] tables. Repeatable.")
+@click.option("--ems-range-check", is_flag=True,
+              help="The EMS's own out-of-range voltage check on BP, CT and FP (the seed's limits): "
+                   "FMI 3/4 in the ems_fmi_* columns and a substitute value while out of range "
+                   "(docs/electrical.md). Default off.")
 @click.option("--population", "population", default=None, metavar="N|FILE.toml",
               help="A fleet in one table: N engines of the production spread and aging states, "
                    "each run on a point of an ambient grid from a hot or a cold start, or a TOML "
@@ -104,7 +110,8 @@ def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]
 def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | None, seed: int,
             ambient_c: float | None, ambient_kpa: float | None, variant: str, cold_start: bool,
             hot: bool, quantise: bool, no_noise: bool, fault_specs: tuple[str, ...],
-            population: str | None, out_path: str | None, **bus_kw) -> None:
+            ems_range_check: bool, population: str | None, out_path: str | None,
+            **bus_kw) -> None:
     """Run the built-in engine model over a cycle and write a data file."""
     from sfdia.cli.common import console, progress_bar
     from sfdia.cli.simulate_bus import run_on_bus, wants_bus
@@ -152,7 +159,8 @@ def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | 
         cyc = dataclasses.replace(make_cycle(cycle, seed=seed, duration_s=duration_s), soak_s=())
         duration_s = None
     sim = EngineSimulator(cyc, rate_hz, variant, ambient_c, ambient_kpa, seed, not no_noise,
-                          quantise, cold_start, duration_s=duration_s)
+                          quantise, cold_start, duration_s=duration_s,
+                          ems_range_check=ems_range_check)
     run_s = sim.n_samples / sim.rate_hz
     for where, f in labelled:
         if not 0.0 <= f.start_s < run_s:
@@ -184,6 +192,12 @@ def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | 
         "ranges: " + ", ".join(f"{n} {s[n + '_min']:.0f}–{s[n + '_max']:.0f}"
                                for n in ("BP", "CT", "FP", "OP", "OT", "BT", "AT"))
     )
+    if ems_range_check:
+        from sfdia.electrical import range_events
+
+        ev = [f"{n} FMI {e['fmi']} {e['start_s']:g}–{e['end_s']:g} s"
+              for n, c in sim.ems_fault_codes().items() for e in range_events(table.t, c)]
+        console.print("EMS range check: " + (", ".join(ev) if ev else "no out-of-range voltage"))
 
 
 def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
@@ -196,7 +210,8 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
     from sfdia.cli.simulate_bus import wants_bus
     from sfdia.plant.population import Population, simulate_population
 
-    given = {k for k in ("variant", "ambient_c", "ambient_kpa", "cold_start", "hot", "fault_specs")
+    given = {k for k in ("variant", "ambient_c", "ambient_kpa", "cold_start", "hot", "fault_specs",
+                         "ems_range_check")
              if ctx.get_parameter_source(k) not in (ParameterSource.DEFAULT, None)}
     if given or wants_bus(bus_kw):
         flags = sorted("--" + k.replace("_specs", "").replace("_", "-") for k in given)
