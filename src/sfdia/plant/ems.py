@@ -27,10 +27,13 @@ is zero (fuel cut) and the PI is frozen.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numba import njit
 
+from sfdia.electrical import TransferFunction, range_codes, value_limits
+from sfdia.errors import ConfigError
 from sfdia.plant.params import default_parameters
 
 #: EMS calibration: name -> (default, unit, meaning). docs/plant.md §3.
@@ -345,9 +348,7 @@ class EmsRangeCheck:
     a substitute are checked.
     """
 
-    def __init__(self, names: list[str], electrical: dict) -> None:
-        from sfdia.electrical import value_limits
-
+    def __init__(self, names: Sequence[str], electrical: Mapping[str, TransferFunction]) -> None:
         self.names = list(names)
         self.channels: list[tuple[int, str, float, float, float]] = []
         for name, tf in electrical.items():
@@ -355,8 +356,6 @@ class EmsRangeCheck:
             if lim is None or name not in self.names:
                 continue
             if name not in EMS_SUBSTITUTES:
-                from sfdia.errors import ConfigError
-
                 raise ConfigError(f"the built-in EMS has no substitute value for {name}; its range "
                                   f"check covers {', '.join(EMS_SUBSTITUTES)}")
             self.channels.append((self.names.index(name), name, lim[0], lim[1],
@@ -365,8 +364,6 @@ class EmsRangeCheck:
 
     def apply(self, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(the view the EMS uses, the FMI code per channel: 0, 3 or 4)."""
-        from sfdia.electrical import range_codes
-
         out = np.array(view, dtype=np.float64, copy=True)
         codes = np.zeros(len(self.names), dtype=np.int8)
         for i, name, _lo, _hi, sub in self.channels:
