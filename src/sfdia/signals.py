@@ -13,9 +13,10 @@ configuration ``hdde9`` (``sfdia/configs/hdde9.toml``); any TOML file of the sam
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -23,12 +24,63 @@ from typing import Any
 from sfdia.errors import ConfigError
 
 ROLES = ("monitored", "trusted")
-_SENSOR_KEYS = {"unit", "range", "role", "spn", "description"}
+_SENSOR_KEYS = {"unit", "range", "role", "spn", "description", "estimate_min", "estimate_max"}
+
+
+@dataclass(frozen=True)
+class EstimateBound:
+    """A physical bound on a monitored sensor's estimate: ``offset``, plus the value of sensor
+    ``ref`` at the same sample when one is named (``"AP - 5"``: ambient pressure minus 5 units).
+
+    Written in a configuration as a number (``estimate_min = 80.0``) or as a string
+    ``"NAME"``, ``"NAME + c"`` or ``"NAME - c"``.
+    """
+
+    offset: float
+    ref: str | None = None
+
+    def to_toml(self) -> float | str:
+        """The value as written in a configuration (a number, or ``"NAME ± c"``)."""
+        if self.ref is None:
+            return self.offset
+        if self.offset == 0:
+            return self.ref
+        return f"{self.ref} {'-' if self.offset < 0 else '+'} {abs(self.offset)!r}"
+
+    def __str__(self) -> str:
+        return str(self.to_toml())
+
+
+_BOUND_RE = re.compile(r"^\s*([^\s+\-@]+)\s*(?:([+-])\s*([0-9.]+(?:[eE][+-]?[0-9]+)?))?\s*$")
+
+
+def parse_bound(source: str, key: str, v: Any) -> EstimateBound:
+    """An ``estimate_min``/``estimate_max`` value: a finite number or ``"NAME ± c"``."""
+    if isinstance(v, str):
+        m = _BOUND_RE.match(v)
+        if m is None:
+            raise _fail(source, key, f"expected a number or \"SENSOR\", \"SENSOR + c\", "
+                                     f"\"SENSOR - c\" (e.g. \"AP - 5\"), got {v!r}")
+        off = 0.0
+        if m.group(2):
+            try:
+                off = float(m.group(3))
+            except ValueError:
+                raise _fail(source, key, f"bad number {m.group(3)!r} in {v!r}") from None
+            if m.group(2) == "-":
+                off = -off
+        return EstimateBound(off, m.group(1))
+    return EstimateBound(_number(source, key, v))
 
 
 @dataclass(frozen=True)
 class SensorSpec:
-    """One signal: name, unit, valid range [lo, hi], role and optional J1939 SPN."""
+    """One signal: name, unit, valid range [lo, hi], role and optional J1939 SPN.
+
+    ``estimate_min``/``estimate_max`` (monitored sensors only, default none): physical bounds
+    the validated output is clamped to while the sensor is accommodated (boost pressure never
+    below ambient pressure minus a margin); see :class:`EstimateBound`.
+    """
 
     name: str
     unit: str
@@ -37,6 +89,8 @@ class SensorSpec:
     role: str = "trusted"
     spn: int | None = None
     description: str = ""
+    estimate_min: EstimateBound | None = None
+    estimate_max: EstimateBound | None = None
 
     @property
     def span(self) -> float:
@@ -55,6 +109,10 @@ class SensorSpec:
         }
         if self.spn is not None:
             d["spn"] = self.spn
+        if self.estimate_min is not None:
+            d["estimate_min"] = self.estimate_min.to_toml()
+        if self.estimate_max is not None:
+            d["estimate_max"] = self.estimate_max.to_toml()
         return d
 
 
@@ -78,6 +136,23 @@ class SensorConfig:
             raise ConfigError(
                 f"{self.source}: no sensor has role = \"trusted\"; the residual bank needs at least one"
             )
+        for s in self.sensors:
+            for key in ("estimate_min", "estimate_max"):
+                b = getattr(s, key)
+                if b is None:
+                    continue
+                where = f"{self.source}: sensors.{s.name}.{key}"
+                if not s.monitored:
+                    raise ConfigError(f"{where}: only a monitored sensor is ever replaced by its "
+                                      "estimate; remove the key or make the sensor monitored")
+                if b.ref is not None and (b.ref not in names or b.ref == s.name):
+                    raise ConfigError(f"{where}: {b.ref!r} is not another sensor of the "
+                                      f"configuration; sensors: {', '.join(names)}")
+            lo_b, hi_b = s.estimate_min, s.estimate_max
+            if (lo_b is not None and hi_b is not None and lo_b.ref == hi_b.ref
+                    and not lo_b.offset < hi_b.offset):
+                raise ConfigError(f"{self.source}: sensors.{s.name}: estimate_min ({lo_b}) must "
+                                  f"be below estimate_max ({hi_b})")
 
     # --- views -------------------------------------------------------------------------------
     @property
@@ -113,8 +188,15 @@ class SensorConfig:
         keep = list(names)
         for n in keep:
             self.index(n)
+        def kept(s: SensorSpec) -> SensorSpec:
+            # a bound that refers to a sensor left out cannot be evaluated: it goes too
+            drop = {b: None for b in ("estimate_min", "estimate_max")
+                    if getattr(s, b) is not None and getattr(s, b).ref not in (None, *keep)}
+            return replace(s, **drop) if drop else s
+
         return SensorConfig(
-            self.name, tuple(s for s in self.sensors if s.name in keep), self.description, self.source
+            self.name, tuple(kept(s) for s in self.sensors if s.name in keep), self.description,
+            self.source
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -184,7 +266,9 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<memory>") -> Sensor
         desc = sd.get("description", "")
         if not isinstance(desc, str):
             raise _fail(source, f"{key}.description", "expected a string")
-        specs.append(SensorSpec(str(sname), unit, lo, hi, role, spn, desc))
+        bounds = [None if sd.get(b) is None else parse_bound(source, f"{key}.{b}", sd[b])
+                  for b in ("estimate_min", "estimate_max")]
+        specs.append(SensorSpec(str(sname), unit, lo, hi, role, spn, desc, *bounds))
     return SensorConfig(name, tuple(specs), str(meta.get("description", "")), source)
 
 
@@ -238,5 +322,10 @@ def config_to_toml(config: SensorConfig) -> str:
                   f"range = [{s.lo!r}, {s.hi!r}]", f"role = {q(s.role)}"]
         if s.spn is not None:
             lines.append(f"spn = {s.spn}")
+        for b in ("estimate_min", "estimate_max"):
+            v = getattr(s, b)
+            if v is not None:
+                t = v.to_toml()
+                lines.append(f"{b} = {q(t) if isinstance(t, str) else repr(t)}")
         lines.append("")
     return "\n".join(lines)

@@ -39,6 +39,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    networks to (S − a)/b, so the correction and the networks never learn the same error twice.
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
    monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
+   An accommodated V_i is then clamped to the physical bounds of the configuration, if any
+   (``estimate_min``/``estimate_max``, a constant or another sensor's value plus a constant).
 7. *Online learning* (``adaptation``, I_ADAPT), of one of two kinds:
 
    * ``seed`` (0): both banks learn this sample (EMRAN step with the online rate) while every
@@ -126,7 +128,11 @@ P_PERSIST = 2  # persistence (s) before an episode starts
 P_ACTGAIN = 3  # β/Ts: threshold allowance per unit of act (act is |ΔG| per sample, low-passed)
 P_AACT = 4  # act filter coefficient exp(−Ts/τ)
 P_GUARD = 5  # guarded tracking: thresholds × g before the correction has learned (1: off)
-N_SPARAMS = 6
+P_VMIN_REF = 6  # physical bounds on V while accommodated: V ≥ (V[ref] if ref ≥ 0) + P_VMIN
+P_VMIN = 7  # (−inf: no lower bound; ref −1: a constant)
+P_VMAX_REF = 8  # V ≤ (V[ref] if ref ≥ 0) + P_VMAX (+inf: no upper bound)
+P_VMAX = 9
+N_SPARAMS = 10
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -306,6 +312,19 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
 
 
 @njit(cache=True)
+def _bound(ref, off, V, held):
+    """A physical bound: ``off``, plus the reference sensor's value (its validated output, or its
+    last valid value while it is invalid) when ``ref`` ≥ 0."""
+    if ref < 0.0:
+        return off
+    r = int(ref)
+    v = V[r]
+    if math.isnan(v):
+        v = held[r]
+    return v + off
+
+
+@njit(cache=True)
 def _net_input(F, idx, n_in, x):
     for j in range(n_in):
         x[j] = F[idx[j]]
@@ -324,9 +343,12 @@ def scheme_step(
     # work buffers
     FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
     # outputs for this sample
-    V, A, G, R, RF, RS, LE, AE, LAT,
+    V, A, G, R, RF, RS, LE, AE, LAT, HB,
 ):
     """One SFDIA time step; see the module docstring. Returns 1 if learning was on at this step.
+
+    ``HB`` (k, out): 1 where a sensor in an episode or latched is *handed back* at this sample
+    (outside the training domain with I_HANDBACK: V_i = S_i although AE would replace it).
 
     ``gflags``: see G_* (latched ever, commissioning applied, the confirmation ring's head and
     fill). ``gtime``: [0] time of the first sample (warm-up: residual filters and history features
@@ -472,7 +494,9 @@ def scheme_step(
             istate[S_ACTIVE, i] = 1
             gflags[G_LATCHED] = 1
         AE[i] = istate[S_ACTIVE, i] == 1
+        HB[i] = False
         if ood and valid and iparams[I_HANDBACK] == 1:
+            HB[i] = AE[i]  # reported: the EMS gets the raw reading of a suspect sensor
             AE[i] = False  # the episode (or latch) stands; its replacement waits for the domain
         LAT[i] = istate[S_LATCHED, i] == 1
     # 6. approximation bank on the validated vector
@@ -527,6 +551,14 @@ def scheme_step(
         fstate[S_APREV, i] = A[i]
         if AE[i] and iparams[I_ACCOM] == 1:
             V[mon[i]] = A[i]
+    # physical bounds of the configuration on an accommodated sensor's output (the estimate the
+    # EMS receives; A itself, fed back to the approximation bank, is left as the networks made it)
+    for i in range(k):
+        if AE[i] and iparams[I_ACCOM] == 1:
+            vb = V[mon[i]]
+            vb = max(vb, _bound(sparams[P_VMIN_REF, i], sparams[P_VMIN, i], V, held))
+            vb = min(vb, _bound(sparams[P_VMAX_REF, i], sparams[P_VMAX, i], V, held))
+            V[mon[i]] = vb
     # 7. online learning, only when nothing is suspect
     if protected:
         if iparams[I_LEARN] == 0:
@@ -580,7 +612,7 @@ def scheme_run(
     in_idx, in_n, plin, bkind, P, lparams,
     C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
     held, zS, zU, fstate, istate, gflags, gtime,
-    V, A, G, R, RF, RS, LE, AE, LAT, LEARN,
+    V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN,
 ):
     """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop."""
     n, m = S.shape
@@ -608,5 +640,5 @@ def scheme_run(
             C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
             held, zS, zU, fstate, istate, gflags, gtime,
             FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
-            V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r],
+            V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r], HB[r],
         )

@@ -38,6 +38,9 @@ class StepStatus:
     AE: np.ndarray
     latched: np.ndarray
     learning: bool
+    #: per monitored sensor: in an episode or latched, but handed back to the EMS (outside the
+    #: training domain, ``domain_handback``): V is the raw reading at this sample
+    handed_back: np.ndarray | None = None
 
 
 #: share of the samples after a commissioning stretch with the estimate outside the range the
@@ -127,6 +130,12 @@ class Scheme:
             self._sp[KN.P_ACTGAIN, i] = si.activity_gain * self.rate_hz  # β / Ts
             self._sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * self.rate_hz))
             self._sp[KN.P_GUARD, i] = si.track_guard
+            # physical bounds on the accommodated output (configuration; none: ±inf)
+            spec = cfg[name]
+            for row_ref, row_off, b, none in ((KN.P_VMIN_REF, KN.P_VMIN, spec.estimate_min, -np.inf),
+                                              (KN.P_VMAX_REF, KN.P_VMAX, spec.estimate_max, np.inf)):
+                self._sp[row_ref, i] = -1.0 if b is None or b.ref is None else cfg.index(b.ref)
+                self._sp[row_off, i] = none if b is None else b.offset
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
         self._plin = np.zeros((2 * k, max(e.p.shape[0] for e in nets)))
@@ -251,14 +260,17 @@ class Scheme:
                                   *self._step_buf, *out)
         self._first = False
         self._n_steps += 1
-        V, A, G, R, RF, RS, LE, AE, LAT = (a.copy() for a in out)
-        return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning))
+        V, A, G, R, RF, RS, LE, AE, LAT, HB = (a.copy() for a in out)
+        return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning), HB)
 
     def step_into(self, s: np.ndarray, t: float, out: tuple[np.ndarray, ...]) -> bool:
         """Fast path of :meth:`step` for loops that record every sample: ``s`` a float64 vector
-        in ``names`` order, ``out`` the rows (V, A, G, R, R_fast, R_slow, LE, AE, latched) to
-        fill, e.g. row views of preallocated trace arrays. Returns whether learning was on."""
+        in ``names`` order, ``out`` the rows (V, A, G, R, R_fast, R_slow, LE, AE, latched[,
+        handed_back]) to fill, e.g. row views of preallocated trace arrays (without a
+        handed_back row the flags go to a scratch row). Returns whether learning was on."""
         self._ensure_buffers()
+        if len(out) == 9:
+            out = (*out, self._step_out[9])
         learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
                                   *self._step_buf, *out)
         self._first = False
@@ -277,7 +289,7 @@ class Scheme:
                           np.zeros(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64),
                           np.empty(nn), np.empty(nn), np.zeros(nn, dtype=np.bool_))
         self._step_out = (np.empty(m), *(np.empty(k) for _ in range(5)),
-                          *(np.zeros(k, dtype=np.bool_) for _ in range(3)))
+                          *(np.zeros(k, dtype=np.bool_) for _ in range(4)))
 
     # --- batch ---------------------------------------------------------------------------------
     def run(self, data: Table | np.ndarray, t: np.ndarray | None = None, reset: bool = True
@@ -309,15 +321,15 @@ class Scheme:
         m, k = len(self.names), len(self.monitored)
         V = np.empty((n, m))
         A, G, R, RF, RS = (np.empty((n, k)) for _ in range(5))
-        LE, AE, LAT = (np.zeros((n, k), dtype=np.bool_) for _ in range(3))
+        LE, AE, LAT, HB = (np.zeros((n, k), dtype=np.bool_) for _ in range(4))
         LEARN = np.zeros(n, dtype=np.bool_)
         act0 = (self._first, self._fstate[KN.S_ACT].copy(), self._fstate[KN.S_GPREV].copy())
         if n:
             KN.scheme_run(S, t, self._first, *self._const(), *self._state(),
-                          V, A, G, R, RF, RS, LE, AE, LAT, LEARN)
+                          V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN)
             self._first = False
             self._n_steps += n
-        return self.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, act0)
+        return self.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, act0, HB)
 
     def run_recording(self, S: np.ndarray, t: np.ndarray) -> SchemeTrace:
         """One recording with time gaps (the resampler leaves no samples inside a gap) from a
@@ -331,15 +343,15 @@ class Scheme:
     def trace_of(self, t: np.ndarray, S: np.ndarray, V: np.ndarray, A: np.ndarray,
                  G: np.ndarray, R: np.ndarray, RF: np.ndarray, RS: np.ndarray, LE: np.ndarray,
                  AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray,
-                 act0: tuple | None = None) -> SchemeTrace:
+                 act0: tuple | None = None, HB: np.ndarray | None = None) -> SchemeTrace:
         """The record of samples this scheme ran (by :meth:`run`, or by a loop of
         :meth:`step_into`): the arrays with this scheme's thresholds, the threshold in force
         and the commissioning report. ``act0`` (first, act, G) is the state before the first of
-        them (default: a fresh scheme)."""
+        them (default: a fresh scheme). ``HB`` the hand-back flags (None: not recorded)."""
         com = self.commissioning() if self._fp[KN.F_COMMISSION] > 0 else None
         return SchemeTrace(t, list(self.names), list(self.monitored), S, V, A, G, R, RF, RS,
                            LE, AE, LAT, LEARN, self._Tf.copy(), self._Ts.copy(), self._Tr.copy(),
-                           self.episode_threshold(G, *(act0 or (True,))), com)
+                           self.episode_threshold(G, *(act0 or (True,))), com, HB)
 
     def episode_threshold(self, G: np.ndarray, first: bool = True, act0: np.ndarray | None = None,
                           gprev0: np.ndarray | None = None) -> np.ndarray | None:
