@@ -280,3 +280,42 @@ def test_tune_skips_the_warm_up_of_every_joined_recording(workdir):
     # the same recording twice, its warm-up skipped both times: the same peaks
     for a, b in zip(one.rows, two.rows, strict=True):
         assert b["max_fast"] == pytest.approx(a["max_fast"], rel=0.05)
+
+
+def test_tune_warns_naming_a_sensor_its_thresholds_leave_blind(workdir, tmp_path, capsys):
+    """A slow factor of 1000 on TEMP puts its T_slow far above H: one warning line naming TEMP
+    (not an error), the same in the manifest; the other sensors keep their thresholds, no
+    warning."""
+    import shutil
+
+    model = tmp_path / "model"
+    shutil.copytree(workdir / "model", model)
+    rc = main(["tune", "--model", str(model), "--val", str(workdir / "val.csv"),
+               "--slow-factor", "TEMP=1000,PRES=1.5,FUELP=1.5"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    warn = [ln for ln in out.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and "TEMP cannot be detected at these thresholds" in warn[0]
+    assert "1 detectability warning(s)" in out
+    mf = json.loads((model / "manifest.json").read_text())
+    det = mf["thresholds"]["details"]["detectability"]
+    assert [d["sensor"] for d in det] == ["TEMP"] and det[0]["level"] == "undetectable"
+    assert det[0]["T_slow"] >= det[0]["H"]
+
+
+def test_detectability_levels_by_hand():
+    from sfdia.cli.train import detectability
+
+    def row(sensor, T, lo=0.0, hi=100.0):
+        H = 0.5 * (hi - lo)
+        return {"sensor": sensor, "unit": "kPa", "T_slow": T, "H": H, "val_min": lo,
+                "val_max": hi, "predicted_step_delay_s": float("inf") if T >= H else 1.0}
+
+    rows = [row("A", 10.0), row("B", 30.0), row("C", 50.0), row("D", 60.0, 0.0, float("nan"))]
+    trade = [{"sensor": "C", "predicted_step_delay_s": float("inf")},
+             {"sensor": "B", "predicted_step_delay_s": 2.0}]
+    got = {d["sensor"]: d for d in detectability(rows, trade)}
+    assert set(got) == {"B", "C"}  # A: 10 % of range, fine; D: no validation range
+    assert got["B"]["level"] == "weak" and got["B"]["min_step_pct"] == pytest.approx(30.0)
+    assert got["C"]["level"] == "undetectable" and "estimator is too poor" in got["C"]["message"]
+    assert "lower the slow factor" in got["B"]["message"]

@@ -39,7 +39,12 @@ def demo(tmp_path_factory):
 def test_report_files(demo):
     md = (demo / "out" / "report.md").read_text()
     html = (demo / "out" / "report.html").read_text()
-    assert "seed paper" in md and "Checks of this run: all passed." in md
+    assert "seed paper" in md and "## Checks of this run" in md and "checks, all passed." in md
+    # a table of contents linking every section, the glossary, the command that made it
+    assert "- [Checks of this run](#checks-of-this-run)" in md
+    assert "- [Symbols and terms](#symbols-and-terms)" in md and "| **T_slow** |" in md
+    assert "`sfdia demo --out " in md and "--seed 0 --quick`" in md
+    assert '<h2 id="checks-of-this-run">' in html and '<a href="#checks-of-this-run">' in html
     assert html.count("data:image/png;base64,") >= 10  # figures embedded, self-contained
     assert (demo / "out" / "figures" / "engine_bp_step.png").stat().st_size > 20_000
 
@@ -163,7 +168,7 @@ def test_fleet_section_matches_the_fleet_results(second_run):
 
     md = (second_run / "report.md").read_text()
     assert FLEET_HEADING in md
-    assert f"<h2>{FLEET_HEADING.removeprefix('## ')}</h2>" in (second_run / "report.html").read_text()
+    assert f">{FLEET_HEADING.removeprefix('## ')}</h2>" in (second_run / "report.html").read_text()
     sec = md[md.index(FLEET_HEADING):]
     docs = json.loads((second_run / "fleet.json").read_text())
     assert list(docs) == list(FLEET_STUDIES)

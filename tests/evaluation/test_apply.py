@@ -64,7 +64,7 @@ def test_nominal_log_is_passed_through(model, nominal):
         want += [n, f"{n}_meas"]
     for n in cfg.monitored:
         want += [f"{n}_{s}" for s in ("est", "res", "res_fast", "res_slow", "accommodated",
-                                      "latched", "threshold")]
+                                      "latched", "handed_back", "threshold")]
     want += ["learning"]
     assert out.frame.columns == want
     assert out.units["PRES"] == "kPa" and out.units["PRES_res"] == "kPa"
@@ -302,3 +302,28 @@ def test_evaluate_runs_a_recording_with_time_gaps(model, nominal, tmp_path):
     a = sch.run(S[:500], gapped.t[:500])
     b = sch.run(S[500:], gapped.t[500:], reset=False)
     np.testing.assert_array_equal(np.vstack([a.V, b.V]), run.trace.V)
+
+
+def test_hand_backs_reach_the_summary_and_the_table(model, stepped):
+    """FUELP stepped from ONSET; from 400 s SPEED runs far above anything seen in training
+    (the domain guard): FUELP is handed back there, and the summary lists exactly the samples
+    the table's FUELP_handed_back column flags, the summary over files counts them."""
+    names = model.config.names
+    S = stepped.array(names).copy()
+    j = names.index("SPEED")
+    out_of_domain = stepped.t >= 400.0
+    S[out_of_domain, j] = 2900.0
+    tab = Table.from_arrays(stepped.t, dict(zip(names, S.T, strict=True)), dict(stepped.units))
+    out, summ, trace = validate_table(model, tab, source="ood")
+    flag = out.array(["FUELP_handed_back"])[:, 0]
+    assert flag.sum() > 0 and np.all(flag[~out_of_domain] == 0)
+    hb = summ["hand_backs"]
+    assert hb["count"] >= 1 and hb["samples"] == int(trace.handed_back.sum())
+    assert hb["per_sensor"]["FUELP"]["samples"] == int(flag.sum())
+    first = hb["list"][0]
+    assert first["sensor"] == "FUELP" and first["t_start_s"] >= 400.0
+    # where handed back the validated value is the reading itself
+    k = np.flatnonzero(flag)
+    np.testing.assert_array_equal(out.array(["FUELP"])[k, 0], out.array(["FUELP_meas"])[k, 0])
+    doc = build_summary([summ], model_info=None, settings=model.settings, rate_hz=RATE)
+    assert doc["hand_backs"] == hb["count"]

@@ -29,6 +29,19 @@ def fault_table(result: dict) -> RichTable:
     return tab
 
 
+def _print_hand_backs(hb: dict | None, units: dict[str, str]) -> None:
+    """The hand-backs of a result (``hand_backs`` of the result file), one line each."""
+    from sfdia.scheme.trace import HandBack, hand_back_lines
+
+    if not hb or not hb.get("count"):
+        console.print("hand-backs outside the training domain: none")
+        return
+    items = [HandBack(h["sensor"], h["t_start_s"], h["t_end_s"], h["samples"], h["latched"],
+                      h["max_deviation"]) for h in hb["list"]]
+    for line in hand_back_lines(items, units):
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
+
+
 def isolation_text(iso: dict | None) -> str:
     """The sensors accommodated during a fault's window, with their first time after onset."""
     got = [(s, v) for s, v in (iso or {}).items() if v is not None]
@@ -185,6 +198,7 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
     console.print(f"false accommodations: {len(r['false_accommodations'])} "
                   f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "
                   f"{r['false_learning_stops']}")
+    _print_hand_backs(r.get("hand_backs"), {s.name: s.unit for s in model.config.sensors})
     if r.get("commissioning"):
         from sfdia.cli.common import commissioning_lines
 

@@ -75,6 +75,67 @@ def train_summary_table(rows: list[dict]) -> RichTable:
     return tab
 
 
+#: a step fault of this share of a sensor's validation range (%) should be caught; a T_slow at
+#: or above it leaves such a step undetected for ever (warned, not refused)
+WEAK_STEP_PCT = 25.0
+
+
+def detectability(rows: list[dict], trade: list[dict] | None = None) -> list[dict]:
+    """The monitored sensors the calibrated thresholds leave (nearly) blind, from the tune rows.
+
+    A step of height h on sensor i drives its slow residual towards h, so a step is caught only
+    if h > T_slow: T_slow is the smallest step the scheme can ever accommodate. A sensor is
+    ``undetectable`` when T_slow ≥ H (the tune's reference step, 50 % of its validation range;
+    its predicted step delay is infinite) and ``weak`` when T_slow ≥ :data:`WEAK_STEP_PCT` % of
+    its range. ``trade`` (the trade-off rows): whether even the nominal residual peak itself
+    (factor 1) is beyond H, i.e. the estimator, not the factor, is the cause. Each entry:
+    sensor, level, T_slow, H, min_step_pct (T_slow as % of the validation range), message.
+    """
+    out = []
+    for r in rows:
+        T, H = float(r["T_slow"]), float(r["H"])
+        span = float(r["val_max"]) - float(r["val_min"])
+        if not (math.isfinite(H) and math.isfinite(span) and span > 0 and H > 0):
+            continue
+        pct = 100.0 * T / span
+        if T >= H or not math.isfinite(r.get("predicted_step_delay_s", 0.0)):
+            level = "undetectable"
+        elif pct >= WEAK_STEP_PCT:
+            level = "weak"
+        else:
+            continue
+        mine = [t for t in trade or [] if t["sensor"] == r["sensor"]]
+        never_all = bool(mine) and all(not math.isfinite(t["predicted_step_delay_s"])
+                                       for t in mine)
+        u = r.get("unit", "")
+        msg = (f"{r['sensor']} cannot be detected at these thresholds: T_slow = {T:.4g} {u} ≥ "
+               f"H = {H:.4g} {u}, so no step up to {100 * H / span:.0f} % of its validation range "
+               "is ever accommodated" if level == "undetectable" else
+               f"{r['sensor']} is hardly detectable at these thresholds: only a step above "
+               f"T_slow = {T:.4g} {u} ({pct:.0f} % of its validation range) is ever "
+               "accommodated")
+        msg += ("; even at the nominal residual peak itself (factor 1) the predicted delay is "
+                "'never': the estimator is too poor for this sensor (more or better inputs, "
+                "or do not monitor it)" if never_all else
+                "; lower the slow factor (see the trade-off of `sfdia tune`) or improve its "
+                "estimator")
+        out.append({"sensor": r["sensor"], "level": level, "T_slow": T, "H": H,
+                    "min_step_pct": pct, "message": msg})
+    return out
+
+
+def warn_detectability(thresholds, rows: list[dict], trade: list[dict] | None = None
+                       ) -> list[dict]:
+    """Print one warning line per sensor :func:`detectability` finds and note them in the
+    thresholds' details (the model manifest: ``thresholds.details.detectability``)."""
+    found = detectability(rows, trade)
+    thresholds.details["detectability"] = found
+    for d in found:
+        console.print(f"warning: {d['message']}", markup=False, highlight=False, soft_wrap=True,
+                      style="bold yellow")
+    return found
+
+
 def tune_summary_table(rows: list[dict], method: str) -> RichTable:
     tab = RichTable(title=f"Thresholds ({method} calibration, seed Table 35)")
     for col in ("sensor", "val max", "val min", "H", "max |fast|", "max |slow|", "factor fast",
@@ -271,6 +332,7 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                          mask=va_mask if tune_method == "robust" else None, adapted=adapted)
         model.thresholds = tr_res.thresholds
         console.print(tune_summary_table(tr_res.rows, tune_method))
+        warn_detectability(model.thresholds, tr_res.rows, tr_res.tradeoff)
         if adapted:
             from sfdia.cli.tune import guard_table
 
@@ -281,8 +343,11 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     model.training["warmups"] = {"training": [asdict(w) for w in wu_tr],
                                  "validation": [asdict(w) for w in wu_va]}
     save_model(model, out)
+    n_warn = len(model.thresholds.details.get("detectability", [])) if tune else 0
     console.print(f"model written to {out} ({model.memory_bytes() / 1024:.0f} KiB of networks; "
-                  f"{res.seconds:.1f} s)")
+                  f"{res.seconds:.1f} s)"
+                  + (f"; {n_warn} sensor(s) with a detectability warning, noted in the manifest"
+                     if n_warn else ""))
 
 
 def _emran_base(n_max: int, e2_min: float | None, e2_gamma: float | None, grid):

@@ -8,7 +8,7 @@ import click
 from rich.table import Table as RichTable
 
 from sfdia.cli.common import console, parse_factors
-from sfdia.cli.train import tune_summary_table
+from sfdia.cli.train import tune_summary_table, warn_detectability
 from sfdia.errors import ConfigError
 
 
@@ -71,13 +71,16 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     if adapted:
         model.settings = res.guarded_settings(model.settings)
         console.print(guard_table(res.rows))
-    save_model(model, model_dir)
     console.print(tune_summary_table(res.rows, method))
+    found = warn_detectability(model.thresholds, res.rows, res.tradeoff)
+    save_model(model, model_dir)
     if res.thresholds.schedule:
         console.print(schedule_table(res.rows))
     if res.tradeoff:
         console.print(tradeoff_table(res.tradeoff))
-    console.print(f"thresholds written to {model_dir}")
+    console.print(f"thresholds written to {model_dir}"
+                  + (f" (with {len(found)} detectability warning(s), noted in the manifest)"
+                     if found else ""))
 
 
 def guard_table(rows: list[dict]) -> RichTable:

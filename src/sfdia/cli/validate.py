@@ -341,6 +341,8 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
                       + (f" ({len(resumed)} kept from a previous run)" if resume else "")
                       + f", {doc['episodes']} accommodation "
                       f"episode(s), {n_acc} log(s) with an accommodated sensor"
+                      + (f", {doc['hand_backs']} hand-back(s) outside the training domain"
+                         if doc.get("hand_backs") else "")
                       + (f"; summary written to {', '.join(map(str, summary_paths))}"
                          if summary_paths else ""))
     if failed:
@@ -360,6 +362,14 @@ def _print_file(s: dict[str, Any], hygiene: bool, resumed: bool = False) -> None
         console.print(tab)
     for n in s["notes"]:
         console.print(f"  note: {n}", markup=False, highlight=False)
+    hb = s.get("hand_backs") or {}
+    if hb.get("count"):
+        from sfdia.scheme.trace import HandBack, hand_back_lines
+
+        items = [HandBack(h["sensor"], h["t_start_s"], h["t_end_s"], h["samples"], h["latched"],
+                          h["max_deviation"]) for h in hb["list"]]
+        for line in hand_back_lines(items):
+            console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
     com = s.get("commissioning")
     if com:
         for line in commissioning_lines(com):

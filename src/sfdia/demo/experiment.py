@@ -724,60 +724,104 @@ def summary_rows(res: DemoResult) -> list[dict[str, Any]]:
     return rows
 
 
-def failed_checks(res: DemoResult) -> list[str]:
-    """What a run of the demo must show; an empty list means every check passed."""
-    problems = []
+@dataclass(frozen=True)
+class Check:
+    """One check of a demo run: what must hold, whether it did, the figure behind it, and the
+    problem text when it did not (:func:`failed_checks`)."""
+
+    name: str
+    passed: bool
+    figure: str
+    problem: str = ""
+
+
+def _n(k: int, what: str) -> str:
+    return f"{k} {what}{'' if k == 1 else 's'}"
+
+
+def demo_checks(res: DemoResult) -> list[Check]:
+    """Every check a run of the demo makes, in the report's order, passed or not."""
+    out: list[Check] = []
+
+    def add(name: str, ok: bool, figure: str, problem: str) -> None:
+        out.append(Check(name, bool(ok), figure, "" if ok else problem))
+
     for r in res.runs:
         fa = r.result["false_accommodations"]
-        if r.mode == "nominal" and fa:
-            problems.append(f"{r.name}: {len(fa)} false accommodation(s) on a fault-free run")
+        if r.mode == "nominal":
+            add(f"{r.name}: no false accommodation on a fault-free run", not fa,
+                _n(len(fa), "false accommodation"),
+                f"{r.name}: {len(fa)} false accommodation(s) on a fault-free run")
         if r.mode in ("FM1", "FM2", "FM3", "BP-step") and r.variant != "peer":
             for f in r.result["faults"]:
-                if f["accommodated_s"] is None:
-                    problems.append(f"{r.name}: the {f['sensor']} failure was never accommodated")
-            if fa:
-                problems.append(f"{r.name}: {len(fa)} false accommodation(s)")
+                acc = f["accommodated_s"]
+                add(f"{r.name}: the {f['sensor']} failure is accommodated", acc is not None,
+                    "never" if acc is None else f"after {acc:.2f} s",
+                    f"{r.name}: the {f['sensor']} failure was never accommodated")
+            add(f"{r.name}: no false accommodation", not fa, _n(len(fa), "false accommodation"),
+                f"{r.name}: {len(fa)} false accommodation(s)")
     aged = {r.mode: r for r in res.runs if r.mode in ("aged", "aged-commissioned")}
     if len(aged) == 2:
         n0 = len(aged["aged"].result["false_accommodations"])
         n1 = len(aged["aged-commissioned"].result["false_accommodations"])
-        if n1 > n0:
-            problems.append(f"commissioning on the aged engine gave more false accommodations "
-                            f"({n1}) than deciding from the start ({n0})")
+        add("aged engine: commissioning gives no more false accommodations than deciding at "
+            "once", n1 <= n0, f"{n1} with commissioning, {n0} without",
+            f"commissioning on the aged engine gave more false accommodations "
+            f"({n1}) than deciding from the start ({n0})")
     for variant, by_name in res.sweeps.items():
         for name, sw in by_name.items():
             nom = sw.get("nominal_case")
-            if nom is not None and nom["false_accommodations"]:
-                problems.append(f"sweep {name!r} ({variant}): {len(nom['false_accommodations'])} "
-                                "false accommodation(s) on its nominal run")
+            if nom is not None:
+                k = len(nom["false_accommodations"])
+                add(f"sweep {name!r} ({variant}): no false accommodation on its nominal run",
+                    not k, _n(k, "false accommodation"),
+                    f"sweep {name!r} ({variant}): {k} false accommodation(s) on its nominal run")
             if variant == "ours":
-                wrong = [r for r in sw["cases"] for f in r["faults"]
-                         if f.get("accommodated_s") is not None and not f.get("isolated_correctly")]
-                if wrong:
-                    problems.append(f"sweep {name!r} (ours): {len(wrong)} case(s) where another "
-                                    "sensor was accommodated too")
+                det = [f for r in sw["cases"] for f in r["faults"]
+                       if f.get("accommodated_s") is not None]
+                wrong = [f for f in det if not f.get("isolated_correctly")]
+                add(f"sweep {name!r} (ours): every detected fault isolated to its sensor alone",
+                    not wrong, f"{len(wrong)} of {len(det)} detected cases with another sensor "
+                    "accommodated too",
+                    f"sweep {name!r} (ours): {len(wrong)} case(s) where another "
+                    "sensor was accommodated too")
     for name, v in res.cycle_validation.items():
         run = next((r for r in res.runs if r.name == name), None)
         # our accommodated runs must still be valid test cycles (seed Table 37's criterion)
-        if (run is not None and run.variant == "ours" and run.mode != "BP-step-noacc"
-                and not v.passed):
-            problems.append(f"{name}: outside the 40 CFR 1065.514 limits ({', '.join(v.failures)})")
+        if run is not None and run.variant == "ours" and run.mode != "BP-step-noacc":
+            add(f"{name}: a valid test cycle (40 CFR 1065.514)", v.passed,
+                "all limits met" if v.passed else "outside: " + ", ".join(v.failures),
+                f"{name}: outside the 40 CFR 1065.514 limits ({', '.join(v.failures)})")
     stats = repeat_statistics(res)
     if "baseline" in stats:
         for r in res.repeats.get("sfdia", []):
-            out = [q for q, col in REPEAT_QUANTITIES.items()
+            bad = [q for q, col in REPEAT_QUANTITIES.items()
                    if not stats["baseline"][q].within(r[col])]
-            if out:
-                problems.append(f"fault-free run with sfdia in the loop (noise seed "
-                                f"{r['noise_seed']}): {', '.join(out)} outside the baseline "
-                                "runs' E178 limits")
+            add(f"fault-free run with sfdia in the loop (noise seed {r['noise_seed']}): inside "
+                "the E178 limits of the runs without sfdia", not bad,
+                "every quantity inside" if not bad else "outside: " + ", ".join(bad),
+                f"fault-free run with sfdia in the loop (noise seed "
+                f"{r['noise_seed']}): {', '.join(bad)} outside the baseline "
+                "runs' E178 limits")
     noacc = [r for r in res.runs if r.mode == "BP-step-noacc"]
     acc = [r for r in res.runs if r.mode == "BP-step"]
     if noacc and acc:
         a = acc[0].result["engine"]
         b = noacc[0].result["engine"]
         worse = any((b.get(k) or 0) > (a.get(k) or math.inf) for k in ("power_rms_pct", "nox_rms_pct"))
-        if not worse:
-            problems.append("the run without accommodation did not deviate more from the baseline "
-                            "than the accommodated one")
-    return problems
+        fig = ", ".join(f"{lab} RMS {_fmt(b.get(k))} % without vs. {_fmt(a.get(k))} % with"
+                        for k, lab in (("power_rms_pct", "power"), ("nox_rms_pct", "NOx")))
+        add("BP step: the engine deviates more from the baseline without accommodation than "
+            "with it", worse, fig,
+            "the run without accommodation did not deviate more from the baseline "
+            "than the accommodated one")
+    return out
+
+
+def _fmt(v: Any) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.2f}"
+
+
+def failed_checks(res: DemoResult) -> list[str]:
+    """What a run of the demo must show; an empty list means every check passed."""
+    return [c.problem for c in demo_checks(res) if not c.passed]

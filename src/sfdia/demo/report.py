@@ -23,7 +23,7 @@ from sfdia.demo.experiment import (
     REPEAT_QUANTITIES,
     VARIANTS,
     DemoResult,
-    failed_checks,
+    demo_checks,
     fleet_targets,
     repeat_statistics,
     summary_rows,
@@ -71,31 +71,64 @@ def _engine_figure(res: DemoResult, path: Path) -> Path | None:
     series = [("BP", "BP read by the EMS [kPa]"), ("torque_nm", "torque [N·m]"),
               ("power_kw", "power [kW]"), ("nox_gps", "NOx proxy [g/s]")]
     t = base.t
-    sel = (t >= t0 - 30) & (t <= t0 + 150)
+    a, b = engine_window(t, base.array(["power_kw"])[:, 0], t0)
+    sel = (t >= a) & (t <= b)
+    # the baseline is drawn last, dashed and black, so the accommodated run (which follows it
+    # closely) cannot hide it
     for ax, (col, label) in zip(axes, series, strict=True):
         if col == "BP":
-            ax.plot(t[sel], base.array(["BP"])[sel, 0], color="0.4", lw=1.2, label="baseline (no failure)")
             na = runs["BP-step-noacc"]
             ax.plot(na.trace.t[sel], na.trace.V[sel, 1], color="#d62728", lw=1.0,
                     label="BP step, no accommodation")
             ac = runs["BP-step"]
-            ax.plot(ac.trace.t[sel], ac.trace.V[sel, 1], color="#2ca02c", lw=1.0,
+            ax.plot(ac.trace.t[sel], ac.trace.V[sel, 1], color="#2ca02c", lw=1.6,
                     label="BP step, accommodated (ours)")
+            ax.plot(t[sel], base.array(["BP"])[sel, 0], color="k", lw=1.0, ls="--", zorder=5,
+                    label="baseline (no failure)")
         else:
-            ax.plot(t[sel], base.array([col])[sel, 0], color="0.4", lw=1.2, label="baseline")
             for mode, colr, lab in (("BP-step-noacc", "#d62728", "no accommodation"),
                                     ("BP-step", "#2ca02c", "accommodated")):
                 tab = runs[mode].table
-                ax.plot(tab.t[sel], tab.array([col])[sel, 0], color=colr, lw=0.9, label=lab)
-        ax.axvline(t0, color="k", ls=":", lw=1)
+                ax.plot(tab.t[sel], tab.array([col])[sel, 0], color=colr,
+                        lw=1.6 if mode == "BP-step" else 0.9, label=lab)
+            ax.plot(t[sel], base.array([col])[sel, 0], color="k", lw=1.0, ls="--", zorder=5,
+                    label="baseline")
+        if a <= t0 <= b:
+            ax.axvline(t0, color="k", ls=":", lw=1)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=8)
-    axes[-1].set_xlabel("time [s] (hot WHTC; BP step of H = 107.085 kPa at 200 s)")
+    axes[-1].set_xlabel(f"time [s] (hot WHTC; BP step of H = 107.085 kPa from {t0:g} s, latched "
+                        f"for the rest of the cycle; shown: the {b - a:g} s window of the highest "
+                        "mean baseline power after the step)")
     fig.suptitle("Engine with a failed boost-pressure sensor: without and with accommodation")
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     return path
+
+
+#: length of the engine figure's window (s)
+ENGINE_WINDOW_S = 180.0
+
+
+def engine_window(t: np.ndarray, power: np.ndarray, onset: float,
+                  length: float = ENGINE_WINDOW_S) -> tuple[float, float]:
+    """The window [a, a + length] of the engine figure: from 30 s before the onset on, the one
+    with the highest mean baseline power (a window with load, where the failure matters; an
+    idle stretch would show three identical lines). The whole run when it is shorter."""
+    t = np.asarray(t, dtype=float)
+    p = np.nan_to_num(np.asarray(power, dtype=float))
+    lo = max(float(t[0]), onset - 30.0)
+    if float(t[-1]) - lo <= length:
+        return lo, float(t[-1])
+    dt = float(np.median(np.diff(t)))
+    w = max(1, round(length / dt))
+    c = np.concatenate(([0.0], np.cumsum(p)))
+    starts = np.flatnonzero((t >= lo - 1e-9) & (t + length <= t[-1] + 1e-9))
+    starts = starts[starts + w <= len(p)]
+    means = (c[starts + w] - c[starts]) / w
+    k = int(starts[int(np.argmax(means))])
+    return float(t[k]), float(t[k]) + length
 
 
 def _figures(res: DemoResult, fig_dir: Path) -> list[tuple[str, Path]]:
@@ -379,7 +412,9 @@ def _aged_section(res: DemoResult) -> str:
             "worn), closed loop, no fault: deciding from the end of the warm-up, and with "
             "commissioning (the first seconds after the warm-up declared healthy, then each "
             "estimate re-calibrated to this engine; docs/scheme.md). Check: commissioning never "
-            "gives more false accommodations than deciding at once.\n\n"
+            "gives more false accommodations than deciding at once. The correction G ← a + b·G "
+            "re-maps the residual bank's estimate G with the offset a and gain b fitted over "
+            "the stretch (the approximation bank's A gets its own a, b).\n\n"
             + _table(["run", "false accommodations", "where", "commissioning correction"], rows)
             + notes)
 
@@ -730,16 +765,101 @@ def _verdict(res: DemoResult) -> str:
                 f"paper {r['seed_paper_rms']:.2f} %")
     lines.append("Matched or beaten:\n\n" + ("\n".join(f"- {b}" for b in better) or "- nothing"))
     lines.append("Not matched (said plainly):\n\n" + ("\n".join(f"- {w}" for w in worse) or "- nothing"))
-    problems = failed_checks(res)
-    lines.append("Checks of this run: " + ("all passed." if not problems else
-                                            "\n\n" + "\n".join(f"- FAILED: {p}" for p in problems)))
     lines.append("The seed's numbers come from a real MP7-355E engine on the FTP cycle; ours from "
                  "the built-in engine model on the WHTC. Compare the shape of the results, not the "
                  "last decimal.")
     return "\n\n".join(lines)
 
 
-def _header(res: DemoResult) -> str:
+def _checks_section(res: DemoResult) -> str:
+    """Every check of the run with ✓ / ✗ and the figure it rests on (``sfdia demo`` exits 1 when
+    one fails)."""
+    checks = demo_checks(res)
+    n_bad = sum(not c.passed for c in checks)
+    head = (f"{len(checks)} checks, all passed." if not n_bad else
+            f"{len(checks)} checks, **{n_bad} FAILED** (`sfdia demo` exits with status 1).")
+    rows = [["✓" if c.passed else "✗ FAILED", c.name, c.figure] for c in checks]
+    return ("## Checks of this run\n\nWhat every run of the demo must show. " + head + "\n\n"
+            + _table(["", "check", "figure"], rows))
+
+
+#: the symbols and terms of the report, defined once (the sections use them as defined here)
+GLOSSARY: tuple[tuple[str, str], ...] = (
+    ("S", "a raw sensor reading, as the sensor delivers it (faults included)"),
+    ("V", "the validated value handed to the engine management system (EMS): S while the "
+          "sensor is healthy, its estimate A while it is accommodated"),
+    ("G", "the residual bank's estimate of a monitored sensor, from the trusted sensors only "
+          "(seed eq. 19)"),
+    ("A", "the approximation bank's estimate of a monitored sensor, from the validated values "
+          "of the other sensors; what replaces a failed sensor (seed eq. 21)"),
+    ("R", "the residual R = S − G; R_fast and R_slow (the filters' *fast* and *slow*) are R "
+          "low-pass filtered with bandwidths ω_fast and ω_slow (rad/s)"),
+    ("T_fast", "threshold on the magnitude of R_fast: above it online learning stops for that "
+               "sensor"),
+    ("T_slow", "threshold on the magnitude of R_slow: above it an accommodation episode "
+               "starts; the smallest step fault the scheme can ever catch"),
+    ("max fast, max slow", "the largest magnitude of R_fast, R_slow on the fault-free "
+                           "validation data (what the thresholds are scaled from)"),
+    ("H", "the failure amplitude of a step, ramp or pulse (the seed's values, in the sensor's "
+          "unit)"),
+    ("E1, E2, λ", "the EMRAN network's growth criteria: a neuron is added when the error "
+                  "exceeds E1 and the input is farther than E2 from every centre; λ sets the "
+                  "new neuron's width (σ = λ·distance)"),
+    ("ridge α", "the regularisation weight of the ridge / polynomial estimator families"),
+    ("episode, latch", "an accommodation episode replaces the sensor by A until R falls below "
+                       "the release threshold; after n_latch episodes or one longer than "
+                       "t_persist the sensor is latched (replaced for good)"),
+    ("FM1, FM2, FM3", "the seed's failure modes: step, ramp (drift) and intermittent pulses"),
+    ("RMS %", "root-mean-square error in % of the sensor's range (seed eq. 26)"),
+    ("commissioning a, b", "the affine correction G ← a + b·G (and A the same) fitted by least "
+                           "squares over the first healthy minutes on an engine"),
+    ("seed paper, seed-style, ours, peer", "numbers quoted from the dissertation; our run of "
+     "the seed's own design; our design; a quadratic ridge regression with our inputs and "
+     "calibration (a static comparison model)"),
+    ("WHTC", "World Harmonized Transient Cycle, the test cycle of the runs"),
+    ("COV, E178, SEE, r²", "coefficient of variation; the ASTM E178 outlier test; standard "
+                           "error of estimate and coefficient of determination of a regression"),
+)
+
+
+def _glossary_section() -> str:
+    return ("## Symbols and terms\n\n" + _table(["symbol", "meaning"],
+                                                [[f"**{k}**", v] for k, v in GLOSSARY]))
+
+
+def slug(title: str, seen: dict[str, int] | None = None) -> str:
+    """The anchor a heading gets (GitHub's rule: lower case, punctuation dropped, spaces to
+    hyphens; a repeated one gets -1, -2, …); the HTML version uses the same ids."""
+    base = re.sub(r"[^\w\- ]", "", title.strip().lower()).replace(" ", "-")
+    if seen is None:
+        return base
+    k = seen.get(base, 0)
+    seen[base] = k + 1
+    return base if k == 0 else f"{base}-{k}"
+
+
+def _toc(md_sections: list[str]) -> str:
+    """The table of contents: a link to every ``##`` section."""
+    seen: dict[str, int] = {}
+    items = []
+    for sec in md_sections:
+        for ln in sec.splitlines():
+            if ln.startswith("## ") or ln.startswith("### "):
+                title = ln.lstrip("#").strip()
+                anchor = slug(title, seen)
+                if ln.startswith("## "):
+                    items.append(f"- [{title}](#{anchor})")
+    return "## Contents\n\n" + "\n".join(items)
+
+
+def reproduce_command(res: DemoResult, out_dir: Path | str) -> str:
+    """The command line that makes this report again (same seed, mode and stages)."""
+    cfg = res.config
+    return " ".join(["sfdia", "demo", "--out", str(out_dir), "--seed", str(cfg.seed),
+                     *(["--quick"] if cfg.quick else []), *(["--fleet"] if cfg.fleet else [])])
+
+
+def _header(res: DemoResult, out_dir: Path | str = "sfdia-demo") -> str:
     cfg = res.config
     st = "\n".join(f"| {s.name} | {s.seconds:.1f} | {'cached' if s.cached else ''} | {s.detail} |"
                    for s in res.stages)
@@ -751,6 +871,9 @@ def _header(res: DemoResult) -> str:
             f"{cfg.val_s / 3600:.2f} h at {cfg.data_rate_hz:g} Hz; test: "
             f"{cfg.test_cycle.upper()}{'' if cfg.test_s is None else f' (first {cfg.test_s:g} s)'}, hot, "
             f"{cfg.ambient_c:g} °C, {cfg.ambient_kpa:g} kPa.\n\n"
+            f"Reproduce it: `{reproduce_command(res, out_dir)}` with sfdia {__version__} (data "
+            "and models are cached, `--cache`; the cache saves time, the seed fixes the "
+            "numbers). "
             "Every number below is computed in this run; numbers marked *seed paper* are quoted "
             "from the dissertation.\n\n| stage | seconds | | |\n|---|---|---|---|\n" + st)
 
@@ -759,14 +882,17 @@ def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     figs = _figures(res, out_dir / "figures")
     sweep_figs = _sweep_figures(res, out_dir / "figures")
-    sections = [_header(res), _verdict(res), _models_section(res), _tuning_section(res),
+    body = [_glossary_section(), _checks_section(res), _verdict(res), _models_section(res),
+            _tuning_section(res),
                 _accommodation_section(res), _rms_section(res),
                 _sensitivity_section(res, sweep_figs, out_dir), _engine_section(res),
                 _cyclestats_section(res), _nominal_section(res), _aged_section(res),
                 _fleet_section(res, out_dir / "figures", out_dir)]
     fig_md = "## Figures\n\n" + "\n\n".join(
         f"### {title}\n\n![{title}](figures/{p.name})" for title, p in figs)
-    md = "\n\n".join([*(x for x in sections if x), fig_md]) + "\n"
+    body = [x for x in body if x] + [fig_md]
+    sections = [_header(res, out_dir), _toc(body), *body]
+    md = "\n\n".join(sections) + "\n"
     md_path = out_dir / "report.md"
     write_text_atomic(md_path, md)
     html_path = out_dir / "report.html"
@@ -790,14 +916,22 @@ def _to_html(md: str, base: Path) -> str:
 
     def inline(s: str) -> str:
         s = html.escape(s)
+        s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
+        s = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", s)
         s = re.sub(r"\*([^*]+)\*", r"<em>\1</em>", s)
+        # links within the report (the table of contents)
+        s = re.sub(r"\[([^\]]+)\]\((#[^)\s]+)\)", r'<a href="\2">\1</a>', s)
         return s
 
+    seen: dict[str, int] = {}
     while i < len(lines):
         ln = lines[i]
         if ln.startswith("#"):
             level = len(ln) - len(ln.lstrip("#"))
-            out.append(f"<h{level}>{inline(ln[level:].strip())}</h{level}>")
+            title = ln[level:].strip()
+            # the same ids as the Markdown anchors (h1 not counted, as in _toc)
+            ident = f' id="{slug(title, seen)}"' if level > 1 else ""
+            out.append(f"<h{level}{ident}>{inline(title)}</h{level}>")
         elif ln.startswith("!["):
             m = re.match(r"!\[(.*)\]\((.*)\)", ln)
             if m:

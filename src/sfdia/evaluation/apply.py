@@ -20,7 +20,7 @@ AE accommodation (sensor i replaced by A_i), LE learning enable.
 * The validated table uses the column names of the live status log of ``sfdia run``
   (:class:`sfdia.realtime.monitor.StatusRecorder`): ``<S>`` the validated value V, ``<S>_meas`` the
   raw reading; per monitored sensor ``_est`` (A), ``_res`` (R), ``_res_fast``, ``_res_slow``,
-  ``_accommodated``, ``_latched`` (0/1), plus ``_threshold`` (the episode threshold in force:
+  ``_accommodated``, ``_latched``, ``_handed_back`` (0/1), plus ``_threshold`` (the episode threshold in force:
   T_slow, or the threshold schedule's / transient allowance's value at that sample) and, for a
   sensor with a J1939 SPN, ``_fmi`` (the FMI its DTC carries while accommodated, empty otherwise);
   then ``learning`` (0/1).
@@ -55,7 +55,7 @@ from sfdia.io.load import grid_runs, on_grid
 from sfdia.io.table import Table
 from sfdia.provenance import jsonable, versions
 from sfdia.scheme import Model, Scheme, SchemeSettings, SchemeTrace
-from sfdia.scheme.trace import concat_traces
+from sfdia.scheme.trace import concat_traces, hand_back_summary
 from sfdia.signals import SensorConfig, SensorSpec
 
 FORMAT = "sfdia-validate/1"
@@ -364,6 +364,8 @@ def validate_table(
     bad = invalid_mask(trace.S, cfg)
     AE = np.asarray(trace.AE, dtype=bool)
     LAT = np.asarray(trace.latched, dtype=bool)
+    HB = (np.zeros_like(LAT) if trace.handed_back is None
+          else np.asarray(trace.handed_back, dtype=bool))
 
     # --- the output table (the status log's names) ---------------------------------------------
     cols: dict[str, np.ndarray] = {}
@@ -379,6 +381,7 @@ def validate_table(
                                   ("res_slow", trace.R_slow[:, i], u),
                                   ("accommodated", AE[:, i].astype(np.float64), "-"),
                                   ("latched", LAT[:, i].astype(np.float64), "-"),
+                                  ("handed_back", HB[:, i].astype(np.float64), "-"),
                                   ("threshold", thr[:, i], u)):
             cols[f"{name}_{suffix}"], units[f"{name}_{suffix}"] = arr, unit
         if spn_cfg[name].spn is not None:
@@ -453,6 +456,8 @@ def validate_table(
         "learning_share": float(np.mean(trace.learning)) if n else 0.0,
         "per_sensor": {s: per_sensor[s] for s in names},
         "episodes": eps,
+        # suspect sensors passed on unreplaced while the inputs were outside the training domain
+        "hand_backs": hand_back_summary(trace.hand_backs()),
         "notes": notes,
     }
     if trace.commissioning is not None:  # settings.commission_s: the corrections and coverage
@@ -549,6 +554,7 @@ def build_summary(files: Sequence[Mapping[str, Any]], *, model_info: Mapping[str
         "failed": [dict(f) for f in failed],
         "accommodated": any(f["accommodated"] for f in files),
         "episodes": sum(len(f["episodes"]) for f in files),
+        "hand_backs": sum(f.get("hand_backs", {}).get("count", 0) for f in files),
         "provenance": {"versions": versions(), "model": dict(model_info) if model_info else None,
                        "settings": settings.to_dict(), "rate_hz": rate_hz, **dict(extra or {})},
     }
@@ -602,6 +608,8 @@ def summary_rows(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
             "samples": f["samples"], "start_s": f["start_s"], "duration_s": f["duration_s"],
             "rate_hz": f["rate_hz"], "time_gaps": f["time_gaps"],
             "episodes": len(f["episodes"]), "accommodated": f["accommodated"],
+            "hand_backs": f.get("hand_backs", {}).get("count"),
+            "hand_back_samples": f.get("hand_backs", {}).get("samples"),
             "latched": any(ps[m].get("latched") for m in f["monitored"]),
             "learning_share": f["learning_share"],
             "dtcs": " ".join(sorted({f"{e['spn']}/{e['fmi']}" for e in f["episodes"]
@@ -631,6 +639,7 @@ def _summary_parquet(doc: Mapping[str, Any], tmp: Path) -> None:
     types = {"file": pa.string(), "vehicle": pa.string(), "output": pa.string(),
              "status": pa.string(), "error": pa.string(), "dtcs": pa.string(),
              "samples": pa.int64(), "time_gaps": pa.int64(), "episodes": pa.int64(),
+             "hand_backs": pa.int64(), "hand_back_samples": pa.int64(),
              "accommodated": pa.bool_(), "latched": pa.bool_()}
     fields = [pa.field(c, types.get(c, pa.int64() if c.endswith("_episodes")
                                     else pa.float64())) for c in cols]

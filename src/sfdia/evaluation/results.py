@@ -22,6 +22,7 @@ from sfdia.evaluation.trace import SchemeTrace
 from sfdia.faults import Fault
 from sfdia.io.atomic import write_text_atomic
 from sfdia.provenance import jsonable, versions
+from sfdia.scheme.trace import hand_back_summary
 
 FORMAT = "sfdia-evaluation/1"
 
@@ -61,6 +62,9 @@ def build_result(
     res: dict[str, Any] = {"format": FORMAT}
     res.update(m)
     res["accommodation"] = bool(accommodation)
+    # beside the contract: suspect sensors handed back to the EMS outside the training domain
+    hb = trace.hand_backs() if hasattr(trace, "hand_backs") else []
+    res["hand_backs"] = hand_back_summary(hb)
     if engine is not None:
         res["engine"] = dict(engine)
     com = getattr(trace, "commissioning", None)

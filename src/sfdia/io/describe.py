@@ -6,7 +6,7 @@ metadata; this module says what goes there.
 * :func:`describe_columns` names sfdia's column conventions for the validated table of
   ``sfdia validate`` and the status log of ``sfdia run``: ``<sensor>`` (the validated value V),
   ``<sensor>_meas`` (the measurement S), ``_est`` (the estimate A), ``_res``/``_res_fast``/
-  ``_res_slow`` (residuals), ``_accommodated``, ``_latched``, ``_threshold``, ``_fmi``,
+  ``_res_slow`` (residuals), ``_accommodated``, ``_latched``, ``_handed_back``, ``_threshold``, ``_fmi``,
   ``_reason``, ``learning``, ``compute_ms``; with the configuration's description and SPN.
 * :func:`channel_info` gives, per channel of a :class:`~sfdia.io.table.Table`, the
   ``description``, ``spn`` and ``source`` writers put in the file: from ``meta["channel_info"]``
@@ -31,7 +31,9 @@ SUFFIXES: dict[str, str] = {
     "res_fast": "fast-filtered residual R_fast",
     "res_slow": "slow-filtered residual R_slow",
     "accommodated": "1 while accommodated (the validated value is the estimate A), else 0",
-    "latched": "1 once the sensor is latched as failed (not handed back), else 0",
+    "latched": "1 once the sensor is latched as failed (for good), else 0",
+    "handed_back": ("1 while the sensor, in an episode or latched, is handed back unreplaced "
+                    "(the inputs are outside the training domain), else 0"),
     "threshold": "threshold the filtered residuals are compared with",
     "fmi": "J1939 FMI of the sensor's active fault code; empty when there is none",
     "reason": ("why the bus value is missing: 0 valid, 1 error indicator, 2 not available, "

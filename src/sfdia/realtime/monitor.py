@@ -417,8 +417,9 @@ class StatusRecorder:
 
     Columns (sfdia's names): ``<sensor>`` validated value V, ``<sensor>_meas`` the held bus value
     S, ``<sensor>_reason`` its :class:`Reason` code; per monitored sensor ``_est`` (A), ``_res``
-    (R), ``_res_fast``, ``_res_slow``, ``_accommodated``, ``_latched``; ``<sensor>_fmi`` the active
-    DTC's FMI (empty when none); ``learning`` and ``compute_ms`` (scheme step + encoding).
+    (R), ``_res_fast``, ``_res_slow``, ``_accommodated``, ``_latched``, ``_handed_back``;
+    ``<sensor>_fmi`` the active DTC's FMI (empty when none); ``learning`` and ``compute_ms``
+    (scheme step + encoding).
 
     Rows fill a block of ``chunk_rows`` NumPy rows. With a ``sink`` (a
     :class:`~sfdia.realtime.statuslog.StatusLogWriter`: ``sink.open(columns, info)``,
@@ -442,7 +443,8 @@ class StatusRecorder:
         for n in core.monitored:
             u = cfg[n].unit
             cols += [(f"{n}_est", u), (f"{n}_res", u), (f"{n}_res_fast", u),
-                     (f"{n}_res_slow", u), (f"{n}_accommodated", "-"), (f"{n}_latched", "-")]
+                     (f"{n}_res_slow", u), (f"{n}_accommodated", "-"), (f"{n}_latched", "-"),
+                     (f"{n}_handed_back", "-")]
         cols += [(f"{s.name}_fmi", "-") for s in cfg.sensors]
         cols += [("learning", "-"), ("compute_ms", "ms")]
         self.columns = cols
@@ -467,10 +469,11 @@ class StatusRecorder:
         row[3:3 + 3 * m:3] = smp.reasons
         j = 1 + 3 * m
         k = st.A.shape[0]
-        blk = row[j:j + 6 * k]
-        blk[0::6], blk[1::6], blk[2::6] = st.A, st.R, st.R_fast
-        blk[3::6], blk[4::6], blk[5::6] = st.R_slow, st.AE, st.latched
-        j += 6 * k
+        blk = row[j:j + 7 * k]
+        blk[0::7], blk[1::7], blk[2::7] = st.A, st.R, st.R_fast
+        blk[3::7], blk[4::7], blk[5::7] = st.R_slow, st.AE, st.latched
+        blk[6::7] = st.handed_back if st.handed_back is not None else 0.0
+        j += 7 * k
         for c, spn in enumerate(self._spn):
             got = active.get(spn) if spn else None
             row[j + c] = got[0] if got is not None else np.nan

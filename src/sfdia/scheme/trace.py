@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,9 +51,10 @@ def hand_back_lines(items: list[HandBack], unit: dict[str, str] | None = None,
              f"{n} sample(s) (the raw reading of a suspect sensor went on unreplaced)"]
     for h in items[:limit]:
         u = f" {unit[h.sensor]}" if unit and h.sensor in unit else ""
+        dev = (f"{h.max_deviation:+.4g}{u}" if h.max_deviation is not None
+               and math.isfinite(h.max_deviation) else "n/a (no estimate)")
         lines.append(f"  {h.sensor}: {h.t_start:.1f}–{h.t_end:.1f} s, {h.samples} samples"
-                     f"{' (latched)' if h.latched else ''}, reading − estimate up to "
-                     f"{h.max_deviation:+.4g}{u}")
+                     f"{' (latched)' if h.latched else ''}, reading − estimate up to {dev}")
     if len(items) > limit:
         lines.append(f"  … and {len(items) - limit} more (see the result file)")
     return lines
