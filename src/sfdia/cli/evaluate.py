@@ -158,7 +158,8 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
     A closed-loop plant scenario also scores the engine against its baseline run and
     validates the run against its reference cycle with the 40 CFR 1065.514 regressions
     (docs/cycle-statistics.md). A scenario with a [sweep] table runs a grid of one-fault cases
-    instead and writes a sweep summary (docs/evaluation.md, "Sweeps")."""
+    instead and writes a sweep summary (docs/evaluation.md, "Sweeps"). Hand-backs outside the
+    training domain are printed and written to the result file (hand_backs)."""
     from sfdia.errors import ConfigError
     from sfdia.evaluation.pipeline import evaluate
     from sfdia.evaluation.results import write_result

@@ -218,7 +218,10 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, e2_min,
             e2_gamma, n_max, passes, jobs, logic, tune, tune_method, scale_on, adapted, own_history,
             hygiene, warmup_inputs, sets, families, select) -> None:
-    """Fit the residual and approximation banks on fault-free DATA files."""
+    """Fit the residual and approximation banks on fault-free DATA files.
+
+    With --tune, a sensor the thresholds leave blind gets a warning line naming it (see
+    `sfdia tune --help`), also noted in the manifest."""
     if adapted and not (tune and tune_method == "ours"):
         raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
                           "it cannot be combined with --no-tune or another method")

@@ -37,7 +37,11 @@ from sfdia.errors import ConfigError
                    "each sensor's track_guard (guarded tracking, docs/fleet-training.md).")
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
             schedule_bins, adapted) -> None:
-    """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it."""
+    """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it.
+
+    A sensor the thresholds leave blind (T_slow at or above H, 50 % of its validation range:
+    predicted step delay "never"; or above 25 % of it) gets a warning line naming it, also
+    noted in the manifest (thresholds.details.detectability)."""
     from sfdia.io.load import load_many
     from sfdia.training import load_model, save_model, tune
 

@@ -200,7 +200,9 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
 
     LOGs: .csv, .parquet, .mf4, .mdf tables or CAN logs (.log candump, .asc, .blf, .trc, bus
     .mf4). Exit status 0; 1 with --fail-on-accommodation when a sensor was accommodated; 2 for
-    bad input (one line naming it).
+    bad input (one line naming it). Hand-backs (a sensor in an episode or latched passed on
+    unreplaced because the inputs left the training domain) are printed per log, counted in
+    the last line and written to the summary (hand_backs) and the table (<M>_handed_back).
     """
     from sfdia.evaluation.apply import (
         SUMMARY_SUFFIXES,
