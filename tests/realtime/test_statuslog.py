@@ -103,3 +103,28 @@ def test_status_log_in_a_missing_directory_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match="--status-log"):
         Runner(Scheme(trained_model()), RunOptions(channel="unused-status",
                                                    status_log=bad / "log.parquet"))
+
+
+def test_status_log_has_the_hand_back_flag_of_each_monitored_sensor():
+    """Each row's ``<M>_handed_back`` is the step's flag (the other columns keep their places)."""
+    from sfdia.realtime.sampler import Sample
+    from sfdia.scheme.runtime import StepStatus
+
+    core = ValidationCore(Scheme(trained_model()), options=CoreOptions(publish=False))
+    rec = StatusRecorder(core)
+    m, k = len(core.config.sensors), len(core.monitored)
+    smp = Sample(0.0, np.arange(m, dtype=float), np.zeros(m, dtype=np.uint8), np.zeros(m))
+    for r in range(3):
+        hb = np.zeros(k, dtype=bool)
+        hb[0] = r == 1
+        lat = np.zeros(k, dtype=bool)
+        lat[0] = r >= 1
+        st = StepStatus(*(np.full(k, 1.0 + r) for _ in range(5)), np.ones(k, dtype=bool),
+                        np.zeros(k, dtype=bool), lat, False, hb)
+        rec.add(0.2 * r, smp, smp.values.copy(), st, {}, 0.001)
+    tab = rec.table()
+    first, other = core.monitored[0], core.monitored[1]
+    np.testing.assert_array_equal(tab.array([f"{first}_handed_back"])[:, 0], [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(tab.array([f"{first}_latched"])[:, 0], [0.0, 1.0, 1.0])
+    np.testing.assert_array_equal(tab.array([f"{other}_handed_back"])[:, 0], [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(tab.array([f"{first}_res_slow"])[:, 0], [1.0, 2.0, 3.0])

@@ -3,7 +3,8 @@
 :func:`live_view` renders a :class:`~sfdia.realtime.run.Runner` at one instant: per sensor the value
 on the bus (S), the validated value (V), for monitored sensors the filtered residuals as fractions
 of their thresholds (|R_fast|/T_fast, |R_slow|/T_slow: above 1 is over), the state (ok,
-accommodated, latched, held, or why the bus value is missing) and the active DTC (SPN/FMI); then
+accommodated, latched, handed back (suspect but passed on: inputs outside the training domain),
+held, or why the bus value is missing) and the active DTC (SPN/FMI); then
 the run's figures: sample latency p50/p99/max against the deadline, overruns, frames in/out,
 decode errors, drops and, in gateway mode, the forwarding latency and fail-open counts.
 :func:`summary_lines` gives the same figures as plain lines for the exit summary and logs.
@@ -51,7 +52,12 @@ def sensor_rows(runner) -> list[dict[str, Any]]:
             i = core.monitored.index(spec.name)
             row["fast"] = abs(float(snap.status.R_fast[i])) / float(th.T_fast[i])
             row["slow"] = abs(float(snap.status.R_slow[i])) / float(th.T_slow[i])
-            if snap.status.latched[i]:
+            hb = snap.status.handed_back
+            if hb is not None and hb[i]:
+                # suspect, but passed on as read: the inputs are outside the training domain
+                row["state"] = ("latched, handed back" if snap.status.latched[i]
+                                else "handed back")
+            elif snap.status.latched[i]:
                 row["state"] = "latched"
             elif snap.status.AE[i]:
                 row["state"] = "accommodated"
@@ -66,7 +72,8 @@ def sensor_rows(runner) -> list[dict[str, Any]]:
     return rows
 
 
-_STYLE = {"ok": "green", "accommodated": "yellow", "latched": "bold red"}
+_STYLE = {"ok": "green", "accommodated": "yellow", "latched": "bold red",
+          "handed back": "bold magenta", "latched, handed back": "bold magenta"}
 
 
 def live_view(runner) -> Group:
