@@ -368,3 +368,30 @@ def test_commissioning_per_log(wd, tmp_path, capsys):
                   str(tmp_path / "o2.parquet"), "--commission-s", "-1"]) == 2
     assert "commission_s: expected" in capsys.readouterr().err
     assert not (tmp_path / "o2.parquet").exists()
+
+
+def test_hand_backs_are_printed_counted_and_in_the_summary(wd, tmp_path, capsys):
+    """FUELP stepped at ONSET; from 400 s SPEED far above its training range: the console
+    lists FUELP's hand-back with its times and samples, the last line counts it, the JSON
+    summary holds the same numbers as the table's FUELP_handed_back column."""
+    step = read_table(wd / "step.csv")
+    names = synthetic_config().names
+    S = step.array(names).copy()
+    S[step.t >= 400.0, names.index("SPEED")] = 2900.0
+    log = tmp_path / "ood.csv"
+    write_table(Table.from_arrays(step.t, dict(zip(names, S.T, strict=True)),
+                                  dict(step.units)), log)
+    out, summ = tmp_path / "ood.validated.parquet", tmp_path / "s.json"
+    assert rc_of(["validate", "--model", str(wd / "model"), str(log), "--out", str(out),
+                  "--summary", str(summ)]) == 0
+    printed = capsys.readouterr().out
+    f = json.loads(summ.read_text())["files"][0]
+    hb = f["hand_backs"]
+    flag = read_table(out).array(["FUELP_handed_back"])[:, 0]
+    assert hb["count"] >= 1 and hb["per_sensor"]["FUELP"]["samples"] == int(flag.sum()) > 0
+    first = hb["list"][0]
+    assert (f"handed back to the EMS outside the training domain: {hb['count']} stretch(es), "
+            f"{hb['samples']} sample(s)") in printed
+    assert f"FUELP: {first['t_start_s']:.1f}–{first['t_end_s']:.1f} s, {first['samples']} samples" \
+        in printed
+    assert f"{hb['count']} hand-back(s) outside the training domain" in printed
