@@ -96,3 +96,46 @@ def test_engine_window_is_the_most_loaded_stretch_after_the_onset():
 def test_reproduce_command_names_seed_and_mode():
     res = _result([])
     assert reproduce_command(res, "out/demo") == "sfdia demo --out out/demo --seed 7 --quick"
+
+
+def test_engine_figure_is_drawn_on_the_loaded_window_with_the_baseline_on_top(tmp_path,
+                                                                              monkeypatch):
+    """Constructed runs: the figure is written, its x range is the most loaded window after the
+    onset, and the baseline is the last (top) line of every panel, dashed."""
+    from types import SimpleNamespace
+
+    from sfdia.demo.report import _engine_figure
+    from sfdia.io.table import Table
+
+    t = np.arange(0.0, 1200.0, 1.0)
+    power = np.where((t >= 800) & (t < 900), 150.0, 5.0)
+    cols = {"BP": 100.0 + power, "torque_nm": 10 * power, "power_kw": power, "nox_gps": power / 50}
+    base = Table.from_arrays(t, cols, {k: "-" for k in cols})
+    V = np.column_stack([np.zeros_like(t), cols["BP"], np.zeros_like(t)])
+
+    def run(mode, shift):
+        tab = Table.from_arrays(t, {k: v + shift for k, v in cols.items()}, {k: "-" for k in cols})
+        return RunRecord(mode, "ours", mode, "BP", {}, SimpleNamespace(t=t, V=V + shift), None,
+                         tab)
+
+    res = _result([run("BP-step", 1.0), run("BP-step-noacc", 30.0)])
+    res.baseline = base
+    captured = {}
+    import matplotlib.figure
+
+    orig = matplotlib.figure.Figure.savefig
+
+    def keep(self, *a, **k):
+        captured["fig"] = self
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    path = _engine_figure(res, tmp_path / "engine.png")
+    assert path is not None and path.stat().st_size > 10_000
+    axes = captured["fig"].axes
+    lo, hi = axes[0].get_xlim()
+    a, b = engine_window(t, power, 200.0)
+    assert a <= 800.0 and b >= 899.0 and lo <= a + 10 and hi >= b - 10
+    for ax in axes:
+        top = ax.get_lines()[-1]
+        assert top.get_linestyle() == "--" and top.get_label().startswith("baseline")
