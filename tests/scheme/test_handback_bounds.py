@@ -55,6 +55,11 @@ def test_hand_backs_are_flagged_counted_and_listed(const_model):
     lines = hand_back_lines(tr.hand_backs(), {"M1": "kPa"})
     assert "1 stretch(es), 100 sample(s)" in lines[0] and "M1: 30.0–39.9 s" in lines[1]
     assert "+100 kPa" in lines[1]
+    # the result file of `sfdia evaluate` carries the same, beside the contract's fields
+    from sfdia.evaluation.results import build_result, dumps
+
+    res = build_result(tr, [], None)
+    assert res["hand_backs"] == summ and '"hand_backs"' in dumps(res)
     # streaming gives the same flags
     sc = Scheme(const_model, st)
     flags = np.array([sc.step(S[r], r / 10.0)[1].handed_back for r in range(600)])
