@@ -785,6 +785,10 @@ def _checks_section(res: DemoResult) -> str:
 
 #: the symbols and terms of the report, defined once (the sections use them as defined here)
 GLOSSARY: tuple[tuple[str, str], ...] = (
+    ("BP, CT, FP", "the monitored sensors (`hdde9`): absolute boost pressure, engine coolant "
+                   "temperature, fuel delivery pressure; the trusted inputs are AT (inlet air "
+                   "temperature), OP and OT (oil pressure and temperature), BT (boost "
+                   "temperature), RPM (engine speed) and VTS (turbocharger speed)"),
     ("S", "a raw sensor reading, as the sensor delivers it (faults included)"),
     ("V", "the validated value handed to the engine management system (EMS): S while the "
           "sensor is healthy, its estimate A while it is accommodated"),
@@ -817,6 +821,8 @@ GLOSSARY: tuple[tuple[str, str], ...] = (
      "the seed's own design; our design; a quadratic ridge regression with our inputs and "
      "calibration (a static comparison model)"),
     ("WHTC", "World Harmonized Transient Cycle, the test cycle of the runs"),
+    ("NOx, CO, HC proxy; BSFC", "the built-in engine's emission estimates (not certification "
+                                "values) and its brake-specific fuel consumption"),
     ("COV, E178, SEE, r²", "coefficient of variation; the ASTM E178 outlier test; standard "
                            "error of estimate and coefficient of determination of a regression"),
 )
