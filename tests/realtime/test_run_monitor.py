@@ -336,3 +336,30 @@ def test_a_receive_that_keeps_failing_ends_the_run_with_the_reason():
     assert any("receive on the bus side failing for" in p for p in s.problems)
     assert s.counters["receive_errors"] >= 2
     assert s.steps > 0 and s.bus_s < 19.0  # ended early, with its summary
+
+
+def test_summary_counts_hand_backs_and_the_live_view_names_them(bp_step):
+    """No hand-back in the BP-step run: no line; a summary with 12 hand-back samples says so.
+    A handed-back latched sensor shows as such in the live view, not as plain 'latched'."""
+    import dataclasses
+
+    from sfdia.realtime.status import sensor_rows, summary_lines
+
+    s = bp_step.summary
+    assert "hand_back_samples" not in s.counters
+    assert not any("handed back" in ln for ln in summary_lines(s))
+    s2 = dataclasses.replace(s, counters={**s.counters, "hand_back_samples": 12})
+    assert any(ln.startswith("handed back outside the training domain: 12 sample(s)")
+               for ln in summary_lines(s2))
+    core = bp_step.runner.core
+    snap = core.snapshot
+    hb = np.zeros(len(core.monitored), dtype=bool)
+    hb[core.monitored.index("BP")] = True
+    lat = hb.copy()
+    st = dataclasses.replace(snap.status, handed_back=hb, latched=lat)
+    core.snapshot = dataclasses.replace(snap, status=st)
+    try:
+        rows = {r["sensor"]: r for r in sensor_rows(bp_step.runner)}
+    finally:
+        core.snapshot = snap
+    assert rows["BP"]["state"] == "latched, handed back"

@@ -144,6 +144,8 @@ class ValidationCore:
         self.t_last: float | None = None
         self.steps = 0
         self.waiting_samples = 0  # samples before every sensor had data
+        #: samples with a suspect sensor handed back (inputs outside the training domain)
+        self.hand_back_samples = 0
         self.snapshot: Snapshot | None = None
         self.dtc_events: list[tuple[float, str, int, int, str]] = []  # (t, on/off, SPN, FMI, why)
         self.service_events: list[tuple[float, int, str]] = []  # (t, requester, what): DM3, DM11
@@ -326,6 +328,8 @@ class ValidationCore:
             self.t_start = tau
         V, st = self.scheme.step(smp.values, tau - self.t_start)
         self.steps += 1
+        if st.handed_back is not None and st.handed_back.any():
+            self.hand_back_samples += 1
         self._update_dtcs(tau, smp, st)
         dtcs = tuple(sorted((spn, f) for spn, (f, _) in self._active.items()))
         self.dm1.set_active(dtcs)

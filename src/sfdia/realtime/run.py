@@ -692,6 +692,8 @@ class Runner:
                              "rewrite_errors": rw.errors, "forward_overruns":
                              self.forward_latency.overruns, "max_backlog": self.max_backlog})
         counters["receive_errors"] = self.recv_errors
+        if c.hand_back_samples:
+            counters["hand_back_samples"] = c.hand_back_samples
         echoes = sum(getattr(b, "echoes", 0) for b in {id(self.bus): self.bus,
                                                         id(self.out_bus): self.out_bus}.values()
                      if b is not None)

@@ -125,6 +125,10 @@ def summary_lines(s, short: bool = False) -> list[str]:
     if "rewritten" in c:
         out.append(f"rewritten {c['rewritten']}  passed unchanged (fail-open) "
                    f"{c['passthrough_failopen']}  rewrite errors {c['rewrite_errors']}")
+    if c.get("hand_back_samples"):
+        out.append(f"handed back outside the training domain: {c['hand_back_samples']} "
+                   "sample(s) with a suspect sensor passed on unreplaced (status log: "
+                   "<M>_handed_back)")
     for t, who, what in getattr(s, "service_events", None) or []:
         out.append(f"service request from {who:#04x} at {t - (s.t0 or 0.0):.1f} s: {what}")
     adr = getattr(s, "address", None)
