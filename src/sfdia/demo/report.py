@@ -99,8 +99,8 @@ def _engine_figure(res: DemoResult, path: Path) -> Path | None:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=8)
     axes[-1].set_xlabel(f"time [s] (hot WHTC; BP step of H = 107.085 kPa from {t0:g} s to the end "
-                        f"of the cycle; shown: the {b - a:g} s window with the highest mean "
-                        "baseline power from 30 s before the step on)")
+                        f"of the cycle)\nshown: the {b - a:g} s window with the highest mean "
+                        "baseline power from 30 s before the step on")
     fig.suptitle("Engine with a failed boost-pressure sensor: without and with accommodation")
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
