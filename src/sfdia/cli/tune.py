@@ -8,7 +8,7 @@ import click
 from rich.table import Table as RichTable
 
 from sfdia.cli.common import console, parse_factors
-from sfdia.cli.train import tune_summary_table
+from sfdia.cli.train import tune_summary_table, warn_detectability
 from sfdia.errors import ConfigError
 
 
@@ -37,7 +37,11 @@ from sfdia.errors import ConfigError
                    "each sensor's track_guard (guarded tracking, docs/fleet-training.md).")
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
             schedule_bins, adapted) -> None:
-    """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it."""
+    """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it.
+
+    A sensor the thresholds leave blind (T_slow at or above H, 50 % of its validation range:
+    predicted step delay "never"; or above 25 % of it) gets a warning line naming it, also
+    noted in the manifest (thresholds.details.detectability)."""
     from sfdia.io.load import load_many
     from sfdia.training import load_model, save_model, tune
 
@@ -71,13 +75,16 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     if adapted:
         model.settings = res.guarded_settings(model.settings)
         console.print(guard_table(res.rows))
-    save_model(model, model_dir)
     console.print(tune_summary_table(res.rows, method))
+    found = warn_detectability(model.thresholds, res.rows, res.tradeoff)
+    save_model(model, model_dir)
     if res.thresholds.schedule:
         console.print(schedule_table(res.rows))
     if res.tradeoff:
         console.print(tradeoff_table(res.tradeoff))
-    console.print(f"thresholds written to {model_dir}")
+    console.print(f"thresholds written to {model_dir}"
+                  + (f" (with {len(found)} detectability warning(s), noted in the manifest)"
+                     if found else ""))
 
 
 def guard_table(rows: list[dict]) -> RichTable:

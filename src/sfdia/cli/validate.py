@@ -200,7 +200,9 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
 
     LOGs: .csv, .parquet, .mf4, .mdf tables or CAN logs (.log candump, .asc, .blf, .trc, bus
     .mf4). Exit status 0; 1 with --fail-on-accommodation when a sensor was accommodated; 2 for
-    bad input (one line naming it).
+    bad input (one line naming it). Hand-backs (a sensor in an episode or latched passed on
+    unreplaced because the inputs left the training domain) are printed per log, counted in
+    the last line and written to the summary (hand_backs) and the table (<M>_handed_back).
     """
     from sfdia.evaluation.apply import (
         SUMMARY_SUFFIXES,
@@ -341,6 +343,8 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
                       + (f" ({len(resumed)} kept from a previous run)" if resume else "")
                       + f", {doc['episodes']} accommodation "
                       f"episode(s), {n_acc} log(s) with an accommodated sensor"
+                      + (f", {doc['hand_backs']} hand-back(s) outside the training domain"
+                         if doc.get("hand_backs") else "")
                       + (f"; summary written to {', '.join(map(str, summary_paths))}"
                          if summary_paths else ""))
     if failed:
@@ -360,6 +364,14 @@ def _print_file(s: dict[str, Any], hygiene: bool, resumed: bool = False) -> None
         console.print(tab)
     for n in s["notes"]:
         console.print(f"  note: {n}", markup=False, highlight=False)
+    hb = s.get("hand_backs") or {}
+    if hb.get("count"):
+        from sfdia.scheme.trace import HandBack, hand_back_lines
+
+        items = [HandBack(h["sensor"], h["t_start_s"], h["t_end_s"], h["samples"], h["latched"],
+                          h["max_deviation"]) for h in hb["list"]]
+        for line in hand_back_lines(items):
+            console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
     com = s.get("commissioning")
     if com:
         for line in commissioning_lines(com):
