@@ -214,10 +214,13 @@ n0 = len(KN.scheme_step.signatures)
 r = Runner(Scheme(load_model({str(model_dir)!r})), RunOptions(channel=ch, duration_s=3.0,
            idle_advance_s=None, warm_up={warm}, address_claim=False))
 eng = can.Bus(interface='virtual', channel=ch, preserve_timestamps=True)
+# the engine made before the loop opens: a runner that hears nothing for duration_s of wall time
+# ends, and building the simulator (its compiled code) can take that long on a loaded machine
+sim = EngineSimulator('steady', 20.0, seed=3, ambient_kpa=101.3, duration_s=4.0)
+bus_engine = EngineBus(sim, eng, speed=None, t0=1.7e9, claim_name=None)
 r.start()
 n1 = len(KN.scheme_step.signatures)
-sim = EngineSimulator('steady', 20.0, seed=3, ambient_kpa=101.3, duration_s=4.0)
-EngineBus(sim, eng, speed=None, t0=1.7e9, claim_name=None).run()
+bus_engine.run()
 s = r.run()
 eng.shutdown()
 print(json.dumps([n0, n1, len(KN.scheme_step.signatures), s.steps]))
