@@ -183,3 +183,23 @@ def commissioning_lines(com: dict, what: str = "") -> list[str]:
            if v.get("outside_share") else "")
         for n, v in com["sensors"].items())
     return [f"{head}, applied): {corr}"] + [f"  warning: {w}" for w in com.get("warnings", [])]
+
+
+def install_stop_signals(runner) -> dict:
+    """SIGINT / SIGTERM end a live run cleanly (``runner.stop()``; a second Ctrl-C interrupts at
+    once). Returns the previous handlers, to restore; nothing outside the main thread."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    old = {}
+
+    def handler(signum, frame):
+        if runner.stop_event.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        runner.stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old[sig] = signal.signal(sig, handler)
+    return old

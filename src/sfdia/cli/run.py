@@ -17,11 +17,11 @@ trip in this process. See ``docs/obd-live.md``.
 from __future__ import annotations
 
 import signal
-import threading
 from pathlib import Path
 
 import click
 
+from sfdia.cli.common import install_stop_signals
 from sfdia.errors import ConfigError
 
 
@@ -35,22 +35,6 @@ def _number(opt: str, text: str | None, bits: int) -> int | None:
     if not 0 <= v < (1 << bits):
         raise ConfigError(f"{opt}: expected a number 0..{(1 << bits) - 1}, got {text!r}")
     return v
-
-
-def _install_signals(runner) -> dict:
-    """SIGINT / SIGTERM end the run cleanly (a second Ctrl-C interrupts at once)."""
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-    old = {}
-
-    def handler(signum, frame):
-        if runner.stop_event.is_set() and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        runner.stop()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        old[sig] = signal.signal(sig, handler)
-    return old
 
 
 def _refuse_obd_model(config) -> None:
@@ -194,7 +178,7 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
     runner = Runner(scheme, opts)
     mode = (f"gateway {interface}:{channel} <-> {opts.out_interface or interface}:{out_channel}"
             if out_channel else f"monitor {interface}:{channel}")
-    old = _install_signals(runner)
+    old = install_stop_signals(runner)
     live = not no_live and not quiet() and console.is_terminal
     try:
         runner.start()

@@ -9,9 +9,9 @@ cars) through ``can-isotp``, or an ELM327 adapter (``--elm327 PORT``) through py
 from __future__ import annotations
 
 import signal
-import threading
 from pathlib import Path
 
+from sfdia.cli.common import install_stop_signals
 from sfdia.errors import ConfigError
 
 
@@ -84,7 +84,7 @@ def run_obd(*, model_dir: str, interface: str, channel: str, bitrate: int | None
                 raise ConfigError(virtual_alone_message(channel))
             link = CanObdLink(bus)
         runner = ObdRunner(scheme, link, opts, own_link=True)
-        stop_old = _signals(runner)
+        stop_old = install_stop_signals(runner)
         try:
             runner.start()
             what = link.name + (f" on {interface}:{channel}" if elm_port is None else "")
@@ -123,18 +123,3 @@ def run_obd(*, model_dir: str, interface: str, channel: str, bitrate: int | None
             console.print(line, markup=False, highlight=False, soft_wrap=True)
     if runner.fatal:
         raise ConfigError(runner.fatal)
-
-
-def _signals(runner) -> dict:
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-    old = {}
-
-    def handler(signum, frame):
-        if runner.stop_event.is_set() and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        runner.stop()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        old[sig] = signal.signal(sig, handler)
-    return old
