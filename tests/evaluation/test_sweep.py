@@ -378,9 +378,54 @@ def test_a_case_is_the_scenario_run_on_its_own(rec, small):
     scn = scenario_from_dict({"data": {"file": str(rec.file), "rate_hz": RATE},
                               "fault": [case.fault.to_dict()]}, "one.toml")
     ref = evaluate(rec.model, scn, until_s=case.until_s).result
+    # the sweep adds the nominal baseline of the replacement (checked below) and nothing else
+    got = {**got, "faults": [{k: v for k, v in f.items() if k != "rms_pct_nominal_same_samples"}
+                             for f in got["faults"]]}
     for k in ("faults", "false_accommodations", "false_learning_stops", "samples",
               "isolation_matrix"):
         assert got[k] == ref[k], k
+
+
+def test_the_nominal_baseline_is_the_estimate_on_the_same_samples(rec, small):
+    """Each accommodated case carries the replacement's RMS % without the fault, on its own
+    accommodated samples: recomputed here from a fresh nominal run and a fresh run of the case."""
+    from sfdia.evaluation.pipeline import evaluate
+    from sfdia.evaluation.sweep import accommodated_mask
+    from sfdia.nets.accuracy import rms_pct
+
+    scn0 = scenario_from_dict({"data": {"file": str(rec.file), "rate_hz": RATE}}, "nom.toml")
+    nom = evaluate(rec.model, scn0)
+    names, mon = rec.model.config.names, list(rec.model.monitored)
+    checked = 0
+    for case, res in zip(small.cases, small.results, strict=True):
+        fm = res["faults"][0]
+        if fm["rms_pct_accommodated"] is None:
+            assert "rms_pct_nominal_same_samples" not in fm
+            continue
+        scn = scenario_from_dict({"data": {"file": str(rec.file), "rate_hz": RATE},
+                                  "fault": [case.fault.to_dict()]}, "one.toml")
+        ev = evaluate(rec.model, scn, until_s=case.until_s)
+        t = np.asarray(ev.trace.t)
+        w0, w1 = fm["window_s"]
+        AE = np.asarray(ev.trace.AE, dtype=bool)[:, mon.index(case.sensor)]
+        sel = AE & (t >= w0) & (t <= w1)
+        # the mask rebuilt from the result is the run's own
+        assert np.array_equal(accommodated_mask(t, fm), sel)
+        y = ev.truth[:, names.index(case.sensor)]
+        a = np.asarray(nom.trace.A)[: len(t), mon.index(case.sensor)]
+        want = rms_pct(y[sel], a[sel], span=float(np.nanmax(y) - np.nanmin(y)))
+        assert fm["rms_pct_nominal_same_samples"] == pytest.approx(want, rel=1e-12)
+        checked += 1
+    assert checked >= 8
+    cells = {(c["sensor"], c["mode"], c["amplitude"], c["sign"]): c for c in small.cells}
+    big = cells["PRES", "step", 50.0, 1]
+    ratios = [r["faults"][0]["rms_pct_accommodated"] / r["faults"][0]["rms_pct_nominal_same_samples"]
+              for r in small.results if r["sweep_case"]["sensor"] == "PRES"
+              and r["sweep_case"]["mode"] == "step" and r["sweep_case"]["amplitude"] == 50.0
+              and r["sweep_case"]["sign"] == 1]
+    assert big["rms_ratio_median"] == pytest.approx(float(np.median(ratios)))
+    # a residual-bank-free replacement of a step: the failure hardly spoils the estimate
+    assert 0.5 < big["rms_ratio_median"] < 2.0
 
 
 def test_threads_give_the_same_results_as_one(rec, small):
@@ -388,8 +433,12 @@ def test_threads_give_the_same_results_as_one(rec, small):
                                                    "nominal": False}), workers=1)
     mine = [x for x in small.results if x["sweep_case"]["sensor"] == "FUELP"]
     assert len(one.results) == len(mine) and one.nominal is None
+    def bare(fs):  # without a nominal case there is no baseline of the replacement
+        return [{k: v for k, v in f.items() if k != "rms_pct_nominal_same_samples"} for f in fs]
+
     for a, b in zip(one.results, mine, strict=True):
-        assert a["faults"] == b["faults"]
+        assert "rms_pct_nominal_same_samples" not in a["faults"][0]
+        assert a["faults"] == bare(b["faults"])
         assert a["false_accommodations"] == b["false_accommodations"]
 
 

@@ -54,7 +54,7 @@ def cell_table(doc: dict) -> RichTable:
     tab = RichTable(title="Sweep cells" + (f" (detected = accommodated within {bound:g} s)"
                                            if bound else ""))
     for col in ("sensor", "mode", "× T_slow", "% range", "sign", "detected", "median delay s",
-                "max delay s", "isolated right", "RMS % acc.", "false acc."):
+                "max delay s", "isolated right", "RMS % acc.", "× nominal", "false acc."):
         tab.add_column(col, justify="left" if col in ("sensor", "mode") else "right")
 
     def f(v, fmt="{:.2f}"):
@@ -66,7 +66,7 @@ def cell_table(doc: dict) -> RichTable:
                     f(c["amplitude_pct_range"], "{:.3g}"), sign,
                     f"{c['detected']}/{c['cases']}", f(c["delay_median_s"]), f(c["delay_max_s"]),
                     f"{c['isolated_correctly']}/{c['cases']}", f(c["rms_pct_median"]),
-                    str(c["false_accommodations"]))
+                    f(c.get("rms_ratio_median")), str(c["false_accommodations"]))
     return tab
 
 

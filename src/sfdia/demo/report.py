@@ -344,11 +344,15 @@ def _sensitivity_section(res: DemoResult, figs: dict[tuple[str, str], list[Path]
                 crow.append([v, c["sensor"], c["mode"], _cell_amp(c), _sign(c.get("sign")),
                              f"{c['detected']}/{c['cases']}", c.get("delay_median_s"),
                              c.get("delay_max_s"), f"{c['isolated_correctly']}/{c['cases']}",
-                             c.get("rms_pct_median")])
+                             c.get("rms_pct_median"), c.get("rms_ratio_median")])
         parts.append("Per cell: detection share, delays (s), isolated to the right sensor "
-                     "alone, median RMS % of the validated signal while accommodated:\n\n"
+                     "alone, median RMS % of the validated signal while accommodated (seed "
+                     "eq. 26, normalised by the run's range of the true signal), and its median "
+                     "ratio to the RMS % of the same estimate on the same samples of the nominal "
+                     "run (× nominal: 1 when the failure does not spoil the replacement):\n\n"
                      + _table(["model", "sensor", "mode", "amplitude", "sign", "detected",
-                               "median delay", "max delay", "isolated right", "RMS %"], crow))
+                               "median delay", "max delay", "isolated right", "RMS %",
+                               "× nominal"], crow))
         for v in variants:
             for p in figs.get((v, name), []):
                 parts.append(f"![{name}, {v}: {p.stem}]({p.relative_to(base).as_posix()})")

@@ -46,6 +46,7 @@ import numpy as np
 
 from sfdia.errors import ConfigError, DataError, ModelError
 from sfdia.evaluation.pipeline import evaluate, scenario_data
+from sfdia.nets.accuracy import rms_pct
 from sfdia.evaluation.sweep_spec import (
     NO_AMPLITUDE_MODES,
     SWEEP_KEYS,
@@ -67,6 +68,7 @@ CELL_FIELDS = (
     "sensor", "mode", "amplitude_T_slow", "amplitude_pct_range", "amplitude_units", "sign",
     "cases", "accommodated", "detected", "detection_share", "delay_median_s", "delay_max_s",
     "isolated_correctly", "isolated_correctly_share", "rms_pct_median", "false_accommodations",
+    "rms_pct_nominal_median", "rms_ratio_median",
 )
 #: Default number of worker threads for batch replays (more rarely pays on a laptop).
 MAX_WORKERS = 8
@@ -202,8 +204,10 @@ def cell_table(results: Sequence[Mapping[str, Any]], *, max_delay_s: float | Non
     A case is *detected* when its fault was accommodated in its window, within ``max_delay_s``
     of the onset if given. ``detection_share`` = detected / cases; ``delay_median_s`` and
     ``delay_max_s`` over the accommodated cases; ``isolated_correctly_share`` = cases isolated
-    correctly / cases; ``rms_pct_median`` the median RMS % while accommodated; and
-    ``false_accommodations`` the false accommodations starting at or after the onset (the
+    correctly / cases; ``rms_pct_median`` the median RMS % while accommodated;
+    ``rms_pct_nominal_median`` the median RMS % of the same estimate on the same samples of the
+    nominal case (:func:`add_nominal_baseline`) and ``rms_ratio_median`` the median of the
+    per-case ratios of the two (None without a nominal case); and ``false_accommodations`` the false accommodations starting at or after the onset (the
     wrong sensor isolated, or a false alarm after the window; before the onset a case is the
     nominal run and its false alarms are the nominal case's).
     """
@@ -228,6 +232,11 @@ def cell_table(results: Sequence[Mapping[str, Any]], *, max_delay_s: float | Non
         iso = sum(fm.get("isolated_correctly") is True for fm in fms)
         rms = [fm["rms_pct_accommodated"] for fm in fms
                if fm.get("rms_pct_accommodated") is not None]
+        rms_nom = [fm["rms_pct_nominal_same_samples"] for fm in fms
+                   if fm.get("rms_pct_nominal_same_samples") is not None]
+        ratios = [fm["rms_pct_accommodated"] / fm["rms_pct_nominal_same_samples"] for fm in fms
+                  if fm.get("rms_pct_accommodated") is not None
+                  and fm.get("rms_pct_nominal_same_samples")]
         false_acc = sum(1 for r in rs for e in r.get("false_accommodations", [])
                         if e["start_s"] >= r["sweep_case"]["onset_s"])
         n = len(rs)
@@ -241,6 +250,7 @@ def cell_table(results: Sequence[Mapping[str, Any]], *, max_delay_s: float | Non
             "delay_max_s": max(delays) if delays else None,
             "isolated_correctly": iso, "isolated_correctly_share": iso / n,
             "rms_pct_median": _median(rms), "false_accommodations": false_acc,
+            "rms_pct_nominal_median": _median(rms_nom), "rms_ratio_median": _median(ratios),
         })
     return cells
 
@@ -305,6 +315,53 @@ def sweep_isolation_matrix(results: Sequence[Mapping[str, Any]]) -> dict[str, di
             for s, v in row.items():
                 acc[s] = acc.get(s, 0) + int(v)
     return out
+
+
+def accommodated_mask(t: np.ndarray, fm: Mapping[str, Any]) -> np.ndarray | None:
+    """The samples of a fault result where its sensor was accommodated in the fault's window,
+    rebuilt from the result's ``window_s`` and ``episodes``, as
+    :func:`~sfdia.evaluation.metrics.fault_metrics` counts them. None when an episode was
+    already open at the onset (``pre_accommodated``: its end is not in the result)."""
+    if fm.get("pre_accommodated"):
+        return None
+    t = np.asarray(t, dtype=np.float64)
+    w0, w1 = fm["window_s"]
+    sel = np.zeros(t.shape, dtype=bool)
+    for e in fm.get("episodes", []):
+        a, b = e["start_s"], e["end_s"]
+        # an episode's end is the first sample no longer accommodated (None: open at the end)
+        sel |= (t >= a) & (t < (math.inf if b is None else b))
+    return sel & (t >= w0 - 1e-9) & (t <= w1 + 1e-9)
+
+
+def add_nominal_baseline(results: Sequence[dict[str, Any]], t: np.ndarray, A: np.ndarray,
+                         truth: np.ndarray, names: Sequence[str], monitored: Sequence[str]
+                         ) -> None:
+    """Give each fault case the RMS % (seed eq. 26) that the scheme's replacement (the
+    approximation bank's estimate A) has *without the fault*, on the very samples where the case
+    was accommodated: ``rms_pct_nominal_same_samples`` in the case's fault result, with the same
+    normaliser as its ``rms_pct_accommodated`` (the range of the true signal over the case's run).
+
+    Their ratio is how much the failure itself spoils the replacement (1: not at all), which an
+    RMS % taken against the validation data's range or another cycle cannot tell apart from the
+    estimator's plain error on this cycle. ``t``, ``A`` (n, len(monitored)) and ``truth``
+    (n, len(names)): the nominal case's trace and true values.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    for r in results:
+        for fm in r.get("faults", []):
+            if fm.get("rms_pct_accommodated") is None or fm["sensor"] not in monitored:
+                continue
+            until = r.get("sweep_case", {}).get("until_s")
+            n = len(t) if until is None else int(np.searchsorted(t, until + 1e-9, side="right"))
+            sel = accommodated_mask(t[:n], fm)
+            y = truth[:n, list(names).index(fm["sensor"])]
+            fin = y[np.isfinite(y)]
+            if sel is None or not sel.any() or not fin.size:
+                continue
+            a = A[:n, list(monitored).index(fm["sensor"])]
+            fm["rms_pct_nominal_same_samples"] = rms_pct(y[sel], a[sel],
+                                                         span=float(fin.max() - fin.min()))
 
 
 def nominal_summary(result: Mapping[str, Any] | None) -> dict[str, Any] | None:
@@ -447,12 +504,16 @@ def run_sweep(
             if progress is not None:
                 progress(done[0], total, label)
 
+    nominal_run: list[Any] = []
+
     def run_case(case: SweepCase) -> dict[str, Any]:
         scn = replace(base, faults=(case.fault,) if case.fault is not None else ())
         ev = evaluate(model, scn, model_path=model_path, settings=settings, data=data,
                       until_s=case.until_s)
         res = ev.result
         res["sweep_case"] = case.to_dict()
+        if case.nominal:
+            nominal_run.append(ev)
         tick(case.label)
         return res
 
@@ -472,6 +533,10 @@ def run_sweep(
                 for f in futs:
                     f.cancel()
                 raise
+    if nominal_run:
+        ev = nominal_run[0]
+        add_nominal_baseline(results, ev.trace.t, np.asarray(ev.trace.A), ev.truth, names,
+                             list(model.monitored))
     wall = time.perf_counter() - t_start
     summary = summarize(results + ([nominal] if nominal is not None else []), max_delay_s=bound)
     first = nominal if nominal is not None else results[0]
