@@ -37,7 +37,7 @@ A configuration overrides them per sensor with a ``[sensors.NAME.electrical]`` t
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -226,6 +226,33 @@ def range_events(t: Any, codes: Any) -> list[dict[str, Any]]:
         out.append({"fmi": int(c[k]), "start_s": float(t[k]),
                     "end_s": float(t[j] if j < n else t[-1]), "samples": int(j - k)})
         k = j
+    return out
+
+
+def range_check(tfs: Mapping[str, TransferFunction], names: Sequence[str], t: Any, S: Any
+                ) -> dict[str, list[dict[str, Any]]]:
+    """The voltage range check of a recording: per sensor of ``tfs`` (those with ``limits_v``
+    that are among ``names``, the columns of ``S``), the :func:`range_events` of its readings."""
+    S = np.asarray(S, dtype=np.float64)
+    return {n: range_events(t, range_codes(tf, S[:, list(names).index(n)]))
+            for n, tf in tfs.items() if n in names and tf.limits_v is not None}
+
+
+def range_lines(events: Mapping[str, Sequence[Mapping[str, Any]]], *, who: str = "sfdia",
+                limit: int = 3) -> list[str]:
+    """Console lines of a range check (:func:`range_check`): one per sensor with events, the first
+    ``limit`` of them with their FMI and times, then how many more; one line when all is in range."""
+    out = []
+    for n, evs in events.items():
+        if not evs:
+            continue
+        parts = [f"FMI {e['fmi']} ({'high' if e['fmi'] == FMI_VOLTAGE_HIGH else 'low'}) "
+                 f"{e['start_s']:.1f}–{e['end_s']:.1f} s ({e['samples']} samples)"
+                 for e in evs[:limit]]
+        more = f", and {len(evs) - limit} more" if len(evs) > limit else ""
+        out.append(f"voltage out of range ({who}), {n}: " + ", ".join(parts) + more)
+    if not out and events:
+        out.append(f"voltage range check ({who}): {', '.join(events)} always in range")
     return out
 
 

@@ -327,3 +327,35 @@ def test_hand_backs_reach_the_summary_and_the_table(model, stepped):
     np.testing.assert_array_equal(out.array(["FUELP"])[k, 0], out.array(["FUELP_meas"])[k, 0])
     doc = build_summary([summ], model_info=None, settings=model.settings, rate_hz=RATE)
     assert doc["hand_backs"] == hb["count"]
+
+
+def test_voltage_range_check_of_a_configuration_with_transfer_functions(model, nominal):
+    """A configuration's [sensors.X.electrical] limits give FMI 3/4 events in the summary, apart
+    from the analytical redundancy; without them there is no electrical block."""
+    import dataclasses
+
+    from sfdia.electrical import LinearTransducer, range_lines
+    from sfdia.signals import SensorConfig
+
+    assert "electrical" not in validate_table(model, nominal).summary
+    # PRES: 0.5 V + 8 mV/kPa; the low limit 0.6 V is 12.5 kPa, the high one 4.5 V is 500 kPa
+    tf = LinearTransducer(offset_v=0.5, slope_v=0.008, limits_v=(0.6, 4.5))
+    cfg = model.config
+    own = SensorConfig(cfg.name, tuple(dataclasses.replace(s, electrical=tf) if s.name == "PRES"
+                                       else s for s in cfg.sensors))
+    names = cfg.names
+    S = nominal.array(names).copy()
+    t = nominal.t
+    S[(t >= 300.0) & (t < 310.0), names.index("PRES")] = 5.0  # a short: 0.54 V, a valid kPa value
+    tab = Table.from_arrays(t, dict(zip(names, S.T, strict=True)), dict(nominal.units))
+    summ = validate_table(model, tab, config=own).summary
+    el = summ["electrical"]
+    assert el["transfer_functions"]["PRES"]["slope_v"] == 0.008
+    assert el["sfdia"] == {"PRES": [{"fmi": 4, "start_s": 300.0, "end_s": 310.0, "samples": 50}]}
+    assert range_lines(el["sfdia"]) == [
+        "voltage out of range (sfdia), PRES: FMI 4 (low) 300.0–310.0 s (50 samples)"]
+    assert range_lines({"PRES": []}) == ["voltage range check (sfdia): PRES always in range"]
+    many = [{"fmi": 3, "start_s": float(k), "end_s": k + 0.5, "samples": 3} for k in range(5)]
+    assert range_lines({"BP": many}, who="the engine's EMS", limit=2) == [
+        "voltage out of range (the engine's EMS), BP: FMI 3 (high) 0.0–0.5 s (3 samples), "
+        "FMI 3 (high) 1.0–1.5 s (3 samples), and 3 more"]

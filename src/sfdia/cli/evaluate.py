@@ -200,6 +200,15 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
                   f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "
                   f"{r['false_learning_stops']}")
     _print_hand_backs(r.get("hand_backs"), {s.name: s.unit for s in model.config.sensors})
+    if r.get("electrical"):
+        from sfdia.electrical import range_lines
+
+        el = r["electrical"]
+        lines = range_lines(el["sfdia"]) + (range_lines(
+            {n: e["events"] for n, e in el["ems"].items()}, who="the engine's EMS")
+            if el.get("ems") is not None else [])
+        for line in lines:
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
     if r.get("commissioning"):
         from sfdia.cli.common import commissioning_lines
 

@@ -372,6 +372,12 @@ def _print_file(s: dict[str, Any], hygiene: bool, resumed: bool = False) -> None
                           h["max_deviation"]) for h in hb["list"]]
         for line in hand_back_lines(items):
             console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
+    elec = (s.get("electrical") or {}).get("sfdia")
+    if elec is not None:
+        from sfdia.electrical import range_lines
+
+        for line in range_lines(elec):
+            console.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
     com = s.get("commissioning")
     if com:
         for line in commissioning_lines(com):

@@ -468,6 +468,13 @@ def validate_table(
     }
     if trace.commissioning is not None:  # settings.commission_s: the corrections and coverage
         summary["commissioning"] = dict(trace.commissioning)
+    tfs = spn_cfg.electrical
+    if tfs:  # [sensors.X.electrical] with limits: the voltage range check, apart from R (FMI 3/4)
+        from sfdia.electrical import range_check
+
+        summary["electrical"] = {
+            "transfer_functions": {k: tf.to_dict() for k, tf in tfs.items()},
+            "sfdia": range_check(tfs, list(names), t, trace.S)}
     if hygiene:
         from sfdia.io.hygiene import check
 

@@ -388,7 +388,7 @@ def electrical_block(model: Model, scenario: Scenario, trace: SchemeTrace,
     by the built-in engine's EMS on what it was fed (closed loop with ``ems_range_check``; None
     otherwise), with the substitute value it used.
     """
-    from sfdia.electrical import SEED_ELECTRICAL, range_codes, range_events
+    from sfdia.electrical import SEED_ELECTRICAL, range_check, range_events
     from sfdia.faults import ELECTRICAL_MODES
     from sfdia.plant.ems import EMS_SUBSTITUTES
 
@@ -400,10 +400,7 @@ def electrical_block(model: Model, scenario: Scenario, trace: SchemeTrace,
         return None
     tfs = {n: tf for n, tf in {**SEED_ELECTRICAL, **own}.items()
            if n in trace.names and tf.limits_v is not None}
-    sfdia = {}
-    for n, tf in tfs.items():
-        codes = range_codes(tf, trace.S[:, trace.names.index(n)])
-        sfdia[n] = range_events(trace.t, codes)
+    sfdia = range_check(tfs, list(trace.names), trace.t, trace.S)
     ems = None
     if table is not None and plant.get("ems_range_check"):
         ems = {}

@@ -46,7 +46,6 @@ import numpy as np
 
 from sfdia.errors import ConfigError, DataError, ModelError
 from sfdia.evaluation.pipeline import evaluate, scenario_data
-from sfdia.nets.accuracy import rms_pct
 from sfdia.evaluation.sweep_spec import (
     NO_AMPLITUDE_MODES,
     SWEEP_KEYS,
@@ -56,6 +55,7 @@ from sfdia.evaluation.sweep_spec import (
     sweep_error,
 )
 from sfdia.faults import Fault
+from sfdia.nets.accuracy import rms_pct
 
 if TYPE_CHECKING:
     from sfdia.evaluation.scenario import Scenario
