@@ -152,6 +152,22 @@ def test_cycle_statistics_section(demo):
     assert {"seed FM1", "peer FM3", "BP step without accommodation"} <= set(names)
 
 
+def test_electrical_section(demo):
+    """Seed §4.1: a BP step inside the voltage limits is seen by sfdia alone; an open CT by the
+    EMS too, and with sfdia in the loop the EMS is fed the estimate (nothing out of range)."""
+    md = (demo / "out" / "report.md").read_text()
+    rows = {r[0]: r for r in _table(md, "## The electrical layer")[1:]}
+    inside, inside_alone = (rows[f"BP step inside the voltage limits, {w}"]
+                            for w in ("with sfdia", "EMS alone"))
+    assert inside[2] == inside[3] == inside_alone[2] == "none"
+    assert inside[4].startswith("after ") and float(inside[4].split()[1]) < 1.0
+    assert float(inside_alone[5]) > 3 * float(inside[5])  # the engine moves without sfdia
+    ct, ct_alone = (rows[f"CT open circuit (outside the limits), {w}"]
+                    for w in ("with sfdia", "EMS alone"))
+    assert ct[2] == "none" and ct[3] == "FMI 3 300–400 s"
+    assert ct_alone[2] == "FMI 3 300–400 s (runs on 90)" and ct_alone[4] == "off"
+
+
 def test_default_demo_has_no_fleet_section(demo):
     from sfdia.demo.report import FLEET_HEADING
 

@@ -18,6 +18,7 @@ import numpy as np
 from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
 from sfdia.demo.experiment import (
+    ELECTRICAL_RUN_S,
     FLEET_TARGET_DELAY_S,
     REPEAT_ALPHA,
     REPEAT_QUANTITIES,
@@ -888,6 +889,52 @@ def _header(res: DemoResult, out_dir: Path | str = "sfdia-demo") -> str:
             "from the dissertation.\n\n| stage | seconds | | |\n|---|---|---|---|\n" + st)
 
 
+def _electrical_section(res: DemoResult) -> str:
+    """The electrical layer (seed §4.1, §4.3, appendix F; docs/electrical.md): a failure inside
+    the EMS's voltage limits and one outside them, with sfdia in the loop and without."""
+    if not res.electrical:
+        return ""
+
+    def events(evs: list[dict]) -> str:
+        if not evs:
+            return "none"
+        return "; ".join(f"FMI {e['fmi']} {e['start_s']:g}–{e['end_s']:g} s" for e in evs[:3]) + (
+            f" (+{len(evs) - 3})" if len(evs) > 3 else "")
+
+    rows = []
+    for r in res.electrical:
+        el = r.result.get("electrical") or {}
+        f = r.result["faults"][0]
+        s = f["sensor"]
+        ems = (el.get("ems") or {}).get(s, {})
+        sub = ems.get("substitute")
+        eng = r.result.get("engine") or {}
+        acc = f.get("accommodated_s")
+        rows.append([r.name, f"{s} {f['mode']} from {f['start_s']:g} s",
+                     events(ems.get("events", [])) + (f" (runs on {sub:g})" if ems.get("events")
+                                                      and sub is not None else ""),
+                     events(el.get("sfdia", {}).get(s, [])),
+                     ("after " + f"{acc:.2f} s" if acc is not None else "never") if r.sfdia
+                     else "off", eng.get("power_rms_pct")])
+    return ("## The electrical layer\n\n"
+            "The seed's EMS reads voltages and flags a reading outside its own limits (BP "
+            "0.1–4.55 V, CT 0.17–4.92 V, FP 0.3–4.75 V); sfdia converts both ways with each "
+            "sensor's transfer function (docs/electrical.md: the figures are typical ones, the "
+            "seed gives only plots) and checks the voltages itself, at once and apart from the "
+            "analytical redundancy. Closed loop, the test cycle's first "
+            f"{ELECTRICAL_RUN_S:g} s, the built-in EMS checking its inputs: the seed's BP step "
+            "(inside the limits: about 3.5 V where the true boost reads 2.4 V) and an open "
+            "circuit of CT's thermistor at 300–400 s (the pull-up's 5 V, above 4.92 V), each "
+            "with sfdia accommodating (*with sfdia*) and with the EMS on the raw readings "
+            "(*EMS alone*; sfdia still watches). A failure inside the limits is seen only by "
+            "sfdia; one outside them by both, and with sfdia in the loop the EMS is fed the "
+            "estimate, so its own check sees nothing and it does not fall back to its "
+            "substitute value.\n\n"
+            + _table(["run", "failure", "EMS range check (on what it was fed)",
+                      "sfdia voltage check (on the reading)", "sfdia accommodation",
+                      "power RMS % vs. baseline"], rows))
+
+
 def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     figs = _figures(res, out_dir / "figures")
@@ -896,7 +943,8 @@ def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
             _tuning_section(res),
                 _accommodation_section(res), _rms_section(res),
                 _sensitivity_section(res, sweep_figs, out_dir), _engine_section(res),
-                _cyclestats_section(res), _nominal_section(res), _aged_section(res),
+                _cyclestats_section(res), _electrical_section(res), _nominal_section(res),
+                _aged_section(res),
                 _fleet_section(res, out_dir / "figures", out_dir)]
     fig_md = "## Figures\n\n" + "\n\n".join(
         f"### {title}\n\n![{title}](figures/{p.name})" for title, p in figs)
