@@ -35,8 +35,12 @@ from sfdia.errors import ConfigError
               help="ours, validation data of many engines (one file, or a population, each "
                    "recording an engine): calibrate for a scheme adapted to its engine and set "
                    "each sensor's track_guard (guarded tracking, docs/fleet-training.md).")
+@click.option("--stuck-check/--no-stuck-check", default=True, show_default=True,
+              help="ours, robust: also calibrate each sensor's stuck-at check (a reading that "
+                   "does not change while its estimate moves; docs/scheme.md) on the "
+                   "validation data's flat stretches.")
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
-            schedule_bins, adapted) -> None:
+            schedule_bins, adapted, stuck_check) -> None:
     """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it.
 
     A sensor the thresholds leave blind (T_slow at or above H, 50 % of its validation range:
@@ -70,7 +74,8 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
 
         mask = hygiene_mask(list(val), model.config, model.rate_hz)
     res = tune(model, va, method=method, fast_factor=fast_factor, slow_factor=slow,
-               target_hours=target_hours, mask=mask, schedule_bins=bins, adapted=adapted)
+               target_hours=target_hours, mask=mask, schedule_bins=bins, adapted=adapted,
+               stuck=stuck_check)
     model.thresholds = res.thresholds
     if adapted:
         model.settings = res.guarded_settings(model.settings)
@@ -82,6 +87,10 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
         console.print(schedule_table(res.rows))
     if res.tradeoff:
         console.print(tradeoff_table(res.tradeoff))
+    for name, (dur, move) in res.thresholds.stuck.items():
+        unit = model.config[name].unit
+        console.print(f"stuck-at check {name}: unchanged for {dur:g} s while the estimate moves "
+                      f"{move:.3g} {unit}", markup=False, highlight=False)
     console.print(f"thresholds written to {model_dir}"
                   + (f" (with {len(found)} detectability warning(s), noted in the manifest)"
                      if found else ""))

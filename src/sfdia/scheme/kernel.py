@@ -27,6 +27,13 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    (calm operation gets the low threshold that calm nominal residuals allow, transients a higher
    one; without a schedule sT[i, 0] is the sensor's constant T_slow,i and it has no edges).
    Bandwidths, persistence and the allowance are per monitored sensor (``sparams``).
+   *Stuck-at check* (``P_STUCK_S``/``P_STUCK_MOVE``, off at +inf): an episode also starts, and
+   cannot end, while a valid reading has kept exactly the same value for at least stuck_s while
+   the residual-bank estimate G_i moved over a range of at least stuck_move meanwhile: a frozen
+   reading (a stuck sensor, a stale value on a bus) is told from a steady process by the other
+   signals, before its residual has grown to T_slow (``sfdia.training.tune`` calibrates both on
+   the validation data's own flat stretches, so a coarsely quantised healthy reading does not
+   trip it).
    *Commissioning* (``commission_s`` > 0, F_COMMISSION): for that long after the warm-up the
    engine is declared healthy; no episode starts and nothing is learned, while the step sums, per
    monitored sensor, the least-squares statistics of S_i against G_i and against A_i. At its end
@@ -132,7 +139,9 @@ P_VMIN_REF = 6  # physical bounds on V while accommodated: V ≥ (V[ref] if ref 
 P_VMIN = 7  # (−inf: no lower bound; ref −1: a constant)
 P_VMAX_REF = 8  # V ≤ (V[ref] if ref ≥ 0) + P_VMAX (+inf: no upper bound)
 P_VMAX = 9
-N_SPARAMS = 10
+P_STUCK_S = 10  # stuck-at check: the reading unchanged this long (s; +inf: off) …
+P_STUCK_MOVE = 11  # … while the residual-bank estimate moved by at least this much (units)
+N_SPARAMS = 12
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -161,7 +170,11 @@ S_CGMAX = 21
 S_CAFTER = 22  # samples after the stretch, and how many of them had G outside that range
 S_COUT = 23
 S_WIDEN = 24  # w_i: the factor the sensor's thresholds stand widened by at this sample (guard)
-N_FSTATE = 25
+S_FLATSINCE = 25  # stuck-at check: time the reading took its current value (NaN: invalid)
+S_FLATVAL = 26  # that value
+S_FLATGMIN = 27  # range of the estimate G_i since then
+S_FLATGMAX = 28
+N_FSTATE = 29
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -439,6 +452,19 @@ def scheme_step(
             R[i] = np.nan
         RF[i] = fstate[S_FAST, i]
         RS[i] = fstate[S_SLOW, i]
+        # stuck-at check: how long the reading has not changed at all, and how far the estimate
+        # moved meanwhile (a live sensor's reading moves with the process it measures)
+        if valid and not first and sv == fstate[S_FLATVAL, i] and not math.isnan(
+                fstate[S_FLATSINCE, i]):
+            fstate[S_FLATGMIN, i] = min(fstate[S_FLATGMIN, i], G[i])
+            fstate[S_FLATGMAX, i] = max(fstate[S_FLATGMAX, i], G[i])
+        else:
+            fstate[S_FLATSINCE, i] = t if valid else np.nan
+            fstate[S_FLATVAL, i] = sv
+            fstate[S_FLATGMIN, i] = G[i]
+            fstate[S_FLATGMAX, i] = G[i]
+        stuck = (valid and t - fstate[S_FLATSINCE, i] >= sparams[P_STUCK_S, i] - 1e-9
+                 and fstate[S_FLATGMAX, i] - fstate[S_FLATGMIN, i] >= sparams[P_STUCK_MOVE, i])
         # 4. learning enable
         LE[i] = valid and abs(RF[i]) <= Tf[i] * w
         # 5. episode logic
@@ -463,16 +489,19 @@ def scheme_step(
                     ood = True
             if ood:
                 hi = False
+                stuck = False
                 outside = True
+        stuck = stuck and warm and not commissioning
         if not hi:
             fstate[S_OVERSINCE, i] = np.nan
         elif math.isnan(fstate[S_OVERSINCE, i]):
             fstate[S_OVERSINCE, i] = t
-        over = (not valid) or (hi and t - fstate[S_OVERSINCE, i] >= sparams[P_PERSIST, i] - 1e-9)
+        over = ((not valid) or stuck
+                or (hi and t - fstate[S_OVERSINCE, i] >= sparams[P_PERSIST, i] - 1e-9))
         rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
-                if valid and rel < Tr[i] * w:
+                if valid and not stuck and rel < Tr[i] * w:
                     istate[S_ACTIVE, i] = 0
                     fstate[S_EPEND, i] = t
                     if iparams[I_RELEASE_FAST] == 1:

@@ -67,6 +67,11 @@ class Thresholds:
     (edges, values)}`` with ``len(values) == len(edges) + 1``, edges increasing (act in sensor units
     per second), values positive and non-decreasing; T_slow of a scheduled sensor is ``values[0]``
     (its threshold in calm operation). Sensors without an entry keep their constant T_slow.
+
+    ``stuck`` (optional, per sensor): the stuck-at check's ``(stuck_s, stuck_move)`` (see
+    :mod:`sfdia.scheme.kernel`, step 5): an episode while a reading has not changed for stuck_s
+    seconds and the residual-bank estimate moved over at least stuck_move (sensor units)
+    meanwhile. Sensors without an entry have no stuck-at check.
     """
 
     T_fast: np.ndarray
@@ -74,8 +79,13 @@ class Thresholds:
     method: str = "manual"
     details: dict[str, Any] = field(default_factory=dict)
     schedule: dict[str, tuple[list[float], list[float]]] = field(default_factory=dict)
+    stuck: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        for name, (dur, move) in self.stuck.items():
+            if not (math.isfinite(dur) and dur > 0 and math.isfinite(move) and move >= 0):
+                raise ModelError(f"stuck-at check of {name}: expected a duration > 0 s and a "
+                                 f"movement >= 0, got {dur!r} s and {move!r}")
         for name, (edges, values) in self.schedule.items():
             e = np.asarray(edges, dtype=np.float64)
             v = np.asarray(values, dtype=np.float64)
@@ -111,6 +121,9 @@ class Thresholds:
             "T_slow": {n: float(v) for n, v in zip(monitored, self.T_slow, strict=True)},
             "details": self.details,
         }
+        if self.stuck:
+            d["stuck"] = {n: {"stuck_s": float(a), "stuck_move": float(b)}
+                          for n, (a, b) in self.stuck.items()}
         if self.schedule:
             d["T_slow_schedule"] = {n: {"act_edges": [float(x) for x in e],
                                         "T_slow": [float(x) for x in v]}
@@ -124,9 +137,15 @@ class Thresholds:
             ts = np.array([float(d["T_slow"][n]) for n in monitored])
             sched = {str(n): ([float(x) for x in e["act_edges"]], [float(x) for x in e["T_slow"]])
                      for n, e in (d.get("T_slow_schedule") or {}).items()}
+            stuck = {str(n): (float(e["stuck_s"]), float(e["stuck_move"]))
+                     for n, e in (d.get("stuck") or {}).items()}
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ModelError(f"thresholds: missing or invalid entry {exc}") from None
-        return cls(tf, ts, d.get("method", "manual"), d.get("details", {}), sched)
+        bad = sorted(set(stuck) - set(monitored))
+        if bad:
+            raise ModelError(f"thresholds: stuck-at check for {bad[0]}: not a monitored sensor; "
+                             f"monitored: {', '.join(monitored)}")
+        return cls(tf, ts, d.get("method", "manual"), d.get("details", {}), sched, stuck)
 
 
 @dataclass

@@ -130,6 +130,9 @@ class Scheme:
             self._sp[KN.P_ACTGAIN, i] = si.activity_gain * self.rate_hz  # β / Ts
             self._sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * self.rate_hz))
             self._sp[KN.P_GUARD, i] = si.track_guard
+            # the stuck-at check, where the calibration set one (+inf: off)
+            self._sp[KN.P_STUCK_S, i], self._sp[KN.P_STUCK_MOVE, i] = th.stuck.get(
+                name, (np.inf, np.inf)) if st.stuck_check else (np.inf, np.inf)
             # physical bounds on the accommodated output (configuration; none: ±inf)
             spec = cfg[name]
             for row_ref, row_off, b, none in ((KN.P_VMIN_REF, KN.P_VMIN, spec.estimate_min, -np.inf),

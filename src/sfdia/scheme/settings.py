@@ -132,6 +132,9 @@ class SchemeSettings:
     #: this factor while its correction is uncertain, and the correction may reach (g − 1)·T_slow
     #: more (module docstring, "Guarded tracking")
     track_guard: float = 1.0
+    #: the stuck-at check (sfdia.scheme.kernel, step 5) for the sensors whose thresholds carry
+    #: one (``sfdia tune``'s ours and robust calibrations); False: off
+    stuck_check: bool = True
     #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
     sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
 
@@ -147,7 +150,7 @@ class SchemeSettings:
         if not 0 < self.release_ratio <= 1:
             raise ConfigError(f"release_ratio: expected 0 < ratio ≤ 1, got {self.release_ratio}")
         for name in ("invalid_counts", "accommodation", "online_learning",
-                     "learn_while_accommodated", "domain_handback"):
+                     "learn_while_accommodated", "domain_handback", "stuck_check"):
             v = getattr(self, name)
             if not isinstance(v, bool | np.bool_):
                 raise ConfigError(f"{name}: expected true or false, got {v!r}")

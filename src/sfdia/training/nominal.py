@@ -12,6 +12,7 @@ skip is the one they record in the thresholds' details (``warmup_s``).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -108,3 +109,57 @@ def valid_samples(model: Model, S: np.ndarray, name: str, use: np.ndarray | None
             f"{spec.hi:g}] {spec.unit} in all but {int((ok & use).sum())} sample(s) after the "
             f"warm-ups; at least {MIN_VALID} valid ones are needed to calibrate its thresholds")
     return ok
+
+
+#: the stuck-at check (sfdia.scheme.kernel, step 5): a reading unchanged for at least this long …
+STUCK_MIN_S = 2.0
+#: … while the estimate moved over at least this fraction of the sensor's T_slow, or …
+STUCK_MOVE_FLOOR = 0.5
+#: … this margin over the most the estimate moved during any healthy flat stretch of the
+#: validation data at least that long (a coarsely quantised reading stays flat for minutes)
+STUCK_MARGIN = 1.5
+
+
+def flat_runs(t: np.ndarray, x: np.ndarray, g: np.ndarray, ranges: list[tuple[int, int]]
+              ) -> list[tuple[float, float]]:
+    """(duration s, range of ``g``) of every run of two or more consecutive valid samples of one
+    reading ``x`` with exactly the same value, within each recording of ``ranges``. The duration
+    runs from the run's first sample to its last, as the compiled step counts it; a NaN (invalid)
+    reading ends a run."""
+    out = []
+    for a, b in ranges:
+        k = a
+        while k < b:
+            j = k + 1
+            if np.isfinite(x[k]):
+                while j < b and x[j] == x[k]:
+                    j += 1
+                if j - k >= 2:
+                    gg = g[k:j]
+                    gg = gg[np.isfinite(gg)]
+                    out.append((float(t[j - 1] - t[k]),
+                                float(gg.max() - gg.min()) if gg.size else 0.0))
+            k = j
+    return out
+
+
+def stuck_levels(t: np.ndarray, x: np.ndarray, g: np.ndarray, ranges: list[tuple[int, int]],
+                 T_slow: float, rate_hz: float) -> tuple[tuple[float, float], dict[str, Any]]:
+    """The stuck-at check of one monitored sensor, calibrated on its healthy validation readings
+    ``x`` with the residual-bank estimates ``g`` (invalid readings as NaN): ``(stuck_s,
+    stuck_move)`` and a report row.
+
+    stuck_s = max(:data:`STUCK_MIN_S`, two samples); stuck_move = max(:data:`STUCK_MOVE_FLOOR`
+    × T_slow, :data:`STUCK_MARGIN` × the largest range of the estimate over a healthy flat run
+    of at least stuck_s): the check never fires on these data, and where healthy readings never
+    repeat (a noisy analogue signal) a frozen one is caught once the estimate moved half a
+    threshold, well before its residual reaches T_slow."""
+    stuck_s = max(STUCK_MIN_S, 2.0 / rate_hz)
+    runs = flat_runs(t, x, g, ranges)
+    long = [r for d, r in runs if d >= stuck_s - 1e-9]
+    worst = max(long, default=0.0)
+    move = max(STUCK_MOVE_FLOOR * T_slow, STUCK_MARGIN * worst)
+    return (stuck_s, move), {
+        "stuck_s": stuck_s, "stuck_move": move, "flat_runs": len(runs),
+        "flat_runs_long": len(long), "longest_flat_s": max((d for d, _ in runs), default=0.0),
+        "flat_max_move": worst}

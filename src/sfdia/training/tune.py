@@ -38,6 +38,7 @@ from sfdia.training.nominal import (  # noqa: F401 - MIN_VALID: this module's AP
     gumbel_level,
     nominal_run,
     recording_ranges,
+    stuck_levels,
     valid_samples,
 )
 from sfdia.training.robust import tune_robust
@@ -105,6 +106,7 @@ def tune(
     mask: np.ndarray | None = None,
     schedule_bins: int | Mapping[str, int] = 0,
     adapted: bool = False,
+    stuck: bool = True,
 ) -> TuneResult:
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
 
@@ -120,6 +122,9 @@ def tune(
     (:func:`affine_corrected`, what guarded tracking converges to) — and each sensor's guard
     (``guards``, :meth:`TuneResult.guarded_settings`) is the ratio of the thresholds the
     uncorrected residuals would need to these (at least 1).
+    ``stuck`` (``ours`` and ``robust``): also calibrate each sensor's stuck-at check on the
+    validation data's flat stretches (:func:`sfdia.training.nominal.stuck_levels`); the seed's
+    rule has none.
     """
     if fast_factor is None:
         fast_factor = 1.1 if method == "seed" else 1.25
@@ -133,6 +138,8 @@ def tune(
         th, rrows = tune_robust(model, val_data, settings=settings, margin_fast=fast_factor,
                                 margin_slow=slow_factor, target_hours=target_hours,
                                 block_s=block_s, mask=mask, schedule_bins=schedule_bins)
+        if stuck:
+            th.stuck = _stuck_check(model, val_data, th.T_slow, settings, th.details)
         return TuneResult(th, _robust_rows(model, th, rrows, settings, h_pct), [])
     if schedule_bins:
         raise ConfigError("threshold schedules (schedule_bins) need the robust tuning method")
@@ -244,11 +251,47 @@ def tune(
                 trade.append({"sensor": name, "base": base_name, "factor": f, "T_slow": T,
                               "predicted_step_delay_s": _step_delay(
                                   T, H, settings.for_sensor(name).omega_slow)})
+    stuck_th: dict[str, tuple[float, float]] = {}
+    stuck_report: dict[str, Any] = {}
+    if stuck and method == "ours":
+        stuck_th = _stuck_check(model, val_data, Ts, settings, stuck_report, G_all, recs)
+        for row in rows:
+            row.update(stuck_s=stuck_th[row["sensor"]][0], stuck_move=stuck_th[row["sensor"]][1])
     details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
                "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
                "rows": rows, "val_samples": int(use.sum()), "warmup_s": warm,
                **({"adapted": True, "guards": guards} if adapted else {})}
-    return TuneResult(Thresholds(Tf, Ts, method, details), rows, trade, guards)
+    if stuck_th:
+        details["stuck"] = stuck_report["stuck"]
+    return TuneResult(Thresholds(Tf, Ts, method, details, stuck=stuck_th), rows, trade, guards)
+
+
+def _stuck_check(model: Model, val_data: Table, T_slow: np.ndarray, settings: SchemeSettings,
+                 details: dict[str, Any] | None, G: np.ndarray | None = None,
+                 recs: list[tuple[int, int]] | None = None) -> dict[str, tuple[float, float]]:
+    """Per monitored sensor its stuck-at check (:func:`~sfdia.training.nominal.stuck_levels`) on
+    the validation data; ``G``: their nominal residual-bank estimates if already run. The
+    calibration's figures go into ``details["stuck"]`` when given."""
+    S = val_data.array(model.config.names)
+    t = val_data.t
+    if recs is None:
+        recs = [(a, b) for a, b in recording_ranges(val_data) if b - a >= 2]
+    if G is None:
+        k = len(model.monitored)
+        off = settings.with_(online_learning=False, accommodation=False)
+        sch = Scheme(model, off, Thresholds(np.full(k, np.inf), np.full(k, np.inf)))
+        G = np.full((len(t), k), np.nan)
+        for a, b in recs:
+            G[a:b] = nominal_run(sch, S[a:b], t[a:b])[2]
+    out: dict[str, tuple[float, float]] = {}
+    report: dict[str, Any] = {}
+    for i, name in enumerate(model.monitored):
+        x = np.where(valid_samples(model, S, name), S[:, model.config.index(name)], np.nan)
+        out[name], report[name] = stuck_levels(t, x, G[:, i], recs, float(T_slow[i]),
+                                               model.rate_hz)
+    if details is not None:
+        details["stuck"] = report
+    return out
 
 
 def _robust_rows(model: Model, th: Thresholds, rows: list[dict[str, Any]],
