@@ -392,7 +392,9 @@ class Demo:
         grid = cfg.grid(variant)
         doc = {"variant": variant, "features": [f.name for f in feats], "grid": asdict(grid),
                "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
-               "sfdia": __version__, "plant": _code_hash(), "train_s": cfg.train_s,
+               "sfdia": __version__, "plant": _code_hash(),
+               # the code that trains and calibrates: a changed calibration makes the model anew
+               "code": _code_hash("nets", "training", "scheme"), "train_s": cfg.train_s,
                "val_s": cfg.val_s, "seed": cfg.seed, "feature_search": bool(feats),
                "target_hours": OURS_TARGET_HOURS if variant != "seed" else None,
                "families": list(families), "select": select}
