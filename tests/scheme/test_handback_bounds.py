@@ -141,11 +141,14 @@ def test_bound_keys_parse_round_trip_and_refuse_mistakes():
     assert sub["BP"].estimate_min is None and sub["BP"].estimate_max == EstimateBound(400.0)
 
 
-def test_the_shipped_fleet_configuration_bounds_boost_by_the_barometric_pressure():
-    """hdde10 (with AP) floors BP's replacement at AP − 5 kPa; hdde9 (no AP) sets no bound."""
+def test_the_shipped_configurations_bound_boost_and_coolant():
+    """hdde10 (with AP) floors BP's replacement at AP − 5 kPa, hdde9 (no AP) not; both floor
+    CT's at the inlet air − 10 °C; nothing else is bounded."""
     from sfdia.signals import load_config
 
     ten, nine = load_config("hdde10"), load_config("hdde9")
-    assert ten["BP"].estimate_min == EstimateBound(-5.0, "AP") and ten["BP"].estimate_max is None
-    assert all(s.estimate_min is None and s.estimate_max is None for s in nine.sensors)
-    assert all(s.estimate_min is None for s in ten.sensors if s.name != "BP")
+    assert ten["BP"].estimate_min == EstimateBound(-5.0, "AP") and nine["BP"].estimate_min is None
+    for cfg in (ten, nine):
+        assert cfg["CT"].estimate_min == EstimateBound(-10.0, "AT")
+        assert all(s.estimate_max is None for s in cfg.sensors)
+        assert all(s.estimate_min is None for s in cfg.sensors if s.name not in ("BP", "CT"))
