@@ -138,10 +138,14 @@ class SensorConfig:
             raise ConfigError(f"{self.source}: duplicate sensor names {dup}")
         if not any(s.monitored for s in self.sensors):
             raise ConfigError(f"{self.source}: no sensor has role = \"monitored\"")
-        if not any(not s.monitored for s in self.sensors):
+        # no trusted sensor at all is allowed: every sensor monitored, the generalised scheme
+        # (sfdia.scheme.generalised); the three-sensor scheme refuses such a configuration
+        if all(s.monitored for s in self.sensors) and len(self.sensors) < 3:
             raise ConfigError(
-                f"{self.source}: no sensor has role = \"trusted\"; the residual bank needs at least one"
-            )
+                f"{self.source}: every sensor has role = \"monitored\" (none \"trusted\") but "
+                f"there are only {len(self.sensors)}; with no trusted sensor each must be "
+                "estimated from the others without a second one (the generalised scheme), which "
+                "needs at least 3 sensors")
         for s in self.sensors:
             for key in ("estimate_min", "estimate_max"):
                 b = getattr(s, key)
@@ -172,6 +176,11 @@ class SensorConfig:
     @property
     def trusted(self) -> list[str]:
         return [s.name for s in self.sensors if not s.monitored]
+
+    @property
+    def all_monitored(self) -> bool:
+        """Every sensor monitored (no trusted one): the generalised scheme's configuration."""
+        return all(s.monitored for s in self.sensors)
 
     @property
     def electrical(self) -> dict[str, TransferFunction]:

@@ -215,13 +215,22 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               show_default=True,
               help="How each network is chosen: lowest validation RMS %, or (detection) the "
                    "residual bank by its lowest nominal detection peak (docs/scheme.md).")
+@click.option("--pairs", is_flag=True, default=False,
+              help="Every sensor monitored (a configuration without trusted sensors): also fit "
+                   "a residual set excluding each pair of sensors, so that two failures at once "
+                   "can be isolated (m·(m−1)/2 more sets; docs/scheme.md).")
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, e2_min,
             e2_gamma, n_max, passes, jobs, logic, tune, tune_method, scale_on, adapted, own_history,
-            hygiene, warmup_inputs, sets, families, select) -> None:
+            hygiene, warmup_inputs, sets, families, select, pairs) -> None:
     """Fit the residual and approximation banks on fault-free DATA files.
 
     With --tune, a sensor the thresholds leave blind gets a warning line naming it (see
-    `sfdia tune --help`), also noted in the manifest."""
+    `sfdia tune --help`), also noted in the manifest.
+
+    A configuration with every sensor monitored (no role = "trusted", e.g. --config hdde9_all)
+    is trained as the generalised scheme: residual set k estimates every other sensor without
+    sensor k, a signature table names the failed sensor (docs/scheme.md, "Every sensor
+    monitored"). Its estimators are ridge or poly2 (default poly2), thresholds by the ours rule."""
     if adapted and not (tune and tune_method == "ours"):
         raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
                           "it cannot be combined with --no-tune or another method")
@@ -243,6 +252,10 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
             Path(out).iterdir()):
         raise ConfigError(f"--out {out}: exists and is not a model directory; not overwriting it")
     cfg = load_config(config_name)
+    if pairs and not cfg.all_monitored:
+        raise ConfigError("--pairs belongs to a configuration with every sensor monitored (no "
+                          f"trusted sensor); {cfg.name} has trusted sensors "
+                          f"{', '.join(cfg.trusted)}")
     feats = [Feature.parse(f) for f in features]
     for f in feats:
         cfg.index(f.source)
@@ -250,6 +263,14 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ConfigError(f"--feature {dup[0]} is given more than once")
+    if cfg.all_monitored:
+        _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logic, tune,
+                           tune_method, sets, families, pairs, hygiene,
+                           {"--adapted": adapted, "--warmup-inputs": warmup_inputs,
+                            "--own-history": own_history != "none",
+                            "--scale-on": scale_on != "train", "--E2-min": e2_min is not None,
+                            "--select": select != "rms"})
+        return
     g = SearchGrid() if grid == "full" else SearchGrid.quick()
     g = SearchGrid(parse_floats(e1, "E1") or g.E1, parse_floats(e2, "E2") or g.E2,
                    parse_floats(lam, "lambda") or g.lam)
@@ -405,3 +426,103 @@ def _warmup_note(model, va, warmups, warmup_inputs: bool) -> None:
                       "signals that cannot tell a warm-up from a load, which inflates the "
                       "thresholds. --warmup-inputs makes warm-ups predictable (docs/scheme.md, "
                       "Cold starts).")
+
+
+def _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logic, tune,
+                       tune_method, sets, families, pairs, hygiene, unused: dict) -> None:
+    """``sfdia train`` for a configuration with every sensor monitored (the generalised scheme,
+    :mod:`sfdia.training.generalised`)."""
+    from sfdia.io.load import load_many
+    from sfdia.scheme import SchemeSettings
+    from sfdia.training import save_model
+    from sfdia.training.generalised import train_generalised, tune_generalised
+
+    given = [flag for flag, on in unused.items() if on]
+    if given:
+        raise ConfigError(f"{given[0]}: not available with every sensor monitored (the "
+                          f"generalised scheme of {cfg.name})")
+    fams = [f.strip() for f in families.split(",") if f.strip()]
+    if fams == ["emran"]:  # the default of the three-sensor scheme
+        fams = ["poly2"]
+    if len(fams) != 1 or fams[0] not in ("ridge", "poly2"):
+        raise ConfigError(f"--family {families}: with every sensor monitored each of the "
+                          "m·(m − 1) estimators is ridge or poly2 (one family)")
+    if tune and tune_method != "ours":
+        raise ConfigError(f"--tune-method {tune_method}: with every sensor monitored the "
+                          "thresholds are calibrated by the ours rule only")
+    if rate_hz is None:
+        import math
+
+        from sfdia.io.load import load_data
+        from sfdia.io.resample import median_interval
+
+        first = load_data(data[0], cfg)
+        dt = median_interval(first.t)
+        if not (math.isfinite(dt) and dt > 0):
+            raise DataError(f"{data[0]}: {len(first)} sample(s): the sample rate cannot be "
+                            "inferred; give --rate-hz")
+        rate_hz = round(1.0 / dt, 6)
+        check_rate(rate_hz, f"{data[0]}: sample rate")
+    tr = load_many(list(data), cfg, rate_hz)
+    va = load_many(list(val), cfg, rate_hz)
+    console.print(f"every sensor monitored ({len(cfg.names)}): the generalised scheme; "
+                  f"training data: {len(tr)} samples at {rate_hz:g} Hz; validation: {len(va)}")
+    for n in tr.notes + va.notes:
+        console.print(f"  note: {n}")
+    settings = SchemeSettings.preset(logic)
+    if sets:
+        settings = SchemeSettings.from_dict({**settings.to_dict(), **parse_settings(sets)})
+    tr_mask = va_mask = None
+    if hygiene:
+        from sfdia.training.robust import hygiene_mask
+
+        tr_mask = hygiene_mask(list(data), cfg, rate_hz)
+        va_mask = hygiene_mask(list(val), cfg, rate_hz)
+    with progress_bar("residual sets") as upd:
+        res = train_generalised(tr, va, cfg, rate_hz=rate_hz, features=feats, family=fams[0],
+                                feature_search=feature_search and bool(feats), pairs=pairs,
+                                settings=settings, train_mask=tr_mask, val_mask=va_mask,
+                                progress=upd)
+    model = res.model
+    model.training["train_files"] = [str(Path(p)) for p in data]
+    model.training["val_files"] = [str(Path(p)) for p in val]
+    n_sets = len(model.sets)
+    console.print(f"{n_sets} residual sets, {len(model.residuals)} residual estimators and "
+                  f"{len(model.accommodation)} accommodation estimators ({fams[0]}) in "
+                  f"{res.seconds:.1f} s")
+    if tune:
+        model.thresholds, rows = tune_generalised(model, va, mask=va_mask)
+        console.print(generalised_tune_table(rows))
+        iso = model.isolability()
+        for r in rows:
+            if not r["detectable"]:
+                console.print(f"warning: {r['sensor']}: its residual in set {r['worst_set']} "
+                              f"needs a step above T_slow = {r['T_slow_max']:.4g} {r['unit']} "
+                              f"(≥ H = {r['H']:.4g}, 50 % of its validation range); that set "
+                              "may fire for a failure of it, it is not waited for",
+                              markup=False, highlight=False, soft_wrap=True, style="bold yellow")
+        if iso["not_isolable"]:
+            console.print(f"warning: not separable from every other sensor by the signature "
+                          f"table at the reference step: {', '.join(iso['not_isolable'])} "
+                          "(a failure of one may be taken for another until more sets fire; "
+                          "docs/scheme.md)", markup=False, highlight=False, soft_wrap=True,
+                          style="bold yellow")
+        console.print(f"two failures at once: {iso['pairs_not_isolable']} sensor pair(s) without "
+                      "a pair set are not isolable (every set fires)"
+                      + ("" if pairs else "; --pairs adds them"), markup=False, highlight=False)
+    save_model(model, out)
+    console.print(f"model written to {out} ({model.memory_bytes() / 1024:.0f} KiB of estimators)")
+
+
+def generalised_tune_table(rows: list[dict]) -> RichTable:
+    tab = RichTable(title="Thresholds of the residual sets (ours calibration): per sensor, its "
+                          "residuals over the sets that estimate it")
+    for col in ("sensor", "val min", "val max", "H", "median T_slow", "largest T_slow",
+                "in set", "H detectable"):
+        tab.add_column(col, justify="left" if col in ("sensor", "in set") else "right")
+    for r in rows:
+        u = r["unit"]
+        tab.add_row(r["sensor"], f"{r['val_min']:.2f} {u}", f"{r['val_max']:.2f}", f"{r['H']:.3g}",
+                    f"{r['T_slow_median']:.3g}", f"{r['T_slow_max']:.3g}",
+                    r["worst_set"].split(":")[0], "yes" if r["detectable"] else "no")
+    return tab

@@ -26,7 +26,10 @@
    runs of the fault-free engine with other sensor-noise seeds, without sfdia (the EMS on the raw
    sensors) and with *ours* in the loop — COV and ASTM E178 outlier limits of cycle work, fuel
    and the emission proxies — and the 40 CFR 1065.514 regressions of every failed run.
-6. Opt-in (``sfdia demo --fleet``): a fleet of engines the models never saw. A *fleet* model
+6. Every sensor monitored (:mod:`sfdia.demo.allmon`): hdde9 with all nine sensors monitored
+   (the generalised scheme), trained on the same data, steps of 50 % of each sensor's range on
+   the hot WHTC (open-loop replays), beside the three-sensor scheme.
+7. Opt-in (``sfdia demo --fleet``): a fleet of engines the models never saw. A *fleet* model
    trained on the nominal engine at many ambient temperatures and calibrated on a population of
    engines (production spread, aging, altitude; ``tune(..., adapted=True)``, guarded tracking),
    and the *ours* test-cell model, closed loop on an evaluation fleet
@@ -227,6 +230,8 @@ class DemoResult:
     repeats: dict[str, list[dict[str, float]]] = field(default_factory=dict)
     #: the seed's Table 37: run name → its 40 CFR 1065.514 cycle validation
     cycle_validation: dict[str, CycleValidation] = field(default_factory=dict)
+    #: every sensor monitored: hdde9 with all nine monitored (sfdia.demo.allmon)
+    allmon: Any = None
 
     def fleet_documents(self) -> dict[str, dict[str, Any]]:
         """Label → the study's ``sfdia-fleet/1`` document."""
@@ -459,6 +464,12 @@ class Demo:
         self.progress("experiment matrix", len(plan), len(plan))
         self.stages.append(Stage("experiment matrix", time.perf_counter() - t0, False,
                                  f"{len(plan)} closed-loop runs"))
+        from sfdia.demo.allmon import allmon_section
+
+        allmon = allmon_section(self, tr, va, baseline, models["ours"], {
+            "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
+            "sfdia": __version__, "plant": _code_hash(), "code": _code_hash("scheme", "training"),
+            "seed": cfg.seed})
         repeats = self._repeats(models["ours"], baseline, runs)
         validation = self._cycle_validation(baseline, runs)
         sweeps = self._sweeps(models)
@@ -469,7 +480,7 @@ class Demo:
             fleet = self._fleet_studies({**models, "fleet": fleet_model})
         return DemoResult(cfg, self.stages, training, tuning, models, runs, baseline,
                           time.perf_counter() - t_start, sweeps, fleet, fleet_model, guards,
-                          repeats=repeats, cycle_validation=validation)
+                          repeats=repeats, cycle_validation=validation, allmon=allmon)
 
     # --- the seed's cycle statistics (Tables 14–16, 37) ----------------------------------------
     def repeat_noise_seeds(self) -> list[int]:
@@ -746,6 +757,17 @@ def demo_checks(res: DemoResult) -> list[Check]:
     def add(name: str, ok: bool, figure: str, problem: str) -> None:
         out.append(Check(name, bool(ok), figure, "" if ok else problem))
 
+    a = res.allmon
+    if a is not None:
+        nf = len(a.nominal["false"])
+        add("all nine monitored: no false accommodation on the nominal run", nf == 0,
+            _n(nf, "false accommodation"),
+            f"all nine monitored: {nf} false accommodation(s) on the nominal run")
+        wrong = a.double["accommodated"]
+        add("all nine monitored: two failures at once are not isolable and nothing is "
+            "accommodated", not wrong, "nothing accommodated" if not wrong else
+            ", ".join(wrong), "all nine monitored: two simultaneous failures accommodated "
+            + ", ".join(wrong))
     for r in res.runs:
         fa = r.result["false_accommodations"]
         if r.mode == "nominal":

@@ -884,6 +884,13 @@ def _header(res: DemoResult, out_dir: Path | str = "sfdia-demo") -> str:
             "from the dissertation.\n\n| stage | seconds | | |\n|---|---|---|---|\n" + st)
 
 
+def _allmon_section(res: DemoResult) -> str:
+    """Every sensor monitored (sfdia.demo.allmon)."""
+    from sfdia.demo.allmon import report_section
+
+    return report_section(getattr(res, "allmon", None), _table)
+
+
 def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     figs = _figures(res, out_dir / "figures")
@@ -893,6 +900,7 @@ def write_report(res: DemoResult, out_dir: Path) -> tuple[Path, Path]:
                 _accommodation_section(res), _rms_section(res),
                 _sensitivity_section(res, sweep_figs, out_dir), _engine_section(res),
                 _cyclestats_section(res), _nominal_section(res), _aged_section(res),
+                _allmon_section(res),
                 _fleet_section(res, out_dir / "figures", out_dir)]
     fig_md = "## Figures\n\n" + "\n\n".join(
         f"### {title}\n\n![{title}](figures/{p.name})" for title, p in figs)

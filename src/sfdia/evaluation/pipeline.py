@@ -28,6 +28,7 @@ from sfdia.evaluation.scenario import Scenario
 from sfdia.faults import Fault, FaultInjector, inject
 from sfdia.io.table import Table
 from sfdia.scheme import Model, Scheme, SchemeSettings, SchemeTrace
+from sfdia.scheme.generalised import make_scheme
 
 #: fewest samples a run needs (one sample has no rate, no time base for the metrics)
 MIN_SAMPLES = 2
@@ -108,7 +109,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
         j == p for j, p in ems)
     fresh = scheme is None
     if scheme is None:
-        scheme = Scheme(model, settings, rate_hz=rate_hz)
+        scheme = make_scheme(model, settings, rate_hz=rate_hz)
     if not closed_loop:
         tab = head(sim.run(progress=progress), until_s)
         truth = tab.array([f"{n}_true" for n in names])
@@ -331,7 +332,7 @@ def evaluate(model: Model, scenario: Scenario, *, model_path: str | Path | None 
         S = inject(d.t, d.clean, names, scenario.faults, ranges=model.ranges(), seed=scenario.seed,
                    electrical=model.config.electrical)
         t_run = time.perf_counter()
-        scheme = Scheme(model, st, rate_hz=rate)
+        scheme = make_scheme(model, st, rate_hz=rate)
         if scenario.file is not None:
             # time gaps of the recording (resample's gap policy): the state is carried over them
             trace = scheme.run_recording(S, d.t)

@@ -65,6 +65,10 @@ def build_result(
     # beside the contract: suspect sensors handed back to the EMS outside the training domain
     hb = trace.hand_backs() if hasattr(trace, "hand_backs") else []
     res["hand_backs"] = hand_back_summary(hb)
+    if hasattr(trace, "isolation_summary"):
+        # every sensor monitored (the generalised scheme): the residual sets' patterns, and the
+        # stretches that could not be isolated
+        res["isolation_logic"] = trace.isolation_summary()
     if engine is not None:
         res["engine"] = dict(engine)
     com = getattr(trace, "commissioning", None)

@@ -58,6 +58,9 @@ class Scheme:
         thresholds: Thresholds | None = None,
         rate_hz: float | None = None,
     ) -> None:
+        if not model.config.trusted:
+            raise ModelError("every sensor of this model is monitored: it runs on the generalised "
+                             "scheme (sfdia.scheme.generalised.GeneralisedScheme, or make_scheme)")
         self.model = model
         self.settings = settings or model.settings
         th = thresholds or model.thresholds

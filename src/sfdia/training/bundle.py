@@ -34,7 +34,17 @@ FORMAT = "sfdia-model/1"
 
 
 def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``model`` (a :class:`Model`, or an all-monitored
+    :class:`sfdia.scheme.generalised.GeneralisedModel`) as a model directory, atomically."""
     path = Path(path)
+    from sfdia.scheme.generalised import GeneralisedModel
+
+    if isinstance(model, GeneralisedModel):
+        from sfdia.training.generalised import generalised_manifest
+
+        doc, arrays = generalised_manifest(model)
+        return _write(path, {"format": FORMAT, **doc, "versions": versions(), **(extra or {})},
+                      arrays)
     arrays: dict[str, np.ndarray] = {"lo": model.lo, "span": model.span}
     nets = []
     for bank, ests, ins in (("residual", model.residual, model.residual_inputs),
@@ -64,6 +74,11 @@ def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = No
     }
     if extra:
         manifest.update(extra)
+    return _write(path, manifest, arrays)
+
+
+def _write(path: Path, manifest: dict[str, Any], arrays: dict[str, np.ndarray]) -> Path:
+    """The model directory ``path`` from its manifest and arrays, built beside it and renamed."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
@@ -98,7 +113,8 @@ def _unclean(v: Any) -> Any:
 
 
 def load_model(path: str | Path) -> Model:
-    """Read a model directory back; a damaged or hand-edited one is one :class:`ModelError`
+    """Read a model directory back (an all-monitored one, ``structure = "generalised"``, as a
+    :class:`sfdia.scheme.generalised.GeneralisedModel`); a damaged or hand-edited one is one :class:`ModelError`
     naming the file and what is wrong (never a model that silently computes nonsense)."""
     path = Path(path)
     mf = path / "manifest.json"
@@ -122,6 +138,10 @@ def load_model(path: str | Path) -> Model:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise ModelError(f"{npz}: not a readable array file ({exc}); the model is damaged") from None
     try:
+        if manifest.get("structure") == "generalised":
+            from sfdia.training.generalised import generalised_from_manifest
+
+            return generalised_from_manifest(manifest, arrays)  # type: ignore[return-value]
         return _build(manifest, arrays, mf, npz)
     except SfdiaError as exc:
         msg = str(exc)

@@ -269,6 +269,11 @@ def train(
     trip's own long-term fuel trim) no longer blocks every decision.
     """
     t_start = time.perf_counter()
+    if config.all_monitored:
+        raise ConfigError(f"{config.source}: every sensor is monitored (no trusted sensor); such a "
+                          "configuration is trained by sfdia.training.generalised."
+                          "train_generalised (the generalised scheme; `sfdia train` chooses it "
+                          "by itself)")
     grid = grid or SearchGrid()
     grid.check()
     families = [check_family(f) for f in families]
