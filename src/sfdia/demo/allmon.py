@@ -12,10 +12,13 @@ comparison. Open loop: the EMS reads the raw sensors, so each replay is the same
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from sfdia.evaluation.metrics import run_metrics
 from sfdia.faults import Fault, inject
@@ -32,6 +35,10 @@ TARGET_TEMPERATURE_S = 10.0
 RIDGE_GRID = (1e-6, 1e-4, 1e-2)
 #: the seed's three monitored sensors
 SEED_SENSORS = ("BP", "CT", "FP")
+
+
+#: each step is scored over this long from its onset (as the sensitivity sweeps)
+WINDOW_S = 300.0
 
 
 def onsets(quick: bool) -> list[float]:
@@ -82,9 +89,32 @@ def train_allmon(tr: Table, va: Table, rate_hz: float, features: tuple[str, ...]
     return res.model
 
 
+def window_runs(scheme: Any, clean: np.ndarray, t: np.ndarray, names: list[str],
+                faults: dict[float, list[Fault]], ranges: dict[str, float],
+                window_s: float = WINDOW_S) -> dict[float, Any]:
+    """Onset → the trace of ``scheme`` (a :class:`Scheme` or :class:`GeneralisedScheme`) over
+    [onset, onset + window_s) with that onset's ``faults`` injected, each started from the
+    scheme's state at the onset in one fault-free run (a deep copy): the same numbers as a run
+    from the start with the faults (nothing differs before the onset), at the cost of the
+    window alone."""
+    out = {}
+    k = 0
+    scheme.reset()
+    for on in sorted(faults):
+        k0 = int(np.searchsorted(t, on - 1e-9))
+        if k0 > k:
+            scheme.run(clean[k:k0], t[k:k0], reset=False)
+            k = k0
+        k1 = int(np.searchsorted(t, on + window_s - 1e-9))
+        S = inject(t[k0:k1], clean[k0:k1], names, faults[on], ranges=ranges)
+        out[on] = copy.deepcopy(scheme).run(S, t[k0:k1], reset=False)
+    return out
+
+
 def evaluate_allmon(model: GeneralisedModel, ours: Model, baseline: Table, rate_hz: float,
                     quick: bool) -> tuple[dict, dict, dict, dict]:
-    """(steps, three-sensor comparison, nominal, double) on the baseline run (module docstring)."""
+    """(steps, three-sensor comparison, nominal, double) on the baseline run (module docstring;
+    each step over :data:`WINDOW_S` from its onset, :func:`window_runs`)."""
     names = model.config.names
     clean = baseline.array(names)
     t = baseline.t
@@ -98,10 +128,10 @@ def evaluate_allmon(model: GeneralisedModel, ours: Model, baseline: Table, rate_
     steps: dict[str, dict[str, Any]] = {}
     for s in names:
         runs = []
-        for on in onsets(quick):
-            f = Fault(s, "step", on, amplitude=0.5 * rng[s])
-            fm = run_metrics(gos.run(inject(t, clean, names, [f], ranges=rng), t), [f],
-                             None)["faults"][0]
+        faults = {on: [Fault(s, "step", on, amplitude=0.5 * rng[s])] for on in onsets(quick)}
+        for on, trw in window_runs(gos, clean, t, names, faults, rng).items():
+            f = faults[on][0]
+            fm = run_metrics(trw, [f], None)["faults"][0]
             runs.append({"onset_s": on, "accommodated_s": fm["accommodated_s"],
                          "isolated_correctly": bool(fm["isolated_correctly"]),
                          "wrong": [k for k, v in fm["isolation"].items()
@@ -112,18 +142,16 @@ def evaluate_allmon(model: GeneralisedModel, ours: Model, baseline: Table, rate_
     onames = ours.config.names
     oclean = baseline.array(onames)
     for s in SEED_SENSORS:
-        three[s] = []
-        for on in onsets(quick):
-            # the same step: 50 % of the all-monitored model's validation range of the sensor
-            f = Fault(s, "step", on, amplitude=0.5 * rng[s])
-            fm = run_metrics(sch.run(inject(t, oclean, onames, [f], ranges=ours.ranges()), t),
-                             [f], None)["faults"][0]
-            three[s].append(fm["accommodated_s"])
+        # the same step: 50 % of the all-monitored model's validation range of the sensor
+        faults = {on: [Fault(s, "step", on, amplitude=0.5 * rng[s])] for on in onsets(quick)}
+        wins = window_runs(sch, oclean, t, onames, faults, ours.ranges())
+        three[s] = [run_metrics(wins[on], faults[on], None)["faults"][0]["accommodated_s"]
+                    for on in onsets(quick)]
     on = onsets(quick)[0]
-    faults = [Fault("BP", "step", on, amplitude=0.5 * rng["BP"]),
-              Fault("FP", "step", on, amplitude=0.5 * rng["FP"])]
-    trd = gos.run(inject(t, clean, names, faults, ranges=rng), t)
-    win = t >= on
+    both = [Fault("BP", "step", on, amplitude=0.5 * rng["BP"]),
+            Fault("FP", "step", on, amplitude=0.5 * rng["FP"])]
+    trd = window_runs(gos, clean, t, names, {on: both}, rng)[on]
+    win = np.ones(len(trd.t), dtype=bool)
     ds = trd.isolation_summary()
     double = {"onset_s": on, "sensors": ["BP", "FP"],
               "accommodated": [n for j, n in enumerate(names) if trd.AE[win, j].any()],
@@ -153,9 +181,9 @@ def allmon_section(demo: Any, tr: Table, va: Table, baseline: Table, ours: Model
     t1 = time.perf_counter()
     steps, three, nominal, double = evaluate_allmon(model, ours, baseline, cfg.run_rate_hz,
                                                     cfg.quick)
-    n_runs = 2 + len(steps) * len(onsets(cfg.quick)) + len(three) * len(onsets(cfg.quick))
+    n_win = 1 + (len(steps) + len(three)) * len(onsets(cfg.quick))
     demo.stages.append(Stage("all nine monitored: replays", time.perf_counter() - t1, False,
-                             f"{n_runs} open-loop replays"))
+                             f"the nominal run and {n_win} open-loop windows of {WINDOW_S:g} s"))
     return AllMonitored(model, path.name, cached, t_train, steps, three, nominal, double,
                         onsets(cfg.quick), time.perf_counter() - t0)
 
@@ -200,7 +228,8 @@ def report_section(a: AllMonitored | None, table: Any) -> str:
         f"{len(m.accommodation)} accommodation estimators (`poly2`, the *ours* history inputs), "
         "trained on the demo's training data, thresholds by the *ours* calibration per residual "
         f"({'cached' if a.cached else f'trained and tuned in {a.train_s:.1f} s'}). Open-loop "
-        f"replays of the hot WHTC (the EMS on the raw sensors); steps at {ons}. Cells: seconds "
+        f"replays of the hot WHTC (the EMS on the raw sensors); steps at {ons}, each scored over "
+        f"the {WINDOW_S:g} s from its onset. Cells: seconds "
         "from the onset to the accommodation of the failed sensor; \"also X\": X was "
         "accommodated too during the window (a wrong isolation, then handed back).",
         "",

@@ -30,7 +30,7 @@ import numpy as np
 
 from sfdia.errors import ConfigError, DataError
 from sfdia.io.table import Table
-from sfdia.nets.basis import basis_kind, design
+from sfdia.nets.basis import KIND_QUADRATIC, basis_kind, design
 from sfdia.scheme.generalised import (
     FAMILIES,
     GeneralisedModel,
@@ -159,16 +159,25 @@ def train_generalised(
     reports: list[dict[str, Any]] = []
     residuals: list[Residual] = []
     acc: dict[str, tuple[LinearNet, list[str]]] = {}
-    design_cache: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+    # Every estimator's basis is a subset of the columns of the basis over *all* features (1, x_a,
+    # x_a·x_b), so one Gram matrix over all of them, and one right-hand side per target, serve
+    # every job as sub-blocks: m·(m − 1) fits for the price of one design.
+    P_tr = design(Ftr[rows_tr], kind)
+    P_va = design(np.nan_to_num(Fva), kind)
+    G_full = P_tr.T @ P_tr
+    B_full = P_tr.T @ Ftr[rows_tr, :m]
+    nfeat = Ftr.shape[1]
+    pair_col = np.full((nfeat, nfeat), -1, dtype=np.int64)
+    a_i, b_i = np.triu_indices(nfeat)
+    pair_col[a_i, b_i] = 1 + nfeat + np.arange(a_i.size)
 
-    def designs(idx: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        key = tuple(idx)
-        if key not in design_cache:
-            if len(design_cache) > 64:
-                design_cache.clear()
-            design_cache[key] = (design(Ftr[np.ix_(rows_tr, idx)], kind),
-                                 design(np.nan_to_num(Fva[:, idx]), kind))
-        return design_cache[key]
+    def columns(idx: list[int]) -> list[int]:
+        """The full basis' columns of the basis over features ``idx``, in :func:`design`'s order."""
+        cols = [0] + [1 + i for i in idx]
+        if kind == KIND_QUADRATIC:  # every product x_a·x_b, a ≤ b in idx's order
+            cols += [int(pair_col[min(x, y), max(x, y)])
+                     for q, x in enumerate(idx) for y in idx[q:]]
+        return cols
 
     for n_done, (bank, ex, target) in enumerate(jobs):
         j = names.index(target)
@@ -178,15 +187,15 @@ def train_generalised(
         static = [n for n in full if n in names]
         if feature_search and features and static != full:
             cands.append(static)
-        y_tr = Ftr[rows_tr, j]
         y_va = Xva[:, j]
         best: tuple[float, float, list[str], np.ndarray, float, float] | None = None
         tried = []
         for ins in cands:
             idx = [fnames.index(n) for n in ins]
-            Ph, Pv = designs(idx)
-            Gm = Ph.T @ Ph
-            b = Ph.T @ y_tr
+            cols = columns(idx)
+            Gm = G_full[np.ix_(cols, cols)]
+            b = B_full[cols, j]
+            Pv = P_va[:, cols]
             for a in alphas:
                 p = _ridge_solve(Gm, b, a)
                 yhat = lo[j] + span[j] * (Pv @ p)
