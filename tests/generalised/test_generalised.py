@@ -219,15 +219,16 @@ def test_hdde9_all_is_shipped_with_every_sensor_monitored():
 def test_window_runs_equal_runs_from_the_start(gos_model, gos_data):
     """The demo's replays from a snapshot at the onset give the run from the start, sample for
     sample over the window."""
-    from sfdia.demo.allmon import window_runs
+    from sfdia.demo.allmon import snapshots, window_run
 
     m = gos_model
     te = gos_data[2]
     names = m.config.names
     X, t, rng = te.array(names), te.t, m.ranges()
     faults = {on: [Fault("PRES", "step", on, amplitude=0.5 * rng["PRES"])] for on in (150.0, 400.0)}
-    wins = window_runs(GeneralisedScheme(m), X, t, names, faults, rng, window_s=120.0)
-    for on, w in wins.items():
+    snaps = snapshots(GeneralisedScheme(m), X, t, list(faults))
+    for on in faults:
+        w = window_run(snaps, X, t, names, on, faults[on], rng, window_s=120.0)
         k0 = int(np.searchsorted(t, on - 1e-9))
         k1 = k0 + len(w.t)
         assert k1 - k0 == 600 and w.t[0] == t[k0]

@@ -89,38 +89,45 @@ def train_allmon(tr: Table, va: Table, rate_hz: float, features: tuple[str, ...]
     return res.model
 
 
-def window_runs(scheme: Any, clean: np.ndarray, t: np.ndarray, names: list[str],
-                faults: dict[float, list[Fault]], ranges: dict[str, float],
-                window_s: float = WINDOW_S) -> dict[float, Any]:
-    """Onset → the trace of ``scheme`` (a :class:`Scheme` or :class:`GeneralisedScheme`) over
-    [onset, onset + window_s) with that onset's ``faults`` injected, each started from the
-    scheme's state at the onset in one fault-free run (a deep copy): the same numbers as a run
-    from the start with the faults (nothing differs before the onset), at the cost of the
-    window alone."""
+def snapshots(scheme: Any, clean: np.ndarray, t: np.ndarray, onsets_s: list[float]
+              ) -> dict[float, Any]:
+    """Onset → a deep copy of ``scheme`` (a :class:`Scheme` or :class:`GeneralisedScheme`) in
+    its state at that onset of one fault-free run of ``clean``."""
     out = {}
     k = 0
     scheme.reset()
-    for on in sorted(faults):
+    for on in sorted(onsets_s):
         k0 = int(np.searchsorted(t, on - 1e-9))
         if k0 > k:
             scheme.run(clean[k:k0], t[k:k0], reset=False)
             k = k0
-        k1 = int(np.searchsorted(t, on + window_s - 1e-9))
-        S = inject(t[k0:k1], clean[k0:k1], names, faults[on], ranges=ranges)
-        out[on] = copy.deepcopy(scheme).run(S, t[k0:k1], reset=False)
+        out[on] = copy.deepcopy(scheme)
     return out
+
+
+def window_run(snaps: dict[float, Any], clean: np.ndarray, t: np.ndarray, names: list[str],
+               on: float, faults: list[Fault], ranges: dict[str, float],
+               window_s: float = WINDOW_S) -> Any:
+    """The trace over [on, on + window_s) with ``faults`` injected, from the snapshot at ``on``
+    (:func:`snapshots`): the same numbers as a run from the start with the faults (nothing
+    differs before the onset), at the cost of the window alone."""
+    k0 = int(np.searchsorted(t, on - 1e-9))
+    k1 = int(np.searchsorted(t, on + window_s - 1e-9))
+    S = inject(t[k0:k1], clean[k0:k1], names, faults, ranges=ranges)
+    return copy.deepcopy(snaps[on]).run(S, t[k0:k1], reset=False)
 
 
 def evaluate_allmon(model: GeneralisedModel, ours: Model, baseline: Table, rate_hz: float,
                     quick: bool) -> tuple[dict, dict, dict, dict]:
     """(steps, three-sensor comparison, nominal, double) on the baseline run (module docstring;
-    each step over :data:`WINDOW_S` from its onset, :func:`window_runs`)."""
+    each step over :data:`WINDOW_S` from its onset, :func:`window_run`)."""
     names = model.config.names
     clean = baseline.array(names)
     t = baseline.t
     rng = model.ranges()
     gos = GeneralisedScheme(model, rate_hz=rate_hz)
     tr = gos.run(clean, t)
+    snaps = snapshots(gos, clean, t, onsets(quick))
     met = run_metrics(tr, [], None)
     summ = tr.isolation_summary()
     nominal = {"false": met["false_accommodations"], "patterns": summ["pattern_samples"],
@@ -128,10 +135,10 @@ def evaluate_allmon(model: GeneralisedModel, ours: Model, baseline: Table, rate_
     steps: dict[str, dict[str, Any]] = {}
     for s in names:
         runs = []
-        faults = {on: [Fault(s, "step", on, amplitude=0.5 * rng[s])] for on in onsets(quick)}
-        for on, trw in window_runs(gos, clean, t, names, faults, rng).items():
-            f = faults[on][0]
-            fm = run_metrics(trw, [f], None)["faults"][0]
+        for on in onsets(quick):
+            f = Fault(s, "step", on, amplitude=0.5 * rng[s])
+            fm = run_metrics(window_run(snaps, clean, t, names, on, [f], rng), [f],
+                             None)["faults"][0]
             runs.append({"onset_s": on, "accommodated_s": fm["accommodated_s"],
                          "isolated_correctly": bool(fm["isolated_correctly"]),
                          "wrong": [k for k, v in fm["isolation"].items()
@@ -141,16 +148,19 @@ def evaluate_allmon(model: GeneralisedModel, ours: Model, baseline: Table, rate_
     sch = Scheme(ours, rate_hz=rate_hz)
     onames = ours.config.names
     oclean = baseline.array(onames)
+    osnaps = snapshots(sch, oclean, t, onsets(quick))
     for s in SEED_SENSORS:
-        # the same step: 50 % of the all-monitored model's validation range of the sensor
-        faults = {on: [Fault(s, "step", on, amplitude=0.5 * rng[s])] for on in onsets(quick)}
-        wins = window_runs(sch, oclean, t, onames, faults, ours.ranges())
-        three[s] = [run_metrics(wins[on], faults[on], None)["faults"][0]["accommodated_s"]
-                    for on in onsets(quick)]
+        three[s] = []
+        for on in onsets(quick):
+            # the same step: 50 % of the all-monitored model's validation range of the sensor
+            f = Fault(s, "step", on, amplitude=0.5 * rng[s])
+            fm = run_metrics(window_run(osnaps, oclean, t, onames, on, [f], ours.ranges()), [f],
+                             None)["faults"][0]
+            three[s].append(fm["accommodated_s"])
     on = onsets(quick)[0]
     both = [Fault("BP", "step", on, amplitude=0.5 * rng["BP"]),
             Fault("FP", "step", on, amplitude=0.5 * rng["FP"])]
-    trd = window_runs(gos, clean, t, names, {on: both}, rng)[on]
+    trd = window_run(snaps, clean, t, names, on, both, rng)
     win = np.ones(len(trd.t), dtype=bool)
     ds = trd.isolation_summary()
     double = {"onset_s": on, "sensors": ["BP", "FP"],
