@@ -63,10 +63,16 @@ class Outcome:
         return self.kind == "ok"
 
 
-def _call(fn: Callable[[Any], Any], item: Any) -> tuple[str, Any, str | None, Any]:
-    """Run ``fn(item)``, turning an exception into a value: (kind, value, detail, exception)."""
+#: ``map_unordered(..., shared=NOTHING)``: no shared value (``None`` is a value like any other)
+NOTHING: Any = object()
+
+
+def _call(fn: Callable[..., Any], item: Any, shared: Any = NOTHING
+          ) -> tuple[str, Any, str | None, Any]:
+    """Run ``fn(item)`` (``fn(shared, item)`` with a shared value), turning an exception into a
+    value: (kind, value, detail, exception)."""
     try:
-        return "ok", fn(item), None, None
+        return "ok", (fn(item) if shared is NOTHING else fn(shared, item)), None, None
     except SfdiaError as exc:
         return "error", str(exc), None, exc
     except Exception as exc:
@@ -100,8 +106,8 @@ class Executor(Protocol):
     @property
     def workers(self) -> int: ...
 
-    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]
-                      ) -> Iterator[Outcome]: ...
+    def map_unordered(self, fn: Callable[..., Any], items: Iterable[Any], *,
+                      shared: Any = NOTHING) -> Iterator[Outcome]: ...
 
 
 class InProcess:
@@ -114,9 +120,11 @@ class InProcess:
     def workers(self) -> int:
         return 1
 
-    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+    def map_unordered(self, fn: Callable[..., Any], items: Iterable[Any], *,
+                      shared: Any = NOTHING) -> Iterator[Outcome]:
+        """``fn(item)`` for each item, in order; with ``shared``: ``fn(shared, item)``."""
         for i, item in enumerate(items):
-            yield _outcome(i, item, _call(fn, item))
+            yield _outcome(i, item, _call(fn, item, shared))
 
 
 class DaskExecutor:
@@ -133,15 +141,23 @@ class DaskExecutor:
         return sum(w.get("nthreads", 1)
                    for w in self.client.scheduler_info()["workers"].values()) or 0
 
-    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+    def map_unordered(self, fn: Callable[..., Any], items: Iterable[Any], *,
+                      shared: Any = NOTHING) -> Iterator[Outcome]:
+        """``fn(item)`` for each item as a task, outcomes as they complete; with ``shared``:
+        ``fn(shared, item)``, ``shared`` sent to every worker once (scattered, broadcast), not
+        once per task. A worker that dies loses its copy only: the others keep theirs, and a
+        worker that joins later fetches it from them."""
         from distributed import as_completed
 
         items = list(items)
         if not items:
             return
         tag = uuid.uuid4().hex[:12]
-        futures = [self.client.submit(_call, fn, item, key=f"sfdia-{tag}-{i}", pure=False,
-                                      retries=self.retries)
+        extra: tuple[Any, ...] = ()
+        if shared is not NOTHING:
+            extra = (self.client.scatter(shared, broadcast=True, hash=False),)
+        futures = [self.client.submit(_call, fn, item, *extra, key=f"sfdia-{tag}-{i}",
+                                      pure=False, retries=self.retries)
                    for i, item in enumerate(items)]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
@@ -157,6 +173,8 @@ class DaskExecutor:
                 fut.release()
         finally:
             self.client.cancel([f for f in futures if not f.done()])
+            for h in extra:
+                h.release()
 
 
 def resolve_scheduler(scheduler: str | None, workers: int | None) -> str | None:
@@ -278,5 +296,5 @@ def _warm(client: Any, warmup: Callable[[], None] | None) -> None:
     client.register_plugin(WarmupPlugin(warmup), name="sfdia-warmup")
 
 
-__all__ = ["SCHEDULER_ENV", "WORKER_ENV", "DaskExecutor", "Executor", "InProcess", "Outcome",
+__all__ = ["NOTHING", "SCHEDULER_ENV", "WORKER_ENV", "DaskExecutor", "Executor", "InProcess", "Outcome",
            "executor", "resolve_scheduler"]
