@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import check_not_input, check_output, console, progress_bar
+from sfdia.cli.common import check_not_input, check_output, console, fleet_progress, progress_bar
 
 
 def fault_table(result: dict) -> RichTable:
@@ -96,17 +96,42 @@ def min_detectable_lines(doc: dict) -> list[str]:
 
 
 def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,
-           workers) -> None:
-    from sfdia.evaluation.sweep import csv_path, run_sweep, write_sweep
+           workers, processes, scheduler) -> None:
+    import contextlib
+    import functools
+
+    from sfdia.evaluation.sweep import csv_path, run_sweep, warm_up, write_sweep
+    from sfdia.fleet import InProcess, executor
 
     inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",
               Path(model_dir) / "networks.npz"]
     check_not_input(csv_path(json_out), inputs, "--json")
     if cases_dir:
         check_not_input(cases_dir, inputs, "--cases")
-    with progress_bar("sweep") as upd:
-        res = run_sweep(model, scn, model_path=model_dir, max_delay_s=max_delay_s,
-                        workers=workers, progress=upd)
+    # --workers N: threads of this process (the default, as before); --processes: a local
+    # cluster of N worker processes; --scheduler / $DASK_SCHEDULER_ADDRESS: a running cluster
+    threads = workers if not processes else None
+    layer = (contextlib.nullcontext(InProcess()) if threads is not None
+             else executor(workers=workers, scheduler=scheduler,
+                           warmup=functools.partial(warm_up, model)))
+    with layer as ex:
+        if ex.kind == "in-process":
+            with progress_bar("sweep") as upd:
+                res = run_sweep(model, scn, model_path=model_dir, max_delay_s=max_delay_s,
+                                workers=threads if not processes else 1, progress=upd)
+        else:
+            console.print(f"sweep on {ex.workers} Dask worker(s) ({ex.kind}, {ex.address})",
+                          markup=False, highlight=False)
+            with contextlib.ExitStack() as stack:
+                bar: list = []
+
+                def upd(done: int, total: int, label: str) -> None:
+                    if not bar:  # the number of cases is known once the data are read
+                        bar.append(stack.enter_context(fleet_progress("sweep", total)))
+                    bar[0](done, 0)
+
+                res = run_sweep(model, scn, model_path=model_dir, max_delay_s=max_delay_s,
+                                progress=upd, executor=ex)
     doc = res.document()
     written = write_sweep(json_out, doc, cases_dir=cases_dir)
     first = doc["nominal_case"] or doc["cases"][0]
@@ -121,8 +146,9 @@ def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir,
                       f"({nom['nominal_hours']:.3f} h), {nom['false_learning_stops']} false "
                       "learning stops")
     t = doc["timing"]
+    unit = "worker" if "Dask" in t["mode"] else "thread"
     console.print(f"{t['cases']} cases in {t['wall_s']:.1f} s ({t['mode']}, {t['workers']} "
-                  f"thread{'s' if t['workers'] > 1 else ''})")
+                  f"{unit}{'s' if t['workers'] > 1 else ''})")
     if plots_dir:
         from sfdia.evaluation.plots import write_sweep_plots
 
@@ -148,11 +174,19 @@ def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir,
 @click.option("--max-delay-s", "max_delay_s", default=None, type=float,
               help="Sweep only: a case counts as detected only if accommodated within this "
                    "many seconds of the onset (overrides the [sweep] table's max_delay_s).")
-@click.option("--workers", default=None, type=int,
-              help="Sweep only: threads for batch replays (default: the cores; a closed loop "
-                   "runs one case at a time).")
+@click.option("--workers", default=None, type=int, metavar="N",
+              help="Sweep only: threads of this process for batch replays (default: the cores; "
+                   "a closed loop runs one case at a time); with --processes: N worker "
+                   "processes of a local Dask cluster (docs/fleet.md).")
+@click.option("--processes", is_flag=True, default=False,
+              help="Sweep only: run the cases on a local Dask cluster of --workers N worker "
+                   "processes (closed loops too), instead of threads of this process.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Sweep only: run the cases on a running Dask cluster (tcp://HOST:8786; "
+                   "default $DASK_SCHEDULER_ADDRESS when set and --workers is not given; "
+                   "docs/fleet.md).")
 def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,
-            workers) -> None:
+            workers, processes, scheduler) -> None:
     """Run SCENARIO through MODEL and score detection, isolation and accommodation.
 
     A closed-loop plant scenario also scores the engine against its baseline run and
@@ -174,7 +208,17 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
     if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
         raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
     if workers is not None and workers < 1:
-        raise ConfigError(f"--workers {workers}: expected a number of threads >= 1")
+        raise ConfigError(f"--workers {workers}: expected a number of "
+                          f"{'worker processes' if processes else 'threads'} >= 1")
+    if processes and workers is None:
+        raise ConfigError("--processes: give the number of worker processes with --workers N")
+    if processes and scheduler is not None:
+        raise ConfigError("--processes and --scheduler: give one (--processes starts a local "
+                          "cluster; --scheduler uses a running one)")
+    if scheduler is not None and workers is not None:
+        raise ConfigError("--workers and --scheduler: give one (--workers: threads of this "
+                          "process, or with --processes a local cluster; --scheduler: a running "
+                          "cluster)")
     model = load_model(model_dir)
     scn = load_scenario(scenario_path, names=model.config.names, ranges=model.ranges())
     inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",
@@ -182,10 +226,11 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
     check_not_input(json_out, inputs, "--json")
     if scn.sweep is not None:
         _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,
-               workers)
+               workers, processes, scheduler)
         return
     for opt, v in (("--cases", cases_dir), ("--max-delay-s", max_delay_s),
-                   ("--workers", workers)):
+                   ("--workers", workers), ("--processes", processes or None),
+                   ("--scheduler", scheduler)):
         if v is not None:
             raise ConfigError(f"{opt}: only for a scenario with a [sweep] table; "
                               f"{scenario_path} has none")

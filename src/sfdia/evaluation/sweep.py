@@ -19,7 +19,10 @@ result, plus one nominal case (no fault) for the false accommodations::
 
 The data are read (a recording) or simulated (an open-loop plant) once and shared by every case;
 a closed-loop plant runs again per case, its fault-free run being the baseline. Batch replays run
-on a thread pool (the compiled scheme releases the GIL); closed loops one after the other.
+on a thread pool (the compiled scheme releases the GIL); closed loops one after the other. Given
+an execution layer on a cluster (``executor``, :mod:`sfdia.fleet`), every case is a task of it
+instead, closed loops too, the data and the model sent to each worker once
+(:class:`SweepContext`); the results are the same, case for case (``docs/fleet.md``).
 
 :func:`summarize` turns the case results into the cell table (per sensor, mode, amplitude, sign:
 detection share, delays, isolation, RMS %, false accommodations) and the minimum detectable fault
@@ -44,7 +47,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError, DataError, ModelError
+from sfdia.errors import ConfigError, DataError, ModelError, SfdiaError
 from sfdia.evaluation.pipeline import evaluate, scenario_data
 from sfdia.evaluation.sweep_spec import (
     NO_AMPLITUDE_MODES,
@@ -57,7 +60,9 @@ from sfdia.evaluation.sweep_spec import (
 from sfdia.faults import Fault
 
 if TYPE_CHECKING:
+    from sfdia.evaluation.pipeline import ScenarioData
     from sfdia.evaluation.scenario import Scenario
+    from sfdia.fleet.executor import Executor
     from sfdia.scheme import Model, SchemeSettings
 
 FORMAT = "sfdia-sweep/1"
@@ -389,6 +394,89 @@ def default_workers(closed_loop: bool) -> int:
     return max(1, min(MAX_WORKERS, os.cpu_count() or 1))
 
 
+@dataclass(frozen=True)
+class SweepContext:
+    """What every case of a sweep shares: the model, the scenario without faults, its data
+    (read or simulated once), the settings overriding the model's and the model's path (for
+    the results' provenance). Sent once to each worker of a cluster."""
+
+    model: Model
+    base: Scenario
+    data: ScenarioData
+    settings: SchemeSettings | None
+    model_path: str | Path | None
+
+
+def warm_up(model: Model) -> None:
+    """A worker's warm-up as it joins a cluster: a few samples through a scheme of ``model``,
+    which loads the compiled kernels from numba's cache before the first case needs them."""
+    from sfdia.scheme import Scheme
+
+    cfg = model.config
+    mid = np.array([(s.lo + s.hi) / 2 if np.isfinite(s.lo + s.hi) else 0.0 for s in cfg])
+    n = 20
+    Scheme(model, rate_hz=model.rate_hz).run(np.tile(mid, (n, 1)), np.arange(n) / model.rate_hz)
+
+
+def run_case_in(ctx: SweepContext, case: SweepCase) -> dict[str, Any]:
+    """One case's ``sfdia-evaluation/1`` result, with its ``sweep_case`` block (a task of the
+    execution layer on a cluster; the thread pool's work in this process)."""
+    scn = replace(ctx.base, faults=(case.fault,) if case.fault is not None else ())
+    ev = evaluate(ctx.model, scn, model_path=ctx.model_path, settings=ctx.settings,
+                  data=ctx.data, until_s=case.until_s)
+    res = ev.result
+    res["sweep_case"] = case.to_dict()
+    return res
+
+
+#: a task on a cluster is a chunk of cases: about this many chunks per worker (load balance,
+#: a lost worker's share re-run) and at most ``CHUNK_MAX`` cases in one (a case of a batch replay
+#: is ~10 ms, of the order of the cluster's own cost per task)
+CHUNKS_PER_WORKER = 8
+CHUNK_MAX = 64
+
+
+def run_cases_in(ctx: SweepContext, cases: Sequence[SweepCase]) -> list[dict[str, Any]]:
+    """A chunk of cases, one after the other (:func:`run_case_in`): one task on a cluster."""
+    return [run_case_in(ctx, c) for c in cases]
+
+
+def chunk_size(cases: int, workers: int) -> int:
+    """Cases per task for ``cases`` cases on ``workers`` workers (:data:`CHUNKS_PER_WORKER`)."""
+    return max(1, min(CHUNK_MAX, math.ceil(cases / (max(1, workers) * CHUNKS_PER_WORKER))))
+
+
+def _run_on(executor: Executor, ctx: SweepContext, cases: list[SweepCase], nominal: bool,
+            tick: Callable[[str], None]) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    """Every case (the nominal one first) on ``executor``, in chunks (:func:`chunk_size`);
+    (nominal, results in case order). The first case that fails stops the sweep with its error
+    (the rest cancelled)."""
+    items = ([SweepCase(None)] if nominal else []) + list(cases)
+    size = chunk_size(len(items), executor.workers)
+    chunks = [items[i:i + size] for i in range(0, len(items), size)]
+    out: list[dict[str, Any] | None] = [None] * len(items)
+    for o in executor.map_unordered(run_cases_in, chunks, shared=ctx):
+        if not o.ok:
+            if o.exception is not None:  # as in this process: the case's own exception
+                raise o.exception
+            # a task lost on the cluster (its workers kept dying) or an exception that could
+            # not be brought back
+            raise SfdiaError(f"sweep cases {o.item[0].label} … {o.item[-1].label}: {o.error}")
+        for k, (case, res) in enumerate(zip(o.item, o.value, strict=True)):
+            out[o.index * size + k] = res
+            tick(case.label)
+    got = [r for r in out if r is not None]
+    assert len(got) == len(items)  # every case exactly once (map_unordered reports each once)
+    return (got[0] if nominal else None), (got[1:] if nominal else got)
+
+
+def _mode(closed: bool, executor: Executor | None) -> str:
+    what = ("closed loop (streaming)" if closed else "batch replay of the data read once")
+    if executor is None:
+        return what + (", one case at a time" if closed else "")
+    return f"{what}, on {executor.workers} Dask worker(s) ({executor.kind})"
+
+
 def run_sweep(
     model: Model,
     scenario: Scenario,
@@ -399,6 +487,7 @@ def run_sweep(
     max_delay_s: float | None = None,
     workers: int | None = None,
     progress: Callable[[int, int, str], None] | None = None,
+    executor: Executor | None = None,
 ) -> SweepResult:
     """Run every case of a sweep on ``scenario``'s data and summarise them.
 
@@ -409,6 +498,13 @@ def run_sweep(
     :func:`default_workers`; a closed loop always runs one case at a time); ``progress(done,
     total, label)`` is called after each case. Every check (sensors, amplitudes, onsets against
     the data) is made before the first case runs.
+
+    ``executor``: an execution layer of :mod:`sfdia.fleet` (``sfdia.fleet.executor(...)``);
+    on a cluster (local or by address) every case, closed loops included, is a task of it,
+    the data read or simulated once here and sent to each worker once (with the model); the
+    results are those of the run in this process, case for case. An in-process executor (or
+    None) runs the cases on threads as above. A case that fails stops the sweep with its
+    error, as in this process.
     """
     from sfdia.provenance import versions
 
@@ -436,6 +532,10 @@ def run_sweep(
         levels[s] = float(np.mean(np.abs(y))) if y.size else math.nan
     cases = build_cases(spec, model, data.span, levels)
     base = replace(scenario, sweep=None, faults=())
+    on_cluster = executor is not None and executor.kind != "in-process"
+    if on_cluster and workers is not None:
+        raise ConfigError("workers: threads of this process; with an executor the cases run on "
+                          "its workers instead: give one of them")
     n_workers = 1 if closed else (workers or default_workers(closed))
     total = len(cases) + int(spec.nominal)
     lock = threading.Lock()
@@ -447,31 +547,34 @@ def run_sweep(
             if progress is not None:
                 progress(done[0], total, label)
 
-    def run_case(case: SweepCase) -> dict[str, Any]:
-        scn = replace(base, faults=(case.fault,) if case.fault is not None else ())
-        ev = evaluate(model, scn, model_path=model_path, settings=settings, data=data,
-                      until_s=case.until_s)
-        res = ev.result
-        res["sweep_case"] = case.to_dict()
-        tick(case.label)
-        return res
-
+    ctx = SweepContext(model, base, data, settings, model_path)
     if progress is not None:
         progress(0, total, "")
-    # the nominal case first and alone: it also loads the compiled kernels before any thread
-    nominal = run_case(SweepCase(None)) if spec.nominal else None
     results: list[dict[str, Any]]
-    if n_workers <= 1 or len(cases) <= 1:
-        results = [run_case(c) for c in cases]
+    nominal: dict[str, Any] | None
+    if on_cluster:
+        assert executor is not None
+        nominal, results = _run_on(executor, ctx, cases, spec.nominal, tick)
+        n_workers = executor.workers
     else:
-        with cf.ThreadPoolExecutor(max_workers=n_workers) as pool:
-            futs = [pool.submit(run_case, c) for c in cases]
-            try:
-                results = [f.result() for f in futs]
-            except BaseException:
-                for f in futs:
-                    f.cancel()
-                raise
+        def run_case(case: SweepCase) -> dict[str, Any]:
+            res = run_case_in(ctx, case)
+            tick(case.label)
+            return res
+
+        # the nominal case first and alone: it also loads the compiled kernels before any thread
+        nominal = run_case(SweepCase(None)) if spec.nominal else None
+        if n_workers <= 1 or len(cases) <= 1:
+            results = [run_case(c) for c in cases]
+        else:
+            with cf.ThreadPoolExecutor(max_workers=n_workers) as pool:
+                futs = [pool.submit(run_case, c) for c in cases]
+                try:
+                    results = [f.result() for f in futs]
+                except BaseException:
+                    for f in futs:
+                        f.cancel()
+                    raise
     wall = time.perf_counter() - t_start
     summary = summarize(results + ([nominal] if nominal is not None else []), max_delay_s=bound)
     first = nominal if nominal is not None else results[0]
@@ -493,8 +596,7 @@ def run_sweep(
             "accommodation": bool(getattr(scenario, "accommodation", True)),
         },
         "timing": {"wall_s": wall, "cases": total, "workers": n_workers,
-                   "mode": "closed loop (streaming), one case at a time" if closed
-                   else "batch replay of the data read once"},
+                   "mode": _mode(closed, executor if on_cluster else None)},
         "provenance": {
             "versions": versions(),
             "configuration": first["provenance"]["configuration"],
@@ -562,7 +664,8 @@ def read_sweep(path: str | Path) -> dict[str, Any]:
 
 
 __all__ = [
-    "CELL_FIELDS", "FORMAT", "SWEEP_KEYS", "SweepCase", "SweepResult", "SweepSpec", "build_cases",
-    "cell_table", "cells_csv", "csv_path", "default_workers", "min_detectable", "read_sweep",
-    "run_sweep", "summarize", "write_sweep",
+    "CELL_FIELDS", "FORMAT", "SWEEP_KEYS", "SweepCase", "SweepContext", "SweepResult", "SweepSpec",
+    "build_cases", "cell_table", "cells_csv", "chunk_size", "csv_path", "default_workers",
+    "min_detectable", "read_sweep", "run_case_in", "run_cases_in", "run_sweep", "summarize",
+    "warm_up", "write_sweep",
 ]
