@@ -176,7 +176,15 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
                    "the reference's).")
 @click.option("--n-max", type=int, default=200, show_default=True, help="Maximum neurons per network.")
 @click.option("--passes", type=int, default=1, show_default=True, help="EMRAN passes over the data.")
-@click.option("--jobs", type=int, default=None, help="Parallel fits (default: all cores).")
+@click.option("--jobs", type=int, default=None,
+              help="Parallel fits: threads of this process (default: all cores).")
+@click.option("--workers", type=int, default=None, metavar="N",
+              help="Run the search's candidate fits on a local Dask cluster of N worker "
+                   "processes instead of threads (docs/fleet.md); the same model.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Run the search's candidate fits on a running Dask cluster (tcp://HOST:8786; "
+                   "default $DASK_SCHEDULER_ADDRESS when set and neither --workers nor --jobs "
+                   "is given; docs/fleet.md); the same model.")
 @click.option("--logic", type=click.Choice(["unified", "seed-latch", "seed-intermittent"]),
               default="unified", show_default=True, help="Decision logic stored with the model.")
 @click.option("--tune/--no-tune", default=True, show_default=True,
@@ -216,8 +224,8 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="How each network is chosen: lowest validation RMS %, or (detection) the "
                    "residual bank by its lowest nominal detection peak (docs/scheme.md).")
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, e2_min,
-            e2_gamma, n_max, passes, jobs, logic, tune, tune_method, scale_on, adapted, own_history,
-            hygiene, warmup_inputs, sets, families, select) -> None:
+            e2_gamma, n_max, passes, jobs, workers, scheduler, logic, tune, tune_method, scale_on,
+            adapted, own_history, hygiene, warmup_inputs, sets, families, select) -> None:
     """Fit the residual and approximation banks on fault-free DATA files.
 
     With --tune, a sensor the thresholds leave blind gets a warning line naming it (see
@@ -228,7 +236,7 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     from sfdia.io.load import load_many
     from sfdia.scheme import Feature, SchemeSettings
     from sfdia.signals import load_config
-    from sfdia.training import SearchGrid, save_model, train
+    from sfdia.training import SearchGrid, save_model
     from sfdia.training import tune as tune_fn
 
     # every argument and the output folder are checked before the (long) training
@@ -237,6 +245,16 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
         raise ConfigError("--n-max and --passes must be ≥ 1")
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs: expected a number of parallel fits >= 1, got {jobs}")
+    from sfdia.fleet import resolve_scheduler
+
+    if workers is not None and (workers < 1 or jobs is not None):
+        raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1"
+                          if workers < 1 else "--jobs and --workers: give one (--jobs: threads "
+                          "of this process; --workers: a local cluster of worker processes)")
+    if scheduler is not None and jobs is not None:
+        raise ConfigError("--jobs and --scheduler: give one (--jobs: threads of this process; "
+                          "--scheduler: a running cluster)")
+    resolve_scheduler(scheduler, workers)  # --workers with --scheduler: one clear error
     check_output(out, "--out", directory=True)
     check_not_input(out, [*data, *val], "--out")
     if Path(out).is_dir() and not (Path(out) / "manifest.json").exists() and any(
@@ -306,12 +324,10 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
         va_mask = hygiene_mask(list(val), cfg, rate_hz)
         console.print(f"hygiene: training on {int(tr_mask.sum())} of {len(tr_mask)} samples, "
                       f"validating on {int(va_mask.sum())} of {len(va_mask)}")
-    with progress_bar("estimator search") as upd:
-        res = train(tr, va, cfg, rate_hz=rate_hz, features=feats, grid=g,
-                    base=base,
-                    settings=settings, passes=passes, feature_search=feature_search, n_jobs=jobs,
-                    progress=upd, train_mask=tr_mask, val_mask=va_mask, own_history=own_history,
-                    families=fams, select=select, scale_on=scale_on)
+    res = _search(tr, va, cfg, jobs, workers, scheduler, rate_hz=rate_hz, features=feats,
+                  grid=g, base=base, settings=settings, passes=passes,
+                  feature_search=feature_search, train_mask=tr_mask, val_mask=va_mask,
+                  own_history=own_history, families=fams, select=select, scale_on=scale_on)
     model = res.model
     for label in ("train", "val"):
         bad = model.training.get(f"{label}_out_of_range") or {}
@@ -351,6 +367,36 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                   f"{res.seconds:.1f} s)"
                   + (f"; {n_warn} sensor(s) with a detectability warning, noted in the manifest"
                      if n_warn else ""))
+
+
+def _search(tr, va, cfg, jobs: int | None, workers: int | None, scheduler: str | None,
+            **kw):
+    """The estimator search: on threads of this process (``--jobs``, the default), or each
+    candidate fit a task of the execution layer (``--workers`` / ``--scheduler`` /
+    ``$DASK_SCHEDULER_ADDRESS``, docs/fleet.md)."""
+    import contextlib
+
+    from sfdia.cli.common import fleet_progress
+    from sfdia.fleet import InProcess, executor
+    from sfdia.training import train
+
+    layer = (contextlib.nullcontext(InProcess()) if jobs is not None
+             else executor(workers=workers, scheduler=scheduler))
+    with layer as ex:
+        if ex.kind == "in-process":
+            with progress_bar("estimator search") as upd:
+                return train(tr, va, cfg, n_jobs=jobs, progress=upd, **kw)
+        console.print(f"estimator search on {ex.workers} Dask worker(s) ({ex.kind}, "
+                      f"{ex.address})", markup=False, highlight=False)
+        with contextlib.ExitStack() as stack:
+            bar: list = []
+
+            def upd(done: int, total: int, label: str) -> None:
+                if not bar:
+                    bar.append(stack.enter_context(fleet_progress("estimator search", total)))
+                bar[0](done, 0)
+
+            return train(tr, va, cfg, progress=upd, executor=ex, **kw)
 
 
 def _emran_base(n_max: int, e2_min: float | None, e2_gamma: float | None, grid):

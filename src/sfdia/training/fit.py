@@ -31,6 +31,7 @@ figures are used (the held-out test runs are the honest check).
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -39,11 +40,11 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from threading import Lock
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError, DataError
+from sfdia.errors import ConfigError, DataError, SfdiaError
 from sfdia.io.table import Table
 from sfdia.nets import EmranConfig, HybridEstimator, rbfls
 from sfdia.nets.accuracy import rms_pct
@@ -53,6 +54,9 @@ from sfdia.scheme.model import Feature, Model, feature_matrix
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig
 from sfdia.training.tune import SLOW_FLOOR
+
+if TYPE_CHECKING:
+    from sfdia.fleet.executor import Executor
 
 
 def _rms(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -226,6 +230,196 @@ def detection_peak(y: np.ndarray, yhat: np.ndarray, ok: np.ndarray, rate_hz: flo
     return max(out[1], SLOW_FLOOR * out[0])
 
 
+@dataclass(eq=False)
+class _Search:
+    """What every candidate fit of one training search shares: the scaled feature matrices,
+    the usable rows, the validation data, the scaling and the settings. On a cluster it is sent
+    once to each worker; its cache of what several candidates of a network share (the linear
+    part, a batch RBF fit's centres and normal equations) is per process: the first candidate
+    that needs an entry computes it, the others (threads of this process) wait for it."""
+
+    config: SensorConfig
+    Ftr: np.ndarray
+    Fva: np.ndarray
+    Xva: np.ndarray
+    ok_tr: np.ndarray
+    ok_va: np.ndarray
+    ttr: np.ndarray
+    lo: np.ndarray
+    span: np.ndarray
+    fnames: list[str]
+    base: EmranConfig
+    passes: int
+    select: str
+    settings: SchemeSettings
+    rate_hz: float
+    #: the BLAS's threads in the process that made the search (None: unknown): a worker fits
+    #: with as many, since LAPACK's solves differ in their last bits with the thread count
+    blas_threads: int | None = None
+    _cache: dict[tuple, tuple[Lock, list]] = field(default_factory=dict, repr=False)
+    _lock: Lock = field(default_factory=Lock, repr=False)
+
+    def __getstate__(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d.pop("_cache"), d.pop("_lock")  # a cache and a lock of this process only
+        return d
+
+    def __setstate__(self, d: dict[str, Any]) -> None:
+        self.__dict__.update(d, _cache={}, _lock=Lock())
+
+    def shared(self, key: tuple, make: Callable[[], Any]) -> Any:
+        with self._lock:
+            lock, slot = self._cache.setdefault(key, (Lock(), []))
+        with lock:
+            if not slot:
+                slot.append(make())
+            return slot[0]
+
+    def rows(self, j: int, idx: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        X = self.Ftr[:, idx]
+        y = self.Ftr[:, j]
+        ok = self.ok_tr & np.isfinite(y) & np.all(np.isfinite(X), axis=1)
+        return X[ok], y[ok]
+
+    def linear_for(self, j: int, idx: list[int], fam: str, alpha: float) -> np.ndarray:
+        basis = FAMILIES[fam][0]
+        return self.shared(("linear", j, tuple(idx), basis, alpha),
+                           lambda: fit_basis(*self.rows(j, idx), basis_kind(basis), alpha))
+
+    def ls_for(self, est: HybridEstimator, j: int, idx: list[int]):
+        """Centres, widths and normal equations of a batch RBF fit, shared across penalties."""
+        C = self.shared(("centres", j, tuple(idx)), lambda: rbfls.choose_centres(
+            self.rows(j, idx)[0], int(est.config.n_max), seed=0))
+        sig = rbfls.widths(C, est.config.lam)
+        G, b = self.shared(("gram", j, tuple(idx), est.config.lam),
+                           lambda: rbfls.gram(*self.rows(j, idx), est.kind, C, sig))
+        return C, sig, G, b
+
+
+def _fit_candidate(search: _Search, task: tuple[str, str, list[str], Any]
+                   ) -> tuple[HybridEstimator, float, float]:
+    """One candidate of one network: (bank, sensor, inputs, (family, ridge α, (E1, E2, λ))) →
+    (the fitted estimator, its validation RMS %, its detection peak or NaN). A task of the
+    execution layer on a cluster; the thread pool's work in this process."""
+    bank, name, ins, (fam, alpha, pt) = task
+    sr = search
+    j = sr.config.index(name)
+    idx = [sr.fnames.index(n) for n in ins]
+    cfg = replace(sr.base, E1=pt[0], E2=pt[1], lam=pt[2])
+    est = HybridEstimator(len(idx), cfg, family=fam, ridge=alpha)
+    if est.rbf_fit == "ls":
+        est.fit(sr.Ftr[:, idx], sr.Ftr[:, j], mask=sr.ok_tr, rbf=sr.ls_for(est, j, idx))
+    else:
+        est.fit(sr.Ftr[:, idx], sr.Ftr[:, j], t=sr.ttr, passes=sr.passes, mask=sr.ok_tr,
+                linear=sr.linear_for(j, idx, fam, alpha))
+    yv = est.predict(np.where(np.isfinite(sr.Fva[:, idx]), sr.Fva[:, idx], 0.0))
+    y_true = sr.Xva[:, j]
+    yhat = sr.lo[j] + sr.span[j] * yv
+    r = _rms(np.where(sr.ok_va, y_true, np.nan), yhat)
+    peak = float("nan")
+    if sr.select == "detection" and bank == "residual":
+        sj = sr.settings.for_sensor(name)
+        peak = detection_peak(y_true, yhat, sr.ok_va & np.isfinite(yhat), sr.rate_hz,
+                              sj.omega_fast, sj.omega_slow)
+    return est, r, peak
+
+
+def blas_threads() -> int | None:
+    """The threads of this process's BLAS (threadpoolctl; None when it is not installed)."""
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return None
+    n = [int(i["num_threads"]) for i in threadpool_info() if i.get("user_api") == "blas"]
+    return max(n) if n else None
+
+
+_BLAS: list[Any] = []  # this process's threadpoolctl controller (its introspection is slow)
+
+
+def _blas_limit(n: int | None) -> contextlib.AbstractContextManager[Any]:
+    """BLAS threads = ``n`` while it lasts (nothing when ``n`` is None or threadpoolctl is not
+    installed)."""
+    if n is None:
+        return contextlib.nullcontext()
+    if not _BLAS:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            _BLAS.append(None)
+        else:
+            _BLAS.append(ThreadpoolController())
+    if _BLAS[0] is None:
+        return contextlib.nullcontext()
+    return _BLAS[0].limit(limits=n, user_api="blas")
+
+
+def _fit_group(search: _Search, task: tuple[str, str, list[str], list[Any]]
+               ) -> list[tuple[HybridEstimator, float, float]]:
+    """A task of the search on a worker: candidates of one network that share what is costly
+    (a batch RBF fit's normal equations at one λ), fitted with the BLAS threads of the process
+    that made the search (bit for bit its numbers)."""
+    bank, name, ins, cands = task
+    with _blas_limit(search.blas_threads):
+        return [_fit_candidate(search, (bank, name, ins, c)) for c in cands]
+
+
+def _search_on(executor: Executor, search: _Search, jobs: list[tuple[str, str, list]],
+               candidates: Callable[[list[list[str]]], list[tuple[list[str], Any]]],
+               order_key: Callable[[str, float, float, int], tuple], total: int,
+               progress: Callable[[int, int, str], None] | None
+               ) -> dict[tuple[str, str], tuple[list[tuple], HybridEstimator, int]]:
+    """Every candidate of every network as one task of ``executor`` (``search`` sent to each
+    worker once); per network the rows of its candidates in their order and the winner, as the
+    thread pool finds them: the smallest ``order_key``, the first of equals. Only the best
+    estimator so far of each network is kept while the results come in."""
+    # a task: one candidate, or the candidates of a batch RBF fit at one λ (one normal
+    # equations for every penalty)
+    tasks: list[tuple[str, str, list[str], list[Any]]] = []
+    where: list[tuple[tuple[str, str], list[int]]] = []
+    rows_of: dict[tuple[str, str], list[tuple | None]] = {}
+    for bank, name, cands in jobs:
+        cs = candidates(cands)
+        rows_of[(bank, name)] = [None] * len(cs)
+        groups: dict[tuple, int] = {}
+        for q, (ins, cand) in enumerate(cs):
+            fam, _, pt = cand
+            g = ((fam, tuple(ins), pt) if FAMILIES[fam][1] == "ls" else None)
+            if g is not None and g in groups:
+                k = groups[g]
+                tasks[k][3].append(cand)
+                where[k][1].append(q)
+                continue
+            if g is not None:
+                groups[g] = len(tasks)
+            tasks.append((bank, name, ins, [cand]))
+            where.append(((bank, name), [q]))
+    best: dict[tuple[str, str], tuple[tuple, HybridEstimator]] = {}
+    done = 0
+    for o in executor.map_unordered(_fit_group, tasks, shared=search):
+        if not o.ok:
+            if o.exception is not None:
+                raise o.exception
+            raise SfdiaError(f"training search: {o.item[0]} {o.item[1]}: {o.error}")
+        net, qs = where[o.index]
+        for q, cand, (est, r, peak) in zip(qs, o.item[3], o.value, strict=True):
+            row = (r if np.isfinite(r) else np.inf, cand, est.neurons, o.item[2],
+                   peak if np.isfinite(peak) else np.inf)
+            rows_of[net][q] = row
+            key = (*order_key(net[0], row[0], row[4], row[2]), q)
+            if net not in best or key < best[net][0]:
+                best[net] = (key, est)
+            done += 1
+            if progress:
+                progress(done, total, f"{net[0]} {net[1]}")
+    out = {}
+    for net, rows in rows_of.items():
+        assert all(r is not None for r in rows)  # every candidate exactly once
+        key, est = best[net]
+        out[net] = (rows, est, key[-1])
+    return out
+
+
 def train(
     train_data: Table,
     val_data: Table,
@@ -247,6 +441,7 @@ def train(
     select: str = "rms",
     ridge_grid: Sequence[float] = RIDGE_GRID,
     scale_on: str = "train",
+    executor: Executor | None = None,
 ) -> TrainResult:
     """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
 
@@ -267,6 +462,10 @@ def train(
     been fitted *or* validated: the validation data are the calibration data, so their residuals
     are what the thresholds cover, and a condition seen only there (a highway stretch, a
     trip's own long-term fuel trim) no longer blocks every decision.
+    ``n_jobs``: threads of this process for the candidate fits (default: the cores).
+    ``executor``: an execution layer of :mod:`sfdia.fleet`; on a cluster (local or by address)
+    every candidate fit is a task of it instead (the data sent to each worker once), and the
+    model is the one this process would choose, network for network.
     """
     t_start = time.perf_counter()
     grid = grid or SearchGrid()
@@ -350,102 +549,68 @@ def train(
         points += [(fam, a, pt) for a in alphas for pt in pts]
     total = sum(len(c) for _, _, c in jobs) * len(points)
     done = [0]
-    st_sel = settings or SchemeSettings()
-    # what several candidates of one network share is computed once, by the first thread that
-    # needs it, while the others wait: the linear part depends on the inputs, basis and penalty
-    # only (one solve for every grid point of an EMRAN part); a batch RBF fit's centres depend
-    # on the inputs, its normal equations on the inputs and λ (one for every penalty)
-    cache: dict[tuple, tuple[Lock, list]] = {}
-    cache_lock = Lock()
+    search = _Search(config, Ftr, Fva, Xva, ok_tr, ok_va, ttr, lo, span, fnames, base, passes,
+                     select, settings or SchemeSettings(), rate_hz,
+                     blas_threads() if executor is not None else None)
+    by_peak_of = {"residual": select == "detection", "approximation": False}
 
-    def shared(key: tuple, make: Callable[[], Any]) -> Any:
-        with cache_lock:
-            lock, slot = cache.setdefault(key, (Lock(), []))
-        with lock:
-            if not slot:
-                slot.append(make())
-            return slot[0]
+    def order_key(bank: str, r: float, peak: float, neurons: int) -> tuple:
+        """What the network of ``bank`` is chosen by (the smallest wins; the first on a tie)."""
+        return ((peak, r) if by_peak_of[bank] else (r,)) + (neurons,)
 
-    def rows(j: int, idx: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        X = Ftr[:, idx]
-        y = Ftr[:, j]
-        ok = ok_tr & np.isfinite(y) & np.all(np.isfinite(X), axis=1)
-        return X[ok], y[ok]
+    # one network's candidates, in the order they are compared: (inputs, candidate)
+    def candidates(cands: list[list[str]]) -> list[tuple[list[str], Any]]:
+        return [(ins, cand) for ins in cands for cand in points]
 
-    def linear_for(j: int, idx: list[int], fam: str, alpha: float) -> np.ndarray:
-        basis = FAMILIES[fam][0]
-        return shared(("linear", j, tuple(idx), basis, alpha),
-                      lambda: fit_basis(*rows(j, idx), basis_kind(basis), alpha))
-
-    def ls_for(est: HybridEstimator, j: int, idx: list[int]):
-        """Centres, widths and normal equations of a batch RBF fit, shared across penalties."""
-        C = shared(("centres", j, tuple(idx)), lambda: rbfls.choose_centres(
-            rows(j, idx)[0], int(est.config.n_max), seed=0))
-        sig = rbfls.widths(C, est.config.lam)
-        G, b = shared(("gram", j, tuple(idx), est.config.lam),
-                      lambda: rbfls.gram(*rows(j, idx), est.kind, C, sig))
-        return C, sig, G, b
-
-    def fit_one(bank: str, name: str, ins: list[str],
-                cand: tuple[str, float, tuple[float, float, float]]):
-        fam, alpha, pt = cand
-        j = config.index(name)
-        idx = [fnames.index(n) for n in ins]
-        cfg = replace(base, E1=pt[0], E2=pt[1], lam=pt[2])
-        est = HybridEstimator(len(idx), cfg, family=fam, ridge=alpha)
-        if est.rbf_fit == "ls":
-            est.fit(Ftr[:, idx], Ftr[:, j], mask=ok_tr, rbf=ls_for(est, j, idx))
-        else:
-            est.fit(Ftr[:, idx], Ftr[:, j], t=ttr, passes=passes, mask=ok_tr,
-                    linear=linear_for(j, idx, fam, alpha))
-        yv = est.predict(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
-        y_true = Xva[:, j]
-        yhat = lo[j] + span[j] * yv
-        r = _rms(np.where(ok_va, y_true, np.nan), yhat)
-        peak = float("nan")
-        if select == "detection" and bank == "residual":
-            sj = st_sel.for_sensor(name)
-            peak = detection_peak(y_true, yhat, ok_va & np.isfinite(yhat), rate_hz,
-                                  sj.omega_fast, sj.omega_slow)
-        return est, r, peak
-
-    n_jobs = n_jobs or os.cpu_count() or 1
+    # per network: (rms, candidate, neurons, inputs, peak) of each candidate, and the winner
+    found: dict[tuple[str, str], tuple[list[tuple], HybridEstimator, int]] = {}
+    on_cluster = executor is not None and executor.kind != "in-process"
+    if on_cluster:
+        assert executor is not None
+        found = _search_on(executor, search, jobs, candidates, order_key, total, progress)
+    else:
+        n_jobs = n_jobs or os.cpu_count() or 1
+        with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+            for bank, name, cands in jobs:
+                futures = [(pool.submit(_fit_candidate, search, (bank, name, ins, cand)), cand,
+                            ins) for ins, cand in candidates(cands)]
+                rows_, ests = [], []
+                for fut, cand, ins in futures:
+                    est, r, peak = fut.result()
+                    rows_.append((r if np.isfinite(r) else np.inf, cand, est.neurons, ins,
+                                  peak if np.isfinite(peak) else np.inf))
+                    ests.append(est)
+                    done[0] += 1
+                    if progress:
+                        progress(done[0], total, f"{bank} {name}")
+                k = min(range(len(rows_)), key=lambda q: order_key(
+                    bank, rows_[q][0], rows_[q][4], rows_[q][2]))
+                found[(bank, name)] = (rows_, ests[k], k)
     reports: list[NetReport] = []
     estimators: dict[tuple[str, str], HybridEstimator] = {}
-    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
-        chosen_inputs: dict[tuple[str, str], list[str]] = {}
-        for bank, name, cands in jobs:
-            futures = [(pool.submit(fit_one, bank, name, ins, cand), cand, ins)
-                       for ins in cands for cand in points]
-            results = []
-            for fut, cand, ins in futures:
-                est, r, peak = fut.result()
-                results.append((r if np.isfinite(r) else np.inf, cand, est, ins,
-                                peak if np.isfinite(peak) else np.inf))
-                done[0] += 1
-                if progress:
-                    progress(done[0], total, f"{bank} {name}")
-            by_peak = select == "detection" and bank == "residual"
-            best_r, best_cand, best, ins, best_peak = min(
-                results, key=lambda z: ((z[4], z[0]) if by_peak else (z[0],)) + (z[2].neurons,))
-            best_fam, best_alpha, best_pt = best_cand
-            chosen_inputs[(bank, name)] = ins
-            results = [z for z in results if z[3] == ins]
-            j = config.index(name)
-            idx = [fnames.index(n) for n in ins]
-            ytr = lo[j] + span[j] * best.predict(np.where(np.isfinite(Ftr[:, idx]), Ftr[:, idx], 0.0))
-            ylin = lo[j] + span[j] * best.predict_linear(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
-            reports.append(NetReport(
-                bank, name, ins, best_pt[0], best_pt[1], best_pt[2], best.neurons,
-                _rms(np.where(ok_tr, Xtr[:, j], np.nan), ytr),
-                float(best_r), _rms(np.where(ok_va, Xva[:, j], np.nan), ylin),
-                [{"family": c[0], "ridge": c[1], "E1": c[2][0], "E2": c[2][1], "lambda": c[2][2],
-                  "rms_pct_val": float(r), "neurons": e.neurons,
-                  **({"peak_val": float(pk)} if by_peak else {})}
-                 for r, c, e, _, pk in results],
-                best_fam, best_alpha, float(best_peak) if by_peak else float("nan"),
-            ))
-            estimators[(bank, name)] = best
+    chosen_inputs: dict[tuple[str, str], list[str]] = {}
+    for bank, name, _cands in jobs:
+        results, best, k = found[(bank, name)]
+        best_r, best_cand, _, ins, best_peak = results[k]
+        by_peak = by_peak_of[bank]
+        best_fam, best_alpha, best_pt = best_cand
+        chosen_inputs[(bank, name)] = ins
+        results = [z for z in results if z[3] == ins]
+        j = config.index(name)
+        idx = [fnames.index(n) for n in ins]
+        ytr = lo[j] + span[j] * best.predict(np.where(np.isfinite(Ftr[:, idx]), Ftr[:, idx], 0.0))
+        ylin = lo[j] + span[j] * best.predict_linear(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
+        reports.append(NetReport(
+            bank, name, ins, best_pt[0], best_pt[1], best_pt[2], best.neurons,
+            _rms(np.where(ok_tr, Xtr[:, j], np.nan), ytr),
+            float(best_r), _rms(np.where(ok_va, Xva[:, j], np.nan), ylin),
+            [{"family": c[0], "ridge": c[1], "E1": c[2][0], "E2": c[2][1], "lambda": c[2][2],
+              "rms_pct_val": float(r), "neurons": neurons,
+              **({"peak_val": float(pk)} if by_peak else {})}
+             for r, c, neurons, _, pk in results],
+            best_fam, best_alpha, float(best_peak) if by_peak else float("nan"),
+        ))
+        estimators[(bank, name)] = best
     vrange = {n: (float(np.nanmin(Xva[ok_va, j])), float(np.nanmax(Xva[ok_va, j])))
               for j, n in enumerate(names)}
     model = Model(
