@@ -69,6 +69,23 @@ def test_on_a_cluster_failures_come_back_per_item(cluster):
         check_outcomes(list(ex.map_unordered(work, range(6))))
 
 
+def scaled(shared: tuple[int, dict], x: int) -> int:
+    k, d = shared
+    return k * x + d["add"]
+
+
+def test_a_shared_value_reaches_every_task_whole(cluster):
+    """``shared`` (here a tuple, which Dask would otherwise scatter element by element) is
+    given to every task as it is, in process and on the cluster."""
+    for ex_kw in ({}, {"scheduler": cluster.scheduler.address}):
+        with executor(**ex_kw) as ex:
+            outs = list(ex.map_unordered(scaled, range(5), shared=(3, {"add": 1})))
+        assert sorted((o.index, o.value) for o in outs) == [(i, 3 * i + 1) for i in range(5)]
+    with executor() as ex:  # None is a shared value like any other
+        assert [o.value for o in ex.map_unordered(lambda s, x: (s, x), [1], shared=None)] == [
+            (None, 1)]
+
+
 def test_the_environment_names_the_scheduler(cluster, monkeypatch):
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", cluster.scheduler.address)
     with executor() as ex:

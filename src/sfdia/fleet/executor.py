@@ -155,7 +155,8 @@ class DaskExecutor:
         tag = uuid.uuid4().hex[:12]
         extra: tuple[Any, ...] = ()
         if shared is not NOTHING:
-            extra = (self.client.scatter(shared, broadcast=True, hash=False),)
+            # in a list of one: scatter sends a list, tuple or dict element by element
+            extra = (self.client.scatter([shared], broadcast=True, hash=False)[0],)
         futures = [self.client.submit(_call, fn, item, *extra, key=f"sfdia-{tag}-{i}",
                                       pure=False, retries=self.retries)
                    for i, item in enumerate(items)]
