@@ -19,7 +19,11 @@ samples inside the training range, and per fault set and sensor the median / max
 delay and the misses; ``--json OUT`` writes every run (``sfdia-fleet/1`` documents).
 
 Run: ``python benchmarks/fleet_study.py --model DIR [--model DIR ...] [--engines 24]`` (about
-1 s a run on 2 cores: 72 runs a model at 24 engines).
+1 s a run on 2 cores: 72 runs a model at 24 engines). ``--workers N`` (a local Dask cluster of N
+worker processes) or ``--scheduler ADDR`` (a running one; ``docs/fleet.md``): each engine's runs
+(fault-free and every fault set, with its history) are one task of the execution layer
+(:mod:`sfdia.fleet`), the model and the fault sets sent to each worker once; the figures are
+those of the run in this process.
 """
 
 from __future__ import annotations
@@ -52,6 +56,38 @@ def fault_set(name: str) -> list:
     if name == "FM2/10":
         return [dataclasses.replace(f, ramp_s=10.0 * f.ramp_s) for f in seed_mode_faults("FM2")]
     raise SystemExit(f"--faults: unknown fault set {name!r}; allowed: FM1, FM2, FM2/10")
+
+
+class _OneRun:
+    """A population of one run, for :func:`evaluate_fleet` (which reads only ``runs()``)."""
+
+    def __init__(self, run) -> None:
+        self.run = run
+
+    def runs(self) -> list:
+        return [self.run]
+
+
+def _run_cases(shared: tuple, run) -> list:
+    """One task on the cluster: the cases of one run of the population (every mode)."""
+    model, st, sets, hist = shared
+    return evaluate_fleet(model, st, _OneRun(run), sets, history_s=hist).cases
+
+
+def fleet_on(ex, model, st, pop, sets, hist: float) -> FleetResult:
+    """:func:`evaluate_fleet` with each run a task of ``ex``; the cases in the order of the
+    population's runs, as in process (a run's cases depend on that run only)."""
+    t0 = time.perf_counter()
+    runs = pop.runs()
+    got: list = [None] * len(runs)
+    for o in ex.map_unordered(_run_cases, runs, shared=(model, st, sets, hist)):
+        if not o.ok:
+            raise SystemExit(f"run {o.item.label()}: {o.error}")
+        got[o.index] = o.value
+    res = FleetResult(pop, st, cases=[c for cs in got for c in cs],
+                      fault_sets={k: list(v) for k, v in sets.items()}, history_s=float(hist))
+    res.seconds = time.perf_counter() - t0
+    return res
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -101,7 +137,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="seconds of fault-free service before each run (repeatable: one study "
                          "each; default 0, the engine's first trip)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--workers", type=int, default=None,
+                    help="run on a local Dask cluster of N worker processes (docs/fleet.md)")
+    ap.add_argument("--scheduler", default=None,
+                    help="run on a running Dask cluster (tcp://HOST:8786; default "
+                         "$DASK_SCHEDULER_ADDRESS when set and --workers is not given)")
     args = ap.parse_args(argv)
+    from sfdia.fleet import executor
+
+    with executor(workers=args.workers, scheduler=args.scheduler) as ex:
+        return _main(args, ex)
+
+
+def _main(args, ex) -> int:
     from sfdia.cli.train import parse_settings
 
     pop = evaluation_fleet(args.engines, args.seed, args.ambient_c, args.ambient_kpa,
@@ -115,12 +163,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.sets:
             st = SchemeSettings.from_dict({**st.to_dict(), **parse_settings(tuple(args.sets))})
         for hist in args.history_s or [0.0]:
-            res = evaluate_fleet(model, st, pop, sets, history_s=hist)
+            res = (evaluate_fleet(model, st, pop, sets, history_s=hist)
+                   if ex.kind == "in-process" else fleet_on(ex, model, st, pop, sets, hist))
             label = Path(path).name + (f", after {hist:g} s in service" if hist else
                                        ", first trip")
             print_result(label, res)
             docs[f"{path}@{hist:g}"] = res.document(str(path))
-    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    where = ("in process" if ex.kind == "in-process"
+             else f"on {ex.workers} Dask worker(s) ({ex.kind})")
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s {where}")
     if args.json is not None:
         tmp = args.json.with_suffix(args.json.suffix + ".tmp")
         tmp.write_text(json.dumps(docs, indent=1, default=str), encoding="utf-8")
