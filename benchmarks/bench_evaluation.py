@@ -126,7 +126,7 @@ def _bus_log(path: Path, seed: int, minutes: float, filler_fps: int) -> int:
     """A candump log of the built-in engine's bus with ``filler_fps`` frames/s of other traffic
     (a real J1939 bus carries far more than the engine's six groups); returns its frame count."""
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     class Keep:
         def __init__(self) -> None:

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sfdia.io.canlog import can_log_to_table, read_can_log
-from sfdia.realtime.codec import default_codec
-from sfdia.realtime.j1939 import PGN_AMB, PGN_EEC1, PGN_EFL_P1, PGN_ET1, PGN_IC1, PGN_TC, pack_id
+from sfdia.io.canlog import read_can_log
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.ids import PGN_AMB, PGN_EEC1, PGN_EFL_P1, PGN_ET1, PGN_IC1, PGN_TC, pack_id
+from sfdia.j1939.logtable import can_log_to_table
 
 HEX = np.frombuffer(b"0123456789ABCDEF", dtype=np.uint8)
 TARGET_LOG_S = 60.0
@@ -66,7 +67,7 @@ def synth_candump(path: Path, seconds: float, rate: float, seed: int = 0) -> int
 def gateway_path(frames, n: int = 200_000) -> None:
     """Per-frame cost of the gateway's own work (hold sampler + in-place rewrite of every frame),
     without the bus and the scheme: the share sfdia adds to frame-in -> frame-out latency."""
-    from sfdia.realtime.channels import SensorMap
+    from sfdia.j1939.channels import SensorMap
     from sfdia.realtime.encoder import ValidatedEncoder
     from sfdia.realtime.sampler import HoldSampler
     from sfdia.realtime.stats import LatencyStats
@@ -136,7 +137,7 @@ def main() -> None:
 
         # the live path: one frame at a time, frames of the engine's groups only (the others are
         # a dictionary miss)
-        from sfdia.realtime.j1939 import pgns_of
+        from sfdia.j1939.ids import pgns_of
 
         sel = np.flatnonzero(np.isin(pgns_of(frames.can_id), list(codec.by_pgn)))[:200_000]
         m = int(sel.size)

@@ -210,7 +210,7 @@ def test_can_capture_with_a_boost_failure_gives_spn_102(hd_model_dir, tmp_path, 
     import can
 
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     log = tmp_path / f"truck{suffix}"
     with can.Logger(str(log)) as writer:
@@ -250,7 +250,7 @@ def test_can_capture_with_a_missing_boost_gives_the_live_fmi(hd_model_dir, tmp_p
     import can
 
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     log = tmp_path / f"{how}.log"
     faults = [Fault("BP", "dropout", ONSET, end_s=ONSET + 20.0)] if how == "error" else []

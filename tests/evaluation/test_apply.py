@@ -242,8 +242,8 @@ def hd_model(small_hdde9_model):
 
 
 def test_boost_episode_raises_spn_102_with_the_live_fmi(hd_model):
+    from sfdia.j1939.fmi import FMI_ABOVE_LEAST, FMI_ABOVE_MODERATE, FmiTracker
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.fmi import FMI_ABOVE_LEAST, FMI_ABOVE_MODERATE, FmiTracker
 
     te = EngineSimulator("whtc", rate_hz=5.0, seed=3, ambient_kpa=101.3, duration_s=400).run()
     tab = with_faults(Table(te.frame.select(["time_s", *hd_model.config.names]), dict(te.units)),
@@ -263,7 +263,7 @@ def test_boost_episode_raises_spn_102_with_the_live_fmi(hd_model):
         trk.push(tr.t[k], tr.S[k, c], tr.A[k, i], tr.R_fast[k, i], tr.R_slow[k, i])
         if tr.AE[k, i]:
             if trk.choice is None:
-                from sfdia.realtime.codec import Reason
+                from sfdia.j1939.codec import Reason
 
                 trk.declare(tr.t[k], Reason.OK)
             live[k] = trk.update(tr.t[k]).fmi

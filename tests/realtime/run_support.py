@@ -15,10 +15,10 @@ from functools import lru_cache
 import can
 import numpy as np
 
-from sfdia.realtime.codec import Reason, default_codec
-from sfdia.realtime.dm1 import DM1
-from sfdia.realtime.j1939 import PGN_DM1, pgn_of
-from sfdia.realtime.transport import BamReassembler
+from sfdia.j1939.codec import Reason, default_codec
+from sfdia.j1939.dm1 import DM1
+from sfdia.j1939.ids import PGN_DM1, pgn_of
+from sfdia.j1939.transport import BamReassembler
 
 T0 = 1_700_000_000.0
 SA = 0x80
@@ -101,7 +101,7 @@ def run_monitor(duration_s: float = 90.0, faults=(), silence=(), bus_wrapper=Non
     ``bus_wrapper`` wraps the engine's bus, ``recv_wrapper`` the one sfdia receives from."""
     from sfdia.faults import parse_fault_spec
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
     from sfdia.realtime.run import Runner, RunOptions
     from sfdia.scheme import Scheme
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from sfdia.realtime.codec import default_codec
-from sfdia.realtime.j1939 import (
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.ids import (
     PGN_AMB,
     PGN_EEC1,
     PGN_EFL_P1,

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sfdia.realtime.address import (
+from sfdia.j1939.address import (
     CANNOT_CLAIM_DELAY_STEP_S,
     PGN_ACKNOWLEDGMENT,
     PGN_ADDRESS_CLAIMED,
@@ -19,7 +19,7 @@ from sfdia.realtime.address import (
     nack_frame,
     request_frame,
 )
-from sfdia.realtime.j1939 import PGN_DM1, pgn_of
+from sfdia.j1939.ids import PGN_DM1, pgn_of
 
 from .run_support import SA, T0, dm1s, run_monitor
 
@@ -177,7 +177,7 @@ def test_cannot_claim_answers_after_a_pseudo_random_delay_of_0_to_153_ms():
 
 
 def _command(c: AddressClaimer, t: float, name, new: int, by: int = 0x27):
-    from sfdia.realtime.transport import bam_frames
+    from sfdia.j1939.transport import bam_frames
 
     # built by hand: commanded_address_frames refuses an address outside 0..253
     frames = bam_frames(0xFED8, int(name).to_bytes(8, "little") + bytes([new]), by, 6)
@@ -399,7 +399,7 @@ def test_run_that_cannot_claim_keeps_decoding_and_logging(tmp_path):
     assert s.address["state"] == "cannot claim" and s.address["address"] is None
     assert any("no J1939 address" in p and "decoding" in p for p in s.problems)
     assert s.steps >= 5 * 17 and s.status_rows == s.steps  # the scheme ran to the end
-    from sfdia.realtime.status import summary_lines
+    from sfdia.cli.status import summary_lines
 
     assert any("cannot claim" in line for line in summary_lines(s))
 
@@ -427,7 +427,7 @@ def test_run_without_address_claim_sends_no_claim():
 
 def test_engine_claims_address_0_answers_requests_and_goes_silent_when_it_loses():
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import ENGINE_NAME, EngineBus
+    from sfdia.plant.engine_bus import ENGINE_NAME, EngineBus
 
     from .run_support import drain, new_channel, vbus
 
@@ -467,7 +467,7 @@ def test_run_serves_dm2_dm3_and_dm11_like_a_diagnostic_tool_expects(tmp_path):
     a 'repair' that did not happen) clears the latched BP, which stays accommodated (its residual
     is still high) and latches again after its episode has lasted t_persist (30 s)."""
     from sfdia.io.formats import read_table
-    from sfdia.realtime.j1939 import PGN_DM2, PGN_DM3, PGN_DM11
+    from sfdia.j1939.ids import PGN_DM2, PGN_DM3, PGN_DM11
 
     from .run_support import BP_H
 
@@ -502,7 +502,7 @@ def test_run_serves_dm2_dm3_and_dm11_like_a_diagnostic_tool_expects(tmp_path):
 
 
 def test_dm11_refused_when_clearing_is_off():
-    from sfdia.realtime.j1939 import PGN_DM11
+    from sfdia.j1939.ids import PGN_DM11
     from sfdia.realtime.monitor import CoreOptions, ValidationCore
     from sfdia.scheme import Scheme
 

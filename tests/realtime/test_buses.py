@@ -124,7 +124,7 @@ def test_cli_refuses_virtual_with_nobody_in_the_process(tmp_path, capsys):
 def test_gateway_whose_two_sides_are_one_bus_stops_with_the_reason():
     """Both sides on one virtual channel: every forwarded frame comes back on the sensor side."""
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     ch = new_channel("loop")
     a, b, eng_bus = vbus(ch), vbus(ch), vbus(ch)
@@ -166,7 +166,7 @@ def test_monitor_and_gateway_on_udp_multicast_ignore_their_own_echoes():
     """The engine on one multicast group; sfdia as a gateway to a second group: no frame is
     forwarded twice, no claim of our own is taken for another node's, the sides stay apart."""
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     g = uuid.uuid4().int % 200 + 20
     ga, gb = f"239.74.{g}.1", f"239.74.{g}.2"
@@ -207,7 +207,7 @@ from sfdia.scheme import Scheme
 from sfdia.training import load_model
 from sfdia.realtime.run import Runner, RunOptions
 from sfdia.plant import EngineSimulator
-from sfdia.realtime.engine_bus import EngineBus
+from sfdia.plant.engine_bus import EngineBus
 import can
 ch = 'warm-{uuid.uuid4().hex[:6]}'
 n0 = len(KN.scheme_step.signatures)

@@ -13,15 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sfdia.errors import DataError
-from sfdia.io.canlog import (
-    CANDUMP_LOG,
-    CANDUMP_PRETTY,
-    can_log_to_table,
-    hold_reasons,
-    hold_resample,
-    missing_runs,
-    read_can_log,
-)
+from sfdia.io.canlog import CANDUMP_LOG, CANDUMP_PRETTY, read_can_log
+from sfdia.j1939.logtable import can_log_to_table, hold_reasons, hold_resample, missing_runs
 
 from .synth import T0, TRUTH
 
@@ -69,7 +62,7 @@ def test_research_truck_decodes_to_published_ranges(research):
 
 
 def test_research_truck_gauge_boost_raw(research):
-    from sfdia.realtime.codec import default_codec
+    from sfdia.j1939.codec import default_codec
 
     d = default_codec().decode_arrays(research.can_id, research.data, research.dlc,
                                       research.extended, [102, 103])
@@ -190,7 +183,7 @@ def test_hold_resample_with_staleness():
 
 
 def test_hold_reasons_and_missing_runs_say_why_a_sample_has_no_value():
-    from sfdia.realtime.codec import Reason
+    from sfdia.j1939.codec import Reason
 
     t = np.array([0.0, 1.0, 5.0])
     r = np.array([Reason.OK, Reason.ERROR, Reason.OK], dtype=np.uint8)

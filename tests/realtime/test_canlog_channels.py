@@ -9,9 +9,10 @@ import pytest
 
 from sfdia.cli import main
 from sfdia.errors import DataError
-from sfdia.io.canlog import can_log_to_table, read_can_log
-from sfdia.realtime.codec import default_codec
-from sfdia.realtime.j1939 import PGN_ET1
+from sfdia.io.canlog import read_can_log
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.ids import PGN_ET1
+from sfdia.j1939.logtable import can_log_to_table
 
 from .synth import T0, synthetic_messages
 

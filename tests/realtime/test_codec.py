@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sfdia.realtime.codec import J1939Codec, Reason, default_codec, load_parameters
-from sfdia.realtime.j1939 import pack_id
+from sfdia.j1939.codec import J1939Codec, Reason, default_codec, load_parameters
+from sfdia.j1939.ids import pack_id
 
 CODEC = default_codec()
 PARAMS = CODEC.parameters
@@ -175,7 +175,7 @@ def test_generic_dbc_decoder_would_give_numbers():
 
 
 def CODEC_DBC_PATH():
-    from sfdia.realtime.codec import _dbc_path
+    from sfdia.j1939.codec import _dbc_path
 
     return _dbc_path(None)
 

@@ -9,14 +9,14 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sfdia.realtime.address import (
+from sfdia.j1939.address import (
     PGN_ACKNOWLEDGMENT,
     PGN_ADDRESS_CLAIMED,
     PGN_COMMANDED_ADDRESS,
     PGN_REQUEST,
     J1939Name,
 )
-from sfdia.realtime.j1939 import PGN_DM1, PGN_TP_CM, PGN_TP_DT, is_pdu1, pack_id
+from sfdia.j1939.ids import PGN_DM1, PGN_TP_CM, PGN_TP_DT, is_pdu1, pack_id
 
 from .run_support import SA
 from .synth import TRUTH, synthetic_messages

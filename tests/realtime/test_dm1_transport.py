@@ -7,9 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sfdia.errors import DataError
-from sfdia.realtime.dm1 import DM1, DTC, LAMP_ON, DM1Publisher, Lamps, dm1_frames
-from sfdia.realtime.j1939 import PGN_DM1, PGN_TP_CM, PGN_TP_DT, pack_id, unpack_id
-from sfdia.realtime.transport import BamReassembler, bam_frames
+from sfdia.j1939.dm1 import DM1, DTC, LAMP_ON, DM1Publisher, Lamps, dm1_frames
+from sfdia.j1939.ids import PGN_DM1, PGN_TP_CM, PGN_TP_DT, pack_id, unpack_id
+from sfdia.j1939.transport import BamReassembler, bam_frames
 
 dtcs = st.builds(DTC, st.integers(1, (1 << 19) - 1), st.integers(0, 31), st.integers(1, 126))
 lamps = st.builds(Lamps, *(st.integers(0, 3),) * 4)
@@ -176,7 +176,7 @@ def test_dm1_from_real_and_synthetic_recordings(shared_data):
     import numpy as np
 
     from sfdia.io.canlog import read_can_log
-    from sfdia.realtime.dm1 import dm1_from_frames
+    from sfdia.j1939.dm1 import dm1_from_frames
 
     p = shared_data / "j1939_truck" / "navistar_maxxforce_candump.log"
     if not p.is_file():

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sfdia.realtime.codec import Reason
-from sfdia.realtime.fmi import Nature, choose_fmi
+from sfdia.j1939.codec import Reason
+from sfdia.j1939.fmi import Nature, choose_fmi
 from sfdia.signals import SensorSpec
 
 BP = SensorSpec("BP", "kPa", 50.0, 500.0, "monitored", 102)

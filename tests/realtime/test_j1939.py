@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sfdia.realtime.j1939 import is_pdu1, pack_id, pgn_of, pgns_of, unpack_id
+from sfdia.j1939.ids import is_pdu1, pack_id, pgn_of, pgns_of, unpack_id
 
 pdu2_pgn = st.builds(lambda dp, pf, ps: dp << 16 | pf << 8 | ps,
                      st.integers(0, 3), st.integers(240, 255), st.integers(0, 255))

@@ -13,9 +13,10 @@ import pytest
 
 from sfdia.cli import main
 from sfdia.errors import ConfigError
-from sfdia.io.canconfig import choose, config_from_log, survey
-from sfdia.io.canlog import frame_bits, read_can_log, summarise_frames
-from sfdia.realtime.codec import default_codec
+from sfdia.io.canlog import frame_bits, read_can_log
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.logconfig import choose, config_from_log, survey
+from sfdia.j1939.loginfo import summarise_frames
 from sfdia.signals import load_config
 
 T0 = 1_700_000_000.0

@@ -10,11 +10,11 @@ import cantools
 import pytest
 
 from sfdia.cli import main
-from sfdia.realtime.address import PGN_ADDRESS_CLAIMED, J1939Name
-from sfdia.realtime.codec import Reason, default_codec
-from sfdia.realtime.dm1 import DM1
-from sfdia.realtime.j1939 import PGN_DM1, pgn_of
-from sfdia.realtime.published import published_dbc
+from sfdia.j1939.address import PGN_ADDRESS_CLAIMED, J1939Name
+from sfdia.j1939.codec import Reason, default_codec
+from sfdia.j1939.dm1 import DM1
+from sfdia.j1939.ids import PGN_DM1, pgn_of
+from sfdia.j1939.published import published_dbc
 from sfdia.signals import load_config
 
 from .run_support import BP_H, SA, run_monitor

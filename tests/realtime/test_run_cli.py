@@ -40,7 +40,7 @@ def _wait_for_listener(channel: str, n: int = 1, timeout: float = 10.0) -> None:
 def _engine_later(channel: str, duration_s: float, speed=None, faults=()):
     from sfdia.faults import parse_fault_spec
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     def go():
         _wait_for_listener(channel)

@@ -6,10 +6,8 @@ import numpy as np
 import pytest
 
 from sfdia.errors import ConfigError
-from sfdia.plant import EngineSimulator
-from sfdia.realtime.codec import default_codec
-from sfdia.realtime.engine_bus import EngineBus, parse_silence
-from sfdia.realtime.j1939 import (
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.ids import (
     PGN_AMB,
     PGN_EEC1,
     PGN_EFL_P1,
@@ -18,6 +16,8 @@ from sfdia.realtime.j1939 import (
     PGN_TC,
     pgn_of,
 )
+from sfdia.plant import EngineSimulator
+from sfdia.plant.engine_bus import EngineBus, parse_silence
 
 from .run_support import BARO, BP_H, SA, T0, drain, new_channel, vbus
 
@@ -134,7 +134,7 @@ def test_engine_keeps_publishing_through_receive_errors():
     """Listening for address claims, a failing receive is counted and the engine goes on."""
     import can
 
-    from sfdia.realtime.engine_bus import ENGINE_NAME
+    from sfdia.plant.engine_bus import ENGINE_NAME
 
     class Flaky:
         def __init__(self, bus) -> None:

@@ -17,9 +17,9 @@ import can
 import numpy as np
 import pytest
 
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.ids import PGN_IC1, pgn_of
 from sfdia.realtime.bus import socketcan_available
-from sfdia.realtime.codec import default_codec
-from sfdia.realtime.j1939 import PGN_IC1, pgn_of
 from sfdia.realtime.run import Runner, RunOptions
 from sfdia.scheme import Scheme
 
@@ -96,7 +96,7 @@ class KeepUp:
 def run_gateway(duration_s: float, faults=(), scheme=None, back=(), **opts):
     from sfdia.faults import parse_fault_spec
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     ch = new_channel("gw")
     sch = scheme or Scheme(trained_model())
@@ -267,7 +267,7 @@ def test_gateway_fails_open_when_the_scheme_stalls():
 
 
 def test_gateway_that_cannot_claim_forwards_unchanged_and_sends_nothing_of_its_own():
-    from sfdia.realtime.address import J1939Name, claim_frame
+    from sfdia.j1939.address import J1939Name, claim_frame
 
     fixed = J1939Name(identity_number=80, arbitrary_address_capable=False)
     cid, data = claim_frame(0, 0x80)  # the lowest NAME claims sfdia's address on the EMS side

@@ -13,9 +13,9 @@ import can
 import numpy as np
 import pytest
 
-from sfdia.realtime.codec import default_codec
-from sfdia.realtime.dm1 import LAMP_OFF, LAMP_ON
-from sfdia.realtime.j1939 import PGN_ET1, PGN_IC1, pack_id, pgn_of
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.dm1 import LAMP_OFF, LAMP_ON
+from sfdia.j1939.ids import PGN_ET1, PGN_IC1, pack_id, pgn_of
 from sfdia.realtime.monitor import CoreOptions, ValidationCore
 from sfdia.scheme import Scheme
 
@@ -195,7 +195,7 @@ def test_core_sample_sees_frames_stamped_at_or_before_it():
     model = trained_model()
     core = ValidationCore(Scheme(model), options=CoreOptions(record=False))
     codec = default_codec()
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
 
     class Null:
         def send(self, *a, **k):
@@ -230,7 +230,7 @@ def test_core_sample_sees_frames_stamped_at_or_before_it():
 def test_live_view_and_summary_show_values_states_and_dtcs(bp_step):
     from rich.console import Console
 
-    from sfdia.realtime.status import live_view, sensor_rows, summary_lines
+    from sfdia.cli.status import live_view, sensor_rows, summary_lines
 
     rows = {r["sensor"]: r for r in sensor_rows(bp_step.runner)}
     assert rows["BP"]["state"] in ("accommodated", "latched") and rows["BP"]["dtc"].startswith(
@@ -271,7 +271,7 @@ def test_a_silent_bus_still_times_out_by_the_wall_clock():
     import time
 
     from sfdia.plant import EngineSimulator
-    from sfdia.realtime.engine_bus import EngineBus
+    from sfdia.plant.engine_bus import EngineBus
     from sfdia.realtime.run import Runner, RunOptions
 
     from .run_support import new_channel, vbus
@@ -343,7 +343,7 @@ def test_summary_counts_hand_backs_and_the_live_view_names_them(bp_step):
     A handed-back latched sensor shows as such in the live view, not as plain 'latched'."""
     import dataclasses
 
-    from sfdia.realtime.status import sensor_rows, summary_lines
+    from sfdia.cli.status import sensor_rows, summary_lines
 
     s = bp_step.summary
     assert "hand_back_samples" not in s.counters

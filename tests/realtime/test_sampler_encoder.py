@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sfdia.errors import ConfigError
-from sfdia.realtime.channels import DEFAULT_BARO_KPA, SensorMap
-from sfdia.realtime.codec import Reason, default_codec
+from sfdia.j1939.channels import DEFAULT_BARO_KPA, SensorMap
+from sfdia.j1939.codec import Reason, default_codec
+from sfdia.j1939.ids import PGN_AMB, PGN_EEC1, PGN_ET1, PGN_IC1, PGN_TC, pack_id
 from sfdia.realtime.encoder import ValidatedEncoder
-from sfdia.realtime.j1939 import PGN_AMB, PGN_EEC1, PGN_ET1, PGN_IC1, PGN_TC, pack_id
 from sfdia.realtime.sampler import HoldSampler
 from sfdia.signals import config_from_dict
 

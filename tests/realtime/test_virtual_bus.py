@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 
 from sfdia.errors import ConfigError
+from sfdia.j1939.channels import SensorMap
+from sfdia.j1939.codec import Reason, default_codec
+from sfdia.j1939.dm1 import DM1, DM1Publisher
+from sfdia.j1939.fmi import choose_fmi
+from sfdia.j1939.ids import PGN_DM1, PGN_EEC1, PGN_IC1, pgn_of
+from sfdia.j1939.transport import BamReassembler
 from sfdia.realtime.bus import open_bus, send_frames, socketcan_available
-from sfdia.realtime.channels import SensorMap
-from sfdia.realtime.codec import Reason, default_codec
-from sfdia.realtime.dm1 import DM1, DM1Publisher
 from sfdia.realtime.encoder import ValidatedEncoder
-from sfdia.realtime.fmi import choose_fmi
-from sfdia.realtime.j1939 import PGN_DM1, PGN_EEC1, PGN_IC1, pgn_of
 from sfdia.realtime.sampler import HoldSampler
 from sfdia.realtime.stats import LatencyStats
-from sfdia.realtime.transport import BamReassembler
 
 from .synth import T0, synthetic_messages
 

@@ -5,7 +5,7 @@ surveyed: its sender, share of valid values, range. The configuration takes the 
 moving sensors, monitors the first three of the sensors the engine controller acts on (boost
 pressure, coolant temperature, fuel delivery pressure, oil pressure, intake manifold
 temperature, …) and trusts the rest, operating point first (the rule:
-:mod:`sfdia.io.canconfig`, docs/real-data.md). ``--monitor`` / ``--trust`` / ``--exclude`` name
+:mod:`sfdia.j1939.logconfig`, docs/real-data.md). ``--monitor`` / ``--trust`` / ``--exclude`` name
 sensors (short name, DBC signal name or SPN) to override it. The TOML is written atomically,
 headed by comments listing every parameter of the log and why it was left out; the
 configuration feeds ``sfdia convert``, ``train``, ``tune`` and ``validate`` (``--config``).
@@ -64,8 +64,8 @@ def command(log: Path, out: Path | None, monitor: tuple[str, ...], trust: tuple[
     from rich.console import Console
 
     from sfdia.io.atomic import atomic_path
-    from sfdia.io.canconfig import config_from_log, config_toml
-    from sfdia.realtime.codec import J1939Codec
+    from sfdia.j1939.codec import J1939Codec
+    from sfdia.j1939.logconfig import config_from_log, config_toml
 
     if not 0 < min_valid <= 100:
         raise ConfigError(f"--min-valid {min_valid}: expected a percentage in (0, 100]")

@@ -3,7 +3,7 @@
 The log (candump log or pretty text, .asc, .blf, .trc, .mf4) is decoded by PGN from any source
 address with sfdia's own J1939 database, converted to the configuration's names and units
 (boost gauge -> absolute, turbo rpm -> rev/s for ``hdde9``) and resampled by zero-order hold with
-a staleness limit (:func:`sfdia.io.canlog.can_log_to_table`). ``--channel`` keeps one bus channel
+a staleness limit (:func:`sfdia.j1939.logtable.can_log_to_table`). ``--channel`` keeps one bus channel
 of a log that recorded several; without it, a log whose sensor parameters occur on several
 channels is refused with the list of channels (one channel carrying them is used, noted). The
 table is written atomically as Parquet, CSV or MF4 by the suffix of ``--out``; its notes (garbage lines, not-available
@@ -79,9 +79,10 @@ def command(log: Path, out: Path, config: str | None, rate_hz: float, stale_s: f
     rate."""
     from rich.console import Console
 
-    from sfdia.io.canlog import can_log_to_table, read_can_log
-    from sfdia.realtime.channels import SensorMap
-    from sfdia.realtime.codec import J1939Codec, default_codec
+    from sfdia.io.canlog import read_can_log
+    from sfdia.j1939.channels import SensorMap
+    from sfdia.j1939.codec import J1939Codec, default_codec
+    from sfdia.j1939.logtable import can_log_to_table
     from sfdia.signals import load_config
 
     # arguments first, so a mistake is reported before a long read
@@ -135,7 +136,7 @@ def command(log: Path, out: Path, config: str | None, rate_hz: float, stale_s: f
         console.print(f"{log} (channels, no CAN frames) -> {out}: {len(table)} samples")
         return
     if all_spns:
-        from sfdia.io.canconfig import config_from_log
+        from sfdia.j1939.logconfig import config_from_log
 
         cfg, _ = config_from_log(frames, codec=None if dbc is None else J1939Codec(dbc),
                                  everything=True)

@@ -2,7 +2,7 @@
 
 The file describes the frames sfdia sends under its own source address in monitor mode: the
 validated parameter groups of the configuration's monitored sensors, DM1 (active DTCs), DM2
-(previously active, on request) and its address claim (:mod:`sfdia.realtime.published`). The
+(previously active, on request) and its address claim (:mod:`sfdia.j1939.published`). The
 sensors come from ``--model`` (its configuration) or ``--config``. See ``docs/realtime.md``.
 """
 
@@ -32,7 +32,7 @@ def command(out: Path, model_dir: str | None, config_name: str | None, sa: str,
             priority: int) -> None:
     """Write a DBC of the J1939 frames sfdia publishes (validated groups, DM1, DM2, address
     claim) for CANalyzer-type tools, loggers and cantools."""
-    from sfdia.realtime.published import published_groups, write_published_dbc
+    from sfdia.j1939.published import published_groups, write_published_dbc
 
     if (model_dir is None) == (config_name is None):
         raise ConfigError("give one of --model DIR or --config NAME|FILE")

@@ -11,7 +11,7 @@
   parameter groups per source address with names and rates, the source addresses, every J1939
   parameter of sfdia's database (or ``--dbc``) the log carries with its range and its share of
   valid / not-available / error values, and the errors found
-  (:func:`sfdia.io.canlog.summarise_frames`).
+  (:func:`sfdia.j1939.loginfo.summarise_frames`).
 
 ``--json`` prints the same as one JSON document.
 """
@@ -252,8 +252,8 @@ def _show_can_log(path: Path, frames: Any, bitrate: float, dbc: Path | None, as_
     from rich.console import Console
     from rich.table import Table as RichTable
 
-    from sfdia.io.canlog import summarise_frames
-    from sfdia.realtime.codec import J1939Codec, default_codec
+    from sfdia.j1939.codec import J1939Codec, default_codec
+    from sfdia.j1939.loginfo import summarise_frames
 
     codec = default_codec() if dbc is None else J1939Codec(dbc)
     info = summarise_frames(frames, codec, bitrate)

@@ -129,9 +129,9 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
     """Run the scheme in real time on a CAN bus (J1939 monitor or gateway) or on a car's OBD-II
     port (--obd, --elm327: monitor only)."""
     from sfdia.cli.common import console, parse_address, quiet
-    from sfdia.realtime.address import J1939Name, default_identity
+    from sfdia.cli.status import live_view, summary_lines
+    from sfdia.j1939.address import J1939Name, default_identity
     from sfdia.realtime.run import Runner, RunOptions
-    from sfdia.realtime.status import live_view, summary_lines
     from sfdia.scheme import Scheme
     from sfdia.training import load_model
 

@@ -2,7 +2,7 @@
 
 Instead of writing a data file, the plant is stepped in real time (``--speed`` times faster, or as
 fast as possible with ``--speed 0``) and broadcasts its sensors as J1939 frames from the engine
-ECU's source address 0 at their standard rates (:class:`sfdia.realtime.engine_bus.EngineBus`).
+ECU's source address 0 at their standard rates (:class:`sfdia.plant.engine_bus.EngineBus`).
 ``--fault`` injects failures between the sensors and the bus, ``--silence MSG@START[-END]`` stops a
 whole message. ``--feedback-sa ADDR`` closes the loop: the EMS reads the validated values that
 source address publishes (``sfdia run`` in monitor mode, default 0x80), or, with
@@ -83,8 +83,8 @@ def wants_bus(kw: dict[str, Any]) -> bool:
 def run_on_bus(sim, faults: list, kw: dict[str, Any], out: Path | None = None) -> None:
     """Publish ``sim`` on the bus described by the ``bus_*`` options in ``kw``."""
     from sfdia.cli.common import console
+    from sfdia.plant.engine_bus import ENGINE_NAME, EngineBus, parse_silence
     from sfdia.realtime.bus import open_bus
-    from sfdia.realtime.engine_bus import ENGINE_NAME, EngineBus, parse_silence
 
     interface, channel = kw.get("bus_interface"), kw.get("bus_channel")
     if not interface or not channel:

@@ -136,6 +136,20 @@ def warn_detectability(thresholds, rows: list[dict], trade: list[dict] | None = 
     return found
 
 
+def guard_table(rows: list[dict]) -> RichTable:
+    """Adapted calibration: the thresholds for the adapted scheme, those the fleet-blind one
+    would need, and the guard (their ratio) each sensor's tracking starts from."""
+    tab = RichTable(title="Guarded tracking: thresholds adapted to the engine, unadapted, and the "
+                          "guard (thresholds × guard until the correction settles)")
+    for c in ("sensor", "T_fast", "T_slow", "T_fast unadapted", "T_slow unadapted", "guard"):
+        tab.add_column(c, justify="left" if c == "sensor" else "right")
+    for r in rows:
+        tab.add_row(r["sensor"], f"{r['T_fast']:.3g}", f"{r['T_slow']:.3g}",
+                    f"{r['T_fast_unadapted']:.3g}", f"{r['T_slow_unadapted']:.3g}",
+                    f"{r['guard']:.2f}")
+    return tab
+
+
 def tune_summary_table(rows: list[dict], method: str) -> RichTable:
     tab = RichTable(title=f"Thresholds ({method} calibration, seed Table 35)")
     for col in ("sensor", "val max", "val min", "H", "max |fast|", "max |slow|", "factor fast",
@@ -337,8 +351,6 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
         console.print(tune_summary_table(tr_res.rows, tune_method))
         warn_detectability(model.thresholds, tr_res.rows, tr_res.tradeoff)
         if adapted:
-            from sfdia.cli.tune import guard_table
-
             model.settings = tr_res.guarded_settings(model.settings)
             console.print(guard_table(tr_res.rows))
         if wu_va:

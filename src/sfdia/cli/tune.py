@@ -8,7 +8,7 @@ import click
 from rich.table import Table as RichTable
 
 from sfdia.cli.common import console, parse_factors
-from sfdia.cli.train import tune_summary_table, warn_detectability
+from sfdia.cli.train import guard_table, tune_summary_table, warn_detectability
 from sfdia.errors import ConfigError
 
 
@@ -85,20 +85,6 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     console.print(f"thresholds written to {model_dir}"
                   + (f" (with {len(found)} detectability warning(s), noted in the manifest)"
                      if found else ""))
-
-
-def guard_table(rows: list[dict]) -> RichTable:
-    """Adapted calibration: the thresholds for the adapted scheme, those the fleet-blind one
-    would need, and the guard (their ratio) each sensor's tracking starts from."""
-    tab = RichTable(title="Guarded tracking: thresholds adapted to the engine, unadapted, and the "
-                          "guard (thresholds × guard until the correction settles)")
-    for c in ("sensor", "T_fast", "T_slow", "T_fast unadapted", "T_slow unadapted", "guard"):
-        tab.add_column(c, justify="left" if c == "sensor" else "right")
-    for r in rows:
-        tab.add_row(r["sensor"], f"{r['T_fast']:.3g}", f"{r['T_slow']:.3g}",
-                    f"{r['T_fast_unadapted']:.3g}", f"{r['T_slow_unadapted']:.3g}",
-                    f"{r['guard']:.2f}")
-    return tab
 
 
 def _check_factor(option: str, v: float | None) -> None:

@@ -9,7 +9,7 @@ AE accommodation (sensor i replaced by A_i), LE learning enable.
 * :func:`read_log` reads one recording as every other command does — tables (CSV including the
   tolerant OBD wide-CSV path, Parquet, MDF4) through :mod:`sfdia.io.formats`, CAN logs (candump
   ``.log``, ``.asc``, ``.blf``, ``.trc``, bus-logging ``.mf4``) through
-  :func:`sfdia.io.canlog.can_log_to_table` as ``sfdia convert`` does — and puts it on the scheme's
+  :func:`sfdia.j1939.logtable.can_log_to_table` as ``sfdia convert`` does — and puts it on the scheme's
   rate with the documented gap policy (:func:`sfdia.io.resample.resample`); every repair is in the
   table's notes.
 * :func:`validate_table` runs a fresh :class:`~sfdia.scheme.Scheme` over one recording (each file
@@ -25,11 +25,11 @@ AE accommodation (sensor i replaced by A_i), LE learning enable.
   sensor with a J1939 SPN, ``_fmi`` (the FMI its DTC carries while accommodated, empty otherwise);
   then ``learning`` (0/1).
 * Fault codes: for a configuration with SPNs (``hdde9``) each episode gets the DTC the live DM1
-  would send, chosen by :func:`sfdia.realtime.fmi.choose_fmi` over the same window the live core
+  would send, chosen by :func:`sfdia.j1939.fmi.choose_fmi` over the same window the live core
   uses (:mod:`sfdia.realtime.monitor`): from the estimated onset (the run of samples before the
   declaration whose filtered residual is above half its threshold) to the declaration, re-chosen
   once ``fmi_settle_s`` later over the longer window. A CAN log keeps the reason of every missing
-  value (``meta["missing"]`` of :func:`sfdia.io.canlog.can_log_to_table`), so an episode declared
+  value (``meta["missing"]`` of :func:`sfdia.j1939.logtable.can_log_to_table`), so an episode declared
   on a missing reading gets the live core's FMI: 9 when the message stopped, 19 for error /
   not-available / reserved values or short frames (a table ``sfdia convert`` made keeps them).
   Other tables have no such reasons: a missing reading there is judged by its values like any
@@ -62,7 +62,7 @@ FORMAT = "sfdia-validate/1"
 
 #: Table files read by :func:`sfdia.io.formats.read_table`.
 TABLE_SUFFIXES = (".csv", ".parquet", ".pq", ".mdf")
-#: CAN logs decoded by :func:`sfdia.io.canlog.can_log_to_table` (``.mf4``: a bus log, or a table
+#: CAN logs decoded by :func:`sfdia.j1939.logtable.can_log_to_table` (``.mf4``: a bus log, or a table
 #: of channels when it holds no CAN frames).
 CAN_SUFFIXES = (".log", ".asc", ".blf", ".trc")
 LOG_SUFFIXES = (*TABLE_SUFFIXES, ".mf4", *CAN_SUFFIXES)
@@ -107,7 +107,7 @@ def read_log(path: str | Path, config: SensorConfig, rate_hz: float, *,
     channels (a parameter never on the bus is an all-missing column) and starts at the first
     sample at which every sensor on the bus has a value. ``channel`` keeps one bus channel of a
     multi-channel CAN log, ``source_address`` the sensors' parameter groups of one sender
-    (:func:`sfdia.io.canlog.can_log_to_table`).
+    (:func:`sfdia.j1939.logtable.can_log_to_table`).
     """
     from sfdia.io.formats import read_table
     from sfdia.io.resample import resample
@@ -115,7 +115,8 @@ def read_log(path: str | Path, config: SensorConfig, rate_hz: float, *,
     p = check_log_path(path)
     suf = p.suffix.lower()
     if suf in CAN_SUFFIXES or suf == ".mf4":
-        from sfdia.io.canlog import can_log_to_table, read_can_log
+        from sfdia.io.canlog import read_can_log
+        from sfdia.j1939.logtable import can_log_to_table
 
         frames = read_can_log(p, channel=channel) if suf != ".mf4" else _mf4_frames(p, channel)
         if frames is not None:
@@ -241,10 +242,10 @@ def invalid_mask(S: np.ndarray, config: SensorConfig) -> np.ndarray:
 
 
 def reason_at(runs: Sequence[Sequence[float]] | None, t: float, tol: float):
-    """The :class:`~sfdia.realtime.codec.Reason` of a missing value at time ``t`` from a CAN log's
-    runs (``[t_start, t_end, code]``, see :func:`sfdia.io.canlog.missing_runs`); ``OK`` where no
+    """The :class:`~sfdia.j1939.codec.Reason` of a missing value at time ``t`` from a CAN log's
+    runs (``[t_start, t_end, code]``, see :func:`sfdia.j1939.logtable.missing_runs`); ``OK`` where no
     run covers ``t`` (within ``tol``)."""
-    from sfdia.realtime.codec import Reason
+    from sfdia.j1939.codec import Reason
 
     for a, b, code in runs or ():
         if a - tol <= t <= b + tol:
@@ -265,10 +266,10 @@ def episode_fmi(spec: SensorSpec, t: np.ndarray, y: np.ndarray, a: np.ndarray, r
     recording; ``reason`` why the reading at the declaration is missing, if it is and that is
     known (:func:`reason_at`; default ``Reason.OK``: judged by the values). Returns (choice at
     the declaration, choice in force at the episode's end, index of the sample where it was
-    re-chosen or None), :class:`~sfdia.realtime.fmi.FmiChoice` each, exactly as
+    re-chosen or None), :class:`~sfdia.j1939.fmi.FmiChoice` each, exactly as
     :class:`sfdia.realtime.monitor.ValidationCore` does on a live bus."""
-    from sfdia.realtime.codec import Reason
-    from sfdia.realtime.fmi import FmiTracker
+    from sfdia.j1939.codec import Reason
+    from sfdia.j1939.fmi import FmiTracker
 
     # the live core's tracker, fed the samples it would hold at the declaration, then onwards
     trk = FmiTracker(spec, T_fast, T_slow, rate_hz, lookback_s, settle_s)

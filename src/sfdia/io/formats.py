@@ -657,18 +657,30 @@ def mf4_set_header(mdf: Any, doc: Mapping[str, Any], meta: Mapping[str, Any]) ->
     )
 
 
+#: ``spn -> (source name, comment)`` of the bus message that carries a parameter, or None
+BusSource = Callable[[int], "tuple[str, str] | None"]
+_BUS_SOURCES: list[BusSource] = []
+
+
+def register_bus_source(source: BusSource) -> None:
+    """Register how a channel decoded from a CAN log (``meta["frames"]``) names its MF4 source:
+    ``source(spn)`` gives the name and comment (J1939: ``"J1939 PGN 65270 (IC1)"``), or None
+    where it does not know the SPN; the first answer wins. The protocol package registers its
+    own when it is imported (:mod:`sfdia.j1939.codec`), so that this module knows no protocol."""
+    if source not in _BUS_SOURCES:
+        _BUS_SOURCES.append(source)
+
+
 def _mf4_source(info: Mapping[str, Any], meta: Mapping[str, Any]) -> Any:
     from asammdf.blocks.source_utils import Source
 
     spn = info.get("spn")
     origin = str(info.get("source") or meta.get("source") or "sfdia")
     if spn and meta.get("frames") is not None:  # decoded from a CAN log by sfdia
-        from sfdia.realtime.codec import default_codec
-
-        p = default_codec().by_spn.get(int(spn))
-        if p is not None:
-            return Source(f"J1939 PGN {p.pgn} ({p.message})", origin,
-                          f"SPN {spn} decoded by sfdia", Source.SOURCE_BUS, Source.BUS_TYPE_CAN)
+        for source in _BUS_SOURCES:
+            named = source(int(spn))
+            if named is not None:
+                return Source(named[0], origin, named[1], Source.SOURCE_BUS, Source.BUS_TYPE_CAN)
     return Source("sfdia", origin, "", Source.SOURCE_TOOL, Source.BUS_TYPE_NONE)
 
 

@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError
+from sfdia.j1939.codec import Reason
 from sfdia.obd import pids as P
 from sfdia.obd.link import decode_values
-from sfdia.realtime.codec import Reason
 from sfdia.realtime.stats import LatencyStats
 from sfdia.scheme import Scheme
 

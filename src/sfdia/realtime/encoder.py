@@ -10,7 +10,7 @@ Two uses (issue 5):
   message from the same source with the accommodated value.
 
 Values are in the sensor configuration's units (converted back with
-:class:`~sfdia.realtime.channels.SensorChannel`: absolute boost -> gauge with the barometric
+:class:`~sfdia.j1939.channels.SensorChannel`: absolute boost -> gauge with the barometric
 pressure in use, rev/s -> rpm); a NaN is sent as the J1939 error indicator (or "not available",
 by choice), values outside a parameter's range are clipped to it (never turned into error codes
 by overflow).
@@ -23,9 +23,9 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from sfdia.realtime.channels import DEFAULT_BARO_KPA, SensorMap
-from sfdia.realtime.codec import J1939Codec, Reason, default_codec
-from sfdia.realtime.j1939 import pgn_of
+from sfdia.j1939.channels import DEFAULT_BARO_KPA, SensorMap
+from sfdia.j1939.codec import J1939Codec, Reason, default_codec
+from sfdia.j1939.ids import pgn_of
 
 
 class ValidatedEncoder:

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import math
 
-from sfdia.realtime.channels import SensorMap
-from sfdia.realtime.codec import J1939Codec, default_codec
-from sfdia.realtime.j1939 import pgn_of
+from sfdia.j1939.channels import SensorMap
+from sfdia.j1939.codec import J1939Codec, default_codec
+from sfdia.j1939.ids import pgn_of
 from sfdia.realtime.monitor import Snapshot
 
 

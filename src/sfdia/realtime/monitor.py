@@ -19,7 +19,7 @@ never by the machine's clock):
 3. the DM1 publisher (:class:`DM1Publisher`) sends DM1 once a second and at once on change,
    several DTCs by BAM.
 
-With address claiming (``CoreOptions.claim_name``, :mod:`sfdia.realtime.address`) address claims
+With address claiming (``CoreOptions.claim_name``, :mod:`sfdia.j1939.address`) address claims
 and requests are answered from :meth:`ValidationCore.feed` too, and the core's own frames
 (validated groups, DM1) wait for the 250 ms hold-off after its claim and stop for good when the
 address is lost (the scheme, the DTCs and the status log go on). Requests (PGN 59904) are
@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sfdia.electrical import describe_code, range_codes
-from sfdia.realtime.address import (
+from sfdia.j1939.address import (
     PGN_ADDRESS_CLAIMED,
     PGN_REQUEST,
     AddressClaimer,
@@ -69,12 +69,12 @@ from sfdia.realtime.address import (
     nack_frame,
     requested_pgn,
 )
-from sfdia.realtime.channels import SensorMap
-from sfdia.realtime.codec import J1939Codec, Reason, default_codec
-from sfdia.realtime.dm1 import DM1Publisher
+from sfdia.j1939.channels import SensorMap
+from sfdia.j1939.codec import J1939Codec, Reason, default_codec
+from sfdia.j1939.dm1 import DM1Publisher
+from sfdia.j1939.fmi import BAD_REASONS, FmiTracker, choose_fmi
+from sfdia.j1939.ids import GLOBAL_ADDRESS, PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11, pgn_of
 from sfdia.realtime.encoder import ValidatedEncoder
-from sfdia.realtime.fmi import BAD_REASONS, FmiTracker, choose_fmi
-from sfdia.realtime.j1939 import GLOBAL_ADDRESS, PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11, pgn_of
 from sfdia.realtime.sampler import HoldSampler, Sample, SampleClock
 from sfdia.realtime.stats import LatencyStats, RunCounters
 from sfdia.scheme import Scheme, StepStatus

@@ -21,7 +21,7 @@ monitor's scheme raises; :meth:`Runner.finish` joins the threads, completes the 
 in blocks during the run to a temporary file beside the target by
 :class:`~sfdia.realtime.statuslog.StatusLogWriter`, renamed now: never half-written) and returns a
 :class:`RunSummary`. Before anything else the run claims its J1939 source address
-(:mod:`sfdia.realtime.address`; the core holds its own frames for the 250 ms hold-off and stops
+(:mod:`sfdia.j1939.address`; the core holds its own frames for the 250 ms hold-off and stops
 them if the address is lost).
 
 Buses (:mod:`sfdia.realtime.bus`): a bus that hands sfdia's own frames back (``udp_multicast``)
@@ -53,8 +53,8 @@ from pathlib import Path
 from typing import Any
 
 from sfdia.errors import ConfigError
+from sfdia.j1939.address import J1939Name, default_identity, is_network_management
 from sfdia.provenance import jsonable
-from sfdia.realtime.address import J1939Name, default_identity, is_network_management
 from sfdia.realtime.gateway import GatewayRewriter
 from sfdia.realtime.monitor import DEFAULT_SA, CoreOptions, Frame, ValidationCore
 from sfdia.realtime.stats import LatencyStats

@@ -2,13 +2,13 @@
 
 The scheme runs at its own rate (the seed's sample time); J1939 parameters arrive at theirs (engine
 speed every 10–50 ms, coolant every second). :class:`HoldSampler` keeps, for each sensor of a
-:class:`~sfdia.realtime.channels.SensorMap`, the latest decoded value and its
-:class:`~sfdia.realtime.codec.Reason`, and :meth:`HoldSampler.sample` returns them at any instant
+:class:`~sfdia.j1939.channels.SensorMap`, the latest decoded value and its
+:class:`~sfdia.j1939.codec.Reason`, and :meth:`HoldSampler.sample` returns them at any instant
 of the bus clock, in the configuration's column order and units:
 
 * a value is held until the next message carrying it (zero-order hold, as in the log converter);
 * a message not seen for longer than its timeout (default three nominal periods, the J1939
-  convention; :func:`sfdia.io.canlog.default_stale_s`) makes its sensors ``TIMEOUT``: NaN, to be
+  convention; :func:`sfdia.j1939.logtable.default_stale_s`) makes its sensors ``TIMEOUT``: NaN, to be
   reported with FMI 9 and treated as failed; before the first message they are ``NO_DATA`` until
   one timeout after the sampler started, then ``TIMEOUT`` too;
 * "error" / "not available" raw values are NaN with their reason, never numbers.
@@ -27,10 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sfdia.io.canlog import default_stale_s
-from sfdia.realtime.channels import SensorMap
-from sfdia.realtime.codec import J1939Codec, Reason, default_codec
-from sfdia.realtime.j1939 import pgn_of
+from sfdia.j1939.channels import SensorMap
+from sfdia.j1939.codec import J1939Codec, Reason, default_codec
+from sfdia.j1939.ids import pgn_of
+from sfdia.j1939.logtable import default_stale_s
 
 
 @dataclass

@@ -3,7 +3,7 @@
 Acronyms and names as SAE J1939-71 / -73 / -21 / -81 give them, for the groups a heavy-duty
 vehicle commonly sends; a group that is not listed is reported by its number (and as
 "proprietary" in the proprietary ranges). The parameters sfdia decodes are in its DBC
-(:mod:`sfdia.realtime.codec`); this table only names groups.
+(:mod:`sfdia.j1939.codec`); this table only names groups.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sfdia.errors import ConfigError
-from sfdia.realtime.codec import J1939Codec, Parameter, default_codec
+from sfdia.j1939.codec import J1939Codec, Parameter, default_codec
 from sfdia.signals import SensorConfig
 
 DEFAULT_BARO_KPA = 101.3  # standard sea-level atmosphere, used when SPN 108 is not on the bus

@@ -28,8 +28,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from sfdia.errors import ConfigError
-from sfdia.realtime.codec import J1939Codec, Parameter, default_codec
-from sfdia.realtime.j1939 import GLOBAL_ADDRESS, PGN_DM1, PGN_DM2, pack_id
+from sfdia.j1939.codec import J1939Codec, Parameter, default_codec
+from sfdia.j1939.ids import GLOBAL_ADDRESS, PGN_DM1, PGN_DM2, pack_id
 from sfdia.signals import SensorConfig
 
 PGN_ADDRESS_CLAIMED = 60928
@@ -54,7 +54,7 @@ _DM_SIGNALS = (
     ("DTC1_OccurrenceCount", 40, 7, "first DTC: occurrence count (127: not available)"),
     ("DTC1_SPN_ConversionMethod", 47, 1, "first DTC: SPN conversion method (0: J1939-73 method 4)"),
 )
-# (signal, start bit, length) of the NAME (SAE J1939-81, as sfdia.realtime.address)
+# (signal, start bit, length) of the NAME (SAE J1939-81, as sfdia.j1939.address)
 _NAME_SIGNALS = (
     ("IdentityNumber", 0, 21), ("ManufacturerCode", 21, 11), ("ECUInstance", 32, 3),
     ("FunctionInstance", 35, 5), ("Function", 40, 8), ("Reserved", 48, 1),
@@ -76,7 +76,7 @@ def published_groups(config: SensorConfig, codec: J1939Codec | None = None
                      ) -> dict[int, list[tuple[str, Parameter]]]:
     """The parameter groups sfdia publishes for ``config``: PGN -> [(sensor, parameter)], the
     monitored sensors that have an SPN of the database (as :class:`ValidatedEncoder`)."""
-    from sfdia.realtime.channels import SensorMap
+    from sfdia.j1939.channels import SensorMap
 
     smap = SensorMap.from_config(config, codec or default_codec())
     groups: dict[int, list[tuple[str, Parameter]]] = {}

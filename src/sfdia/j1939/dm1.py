@@ -10,11 +10,11 @@ flash status in the same layout (0xFF: not flashing / not available); then 4 byt
     b3 = (CM << 7) | occurrence_count      # CM = 0 (SPN conversion method 4), count 1..126
 
 With no active DTC the message is ``lamps, FF, 00 00 00 00, FF FF``. Up to one DTC fits the 8
-bytes of one frame; more are sent with the BAM transport protocol (:mod:`sfdia.realtime.transport`).
+bytes of one frame; more are sent with the BAM transport protocol (:mod:`sfdia.j1939.transport`).
 
 :class:`DM1Publisher` schedules the frames, independent of any bus: once a second and at once when
 the set of active DTCs changes (a new set waits for a transfer in progress to finish), with the BAM
-data packets spaced :data:`~sfdia.realtime.transport.BAM_GAP_S` apart. Occurrence counts count
+data packets spaced :data:`~sfdia.j1939.transport.BAM_GAP_S` apart. Occurrence counts count
 inactive -> active transitions of each (SPN, FMI), as J1939-73 defines them.
 
 DM2 (PGN 65227, the *previously active* DTCs: every (SPN, FMI) that was active and is no longer,
@@ -29,8 +29,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from sfdia.errors import DataError
-from sfdia.realtime.j1939 import PGN_DM1, PGN_DM2, pack_id
-from sfdia.realtime.transport import BAM_GAP_S, bam_frames
+from sfdia.j1939.ids import PGN_DM1, PGN_DM2, pack_id
+from sfdia.j1939.transport import BAM_GAP_S, bam_frames
 
 LAMP_OFF, LAMP_ON, LAMP_RESERVED, LAMP_NA = 0, 1, 2, 3
 FLASH_SLOW, FLASH_FAST, FLASH_NA = 0, 1, 3
@@ -236,8 +236,8 @@ def dm1_from_frames(
     (the reassembler's ``errors`` count the latter)."""
     import numpy as np
 
-    from sfdia.realtime.j1939 import PGN_TP_CM, PGN_TP_DT, pgns_of
-    from sfdia.realtime.transport import BamReassembler
+    from sfdia.j1939.ids import PGN_TP_CM, PGN_TP_DT, pgns_of
+    from sfdia.j1939.transport import BamReassembler
 
     r = reassembler if reassembler is not None else BamReassembler()
     ids = np.asarray(can_id, dtype=np.uint32)

@@ -42,7 +42,10 @@ from pathlib import Path
 from typing import Any
 
 from sfdia.errors import ConfigError, DataError
-from sfdia.signals import SensorConfig, SensorSpec
+from sfdia.io.canlog import CanFrames, read_can_log
+from sfdia.j1939.codec import default_codec
+from sfdia.j1939.loginfo import summarise_frames
+from sfdia.signals import SensorConfig, SensorSpec, config_to_toml
 
 #: SPNs monitored by default, in order: boost (intake manifold) pressure, coolant temperature, fuel
 #: delivery pressure (the seed's three), oil pressure, intake manifold temperature, oil
@@ -112,9 +115,6 @@ class Candidate:
 def survey(frames, codec=None) -> list[Candidate]:
     """Every parameter of ``codec``'s database whose group occurs in ``frames``
     (:class:`~sfdia.io.canlog.CanFrames`), with its senders, valid share and range."""
-    from sfdia.io.canlog import summarise_frames
-    from sfdia.realtime.codec import default_codec
-
     codec = codec or default_codec()
     rows = summarise_frames(frames, codec)["parameters"]
     by_spn: dict[int, list[dict]] = {}
@@ -235,7 +235,7 @@ def build_config(cands: Sequence[Candidate], name: str, description: str) -> Sen
         if c.role is None:
             continue
         lo, hi = c.dbc_range
-        if c.gauge:  # made absolute with the barometric pressure (sfdia.realtime.channels)
+        if c.gauge:  # made absolute with the barometric pressure (sfdia.j1939.channels)
             hi += BARO_MAX_KPA
         desc = (f"{c.signal} (SPN {c.spn}, {c.message} PGN {c.pgn} from SA {c.sa})"
                 + (", absolute: J1939 gauge + barometric pressure" if c.gauge else ""))
@@ -258,8 +258,6 @@ def config_from_log(log: str | Path | Any, *, name: str | None = None, codec=Non
     """A sensor configuration of what a CAN log carries, by the module's rule; ``rule``: the
     keyword arguments of :func:`choose`. Returns the configuration and the survey (every
     candidate with its role or why it has none)."""
-    from sfdia.io.canlog import CanFrames, read_can_log
-
     frames = log if isinstance(log, CanFrames) else read_can_log(log, channel=channel)
     if len(frames) == 0:
         raise DataError(f"{frames.source}: no CAN frames")
@@ -278,8 +276,6 @@ def config_from_log(log: str | Path | Any, *, name: str | None = None, codec=Non
 def config_toml(config: SensorConfig, cands: Sequence[Candidate], source: str) -> str:
     """The configuration as TOML, headed by comments: the rule, and every parameter left out
     with the reason (so the file says what the log had)."""
-    from sfdia.signals import config_to_toml
-
     head = [f"# Sensor configuration built by `sfdia config --from-log` from {source}.",
             "# Rule (docs/real-data.md, 'A real truck'): sensors with valid values in >= 90 % of",
             "# their frames from one sender, not counters or settings, moving over >= 5 steps",

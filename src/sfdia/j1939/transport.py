@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
-from sfdia.realtime.j1939 import GLOBAL_ADDRESS, PGN_TP_CM, PGN_TP_DT, pack_id, pgn_of
+from sfdia.j1939.ids import GLOBAL_ADDRESS, PGN_TP_CM, PGN_TP_DT, pack_id, pgn_of
 
 BAM = 32
 RTS, CTS, EOM_ACK, ABORT = 16, 17, 19, 255

@@ -16,7 +16,7 @@ milliseconds so they do not all fall on the same instant). A frame carries the l
   (``t0 + t_k``), which is the bus clock ``sfdia run`` paces itself by on a virtual bus
   (``preserve_timestamps``), so faster-than-real-time runs stay deterministic.
 * **Address claiming** (``claim_name``, on in ``sfdia simulate --interface``): the engine claims
-  its address 0 (J1939-81, :mod:`sfdia.realtime.address`) with a claim stamped 250 ms before its
+  its address 0 (J1939-81, :mod:`sfdia.j1939.address`) with a claim stamped 250 ms before its
   first frame (and, paced, that long before it in wall time), answers requests for the claim, and
   on losing its address to a lower NAME (it is not arbitrary address capable) sends Cannot Claim
   and publishes nothing more (counted in :attr:`EngineBus.suppressed`); a Commanded Address is
@@ -39,10 +39,10 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError
-from sfdia.realtime.address import HOLDOFF_S, AddressClaimer, ClaimState, J1939Name
-from sfdia.realtime.channels import SPN_BARO, SensorMap
-from sfdia.realtime.codec import J1939Codec, Reason, default_codec
-from sfdia.realtime.j1939 import pgn_of
+from sfdia.j1939.address import HOLDOFF_S, AddressClaimer, ClaimState, J1939Name
+from sfdia.j1939.channels import SPN_BARO, SensorMap
+from sfdia.j1939.codec import J1939Codec, Reason, default_codec
+from sfdia.j1939.ids import pgn_of
 from sfdia.signals import load_config
 
 ENGINE_SA = 0x00

@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from sfdia.errors import ConfigError, DataError
-from sfdia.realtime.j1939 import pack_id, pgn_of, pgns_of
+from sfdia.io.formats import register_bus_source
+from sfdia.j1939.ids import pack_id, pgn_of, pgns_of
 
 DEFAULT_DBC = "sfdia_j1939.dbc"
 
@@ -207,7 +208,7 @@ class DecodedArrays:
 
 def _dbc_path(dbc: str | Path | None) -> Path:
     if dbc is None:
-        res = resources.files("sfdia.realtime") / DEFAULT_DBC
+        res = resources.files("sfdia.j1939") / DEFAULT_DBC
         return Path(str(res))
     p = Path(dbc)
     if not p.is_file():
@@ -402,3 +403,16 @@ class J1939Codec:
 def default_codec() -> J1939Codec:
     """The codec of the package's own DBC (parsed once)."""
     return J1939Codec(None)
+
+
+def mf4_bus_source(spn: int) -> tuple[str, str] | None:
+    """The MF4 source of a channel decoded from a CAN log: ``("J1939 PGN 65270 (IC1)", "SPN 102
+    decoded by sfdia")`` for an SPN of the package's DBC, None for another."""
+    p = default_codec().by_spn.get(int(spn))
+    if p is None:
+        return None
+    return f"J1939 PGN {p.pgn} ({p.message})", f"SPN {spn} decoded by sfdia"
+
+
+# the table writers know no protocol: the J1939 database names a decoded channel's MF4 source
+register_bus_source(mf4_bus_source)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sfdia.realtime.codec import Reason
+from sfdia.j1939.codec import Reason
 from sfdia.signals import SensorSpec
 
 

@@ -33,7 +33,7 @@ drawn from a generator seeded by the NAME: reproducible, different per node). A 
 Address** (PGN 65240 = 0xFED8: the 8-byte NAME of the node addressed, then the new address; 9
 bytes, so sent by BAM) with our NAME makes us claim the address commanded, contested like any
 claim. What it does not do: a commanded address by a connection-mode (RTS/CTS) transfer, which
-:mod:`sfdia.realtime.transport` counts and drops. Requests for the other PGNs are answered by
+:mod:`sfdia.j1939.transport` counts and drops. Requests for the other PGNs are answered by
 the node that owns the claimer (:meth:`sfdia.realtime.monitor.ValidationCore.feed`:
 DM1 and the validated groups on request, a NACK, :func:`nack_frame`, to a request addressed to
 us for anything else).
@@ -47,8 +47,8 @@ import socket
 import zlib
 from dataclasses import dataclass
 
-from sfdia.realtime.j1939 import GLOBAL_ADDRESS, NULL_ADDRESS, PGN_TP_CM, PGN_TP_DT, pack_id, pgn_of
-from sfdia.realtime.transport import BamReassembler, bam_frames
+from sfdia.j1939.ids import GLOBAL_ADDRESS, NULL_ADDRESS, PGN_TP_CM, PGN_TP_DT, pack_id, pgn_of
+from sfdia.j1939.transport import BamReassembler, bam_frames
 
 PGN_ADDRESS_CLAIMED = 0xEE00  # 60928
 PGN_REQUEST = 0xEA00  # 59904

@@ -19,7 +19,7 @@ from rich.console import Group
 from rich.table import Table as RichTable
 from rich.text import Text
 
-from sfdia.realtime.codec import Reason
+from sfdia.j1939.codec import Reason
 
 
 def _num(v: float, nd: int = 1) -> str:
