@@ -1,9 +1,10 @@
 """sfdia: real-time sensor failure detection, isolation and accommodation for engines.
 
-The data flow follows the package layout::
+The packages stand in layers, each importing only those below it (``docs/architecture.md``,
+checked by ``tests/test_layers.py``)::
 
-    signals -> io -> faults -> nets -> scheme -> training / evaluation -> cli
-                                     plant/ and realtime/ use scheme
+    cli -> demo -> obd, fleet -> realtime, evaluation -> plant, training
+        -> j1939, scheme -> io -> faults, nets -> signals -> electrical -> errors
 """
 
 from __future__ import annotations

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from sfdia import __version__
+
 
 def _version(dist: str) -> str | None:
     try:
@@ -31,8 +33,6 @@ def versions() -> dict[str, str | None]:
 def _versions() -> tuple[tuple[str, str | None], ...]:
     # read once per process: package metadata is parsed from disk (milliseconds a call, which
     # a sweep of hundreds of result files would pay each time)
-    from sfdia import __version__
-
     return (("sfdia", __version__), ("python", platform.python_version()),
             ("numpy", np.__version__), ("numba", _version("numba")), ("scipy", _version("scipy")),
             ("platform", platform.platform()))

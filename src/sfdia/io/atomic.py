@@ -13,6 +13,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+from sfdia.errors import DataError
+
 
 @contextlib.contextmanager
 def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]:
@@ -20,8 +22,6 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
 
     ``suffix`` defaults to the target's suffix, so writers that pick a format by suffix still work.
     """
-    from sfdia.errors import DataError
-
     target = Path(target)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -23,6 +23,8 @@ from collections.abc import Iterable, Mapping
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
+from sfdia.signals import builtin_configs, load_config
+
 #: Derived columns (``<sensor>_<suffix>``) of the validated table and the status log.
 SUFFIXES: dict[str, str] = {
     "meas": "measured value S, as read (before validation)",
@@ -96,8 +98,6 @@ def describe_columns(columns: Iterable[str], config: Any, *, plain: str = "valid
 
 def _config_named(name: Any) -> Any:
     """The built-in configuration called ``name``, or None (a user's file is not looked for)."""
-    from sfdia.signals import builtin_configs, load_config
-
     if not isinstance(name, str) or name not in builtin_configs():
         return None
     try:

@@ -56,7 +56,7 @@ import polars as pl
 
 from sfdia.errors import DataError
 from sfdia.io.atomic import atomic_path, write_text_atomic
-from sfdia.io.describe import channel_info, recording_start
+from sfdia.io.describe import channel_info, describe_columns, recording_start
 from sfdia.io.obd import TIME_NAMES, read_wide_csv
 from sfdia.io.table import TIME, Table, first_non_increasing
 from sfdia.provenance import jsonable
@@ -152,8 +152,6 @@ def _apply_config(table: Table, config: SensorConfig, path: Path) -> Table:
     meta = dict(table.meta)
     meta["config"] = config.name
     if "channel_info" not in meta:  # the configuration's descriptions and SPNs, for writers
-        from sfdia.io.describe import describe_columns
-
         meta["channel_info"] = describe_columns(config.names, config, plain="measured")
     return Table(frame, units, notes, meta)
 

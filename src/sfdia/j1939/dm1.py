@@ -29,8 +29,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from sfdia.errors import DataError
-from sfdia.j1939.ids import PGN_DM1, PGN_DM2, pack_id
-from sfdia.j1939.transport import BAM_GAP_S, bam_frames
+from sfdia.j1939.ids import PGN_DM1, PGN_DM2, PGN_TP_CM, PGN_TP_DT, pack_id, pgns_of
+from sfdia.j1939.transport import BAM_GAP_S, BamReassembler, bam_frames
 
 LAMP_OFF, LAMP_ON, LAMP_RESERVED, LAMP_NA = 0, 1, 2, 3
 FLASH_SLOW, FLASH_FAST, FLASH_NA = 0, 1, 3
@@ -235,9 +235,6 @@ def dm1_from_frames(
     :class:`sfdia.io.canlog.CanFrames`. Malformed DM1 payloads and broken transfers are skipped
     (the reassembler's ``errors`` count the latter)."""
     import numpy as np
-
-    from sfdia.j1939.ids import PGN_TP_CM, PGN_TP_DT, pgns_of
-    from sfdia.j1939.transport import BamReassembler
 
     r = reassembler if reassembler is not None else BamReassembler()
     ids = np.asarray(can_id, dtype=np.uint32)

@@ -28,6 +28,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from sfdia.errors import ConfigError
+from sfdia.io.atomic import write_text_atomic
+from sfdia.j1939.channels import SensorMap
 from sfdia.j1939.codec import J1939Codec, Parameter, default_codec
 from sfdia.j1939.ids import GLOBAL_ADDRESS, PGN_DM1, PGN_DM2, pack_id
 from sfdia.signals import SensorConfig
@@ -76,8 +78,6 @@ def published_groups(config: SensorConfig, codec: J1939Codec | None = None
                      ) -> dict[int, list[tuple[str, Parameter]]]:
     """The parameter groups sfdia publishes for ``config``: PGN -> [(sensor, parameter)], the
     monitored sensors that have an SPN of the database (as :class:`ValidatedEncoder`)."""
-    from sfdia.j1939.channels import SensorMap
-
     smap = SensorMap.from_config(config, codec or default_codec())
     groups: dict[int, list[tuple[str, Parameter]]] = {}
     for ch in smap.channels:
@@ -196,8 +196,6 @@ def write_published_dbc(path: str | Path, config: SensorConfig, *, sa: int = 0x8
     """Write :func:`published_dbc` to ``path`` atomically, after checking that cantools parses
     it back; returns the path."""
     import cantools
-
-    from sfdia.io.atomic import write_text_atomic
 
     text = published_dbc(config, sa=sa, priority=priority)
     cantools.database.load_string(text, database_format="dbc")  # never write a DBC tools reject

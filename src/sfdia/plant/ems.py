@@ -125,8 +125,6 @@ def ems_vector(overrides: dict[str, float] | None = None) -> np.ndarray:
     d["ems_vd"], d["ems_ra"], d["ems_afs"], d["ems_ncyl"] = p["V_d"], p["R_a"], p["AFs"], p["n_cyl"]
     for k, v in (overrides or {}).items():
         if k not in _EI:
-            from sfdia.errors import ConfigError
-
             raise ConfigError(f"unknown EMS parameter {k!r}; known: {', '.join(EMS_NAMES)}")
         d[k] = float(v)
     return np.array([d[n] for n in EMS_NAMES], dtype=np.float64)

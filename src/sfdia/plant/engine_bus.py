@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError
+from sfdia.faults import FaultInjector
 from sfdia.j1939.address import HOLDOFF_S, AddressClaimer, ClaimState, J1939Name
 from sfdia.j1939.channels import SPN_BARO, SensorMap
 from sfdia.j1939.codec import J1939Codec, Reason, default_codec
@@ -130,8 +131,6 @@ class EngineBus:
                      if c.sensor in names}
         self.injector = None
         if faults:
-            from sfdia.faults import FaultInjector
-
             ranges = fault_ranges or {s.name: s.span for s in self.config.sensors}
             self.injector = FaultInjector(list(faults), names, ranges=ranges, seed=sim.seed)
         # parameter groups to publish: the channels' and the ambient conditions (baro)
