@@ -26,8 +26,14 @@ def main() -> None:
 
     from sfdia.cli import main as cli
     from sfdia.evaluation.apply import model_identity
+    from sfdia.evaluation.fleet_validate import (
+        LogJob,
+        ValidateSpec,
+        remember_model,
+        validate_logs,
+        warmup,
+    )
     from sfdia.fleet import executor
-    from sfdia.fleet.validate import LogJob, ValidateSpec, remember_model, validate_logs, warmup
     from sfdia.io.formats import read_table, write_table
     from sfdia.signals import config_to_toml
     from sfdia.synthetic import synthetic_config, synthetic_table

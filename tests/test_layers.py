@@ -27,7 +27,7 @@ DOC = ROOT / "docs" / "architecture.md"
 #: may import only packages of a LOWER layer: not its peers in the same layer, never a higher one.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("sfdia", "errors", "_jitcache"),
-    ("provenance",),
+    ("provenance", "fleet"),
     ("electrical",),
     ("signals",),
     ("faults", "nets"),
@@ -35,7 +35,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("j1939", "scheme", "synthetic"),
     ("plant", "training"),
     ("realtime", "evaluation"),
-    ("obd", "fleet"),
+    ("obd",),
     ("demo",),
     ("cli",),
     ("__main__",),

@@ -210,8 +210,14 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
         model_identity,
         write_summary,
     )
+    from sfdia.evaluation.fleet_validate import (
+        LogJob,
+        ValidateSpec,
+        remember_model,
+        validate_logs,
+        warmup,
+    )
     from sfdia.fleet import executor, resolve_scheduler
-    from sfdia.fleet.validate import LogJob, ValidateSpec, remember_model, validate_logs, warmup
     from sfdia.training import load_model
 
     log_list = list(logs)

@@ -20,12 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from sfdia.demo.common import OURS_TARGET_HOURS, Stage, _key
 from sfdia.evaluation.metrics import run_metrics
 from sfdia.faults import Fault, inject
 from sfdia.io.table import Table
 from sfdia.scheme import Feature, Model, Scheme, SchemeSettings
 from sfdia.scheme.generalised import GeneralisedModel, GeneralisedScheme
 from sfdia.signals import load_config
+from sfdia.training import load_model, save_model
+from sfdia.training.generalised import train_generalised, tune_generalised
 
 #: the issue's targets: accommodation within this many seconds of the onset (temperatures: the
 #: second figure)
@@ -80,8 +83,6 @@ class AllMonitored:
 def train_allmon(tr: Table, va: Table, rate_hz: float, features: tuple[str, ...],
                  target_hours: float) -> GeneralisedModel:
     """The section's model (module docstring)."""
-    from sfdia.training.generalised import train_generalised, tune_generalised
-
     res = train_generalised(tr, va, load_config("hdde9_all"), rate_hz=rate_hz,
                             features=[Feature.parse(f) for f in features],
                             settings=SchemeSettings.preset("unified"), ridge_grid=RIDGE_GRID)
@@ -172,9 +173,6 @@ def evaluate_allmon(model: GeneralisedModel, ours: Model, baseline: Table, rate_
 def allmon_section(demo: Any, tr: Table, va: Table, baseline: Table, ours: Model,
                    key_doc: dict[str, Any]) -> AllMonitored:
     """Train (or load from the demo's cache) and evaluate the section's model."""
-    from sfdia.demo.experiment import OURS_TARGET_HOURS, Stage, _key
-    from sfdia.training import load_model, save_model
-
     cfg = demo.cfg
     doc = {**key_doc, "variant": "allmon", "features": list(cfg.features),
            "target_hours": OURS_TARGET_HOURS}

@@ -40,7 +40,6 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import time
@@ -53,6 +52,8 @@ import numpy as np
 
 from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
+from sfdia.demo.allmon import allmon_section
+from sfdia.demo.common import OURS_TARGET_HOURS, Stage, _code_hash, _key
 from sfdia.evaluation.cyclestats import (
     CycleValidation,
     OutlierTest,
@@ -154,8 +155,6 @@ OURS_SELECT = "detection"
 #: the model is the same to the last bit (every weight compared) at an eighth of the search's
 #: EMRAN fits, for README command 1's time budget. ``sfdia train`` keeps the full grid.
 OURS_GRID = SearchGrid(E1=(0.05, 0.2), E2=(0.2, 0.8), lam=(0.3, 1.0))
-#: nominal hours per expected false alarm for our calibration's extreme-value floor
-OURS_TARGET_HOURS = 10.0
 #: commissioning stretch of the aged-engine run (the WHTC's urban part, after the warm-up)
 AGED_COMMISSION_S = 300.0
 #: the evaluation fleet's seed, offset from the demo's, and its engines' spread seeds: neither
@@ -176,31 +175,6 @@ FLEET_TARGET_DELAY_S = {"FM1": {"BP": 1.0, "CT": 5.0, "FP": 1.0},
 FLEET_STUDIES = {"ours (test cell), first trip": ("ours", False),
                  "fleet, first trip": ("fleet", False),
                  "fleet, in service": ("fleet", True)}
-
-
-def _code_hash(*packages: str) -> str:
-    """Hash of the source of sfdia's ``packages`` (default: the plant), so cached data and results
-    are made again when the code that made them changes."""
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for pkg in packages or ("plant",):
-        base = root / pkg
-        files = sorted(base.glob("*.py")) if base.is_dir() else [root / f"{pkg}.py"]
-        for p in files:
-            h.update(p.read_bytes())
-    return h.hexdigest()[:16]
-
-
-def _key(doc: dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
-
-
-@dataclass
-class Stage:
-    name: str
-    seconds: float
-    cached: bool = False
-    detail: str = ""
 
 
 @dataclass
@@ -503,8 +477,6 @@ class Demo:
         self.progress("experiment matrix", len(plan), len(plan))
         self.stages.append(Stage("experiment matrix", time.perf_counter() - t0, False,
                                  f"{len(plan)} closed-loop runs"))
-        from sfdia.demo.allmon import allmon_section
-
         allmon = allmon_section(self, tr, va, baseline, models["ours"], {
             "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
             "sfdia": __version__, "plant": _code_hash(), "code": _code_hash("scheme", "training"),

@@ -17,6 +17,7 @@ import numpy as np
 
 from sfdia import __version__
 from sfdia.demo import seed_reference as SEED
+from sfdia.demo.allmon import report_section
 from sfdia.demo.experiment import (
     ELECTRICAL_RUN_S,
     FLEET_TARGET_DELAY_S,
@@ -937,8 +938,6 @@ def _electrical_section(res: DemoResult) -> str:
 
 def _allmon_section(res: DemoResult) -> str:
     """Every sensor monitored (sfdia.demo.allmon)."""
-    from sfdia.demo.allmon import report_section
-
     return report_section(getattr(res, "allmon", None), _table)
 
 

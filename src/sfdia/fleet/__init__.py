@@ -20,7 +20,7 @@
 
 A task that raises is returned as a failed :class:`Outcome` (never raised into the caller); a
 task whose worker died is run again on another worker (up to ``retries`` deaths) and reported
-once. :mod:`sfdia.fleet.validate` puts ``sfdia validate`` on it.
+once. :mod:`sfdia.evaluation.fleet_validate` puts ``sfdia validate`` on it.
 """
 
 from __future__ import annotations

@@ -30,6 +30,7 @@ from sfdia.io.table import Table
 from sfdia.nets.basis import basis_kind, basis_predict_batch, basis_size
 from sfdia.scheme import gkernel as GK
 from sfdia.scheme.model import Feature, feature_matrix
+from sfdia.scheme.runtime import Scheme
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.scheme.trace import SchemeTrace
 from sfdia.signals import SensorConfig
@@ -682,8 +683,6 @@ def make_scheme(model: Any, settings: SchemeSettings | None = None, thresholds: 
     :class:`sfdia.scheme.Scheme` otherwise."""
     if isinstance(model, GeneralisedModel):
         return GeneralisedScheme(model, settings, thresholds, rate_hz)
-    from sfdia.scheme.runtime import Scheme
-
     return Scheme(model, settings, thresholds, rate_hz)
 
 

@@ -26,9 +26,11 @@ from sfdia.nets import EmranConfig, HybridEstimator
 from sfdia.nets.basis import basis_kind, basis_size
 from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE
 from sfdia.provenance import jsonable, versions
+from sfdia.scheme.generalised import GeneralisedModel
 from sfdia.scheme.model import Feature, Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import config_from_dict
+from sfdia.training.generalised import generalised_from_manifest, generalised_manifest
 
 FORMAT = "sfdia-model/1"
 
@@ -37,11 +39,7 @@ def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = No
     """Write ``model`` (a :class:`Model`, or an all-monitored
     :class:`sfdia.scheme.generalised.GeneralisedModel`) as a model directory, atomically."""
     path = Path(path)
-    from sfdia.scheme.generalised import GeneralisedModel
-
     if isinstance(model, GeneralisedModel):
-        from sfdia.training.generalised import generalised_manifest
-
         doc, arrays = generalised_manifest(model)
         return _write(path, {"format": FORMAT, **doc, "versions": versions(), **(extra or {})},
                       arrays)
@@ -139,8 +137,6 @@ def load_model(path: str | Path) -> Model:
         raise ModelError(f"{npz}: not a readable array file ({exc}); the model is damaged") from None
     try:
         if manifest.get("structure") == "generalised":
-            from sfdia.training.generalised import generalised_from_manifest
-
             return generalised_from_manifest(manifest, arrays)  # type: ignore[return-value]
         return _build(manifest, arrays, mf, npz)
     except SfdiaError as exc:

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from sfdia.errors import ConfigError, DataError
+from sfdia.errors import ConfigError, DataError, ModelError
 from sfdia.io.table import Table
 from sfdia.nets.basis import KIND_QUADRATIC, basis_kind, design
 from sfdia.scheme.generalised import (
@@ -42,7 +42,7 @@ from sfdia.scheme.generalised import (
 )
 from sfdia.scheme.model import Feature, feature_matrix
 from sfdia.scheme.settings import SchemeSettings
-from sfdia.signals import SensorConfig
+from sfdia.signals import SensorConfig, config_from_dict
 from sfdia.training.fit import RIDGE_GRID, _rms, _usable, detection_peak, out_of_range_counts
 from sfdia.training.nominal import calibration_warmup, gumbel_level, recording_ranges
 from sfdia.training.tune import SLOW_FLOOR
@@ -361,9 +361,6 @@ def generalised_from_manifest(manifest: dict[str, Any], arrays: dict[str, np.nda
                               ) -> GeneralisedModel:
     """A generalised model back from its manifest and arrays; every part checked
     (:meth:`GeneralisedModel.check`), a missing or inconsistent entry one error naming it."""
-    from sfdia.errors import ModelError
-    from sfdia.signals import config_from_dict
-
     cfg = config_from_dict(manifest["config"], "manifest config")
     if not cfg.all_monitored:
         raise ModelError("structure generalised, but the configuration has trusted sensors")
