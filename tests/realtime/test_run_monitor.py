@@ -184,7 +184,13 @@ def test_streaming_core_equals_batch_replay(bp_step):
     names = bp_step.runner.core.names
     S = tab.array([f"{n}_meas" for n in names])
     V = tab.array(names)
-    tr = Scheme(trained_model()).run(S, tab.t)
+    batch = Scheme(trained_model())
+    # the core turned the stuck-at check off for the bus's quantised readings (calibrated on
+    # continuous ones); the batch replay of what it fed does the same
+    off = bp_step.runner.core.stuck_check_off
+    assert set(off) == {"BP", "CT", "FP"}
+    assert batch.disable_stuck_check(off) == off
+    tr = batch.run(S, tab.t)
     assert np.allclose(tr.V, V, equal_nan=True, rtol=0, atol=1e-9)
     acc = tab.array(["BP_accommodated"])[:, 0]
     assert np.array_equal(tr.AE[:, 0].astype(float), acc)

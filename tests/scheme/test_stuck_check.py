@@ -153,3 +153,27 @@ def test_thresholds_keep_the_check_and_refuse_nonsense(trained):
     from sfdia.training import tune
 
     assert tune(model, synthetic_table(900, RATE, seed=22), method="seed").thresholds.stuck == {}
+
+
+def test_a_check_calibrated_on_continuous_readings_can_be_turned_off(trained):
+    """Where readings arrive quantised (a bus), the live cores turn off the checks calibrated on
+    readings that never repeated; a sensor calibrated on flat stretches keeps its check."""
+    from sfdia.io.table import Table
+    from sfdia.training import tune
+
+    model, va, tu = trained
+    assert tu.thresholds.stuck_on_continuous() == list(model.monitored)
+    names = model.config.names
+    S = va.array(names).copy()
+    j = names.index("TEMP")
+    S[:, j] = np.round(S[:, j] / 4.0) * 4.0
+    th = tune(model, Table.from_arrays(va.t, dict(zip(names, S.T, strict=True)), dict(va.units)),
+              method="ours", target_hours=10.0).thresholds
+    assert th.stuck_on_continuous() == ["PRES", "FUELP"]
+    sch = Scheme(_with(model, tu.thresholds))
+    assert sch.disable_stuck_check(["PRES", "TEMP"]) == ["PRES", "TEMP"]
+    assert sch.disable_stuck_check(["PRES"]) == []  # already off
+    t, S2 = _stuck_data(model, "FUELP")
+    on = Scheme(_with(model, tu.thresholds)).run(S2, t)
+    off = sch.run(S2, t)  # FUELP's check is still on in both: the same run
+    assert np.array_equal(on.AE[:, 2], off.AE[:, 2])

@@ -145,6 +145,8 @@ class ObdRunner:
         self.opt = options or ObdOptions()
         self.opt.check()
         self.scheme = scheme
+        # OBD-II answers are quantised (J1979 scaling): see ValidationCore on the stuck-at check
+        self.stuck_check_off = scheme.disable_stuck_check(scheme.thresholds.stuck_on_continuous())
         self.link = link
         self.own_link = own_link
         cfg = scheme.model.config

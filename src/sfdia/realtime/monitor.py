@@ -124,6 +124,9 @@ class ValidationCore:
     def __init__(self, scheme: Scheme, smap: SensorMap | None = None,
                  codec: J1939Codec | None = None, options: CoreOptions | None = None) -> None:
         self.scheme = scheme
+        # readings on a bus are quantised (one raw step of the parameter): a stuck-at check
+        # calibrated on continuous values would take their flat stretches for a frozen sensor
+        self.stuck_check_off = scheme.disable_stuck_check(scheme.thresholds.stuck_on_continuous())
         self.opt = options or CoreOptions()
         self.codec = codec or default_codec()
         self.config = scheme.model.config

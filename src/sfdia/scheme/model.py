@@ -96,6 +96,14 @@ class Thresholds:
                     f"threshold schedule of {name}: expected increasing edges >= 0 and one more "
                     f"positive, non-decreasing value, got edges {e.tolist()}, values {v.tolist()}")
 
+    def stuck_on_continuous(self) -> list[str]:
+        """Sensors whose stuck-at check was calibrated on readings that never repeated (no flat
+        stretch in the validation data: a simulation's continuous values). Such a check cannot
+        tell a quantised reading's flat stretch from a frozen one, so where the readings arrive
+        quantised (a J1939 or OBD-II bus) it is turned off (:meth:`Scheme.disable_stuck_check`)."""
+        rep = (self.details or {}).get("stuck") or {}
+        return [n for n in self.stuck if rep.get(n, {}).get("flat_runs", 1) == 0]
+
     def schedule_arrays(self, monitored: list[str]) -> tuple[np.ndarray, np.ndarray]:
         """(edges (k, nb − 1), values (k, nb)) for the compiled step: unscheduled sensors get
         their constant T_slow; shorter schedules are padded (edges +inf, the last value)."""

@@ -212,6 +212,17 @@ class Scheme:
         self._step_out: tuple[np.ndarray, ...] = ()
         self._n_steps = 0
 
+    def disable_stuck_check(self, sensors: list[str]) -> list[str]:
+        """Turn the stuck-at check off for ``sensors`` (those of them that had one; returned), e.g.
+        :meth:`Thresholds.stuck_on_continuous` where readings arrive quantised."""
+        off = []
+        for name in sensors:
+            i = self.monitored.index(name)
+            if math.isfinite(self._sp[KN.P_STUCK_S, i]):
+                self._sp[KN.P_STUCK_S, i] = np.inf
+                off.append(name)
+        return off
+
     def restart(self) -> None:
         """A new trip of the same engine: filters, history features, warm-up, decisions and the
         confirmation ring start afresh, as at an engine start; what this engine taught the scheme
