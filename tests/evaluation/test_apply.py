@@ -359,3 +359,15 @@ def test_voltage_range_check_of_a_configuration_with_transfer_functions(model, n
     assert range_lines({"BP": many}, who="the engine's EMS", limit=2) == [
         "voltage out of range (the engine's EMS), BP: FMI 3 (high) 0.0–0.5 s (3 samples), "
         "FMI 3 (high) 1.0–1.5 s (3 samples), and 3 more"]
+
+
+def test_a_bus_log_turns_off_stuck_checks_calibrated_on_continuous_readings(model, nominal):
+    """As the live core on a bus: a CAN log's readings are quantised, so the stuck-at checks
+    calibrated on readings that never repeated are off, and the summary says so."""
+    assert model.thresholds.stuck_on_continuous() == ["PRES", "TEMP", "FUELP"]
+    plain = validate_table(model, nominal).summary
+    assert not any("stuck-at check off" in n for n in plain["notes"])
+    bus = Table(nominal.frame, dict(nominal.units), meta={**nominal.meta, "quantised": True})
+    notes = validate_table(model, bus).summary["notes"]
+    assert ("stuck-at check off for PRES, TEMP, FUELP: calibrated on readings that never "
+            "repeated, and a bus log's readings are quantised") in notes

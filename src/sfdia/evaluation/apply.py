@@ -124,6 +124,8 @@ def read_log(path: str | Path, config: SensorConfig, rate_hz: float, *,
                 can_log_to_table(frames, config, rate_hz=rate_hz, source_address=source_address),
                 config)
             table.meta.setdefault("source", str(p))
+            # decoded from a bus: each reading in its parameter's raw steps (validate_table)
+            table.meta["quantised"] = True
             return table
     table = read_table(p)
     if not on_grid(table.t, rate_hz):
@@ -351,21 +353,28 @@ def validate_table(
         notes.append(f"kept the {len(names)} sensors of the model; not used: {', '.join(extra)}")
     S = table.array(names)
     t = table.t
+    fresh = scheme is None
     if scheme is None:
         st = settings or model.settings
         scheme = Scheme(model, st, rate_hz=rate)
-        trace = run_recording(scheme, S, t)
     else:
         st = scheme.settings
         if abs(scheme.rate_hz - rate) > 1e-9 * rate:
             raise DataError(f"{src}: the scheme carried over runs at {scheme.rate_hz:g} Hz, the "
                             f"log at {rate:g} Hz")
-        if continued:
-            scheme.restart()
-            trace = concat_traces([scheme.run(S[a:b], t[a:b], reset=False)
-                                   for a, b in grid_runs(t, rate)])
-        else:
-            trace = run_recording(scheme, S, t)
+    if table.meta.get("quantised"):
+        # as the live core does on the bus: a stuck-at check calibrated on continuous readings
+        # would take a quantised reading's flat stretch for a frozen sensor
+        off = scheme.disable_stuck_check(scheme.thresholds.stuck_on_continuous())
+        if off:
+            notes.append(f"stuck-at check off for {', '.join(off)}: calibrated on readings that "
+                         "never repeated, and a bus log's readings are quantised")
+    if not fresh and continued:
+        scheme.restart()
+        trace = concat_traces([scheme.run(S[a:b], t[a:b], reset=False)
+                               for a, b in grid_runs(t, rate)])
+    else:
+        trace = run_recording(scheme, S, t)
     n = trace.n
     thr = episode_threshold(trace)
     bad = invalid_mask(trace.S, cfg)
