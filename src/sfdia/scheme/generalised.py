@@ -29,7 +29,7 @@ from sfdia.errors import ConfigError, DataError, ModelError
 from sfdia.io.table import Table
 from sfdia.nets.basis import basis_kind, basis_predict_batch, basis_size
 from sfdia.scheme import gkernel as GK
-from sfdia.scheme.model import Feature, feature_matrix
+from sfdia.scheme.model import Feature, FeatureSpace, feature_matrix
 from sfdia.scheme.runtime import Scheme
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.scheme.trace import SchemeTrace
@@ -107,7 +107,7 @@ class ResidualThresholds:
 
 
 @dataclass
-class GeneralisedModel:
+class GeneralisedModel(FeatureSpace):
     """A trained all-monitored model: the residual sets, one accommodation estimator per sensor
     (from every other sensor), scaling, thresholds, settings."""
 
@@ -135,16 +135,6 @@ class GeneralisedModel:
     @property
     def monitored(self) -> list[str]:
         return self.config.names
-
-    @property
-    def feature_names(self) -> list[str]:
-        return self.config.names + [f.name for f in self.features]
-
-    def feature_index(self, name: str) -> int:
-        names = self.feature_names
-        if name not in names:
-            raise ModelError(f"estimator input {name!r} is not a feature of this model: {names}")
-        return names.index(name)
 
     def source(self, feature: str) -> str:
         """The sensor a feature (a sensor or a history copy of one) is read from."""

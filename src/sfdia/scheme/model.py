@@ -156,8 +156,26 @@ class Thresholds:
         return cls(tf, ts, d.get("method", "manual"), d.get("details", {}), sched, stuck)
 
 
+class FeatureSpace:
+    """The estimators' inputs of a model with a ``config`` and history ``features``: every
+    sensor, then each history feature (what :func:`feature_matrix` builds), by name."""
+
+    config: SensorConfig
+    features: list[Feature]
+
+    @property
+    def feature_names(self) -> list[str]:
+        return self.config.names + [f.name for f in self.features]
+
+    def feature_index(self, name: str) -> int:
+        names = self.feature_names
+        if name not in names:
+            raise ModelError(f"estimator input {name!r} is not a feature of this model: {names}")
+        return names.index(name)
+
+
 @dataclass
-class Model:
+class Model(FeatureSpace):
     config: SensorConfig
     rate_hz: float
     features: list[Feature]
@@ -176,16 +194,6 @@ class Model:
     @property
     def monitored(self) -> list[str]:
         return self.config.monitored
-
-    @property
-    def feature_names(self) -> list[str]:
-        return self.config.names + [f.name for f in self.features]
-
-    def feature_index(self, name: str) -> int:
-        names = self.feature_names
-        if name not in names:
-            raise ModelError(f"estimator input {name!r} is not a feature of this model: {names}")
-        return names.index(name)
 
     def ranges(self) -> dict[str, float]:
         """Validation range (max − min) per sensor, for amplitudes given in % of range."""
