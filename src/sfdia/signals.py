@@ -30,48 +30,126 @@ _SENSOR_KEYS = {"unit", "range", "role", "spn", "description", "electrical", "es
 
 
 @dataclass(frozen=True)
+class BoundCondition:
+    """When a bound holds: sensor ``ref`` above (``op`` ``">"``) or below (``"<"``) ``level``, at
+    the same sample (``"OT > 60"``: while the oil is warmer than 60 °C)."""
+
+    ref: str
+    op: str
+    level: float
+
+    def holds(self, value: float) -> bool:
+        return value > self.level if self.op == ">" else value < self.level
+
+    def __str__(self) -> str:
+        return f"{self.ref} {self.op} {self.level!r}"
+
+
+@dataclass(frozen=True)
 class EstimateBound:
     """A physical bound on a monitored sensor's estimate: ``offset``, plus the value of sensor
     ``ref`` at the same sample when one is named (``"AP - 5"``: ambient pressure minus 5 units).
 
+    Optionally conditional: ``when`` names when the bound holds, and ``otherwise`` the bound in
+    force the rest of the time (none: no bound then). A physical bound is often true only in
+    one state of the engine: a warm engine's coolant is well above the ambient air, a cold
+    one's is not (``"AT + 10 when OT > 60 else AT - 10"``).
+
     Written in a configuration as a number (``estimate_min = 80.0``) or as a string
-    ``"NAME"``, ``"NAME + c"`` or ``"NAME - c"``.
+    ``"NAME"``, ``"NAME + c"`` or ``"NAME - c"``, optionally followed by
+    ``"when NAME > c"`` (or ``<``) and then ``"else BOUND"``.
     """
 
     offset: float
     ref: str | None = None
+    when: BoundCondition | None = None
+    otherwise: EstimateBound | None = None
 
-    def to_toml(self) -> float | str:
-        """The value as written in a configuration (a number, or ``"NAME ± c"``)."""
+    def __post_init__(self) -> None:
+        if self.otherwise is not None and (self.when is None or self.otherwise.when is not None):
+            raise ValueError("an 'otherwise' bound needs a condition, and has none of its own")
+
+    def refs(self) -> list[str]:
+        """Every sensor the bound reads (its reference, the condition's, the other bound's)."""
+        out = [] if self.ref is None else [self.ref]
+        if self.when is not None:
+            out.append(self.when.ref)
+        if self.otherwise is not None:
+            out += self.otherwise.refs()
+        return out
+
+    def _plain(self) -> float | str:
         if self.ref is None:
             return self.offset
         if self.offset == 0:
             return self.ref
         return f"{self.ref} {'-' if self.offset < 0 else '+'} {abs(self.offset)!r}"
 
+    def to_toml(self) -> float | str:
+        """The value as written in a configuration (a number, or ``"NAME ± c"``, with its
+        condition)."""
+        if self.when is None:
+            return self._plain()
+        text = f"{self._plain()} when {self.when}"
+        if self.otherwise is not None:
+            text += f" else {self.otherwise._plain()}"
+        return text
+
     def __str__(self) -> str:
         return str(self.to_toml())
 
 
+_NUM = r"[+-]?[0-9.]+(?:[eE][+-]?[0-9]+)?"
 _BOUND_RE = re.compile(r"^\s*([^\s+\-@]+)\s*(?:([+-])\s*([0-9.]+(?:[eE][+-]?[0-9]+)?))?\s*$")
+_COND_RE = re.compile(rf"^\s*([^\s<>]+)\s*([<>])\s*({_NUM})\s*$")
+
+
+def _plain_bound(source: str, key: str, v: str, whole: str) -> EstimateBound:
+    v = v.strip()
+    try:
+        c = float(v)
+    except ValueError:
+        pass
+    else:
+        if not math.isfinite(c):
+            raise _fail(source, key, f"a bound must be finite, got {whole!r}")
+        return EstimateBound(c)
+    m = _BOUND_RE.match(v)
+    if m is None:
+        raise _fail(source, key, f"expected a number or \"SENSOR\", \"SENSOR + c\", "
+                                 f"\"SENSOR - c\" (e.g. \"AP - 5\"), optionally with "
+                                 f"\"when SENSOR > c [else BOUND]\", got {whole!r}")
+    off = 0.0
+    if m.group(2):
+        try:
+            off = float(m.group(3))
+        except ValueError:
+            raise _fail(source, key, f"bad number {m.group(3)!r} in {whole!r}") from None
+        if m.group(2) == "-":
+            off = -off
+    if not math.isfinite(off):
+        raise _fail(source, key, f"the offset must be finite, got {whole!r}")
+    return EstimateBound(off, m.group(1))
 
 
 def parse_bound(source: str, key: str, v: Any) -> EstimateBound:
-    """An ``estimate_min``/``estimate_max`` value: a finite number or ``"NAME ± c"``."""
+    """An ``estimate_min``/``estimate_max`` value: a finite number, ``"NAME ± c"``, optionally
+    ``"… when NAME > c"`` / ``"… when NAME < c"`` and then ``"else NAME ± c"``."""
     if isinstance(v, str):
-        m = _BOUND_RE.match(v)
+        parts = re.split(r"\s+when\s+", v, maxsplit=1)
+        bound = _plain_bound(source, key, parts[0], v)
+        if len(parts) == 1:
+            return bound
+        cond_text, *rest = re.split(r"\s+else\s+", parts[1], maxsplit=1)
+        m = _COND_RE.match(cond_text)
         if m is None:
-            raise _fail(source, key, f"expected a number or \"SENSOR\", \"SENSOR + c\", "
-                                     f"\"SENSOR - c\" (e.g. \"AP - 5\"), got {v!r}")
-        off = 0.0
-        if m.group(2):
-            try:
-                off = float(m.group(3))
-            except ValueError:
-                raise _fail(source, key, f"bad number {m.group(3)!r} in {v!r}") from None
-            if m.group(2) == "-":
-                off = -off
-        return EstimateBound(off, m.group(1))
+            raise _fail(source, key, f"expected a condition \"SENSOR > c\" or \"SENSOR < c\" "
+                                     f"after 'when', got {cond_text.strip()!r} in {v!r}")
+        level = float(m.group(3))
+        if not math.isfinite(level):
+            raise _fail(source, key, f"the condition's level must be finite, got {v!r}")
+        other = _plain_bound(source, key, rest[0], v) if rest else None
+        return replace(bound, when=BoundCondition(m.group(1), m.group(2), level), otherwise=other)
     return EstimateBound(_number(source, key, v))
 
 
@@ -155,11 +233,13 @@ class SensorConfig:
                 if not s.monitored:
                     raise ConfigError(f"{where}: only a monitored sensor is ever replaced by its "
                                       "estimate; remove the key or make the sensor monitored")
-                if b.ref is not None and (b.ref not in names or b.ref == s.name):
-                    raise ConfigError(f"{where}: {b.ref!r} is not another sensor of the "
-                                      f"configuration; sensors: {', '.join(names)}")
+                for ref in b.refs():
+                    if ref not in names or ref == s.name:
+                        raise ConfigError(f"{where}: {ref!r} is not another sensor of the "
+                                          f"configuration; sensors: {', '.join(names)}")
             lo_b, hi_b = s.estimate_min, s.estimate_max
             if (lo_b is not None and hi_b is not None and lo_b.ref == hi_b.ref
+                    and lo_b.when is None and hi_b.when is None
                     and not lo_b.offset < hi_b.offset):
                 raise ConfigError(f"{self.source}: sensors.{s.name}: estimate_min ({lo_b}) must "
                                   f"be below estimate_max ({hi_b})")
@@ -211,7 +291,8 @@ class SensorConfig:
         def kept(s: SensorSpec) -> SensorSpec:
             # a bound that refers to a sensor left out cannot be evaluated: it goes too
             drop = {b: None for b in ("estimate_min", "estimate_max")
-                    if getattr(s, b) is not None and getattr(s, b).ref not in (None, *keep)}
+                    if getattr(s, b) is not None
+                    and any(r not in keep for r in getattr(s, b).refs())}
             return replace(s, **drop) if drop else s
 
         return SensorConfig(

@@ -11,7 +11,13 @@ import pytest
 from sfdia.errors import ConfigError
 from sfdia.scheme import Scheme, SchemeSettings
 from sfdia.scheme.trace import hand_back_lines, hand_back_summary
-from sfdia.signals import EstimateBound, SensorConfig, config_from_dict, config_to_toml
+from sfdia.signals import (
+    BoundCondition,
+    EstimateBound,
+    SensorConfig,
+    config_from_dict,
+    config_to_toml,
+)
 
 
 def _frame(n: int) -> np.ndarray:
@@ -108,6 +114,68 @@ def test_a_bound_relative_to_another_sensor_follows_it(const_model):
     np.testing.assert_allclose(free.V[150:, 2], 500.0)
 
 
+def test_a_conditional_bound_holds_only_while_its_condition_does(const_model):
+    """estimate_min = "520 when X2 > 45": no floor while X2 = 40 (V = A = 500), 520 once X2 = 50;
+    with "else X1 + 455" the floor is X1 + 455 = 505 while the condition fails; the same in
+    streaming."""
+    S = _frame(300)
+    S[100:, 2] = 900.0  # M1 fails
+    S[200:, 1] = 50.0  # X2 crosses the level
+    st = SchemeSettings(warmup_s=0.0, t_persist_s=2.0, domain_margin=0.0, online_learning=False)
+    cond = BoundCondition("X2", ">", 45.0)
+    only = _with_bounds(copy.deepcopy(const_model), estimate_min=EstimateBound(520.0, when=cond))
+    tr = Scheme(only, st).run(S)
+    assert tr.AE[150:, 0].all()
+    np.testing.assert_allclose(tr.V[150:200, 2], 500.0)
+    np.testing.assert_array_equal(tr.V[200:, 2], 520.0)
+    both = _with_bounds(copy.deepcopy(const_model), estimate_min=EstimateBound(
+        480.0, "X1", when=cond, otherwise=EstimateBound(455.0, "X1")))
+    tr2 = Scheme(both, st).run(S)
+    np.testing.assert_array_equal(tr2.V[150:200, 2], 505.0)
+    np.testing.assert_array_equal(tr2.V[200:, 2], 530.0)
+    # an upper bound "below" a level: V ≤ 480 while X2 < 45, no ceiling after
+    low = BoundCondition("X2", "<", 45.0)
+    top = _with_bounds(copy.deepcopy(const_model), estimate_max=EstimateBound(480.0, when=low))
+    tr3 = Scheme(top, st).run(S)
+    np.testing.assert_array_equal(tr3.V[150:200, 2], 480.0)
+    np.testing.assert_allclose(tr3.V[200:, 2], 500.0)
+    sc = Scheme(both, st)
+    V = np.array([sc.step(S[r], r / 10.0)[0] for r in range(300)])
+    np.testing.assert_array_equal(V, tr2.V)
+
+
+def test_conditional_bounds_parse_round_trip_and_refuse_mistakes():
+    doc = _doc(estimate_min="AP + 10 when N > 600 else AP - 5", estimate_max="450 when N < 800")
+    doc["sensors"]["N"] = {"unit": "rpm", "range": [0, 3000]}
+    cfg = config_from_dict(doc)
+    assert cfg["BP"].estimate_min == EstimateBound(
+        10.0, "AP", when=BoundCondition("N", ">", 600.0), otherwise=EstimateBound(-5.0, "AP"))
+    assert cfg["BP"].estimate_max == EstimateBound(450.0, when=BoundCondition("N", "<", 800.0))
+    import tomllib
+    assert config_from_dict(tomllib.loads(config_to_toml(cfg)))["BP"] == cfg["BP"]
+    assert config_from_dict(cfg.to_dict())["BP"] == cfg["BP"]
+    # a subset without the condition's sensor drops the bound
+    assert config_from_dict(doc).subset(["AP", "BP"])["BP"].estimate_min is None
+
+    def refused(value, match):
+        d = _doc(estimate_min=value)
+        d["sensors"]["N"] = {"unit": "rpm", "range": [0, 3000]}
+        with pytest.raises(ConfigError, match=match):
+            config_from_dict(d)
+
+    refused("AP when N >> 5", "expected a condition")
+    refused("AP when N > ", "expected a condition")
+    refused("AP when XX > 5", "'XX' is not another sensor")
+    refused("AP when BP > 5", "'BP' is not another sensor")  # a bound on itself
+    refused("AP when N > 5 else XX", "'XX' is not another sensor")
+    refused("AP when N > 5 else AP * 2", "expected a number or")
+    refused("AP else 5", "expected a number or")
+    refused("inf", "must be finite")
+    refused("AP when N > nan", "expected a condition")
+    # a number written as a string is that constant
+    assert config_from_dict(_doc(estimate_min="80"))["BP"].estimate_min == EstimateBound(80.0)
+
+
 def _doc(**m1):
     return {"config": {"name": "b"}, "sensors": {
         "AP": {"unit": "kPa", "range": [50, 110]},
@@ -143,12 +211,31 @@ def test_bound_keys_parse_round_trip_and_refuse_mistakes():
 
 def test_the_shipped_configurations_bound_boost_and_coolant():
     """hdde10 (with AP) floors BP's replacement at AP − 5 kPa, hdde9 (no AP) not; both floor
-    CT's at the inlet air − 10 °C; nothing else is bounded."""
+    CT's at the inlet air + 10 °C once the oil is above 60 °C, − 10 °C before; nothing else is
+    bounded."""
     from sfdia.signals import load_config
 
     ten, nine = load_config("hdde10"), load_config("hdde9")
     assert ten["BP"].estimate_min == EstimateBound(-5.0, "AP") and nine["BP"].estimate_min is None
     for cfg in (ten, nine):
-        assert cfg["CT"].estimate_min == EstimateBound(-10.0, "AT")
+        assert cfg["CT"].estimate_min == EstimateBound(
+            10.0, "AT", when=BoundCondition("OT", ">", 60.0), otherwise=EstimateBound(-10.0, "AT"))
         assert all(s.estimate_max is None for s in cfg.sensors)
         assert all(s.estimate_min is None for s in cfg.sensors if s.name not in ("BP", "CT"))
+
+
+@pytest.mark.parametrize("ambient_c", [-10.0, 40.0])
+def test_the_shipped_coolant_bound_never_cuts_the_true_temperature(ambient_c):
+    """The built-in engine from a cold start at the ends of the ambient range: the true coolant
+    temperature is always at or above the bound in force (AT + 10 °C with the oil above 60 °C,
+    AT − 10 °C before), so the floor can only cut an estimate that is physically wrong."""
+    from sfdia.plant.simulator import EngineSimulator
+    from sfdia.signals import load_config
+
+    b = load_config("hdde9")["CT"].estimate_min
+    X = EngineSimulator("whtc", 2.0, "aged", ambient_c, 101.3, 3, sensor_noise=False,
+                        cold_start=True, duration_s=1200.0).run().array(["CT", "AT", "OT"])
+    warm = X[:, 2] > b.when.level
+    assert warm.any() and not warm.all()  # the run crosses the condition
+    floor = np.where(warm, X[:, 1] + b.offset, X[:, 1] + b.otherwise.offset)
+    assert (X[:, 0] >= floor).all()

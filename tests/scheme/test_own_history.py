@@ -71,7 +71,7 @@ def test_default_inputs_own_history_modes():
     assert "M1@lp5s" not in default_inputs(cfg, feats)[0][0]
 
 
-def test_history_holds_while_accommodated_so_the_residual_persists():
+def test_history_follows_the_corrected_replacement_while_accommodated():
     tr = Scheme(history_model(), SET).run(data(), np.arange(120.0))
     a = math.exp(-1.0 / TAU)
     # before the step: G = lp(400) = 400 exactly, residual 0
@@ -80,14 +80,52 @@ def test_history_holds_while_accommodated_so_the_residual_persists():
     assert tr.G[40, 0] == pytest.approx(a * 400.0 + (1 - a) * 500.0)
     on = int(np.flatnonzero(tr.AE[:, 0])[0])
     assert 40 <= on <= 42
-    # once accommodated, the history holds: the residual bank's from the next sample on (it is
-    # computed before this sample's decision), the approximation bank's from this sample on
-    np.testing.assert_allclose(tr.G[on + 1:, 0], tr.G[on, 0])
+    # once accommodated, the approximation bank's own history holds (from this sample on: A is
+    # computed after this sample's decision), and the residual bank's is fed that replacement
+    # plus d̄, the 60-s low-pass of S − A over the samples before the episode (from the next
+    # sample on): G relaxes from G[on] to A[on] + d̄ by the factor a per sample, by hand
     np.testing.assert_allclose(tr.A[on:, 0], tr.A[on, 0])
+    S = data()
+    a_d = math.exp(-1.0 / 60.0)
+    dbar = S[0, 1] - tr.A[0, 0]
+    for r in range(1, on):
+        dbar = a_d * dbar + (1 - a_d) * (S[r, 1] - tr.A[r, 0])
+    assert 0.0 <= dbar < 5.0  # faulty samples before the episode (if any), diluted
+    target = tr.A[on, 0] + dbar
+    n = np.arange(1, 120 - on)
+    np.testing.assert_allclose(tr.G[on + 1:, 0], target + a ** n * (tr.G[on, 0] - target))
     assert tr.A[on, 0] < tr.G[on, 0] < 500.0
-    np.testing.assert_allclose(tr.R[on + 1:, 0], 500.0 - tr.G[on, 0])
+    # so the residual grows back to (nearly) the whole fault instead of fading
+    np.testing.assert_allclose(tr.R[-1, 0], 500.0 - target, rtol=1e-4)
     assert tr.AE[on:, 0].all() and tr.latched[-1, 0]
     assert not tr.AE[:, 1].any()
+
+
+def test_a_false_episode_on_a_slowly_moving_signal_ends():
+    """M1's true value is 10·X1 and rises by 1 unit/s; its residual estimator is its own low-pass
+    history, its approximation estimator 10·X1 (from the trusted X1). A 10-s glitch of −100 on
+    the reading opens an episode; once the reading is right again the residual bank's history,
+    which followed the replacement meanwhile, is where the process is, the residual falls below
+    the release level and the episode ends before it can latch (t_persist 30 s). A history held
+    at its value from the onset (pulled down by the glitch) would fall further behind the rising
+    process every second and keep the episode open until it latched."""
+    m = history_model()
+    m.approximation[0].p[:] = [0.0, 1.0, 0.0]  # A_1 = X1/100 in scaled units: 10·X1
+    t = np.arange(200.0)
+    S = np.empty((200, 3))
+    S[:, 0] = 30.0 + 0.1 * t  # trusted, inside its 0..100 training range
+    S[:, 1] = 10.0 * S[:, 0]  # the true value, rising 1 unit/s
+    S[:, 2] = 500.0
+    S[60:70, 1] -= 100.0  # the glitch
+    st = SET.with_(t_persist_s=30.0, n_latch=3)
+    tr = Scheme(m, st).run(S, t)
+    on = np.flatnonzero(tr.AE[:, 0])
+    assert on.size and 60 <= on[0] <= 62
+    assert not tr.AE[85:, 0].any() and not tr.latched[-1, 0]
+    # while accommodated the EMS got the replacement, 10·X1 exactly
+    np.testing.assert_allclose(tr.V[on, 1], 10.0 * S[on, 0], atol=1e-9)
+    # and the release came within a few time constants of the glitch's end
+    assert on[-1] < 70 + 3 * TAU
 
 
 def test_without_the_hold_the_history_would_absorb_the_step():

@@ -47,7 +47,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
 6. *Approximation bank*: A_i = f_i(V without i) from the validated vector (trusted S, healthy
    monitored S, and for an accommodated sensor its previous estimate), and V_i = A_i if AE_i else S_i.
    An accommodated V_i is then clamped to the physical bounds of the configuration, if any
-   (``estimate_min``/``estimate_max``, a constant or another sensor's value plus a constant).
+   (``estimate_min``/``estimate_max``, a constant or another sensor's value plus a constant,
+   optionally only while a third sensor is above or below a level, another bound otherwise).
 7. *Online learning* (``adaptation``, I_ADAPT), of one of two kinds:
 
    * ``seed`` (0): both banks learn this sample (EMRAN step with the online rate) while every
@@ -70,8 +71,10 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
 
 Estimator inputs are *features*: the m sensors followed by q low-pass filtered copies of chosen
 sensors (history features), all scaled to [0, 1] over the training data. While a monitored sensor is
-accommodated, the history features of that sensor hold their state in both banks (its history is
-the one from before the failure was suspected).
+in an episode, its own history features no longer read it: in the residual bank they are fed its
+replacement A_i corrected by d̄_i, the 60-s low-pass of S_i − A_i before the episode (so the
+history stays with the process, and a false episode on a slowly moving signal can end), in the
+approximation bank they hold their state (A_i fed back into its own inputs could drift).
 
 State and parameters are plain arrays (see :class:`sfdia.scheme.runtime.Scheme` for their layout).
 """
@@ -141,7 +144,18 @@ P_VMAX_REF = 8  # V ≤ (V[ref] if ref ≥ 0) + P_VMAX (+inf: no upper bound)
 P_VMAX = 9
 P_STUCK_S = 10  # stuck-at check: the reading unchanged this long (s; +inf: off) …
 P_STUCK_MOVE = 11  # … while the residual-bank estimate moved by at least this much (units)
-N_SPARAMS = 12
+P_VMIN_IF_REF = 12  # a conditional bound holds only while V[if_ref] > level (dir +1) or < level
+P_VMIN_IF_LVL = 13  # (dir −1); the rest of the time the "else" bound holds (ref, offset); if_ref
+P_VMIN_IF_DIR = 14  # −1: unconditional
+P_VMIN_ELSE_REF = 15
+P_VMIN_ELSE = 16
+P_VMAX_IF_REF = 17  # the same for the upper bound
+P_VMAX_IF_LVL = 18
+P_VMAX_IF_DIR = 19
+P_VMAX_ELSE_REF = 20
+P_VMAX_ELSE = 21
+P_ADBAR = 22  # d̄'s filter coefficient exp(−Ts/τ_d), τ_d 60 s
+N_SPARAMS = 23
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -174,7 +188,8 @@ S_FLATSINCE = 25  # stuck-at check: time the reading took its current value (NaN
 S_FLATVAL = 26  # that value
 S_FLATGMIN = 27  # range of the estimate G_i since then
 S_FLATGMAX = 28
-N_FSTATE = 29
+S_DBAR = 29  # d̄_i: low-passed S_i − A_i outside episodes (the replacement's bias, for the history)
+N_FSTATE = 30
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -218,6 +233,34 @@ def _features_hold(src, zf, extra_src, extra_a, init, lo, span, out, mon, active
         if init:
             zf[e] = v
         elif not frozen:
+            zf[e] = extra_a[e] * zf[e] + (1.0 - extra_a[e]) * v
+        out[m + e] = (zf[e] - lo[m + e]) / span[m + e]
+
+
+@njit(cache=True)
+def _features_follow(src, zf, extra_src, extra_a, init, lo, span, out, mon, active, aprev, dbar):
+    """The residual bank's features: as :func:`_features`, except that the history features of a
+    monitored sensor ``mon[i]`` with ``active[i] == 1`` (in an episode) no longer read it: they
+    are fed its replacement corrected for the replacement's bias, A_i + d̄_i (``aprev``: the
+    approximation bank's previous estimate, from the validated other signals; ``dbar``: the
+    low-passed S_i − A_i of the samples before the episode, S_DBAR). So a failure does not leak
+    into the sensor's own-history inputs (which would erase its residual), and the history stays
+    with the process: a false episode on a slowly moving signal (a coolant warming after a
+    restart) can end once the reading and the estimate agree again, where a history held still
+    would leave a residual growing with the process."""
+    m = src.shape[0]
+    q = extra_src.shape[0]
+    for j in range(m):
+        out[j] = (src[j] - lo[j]) / span[j]
+    for e in range(q):
+        v = src[extra_src[e]]
+        if not init:
+            for i in range(mon.shape[0]):
+                if mon[i] == extra_src[e] and active[i] == 1:
+                    v = aprev[i] + dbar[i]
+        if init:
+            zf[e] = v
+        else:
             zf[e] = extra_a[e] * zf[e] + (1.0 - extra_a[e]) * v
         out[m + e] = (zf[e] - lo[m + e]) / span[m + e]
 
@@ -338,6 +381,19 @@ def _bound(ref, off, V, held):
 
 
 @njit(cache=True)
+def _bound_in_force(sp, i, ref_row, V, held):
+    """The bound of rows ``ref_row`` (reference), ``ref_row + 1`` (offset) in force at this
+    sample: itself, or while its condition (rows from ``P_V*_IF_REF``) does not hold, its "else"
+    bound (``ref`` −1 and an infinite offset when there is none)."""
+    c0 = P_VMIN_IF_REF if ref_row == P_VMIN_REF else P_VMAX_IF_REF
+    if sp[c0, i] >= 0.0:
+        c = _bound(sp[c0, i], 0.0, V, held)
+        if not (c > sp[c0 + 1, i] if sp[c0 + 2, i] > 0.0 else c < sp[c0 + 1, i]):
+            return _bound(sp[c0 + 3, i], sp[c0 + 4, i], V, held)
+    return _bound(sp[ref_row, i], sp[ref_row + 1, i], V, held)
+
+
+@njit(cache=True)
 def _net_input(F, idx, n_in, x):
     for j in range(n_in):
         x[j] = F[idx[j]]
@@ -405,9 +461,10 @@ def scheme_step(
         else:
             held[j] = v
     # 2. residual bank on trusted features (the held copy of S). History features of a monitored
-    # sensor that is accommodated hold their state (_features_hold): residual-bank inputs only
+    # sensor in an episode follow its replacement A + d̄ (_features_follow): residual-bank inputs only
     # with own_history (sfdia.training.fit.default_inputs); without them nothing reads these.
-    _features_hold(held, zS, extra_src, extra_a, first, lo, span, FS, mon, istate[S_ACTIVE])
+    _features_follow(held, zS, extra_src, extra_a, first, lo, span, FS, mon, istate[S_ACTIVE],
+                     fstate[S_APREV], fstate[S_DBAR])
     for i in range(k):
         n_in = in_n[i]
         _net_input(FS, in_idx[i], n_in, x[i, :n_in])
@@ -578,6 +635,15 @@ def scheme_step(
         V[j] = s[j]
     for i in range(k):
         fstate[S_APREV, i] = A[i]
+        # the replacement's bias against a reading trusted at this sample (for the history)
+        sv = s[mon[i]]
+        if istate[S_ACTIVE, i] == 0 and not (math.isnan(sv) or sv < vlo[mon[i]]
+                                             or sv > vhi[mon[i]]):
+            if first:
+                fstate[S_DBAR, i] = sv - A[i]
+            else:
+                a_d = sparams[P_ADBAR, i]
+                fstate[S_DBAR, i] = a_d * fstate[S_DBAR, i] + (1.0 - a_d) * (sv - A[i])
         if AE[i] and iparams[I_ACCOM] == 1:
             V[mon[i]] = A[i]
     # physical bounds of the configuration on an accommodated sensor's output (the estimate the
@@ -585,8 +651,8 @@ def scheme_step(
     for i in range(k):
         if AE[i] and iparams[I_ACCOM] == 1:
             vb = V[mon[i]]
-            vb = max(vb, _bound(sparams[P_VMIN_REF, i], sparams[P_VMIN, i], V, held))
-            vb = min(vb, _bound(sparams[P_VMAX_REF, i], sparams[P_VMAX, i], V, held))
+            vb = max(vb, _bound_in_force(sparams, i, P_VMIN_REF, V, held))
+            vb = min(vb, _bound_in_force(sparams, i, P_VMAX_REF, V, held))
             V[mon[i]] = vb
     # 7. online learning, only when nothing is suspect
     if protected:

@@ -133,15 +133,25 @@ class Scheme:
             self._sp[KN.P_ACTGAIN, i] = si.activity_gain * self.rate_hz  # β / Ts
             self._sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * self.rate_hz))
             self._sp[KN.P_GUARD, i] = si.track_guard
+            self._sp[KN.P_ADBAR, i] = math.exp(-1.0 / (60.0 * self.rate_hz))
             # the stuck-at check, where the calibration set one (+inf: off)
             self._sp[KN.P_STUCK_S, i], self._sp[KN.P_STUCK_MOVE, i] = th.stuck.get(
                 name, (np.inf, np.inf)) if st.stuck_check else (np.inf, np.inf)
             # physical bounds on the accommodated output (configuration; none: ±inf)
             spec = cfg[name]
-            for row_ref, row_off, b, none in ((KN.P_VMIN_REF, KN.P_VMIN, spec.estimate_min, -np.inf),
-                                              (KN.P_VMAX_REF, KN.P_VMAX, spec.estimate_max, np.inf)):
+            for row_ref, row_if, b, none in (
+                    (KN.P_VMIN_REF, KN.P_VMIN_IF_REF, spec.estimate_min, -np.inf),
+                    (KN.P_VMAX_REF, KN.P_VMAX_IF_REF, spec.estimate_max, np.inf)):
                 self._sp[row_ref, i] = -1.0 if b is None or b.ref is None else cfg.index(b.ref)
-                self._sp[row_off, i] = none if b is None else b.offset
+                self._sp[row_ref + 1, i] = none if b is None else b.offset
+                cond = None if b is None else b.when
+                other = None if b is None else b.otherwise
+                self._sp[row_if, i] = -1.0 if cond is None else cfg.index(cond.ref)
+                self._sp[row_if + 1, i] = 0.0 if cond is None else cond.level
+                self._sp[row_if + 2, i] = 1.0 if cond is None or cond.op == ">" else -1.0
+                self._sp[row_if + 3, i] = (-1.0 if other is None or other.ref is None
+                                           else cfg.index(other.ref))
+                self._sp[row_if + 4, i] = none if other is None else other.offset
         self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
         self._in_n = np.zeros(2 * k, dtype=np.int64)
         self._plin = np.zeros((2 * k, max(e.p.shape[0] for e in nets)))
