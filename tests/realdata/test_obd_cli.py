@@ -48,9 +48,9 @@ def model_dir(obd, tmp_path_factory):
     return out
 
 
-def scenario(tmp_path, obd, faults: str = "") -> str:
+def scenario(tmp_path, obd, faults: str = "", trip: str = TEST) -> str:
     p = tmp_path / "s.toml"
-    p.write_text(f'[data]\nfile = "{obd / (TEST + ".csv")}"\nrate_hz = 1.0\n' + faults)
+    p.write_text(f'[data]\nfile = "{obd / (trip + ".csv")}"\nrate_hz = 1.0\n' + faults)
     return str(p)
 
 
@@ -80,13 +80,18 @@ def test_model_records_history_hygiene_and_robust_thresholds(model_dir):
 
 
 def test_coolant_step_is_accommodated_within_ten_rows(model_dir, obd, tmp_path):
+    # live14: a trip on which this small model (2 training trips) has no false accommodation at
+    # all; on idle6 its coolant is falsely accommodated from row 32 on, so a step there would be
+    # "caught" at once by an episode that was already open
     s = scenario(tmp_path, obd, '[[fault]]\nsensor = "COOLANT_TEMPERATURE"\nmode = "step"\n'
-                 'start_s = 150.0\namplitude_pct_range = 25.0\n')
+                 'start_s = 150.0\namplitude_pct_range = 25.0\n', trip="live14")
     out = tmp_path / "r.json"
     assert main(["evaluate", "--model", str(model_dir), "--scenario", s, "--json", str(out)]) == 0
-    f = json.loads(out.read_text())["faults"][0]
+    r = json.loads(out.read_text())
+    f = r["faults"][0]
+    assert not f["pre_accommodated"] and r["false_accommodations"] == []
     # 2 rows of CT persistence (per-sensor setting; MAP keeps 8)
-    assert f["accommodated_s"] is not None and f["accommodated_s"] <= 3.0
+    assert f["accommodated_s"] is not None and 1.0 <= f["accommodated_s"] <= 3.0
     assert f["learning_stopped_s"] <= f["accommodated_s"]
     assert f["latched_s"] is not None  # the held history keeps the residual: it latches
 
