@@ -73,27 +73,11 @@ def test_closed_loop_cases_run_on_the_cluster_as_in_process(small_hdde9_model, c
     with executor(scheduler=cluster.scheduler.address) as ex:
         b = run_sweep(small_hdde9_model, scn, executor=ex)
     assert "engine" in b.results[0]  # closed loop: the engine scored against its baseline
-    # every decision, delay and count the same; a closed loop's floating-point figures (engine
-    # RMS %, emissions) agree to the last bits only (1e-12 relative): they have differed there
-    # between the workers and this process on some runs (docs/fleet.md)
-    assert_close(strip(a.document()), strip(b.document()))
+    # bit for bit, the engine's floating-point figures (power, emission RMS %) included: they
+    # differed in their last bits while the plant was compiled with fastmath (a kernel compiled
+    # in this process and the same one loaded from numba's cache on a worker; docs/fleet.md)
+    assert strip(a.document()) == strip(b.document())
     assert a.info["timing"]["workers"] == 1 and b.info["timing"]["workers"] == 2
-
-
-def assert_close(x, y, path="doc"):
-    """``x == y`` except floats, which agree within 1e-12 relative."""
-    if isinstance(x, dict):
-        assert isinstance(y, dict) and x.keys() == y.keys(), path
-        for k in x:
-            assert_close(x[k], y[k], f"{path}.{k}")
-    elif isinstance(x, list):
-        assert isinstance(y, list) and len(x) == len(y), path
-        for k, (u, v) in enumerate(zip(x, y, strict=True)):
-            assert_close(u, v, f"{path}[{k}]")
-    elif isinstance(x, float) and isinstance(y, float):
-        assert x == pytest.approx(y, rel=1e-12, abs=1e-12, nan_ok=True), path
-    else:
-        assert x == y, path
 
 
 def test_a_worker_killed_mid_sweep_loses_and_duplicates_no_case(fleet_dir, cluster, tmp_path):

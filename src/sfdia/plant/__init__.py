@@ -11,6 +11,12 @@ Blocks (``docs/plant.md``):
 * :mod:`~sfdia.plant.cycles` — WHTC and seeded training / validation cycles;
 * :mod:`~sfdia.plant.variants` — aging, fouling, pump wear, production spread;
 * :mod:`~sfdia.plant.simulator` — :class:`EngineSimulator` (step by step) and :func:`simulate`.
+
+The compiled kernels keep IEEE floating point (no ``fastmath``): with fast-math flags, LLVM may
+reassociate sums differently depending on how a kernel was built (compiled now, with its callees
+inlined, or loaded from numba's on-disk cache), so the same run gave results differing in their
+last bits between a process that had just compiled the plant and one that loaded it: a sweep's
+in-process run and its Dask workers disagreed (``docs/fleet.md``). Strict IEEE costs ~5 % here.
 """
 
 from __future__ import annotations

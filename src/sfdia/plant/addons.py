@@ -88,7 +88,7 @@ RAD_SMAX = 1.3
 UA_OIL_LOSS = 15.0
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def oil_pressure(P: np.ndarray, n_e: float, t_oil: float) -> float:
     """Gauge oil pressure [kPa] from speed and oil temperature (viscosity), relief-capped."""
     ratio = math.exp(min(P[OP_VISC_B] * (P[OP_T_REF] - t_oil), 10.0))
@@ -96,14 +96,14 @@ def oil_pressure(P: np.ndarray, n_e: float, t_oil: float) -> float:
     return min(P[OP_RELIEF], max(0.0, (P[OP_C0] + P[OP_C1] * max(n_e, 0.0)) * f))
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def fuel_pressure_target(P: np.ndarray, n_e: float, w_f: float) -> float:
     """Static gauge fuel supply pressure [kPa] from speed and fuel flow [kg/s]."""
     fp = P[FP_C0] + P[FP_C1] * max(n_e, 0.0) - P[FP_CF] * 1e3 * w_f
     return min(max(fp, 0.0), P[FP_RELIEF])
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def mbt_timing(P: np.ndarray, E: np.ndarray, n_e: float, load: float, p_im_kpa: float,
                t_cool_c: float) -> float:
     """The engine's best-torque timing [deg BTDC] at the true operating point."""
@@ -114,7 +114,7 @@ def mbt_timing(P: np.ndarray, E: np.ndarray, n_e: float, load: float, p_im_kpa: 
     )
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def timing_effect(P: np.ndarray, theta: float, theta_mbt: float, out2: np.ndarray) -> None:
     """out2[0] = indicated-efficiency factor, out2[1] = exhaust temperature factor, out2[2] = retard
     from nominal timing [deg] (positive = later than the engine's calibrated timing)."""
@@ -126,7 +126,7 @@ def timing_effect(P: np.ndarray, theta: float, theta_mbt: float, out2: np.ndarra
     out2[2] = retard
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def intake_temperature_target(
     P: np.ndarray, t_c: float, t_amb: float, w_c: float, w_egr: float, t_em: float, t_cool: float
 ) -> float:
@@ -138,7 +138,7 @@ def intake_temperature_target(
     return (ha * t_cac + he * t_egr) / (ha + he)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def thermal_rates(
     P: np.ndarray, n_e: float, t_cool: float, t_oil: float, s_wax: float, t_amb: float,
     p_fuel: float, p_fric: float, w_egr: float, t_em: float, out4: np.ndarray,
@@ -159,7 +159,7 @@ def thermal_rates(
     out4[3] = q_egrc
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def underhood_target(P: np.ndarray, t_cool: float, t_amb: float, w_c: float) -> float:
     """ΔT_uh [K] towards which the inlet air heats under the hood."""
     return P[K_UH] * max(t_cool - t_amb, 0.0) / (1.0 + max(w_c, 0.0) / P[W_UH])

@@ -122,14 +122,14 @@ P_FLOOR = 2.0e4
 WT_FLOOR = 200.0
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def friction_work(P: np.ndarray, n_e: float) -> float:
     """W_fric = V_d 1e5 (c_fr1 r² + c_fr2 r + c_fr3), r = n_e/1000 [J per cycle]."""
     r = n_e * 1e-3
     return P[V_D] * 1e5 * (P[C_FR1] * r * r + P[C_FR2] * r + P[C_FR3])
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def egr_area_factor(P: np.ndarray, u_egr: float) -> float:
     """A_egr / A_egrmax for valve position u_egr [%] (paper's parabola, clipped at its vertex)."""
     u_top = -P[C_EGR2] / (2.0 * P[C_EGR1])
@@ -137,7 +137,7 @@ def egr_area_factor(P: np.ndarray, u_egr: float) -> float:
     return max(0.0, P[C_EGR1] * u * u + P[C_EGR2] * u + P[C_EGR3])
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def we_eval(
     P: np.ndarray,
     p_im: float, p_em: float, x_oim: float, x_oem: float, w_t: float,

@@ -43,7 +43,7 @@ X_OC_ = idx("X_Oc")
 CO2_PER_FUEL = 3.16
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def proxies(
     P: np.ndarray, w_f: float, lam: float, x_oim: float, t_im: float, retard: float,
     t_cool: float, out4: np.ndarray,

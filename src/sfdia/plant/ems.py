@@ -186,18 +186,18 @@ C_LASTV = 16    # 9 slots: the last valid reading of each channel of the view
 N_CTL = 32
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _clip(x: float, lo: float, hi: float) -> float:
     return min(max(x, lo), hi)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _ramp(x: float, x0: float, x1: float) -> float:
     """0 at x0, 1 at x1, linear and clipped in between (x1 may be below x0)."""
     return _clip((x - x0) / (x1 - x0), 0.0, 1.0)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _table2(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, x: float, y: float) -> float:
     """Bilinear interpolation in a table z[len(xs), len(ys)], clamped at the edges."""
     x = _clip(x, xs[0], xs[-1])
@@ -214,7 +214,7 @@ def _table2(xs: np.ndarray, ys: np.ndarray, z: np.ndarray, x: float, y: float) -
             + fx * ((1 - fy) * z[i + 1, j] + fy * z[i + 1, j + 1]))
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def timing_map(E: np.ndarray, n: float, load: float, bp_kpa: float, ct_c: float) -> float:
     """θ [deg BTDC] of the calibration map with its BP and CT corrections."""
     th = (
@@ -224,13 +224,13 @@ def timing_map(E: np.ndarray, n: float, load: float, bp_kpa: float, ct_c: float)
     return _clip(th, E[E_THMIN], E[E_THMAX])
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def boost_setpoint(E: np.ndarray, n: float, load: float) -> float:
     sp = E[E_BP0] + E[E_BPL] * _clip(load, 0.0, 1.0) * _ramp(n, E[E_NBP0], E[E_NBP1])
     return min(sp, E[E_BPMAX])
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def test_cell_update(
     E: np.ndarray, c: np.ndarray, m_dem: float, motoring: bool, m_loadcell: float, dt: float
 ) -> None:
@@ -247,7 +247,7 @@ def test_cell_update(
     c[C_MREQ] = m_dem + E[E_KP_TQ] * err + c[C_TQ_I]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def ems_update(E: np.ndarray, c: np.ndarray, v: np.ndarray, motoring: bool, dt: float) -> None:
     """One EMS tick from the view ``v`` (AT BP OP OT CT FP BT RPM VTS) and the torque request."""
     # a missing reading (NaN, e.g. a J1939 "not available"): the EMS keeps the last valid one

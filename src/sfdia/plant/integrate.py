@@ -80,7 +80,7 @@ N_REC = R_X + len(REC_EXTRA)
  RX_PEM, RX_TEM, RX_WC, RX_WEGR, RX_RET, RX_WAX, RX_TA, RX_PA) = range(R_X, N_REC)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _interp(tc0: float, dtc: float, arr: np.ndarray, t: float) -> float:
     u = (t - tc0) / dtc
     if u <= 0.0:
@@ -92,14 +92,14 @@ def _interp(tc0: float, dtc: float, arr: np.ndarray, t: float) -> float:
     return arr[i] * (1.0 - f) + arr[i + 1] * f
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def _nearest(tc0: float, dtc: float, arr: np.ndarray, t: float) -> float:
     i = int(math.floor((t - tc0) / dtc + 0.5))  # noqa: RUF046
     i = min(max(i, 0), arr.size - 1)
     return arr[i]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def true_sensors(P: np.ndarray, x: np.ndarray, t_amb: float, out: np.ndarray) -> None:
     """True (noise-, lag- and fault-free) values of the nine channels, hdde9 units."""
     out[0] = t_amb + x[X_DTUH] - 273.15
@@ -127,7 +127,7 @@ def soak_reset(P: np.ndarray, x: np.ndarray, t_amb: float) -> None:
         x[X_LAG + i] = tr[i]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def run_samples(
     k0: int, k1: int, t_out0: float, period: float, n_sub: int,
     x: np.ndarray, c: np.ndarray, ring_egr: np.ndarray, ring_vgt: np.ndarray,

@@ -86,7 +86,7 @@ def _ar1(e: np.ndarray, a: float, x0: float) -> np.ndarray:
     return out
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True)
 def read_sensors(
     lagged: np.ndarray, offsets: np.ndarray, noise_row: np.ndarray, res: np.ndarray,
     quantise: bool, out: np.ndarray,
