@@ -159,54 +159,9 @@ def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir,
     console.print(f"sweep written to {json_out}, its cells to {written['csv']}")
 
 
-@click.command("evaluate")
-@click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
-              help="Model directory (from sfdia train).")
-@click.option("--scenario", "scenario_path", required=True, type=click.Path(dir_okay=False),
-              help="Scenario TOML (docs/evaluation.md).")
-@click.option("--json", "json_out", required=True, type=click.Path(dir_okay=False),
-              help="Result file to write (sfdia-evaluation/1; a [sweep] scenario: sfdia-sweep/1, "
-                   "with its cell table as CSV beside it).")
-@click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
-              help="Directory for PNG plots per monitored sensor (a sweep: per swept sensor).")
-@click.option("--cases", "cases_dir", default=None, type=click.Path(file_okay=False),
-              help="Sweep only: also write each case's result (sfdia-evaluation/1) here.")
-@click.option("--max-delay-s", "max_delay_s", default=None, type=float,
-              help="Sweep only: a case counts as detected only if accommodated within this "
-                   "many seconds of the onset (overrides the [sweep] table's max_delay_s).")
-@click.option("--workers", default=None, type=int, metavar="N",
-              help="Sweep only: threads of this process for batch replays (default: the cores; "
-                   "a closed loop runs one case at a time); with --processes: N worker "
-                   "processes of a local Dask cluster (docs/fleet.md).")
-@click.option("--processes", is_flag=True, default=False,
-              help="Sweep only: run the cases on a local Dask cluster of --workers N worker "
-                   "processes (closed loops too), instead of threads of this process.")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Sweep only: run the cases on a running Dask cluster (tcp://HOST:8786; "
-                   "default $DASK_SCHEDULER_ADDRESS when set and --workers is not given; "
-                   "docs/fleet.md).")
-def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,
-            workers, processes, scheduler) -> None:
-    """Run SCENARIO through MODEL and score detection, isolation and accommodation.
-
-    A closed-loop plant scenario also scores the engine against its baseline run and
-    validates the run against its reference cycle with the 40 CFR 1065.514 regressions
-    (docs/cycle-statistics.md). A scenario with a [sweep] table runs a grid of one-fault cases
-    instead and writes a sweep summary (docs/evaluation.md, "Sweeps"). Hand-backs outside the
-    training domain are printed and written to the result file (hand_backs)."""
+def _check_layer_options(workers, processes, scheduler) -> None:
     from sfdia.errors import ConfigError
-    from sfdia.evaluation.pipeline import evaluate
-    from sfdia.evaluation.results import write_result
-    from sfdia.evaluation.scenario import load_scenario
-    from sfdia.training import load_model
 
-    check_output(json_out, "--json")
-    if plots_dir:
-        check_output(plots_dir, "--plots", directory=True)
-    if cases_dir:
-        check_output(cases_dir, "--cases", directory=True)
-    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
-        raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: expected a number of "
                           f"{'worker processes' if processes else 'threads'} >= 1")
@@ -219,6 +174,304 @@ def command(model_dir, scenario_path, json_out, plots_dir, cases_dir, max_delay_
         raise ConfigError("--workers and --scheduler: give one (--workers: threads of this "
                           "process, or with --processes a local cluster; --scheduler: a running "
                           "cluster)")
+
+
+_GLOB = set("*?[")
+
+
+def scenario_files(args) -> list[Path]:
+    """The scenario files of the arguments: a file as given, a folder's ``*.toml`` (sorted), a
+    glob pattern's matches (sorted; quoted, so the shell left it alone). A path that does not
+    exist, a folder without ``*.toml`` or a pattern without match is one error; so are two
+    scenarios with the same file name (their results would have the same name)."""
+    import glob
+
+    from sfdia.errors import ConfigError
+
+    files: list[Path] = []
+    for a in args:
+        p = Path(a)
+        if p.is_dir():
+            got = sorted(q for q in p.glob("*.toml") if q.is_file())
+            if not got:
+                raise ConfigError(f"{p}: a folder without scenario files (*.toml)")
+            files += got
+        elif p.exists():
+            files.append(p)
+        elif _GLOB & set(str(a)):
+            got = sorted(Path(q) for q in glob.glob(str(a)) if Path(q).is_file())
+            if not got:
+                raise ConfigError(f"{a}: no scenario file matches")
+            files += got
+        else:
+            raise ConfigError(f"{p}: no such scenario file")
+    seen: dict[str, Path] = {}
+    for f in files:
+        if f.stem in seen:
+            if seen[f.stem].resolve() == f.resolve():
+                raise ConfigError(f"{f}: given twice")
+            raise ConfigError(f"{seen[f.stem]} and {f}: two scenarios named {f.stem!r} would "
+                              f"write the same result {f.stem}.json; rename one")
+        seen[f.stem] = f
+    return files
+
+
+def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_delay_s, workers,
+           processes, scheduler) -> None:
+    """Many scenarios on one execution layer (sfdia.evaluation.batch)."""
+    import contextlib
+    import functools
+
+    from sfdia.cli.common import err_console, quiet
+    from sfdia.errors import ConfigError, SfdiaError
+    from sfdia.evaluation.batch import batch_document, run_batch
+    from sfdia.evaluation.results import write_result
+    from sfdia.evaluation.scenario import load_scenario
+    from sfdia.evaluation.sweep import warm_up, write_sweep
+    from sfdia.fleet import Threads, executor
+    from sfdia.io.atomic import write_text_atomic
+    from sfdia.training import load_model
+
+    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
+        raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
+    files = scenario_files(args)
+    out = Path(out_dir)
+    check_output(out, "--out", directory=True)
+    for opt, d in (("--plots", plots_dir), ("--cases", cases_dir)):
+        if d:
+            check_output(d, opt, directory=True)
+    if summary_path is not None:
+        check_output(summary_path, "--summary")
+        if Path(summary_path).suffix.lower() != ".json":
+            raise ConfigError(f"--summary {summary_path}: a JSON file (.json)")
+    outputs = {f.stem: out / f"{f.stem}.json" for f in files}
+    inputs = [*files, Path(model_dir) / "manifest.json", Path(model_dir) / "networks.npz"]
+    for o in outputs.values():
+        check_not_input(o, inputs, "--out")
+        check_not_input(o.with_suffix(".csv"), inputs, "--out")
+    if summary_path is not None:
+        check_not_input(summary_path, inputs, "--summary")
+        if Path(summary_path).resolve() in {o.resolve() for o in outputs.values()}:
+            raise ConfigError(f"--summary {summary_path} would overwrite a scenario's result")
+    model = load_model(model_dir)
+    loaded: list = []
+    for f in files:
+        try:
+            loaded.append((str(f), load_scenario(f, names=model.config.names,
+                                                 ranges=model.ranges())))
+        except SfdiaError as exc:
+            loaded.append((str(f), exc))
+    show = not quiet()
+    threads = workers if not processes else None
+    # --workers N: threads of this process; --processes: a local cluster; --scheduler (or
+    # $DASK_SCHEDULER_ADDRESS): a running one; none: one scenario after the other, here
+    layer = (contextlib.nullcontext(Threads(threads)) if threads is not None
+             else executor(workers=workers, scheduler=scheduler,
+                           warmup=functools.partial(warm_up, model)))
+    written: dict[int, str] = {}
+    lines: list[str] = []
+
+    def on_done(e) -> None:
+        if not e.ok:
+            err_console.print(f"sfdia: {e.source}: failed: {e.error}", markup=False,
+                              highlight=False, soft_wrap=True)
+            return
+        dst = outputs[e.name]
+        try:
+            if e.kind == "sweep":
+                cdir = Path(cases_dir) / e.name if cases_dir else None
+                write_sweep(dst, e.result, cases_dir=cdir)
+                if plots_dir:
+                    from sfdia.evaluation.plots import write_sweep_plots
+
+                    write_sweep_plots(e.result, Path(plots_dir) / e.name)
+            else:
+                write_result(dst, e.result)
+        except SfdiaError as exc:
+            e.status, e.error = "failed", str(exc)
+            err_console.print(f"sfdia: {e.source}: failed: {e.error}", markup=False,
+                              highlight=False, soft_wrap=True)
+            return
+        written[e.index] = str(dst)
+        line = f"{e.source}: {_entry_line(e)} → {dst}"
+        lines.append(line)
+        if show:
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
+
+    with layer as ex:
+        if ex.kind != "in-process" and show:
+            err_console.print(f"{len(files)} scenario(s) on {ex.workers} Dask worker(s) "
+                              f"({ex.kind}, {ex.address})", markup=False, highlight=False)
+        with contextlib.ExitStack() as stack:
+            bar: list = []
+
+            def upd(done: int, total: int, failed: int) -> None:
+                if not bar:  # the number of cases is known once the sweeps are planned
+                    bar.append(stack.enter_context(fleet_progress("evaluate", total)))
+                bar[0](done, failed)
+
+            entries = run_batch(model, loaded, executor=ex, model_path=model_dir,
+                                max_delay_s=max_delay_s,
+                                plots_of=(lambda i: Path(plots_dir) / Path(files[i]).stem)
+                                if plots_dir else None,
+                                progress=upd, on_done=on_done)
+        execution = {"kind": ex.kind, "workers": ex.workers,
+                     "threads": threads is not None}
+    if show:
+        console.print(batch_table(entries, [written.get(e.index) for e in entries]))
+    if summary_path is not None:
+        import json
+
+        doc = batch_document(entries, model_path=model_dir, execution=execution,
+                             outputs=[written.get(e.index) for e in entries])
+        try:
+            write_text_atomic(summary_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        except OSError as exc:
+            raise ConfigError(f"--summary {summary_path}: cannot write it "
+                              f"({exc.strerror or exc})") from None
+    n_bad = sum(1 for e in entries if not e.ok)
+    n_cases = sum(e.cases for e in entries if e.ok)
+    if show:
+        console.print(f"{len(entries) - n_bad} of {len(entries)} scenario(s) evaluated "
+                      f"({n_cases} case(s)), results in {out}"
+                      + (f"; summary written to {summary_path}" if summary_path else ""))
+    if n_bad:
+        if show:
+            console.print(f"{n_bad} scenario(s) failed: "
+                          + ", ".join(Path(e.source).name for e in entries if not e.ok))
+        raise click.exceptions.Exit(2)
+
+
+def _entry_line(e) -> str:
+    """One line per completed scenario."""
+    from sfdia.evaluation.batch import entry_row
+
+    r = entry_row(e)
+    if e.kind == "sweep":
+        fa = r["false_accommodations"]
+        return (f"sweep, {r['cases']} cases: {r['detected']}/{r['faults']} detected, "
+                f"{r['isolated_correctly']} isolated right"
+                + ("" if fa is None else f", {fa} false accommodation(s) in the nominal case"))
+    return (f"{r['faults']} fault(s): {r['accommodated']} accommodated, "
+            f"{r['isolated_correctly']} isolated right; {r['false_accommodations']} false "
+            "accommodation(s)")
+
+
+def batch_table(entries, outputs) -> RichTable:
+    """The closing table of a run over many scenarios: one row per scenario."""
+    from sfdia.evaluation.batch import entry_row
+
+    tab = RichTable(title="Scenarios")
+    for col in ("scenario", "kind", "status", "cases", "faults", "detected", "isolated right",
+                "false acc.", "s", "result"):
+        tab.add_column(col, justify="left" if col in ("scenario", "kind", "status", "result")
+                       else "right")
+
+    def f(v, fmt="{}"):
+        return "—" if v is None else fmt.format(v)
+
+    for e, o in zip(entries, outputs, strict=True):
+        r = entry_row(e)
+        tab.add_row(Path(e.source).name, f(r["kind"]), e.status,  # the error: printed above
+                    f(r["cases"] if e.ok else None), f(r["faults"]), f(r["detected"]),
+                    f(r["isolated_correctly"]), f(r["false_accommodations"]),
+                    f(r["wall_s"], "{:.1f}"), f(Path(o).name if o else None))
+    return tab
+
+
+@click.command("evaluate")
+@click.argument("scenarios", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
+              help="Model directory (from sfdia train).")
+@click.option("--scenario", "scenario_path", default=None, type=click.Path(dir_okay=False),
+              help="Scenario TOML (docs/evaluation.md); with --json. For many scenarios give "
+                   "them as arguments with --out instead.")
+@click.option("--json", "json_out", default=None, type=click.Path(dir_okay=False),
+              help="Result file to write (sfdia-evaluation/1; a [sweep] scenario: sfdia-sweep/1, "
+                   "with its cell table as CSV beside it).")
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="Many scenarios: the folder of their results, OUT/<name>.json per scenario "
+                   "file <name>.toml (a sweep: and OUT/<name>.csv).")
+@click.option("--summary", "summary_path", default=None, type=click.Path(dir_okay=False),
+              help="Many scenarios: also write one row per scenario (status, cases, detected, "
+                   "isolated, false accommodations, output) to this JSON file "
+                   "(sfdia-evaluate-batch/1).")
+@click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
+              help="Directory for PNG plots per monitored sensor (a sweep: per swept sensor); "
+                   "many scenarios: PLOTS/<name>/.")
+@click.option("--cases", "cases_dir", default=None, type=click.Path(file_okay=False),
+              help="Sweep only: also write each case's result (sfdia-evaluation/1) here; many "
+                   "scenarios: CASES/<name>/.")
+@click.option("--max-delay-s", "max_delay_s", default=None, type=float,
+              help="Sweep only: a case counts as detected only if accommodated within this "
+                   "many seconds of the onset (overrides the [sweep] table's max_delay_s).")
+@click.option("--workers", default=None, type=int, metavar="N",
+              help="A sweep or many scenarios: threads of this process for batch replays "
+                   "(default: a sweep's on the cores, many scenarios one at a time; a closed "
+                   "loop holds the GIL); with --processes: N worker processes of a local Dask "
+                   "cluster (docs/fleet.md).")
+@click.option("--processes", is_flag=True, default=False,
+              help="A sweep or many scenarios: run the cases on a local Dask cluster of "
+                   "--workers N worker processes (closed loops too), instead of threads of "
+                   "this process.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="A sweep or many scenarios: run the cases on a running Dask cluster "
+                   "(tcp://HOST:8786; default $DASK_SCHEDULER_ADDRESS when set and --workers "
+                   "is not given; docs/fleet.md).")
+def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path, plots_dir,
+            cases_dir, max_delay_s, workers, processes, scheduler) -> None:
+    """Run SCENARIO through MODEL and score detection, isolation and accommodation.
+
+    One scenario: --scenario FILE.toml --json OUT.json. Many: give the scenario files (or
+    folders of *.toml, or quoted glob patterns) as SCENARIOS with --out DIR; their cases share
+    one execution layer, each result is written as its scenario completes, a scenario that
+    fails is reported and the others go on (exit status 2 at the end), and a table per
+    scenario closes the run (docs/evaluation.md, "Many scenarios").
+
+    A closed-loop plant scenario also scores the engine against its baseline run and
+    validates the run against its reference cycle with the 40 CFR 1065.514 regressions
+    (docs/cycle-statistics.md). A scenario with a [sweep] table runs a grid of one-fault cases
+    instead and writes a sweep summary (docs/evaluation.md, "Sweeps"). Hand-backs outside the
+    training domain are printed and written to the result file (hand_backs)."""
+    from sfdia.errors import ConfigError
+    from sfdia.evaluation.pipeline import evaluate
+    from sfdia.evaluation.results import write_result
+    from sfdia.evaluation.scenario import load_scenario
+    from sfdia.training import load_model
+
+    if scenario_path is not None and scenarios:
+        raise ConfigError("--scenario and SCENARIOS: give one scenario with --scenario, or "
+                          "several as arguments")
+    if len(scenarios) == 1 and json_out is not None:
+        scenario_path = str(scenarios[0])  # one scenario as an argument, with --json: as before
+        scenarios = ()
+    if scenarios:
+        if json_out is not None:
+            raise ConfigError(f"--json: one scenario's result file; for {len(scenarios)} "
+                              "scenarios give a folder with --out DIR")
+        if out_dir is None:
+            raise ConfigError("SCENARIOS: give the folder of their results with --out DIR")
+        _check_layer_options(workers, processes, scheduler)
+        _batch(scenarios, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_delay_s,
+               workers, processes, scheduler)
+        return
+    if scenario_path is None:
+        raise ConfigError("no scenario: give --scenario FILE.toml --json OUT.json, or "
+                          "scenario files with --out DIR")
+    for opt, v in (("--out", out_dir), ("--summary", summary_path)):
+        if v is not None:
+            raise ConfigError(f"{opt}: for many scenarios (given as arguments); one scenario "
+                              "writes --json")
+    if json_out is None:
+        raise ConfigError("--json: give the result file to write (--json OUT.json)")
+    check_output(json_out, "--json")
+    if plots_dir:
+        check_output(plots_dir, "--plots", directory=True)
+    if cases_dir:
+        check_output(cases_dir, "--cases", directory=True)
+    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
+        raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
+    _check_layer_options(workers, processes, scheduler)
     model = load_model(model_dir)
     scn = load_scenario(scenario_path, names=model.config.names, ranges=model.ranges())
     inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",

@@ -534,6 +534,116 @@ def _mode(closed: bool, executor: Executor | None) -> str:
     return f"{what}, on {executor.workers} Dask worker(s) ({executor.kind})"
 
 
+@dataclass
+class SweepPlan:
+    """A sweep ready to run (:func:`plan_sweep`): its spec, the scenario, the shared context
+    (:class:`SweepContext`: model, data read or simulated once), its cases (the nominal one not
+    included), the delay bound and whether it is a closed loop. :func:`finish_sweep` turns the
+    case results into the :class:`SweepResult`."""
+
+    spec: SweepSpec
+    scenario: Scenario
+    ctx: SweepContext
+    cases: list[SweepCase]
+    bound: float | None
+    closed: bool
+    t_start: float
+
+    @property
+    def items(self) -> list[SweepCase]:
+        """Every case to run, the nominal case (``SweepCase(None)``) first when the spec has it."""
+        return ([SweepCase(None)] if self.spec.nominal else []) + list(self.cases)
+
+    @property
+    def total(self) -> int:
+        return len(self.cases) + int(self.spec.nominal)
+
+    def nominal_evaluation(self) -> Any:
+        """The nominal case's run (its trace gives every case the replacement's nominal error,
+        :func:`add_nominal_baseline`)."""
+        c = self.ctx
+        return evaluate(c.model, c.base, model_path=c.model_path, settings=c.settings,
+                        data=c.data, until_s=None)
+
+
+def plan_sweep(model: Model, scenario: Scenario, *, spec: SweepSpec | None = None,
+               settings: SchemeSettings | None = None, model_path: str | Path | None = None,
+               max_delay_s: float | None = None) -> SweepPlan:
+    """Check a sweep, read (or simulate) its data once and build its cases, before any case
+    runs (the arguments as :func:`run_sweep`)."""
+    spec = spec or _sweep_of(scenario)
+    source = getattr(scenario, "source", spec.source)
+    if scenario.faults:
+        raise ConfigError(f"{source}: sweep: a sweep makes its own faults; remove the [[fault]] "
+                          "tables (or the [sweep] table)")
+    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
+        raise ConfigError(f"max_delay_s: must be a number of seconds > 0, got {max_delay_s!r}")
+    bound = max_delay_s if max_delay_s is not None else spec.max_delay_s
+    spec.sensor_list(list(model.monitored))
+    _unit_sizes(model, [])  # thresholds present
+    t_start = time.perf_counter()
+    closed = scenario.file is None and scenario.closed_loop
+    data = scenario_data(model, scenario)
+    names = model.config.names
+    levels = {}
+    for s in spec.sensor_list(list(model.monitored)):
+        y = data.truth[:, names.index(s)]
+        y = y[np.isfinite(y)]
+        levels[s] = float(np.mean(np.abs(y))) if y.size else math.nan
+    cases = build_cases(spec, model, data.span, levels)
+    base = replace(scenario, sweep=None, faults=())
+    ctx = SweepContext(model, base, data, settings, model_path)
+    return SweepPlan(spec, scenario, ctx, cases, bound, closed, t_start)
+
+
+def finish_sweep(plan: SweepPlan, nominal: dict[str, Any] | None, results: list[dict[str, Any]],
+                 *, workers: int, mode: str, nominal_ev: Any = None) -> SweepResult:
+    """The :class:`SweepResult` of a planned sweep from its case results (in case order) and
+    the nominal case's result. ``nominal_ev``: the nominal case's evaluation when it ran here
+    (else it runs again here for its trace: the nominal baseline of every case)."""
+    from sfdia.provenance import versions
+
+    model, scenario, spec, data = plan.ctx.model, plan.scenario, plan.spec, plan.ctx.data
+    names = model.config.names
+    if nominal is not None:
+        if nominal_ev is None:
+            nominal_ev = plan.nominal_evaluation()
+        add_nominal_baseline(results, nominal_ev.trace.t, np.asarray(nominal_ev.trace.A),
+                             nominal_ev.truth, names, list(model.monitored))
+    wall = time.perf_counter() - plan.t_start
+    summary = summarize(results + ([nominal] if nominal is not None else []),
+                        max_delay_s=plan.bound)
+    first = nominal if nominal is not None else results[0]
+    mon = list(model.monitored)
+    t_slow, rng = _unit_sizes(model, mon)
+    units = {s.name: s.unit for s in model.config.sensors}
+    model_path = plan.ctx.model_path
+    info = {
+        "head": {
+            "name": getattr(scenario, "name", ""),
+            "description": getattr(scenario, "description", ""),
+            "data": {**scenario.to_dict()["data"], "samples": len(data.t),
+                     "duration_s": round(float(len(data.t) * np.median(np.diff(data.t))), 6)
+                     if len(data.t) > 1 else 0.0},
+            "unit": spec.unit,
+            "onsets_s": spec.onset_times(data.span),
+            "sensors": list(names), "monitored": mon,
+            "units": {s: units.get(s, "") for s in mon},
+            "T_slow": t_slow, "ranges": rng,
+            "accommodation": bool(getattr(scenario, "accommodation", True)),
+        },
+        "timing": {"wall_s": wall, "cases": plan.total, "workers": workers, "mode": mode},
+        "provenance": {
+            "versions": versions(),
+            "configuration": first["provenance"]["configuration"],
+            "seed": getattr(scenario, "seed", None),
+            "scenario": scenario.to_dict() if hasattr(scenario, "to_dict") else None,
+            "model": str(model_path) if model_path is not None else None,
+        },
+    }
+    return SweepResult(spec, scenario, plan.cases, results, nominal, summary, info)
+
+
 def run_sweep(
     model: Model,
     scenario: Scenario,
@@ -563,38 +673,18 @@ def run_sweep(
     None) runs the cases on threads as above. A case that fails stops the sweep with its
     error, as in this process.
     """
-    from sfdia.provenance import versions
-
-    spec = spec or _sweep_of(scenario)
-    source = getattr(scenario, "source", spec.source)
-    if scenario.faults:
-        raise ConfigError(f"{source}: sweep: a sweep makes its own faults; remove the [[fault]] "
-                          "tables (or the [sweep] table)")
-    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
-        raise ConfigError(f"max_delay_s: must be a number of seconds > 0, got {max_delay_s!r}")
-    bound = max_delay_s if max_delay_s is not None else spec.max_delay_s
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise ConfigError(f"workers: expected a number of threads >= 1, got {workers!r}")
-    spec.sensor_list(list(model.monitored))
-    _unit_sizes(model, [])  # thresholds present
-    t_start = time.perf_counter()
-    closed = scenario.file is None and scenario.closed_loop
-    data = scenario_data(model, scenario)
-    names = model.config.names
-    levels = {}
-    for s in spec.sensor_list(list(model.monitored)):
-        y = data.truth[:, names.index(s)]
-        y = y[np.isfinite(y)]
-        levels[s] = float(np.mean(np.abs(y))) if y.size else math.nan
-    cases = build_cases(spec, model, data.span, levels)
-    base = replace(scenario, sweep=None, faults=())
     on_cluster = executor is not None and executor.kind != "in-process"
     if on_cluster and workers is not None:
         raise ConfigError("workers: threads of this process; with an executor the cases run on "
                           "its workers instead: give one of them")
+    plan = plan_sweep(model, scenario, spec=spec, settings=settings, model_path=model_path,
+                      max_delay_s=max_delay_s)
+    cases, closed, ctx = plan.cases, plan.closed, plan.ctx
     n_workers = 1 if closed else (workers or default_workers(closed))
-    total = len(cases) + int(spec.nominal)
+    total = plan.total
     lock = threading.Lock()
     done = [0]
 
@@ -604,21 +694,14 @@ def run_sweep(
             if progress is not None:
                 progress(done[0], total, label)
 
-    ctx = SweepContext(model, base, data, settings, model_path)
-
-    def nominal_evaluation() -> Any:
-        """The nominal case's run (its trace gives every case the replacement's nominal error,
-        :func:`add_nominal_baseline`)."""
-        return evaluate(model, base, model_path=model_path, settings=settings, data=data,
-                        until_s=None)
-
     if progress is not None:
         progress(0, total, "")
     results: list[dict[str, Any]]
     nominal: dict[str, Any] | None
+    nominal_ev = None
     if on_cluster:
         assert executor is not None
-        nominal, results = _run_on(executor, ctx, cases, spec.nominal, tick)
+        nominal, results = _run_on(executor, ctx, cases, plan.spec.nominal, tick)
         n_workers = executor.workers
     else:
         def run_case(case: SweepCase) -> dict[str, Any]:
@@ -628,8 +711,8 @@ def run_sweep(
 
         # the nominal case first and alone: it also loads the compiled kernels before any thread
         nominal = None
-        if spec.nominal:
-            nominal_ev = nominal_evaluation()
+        if plan.spec.nominal:
+            nominal_ev = plan.nominal_evaluation()
             nominal = nominal_ev.result
             nominal["sweep_case"] = SweepCase(None).to_dict()
             tick(SweepCase(None).label)
@@ -644,42 +727,9 @@ def run_sweep(
                     for f in futs:
                         f.cancel()
                     raise
-    if nominal is not None:
-        if on_cluster:  # its trace stayed on a worker: the nominal case again, here
-            nominal_ev = nominal_evaluation()
-        add_nominal_baseline(results, nominal_ev.trace.t, np.asarray(nominal_ev.trace.A),
-                             nominal_ev.truth, names, list(model.monitored))
-    wall = time.perf_counter() - t_start
-    summary = summarize(results + ([nominal] if nominal is not None else []), max_delay_s=bound)
-    first = nominal if nominal is not None else results[0]
-    mon = list(model.monitored)
-    t_slow, rng = _unit_sizes(model, mon)
-    units = {s.name: s.unit for s in model.config.sensors}
-    info = {
-        "head": {
-            "name": getattr(scenario, "name", ""),
-            "description": getattr(scenario, "description", ""),
-            "data": {**scenario.to_dict()["data"], "samples": len(data.t),
-                     "duration_s": round(float(len(data.t) * np.median(np.diff(data.t))), 6)
-                     if len(data.t) > 1 else 0.0},
-            "unit": spec.unit,
-            "onsets_s": spec.onset_times(data.span),
-            "sensors": list(names), "monitored": mon,
-            "units": {s: units.get(s, "") for s in mon},
-            "T_slow": t_slow, "ranges": rng,
-            "accommodation": bool(getattr(scenario, "accommodation", True)),
-        },
-        "timing": {"wall_s": wall, "cases": total, "workers": n_workers,
-                   "mode": _mode(closed, executor if on_cluster else None)},
-        "provenance": {
-            "versions": versions(),
-            "configuration": first["provenance"]["configuration"],
-            "seed": getattr(scenario, "seed", None),
-            "scenario": scenario.to_dict() if hasattr(scenario, "to_dict") else None,
-            "model": str(model_path) if model_path is not None else None,
-        },
-    }
-    return SweepResult(spec, scenario, cases, results, nominal, summary, info)
+    return finish_sweep(plan, nominal, results, workers=n_workers,
+                        mode=_mode(closed, executor if on_cluster else None),
+                        nominal_ev=nominal_ev)
 
 
 # --- files --------------------------------------------------------------------------------------
@@ -738,8 +788,8 @@ def read_sweep(path: str | Path) -> dict[str, Any]:
 
 
 __all__ = [
-    "CELL_FIELDS", "FORMAT", "SWEEP_KEYS", "SweepCase", "SweepContext", "SweepResult", "SweepSpec",
-    "build_cases", "cell_table", "cells_csv", "chunk_size", "csv_path", "default_workers",
-    "min_detectable", "read_sweep", "run_case_in", "run_cases_in", "run_sweep", "summarize",
-    "warm_up", "write_sweep",
+    "CELL_FIELDS", "FORMAT", "SWEEP_KEYS", "SweepCase", "SweepContext", "SweepPlan", "SweepResult",
+    "SweepSpec", "build_cases", "cell_table", "cells_csv", "chunk_size", "csv_path",
+    "default_workers", "finish_sweep", "min_detectable", "plan_sweep", "read_sweep", "run_case_in",
+    "run_cases_in", "run_sweep", "summarize", "warm_up", "write_sweep",
 ]

@@ -30,8 +30,9 @@ from sfdia.fleet.executor import (
     Executor,
     InProcess,
     Outcome,
+    Threads,
     executor,
     resolve_scheduler,
 )
 
-__all__ = ["SCHEDULER_ENV", "Executor", "InProcess", "Outcome", "executor", "resolve_scheduler"]
+__all__ = ["SCHEDULER_ENV", "Executor", "InProcess", "Outcome", "Threads", "executor", "resolve_scheduler"]

@@ -28,7 +28,7 @@ import os
 import traceback
 import uuid
 import warnings
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -107,7 +107,25 @@ class Executor(Protocol):
     def workers(self) -> int: ...
 
     def map_unordered(self, fn: Callable[..., Any], items: Iterable[Any], *,
-                      shared: Any = NOTHING) -> Iterator[Outcome]: ...
+                      shared: Any = NOTHING, contexts: Sequence[Any] | None = None
+                      ) -> Iterator[Outcome]: ...
+
+
+def _split(items: list[Any], shared: Any, contexts: Sequence[Any] | None
+           ) -> list[tuple[Any, Any]]:
+    """(shared value or NOTHING, argument) of each item: with ``contexts`` each item is a pair
+    ``(k, argument)`` whose shared value is ``contexts[k]``."""
+    if contexts is None:
+        return [(shared, item) for item in items]
+    if shared is not NOTHING:
+        raise TypeError("map_unordered: shared or contexts, not both")
+    out = []
+    for item in items:
+        k, arg = item
+        if not 0 <= k < len(contexts):
+            raise IndexError(f"map_unordered: context {k} of {len(contexts)}")
+        out.append((contexts[k], arg))
+    return out
 
 
 class InProcess:
@@ -121,10 +139,48 @@ class InProcess:
         return 1
 
     def map_unordered(self, fn: Callable[..., Any], items: Iterable[Any], *,
-                      shared: Any = NOTHING) -> Iterator[Outcome]:
-        """``fn(item)`` for each item, in order; with ``shared``: ``fn(shared, item)``."""
-        for i, item in enumerate(items):
-            yield _outcome(i, item, _call(fn, item, shared))
+                      shared: Any = NOTHING, contexts: Sequence[Any] | None = None
+                      ) -> Iterator[Outcome]:
+        """``fn(item)`` for each item, in order; with ``shared``: ``fn(shared, item)``; with
+        ``contexts``: each item is ``(k, arg)`` and runs ``fn(contexts[k], arg)``."""
+        items = list(items)
+        for i, (item, (sh, arg)) in enumerate(zip(items, _split(items, shared, contexts),
+                                                  strict=True)):
+            yield _outcome(i, item, _call(fn, arg, sh))
+
+
+class Threads:
+    """The work on a pool of ``n`` threads of this process, outcomes as they complete: for work
+    that releases the GIL (the compiled batch replay of a recording); not a cluster (``kind``
+    ``"in-process"``, no Dask)."""
+
+    kind = "in-process"
+    address = None
+
+    def __init__(self, n: int) -> None:
+        self.n = max(1, int(n))
+
+    @property
+    def workers(self) -> int:
+        return self.n
+
+    def map_unordered(self, fn: Callable[..., Any], items: Iterable[Any], *,
+                      shared: Any = NOTHING, contexts: Sequence[Any] | None = None
+                      ) -> Iterator[Outcome]:
+        """As :meth:`InProcess.map_unordered`, ``n`` items at a time."""
+        import concurrent.futures as cf
+
+        items = list(items)
+        calls = _split(items, shared, contexts)
+        with cf.ThreadPoolExecutor(max_workers=self.n) as pool:
+            futs = {pool.submit(_call, fn, arg, sh): i for i, (sh, arg) in enumerate(calls)}
+            try:
+                for f in cf.as_completed(futs):
+                    i = futs[f]
+                    yield _outcome(i, items[i], f.result())
+            finally:
+                for f in futs:
+                    f.cancel()
 
 
 class DaskExecutor:
@@ -142,24 +198,42 @@ class DaskExecutor:
                    for w in self.client.scheduler_info()["workers"].values()) or 0
 
     def map_unordered(self, fn: Callable[..., Any], items: Iterable[Any], *,
-                      shared: Any = NOTHING) -> Iterator[Outcome]:
+                      shared: Any = NOTHING, contexts: Sequence[Any] | None = None
+                      ) -> Iterator[Outcome]:
         """``fn(item)`` for each item as a task, outcomes as they complete; with ``shared``:
         ``fn(shared, item)``, ``shared`` sent to every worker once (scattered, broadcast), not
-        once per task. A worker that dies loses its copy only: the others keep theirs, and a
-        worker that joins later fetches it from them."""
+        once per task; with ``contexts``: each item is ``(k, arg)`` and runs
+        ``fn(contexts[k], arg)``, every context sent to every worker once. A worker that dies
+        loses its copy only: the others keep theirs, and a worker that joins later fetches it
+        from them."""
         from distributed import as_completed
 
         items = list(items)
         if not items:
             return
         tag = uuid.uuid4().hex[:12]
-        extra: tuple[Any, ...] = ()
-        if shared is not NOTHING:
-            # in a list of one: scatter sends a list, tuple or dict element by element
-            extra = (self.client.scatter([shared], broadcast=True, hash=False)[0],)
-        futures = [self.client.submit(_call, fn, item, *extra, key=f"sfdia-{tag}-{i}",
+        handles: list[Any] = []
+        if contexts is not None:
+            if shared is not NOTHING:
+                raise TypeError("map_unordered: shared or contexts, not both")
+            used = sorted({k for k, _ in items})
+            if used and not (0 <= used[0] and used[-1] < len(contexts)):
+                raise IndexError(f"map_unordered: contexts {used[0]}..{used[-1]} of "
+                                 f"{len(contexts)}")
+            sent = dict(zip(used, self.client.scatter([contexts[k] for k in used],
+                                                      broadcast=True, hash=False), strict=True))
+            handles = list(sent.values())
+            calls = [(arg, (sent[k],)) for k, arg in items]
+        else:
+            extra: tuple[Any, ...] = ()
+            if shared is not NOTHING:
+                # in a list of one: scatter sends a list, tuple or dict element by element
+                extra = (self.client.scatter([shared], broadcast=True, hash=False)[0],)
+                handles = list(extra)
+            calls = [(item, extra) for item in items]
+        futures = [self.client.submit(_call, fn, arg, *ex, key=f"sfdia-{tag}-{i}",
                                       pure=False, retries=self.retries)
-                   for i, item in enumerate(items)]
+                   for i, (arg, ex) in enumerate(calls)]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for fut in as_completed(futures, loop=self.client.loop):
@@ -174,7 +248,7 @@ class DaskExecutor:
                 fut.release()
         finally:
             self.client.cancel([f for f in futures if not f.done()])
-            for h in extra:
+            for h in handles:
                 h.release()
 
 
@@ -298,4 +372,4 @@ def _warm(client: Any, warmup: Callable[[], None] | None) -> None:
 
 
 __all__ = ["NOTHING", "SCHEDULER_ENV", "WORKER_ENV", "DaskExecutor", "Executor", "InProcess", "Outcome",
-           "executor", "resolve_scheduler"]
+           "Threads", "executor", "resolve_scheduler"]
