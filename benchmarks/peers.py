@@ -35,8 +35,12 @@ own estimate, for the scheme its validated output (the approximation bank's A). 
 accommodations: the number of times the decision switches on in the fault-free runs.
 
 Run: ``python benchmarks/peers.py [--model DIR ...] [--quick] [--seeds 100,103,104,105]
-[--holdout 109] [--out PATH]`` (needs scikit-learn: ``pip install -e ".[peers]"``). Writes
-Markdown to ``--out`` (default ``benchmarks/out/peers.md``) and JSON beside it.
+[--holdout 109] [--out PATH] [--workers N | --scheduler ADDRESS]`` (needs scikit-learn:
+``pip install -e ".[peers]"``). Writes Markdown to ``--out`` (default
+``benchmarks/out/peers.md``) and JSON beside it. ``--workers`` / ``--scheduler``: our scheme's
+runs (a recording's fault-free run, or one sensor's cases on a recording, per task) on the
+execution layer of ``sfdia.fleet``, with the same results; the peers' fits and the pipeline's
+cases stay in this process.
 """
 
 from __future__ import annotations
@@ -339,31 +343,72 @@ def evaluate_pipeline(rows: list[Row], recs: list[Recording], H: dict[str, float
     return out
 
 
-def evaluate_scheme(row: Row, recs: list[Recording], H: dict[str, float],
-                    onsets: list[float]) -> dict[str, Any]:
-    """Our full scheme as it runs (its settings, thresholds, learning on), open loop."""
-    model = row.model
+def scheme_nominal(model: Model, rec: Recording) -> dict[str, Any]:
+    """Our scheme on a fault-free recording: per sensor the decisions switching on and the
+    bank's RMS % on it."""
+    tr = Scheme(model, rate_hz=TEST_RATE).run(rec.S, rec.t)
+    return {s: {"false": rising(tr.AE[:, i]),
+                "rms": rms_pct(rec.S[:, NAMES.index(s)], tr.G[:, i])}
+            for i, s in enumerate(MON)}
+
+
+def scheme_cases(model: Model, rec: Recording, sensor: str, H: dict[str, float],
+                 onsets: list[float]) -> list[dict[str, Any]]:
+    """Our scheme on every case of one sensor on one recording (each run from a reset scheme)."""
     sch = Scheme(model, rate_hz=TEST_RATE)
+    i, j = MON.index(sensor), NAMES.index(sensor)
+    cases = common_cases(sensor, H[sensor], onsets) + threshold_cases(
+        sensor, float(model.thresholds.T_slow[i]), onsets)
+    out = []
+    for case in cases:
+        # the run is causal: up to the end of the case's window is enough
+        n = int(np.searchsorted(rec.t, case.onset + WINDOW_S, side="right"))
+        S = inject(rec.t[:n], rec.S[:n], NAMES, [case.fault])
+        tr = sch.run(S, rec.t[:n])
+        AE = np.zeros(len(rec.t), dtype=bool)
+        AE[:n] = tr.AE[:, i]
+        V = np.full(len(rec.t), np.nan)
+        V[:n] = tr.V[:, j]
+        out.append({**judge(rec, case, AE, V), "holdout": rec.holdout})
+    return out
+
+
+def _scheme_task(shared: tuple[Model, list[Recording], dict[str, float], list[float]],
+                 item: tuple[int, str | None]) -> Any:
+    """A task of the execution layer: the fault-free run (sensor None) or one sensor's cases."""
+    model, recs, H, onsets = shared
+    r, sensor = item
+    if sensor is None:
+        return scheme_nominal(model, recs[r])
+    return scheme_cases(model, recs[r], sensor, H, onsets)
+
+
+def evaluate_scheme(row: Row, recs: list[Recording], H: dict[str, float],
+                    onsets: list[float], executor: Any = None) -> dict[str, Any]:
+    """Our full scheme as it runs (its settings, thresholds, learning on), open loop.
+
+    ``executor`` (``sfdia.fleet``): each recording's fault-free run and each sensor's cases on
+    a recording are a task of it; the results are those of the run in this process."""
+    model = row.model
+    items = [(r, s) for r in range(len(recs)) for s in (None, *MON)]
+    if executor is None or executor.kind == "in-process":
+        got = [_scheme_task((model, recs, H, onsets), it) for it in items]
+    else:
+        got = [None] * len(items)
+        for o in executor.map_unordered(_scheme_task, items, shared=(model, recs, H, onsets)):
+            if not o.ok:
+                if o.exception is not None:
+                    raise o.exception
+                raise RuntimeError(f"{row.label}, recording {o.item[0]}, {o.item[1]}: {o.error}")
+            got[o.index] = o.value
     res: dict[str, Any] = {"cases": [], "false_by": dict.fromkeys(MON, 0), "rms_test": {}}
-    for rec in recs:
-        tr = sch.run(rec.S, rec.t)
-        for i, s in enumerate(MON):
-            res["false_by"][s] += rising(tr.AE[:, i])
-            res["rms_test"].setdefault(s, []).append(rms_pct(rec.S[:, NAMES.index(s)], tr.G[:, i]))
-        for i, s in enumerate(MON):
-            j = NAMES.index(s)
-            cases = common_cases(s, H[s], onsets) + threshold_cases(
-                s, float(model.thresholds.T_slow[i]), onsets)
-            for case in cases:
-                # the run is causal: up to the end of the case's window is enough
-                n = int(np.searchsorted(rec.t, case.onset + WINDOW_S, side="right"))
-                S = inject(rec.t[:n], rec.S[:n], NAMES, [case.fault])
-                tr = sch.run(S, rec.t[:n])
-                AE = np.zeros(len(rec.t), dtype=bool)
-                AE[:n] = tr.AE[:, i]
-                V = np.full(len(rec.t), np.nan)
-                V[:n] = tr.V[:, j]
-                res["cases"].append({**judge(rec, case, AE, V), "holdout": rec.holdout})
+    for (_r, s), v in zip(items, got, strict=True):  # in this process's order
+        if s is None:
+            for x in MON:
+                res["false_by"][x] += v[x]["false"]
+                res["rms_test"].setdefault(x, []).append(v[x]["rms"])
+        else:
+            res["cases"] += v
     return res
 
 
@@ -510,8 +555,9 @@ def split_results(results: dict) -> None:
             res["rms_test_split"][hold].setdefault(s, []).extend(v["rms"])
 
 
-def run_sets(rows, recs, H, onsets, log):
-    """Pipeline and scheme results, kept apart per recording set (evaluation, held-out)."""
+def run_sets(rows, recs, H, onsets, log, executor=None):
+    """Pipeline and scheme results, kept apart per recording set (evaluation, held-out); our
+    scheme's runs on ``executor`` when given (``sfdia.fleet``)."""
     results: dict[tuple[str, str], dict] = {}
     for hold in (False, True):
         sub = [r for r in recs if r.holdout == hold]
@@ -531,7 +577,7 @@ def run_sets(rows, recs, H, onsets, log):
             if row.kind != "scheme":
                 continue
             t0 = time.perf_counter()
-            res = evaluate_scheme(row, sub, H, onsets)
+            res = evaluate_scheme(row, sub, H, onsets, executor)
             log(f"  {row.label} ({'held-out' if hold else 'evaluation'}): "
                 f"{len(res['cases'])} runs, {time.perf_counter() - t0:.1f} s")
             tgt = results.setdefault((row.key, "own"), {"cases": [], "_by_set": {}})
@@ -556,6 +602,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train", type=Path, default=None, help="training table (default: cache)")
     ap.add_argument("--val", type=Path, default=None, help="validation table (default: cache)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "peers.md")
+    ap.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="run our scheme's cases on a local Dask cluster of N worker processes "
+                         "(docs/fleet.md); the results are the same")
+    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run our scheme's cases on a running Dask cluster (tcp://HOST:8786; "
+                         "default $DASK_SCHEDULER_ADDRESS when set and --workers is not given)")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
 
@@ -636,7 +688,23 @@ def main(argv: list[str] | None = None) -> int:
     for c in checks:
         log("  " + c)
 
-    results = run_sets(rows, recs, H, onsets, log)
+    import functools
+
+    from sfdia.errors import SfdiaError
+    from sfdia.evaluation.sweep import warm_up
+    from sfdia.fleet import executor
+
+    try:
+        with executor(workers=args.workers, scheduler=args.scheduler,
+                      warmup=functools.partial(warm_up, next(iter(models.values())))) as ex:
+            if ex.kind != "in-process":
+                log(f"our scheme's cases on {ex.workers} Dask worker(s) ({ex.kind}, "
+                    f"{ex.address})")
+            results = run_sets(rows, recs, H, onsets, log, ex)
+            execution = {"kind": ex.kind, "workers": ex.workers}
+    except SfdiaError as exc:
+        print(f"peers: error: {exc}", file=sys.stderr)
+        return 2
     total = time.perf_counter() - t_start
 
     cmd = "python benchmarks/peers.py " + " ".join(sys.argv[1:] if argv is None else argv)
@@ -675,7 +743,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.write_text("\n".join(md) + "\n")
     doc = {"format": "sfdia-peers/1", "date": when.isoformat(), "machine": machine(),
            "versions": vers, "command": cmd.strip(), "total_s": total, "quick": args.quick,
-           "seeds": seeds, "holdout": args.holdout, "onsets_s": onsets, "window_s": WINDOW_S,
+           "execution": execution, "seeds": seeds, "holdout": args.holdout, "onsets_s": onsets, "window_s": WINDOW_S,
            "H": H, "train": str(train_p), "val": str(val_p),
            "models": [str(p) for p in model_dirs], "threshold_checks": checks,
            "estimators": [{"key": r.key, "label": r.label, "kind": r.kind, "inputs": r.inputs,

@@ -27,7 +27,10 @@ resident memory at the end within ``RSS_FLAT`` of its value after the first 10 %
 once compilation and caches have settled).
 
 Run: ``python benchmarks/soak.py --model DIR [--hours 100] [--json OUT]``; ``--quick`` for 3 h
-(a check that it works). About 1–2 min of compute per 10 h at 5 Hz on a 2-core machine.
+(a check that it works). About 1–2 min of compute per 10 h at 5 Hz on a 2-core machine. With
+``--workers N`` (a local Dask cluster) or ``--scheduler ADDRESS`` the probes' runs are tasks of
+the execution layer (:mod:`sfdia.fleet`) while the trips stay in this process (one scheme is
+carried across them, so they cannot be split); the results are the same.
 """
 
 from __future__ import annotations
@@ -204,24 +207,52 @@ def run_trip(model: Model, settings: SchemeSettings, scheme: Scheme, plant: dict
     }
 
 
+def probe_plant(trip: Trip, ambient_c: float, ambient_kpa: float,
+                duration_s: float | None = None) -> dict[str, Any]:
+    """The plant of a probe after ``trip``: a hot WHTC on the trip's engine at the probe's
+    conditions."""
+    return {"cycle": "whtc", "seed": SEED_BASE - 1, "ambient_c": ambient_c,
+            "ambient_kpa": ambient_kpa, "variant": trip.variant, "cold_start": False,
+            **({"duration_s": duration_s} if duration_s is not None else {})}
+
+
+def probe_head(trip: Trip, point: str) -> dict[str, Any]:
+    return {"point": point, "after_trip": trip.index,
+            "hours": trip.start_h + trip.duration_s / 3600.0,
+            "variant": trip.variant, "aging": trip.aging, "runs": {}}
+
+
+PROBE_RUNS = ("nominal", *FAULT_MODES)
+
+
+def probe_run(model: Model, settings: SchemeSettings, scheme: Scheme, plant: dict[str, Any],
+              mode: str, point: str, rate_hz: float) -> dict[str, Any]:
+    """One run of a probe (``mode``: nominal, FM1 or FM2) from a copy of ``scheme``, restarted
+    as a new trip (``scheme`` itself is left as it is)."""
+    s = copy.deepcopy(scheme)
+    s.restart()
+    faults = [] if mode == "nominal" else seed_mode_faults(mode)
+    return run_trip(model, settings, s, plant, faults, rate_hz, f"probe {point}, {mode}")
+
+
 def probe(model: Model, settings: SchemeSettings, scheme: Scheme, trip: Trip, point: str,
           rate_hz: float, ambient_c: float, ambient_kpa: float, *,
           duration_s: float | None = None) -> dict[str, Any]:
     """Fault-free, FM1 and FM2 on a hot WHTC from copies of the carried scheme (the soak's own
     scheme is left as it is)."""
-    plant = {"cycle": "whtc", "seed": SEED_BASE - 1, "ambient_c": ambient_c,
-             "ambient_kpa": ambient_kpa, "variant": trip.variant, "cold_start": False,
-             **({"duration_s": duration_s} if duration_s is not None else {})}
-    out: dict[str, Any] = {"point": point, "after_trip": trip.index,
-                           "hours": trip.start_h + trip.duration_s / 3600.0,
-                           "variant": trip.variant, "aging": trip.aging, "runs": {}}
-    for mode in ("nominal", *FAULT_MODES):
-        s = copy.deepcopy(scheme)
-        s.restart()
-        faults = [] if mode == "nominal" else seed_mode_faults(mode)
-        out["runs"][mode] = run_trip(model, settings, s, plant, faults, rate_hz,
-                                     f"probe {point}, {mode}")
+    plant = probe_plant(trip, ambient_c, ambient_kpa, duration_s)
+    out = probe_head(trip, point)
+    for mode in PROBE_RUNS:
+        out["runs"][mode] = probe_run(model, settings, scheme, plant, mode, point, rate_hz)
     return out
+
+
+def _probe_task(shared: tuple[Model, SchemeSettings, float],
+                item: tuple[Scheme, dict[str, Any], str, str]) -> dict[str, Any]:
+    """A probe's run as a task of the execution layer (``--workers`` / ``--scheduler``)."""
+    model, settings, rate_hz = shared
+    scheme, plant, mode, point = item
+    return probe_run(model, settings, scheme, plant, mode, point, rate_hz)
 
 
 def probe_points(trips: list[Trip], n_between: int) -> dict[int, str]:
@@ -385,17 +416,25 @@ def _pair(text: str) -> tuple[float, float]:
 def run_soak(model: Model, settings: SchemeSettings, trips: list[Trip], points: dict[int, str],
              *, rate_hz: float, probe_ambient: tuple[float, float] = (25.0, 101.3),
              probe_s: float | None = None,
-             progress: Callable[[float, int, int, float, float], None] | None = None
-             ) -> dict[str, Any]:
+             progress: Callable[[float, int, int, float, float], None] | None = None,
+             executor: Any = None) -> dict[str, Any]:
     """Drive ``trips`` closed loop with one scheme carried across them (restarted between), and
     probe copies of it after the trips of ``points`` (:func:`probe_points`). ``probe_s``
     truncates the probes' WHTC (None: all of it). ``progress(hours, trips done, false
     accommodations, RSS MB, wall s)`` about every 10 h. Returns the trips' rows, the probes, the
-    summary and the wall time."""
+    summary and the wall time.
+
+    ``executor``: an execution layer of :mod:`sfdia.fleet` on a cluster: the trips still run
+    here, one after the other (one scheme carried across them), but each probe's three runs are
+    tasks of it, from a copy of the scheme taken after the probe's trip, all sent when the last
+    trip is done; the results are those of the run in this process (only ``wall_s`` and the
+    memory figures differ)."""
     t_start = time.perf_counter()
     scheme = Scheme(model, settings, rate_hz=rate_hz)
     rows: list[dict[str, Any]] = []
     probes: list[dict[str, Any]] = []
+    on_cluster = executor is not None and executor.kind != "in-process"
+    later: list[tuple[Scheme, dict[str, Any], str, str]] = []  # probe runs for the cluster
     next_report = 10.0
     for trip in trips:
         if trip.index:
@@ -406,7 +445,14 @@ def run_soak(model: Model, settings: SchemeSettings, trips: list[Trip], points: 
                "corrections": compact_corrections(scheme), "rss_mb": rss_mb(),
                "scheme_bytes": scheme.memory_bytes()}
         rows.append(row)
-        if trip.index in points:
+        if trip.index in points and on_cluster:
+            p = probe_head(trip, points[trip.index])
+            snap = copy.deepcopy(scheme)  # the scheme as it stands after this trip
+            plant = probe_plant(trip, *probe_ambient, probe_s)
+            later += [(snap, plant, mode, p["point"]) for mode in PROBE_RUNS]
+            p["widening"], p["corrections"] = row["widening"], row["corrections"]
+            probes.append(p)
+        elif trip.index in points:
             p = probe(model, settings, scheme, trip, points[trip.index], rate_hz, *probe_ambient,
                       duration_s=probe_s)
             p["widening"], p["corrections"] = row["widening"], row["corrections"]
@@ -416,6 +462,16 @@ def run_soak(model: Model, settings: SchemeSettings, trips: list[Trip], points: 
             progress(done_h, trip.index + 1, sum(x["false_accommodations"] for x in rows),
                      row["rss_mb"], time.perf_counter() - t_start)
             next_report = 10.0 * (math.floor(done_h / 10.0) + 1)
+    if later:
+        got: dict[int, dict[str, Any]] = {}
+        for o in executor.map_unordered(_probe_task, later, shared=(model, settings, rate_hz)):
+            if not o.ok:
+                if o.exception is not None:
+                    raise o.exception
+                raise RuntimeError(f"probe {o.item[3]}, {o.item[2]}: {o.error}")
+            got[o.index] = o.value
+        for k, (_, _, mode, _) in enumerate(later):  # in order: the runs' keys as in process
+            probes[k // len(PROBE_RUNS)]["runs"][mode] = got[k]
     hours = sum(t.duration_s for t in trips) / 3600.0
     summary = summarise(rows, probes, rate_hz, hours)
     return {"trips": rows, "probes": probes, "summary": summary,
@@ -449,6 +505,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="scheme setting override (repeatable)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="run the probes on a local Dask cluster of N worker processes (the "
+                         "trips stay here: one scheme is carried across them; docs/fleet.md)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run the probes on a running Dask cluster (tcp://HOST:8786; default "
+                         "$DASK_SCHEDULER_ADDRESS when set and --workers is not given)")
     args = ap.parse_args(argv)
     if args.quick:
         args.hours, args.probes = min(args.hours, 3.0), min(args.probes, 1)
@@ -475,9 +537,25 @@ def main(argv: list[str] | None = None) -> int:
     print(f"soak: {args.model}, engine {args.engine}, {len(trips)} trips, "
           f"{sum(t.duration_s for t in trips) / 3600.0:.1f} h at {rate:g} Hz, aging 0 → "
           f"{args.aging_end:g}, probes after trips {sorted(points)}", file=sys.stderr, flush=True)
-    res = run_soak(model, st, trips, points, rate_hz=rate,
-                   probe_ambient=(args.probe_ambient_c, args.probe_ambient_kpa),
-                   progress=progress)
+    import functools
+
+    from sfdia.errors import SfdiaError
+    from sfdia.evaluation.sweep import warm_up
+    from sfdia.fleet import executor
+
+    try:
+        with executor(workers=args.workers, scheduler=args.scheduler,
+                      warmup=functools.partial(warm_up, model)) as ex:
+            if ex.kind != "in-process":
+                print(f"probes on {ex.workers} Dask worker(s) ({ex.kind}, {ex.address})",
+                      file=sys.stderr, flush=True)
+            res = run_soak(model, st, trips, points, rate_hz=rate,
+                           probe_ambient=(args.probe_ambient_c, args.probe_ambient_kpa),
+                           progress=progress, executor=ex)
+            execution = {"kind": ex.kind, "workers": ex.workers}
+    except SfdiaError as exc:
+        print(f"soak: error: {exc}", file=sys.stderr)
+        return 2
     rows, probes, summary, wall = res["trips"], res["probes"], res["summary"], res["wall_s"]
     print_report(summary, probes, wall)
     if args.json is not None:
@@ -493,6 +571,7 @@ def main(argv: list[str] | None = None) -> int:
                               "probe_points": {str(k): v for k, v in points.items()}},
             "settings": st.to_dict(),
             "fault_sets": {m: [f.to_dict() for f in seed_mode_faults(m)] for m in FAULT_MODES},
+            "execution": execution,
             "wall_s": wall, "summary": summary, "probes": probes, "trips": rows})
     return 0
 

@@ -483,7 +483,17 @@ def run_case_in(ctx: SweepContext, case: SweepCase) -> dict[str, Any]:
                   data=ctx.data, until_s=case.until_s)
     res = ev.result
     res["sweep_case"] = case.to_dict()
+    if case.nominal:
+        # what every case's nominal baseline needs from this run (add_nominal_baseline), so the
+        # command does not run the nominal case (the longest: the whole data) again
+        res[NOMINAL_BASELINE] = (np.asarray(ev.trace.t), np.asarray(ev.trace.A),
+                                 np.asarray(ev.truth))
     return res
+
+
+#: the key of the nominal case's (t, A, truth) in its result as it comes back from a task;
+#: taken out before the result is used
+NOMINAL_BASELINE = "_nominal_baseline"
 
 
 #: a task on a cluster is a chunk of cases: about this many chunks per worker (load balance,
@@ -506,8 +516,9 @@ def chunk_size(cases: int, workers: int) -> int:
 def _run_on(executor: Executor, ctx: SweepContext, cases: list[SweepCase], nominal: bool,
             tick: Callable[[str], None]) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
     """Every case (the nominal one first) on ``executor``, in chunks (:func:`chunk_size`);
-    (nominal, results in case order). The first case that fails stops the sweep with its error
-    (the rest cancelled)."""
+    (nominal, results in case order; the nominal one still holding its baseline arrays,
+    :data:`NOMINAL_BASELINE`). The first case that fails stops the sweep with its error (the
+    rest cancelled)."""
     items = ([SweepCase(None)] if nominal else []) + list(cases)
     size = chunk_size(len(items), executor.workers)
     chunks = [items[i:i + size] for i in range(0, len(items), size)]
@@ -606,10 +617,13 @@ def finish_sweep(plan: SweepPlan, nominal: dict[str, Any] | None, results: list[
     model, scenario, spec, data = plan.ctx.model, plan.scenario, plan.spec, plan.ctx.data
     names = model.config.names
     if nominal is not None:
-        if nominal_ev is None:
-            nominal_ev = plan.nominal_evaluation()
-        add_nominal_baseline(results, nominal_ev.trace.t, np.asarray(nominal_ev.trace.A),
-                             nominal_ev.truth, names, list(model.monitored))
+        base = nominal.pop(NOMINAL_BASELINE, None)  # brought back by its task
+        if nominal_ev is not None:
+            base = (nominal_ev.trace.t, np.asarray(nominal_ev.trace.A), nominal_ev.truth)
+        elif base is None:
+            ev = plan.nominal_evaluation()
+            base = (ev.trace.t, np.asarray(ev.trace.A), ev.truth)
+        add_nominal_baseline(results, *base, names, list(model.monitored))
     wall = time.perf_counter() - plan.t_start
     summary = summarize(results + ([nominal] if nominal is not None else []),
                         max_delay_s=plan.bound)
