@@ -27,7 +27,7 @@ DOC = ROOT / "docs" / "architecture.md"
 #: may import only packages of a LOWER layer: not its peers in the same layer, never a higher one.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("sfdia", "errors", "_jitcache"),
-    ("provenance", "fleet"),
+    ("provenance", "fleet", "rates"),
     ("electrical",),
     ("signals",),
     ("faults", "nets"),
@@ -256,8 +256,8 @@ def test_the_protocol_and_the_live_loop_are_apart():
     readers protocol-free, the terminal view in the CLI."""
     known = modules(SRC, "sfdia")
     realtime = {m.rsplit(".", 1)[1] for m in known if m.startswith("sfdia.realtime.")}
-    assert realtime == {"bus", "encoder", "gateway", "monitor", "run", "sampler", "stats",
-                        "statuslog"}
+    assert realtime == {"bus", "encoder", "gateway", "liverun", "loops", "monitor", "port",
+                        "run", "sampler", "stats", "statuslog"}
     for m in ("ids", "codec", "channels", "fmi", "dm1", "transport", "address", "pgn_names",
               "published", "logtable", "loginfo", "logconfig"):
         assert f"sfdia.j1939.{m}" in known

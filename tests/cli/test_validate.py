@@ -146,7 +146,7 @@ def bad_inputs(wd):
     (["{w}/step.csv", "--config", "hdde9"], "the model was trained on LOAD"),
     (["{w}/step.csv", "{b}/other/step.csv"], "would both be written to"),
     (["{w}/step.csv", "--summary", "{t}/s.txt"], "allowed: .json, .csv"),
-    (["{w}/step.csv", "--rate-hz", "-1"], "--rate-hz -1.0"),
+    (["{w}/step.csv", "--rate-hz", "-1"], "--rate-hz: expected a rate in Hz in (0, 10000], got -1.0"),
     (["{b}/bus.log"], "has no J1939 SPNs to decode it with"),
     (["{w}/step.csv", "--format", "csv", "--out", "{t}/o.parquet"], "but --format is csv"),
     (["{w}/step.csv", "--source-address", "0x1ff"], "--source-address: expected 0..253"),

@@ -262,3 +262,39 @@ def test_csv_round_trip_property(tmp_path: Path, names: list[str], data) -> None
     # a name ending in a bracketed unit-like text stays a name: the writer adds "[]"
     _same(tab, back, csv=True)
     assert all(math.isfinite(x) or math.isnan(x) for x in back.array(back.channels).ravel())
+
+
+def test_the_registry_reads_and_writes_exactly_the_owners_suffixes():
+    """io.suffixes owns every file-type list; the table registry and the CAN-log readers agree
+    with it, and the commands check against it."""
+    from sfdia.cli import convert, simulate, validate
+    from sfdia.evaluation import apply
+    from sfdia.io import canlog, suffixes
+    from sfdia.io.formats import readable_suffixes, writable_suffixes
+    from sfdia.realtime import statuslog
+
+    assert readable_suffixes() == sorted(suffixes.TABLE_FORMATS)
+    assert writable_suffixes() == sorted(suffixes.WRITABLE_SUFFIXES)
+    assert set(suffixes.FORMAT_SUFFIX.values()) <= set(suffixes.WRITABLE_SUFFIXES)
+    assert canlog.PYTHON_CAN_SUFFIXES is suffixes.PYTHON_CAN_LOGS
+    assert suffixes.LOG_SUFFIXES == (".csv", ".parquet", ".pq", ".mdf", ".mf4", ".log", ".asc",
+                                     ".blf", ".trc")
+    assert apply.LOG_SUFFIXES is suffixes.LOG_SUFFIXES
+    assert statuslog.SUFFIXES is suffixes.STATUS_LOG_SUFFIXES
+    assert simulate.OUT_SUFFIXES is convert.OUT_SUFFIXES is suffixes.WRITABLE_SUFFIXES
+    assert validate.OUT_FORMATS == {"parquet": ".parquet", "csv": ".csv", "mf4": ".mf4"}
+
+
+def test_status_log_columns_have_one_owner():
+    from sfdia.io.describe import MONITORED_SUFFIXES, SUFFIXES, status_log_columns
+    from sfdia.signals import load_config
+
+    cfg = load_config("hdde9")
+    cols = status_log_columns(cfg)
+    mon = cfg.monitored[0]
+    i = [c for c, _ in cols].index(f"{mon}_est")
+    assert [c for c, _ in cols[i:i + 7]] == [f"{mon}_{x}" for x in MONITORED_SUFFIXES]
+    assert dict(cols)[f"{mon}_accommodated"] == "-" and dict(cols)[f"{mon}_res"] == cfg[mon].unit
+    assert set(MONITORED_SUFFIXES) <= set(SUFFIXES)  # each one described
+    assert cols[-2:] == [("learning", "-"), ("compute_ms", "ms")]
+    assert len(cols) == 3 * len(cfg.sensors) + 7 * len(cfg.monitored) + len(cfg.sensors) + 2

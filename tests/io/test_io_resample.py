@@ -135,7 +135,7 @@ def test_usability_reasons_and_short_segments() -> None:
 
 
 @pytest.mark.parametrize("kwargs, msg", [
-    ({"rate_hz": 0.0}, "rate_hz must be a positive number"),
+    ({"rate_hz": 0.0}, r"rate_hz: expected a rate in Hz in \(0, inf\), got 0.0"),
     ({"rate_hz": 1.0, "method": "cubic"},
      "unknown resampling method 'cubic'; allowed: auto, cell, linear, previous, mean"),
     ({"rate_hz": 1.0, "bridge_s": -1.0}, "bridge_s must be >= 0"),

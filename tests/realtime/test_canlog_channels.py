@@ -63,7 +63,11 @@ def test_frames_keep_their_channel_and_one_is_chosen(tmp_path, suffix):
         can_log_to_table(fr, rate_hz=5)
     text = str(err.value)
     assert f"{first} {n} frame(s)" in text and f"{second} {n} frame(s)" in text
-    assert "--channel" in text
+    # the library names its parameter, the command line its flag
+    assert f"choose one with channel (one of {first}, {second})" in text
+    from sfdia.cli.common import error_line
+
+    assert f"choose one with --channel (one of {first}, {second})" in error_line(err.value)
     tb = can_log_to_table(fr, rate_hz=5, channel=second)
     assert set(tb.frame["CT"].drop_nulls().to_list()) == {CT_SECOND}
     assert tb.meta["frames"] == n and tb.meta["channels"] == {second: n}

@@ -73,7 +73,7 @@ def test_convert_errors_are_one_line(tmp_path, capsys):
     assert main(["convert", str(junk), "--out", str(tmp_path / "x.csv")]) == 2
     assert "not a recognised CAN log" in capsys.readouterr().err
     assert main(["convert", str(junk), "--out", str(tmp_path / "x.txt")]) == 2
-    assert "allowed: .parquet, .csv, .mf4" in capsys.readouterr().err
+    assert "allowed: .parquet, .pq, .csv, .mf4" in capsys.readouterr().err
     assert main(["convert", str(junk), "--out", str(tmp_path / "x.csv"), "--config", "nope"]) == 2
     assert "built-in" in capsys.readouterr().err
     assert main(["convert", str(junk), "--out", str(tmp_path / "x.csv"), "--rate-hz", "0"]) == 2

@@ -141,8 +141,12 @@ def test_config_overrides(log):
         choose(cands, monitor=["NOPE"])
     with pytest.raises(ConfigError, match=r"OT.*cannot be a sensor"):
         choose(cands, trust=["OT"])
-    with pytest.raises(ConfigError, match="both --monitor and --trust"):
+    with pytest.raises(ConfigError, match="both monitor and trust") as got:
         choose(cands, monitor=["BP"], trust=["BP"])
+    # the command line names its flags instead (sfdia.cli.common.FLAGS)
+    from sfdia.cli.common import error_line
+
+    assert error_line(got.value).startswith("named both --monitor and --trust: BP")
 
 
 def test_config_cli_writes_a_configuration_the_other_commands_read(log, tmp_path, capsys):

@@ -126,7 +126,7 @@ def test_cli_sigterm_ends_the_run_cleanly(model_dir, tmp_path, capsys):
     (["--interface", "nonsense"], "not a python-can interface"),
     (["--source-address", "0x1FF"], "--source-address"),
     (["--duration-s", "-1"], "--duration-s"),
-    (["--out-channel", "same"], "--out-channel must differ"),
+    (["--out-channel", "same"], "--out-channel: must differ from --channel"),
     (["--name-identity", "0x200000"], "--name-identity"),
     (["--name-function", "engine"], "--name-function"),
     (["--name-manufacturer", "2048"], "--name-manufacturer"),

@@ -6,7 +6,10 @@ come no faster than the bus carries them; here the engine publishes as fast as i
 gateway's sensor side is a :class:`KeepUp` bus that hands the forwarder the next frame only once
 the scheme's latest output is fresh for it (or the scheme has failed, or is held on purpose).
 The threads are then in step whatever the machine's load: no wall-clock pacing, no sleeps, and
-what is rewritten, passed through or reported is the same on every run.
+what is rewritten, passed through or reported is the same on every run. A stalled scheme's
+length is not slept either: the run's wall clock (``Runner(clock=...)``, a :class:`RunClock`) is
+moved ahead by it, so the deadline overrun it causes is counted on every run, however fast the
+machine.
 """
 
 from __future__ import annotations
@@ -37,6 +40,17 @@ from .run_support import (
 
 #: how long a frame may wait for the scheme before the test gives up on it (a hang, not a pace)
 PATIENCE_S = 60.0
+
+
+class RunClock:
+    """The gateway's wall clock: ``time.perf_counter`` plus :attr:`ahead`, which a stalled
+    scheme increases by its stall instead of sleeping it."""
+
+    def __init__(self) -> None:
+        self.ahead = 0.0
+
+    def __call__(self) -> float:
+        return time.perf_counter() + self.ahead
 
 
 class KeepUp:
@@ -102,12 +116,13 @@ def run_gateway(duration_s: float, faults=(), scheme=None, back=(), **opts):
     sch = scheme or Scheme(trained_model())
     side_in = KeepUp(vbus(ch + "-in"))
     side_out = vbus(ch + "-out")
+    clock = RunClock()
     runner = Runner(sch, RunOptions(channel=ch + "-in", out_channel=ch + "-out",
                                     duration_s=duration_s - 1.0, idle_advance_s=None, **opts),
-                    bus=side_in, out_bus=side_out)
+                    bus=side_in, out_bus=side_out, clock=clock)
     side_in.runner = runner
     if isinstance(sch, Failing):
-        sch.keep_up = side_in
+        sch.keep_up, sch.clock = side_in, clock
     ems = vbus(ch + "-out")
     sensors = vbus(ch + "-in")
     tap = vbus(ch + "-in")  # what the sensor side sees (frames sent back by the gateway)
@@ -191,12 +206,14 @@ def test_gateway_forwards_the_ems_side_back_unchanged(gw_step):
 class Failing(Scheme):
     """A scheme that raises at its ``n``-th step, or (``stall_s``) stalls there: the frames of
     the next ``stall_s`` of bus time flow past it to the EMS side (:attr:`KeepUp.hold_until`)
-    while it is stuck, for at least two sample periods of wall time (a deadline overrun)."""
+    while it is stuck, and the run's clock moves two sample periods ahead (a deadline overrun
+    of that step, whatever the machine's speed)."""
 
     def __init__(self, model, n, stall_s=None):
         super().__init__(model)
         self.n, self.k, self.stall_s = n, 0, stall_s
         self.keep_up: KeepUp | None = None
+        self.clock: RunClock | None = None
         self.t_stalled: float | None = None
 
     def step(self, sample, t=None):
@@ -204,7 +221,6 @@ class Failing(Scheme):
         if self.k == self.n:
             if self.stall_s is None:
                 raise RuntimeError("numerical trouble")
-            w0 = time.perf_counter()
             gate = self.keep_up
             self.t_stalled = gate.runner.core.t_start + t  # bus time of the stalled sample
             gate.hold_until = self.t_stalled + self.stall_s
@@ -213,9 +229,7 @@ class Failing(Scheme):
             while not (gate.waiting_for is not None and gate.waiting_for > gate.hold_until):
                 assert time.monotonic() < limit, "no frame came past the stalled scheme"
                 time.sleep(0.0002)
-            rest = 2.0 / self.rate_hz - (time.perf_counter() - w0)
-            if rest > 0:
-                time.sleep(rest)  # a floor on the stall's length, which the overrun needs
+            self.clock.ahead += 2.0 / self.rate_hz  # the stall's length, on the run's clock
             gate.hold_until = None
         return super().step(sample, t)
 
@@ -256,7 +270,8 @@ def test_gateway_fails_open_when_the_scheme_stalls():
     assert [m.arbitration_id for m in fwd] == [m.arbitration_id for m in src[: len(fwd)]]
     assert summary.counters["passthrough_failopen"] > 0
     assert any("stale" in p for p in summary.problems)
-    assert summary.sample_latency["overruns"] >= 1 or summary.skipped >= 1
+    # the stalled step's latency is at least two periods on the run's clock: one overrun at least
+    assert summary.sample_latency["overruns"] >= 1
     # the accommodated BP: unchanged while the output is stale, rewritten once caught up
     ic1 = [(a, b) for a, b in zip(src, fwd, strict=False) if pgn_of(a.arbitration_id) == PGN_IC1]
     t_s = sch.t_stalled
@@ -294,6 +309,6 @@ def test_gateway_on_socketcan():  # pragma: no cover - needs vcan0 and vcan1
                     RunOptions(interface="socketcan", channel="vcan0", out_channel="vcan1",
                                duration_s=1.0))
     runner.start()
-    time.sleep(0.2)
+    runner.wait(0.2)
     s = runner.finish()
     assert s.scheme_error is None

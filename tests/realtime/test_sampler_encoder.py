@@ -110,7 +110,7 @@ def test_sampler_second_sender_reported_or_filtered(smap, hdde9):
     s.feed(0.1, *_frame(PGN_ET1, {110: 40.0}, sa=5))
     assert s.sample(0.2).values[col["CT"]] == pytest.approx(40.0)
     (msg,) = s.sender_problems()
-    assert f"PGN {PGN_ET1} came from source addresses 0, 5" in msg and "--sensor-address" in msg
+    assert f"PGN {PGN_ET1} came from source addresses 0, 5" in msg and "(sensor_sa)" in msg
     # the engine's address chosen: the other sender is ignored, nothing to report
     f = HoldSampler(smap, start_t=0.0, sensor_sa=0)
     f.feed(0.0, *_frame(PGN_ET1, {110: 90.0}, sa=0))
@@ -121,7 +121,7 @@ def test_sampler_second_sender_reported_or_filtered(smap, hdde9):
     g = HoldSampler(smap, start_t=0.0, sensor_sa=3)
     g.feed(0.0, *_frame(PGN_ET1, {110: 90.0}, sa=0))
     assert math.isnan(g.sample(0.1).values[col["CT"]])
-    assert "not from --sensor-address 3" in g.sender_problems()[0]
+    assert "not from the sensors' source address (sensor_sa) 3" in g.sender_problems()[0]
 
 
 def test_sampler_timeout_override(smap):

@@ -100,9 +100,13 @@ def test_status_log_in_a_missing_directory_is_a_clear_error(tmp_path):
 
     bad = tmp_path / "file"
     bad.write_text("x")
-    with pytest.raises(ConfigError, match="--status-log"):
+    with pytest.raises(ConfigError, match=r"^status_log: ") as got:
         Runner(Scheme(trained_model()), RunOptions(channel="unused-status",
                                                    status_log=bad / "log.parquet"))
+    assert got.value.param == "status_log"
+    from sfdia.cli.common import error_line
+
+    assert error_line(got.value).startswith("--status-log: ")
 
 
 def test_status_log_has_the_hand_back_flag_of_each_monitored_sensor():

@@ -67,7 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         # without standalone mode click returns a command's exit status (click.exceptions.Exit)
         rc = cli.main(args=argv, prog_name="sfdia", standalone_mode=False)
     except SfdiaError as exc:
-        click.echo(f"sfdia: error: {exc}", err=True)
+        from sfdia.cli.common import error_line
+
+        click.echo(f"sfdia: error: {error_line(exc)}", err=True)
         return 2
     except click.exceptions.Abort:
         click.echo("sfdia: interrupted", err=True)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import sys
 import tempfile
@@ -14,7 +13,44 @@ import click
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from sfdia.errors import ConfigError
+from sfdia.errors import ConfigError, SfdiaError
+from sfdia.rates import DATA_RATE, RateLimit
+
+#: The command line's flag for each library parameter an error may name (``SfdiaError.param``
+#: and ``refs``: a Python keyword or configuration key). A parameter not listed here has no flag
+#: and is printed as the library names it.
+FLAGS: dict[str, str] = {
+    "sa": "--source-address",
+    "source_address": "--source-address",
+    "sensor_sa": "--sensor-address",
+    "duration_s": "--duration-s",
+    "status_log": "--status-log",
+    "interface": "--interface",
+    "channel": "--channel",
+    "out_channel": "--out-channel",
+    "rate_hz": "--rate-hz",
+    "step_hz": "--step-hz",
+    "stale_s": "--stale-s",
+    "speed": "--speed",
+    "silence": "--silence",
+    "workers": "--workers",
+    "scheduler": "--scheduler",
+    "monitor": "--monitor",
+    "trust": "--trust",
+    "exclude": "--exclude",
+    "max_trusted": "--max-trusted",
+}
+
+
+def flag_of(param: str) -> str:
+    """The flag that sets library parameter ``param`` (itself where there is none)."""
+    return FLAGS.get(param, param)
+
+
+def error_line(exc: SfdiaError) -> str:
+    """The one line the command prints for ``exc``: its parameters named by their flags."""
+    return exc.render(flag_of)
+
 
 console = Console(stderr=False, highlight=False, width=None if sys.stdout.isatty() else 140)
 err_console = Console(stderr=True, highlight=False)
@@ -112,10 +148,12 @@ def check_not_input(out: str | Path, inputs: Iterable[str | Path | None], option
             raise ConfigError(f"{option} {out} would overwrite the input {i}")
 
 
-def check_rate(rate_hz: float | None, option: str = "--rate-hz", hi: float = 10000.0) -> None:
-    """A sample rate in (0, ``hi``] Hz (None: not given)."""
-    if rate_hz is not None and not (math.isfinite(rate_hz) and 0 < rate_hz <= hi):
-        raise ConfigError(f"{option} {rate_hz:g}: expected a rate in Hz in (0, {hi:g}]")
+def check_rate(rate_hz: float | None, option: str = "--rate-hz",
+               limit: RateLimit = DATA_RATE) -> None:
+    """A sample rate within ``limit`` (:mod:`sfdia.rates`; None: not given). ``option``: what the
+    message names (the flag, or the file whose rate it is)."""
+    if rate_hz is not None and not limit.allows(rate_hz):
+        raise ConfigError(f"{option} {rate_hz:g}: expected a rate in Hz in {limit}")
 
 
 def parse_floats(text: str | None, name: str) -> tuple[float, ...] | None:

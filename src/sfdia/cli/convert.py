@@ -28,9 +28,11 @@ import click
 
 from sfdia.cli.common import check_not_input, check_output, parse_address
 from sfdia.errors import ConfigError, DataError
+from sfdia.io.suffixes import TABLE_ONLY_SUFFIXES, WRITABLE_SUFFIXES
+from sfdia.rates import DATA_RATE, check_rate
 
-OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
-DATA_SUFFIXES = (".parquet", ".pq", ".csv", ".mdf")  # inputs that are tables, not CAN logs
+OUT_SUFFIXES = WRITABLE_SUFFIXES
+DATA_SUFFIXES = TABLE_ONLY_SUFFIXES  # inputs that are tables, not CAN logs
 
 
 def write_table(table, path: Path) -> None:
@@ -88,8 +90,7 @@ def command(log: Path, out: Path, config: str | None, rate_hz: float, stale_s: f
     # arguments first, so a mistake is reported before a long read
     if out.suffix.lower() not in OUT_SUFFIXES:
         raise ConfigError(f"--out {out}: unsupported suffix; allowed: {', '.join(OUT_SUFFIXES)}")
-    if not (math.isfinite(rate_hz) and 0 < rate_hz <= 10000):
-        raise ConfigError(f"--rate-hz {rate_hz}: expected a rate in Hz in (0, 10000]")
+    check_rate(rate_hz, limit=DATA_RATE)
     if stale_s is not None and not (math.isfinite(stale_s) and stale_s > 0):
         raise ConfigError(f"--stale-s {stale_s}: expected a positive number of seconds")
     sa = parse_address(source_address)

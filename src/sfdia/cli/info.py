@@ -27,6 +27,7 @@ import click
 import numpy as np
 
 from sfdia.errors import DataError, ModelError
+from sfdia.io.suffixes import CAN_LOG_SUFFIXES, MDF4
 
 
 def summarise_table(table: Any) -> dict[str, Any]:
@@ -244,7 +245,6 @@ def _fmt(v: float | None) -> str:
     return "" if v is None else f"{v:.6g}"
 
 
-CAN_LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc")
 
 
 def _show_can_log(path: Path, frames: Any, bitrate: float, dbc: Path | None, as_json: bool,
@@ -447,7 +447,7 @@ def command(target: str | None, config_name: str | None, time_column: str | None
         if not (math.isfinite(bitrate) and 0 < bitrate <= 10_000):
             raise DataError(f"--bitrate {bitrate}: expected a bit rate in kbit/s, e.g. 250")
         suf = p.suffix.lower()
-        if suf in CAN_LOG_SUFFIXES or suf == ".mf4":
+        if suf in CAN_LOG_SUFFIXES or suf == MDF4:
             from sfdia.io.canlog import read_can_log
 
             if suf in CAN_LOG_SUFFIXES:

@@ -23,6 +23,7 @@ import click
 
 from sfdia.cli.common import install_stop_signals
 from sfdia.errors import ConfigError
+from sfdia.rates import LIVE_RATE, OBD_STEP_RATE, check_rate
 
 
 def _number(opt: str, text: str | None, bits: int) -> int | None:
@@ -135,8 +136,8 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
     from sfdia.scheme import Scheme
     from sfdia.training import load_model
 
-    if rate_hz is not None and not (rate_hz > 0 and rate_hz <= 2000):
-        raise ConfigError(f"--rate-hz: expected a rate in (0, 2000] Hz, got {rate_hz}")
+    if rate_hz is not None:
+        check_rate(rate_hz, limit=LIVE_RATE)
     obd = obd or elm_port is not None or sim_trip is not None
     if obd:
         from sfdia.cli.run_obd import run_obd
@@ -148,8 +149,8 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
         if sensor_address is not None:
             raise ConfigError("--sensor-address is a J1939 option; with --obd the answering ECU "
                               "is found from its supported-PID bitmaps")
-        if step_hz is not None and not (0 < step_hz <= 1000):
-            raise ConfigError(f"--step-hz: expected a rate in (0, 1000] Hz, got {step_hz}")
+        if step_hz is not None:
+            check_rate(step_hz, param="step_hz", limit=OBD_STEP_RATE)
         run_obd(model_dir=model_dir, interface=interface, channel=channel, bitrate=bitrate,
                 rate_hz=rate_hz, duration_s=duration_s, status_log=status_log,
                 commission_s=commission_s, no_live=no_live, elm_port=elm_port,

@@ -15,6 +15,42 @@ from sfdia.cli.common import install_stop_signals
 from sfdia.errors import ConfigError
 
 
+def live_view(runner):
+    """A rich renderable of an :class:`~sfdia.obd.live.ObdRunner` now: per sensor the polled
+    value S, the validated V, its state and answers per second; then the first figures."""
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    from sfdia.j1939.codec import Reason
+    from sfdia.obd.live import summary_lines
+
+    snap = runner.snapshot
+    t = Table(title=f"sfdia run --obd ({runner.link.name}), {runner.steps} samples")
+    for c in ("sensor", "PID", "S", "V", "state", "answers/s"):
+        t.add_column(c)
+    poll_s = runner.poll_s
+    if snap is not None:
+        mon = list(runner.scheme.monitored)
+        for i, n in enumerate(runner.names):
+            state = "ok"
+            if snap.reasons[i]:
+                state = Reason(int(snap.reasons[i])).name.lower()
+            if n in mon:
+                j = mon.index(n)
+                if snap.status.latched[j]:
+                    state = "latched"
+                elif snap.status.AE[j]:
+                    state = "accommodated"
+            rate = runner.answers[n] / poll_s if poll_s > 0 else 0.0
+            t.add_row(n, f"{runner.pid_of[n].pid:#04x}", f"{snap.S[i]:.1f}", f"{snap.V[i]:.1f}",
+                      Text(state, style="bold red" if state in ("accommodated", "latched")
+                           else ""), f"{rate:.1f}")
+    s = runner.summary()
+    lines = [Text(x) for x in summary_lines(s)[:5]]
+    return Group(t, *lines)
+
+
 def parse_ms_range(text: str, opt: str = "--ecu-reply-ms") -> tuple[float, float]:
     """``"2-8"`` -> (0.002, 0.008) s; one number is a fixed delay."""
     try:
@@ -35,7 +71,7 @@ def run_obd(*, model_dir: str, interface: str, channel: str, bitrate: int | None
             sim_trip: str | None, ecu_reply_ms: str, ecu_miss: float,
             ecu_rows_per_s: float | None, step_hz: float | None) -> None:
     from sfdia.cli.common import console, quiet
-    from sfdia.obd.live import ObdOptions, ObdRunner, live_view, summary_lines
+    from sfdia.obd.live import ObdOptions, ObdRunner, summary_lines
     from sfdia.obd.pids import pids_for_config
     from sfdia.realtime.bus import open_bus, virtual_alone_message, virtual_peers
     from sfdia.scheme import Scheme

@@ -21,11 +21,13 @@ import click
 from sfdia.cli.common import check_not_input, check_output
 from sfdia.cli.simulate_bus import bus_options
 from sfdia.errors import ConfigError
+from sfdia.io.suffixes import WRITABLE_SUFFIXES
+from sfdia.rates import SIMULATE_RATE, check_rate
 
 if TYPE_CHECKING:
     from sfdia.faults import Fault
 
-OUT_SUFFIXES = (".parquet", ".csv", ".mf4")
+OUT_SUFFIXES = WRITABLE_SUFFIXES
 #: the longest run simulated in one go (the table is held in memory: ~40 columns a sample)
 MAX_SAMPLES = 10_000_000
 
@@ -127,8 +129,7 @@ def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | 
     if out is not None and out.suffix.lower() not in OUT_SUFFIXES:
         raise ConfigError(f"--out {out}: unsupported file type {out.suffix or '(none)'!r}; "
                           f"allowed: {', '.join(OUT_SUFFIXES)}")
-    if not (math.isfinite(rate_hz) and 0.1 <= rate_hz <= 1000.0):
-        raise ConfigError(f"--rate-hz: expected a rate in [0.1, 1000] Hz, got {rate_hz}")
+    check_rate(rate_hz, limit=SIMULATE_RATE)
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         raise ConfigError(f"--duration-s: expected a positive number of seconds, got {duration_s}")
     if duration_s is not None and duration_s * rate_hz > MAX_SAMPLES:
@@ -223,8 +224,7 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
     if out.suffix.lower() not in OUT_SUFFIXES:
         raise ConfigError(f"--out {out}: unsupported file type {out.suffix or '(none)'!r}; "
                           f"allowed: {', '.join(OUT_SUFFIXES)}")
-    if not (math.isfinite(rate_hz) and 0.1 <= rate_hz <= 1000.0):
-        raise ConfigError(f"--rate-hz: expected a rate in [0.1, 1000] Hz, got {rate_hz}")
+    check_rate(rate_hz, limit=SIMULATE_RATE)
     doc: dict = {}
     if spec.lower().endswith(".toml"):
         p = Path(spec)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import math
 from pathlib import Path
 from typing import Any
 
@@ -34,9 +33,11 @@ from sfdia.cli.common import (
     quiet,
 )
 from sfdia.errors import ConfigError, ModelError, SfdiaError
+from sfdia.io.suffixes import FORMAT_SUFFIX, TABLE_FORMATS, WRITABLE_SUFFIXES
+from sfdia.rates import DATA_RATE, check_rate
 
-OUT_FORMATS = {"parquet": ".parquet", "csv": ".csv", "mf4": ".mf4"}
-_OUT_SUFFIXES = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv", ".mf4": "mf4"}
+OUT_FORMATS = FORMAT_SUFFIX
+_OUT_SUFFIXES = {s: TABLE_FORMATS[s] for s in WRITABLE_SUFFIXES}
 
 
 def vehicle_of(log: Path) -> str:
@@ -222,8 +223,8 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
 
     log_list = list(logs)
     # every argument is checked before anything is read or written
-    if rate_hz is not None and not (math.isfinite(rate_hz) and 0 < rate_hz <= 10000):
-        raise ConfigError(f"--rate-hz {rate_hz}: expected a rate in Hz in (0, 10000]")
+    if rate_hz is not None:
+        check_rate(rate_hz, limit=DATA_RATE)
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1")
     resolve_scheduler(scheduler, workers)

@@ -51,21 +51,29 @@ import numpy as np
 
 from sfdia.errors import DataError, ModelError
 from sfdia.evaluation.metrics import episodes
+from sfdia.io.describe import MONITORED_SUFFIXES, column, suffix_unit
 from sfdia.io.load import grid_runs, on_grid
+from sfdia.io.suffixes import (
+    CAN_LOG_SUFFIXES,
+    LOG_SUFFIXES,
+    MDF4,
+    SUMMARY_SUFFIXES,
+    TABLE_ONLY_SUFFIXES,
+)
 from sfdia.io.table import Table
 from sfdia.provenance import jsonable, versions
+from sfdia.rates import check_rate
 from sfdia.scheme import Model, Scheme, SchemeSettings, SchemeTrace
 from sfdia.scheme.trace import concat_traces, hand_back_summary
 from sfdia.signals import SensorConfig, SensorSpec
 
 FORMAT = "sfdia-validate/1"
 
-#: Table files read by :func:`sfdia.io.formats.read_table`.
-TABLE_SUFFIXES = (".csv", ".parquet", ".pq", ".mdf")
-#: CAN logs decoded by :func:`sfdia.j1939.logtable.can_log_to_table` (``.mf4``: a bus log, or a table
-#: of channels when it holds no CAN frames).
-CAN_SUFFIXES = (".log", ".asc", ".blf", ".trc")
-LOG_SUFFIXES = (*TABLE_SUFFIXES, ".mf4", *CAN_SUFFIXES)
+#: Table files read by :func:`sfdia.io.formats.read_table`; CAN logs decoded by
+#: :func:`sfdia.j1939.logtable.can_log_to_table` (``.mf4``: a bus log, or a table of channels when
+#: it holds no CAN frames); all of them. The lists are io.suffixes' (the one owner).
+TABLE_SUFFIXES = TABLE_ONLY_SUFFIXES
+CAN_SUFFIXES = CAN_LOG_SUFFIXES
 
 #: Defaults of the live core (:class:`sfdia.realtime.monitor.CoreOptions`): the FMI window.
 FMI_LOOKBACK_S = 30.0
@@ -114,11 +122,11 @@ def read_log(path: str | Path, config: SensorConfig, rate_hz: float, *,
 
     p = check_log_path(path)
     suf = p.suffix.lower()
-    if suf in CAN_SUFFIXES or suf == ".mf4":
+    if suf in CAN_SUFFIXES or suf == MDF4:
         from sfdia.io.canlog import read_can_log
         from sfdia.j1939.logtable import can_log_to_table
 
-        frames = read_can_log(p, channel=channel) if suf != ".mf4" else _mf4_frames(p, channel)
+        frames = read_can_log(p, channel=channel) if suf != MDF4 else _mf4_frames(p, channel)
         if frames is not None:
             table = _from_first_complete(
                 can_log_to_table(frames, config, rate_hz=rate_hz, source_address=source_address),
@@ -333,9 +341,7 @@ def validate_table(
     cfg = model.config
     spn_cfg = config or cfg
     src = source or str(table.meta.get("source", "data"))
-    rate = float(rate_hz or model.rate_hz)
-    if not (math.isfinite(rate) and rate > 0):
-        raise DataError(f"rate_hz must be a positive number of samples per second, got {rate_hz!r}")
+    rate = check_rate(rate_hz or model.rate_hz, error=DataError)
     if len(table) == 0:
         raise DataError(f"{src}: no samples")
     check_sensors(table, cfg, src)
@@ -388,21 +394,20 @@ def validate_table(
     units: dict[str, str] = {}
     for c, s in enumerate(cfg.sensors):
         cols[s.name], units[s.name] = trace.V[:, c], s.unit
-        cols[f"{s.name}_meas"], units[f"{s.name}_meas"] = trace.S[:, c], s.unit
+        cols[column(s.name, "meas")], units[column(s.name, "meas")] = trace.S[:, c], s.unit
     fmi_cols: dict[str, np.ndarray] = {}
     for i, name in enumerate(mon):
         u = cfg[name].unit
-        for suffix, arr, unit in (("est", trace.A[:, i], u), ("res", trace.R[:, i], u),
-                                  ("res_fast", trace.R_fast[:, i], u),
-                                  ("res_slow", trace.R_slow[:, i], u),
-                                  ("accommodated", AE[:, i].astype(np.float64), "-"),
-                                  ("latched", LAT[:, i].astype(np.float64), "-"),
-                                  ("handed_back", HB[:, i].astype(np.float64), "-"),
-                                  ("threshold", thr[:, i], u)):
-            cols[f"{name}_{suffix}"], units[f"{name}_{suffix}"] = arr, unit
+        # the status log's columns (io.describe.MONITORED_SUFFIXES, in its order), then the
+        # threshold in force
+        arrays = (trace.A[:, i], trace.R[:, i], trace.R_fast[:, i], trace.R_slow[:, i],
+                  AE[:, i].astype(np.float64), LAT[:, i].astype(np.float64),
+                  HB[:, i].astype(np.float64), thr[:, i])
+        for suffix, arr in zip((*MONITORED_SUFFIXES, "threshold"), arrays, strict=True):
+            cols[column(name, suffix)], units[column(name, suffix)] = arr, suffix_unit(suffix, u)
         if spn_cfg[name].spn is not None:
             fmi_cols[name] = np.full(n, np.nan)
-            cols[f"{name}_fmi"], units[f"{name}_fmi"] = fmi_cols[name], "-"
+            cols[column(name, "fmi")], units[column(name, "fmi")] = fmi_cols[name], "-"
     cols["learning"], units["learning"] = np.asarray(trace.learning, np.float64), "-"
 
     # --- episodes and fault codes --------------------------------------------------------------
@@ -608,8 +613,6 @@ def _cell(v: Any) -> Any:
     return v
 
 
-#: Summary file types: JSON document, CSV of episodes, Parquet of logs.
-SUMMARY_SUFFIXES = (".json", ".csv", ".parquet")
 
 
 def summary_rows(doc: Mapping[str, Any]) -> list[dict[str, Any]]:

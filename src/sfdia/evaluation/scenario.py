@@ -35,11 +35,12 @@ from typing import Any
 from sfdia.errors import ConfigError
 from sfdia.evaluation.sweep_spec import SweepSpec
 from sfdia.faults import Fault, fault_from_dict
+from sfdia.rates import DATA_RATE
 
 TOP_KEYS = ("name", "description", "seed", "data", "fault", "scheme", "sweep")
 DATA_KEYS = ("file", "plant", "rate_hz", "closed_loop", "accommodation")
 #: The highest scheme rate a scenario may ask for (as ``sfdia validate`` / ``convert --rate-hz``).
-MAX_RATE_HZ = 10000.0
+MAX_RATE_HZ = DATA_RATE.hi  # sfdia.rates: the one owner of rate limits
 #: Keys of the built-in plant's table (types checked here; values are the plant's business).
 PLANT_KEYS: dict[str, tuple[type, ...]] = {
     "cycle": (str,), "seed": (int,), "ambient_c": (int, float), "ambient_kpa": (int, float),
@@ -206,9 +207,9 @@ def scenario_from_dict(
     rate = data.get("rate_hz")
     if rate is not None:
         if isinstance(rate, bool) or not isinstance(rate, int | float) or not (
-                math.isfinite(rate) and 0 < rate <= MAX_RATE_HZ):
+                DATA_RATE.allows(rate)):
             raise _fail(source, "data.rate_hz", f"expected a number of samples per second in "
-                        f"(0, {MAX_RATE_HZ:g}], got {rate!r}")
+                        f"{DATA_RATE}, got {rate!r}")
         rate = float(rate)
     closed = _bool(source, "data.closed_loop", data.get("closed_loop", True))
     acc = _bool(source, "data.accommodation", data.get("accommodation", True))

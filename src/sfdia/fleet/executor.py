@@ -182,8 +182,9 @@ def resolve_scheduler(scheduler: str | None, workers: int | None) -> str | None:
     """The scheduler's address to use: ``scheduler``, else ``$DASK_SCHEDULER_ADDRESS`` unless a
     local cluster is asked for with ``workers``; None: no cluster by address."""
     if scheduler is not None and workers is not None:
-        raise ConfigError("--workers and --scheduler: give one (--workers starts a local cluster; "
-                          "--scheduler uses a running one)")
+        raise ConfigError("{workers} and {scheduler}: give one ({workers} starts a local "
+                          "cluster; {scheduler} uses a running one)",
+                          refs=("workers", "scheduler"))
     if scheduler is not None:
         return scheduler
     if workers is None:
@@ -207,7 +208,8 @@ def executor(workers: int | None = None, scheduler: str | None = None, *,
     """
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
-        raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1")
+        raise ConfigError("expected a number of worker processes >= 1", param="workers",
+                          value=workers)
     address = resolve_scheduler(scheduler, workers)
     if address is None and (workers is None or workers == 1):
         yield InProcess()
@@ -215,8 +217,8 @@ def executor(workers: int | None = None, scheduler: str | None = None, *,
     try:
         import distributed  # noqa: F401
     except ImportError:
-        raise ConfigError("--workers / --scheduler need Dask: pip install 'sfdia[fleet]' "
-                          "(dask[distributed])") from None
+        raise ConfigError("{workers} / {scheduler} need Dask: pip install 'sfdia[fleet]' "
+                          "(dask[distributed])", refs=("workers", "scheduler")) from None
     if address is not None:
         with _client(address, timeout_s) as client:
             _warm(client, warmup)
@@ -236,8 +238,8 @@ def _client(address: str, timeout_s: float) -> Iterator[Any]:
         client = Client(address, timeout=f"{timeout_s}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"--scheduler {address}: cannot reach the Dask scheduler within "
-                          f"{timeout_s:g} s ({msg})") from None
+        raise ConfigError(f"cannot reach the Dask scheduler within {timeout_s:g} s ({msg})",
+                          param="scheduler", value=address) from None
     try:
         yield client
     finally:
@@ -260,8 +262,8 @@ def _local_cluster(workers: int) -> Iterator[Any]:
                                        dashboard_address=None,
                                        silence_logs=logging.ERROR, env=dict(WORKER_ENV))
         except Exception as exc:  # no sockets, no processes allowed, ...
-            raise ConfigError(f"--workers {workers}: cannot start a local Dask cluster "
-                              f"({type(exc).__name__}: {exc})") from None
+            raise ConfigError(f"cannot start a local Dask cluster ({type(exc).__name__}: "
+                              f"{exc})", param="workers", value=workers) from None
         try:
             client = Client(cluster, set_as_default=False)
             try:

@@ -35,10 +35,11 @@ import numpy as np
 import polars as pl
 
 from sfdia.errors import DataError
+from sfdia.io.suffixes import PYTHON_CAN_LOGS
 
 CANDUMP_LOG = "candump-log"
 CANDUMP_PRETTY = "candump"
-PYTHON_CAN_SUFFIXES = {".asc": "asc", ".blf": "blf", ".trc": "trc", ".mf4": "mf4"}
+PYTHON_CAN_SUFFIXES = PYTHON_CAN_LOGS  # io.suffixes: the one owner of suffix lists
 FORMATS = (CANDUMP_LOG, CANDUMP_PRETTY, "asc", "blf", "trc", "mf4")
 _EXAMPLES = 3  # garbage lines quoted in the notes
 

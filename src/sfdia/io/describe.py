@@ -48,6 +48,41 @@ SINGLES: dict[str, str] = {
     "compute_ms": "computation time of the scheme step and the encoding, milliseconds",
 }
 
+# --- the columns sfdia writes: the one owner of their names and order --------------------------
+#: Per monitored sensor, in this order, in the status log of ``sfdia run`` and the validated
+#: table of ``sfdia validate`` (which adds ``threshold`` after them): the approximation bank's
+#: estimate A, the residuals R, R_fast, R_slow and the decisions.
+MONITORED_SUFFIXES = ("est", "res", "res_fast", "res_slow", "accommodated", "latched",
+                      "handed_back")
+#: Suffixes of 0/1 flags and codes: their unit is ``"-"`` (the others have the sensor's unit).
+UNITLESS_SUFFIXES = frozenset({"accommodated", "latched", "handed_back", "fmi", "reason"})
+
+
+def column(sensor: str, suffix: str) -> str:
+    """The name of ``sensor``'s derived column ``suffix`` (``BP``, ``res_fast`` -> ``BP_res_fast``)."""
+    return f"{sensor}_{suffix}"
+
+
+def suffix_unit(suffix: str, unit: str) -> str:
+    """The unit of a derived column of a sensor in ``unit``."""
+    return "-" if suffix in UNITLESS_SUFFIXES else unit
+
+
+def status_log_columns(config: Any) -> list[tuple[str, str]]:
+    """``[(name, unit)]`` of the status log of ``sfdia run`` for ``config``, after ``time_s``:
+    per sensor the validated value, ``_meas`` and ``_reason``; per monitored sensor
+    :data:`MONITORED_SUFFIXES`; per sensor ``_fmi``; then ``learning`` and ``compute_ms``."""
+    cols: list[tuple[str, str]] = []
+    for s in config.sensors:
+        cols += [(s.name, s.unit), (column(s.name, "meas"), s.unit),
+                 (column(s.name, "reason"), "-")]
+    for n in config.monitored:
+        u = config[n].unit
+        cols += [(column(n, x), suffix_unit(x, u)) for x in MONITORED_SUFFIXES]
+    cols += [(column(s.name, "fmi"), "-") for s in config.sensors]
+    cols += [("learning", "-"), ("compute_ms", "ms")]
+    return cols
+
 #: A CAN log's absolute timestamps (seconds since 1970) are later than this: 1973-03-03.
 _EPOCH_MIN_S = 1e8
 

@@ -58,6 +58,7 @@ from sfdia.errors import DataError
 from sfdia.io.atomic import atomic_path, write_text_atomic
 from sfdia.io.describe import channel_info, describe_columns, recording_start
 from sfdia.io.obd import TIME_NAMES, read_wide_csv
+from sfdia.io.suffixes import table_suffixes
 from sfdia.io.table import TIME, Table, first_non_increasing
 from sfdia.provenance import jsonable
 from sfdia.signals import SensorConfig
@@ -744,9 +745,10 @@ def _group_comment(meta: Mapping[str, Any]) -> str:
     return f"sfdia table of {src}" if src else "sfdia table"
 
 
-register_reader((".csv",), _read_csv)
-register_reader((".parquet", ".pq"), _read_parquet)
-register_reader((".mf4", ".mdf"), _read_mdf)
-register_writer((".csv",), write_csv_body, _finish_csv)
-register_writer((".parquet", ".pq"), _write_parquet)
-register_writer((".mf4",), _write_mf4)
+# the suffixes are io.suffixes' (the one owner): tests/io check that the two agree
+register_reader(table_suffixes("csv"), _read_csv)
+register_reader(table_suffixes("parquet"), _read_parquet)
+register_reader((*table_suffixes("mf4"), *table_suffixes("mdf")), _read_mdf)
+register_writer(table_suffixes("csv"), write_csv_body, _finish_csv)
+register_writer(table_suffixes("parquet"), _write_parquet)
+register_writer(table_suffixes("mf4"), _write_mf4)

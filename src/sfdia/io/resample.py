@@ -50,6 +50,7 @@ from numba import njit
 
 from sfdia.errors import DataError
 from sfdia.io.table import Table
+from sfdia.rates import check_rate
 
 Method = Literal["auto", "cell", "linear", "previous", "mean"]
 METHODS = ("auto", "cell", "linear", "previous", "mean")
@@ -307,8 +308,7 @@ def resample(
     may be interpolated across; 0 (default) never bridges. Returns a new Table whose notes say what
     was done, with ``meta["rate_hz"]``, ``meta["resample"]`` and, if any, ``meta["bridged"]``.
     """
-    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
-        raise DataError(f"rate_hz must be a positive number, got {rate_hz!r}")
+    check_rate(rate_hz, error=DataError)
     if method not in METHODS:
         raise DataError(f"unknown resampling method {method!r}; allowed: {', '.join(METHODS)}")
     if not (math.isfinite(bridge_s) and bridge_s >= 0):

@@ -143,7 +143,8 @@ def survey(frames, codec=None) -> list[Candidate]:
 
 
 def _resolve(names: Iterable[str] | None, cands: Sequence[Candidate], what: str) -> list[int]:
-    """SPNs of ``names`` (short name, DBC signal name or SPN number, case-insensitive)."""
+    """SPNs of ``names`` (short name, DBC signal name or SPN number, case-insensitive);
+    ``what``: the parameter they were given as (for the error)."""
     out: list[int] = []
     for raw in names or ():
         for token in str(raw).split(","):
@@ -154,8 +155,8 @@ def _resolve(names: Iterable[str] | None, cands: Sequence[Candidate], what: str)
                    or c.signal.lower() == key.lower() or (key.isdigit() and c.spn == int(key))]
             if not hit:
                 known = ", ".join(c.name for c in cands if c.valid) or "none"
-                raise ConfigError(f"{what} {key}: not a parameter with values in this log; "
-                                  f"parameters with values: {known}")
+                raise ConfigError(f"not a parameter with values in this log; parameters "
+                                  f"with values: {known}", param=what, value=key)
             if hit[0].spn not in out:
                 out.append(hit[0].spn)
     return out
@@ -174,13 +175,14 @@ def choose(cands: list[Candidate], *, monitor: Iterable[str] | None = None,
     if min_steps < 0 or max_monitored < 1 or max_trusted < 1:
         raise ConfigError("min_steps must be >= 0, max_monitored and max_trusted >= 1")
     by = {c.spn: c for c in cands}
-    mon_asked = _resolve(monitor, cands, "--monitor")
-    trust_asked = _resolve(trust, cands, "--trust")
-    excl = set(_resolve(exclude, cands, "--exclude"))
+    mon_asked = _resolve(monitor, cands, "monitor")
+    trust_asked = _resolve(trust, cands, "trust")
+    excl = set(_resolve(exclude, cands, "exclude"))
     both = set(mon_asked) & set(trust_asked)
     if both:
-        raise ConfigError("named both --monitor and --trust: "
-                          + ", ".join(by[s].name for s in sorted(both)))
+        raise ConfigError("named both {monitor} and {trust}: "
+                          + ", ".join(by[s].name for s in sorted(both)),
+                          refs=("monitor", "trust"))
     for c in cands:
         c.role, c.why = None, ""
         if not c.valid:
@@ -203,7 +205,8 @@ def choose(cands: list[Candidate], *, monitor: Iterable[str] | None = None,
         if not c.valid or len(c.senders) > 1:
             raise ConfigError(f"{c.name} (SPN {c.spn}): {c.why}; it cannot be a sensor")
         if s in excl:
-            raise ConfigError(f"{c.name}: named in --exclude and in --monitor/--trust")
+            raise ConfigError(f"{c.name}: named in {{exclude}} and in {{monitor}}/{{trust}}",
+                              refs=("exclude", "monitor", "trust"))
     for s in mon_asked:
         by[s].role, by[s].why = "monitored", "--monitor"
     for s in trust_asked:
@@ -248,7 +251,8 @@ def build_config(cands: Sequence[Candidate], name: str, description: str) -> Sen
         raise DataError(
             "the log does not carry enough sensors for a configuration: "
             f"{len(mon)} monitored and {len(tru)} trusted by the rule (at least one of each is "
-            f"needed); parameters with values: {have}; name them with --monitor / --trust")
+            f"needed); parameters with values: {have}; name them with {{monitor}} / {{trust}}",
+            refs=("monitor", "trust"))
     return SensorConfig(name, tuple(specs), description, f"<from log {name}>")
 
 

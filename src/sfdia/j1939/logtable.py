@@ -23,6 +23,7 @@ from sfdia.io.table import Table
 from sfdia.j1939.channels import SensorMap
 from sfdia.j1939.codec import J1939Codec, Reason, default_codec
 from sfdia.j1939.ids import pgns_of
+from sfdia.rates import DATA_RATE, check_rate
 from sfdia.signals import SensorConfig, load_config
 
 
@@ -104,7 +105,7 @@ def _one_channel(frames: CanFrames, smap, codec) -> CanFrames:
         raise DataError(
             f"{frames.source}: frames of {len(counts)} CAN channels ({detail}); the sensors' "
             f"parameters are on {', '.join(carrying)} and cannot be merged: choose one with "
-            f"--channel (one of {', '.join(n for n in counts if n)})")
+            f"{{channel}} (one of {', '.join(n for n in counts if n)})", refs=("channel",))
     if not carrying:
         frames.notes.append(f"{frames.source}: frames of {len(counts)} CAN channels ({detail}); "
                             "none carries the sensors' parameter groups")
@@ -112,7 +113,7 @@ def _one_channel(frames: CanFrames, smap, codec) -> CanFrames:
     out = frames.only_channel(carrying[0])
     out.notes[-1] = (f"{frames.source}: frames of {len(counts)} CAN channels ({detail}): "
                      f"only {carrying[0]} carries the sensors' parameter groups, it is used "
-                     "(--channel to choose)")
+                     "(the channel parameter chooses another)")
     return out
 
 
@@ -170,7 +171,8 @@ def _one_source(frames: CanFrames, smap, source_address: int | None) -> CanFrame
     if clash:
         raise DataError(f"{frames.source}: parameter groups of the sensors come from several "
                         f"source addresses, {'; '.join(clash)}: their values cannot be merged "
-                        "into one channel; choose the sender with --source-address")
+                        "into one channel; choose the sender with {source_address}",
+                        refs=("source_address",))
     if dropped:
         out = frames.select(~drop)
         out.notes.append(f"{frames.source}: left out the frames of other senders that carry none "
@@ -220,8 +222,7 @@ def can_log_to_table(
     ``[t_start, t_end, reason code]`` (:func:`missing_runs`, codes of
     :class:`sfdia.j1939.codec.Reason`: timed out, error, not available, …), which
     ``sfdia validate`` turns into the live core's FMI."""
-    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and 0 < rate_hz <= 10000):
-        raise DataError(f"rate must be a number of Hz in (0, 10000], got {rate_hz!r}")
+    check_rate(rate_hz, limit=DATA_RATE, error=DataError)
     if stale_s is not None and not (math.isfinite(stale_s) and stale_s > 0):
         raise DataError(f"staleness limit must be a positive number of seconds, got {stale_s!r}")
     cfg = config if isinstance(config, SensorConfig) else load_config(config or "hdde9")

@@ -23,12 +23,16 @@ of its slowest value plus the time from the sample instant to the validated outp
 and the car add between a request and the validated value; the value's wait for the next sample
 instant, at most one polling cycle, is its age); accommodation episodes with their times. Nothing
 is sent to the car but service 01 requests: no gateway on a diagnostic port.
+
+The run's threads, stop, status log and end are those of the J1939 run
+(:class:`~sfdia.realtime.liverun.LiveRun`); a failing link is ridden out as a failing bus is
+(:class:`~sfdia.realtime.port.FailureStreak`). The terminal view is the command line's
+(``sfdia.cli.run_obd``).
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -41,10 +45,15 @@ from sfdia.errors import ConfigError
 from sfdia.j1939.codec import Reason
 from sfdia.obd import pids as P
 from sfdia.obd.link import decode_values
+from sfdia.provenance import jsonable
+from sfdia.rates import OBD_STEP_RATE, check_rate
+from sfdia.realtime.liverun import LiveRun
+from sfdia.realtime.monitor import StatusRecorder
+from sfdia.realtime.port import FailureStreak
 from sfdia.realtime.stats import LatencyStats
+from sfdia.realtime.statuslog import SUFFIXES as STATUS_SUFFIXES
+from sfdia.realtime.statuslog import StatusLogWriter, check_status_log
 from sfdia.scheme import Scheme
-
-STATUS_SUFFIXES = (".parquet", ".mf4", ".csv")
 
 
 @dataclass
@@ -65,22 +74,21 @@ class ObdOptions:
     link_error_limit_s: float = 2.0  # a link failing this long without an answer ends the run
 
     def check(self) -> None:
-        for name in ("step_hz", "duration_s"):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"--{name.replace('_', '-')}: expected a positive number, "
-                                  f"got {v}")
+        """One :class:`~sfdia.errors.ConfigError` naming the first bad option (its keyword)."""
+        if self.step_hz is not None:
+            check_rate(self.step_hz, param="step_hz", limit=OBD_STEP_RATE)
+        if self.duration_s is not None and not (math.isfinite(self.duration_s)
+                                                and self.duration_s > 0):
+            raise ConfigError(f"expected a positive number, got {self.duration_s}",
+                              param="duration_s")
         if not (math.isfinite(self.stale_s) and self.stale_s > 0):
-            raise ConfigError(f"stale_s: expected a positive number of seconds, got "
-                              f"{self.stale_s}")
+            raise ConfigError(f"expected a positive number of seconds, got {self.stale_s}",
+                              param="stale_s")
         if self.max_pids is not None and not 1 <= self.max_pids <= P.MAX_PIDS_PER_REQUEST:
-            raise ConfigError(f"max_pids: expected 1..{P.MAX_PIDS_PER_REQUEST}, got "
-                              f"{self.max_pids}")
+            raise ConfigError(f"expected 1..{P.MAX_PIDS_PER_REQUEST}, got {self.max_pids}",
+                              param="max_pids")
         if self.status_log is not None:
-            suf = Path(self.status_log).suffix.lower()
-            if suf not in STATUS_SUFFIXES:
-                raise ConfigError(f"--status-log {self.status_log}: unsupported file type "
-                                  f"{suf or '(none)'!r}; allowed: {', '.join(STATUS_SUFFIXES)}")
+            check_status_log(self.status_log)
 
 
 @dataclass
@@ -135,15 +143,20 @@ class _CoreView:
         self.t_start: float | None = None
 
 
-class ObdRunner:
+class ObdRunner(LiveRun):
     """A live OBD-II run of ``scheme`` through ``link`` (:class:`~sfdia.obd.link.CanObdLink` or
     :class:`~sfdia.obd.link.ElmObdLink`); see the module docstring. The link stays the
-    caller's (closed by :meth:`finish` only with ``own_link``)."""
+    caller's (closed by :meth:`finish` only with ``own_link``).
+
+    Counters are owned by one thread each: the request figures (``requests``, ``answers``, …)
+    by the poll thread, the sample figures (``steps``, ``skipped``, latencies) by the step
+    thread; the latest values are handed between them under a lock."""
 
     def __init__(self, scheme: Scheme, link, options: ObdOptions | None = None, *,
                  own_link: bool = False) -> None:
         self.opt = options or ObdOptions()
         self.opt.check()
+        super().__init__(self.opt.switch_interval_s)
         self.scheme = scheme
         # OBD-II answers are quantised (J1979 scaling): see ValidationCore on the stuck-at check
         self.stuck_check_off = scheme.disable_stuck_check(scheme.thresholds.stuck_on_continuous())
@@ -161,10 +174,6 @@ class ObdRunner:
         self._lat_of = np.full(m, np.nan)  # response latency of the request that brought it
         self._lat_used = self._lat_of
         self._lock = threading.Lock()
-        self.stop_event = threading.Event()
-        self._threads: list[threading.Thread] = []
-        self.fatal: str | None = None
-        self.problems: list[str] = []
         self.response_latency = LatencyStats(deadline_s=0.050)
         self.sample_latency = LatencyStats(deadline_s=self.period_s)
         self.value_age = LatencyStats()
@@ -184,14 +193,10 @@ class ObdRunner:
         self._poll0: float | None = None
         self._poll1: float | None = None
         self._summary: ObdSummary | None = None
-        self._old_switch: float | None = None
         self.view = _CoreView(scheme)
         self.status_writer = None
         self.recorder = None
         if self.opt.status_log is not None:
-            from sfdia.realtime.monitor import StatusRecorder
-            from sfdia.realtime.statuslog import StatusLogWriter
-
             self.status_writer = StatusLogWriter(self.opt.status_log)
             self.recorder = StatusRecorder(self.view, sink=self.status_writer,
                                            chunk_rows=self.opt.status_chunk_rows)
@@ -233,28 +238,21 @@ class ObdRunner:
         if self.opt.warm_up:
             self.warm_up()
         self._plan()
-        if self.opt.switch_interval_s:
-            self._old_switch = sys.getswitchinterval()
-            sys.setswitchinterval(self.opt.switch_interval_s)
+        self._set_switch_interval()
         self._wall0 = time.perf_counter()
-        for fn, name in ((self._poll_loop, "sfdia-obd-poll"), (self._step_loop, "sfdia-obd-step")):
-            th = threading.Thread(target=self._guard(fn), name=name, daemon=True)
-            self._threads.append(th)
-            th.start()
+        self._start_threads([(self._poll_loop, "sfdia-obd-poll"),
+                             (self._step_loop, "sfdia-obd-step")])
 
-    def _guard(self, fn):
-        def run() -> None:
-            try:
-                fn()
-            except Exception as exc:  # a thread died: report it and end the run cleanly
-                self.problems.append(f"{threading.current_thread().name}: "
-                                     f"{type(exc).__name__}: {exc}")
-                self.stop_event.set()
-        return run
+    @property
+    def poll_s(self) -> float:
+        """Seconds of polling so far (or of the whole run once it ended)."""
+        if self._poll0 is None:
+            return 0.0
+        return (self._poll1 or self._wall1 or time.perf_counter()) - self._poll0
 
     # --- polling --------------------------------------------------------------------------------
     def _poll_loop(self) -> None:
-        failing_since: float | None = None
+        failing = FailureStreak(self.opt.link_error_limit_s)
         self._poll0 = time.perf_counter()
         while not self.stop_event.is_set():
             for pids in self.groups:
@@ -263,18 +261,16 @@ class ObdRunner:
                 try:
                     res = self.link.query(pids)
                 except Exception as exc:  # a bus / adapter error: counted, retried
-                    now = time.perf_counter()
-                    failing_since = failing_since or now
                     self.problems.append(f"query {[hex(p) for p in pids]}: "
                                          f"{type(exc).__name__}: {exc}")
-                    if now - failing_since >= self.opt.link_error_limit_s:
+                    if failing.over(time.perf_counter()):
                         self.fatal = (f"the OBD-II link keeps failing ({type(exc).__name__}: "
                                       f"{exc})")
                         self.stop_event.set()
                         return
                     self.stop_event.wait(0.01)
                     continue
-                failing_since = None
+                failing.ok()
                 self._store(res)
         self._poll1 = time.perf_counter()
 
@@ -369,53 +365,21 @@ class ObdRunner:
             k += 1
         self.stop_event.set()
 
-    # --- control --------------------------------------------------------------------------------
-    def stop(self) -> None:
-        self.stop_event.set()
-
-    def alive(self) -> bool:
-        return any(th.is_alive() for th in self._threads)
-
-    def wait(self, timeout: float | None = None) -> bool:
-        return self.stop_event.wait(timeout)
-
-    def run(self) -> ObdSummary:
-        self.start()
-        try:
-            while self.alive() and not self.stop_event.is_set():
-                self.stop_event.wait(0.1)
-        finally:
-            summary = self.finish()
-        return summary
-
+    # --- the end --------------------------------------------------------------------------------
     def finish(self) -> ObdSummary:
         """Stop the threads, write the status log, close an owned link; the summary."""
         if self._summary is not None:
             return self._summary
-        self.stop()
-        for th in self._threads:
-            th.join(timeout=5.0)
+        self._join()
         self._wall1 = time.perf_counter()
-        if self._old_switch is not None:
-            sys.setswitchinterval(self._old_switch)
-        path, rows = None, 0
         try:
-            if self.status_writer is not None and self.recorder is not None:
-                if len(self.recorder):
-                    from sfdia.provenance import jsonable
-
-                    self.recorder.flush()
-                    meta = {"source": "sfdia run --obd", "mode": "obd monitor",
-                            "summary": jsonable(self.summary().as_dict(), strict=False)}
-                    self.status_writer.close(
-                        notes=["sfdia run --obd status log: validated values, polled values, "
-                               "reasons, residuals and decisions per scheme sample"], meta=meta)
-                    path, rows = str(self.opt.status_log), len(self.recorder)
-                else:
-                    self.problems.append("no scheme sample was run: status log not written")
+            path, rows = self._close_status_log(
+                self.status_writer, self.recorder, self.opt.status_log,
+                notes=["sfdia run --obd status log: validated values, polled values, "
+                       "reasons, residuals and decisions per scheme sample"],
+                meta=lambda: {"source": "sfdia run --obd", "mode": "obd monitor",
+                              "summary": jsonable(self.summary().as_dict(), strict=False)})
         finally:
-            if self.status_writer is not None and not self.status_writer.closed:
-                self.status_writer.abort()
             if self.own_link:
                 self.link.close()
         s = self.summary()
@@ -425,9 +389,7 @@ class ObdRunner:
 
     def summary(self) -> ObdSummary:
         end = self._wall1 or time.perf_counter()
-        p0 = self._poll0
-        p1 = self._poll1 or end
-        poll_s = (p1 - p0) if p0 is not None else 0.0
+        poll_s = self.poll_s
         pids = {}
         for n in self.names:
             p = self.pid_of[n]
@@ -487,37 +449,5 @@ def summary_lines(s: ObdSummary) -> list[str]:
     return out
 
 
-def live_view(runner: ObdRunner):
-    """A rich renderable: per sensor the polled value S, the validated V, its state and age."""
-    from rich.console import Group
-    from rich.table import Table
-    from rich.text import Text
-
-    snap = runner.snapshot
-    t = Table(title=f"sfdia run --obd ({runner.link.name}), {runner.steps} samples")
-    for c in ("sensor", "PID", "S", "V", "state", "answers/s"):
-        t.add_column(c)
-    poll_s = time.perf_counter() - (runner._poll0 or time.perf_counter())
-    if snap is not None:
-        mon = list(runner.scheme.monitored)
-        for i, n in enumerate(runner.names):
-            state = "ok"
-            if snap.reasons[i]:
-                state = Reason(int(snap.reasons[i])).name.lower()
-            if n in mon:
-                j = mon.index(n)
-                if snap.status.latched[j]:
-                    state = "latched"
-                elif snap.status.AE[j]:
-                    state = "accommodated"
-            rate = runner.answers[n] / poll_s if poll_s > 0 else 0.0
-            t.add_row(n, f"{runner.pid_of[n].pid:#04x}", f"{snap.S[i]:.1f}", f"{snap.V[i]:.1f}",
-                      Text(state, style="bold red" if state in ("accommodated", "latched")
-                           else ""), f"{rate:.1f}")
-    s = runner.summary()
-    lines = [Text(x) for x in summary_lines(s)[:5]]
-    return Group(t, *lines)
-
-
-__all__ = ["ObdOptions", "ObdRunner", "ObdSummary", "live_view", "summary_lines"]
+__all__ = ["STATUS_SUFFIXES", "ObdOptions", "ObdRunner", "ObdSummary", "summary_lines"]
 

@@ -85,15 +85,17 @@ def parse_silence(text: str, codec: J1939Codec | None = None) -> tuple[int, floa
     codec = codec or default_codec()
     msg, sep, span = text.partition("@")
     if not sep:
-        raise ConfigError(f"--silence {text!r}: expected MESSAGE@START[-END], e.g. IC1@60")
+        raise ConfigError("expected MESSAGE@START[-END], e.g. IC1@60", param="silence",
+                          value=repr(text))
     a, _, b = span.partition("-")
     try:
         start = float(a)
         end = float(b) if b else None
     except ValueError:
-        raise ConfigError(f"--silence {text!r}: START and END must be seconds") from None
+        raise ConfigError("START and END must be seconds", param="silence",
+                          value=repr(text)) from None
     if end is not None and end <= start:
-        raise ConfigError(f"--silence {text!r}: END must be after START")
+        raise ConfigError("END must be after START", param="silence", value=repr(text))
     return _pgn_by_name(codec, msg), start, end
 
 
@@ -119,7 +121,7 @@ class EngineBus:
         claim_name: J1939Name | None = None,
     ) -> None:
         if speed is not None and not (math.isfinite(speed) and speed > 0):
-            raise ConfigError(f"--speed: expected a positive factor, got {speed}")
+            raise ConfigError(f"expected a positive factor, got {speed}", param="speed")
         self.sim = sim
         self.bus = bus
         self.codec = codec or default_codec()

@@ -39,6 +39,7 @@ from sfdia.plant.sensors import (
     resolutions,
 )
 from sfdia.plant.variants import Variant, resolve_variant
+from sfdia.rates import PLANT_RATE, check_rate
 
 #: channels the engine provides beyond its nine sensors: read by a model that asks for them (e.g.
 #: the ``hdde10`` configuration), never fed to the EMS. AP: the barometric (ambient) pressure,
@@ -102,7 +103,7 @@ class EngineSimulator:
         self.sensor_names: list[str] = list(SENSOR_NAMES)
         self.sensor_units: dict[str, str] = dict(SENSOR_UNITS)
         self.seed = int(seed)
-        self.rate_hz = _finite("rate_hz", rate_hz, 0.01, 1000.0)
+        self.rate_hz = check_rate(rate_hz, limit=PLANT_RATE)
         if not 1e-5 <= dt_s <= 1e-3 + 1e-12:
             raise ConfigError(f"dt_s: the internal step must be in [1e-5, 1e-3] s, got {dt_s}")
         if isinstance(cycle, Cycle):

@@ -31,13 +31,17 @@ HONOURS_OWN_MESSAGES_OFF = frozenset({"socketcan", "virtual", "kvaser", "vector"
                                       "ixxat", "neovi", "nixnet", "etas", "systec"})
 #: a frame received within this many seconds of sending the same one is taken as our echo
 ECHO_WINDOW_S = 0.5
-#: what to say when the multicast bus lacks its serialiser
-MSGPACK_HINT = ("--interface udp_multicast needs the msgpack package: pip install \"sfdia[live]\" "
-                "(or pip install msgpack)")
+#: what to say when the multicast bus lacks its serialiser (about ``interface udp_multicast``)
+MSGPACK_HINT = ("needs the msgpack package: pip install \"sfdia[live]\" (or pip install "
+                "msgpack)")
 #: across processes: what to use instead of the virtual bus
-CROSS_PROCESS_HINT = ("across processes on one machine use --interface udp_multicast --channel "
-                      "239.74.163.2 (pip install \"sfdia[live]\"), or SocketCAN's vcan "
-                      "(--interface socketcan --channel vcan0)")
+CROSS_PROCESS_HINT = ("across processes on one machine use the udp_multicast interface on "
+                      "channel 239.74.163.2 (pip install \"sfdia[live]\"), or SocketCAN's vcan "
+                      "(interface socketcan, channel vcan0)")
+
+
+def _no_msgpack() -> ConfigError:
+    return ConfigError(MSGPACK_HINT, param="interface", value="udp_multicast")
 
 
 def open_bus(interface: str, channel: str, bitrate: int | None = None, *,
@@ -51,14 +55,13 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None, *,
 
     if interface not in can.VALID_INTERFACES:
         raise ConfigError(
-            f"--interface {interface!r} is not a python-can interface; allowed: "
-            f"{', '.join(sorted(can.VALID_INTERFACES))}"
-        )
+            f"not a python-can interface; allowed: {', '.join(sorted(can.VALID_INTERFACES))}",
+            param="interface", value=repr(interface))
     if interface == "udp_multicast":
         try:
             import msgpack  # noqa: F401
         except ImportError:
-            raise ConfigError(MSGPACK_HINT) from None
+            raise _no_msgpack() from None
     if bitrate is not None:
         kwargs["bitrate"] = bitrate
     kwargs.setdefault("receive_own_messages", False)
@@ -66,7 +69,7 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None, *,
         bus = can.Bus(interface=interface, channel=channel, **kwargs)
     except Exception as exc:  # python-can raises many kinds: one clear line for the user
         if "msgpack" in str(exc):
-            raise ConfigError(MSGPACK_HINT) from None
+            raise _no_msgpack() from None
         raise ConfigError(f"cannot open CAN bus {interface}:{channel}: {exc}") from None
     if interface == "udp_multicast":
         _own_group_only(bus)

@@ -55,11 +55,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from sfdia.electrical import describe_code, range_codes
+from sfdia.io.describe import MONITORED_SUFFIXES, describe_columns, status_log_columns
 from sfdia.j1939.address import (
     PGN_ADDRESS_CLAIMED,
     PGN_REQUEST,
@@ -118,8 +120,35 @@ class CoreOptions:
     accept_clear: bool = True  # a DM11 request clears the scheme's episodes and latches
 
 
+@dataclass
+class CoreSummary:
+    """What the validation core reports of itself (:meth:`ValidationCore.summary`): its figures
+    and problems, for the run's summary (:class:`~sfdia.realtime.run.RunSummary`)."""
+
+    steps: int
+    skipped: int  # samples skipped: the loop fell behind
+    waiting: int  # samples before every sensor had data
+    compute: dict[str, Any]  # scheme step + encoding per sample (LatencyStats.summary)
+    decode_errors: int
+    non_j1939_frames: int
+    dm1_messages: int
+    suppressed: int | None  # own groups held back without an address (None: no claiming)
+    hand_back_samples: int
+    dtcs_ever: list[tuple[int, int]]
+    dtcs_active: list[tuple[int, int]]
+    dtc_events: list[tuple[float, str, int, int, str]]
+    decode_breakdown: dict[str, int]
+    problems: list[str]
+    t0: float | None  # bus time of the first scheme step
+    address: dict[str, Any] | None  # J1939-81 claim (AddressClaimer.summary), or None
+    address_lost: bool
+    service_events: list[tuple[float, int, str]]
+
+
 class ValidationCore:
-    """Scheme + sampler + encoder + DM1 on bus time; see the module docstring."""
+    """Scheme + sampler + encoder + DM1 on bus time; see the module docstring. ``options`` is
+    copied: the core changes its own copy (the source address after a claim), never the
+    caller's."""
 
     def __init__(self, scheme: Scheme, smap: SensorMap | None = None,
                  codec: J1939Codec | None = None, options: CoreOptions | None = None) -> None:
@@ -127,7 +156,7 @@ class ValidationCore:
         # readings on a bus are quantised (one raw step of the parameter): a stuck-at check
         # calibrated on continuous values would take their flat stretches for a frozen sensor
         self.stuck_check_off = scheme.disable_stuck_check(scheme.thresholds.stuck_on_continuous())
-        self.opt = options or CoreOptions()
+        self.opt = replace(options) if options is not None else CoreOptions()
         self.codec = codec or default_codec()
         self.config = scheme.model.config
         self.smap = smap or SensorMap.from_config(self.config, self.codec)
@@ -425,13 +454,55 @@ class ValidationCore:
 
     def error_breakdown(self) -> dict[str, int]:
         out: dict[str, int] = {}
-        for (name, why), n in self.sampler.reason_counts.items():
+        # a copy first: the live view asks while the core's thread may add a key
+        for (name, why), n in list(self.sampler.reason_counts.items()):
             out[f"{name}: {why}"] = out.get(f"{name}: {why}", 0) + n
         return out
 
     def ever_dtcs(self) -> list[tuple[int, int]]:
         """Every (SPN, FMI) that was active at some point of the run."""
-        return sorted({(spn, f) for _, on, spn, f, _ in self.dtc_events if on == "on"})
+        return sorted({(spn, f) for _, on, spn, f, _ in list(self.dtc_events) if on == "on"})
+
+    def summary(self, *, without_address: str = "decoding and the status log go on"
+                ) -> CoreSummary:
+        """The core's figures and problems now (callable from another thread while the core
+        runs: it reads, never changes). ``without_address``: what goes on when the address is
+        lost, for that problem's text (a gateway forwards frames unchanged)."""
+        smp, cl, snap = self.sampler, self.claimer, self.snapshot
+        problems = []
+        if self.clock.skipped:
+            problems.append(f"{self.clock.skipped} sample(s) skipped: the loop fell behind")
+        problems += smp.sender_problems()
+        lost = cl is not None and cl.lost
+        if lost:
+            problems.append(
+                f"no J1939 address: the claim of {cl.preferred:#04x} was lost and no other "
+                "could be claimed; Cannot Claim sent, sfdia sends nothing of its own (no "
+                f"validated values, no DM1); {without_address}")
+        if cl is not None and cl.same_name_claims:
+            problems.append(f"{cl.same_name_claims} address claim(s) for our address with our own "
+                            "NAME: another node with the same NAME? (give sfdia another "
+                            "identity number)")
+        if self.smap.not_on_bus:
+            problems.append(f"sensors without a J1939 SPN, never on the bus: "
+                            f"{', '.join(self.smap.not_on_bus)}")
+        return CoreSummary(
+            steps=self.steps, skipped=self.clock.skipped, waiting=self.waiting_samples,
+            compute=self.compute.summary(), decode_errors=self.decode_errors,
+            non_j1939_frames=self.counters.extra.get("non-J1939 frames", 0),
+            dm1_messages=self.dm1.sent_messages,
+            suppressed=self.suppressed if cl is not None else None,
+            hand_back_samples=self.hand_back_samples, dtcs_ever=self.ever_dtcs(),
+            dtcs_active=list(snap.dtcs) if snap is not None else [],
+            dtc_events=list(self.dtc_events), decode_breakdown=self.error_breakdown(),
+            problems=problems, t0=self.t_start,
+            address=cl.summary() if cl is not None else None, address_lost=lost,
+            service_events=list(self.service_events))
+
+
+#: StatusRecorder.add writes A, R, R_fast, R_slow, AE, latched, handed_back: the order of
+#: MONITORED_SUFFIXES (tests/realtime/test_statuslog.py reads them back by name)
+_PER_MONITORED = len(MONITORED_SUFFIXES)
 
 
 class StatusRecorder:
@@ -459,19 +530,8 @@ class StatusRecorder:
         self.written = 0  # rows handed to the sink
         self.peak_buffered = 0
         self.core = core
-        cols: list[tuple[str, str]] = []
-        for s in cfg.sensors:
-            cols += [(s.name, s.unit), (f"{s.name}_meas", s.unit), (f"{s.name}_reason", "-")]
-        for n in core.monitored:
-            u = cfg[n].unit
-            cols += [(f"{n}_est", u), (f"{n}_res", u), (f"{n}_res_fast", u),
-                     (f"{n}_res_slow", u), (f"{n}_accommodated", "-"), (f"{n}_latched", "-"),
-                     (f"{n}_handed_back", "-")]
-        cols += [(f"{s.name}_fmi", "-") for s in cfg.sensors]
-        cols += [("learning", "-"), ("compute_ms", "ms")]
+        cols = status_log_columns(cfg)  # io.describe: the one owner of the names
         self.columns = cols
-        from sfdia.io.describe import describe_columns
-
         # what each column is, for the status log's channel comments / CSV sidecar
         self.channel_info = describe_columns([c for c, _ in cols], cfg, source="sfdia run")
         self._spn = [s.spn for s in cfg.sensors]
@@ -491,11 +551,12 @@ class StatusRecorder:
         row[3:3 + 3 * m:3] = smp.reasons
         j = 1 + 3 * m
         k = st.A.shape[0]
-        blk = row[j:j + 7 * k]
-        blk[0::7], blk[1::7], blk[2::7] = st.A, st.R, st.R_fast
-        blk[3::7], blk[4::7], blk[5::7] = st.R_slow, st.AE, st.latched
-        blk[6::7] = st.handed_back if st.handed_back is not None else 0.0
-        j += 7 * k
+        w = _PER_MONITORED  # the columns of MONITORED_SUFFIXES, in their order
+        blk = row[j:j + w * k]
+        blk[0::w], blk[1::w], blk[2::w] = st.A, st.R, st.R_fast
+        blk[3::w], blk[4::w], blk[5::w] = st.R_slow, st.AE, st.latched
+        blk[6::w] = st.handed_back if st.handed_back is not None else 0.0
+        j += w * k
         for c, spn in enumerate(self._spn):
             got = active.get(spn) if spn else None
             row[j + c] = got[0] if got is not None else np.nan

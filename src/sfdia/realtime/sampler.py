@@ -31,6 +31,7 @@ from sfdia.j1939.channels import SensorMap
 from sfdia.j1939.codec import J1939Codec, Reason, default_codec
 from sfdia.j1939.ids import pgn_of
 from sfdia.j1939.logtable import default_stale_s
+from sfdia.rates import check_rate
 
 
 @dataclass
@@ -136,11 +137,12 @@ class HoldSampler:
             if self.sensor_sa is None and len(sas) > 1:
                 out.append(f"PGN {pgn} came from source addresses "
                            f"{', '.join(str(a) for a in sorted(sas))}: the values of several "
-                           "senders were mixed; choose one with --sensor-address")
+                           "senders were mixed; read the sensors from one source address (sensor_sa)")
             elif self.sensor_sa is not None and self.sensor_sa not in sas:
                 out.append(f"PGN {pgn} came only from source address(es) "
                            f"{', '.join(str(a) for a in sorted(sas))}, not from "
-                           f"--sensor-address {self.sensor_sa}: its sensors had no value")
+                           f"the sensors' source address (sensor_sa) {self.sensor_sa}: its sensors had "
+                           "no value")
         return out
 
     def feed_message(self, msg) -> int:
@@ -188,9 +190,7 @@ class SampleClock:
     """
 
     def __init__(self, rate_hz: float, t0: float | None = None, max_catchup: int = 5) -> None:
-        if not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ValueError(f"rate must be a positive number of Hz, got {rate_hz}")
-        self.rate_hz = float(rate_hz)
+        self.rate_hz = check_rate(rate_hz, error=ValueError)
         self.dt = 1.0 / self.rate_hz
         self.t0 = t0
         self.k = 0  # next sample index

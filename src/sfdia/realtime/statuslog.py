@@ -36,10 +36,23 @@ import numpy as np
 
 from sfdia.errors import ConfigError, DataError
 from sfdia.io.atomic import atomic_path
+from sfdia.io.suffixes import STATUS_LOG_SUFFIXES
 from sfdia.io.table import TIME, Table
 from sfdia.provenance import jsonable
 
-SUFFIXES = (".parquet", ".csv", ".mf4")
+#: the status log's file types (io.suffixes' list: ``sfdia run``, ``sfdia run --obd`` check it)
+SUFFIXES = STATUS_LOG_SUFFIXES
+
+
+def check_status_log(path: str | Path, param: str = "status_log") -> Path:
+    """``path`` as a :class:`~pathlib.Path` if its suffix is a status log's; else a
+    :class:`~sfdia.errors.ConfigError` naming ``param`` and the file types allowed."""
+    p = Path(path)
+    suf = p.suffix.lower()
+    if suf not in SUFFIXES:
+        raise ConfigError(f"unsupported file type {suf or '(none)'!r}; allowed: "
+                          f"{', '.join(SUFFIXES)}", param=param, value=p)
+    return p
 
 
 class StatusLogWriter:
@@ -52,11 +65,8 @@ class StatusLogWriter:
     exception)."""
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+        self.path = check_status_log(path)
         self.suffix = self.path.suffix.lower()
-        if self.suffix not in SUFFIXES:
-            raise ConfigError(f"--status-log {self.path}: unsupported file type "
-                              f"{self.suffix or '(none)'!r}; allowed: {', '.join(SUFFIXES)}")
         self.columns: list[tuple[str, str]] = []
         self.info: dict[str, dict[str, Any]] = {}
         self.rows = 0  # rows written so far
@@ -82,7 +92,7 @@ class StatusLogWriter:
             self.tmp = self._cm.__enter__()
         except DataError as exc:  # atomic_path: the folder cannot be made or written in
             self._cm = None
-            raise ConfigError(f"--status-log {exc}") from None
+            raise ConfigError(str(exc), param="status_log") from None
         if self.suffix == ".parquet":
             import pyarrow as pa
             import pyarrow.parquet as pq
@@ -233,4 +243,4 @@ class StatusLogWriter:
             self.abort(ev)
 
 
-__all__ = ["SUFFIXES", "StatusLogWriter"]
+__all__ = ["SUFFIXES", "StatusLogWriter", "check_status_log"]

@@ -28,6 +28,7 @@ import numpy as np
 from sfdia.errors import ConfigError, DataError, ModelError
 from sfdia.io.table import Table
 from sfdia.nets.basis import basis_kind, basis_predict_batch, basis_size
+from sfdia.rates import check_rate
 from sfdia.scheme import gkernel as GK
 from sfdia.scheme.model import Feature, FeatureSpace, feature_matrix
 from sfdia.scheme.runtime import Scheme
@@ -406,8 +407,7 @@ class GeneralisedScheme:
                                  f"residual), got shape {a.shape}")
         self.thresholds = th
         self.rate_hz = float(rate_hz or model.rate_hz)
-        if not self.rate_hz > 0:
-            raise ModelError(f"rate_hz must be > 0, got {self.rate_hz}")
+        check_rate(self.rate_hz, error=ModelError)
         cfg = model.config
         self.names = cfg.names
         self.monitored = cfg.names

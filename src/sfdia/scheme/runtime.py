@@ -19,6 +19,7 @@ import numpy as np
 from sfdia.errors import DataError, ModelError
 from sfdia.io.table import Table
 from sfdia.nets.emran import inverse_widths
+from sfdia.rates import check_rate
 from sfdia.scheme import kernel as KN
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
@@ -74,8 +75,7 @@ class Scheme:
                 raise ModelError(f"thresholds {label}: expected {k_mon} positive values (one per "
                                  f"monitored sensor {', '.join(model.monitored)}), got {a.tolist()}")
         self.rate_hz = float(rate_hz or model.rate_hz)
-        if not self.rate_hz > 0:
-            raise ModelError(f"rate_hz must be > 0, got {self.rate_hz}")
+        check_rate(self.rate_hz, error=ModelError)
         cfg = model.config
         self.names = cfg.names
         self.monitored = cfg.monitored
