@@ -45,3 +45,11 @@ def small_hdde9_model():
     from realtime.run_support import trained_model  # tests/ is on sys.path (this file's folder)
 
     return trained_model()
+
+
+@pytest.fixture(scope="session")
+def messages():
+    """A small synthetic J1939 bus recording with known values (``tests/j1939/synth.py``)."""
+    from j1939.synth import synthetic_messages
+
+    return synthetic_messages()

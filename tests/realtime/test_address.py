@@ -255,7 +255,7 @@ def _core(name: J1939Name):
 
 
 def _synthetic(duration_s: float):
-    from .synth import synthetic_messages
+    from j1939.synth import synthetic_messages
 
     return [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in
             synthetic_messages(duration_s)]

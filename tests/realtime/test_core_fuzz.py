@@ -9,6 +9,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from j1939.synth import TRUTH, synthetic_messages
 from sfdia.j1939.address import (
     PGN_ACKNOWLEDGMENT,
     PGN_ADDRESS_CLAIMED,
@@ -19,7 +20,6 @@ from sfdia.j1939.address import (
 from sfdia.j1939.ids import PGN_DM1, PGN_TP_CM, PGN_TP_DT, is_pdu1, pack_id
 
 from .run_support import SA
-from .synth import TRUTH, synthetic_messages
 
 # a NAME that wins every contest (the address stays, so requests to it are exercised) and one
 # that loses half of them to random claims (the address moves)

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import copy
 
+from j1939.synth import synthetic_messages
 from sfdia.electrical import NtcDivider
 from sfdia.realtime.monitor import ValidationCore
 from sfdia.scheme import Scheme
 from sfdia.signals import config_from_dict
 
 from .run_support import trained_model
-from .synth import synthetic_messages
 
 FRAMES = [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in synthetic_messages(3.0)]
 

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from j1939.synth import synthetic_messages
 from sfdia.io.formats import read_table, write_table
 from sfdia.realtime.monitor import CoreOptions, StatusRecorder, ValidationCore
 from sfdia.realtime.statuslog import StatusLogWriter
 from sfdia.scheme import Scheme
 
 from .run_support import run_monitor, trained_model
-from .synth import synthetic_messages
 
 NOTES = ["a note"]
 

@@ -12,6 +12,7 @@ import can
 import numpy as np
 import pytest
 
+from j1939.synth import T0, synthetic_messages
 from sfdia.errors import ConfigError
 from sfdia.j1939.channels import SensorMap
 from sfdia.j1939.codec import Reason, default_codec
@@ -23,8 +24,6 @@ from sfdia.realtime.bus import open_bus, send_frames, socketcan_available
 from sfdia.realtime.encoder import ValidatedEncoder
 from sfdia.realtime.sampler import HoldSampler
 from sfdia.realtime.stats import LatencyStats
-
-from .synth import T0, synthetic_messages
 
 SFDIA_SA = 0x80
 

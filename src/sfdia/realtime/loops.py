@@ -24,6 +24,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from sfdia.j1939.address import is_network_management
@@ -156,8 +157,8 @@ def monitor_loop(driver: CoreDriver, port: BusPort, clock: BusClock, traffic: Tr
                  nothing_to_hear: Callable[[], bool]) -> None:
     now = driver.now
     """Monitor mode, one thread: every frame into the core, its frames out on the same bus.
-    ``nothing_to_hear()``: True when the run must end before any frame (see
-    :meth:`~sfdia.realtime.run.Runner`)."""
+    ``nothing_to_hear()``: True when the run must end before any frame (``duration_s`` of wall
+    time on a dead bus, a virtual bus alone on its channel)."""
     while not stop.is_set():
         msg = port.recv(recv_timeout_s)
         w = now()
@@ -176,24 +177,35 @@ def monitor_loop(driver: CoreDriver, port: BusPort, clock: BusClock, traffic: Tr
     stop.set()
 
 
+@dataclass(frozen=True)
+class GatewayTiming:
+    """The gateway's waits and limits (the ``RunOptions`` of the same names)."""
+
+    recv_timeout_s: float
+    forward_deadline_s: float
+    loop_window_s: float  # a forwarded frame seen again within this long came back
+    loop_limit: int  # more of those in a second (and over half the frames): one bus, stop
+
+
 class GatewayLoop:
     """Gateway mode: the three threads :meth:`forward_in`, :meth:`forward_back` and
     :meth:`scheme` (see :mod:`sfdia.realtime.run`). ``sensor`` / ``ems``: the ports of the two
-    sides; ``send_own``: sfdia's own frames (claims to both sides, the rest to the EMS side)."""
+    sides; the driver's ``send`` puts sfdia's own frames out (claims to both sides, the rest to
+    the EMS side). ``nothing_to_hear()``: True when the run must end before any frame;
+    ``looped(n, m)``: called when ``n`` of the ``m`` frames of the last second came back."""
 
     def __init__(self, driver: CoreDriver, rewriter: GatewayRewriter, sensor: BusPort,
-                 ems: BusPort, clock: BusClock, traffic: Traffic, stop: threading.Event, *,
-                 recv_timeout_s: float, forward_deadline_s: float, loop_window_s: float,
-                 loop_limit: int, nothing_to_hear: Callable[[], bool],
+                 ems: BusPort, clock: BusClock, traffic: Traffic, stop: threading.Event,
+                 timing: GatewayTiming, *, nothing_to_hear: Callable[[], bool],
                  looped: Callable[[int, int], None]) -> None:
         self.driver, self.rewriter = driver, rewriter
         self.sensor, self.ems = sensor, ems
         self.clock, self.traffic, self.stop = clock, traffic, stop
-        self.recv_timeout_s = recv_timeout_s
-        self.loop_window_s, self.loop_limit = loop_window_s, loop_limit
+        self.recv_timeout_s = timing.recv_timeout_s
+        self.loop_window_s, self.loop_limit = timing.loop_window_s, timing.loop_limit
         self.nothing_to_hear, self.looped = nothing_to_hear, looped
-        self.forward_latency = LatencyStats(deadline_s=forward_deadline_s)
-        self.forward_validated = LatencyStats(deadline_s=forward_deadline_s)
+        self.forward_latency = LatencyStats(deadline_s=timing.forward_deadline_s)
+        self.forward_validated = LatencyStats(deadline_s=timing.forward_deadline_s)
         # forward_in -> scheme: frames (the scheme's copy) and EMS-side claims (forward_back)
         self.inbox: collections.deque = collections.deque()
         self.nm_inbox: collections.deque = collections.deque()
@@ -348,4 +360,4 @@ class GatewayLoop:
                 break
 
 
-__all__ = ["BusClock", "CoreDriver", "GatewayLoop", "monitor_loop"]
+__all__ = ["BusClock", "CoreDriver", "GatewayLoop", "GatewayTiming", "monitor_loop"]

@@ -63,7 +63,7 @@ from sfdia.j1939.address import J1939Name, default_identity, is_network_manageme
 from sfdia.provenance import jsonable
 from sfdia.realtime.gateway import GatewayRewriter
 from sfdia.realtime.liverun import LiveRun
-from sfdia.realtime.loops import BusClock, CoreDriver, GatewayLoop, monitor_loop
+from sfdia.realtime.loops import BusClock, CoreDriver, GatewayLoop, GatewayTiming, monitor_loop
 from sfdia.realtime.monitor import DEFAULT_SA, CoreOptions, Frame, ValidationCore
 from sfdia.realtime.port import BusPort, Traffic
 from sfdia.realtime.statuslog import SUFFIXES as STATUS_SUFFIXES
@@ -252,12 +252,12 @@ class Runner(LiveRun):
                          if self.out_bus is not None else None)
         self.bus_clock = BusClock(options.duration_s, options.idle_advance_s)
         self.driver = CoreDriver(self.core, self._send_own, self.problems.append, self.clock)
+        timing = GatewayTiming(options.recv_timeout_s, options.forward_deadline_s,
+                               options.loop_window_s, options.loop_limit)
         self.gateway = (GatewayLoop(
             self.driver, self.rewriter, self.port, self.out_port, self.bus_clock, self.traffic,
-            self.stop_event, recv_timeout_s=options.recv_timeout_s,
-            forward_deadline_s=options.forward_deadline_s, loop_window_s=options.loop_window_s,
-            loop_limit=options.loop_limit, nothing_to_hear=self._nothing_to_hear,
-            looped=self._looped) if options.gateway else None)
+            self.stop_event, timing, nothing_to_hear=self._nothing_to_hear, looped=self._looped)
+            if options.gateway else None)
         self._wall1: float | None = None
         self._summary: RunSummary | None = None
 

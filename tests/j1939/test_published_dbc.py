@@ -9,6 +9,7 @@ from dataclasses import fields
 import cantools
 import pytest
 
+from realtime.run_support import BP_H, SA, run_monitor
 from sfdia.cli import main
 from sfdia.j1939.address import PGN_ADDRESS_CLAIMED, J1939Name
 from sfdia.j1939.codec import Reason, default_codec
@@ -16,8 +17,6 @@ from sfdia.j1939.dm1 import DM1
 from sfdia.j1939.ids import PGN_DM1, pgn_of
 from sfdia.j1939.published import published_dbc
 from sfdia.signals import load_config
-
-from .run_support import BP_H, SA, run_monitor
 
 
 @pytest.fixture(scope="module")

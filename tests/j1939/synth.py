@@ -1,4 +1,4 @@
-"""A small synthetic J1939 bus recording with known values, for the real-time tests."""
+"""A small synthetic J1939 bus recording with known values, for the protocol and real-time tests."""
 
 from __future__ import annotations
 
