@@ -340,7 +340,7 @@ class GatewayLoop:
                     driver.send(out)
                 driver.count(core.steps - n0, w)
             if not failed:
-                nt = core.clock.next_time()
+                nt = core.next_due()
                 self.next_due = nt if nt is not None else -math.inf
                 t = self.clock.idle_time(now())
                 if t is not None:
@@ -351,11 +351,11 @@ class GatewayLoop:
                         out = []
                     rw.snapshot = core.snapshot
                     driver.send(out)
-            if core.claimer is not None:
-                if core.claimer.lost and rw.suspended is None:
-                    rw.suspended = "no J1939 address (cannot claim)"
-                elif not core.claimer.lost and rw.suspended is not None:
-                    rw.suspended = None  # an address again (commanded): rewriting resumes
+            lost = core.address_lost
+            if lost and rw.suspended is None:
+                rw.suspended = "no J1939 address (cannot claim)"
+            elif not lost and rw.suspended is not None:
+                rw.suspended = None  # an address again (commanded): rewriting resumes
             if stopping and not box:
                 break
 

@@ -219,6 +219,15 @@ class ValidationCore:
         """True when sfdia may send its own frames at bus time ``t``."""
         return self.claimer is None or self.claimer.may_send(t)
 
+    @property
+    def address_lost(self) -> bool:
+        """True while sfdia claims and has no address (lost, and no other could be claimed)."""
+        return self.claimer is not None and self.claimer.lost
+
+    def next_due(self) -> float | None:
+        """Bus time of the next sample instant (None before the first frame)."""
+        return self.clock.next_time()
+
     def _claim_feed(self, t: float, can_id: int, data: bytes,
                     pgn: int | None = None) -> list[Frame]:
         """Network management: the claimer's answers (and its delayed ones due by ``t``), and
