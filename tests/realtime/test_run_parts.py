@@ -1,6 +1,6 @@
 """The parts ``sfdia run`` is built of: the counted send and the receive that rides out errors
 (:mod:`sfdia.realtime.port`), the bus clock, the core's own summary, and a run that leaves its
-caller's options alone."""
+caller's options alone. No timing is asserted: the concurrency tests count."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from sfdia.j1939.codec import default_codec
 from sfdia.j1939.ids import PGN_IC1
 from sfdia.realtime.loops import BusClock
 from sfdia.realtime.monitor import CoreOptions, ValidationCore
-from sfdia.realtime.port import BusPort, FailureStreak, Traffic
+from sfdia.realtime.port import BusPort, FailureStreak, last_errors, traffic
 from sfdia.realtime.run import Runner, RunOptions
 from sfdia.scheme import Scheme
 
@@ -66,29 +66,34 @@ def _hammer(port: BusPort, threads: int, per_thread: int, counter: str) -> None:
         th.join()
 
 
+def _port(bus, side: str = "EMS", limit_s: float = 2.0) -> BusPort:
+    return BusPort(bus, side, send_timeout_s=0.005, recv_error_limit_s=limit_s)
+
+
 def test_sends_from_many_threads_never_overlap_and_every_one_is_counted():
-    bus, traffic = RacyBus(fail_every=7), Traffic()
-    port = BusPort(bus, "EMS", traffic, send_timeout_s=0.005, recv_error_limit_s=2.0)
+    bus = RacyBus(fail_every=7)
+    port = _port(bus)
     _hammer(port, threads=6, per_thread=700, counter="frames_out")
     total = 6 * 700
     assert bus.overlaps == 0 and bus.calls == total
-    assert traffic["dropped"] == total // 7  # every 7th send raised: 600
-    assert traffic["frames_out"] == bus.sent == total - total // 7
-    assert traffic.last_errors()[0].startswith("queue full at send")
-    assert len(traffic.send_errors) == 20  # the last few kept, not all 600
+    # every 7th send raised: 600 dropped, the rest sent and counted
+    assert port.counts() == {"frames_out": total - total // 7, "dropped": total // 7}
+    assert bus.sent == total - total // 7
+    assert last_errors([port])[0].startswith("queue full at send")
+    assert len(port.send_errors()) == 20  # the last few kept, not all 600
 
 
-def test_two_ports_share_one_traffic_and_count_under_their_own_names():
-    traffic = Traffic()
-    a = BusPort(RacyBus(), "sensor", traffic, send_timeout_s=0.005, recv_error_limit_s=2.0)
-    b = BusPort(RacyBus(), "EMS", traffic, send_timeout_s=0.005, recv_error_limit_s=2.0)
+def test_a_runs_traffic_sums_its_ports_under_their_names():
+    a, b = _port(RacyBus(fail_every=100), "sensor"), _port(RacyBus(), "EMS")
     ths = [threading.Thread(target=_hammer, args=(a, 3, 400, "frames_back")),
            threading.Thread(target=_hammer, args=(b, 3, 400, "frames_out"))]
     for th in ths:
         th.start()
     for th in ths:
         th.join()
-    assert traffic.as_dict() == {"frames_back": 1200, "frames_out": 1200}
+    a.send(can.Message(arbitration_id=1), "frames_out")  # a claim to the sensor side
+    assert traffic(a, (a, None, b)) == {"frames_in": 0, "frames_out": 1201, "frames_back": 1188,
+                                        "dropped": 12, "receive_errors": 0}
 
 
 def test_send_frames_stamps_the_core_frames_with_their_bus_time():
@@ -98,10 +103,10 @@ def test_send_frames_stamps_the_core_frames_with_their_bus_time():
         def send(self, msg, timeout=None):
             got.append((msg.timestamp, msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
 
-    port = BusPort(Keep(), "bus", Traffic(), send_timeout_s=0.005, recv_error_limit_s=2.0)
+    port = _port(Keep(), "bus")
     assert port.send_frames([(12.5, 0x18FECA80, b"\x01\x02"), (12.6, 0x0CF00400, b"")]) == 2
     assert got == [(12.5, 0x18FECA80, b"\x01\x02", True), (12.6, 0x0CF00400, b"", True)]
-    assert port.traffic["frames_out"] == 2
+    assert port.counts() == {"frames_out": 2, "dropped": 0}
 
 
 class FailingRecv:
@@ -119,18 +124,17 @@ class FailingRecv:
 
 def test_receive_errors_read_as_no_frame_until_they_last_too_long():
     msg = can.Message(arbitration_id=1)
-    traffic = Traffic()
-    port = BusPort(FailingRecv(3, msg), "sensor", traffic, send_timeout_s=0.005,
-                   recv_error_limit_s=3600.0)
+    port = _port(FailingRecv(3, msg), "sensor", limit_s=3600.0)
     assert [port.recv(0.0) for _ in range(3)] == [None, None, None]
     assert port.recv(0.0) is msg  # a frame ends the streak
-    assert traffic["receive_errors"] == 3
-    assert traffic.last_errors()[1] == "sensor: CanError: overflow 3"
+    assert (port.recv_errors, port.received) == (3, 1)
+    assert last_errors([port])[1] == "sensor: CanError: overflow 3"
     # a limit of 0 s: the first failure of a new streak is already too long
-    stop = BusPort(FailingRecv(10**9, msg), "EMS", traffic, send_timeout_s=0.005,
-                   recv_error_limit_s=0.0)
-    with pytest.raises(can.CanError, match=r"receive on the EMS side failing for .*4 errors"):
+    stop = _port(FailingRecv(10**9, msg), "EMS", limit_s=0.0)
+    with pytest.raises(can.CanError, match=r"receive on the EMS side failing for .*1 errors"):
         stop.recv(0.0)
+    assert traffic(port, (port, stop))["receive_errors"] == 4
+    assert last_errors([port, stop])[1] == "EMS: CanError: overflow 1"  # the latest of both
 
 
 def test_failure_streak_counts_from_its_first_failure():

@@ -9,12 +9,11 @@ The pieces they share:
 * :class:`CoreDriver`: the validation core as one thread drives it: frames in, the core's own
   frames out (through the run's send), the sample latency of every step counted (receiving the
   frame that made a sample due → its frames sent), a raise reported once (``scheme_error``);
-* the ports (:class:`~sfdia.realtime.port.BusPort`): every send counted under a lock, every
-  receive error ridden out.
+* the ports (:class:`~sfdia.realtime.port.BusPort`): every send counted under the port's lock,
+  every receive counted by the receiving thread, receive errors ridden out.
 
-State is owned by one thread each (named where it is kept) or is a counter of the run's
-:class:`~sfdia.realtime.port.Traffic` (bumped under its lock); the summary and the live view
-read it from another thread.
+State is owned by one thread each (named where it is kept) or bumped under a lock (a port's send
+counters); the summary and the live view read it from another thread.
 """
 
 from __future__ import annotations
@@ -33,7 +32,7 @@ from sfdia.realtime.stats import LatencyStats
 if TYPE_CHECKING:
     from sfdia.realtime.gateway import GatewayRewriter
     from sfdia.realtime.monitor import Frame, ValidationCore
-    from sfdia.realtime.port import BusPort, Traffic
+    from sfdia.realtime.port import BusPort
 
 #: sample latencies are added to their histogram in batches of this many (cheaper per sample)
 LATENCY_BATCH = 64
@@ -152,8 +151,7 @@ class CoreDriver:
         self.core.flush_stats()
 
 
-def monitor_loop(driver: CoreDriver, port: BusPort, clock: BusClock, traffic: Traffic,
-                 stop: threading.Event, recv_timeout_s: float,
+def monitor_loop(driver: CoreDriver, port: BusPort, clock: BusClock, stop: threading.Event, recv_timeout_s: float,
                  nothing_to_hear: Callable[[], bool]) -> None:
     now = driver.now
     """Monitor mode, one thread: every frame into the core, its frames out on the same bus.
@@ -170,7 +168,6 @@ def monitor_loop(driver: CoreDriver, port: BusPort, clock: BusClock, traffic: Tr
                 if not driver.advance(t, w) or clock.idle_end(t):
                     break
             continue
-        traffic.add("frames_in")
         clock.heard(float(msg.timestamp), w)
         if not driver.feed(msg, w) or clock.reached_end():
             break
@@ -195,12 +192,12 @@ class GatewayLoop:
     ``looped(n, m)``: called when ``n`` of the ``m`` frames of the last second came back."""
 
     def __init__(self, driver: CoreDriver, rewriter: GatewayRewriter, sensor: BusPort,
-                 ems: BusPort, clock: BusClock, traffic: Traffic, stop: threading.Event,
+                 ems: BusPort, clock: BusClock, stop: threading.Event,
                  timing: GatewayTiming, *, nothing_to_hear: Callable[[], bool],
                  looped: Callable[[int, int], None]) -> None:
         self.driver, self.rewriter = driver, rewriter
         self.sensor, self.ems = sensor, ems
-        self.clock, self.traffic, self.stop = clock, traffic, stop
+        self.clock, self.stop = clock, stop
         self.recv_timeout_s = timing.recv_timeout_s
         self.loop_window_s, self.loop_limit = timing.loop_window_s, timing.loop_limit
         self.nothing_to_hear, self.looped = nothing_to_hear, looped
@@ -221,13 +218,12 @@ class GatewayLoop:
         module docstring of :mod:`sfdia.realtime.run`)."""
         import can
 
-        rw, src, traffic, fwd = self.rewriter, self.sensor, self.traffic, self._forwarded
+        rw, src, fwd = self.rewriter, self.sensor, self._forwarded
         now = self.driver.now
         buf_all: list[float] = []
         buf_val: list[float] = []
         window = self.loop_window_s
         loop_t0, loop_n0, loop_in0 = now(), 0, 0
-        frames_in = 0  # this thread's count, for the loop check
         while not self.stop.is_set():
             msg = src.recv(self.recv_timeout_s)
             if msg is None:
@@ -236,8 +232,7 @@ class GatewayLoop:
                     self.stop.set()
                 continue
             w = now()
-            traffic.add("frames_in")
-            frames_in += 1
+            frames_in = src.received  # counted by src.recv, in this thread
             t = float(msg.timestamp)
             key = (msg.arbitration_id, bytes(msg.data))
             sent = fwd.get(key)

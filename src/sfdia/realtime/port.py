@@ -1,9 +1,10 @@
 """One bus of a live run as its loops use it: a counted send, a receive that rides out errors.
 
-:class:`Traffic` holds a run's frame counters and the last error texts. It is thread-safe: every
-bump is made under its lock (in gateway mode frames are sent from two threads, the forwarder and
-the scheme thread, and received on two). :class:`BusPort` wraps one bus for the loops of
-:mod:`sfdia.realtime.loops`:
+:class:`BusPort` wraps one bus for the loops of :mod:`sfdia.realtime.loops`; its counters are
+thread-safe: a send's are bumped under the port's lock (in gateway mode the EMS side is sent to
+from two threads, the forwarder and the scheme thread), a receive's are owned by the one thread
+that receives on the port. :func:`traffic` and :func:`last_errors` sum a run's ports for its
+summary.
 
 * :meth:`BusPort.send` sends one message under the port's lock (sends on one bus from several
   threads never interleave) and counts it, as sent under a name (``frames_out``, ``frames_back``)
@@ -31,48 +32,6 @@ SEND_ERRORS_KEPT = 20
 RECV_ERRORS_KEPT = 5
 
 
-class Traffic:
-    """The frame counters of a run (``frames_in``, ``frames_out``, ``dropped``, …) and its last
-    send and receive errors, safe to bump from any thread."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._n: dict[str, int] = {}
-        self.send_errors: collections.deque[str] = collections.deque(maxlen=SEND_ERRORS_KEPT)
-        self.recv_errors: collections.deque[str] = collections.deque(maxlen=RECV_ERRORS_KEPT)
-
-    def add(self, name: str, n: int = 1) -> None:
-        with self._lock:
-            self._n[name] = self._n.get(name, 0) + n
-
-    def dropped(self, error: str) -> None:
-        """A frame that could not be sent, and why."""
-        with self._lock:
-            self._n["dropped"] = self._n.get("dropped", 0) + 1
-            self.send_errors.append(error)
-
-    def recv_failed(self, error: str) -> int:
-        """A failed receive, and why; returns the run's receive errors so far."""
-        with self._lock:
-            n = self._n["receive_errors"] = self._n.get("receive_errors", 0) + 1
-            self.recv_errors.append(error)
-            return n
-
-    def __getitem__(self, name: str) -> int:
-        with self._lock:
-            return self._n.get(name, 0)
-
-    def as_dict(self) -> dict[str, int]:
-        with self._lock:
-            return dict(self._n)
-
-    def last_errors(self) -> tuple[str | None, str | None]:
-        """The latest (send error, receive error), None where there was none."""
-        with self._lock:
-            return (self.send_errors[-1] if self.send_errors else None,
-                    self.recv_errors[-1] if self.recv_errors else None)
-
-
 class FailureStreak:
     """How long an operation has kept failing with no success in between: :meth:`failed`
     returns the seconds since the first failure of the streak, :meth:`ok` ends the streak.
@@ -98,31 +57,43 @@ class FailureStreak:
 class BusPort:
     """One bus (``side``: a name for the messages, e.g. ``"sensor"``) with counted sends and a
     receive that rides out errors (see the module docstring). ``stop``: the run's stop event (a
-    failing receive pauses on it)."""
+    failing receive pauses on it).
 
-    def __init__(self, bus, side: str, traffic: Traffic, *, send_timeout_s: float,
-                 recv_error_limit_s: float, stop: threading.Event | None = None) -> None:
+    Counters: the sends' (:meth:`counts`) are bumped under the port's lock, the one every send
+    holds anyway; the receives' (:attr:`received`, :attr:`recv_errors`) are owned by the one
+    thread that receives on the port. Other threads only read them."""
+
+    def __init__(self, bus, side: str, *, send_timeout_s: float, recv_error_limit_s: float,
+                 stop: threading.Event | None = None) -> None:
         import can
 
         self.bus = bus
         self.side = side
-        self.traffic = traffic
         self.send_timeout_s = send_timeout_s
         self.stop = stop or threading.Event()
         self._lock = threading.Lock()
+        self._sent: dict[str, int] = {}  # under _lock
+        self._dropped = 0  # under _lock
+        self._send_errors: collections.deque[tuple[float, str]] = collections.deque(
+            maxlen=SEND_ERRORS_KEPT)  # under _lock: (perf_counter, text)
+        self.received = 0  # owned by the receiving thread
+        self.recv_errors = 0  # owned by the receiving thread
+        self.recv_error_texts: collections.deque[tuple[float, str]] = collections.deque(
+            maxlen=RECV_ERRORS_KEPT)  # owned by the receiving thread
         self._streak = FailureStreak(recv_error_limit_s)
         self._can_error = can.CanError
         self._message = can.Message
 
     def send(self, msg, counter: str = "frames_out") -> bool:
         """Send ``msg``; counted under ``counter`` when sent, as dropped when not."""
-        try:
-            with self._lock:
+        with self._lock:
+            try:
                 self.bus.send(msg, timeout=self.send_timeout_s)
-        except self._can_error as exc:
-            self.traffic.dropped(str(exc))
-            return False
-        self.traffic.add(counter)
+            except self._can_error as exc:
+                self._dropped += 1
+                self._send_errors.append((time.perf_counter(), str(exc)))
+                return False
+            self._sent[counter] = self._sent.get(counter, 0) + 1
         return True
 
     def send_frames(self, frames: Iterable[Frame], counter: str = "frames_out") -> int:
@@ -133,21 +104,59 @@ class BusPort:
                                          data=data), counter)
         return n
 
+    def counts(self) -> dict[str, int]:
+        """Frames sent, per counter name, and ``dropped``."""
+        with self._lock:
+            return {**self._sent, "dropped": self._dropped}
+
+    def send_errors(self) -> list[tuple[float, str]]:
+        """The last send errors kept, (perf_counter, text), oldest first."""
+        with self._lock:
+            return list(self._send_errors)
+
     def recv(self, timeout: float):
         """``bus.recv``, riding out receive errors (see the module docstring)."""
         try:
             msg = self.bus.recv(timeout=timeout)
         except (self._can_error, OSError) as exc:
             now = time.perf_counter()
-            n = self.traffic.recv_failed(f"{self.side}: {type(exc).__name__}: {exc}")
+            self.recv_errors += 1
+            self.recv_error_texts.append((now, f"{self.side}: {type(exc).__name__}: {exc}"))
             since = self._streak.failed(now)
             if since >= self._streak.limit_s:
                 raise self._can_error(f"receive on the {self.side} side failing for "
-                                      f"{since:.1f} s ({n} errors; last: {exc})") from exc
+                                      f"{since:.1f} s ({self.recv_errors} errors; last: "
+                                      f"{exc})") from exc
             self.stop.wait(min(timeout, 0.01))
             return None
         self._streak.ok()
+        if msg is not None:
+            self.received += 1
         return msg
 
 
-__all__ = ["BusPort", "FailureStreak", "Traffic"]
+def traffic(inbound: BusPort, ports: Iterable[BusPort | None]) -> dict[str, int]:
+    """A run's frame counters: ``frames_in`` (received on ``inbound``), the sends of every port
+    summed per name, ``dropped`` and ``receive_errors``."""
+    out: dict[str, int] = {"frames_in": inbound.received, "frames_out": 0, "dropped": 0,
+                           "receive_errors": 0}
+    for p in ports:
+        if p is None:
+            continue
+        for k, v in p.counts().items():
+            out[k] = out.get(k, 0) + v
+        out["receive_errors"] += p.recv_errors
+    return out
+
+
+def last_errors(ports: Iterable[BusPort | None]) -> tuple[str | None, str | None]:
+    """The latest (send error, receive error) over ``ports``, None where there was none."""
+    sends, recvs = [], []
+    for p in ports:
+        if p is not None:
+            sends += p.send_errors()
+            recvs += list(p.recv_error_texts)
+    return (max(sends)[1] if sends else None, max(recvs)[1] if recvs else None)
+
+
+__all__ = ["BusPort", "FailureStreak", "last_errors", "traffic"]

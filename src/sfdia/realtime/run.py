@@ -65,7 +65,7 @@ from sfdia.realtime.gateway import GatewayRewriter
 from sfdia.realtime.liverun import LiveRun
 from sfdia.realtime.loops import BusClock, CoreDriver, GatewayLoop, GatewayTiming, monitor_loop
 from sfdia.realtime.monitor import DEFAULT_SA, CoreOptions, Frame, ValidationCore
-from sfdia.realtime.port import BusPort, Traffic
+from sfdia.realtime.port import BusPort, last_errors, traffic
 from sfdia.realtime.statuslog import SUFFIXES as STATUS_SUFFIXES
 from sfdia.realtime.statuslog import StatusLogWriter, check_status_log
 from sfdia.scheme import Scheme
@@ -243,19 +243,17 @@ class Runner(LiveRun):
                             options.bitrate)
             self._own.append(out_bus)
         self.out_bus = _filtered(out_bus) if out_bus is not None else None
-        self.traffic = Traffic()
         port = {"send_timeout_s": options.send_timeout_s,
                 "recv_error_limit_s": options.recv_error_limit_s, "stop": self.stop_event}
-        self.port = BusPort(self.bus, "sensor" if options.gateway else "bus", self.traffic,
-                            **port)
-        self.out_port = (BusPort(self.out_bus, "EMS", self.traffic, **port)
+        self.port = BusPort(self.bus, "sensor" if options.gateway else "bus", **port)
+        self.out_port = (BusPort(self.out_bus, "EMS", **port)
                          if self.out_bus is not None else None)
         self.bus_clock = BusClock(options.duration_s, options.idle_advance_s)
         self.driver = CoreDriver(self.core, self._send_own, self.problems.append, self.clock)
         timing = GatewayTiming(options.recv_timeout_s, options.forward_deadline_s,
                                options.loop_window_s, options.loop_limit)
         self.gateway = (GatewayLoop(
-            self.driver, self.rewriter, self.port, self.out_port, self.bus_clock, self.traffic,
+            self.driver, self.rewriter, self.port, self.out_port, self.bus_clock,
             self.stop_event, timing, nothing_to_hear=self._nothing_to_hear, looped=self._looped)
             if options.gateway else None)
         self._wall1: float | None = None
@@ -264,7 +262,7 @@ class Runner(LiveRun):
     # --- what the loops and the live view read ---------------------------------------------------
     @property
     def frames_in(self) -> int:
-        return self.traffic["frames_in"]
+        return self.port.received
 
     @property
     def scheme_error(self) -> str | None:
@@ -294,7 +292,7 @@ class Runner(LiveRun):
         self._start_threads(targets)
 
     def _monitor(self) -> None:
-        monitor_loop(self.driver, self.port, self.bus_clock, self.traffic, self.stop_event,
+        monitor_loop(self.driver, self.port, self.bus_clock, self.stop_event,
                      self.opt.recv_timeout_s, self._nothing_to_hear)
 
     def stop(self) -> None:
@@ -385,7 +383,7 @@ class Runner(LiveRun):
         gw, rw = self.gateway, self.rewriter
         c = self.core.summary(without_address="frames are forwarded unchanged (fail open)"
                               if gw is not None else "decoding and the status log go on")
-        n = self.traffic.as_dict()
+        n = traffic(self.port, (self.port, self.out_port))
         w0 = self.bus_clock.wall0
         wall = (self._wall1 or self.clock()) - w0 if w0 else 0.0
         counters = {
@@ -426,7 +424,7 @@ class Runner(LiveRun):
     def _problems(self, counters: dict[str, int]) -> list[str]:
         """The run's own problems (the core's follow them in the summary)."""
         out = list(self.problems)
-        send_err, recv_err = self.traffic.last_errors()
+        send_err, recv_err = last_errors((self.port, self.out_port))
         if counters["receive_errors"]:
             out.append(f"{counters['receive_errors']} receive error(s) on the bus, retried; "
                        f"last: {recv_err}")
