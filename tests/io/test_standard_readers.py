@@ -14,8 +14,8 @@ import numpy as np
 import polars as pl
 import pytest
 
+from j1939.synth import T0, synthetic_messages
 from realtime.run_support import trained_model  # tests/realtime: the small trained model
-from realtime.synth import T0, synthetic_messages
 from sfdia.cli import main
 from sfdia.io.formats import csv_sidecar_path, read_table, write_table
 from sfdia.io.table import Table
