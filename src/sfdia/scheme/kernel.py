@@ -345,11 +345,10 @@ def _protected_learning(s, t, c, nets, st, w):
     """Step 7, ``protected``: close the gate of every suspect network (``w.gate[net]`` False: its
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
     sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since."""
-    mon, lo, span = c.mon, c.lo, c.span
-    gate, ybase = w.gate, w.ybase
-    lstate, lparams = nets.lstate, nets.lparams
-    ring, rtime, gflags, fstate = st.ring, st.rtime, st.gflags, st.fstate
-    k = mon.shape[0]
+    k = c.mon.shape[0]
+    lstate, lparams, ring, rtime, gflags, fstate = (nets.lstate, nets.lparams, st.ring, st.rtime,
+                                                    st.gflags, st.fstate)
+    gate = w.gate
     nbuf = ring.shape[1]
     for net in range(2 * k):
         if not gate[net]:
@@ -363,13 +362,13 @@ def _protected_learning(s, t, c, nets, st, w):
                 _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, t_old)
     for net in range(2 * k):
         i = net % k
-        j = mon[i]
+        j = c.mon[i]
         # the target as the networks see it: the sensor mapped back through the commissioning
         # correction, scaled (NaN while invalid: never learned)
         ca, cb = ((fstate[S_GA, i], fstate[S_GB, i]) if net < k
                   else (fstate[S_AA, i], fstate[S_AB, i]))
-        ring[net, h, 0] = ybase[net]
-        ring[net, h, 1] = ((s[j] - ca) / cb - lo[j]) / span[j] if gate[net] else np.nan
+        ring[net, h, 0] = w.ybase[net]
+        ring[net, h, 1] = ((s[j] - ca) / cb - c.lo[j]) / c.span[j] if gate[net] else np.nan
     rtime[h] = t
     gflags[G_HEAD] = (h + 1) % nbuf
     if gflags[G_FILLED] < nbuf:
@@ -543,9 +542,8 @@ FLAT_FIELDS = (*Const._fields, *Nets._fields, *State._fields, *Work._fields, *Ou
 def _start(t, first, c, st):
     """Warm-up and commissioning clocks; at the end of a commissioning stretch, the correction of
     both banks' estimates (module docstring, step 5). Returns (warm, commissioning)."""
-    mon, fparams, span = c.mon, c.fparams, c.span
     fstate, gflags, gtime = st.fstate, st.gflags, st.gtime
-    k = mon.shape[0]
+    k = c.mon.shape[0]
     if first:
         gtime[0] = t
         for i in range(k):
@@ -553,19 +551,19 @@ def _start(t, first, c, st):
             fstate[S_AB, i] = 1.0
             fstate[S_CGMIN, i] = np.inf
             fstate[S_CGMAX, i] = -np.inf
-    warm = t - gtime[0] >= fparams[F_WARMUP]
+    warm = t - gtime[0] >= c.fparams[F_WARMUP]
     # commissioning: decisions and learning wait, the re-calibration sums run (module docstring)
-    commissioning = warm and t - gtime[0] < fparams[F_WARMUP] + fparams[F_COMMISSION]
-    if (fparams[F_COMMISSION] > 0.0 and warm and not commissioning
+    commissioning = warm and t - gtime[0] < c.fparams[F_WARMUP] + c.fparams[F_COMMISSION]
+    if (c.fparams[F_COMMISSION] > 0.0 and warm and not commissioning
             and gflags[G_COMMISSIONED] == 0):
         gflags[G_COMMISSIONED] = 1
         for i in range(k):
-            j = mon[i]
+            j = c.mon[i]
             f = fstate[:, i]
             fstate[S_GA, i], fstate[S_GB, i] = fit_affine(f[S_CN], f[S_CG], f[S_CGG], f[S_CGS],
-                                                           f[S_CS], span[j])
+                                                           f[S_CS], c.span[j])
             fstate[S_AA, i], fstate[S_AB, i] = fit_affine(f[S_CN], f[S_CA], f[S_CAA], f[S_CAS],
-                                                           f[S_CS], span[j])
+                                                           f[S_CS], c.span[j])
             fstate[S_FAST, i] = 0.0
             fstate[S_SLOW, i] = 0.0
             fstate[S_GPREV, i] = fstate[S_GA, i] + fstate[S_GB, i] * fstate[S_GPREV, i]
@@ -577,18 +575,16 @@ def _check_inputs(s, first, c, st):
     """Step 1: a value that is NaN or outside its valid range is invalid; ``held`` keeps each
     sensor's last valid value (the mid-range or the clipped value before any). Returns whether
     every input is valid."""
-    vlo, vhi = c.vlo, c.vhi
-    held = st.held
     ok = True
     for j in range(s.shape[0]):
         v = s[j]
-        if math.isnan(v) or v < vlo[j] or v > vhi[j]:
+        if math.isnan(v) or v < c.vlo[j] or v > c.vhi[j]:
             if first:
-                held[j] = (0.5 * (vlo[j] + vhi[j]) if math.isnan(v)
-                              else min(max(v, vlo[j]), vhi[j]))
+                st.held[j] = (0.5 * (c.vlo[j] + c.vhi[j]) if math.isnan(v)
+                              else min(max(v, c.vlo[j]), c.vhi[j]))
             ok = False
         else:
-            held[j] = v
+            st.held[j] = v
     return ok
 
 
@@ -596,18 +592,15 @@ def _check_inputs(s, first, c, st):
 def _forward(net, F, nets, w):
     """The output of network ``net`` on the features ``F`` (ADALINE basis + RBF), leaving its
     input, distances, activations and nearest-neuron facts in ``w`` for a learning step."""
-    x, d, phi, dmin, inear, ifars, ybase = w.x, w.d, w.phi, w.dmin, w.inear, w.ifars, w.ybase
-    in_n, in_idx, C, ISIG, W, CNT = nets.in_n, nets.in_idx, nets.C, nets.ISIG, nets.W, nets.CNT
-    plin, bkind = nets.plin, nets.bkind
-    n_in = in_n[net]
-    _net_input(F, in_idx[net], n_in, x[net, :n_in])
-    yr, im, dm, ifar = rbf_forward(x[net, :n_in], C[net, :n_in], ISIG[net],
-                                   W[net], CNT[net], d[net], phi[net])
-    dmin[net] = dm
-    inear[net] = im
-    ifars[net] = ifar
-    y = basis_forward(x[net, :n_in], plin[net], bkind[net]) + yr
-    ybase[net] = y
+    n_in = nets.in_n[net]
+    _net_input(F, nets.in_idx[net], n_in, w.x[net, :n_in])
+    yr, im, dm, ifar = rbf_forward(w.x[net, :n_in], nets.C[net, :n_in], nets.ISIG[net],
+                                   nets.W[net], nets.CNT[net], w.d[net], w.phi[net])
+    w.dmin[net] = dm
+    w.inear[net] = im
+    w.ifars[net] = ifar
+    y = basis_forward(w.x[net, :n_in], nets.plin[net], nets.bkind[net]) + yr
+    w.ybase[net] = y
     return y
 
 
@@ -617,51 +610,46 @@ def _residual_bank(s, first, c, nets, st, w, o):
     of a sensor in an episode follow its replacement, :func:`_features_follow`), the movement
     act_i of each estimate, the residuals R_i and their fast and slow filters (held while the
     sensor is invalid)."""
-    iparams, mon, extra_src, extra_a, lo = c.iparams, c.mon, c.extra_src, c.extra_a, c.lo
-    span, sparams, fparams, vlo, vhi = c.span, c.sparams, c.fparams, c.vlo, c.vhi
-    G, R, RF, RS = o.G, o.R, o.RF, o.RS
-    FS, yhat = w.FS, w.yhat
-    lstate, lparams = nets.lstate, nets.lparams
-    fstate, held, zS, istate = st.fstate, st.held, st.zS, st.istate
-    protected = iparams[I_ADAPT] == 1
-    k = mon.shape[0]
-    _features_follow(held, zS, extra_src, extra_a, first, lo, span, FS, mon,
-                     istate[S_ACTIVE], fstate[S_APREV], fstate[S_DBAR])
+    protected = c.iparams[I_ADAPT] == 1
+    k = c.mon.shape[0]
+    fstate = st.fstate
+    _features_follow(st.held, st.zS, c.extra_src, c.extra_a, first, c.lo, c.span, w.FS, c.mon,
+                     st.istate[S_ACTIVE], fstate[S_APREV], fstate[S_DBAR])
     for i in range(k):
-        g = _forward(i, FS, nets, w)
+        g = _forward(i, w.FS, nets, w)
         wd = 1.0
         if protected:
-            if sparams[P_GUARD, i] > 1.0:
-                wd = _widening(lstate[i], lparams[i], g, sparams[P_GUARD, i])
-            g += _correction(lstate[i], lparams[i], g)
+            if c.sparams[P_GUARD, i] > 1.0:
+                wd = _widening(nets.lstate[i], nets.lparams[i], g, c.sparams[P_GUARD, i])
+            g += _correction(nets.lstate[i], nets.lparams[i], g)
         fstate[S_WIDEN, i] = wd
-        yhat[i] = g
-        j = mon[i]
-        G[i] = fstate[S_GA, i] + fstate[S_GB, i] * (lo[j] + span[j] * g)
-        if fparams[F_DOMAIN] > 0.0:
+        w.yhat[i] = g
+        j = c.mon[i]
+        o.G[i] = fstate[S_GA, i] + fstate[S_GB, i] * (c.lo[j] + c.span[j] * g)
+        if c.fparams[F_DOMAIN] > 0.0:
             # with the domain check on, an estimate never leaves the sensor's valid range (an
             # RBF network extrapolating in a transient can predict 150 kPa for a 110 kPa sensor)
-            G[i] = min(max(G[i], vlo[j]), vhi[j])
+            o.G[i] = min(max(o.G[i], c.vlo[j]), c.vhi[j])
         # movement of the estimate (transient allowance): act = lp(|ΔG|), from the first sample
         if first:
             fstate[S_ACT, i] = 0.0
         else:
-            a_a = sparams[P_AACT, i]
+            a_a = c.sparams[P_AACT, i]
             fstate[S_ACT, i] = (a_a * fstate[S_ACT, i]
-                                + (1.0 - a_a) * abs(G[i] - fstate[S_GPREV, i]))
-        fstate[S_GPREV, i] = G[i]
+                                + (1.0 - a_a) * abs(o.G[i] - fstate[S_GPREV, i]))
+        fstate[S_GPREV, i] = o.G[i]
         sv = s[j]
-        if not (math.isnan(sv) or sv < vlo[j] or sv > vhi[j]):
-            R[i] = sv - G[i]
+        if not (math.isnan(sv) or sv < c.vlo[j] or sv > c.vhi[j]):
+            o.R[i] = sv - o.G[i]
             # 3. residual filters (state kept while the sensor is invalid)
-            a_f = sparams[P_AFAST, i]
-            a_s = sparams[P_ASLOW, i]
-            fstate[S_FAST, i] = a_f * fstate[S_FAST, i] + (1.0 - a_f) * R[i]
-            fstate[S_SLOW, i] = a_s * fstate[S_SLOW, i] + (1.0 - a_s) * R[i]
+            a_f = c.sparams[P_AFAST, i]
+            a_s = c.sparams[P_ASLOW, i]
+            fstate[S_FAST, i] = a_f * fstate[S_FAST, i] + (1.0 - a_f) * o.R[i]
+            fstate[S_SLOW, i] = a_s * fstate[S_SLOW, i] + (1.0 - a_s) * o.R[i]
         else:
-            R[i] = np.nan
-        RF[i] = fstate[S_FAST, i]
-        RS[i] = fstate[S_SLOW, i]
+            o.R[i] = np.nan
+        o.RF[i] = fstate[S_FAST, i]
+        o.RS[i] = fstate[S_SLOW, i]
 
 
 @njit(cache=True, inline="always")
@@ -669,21 +657,19 @@ def _stuck(i, s, t, first, valid, c, st, o):
     """The stuck-at check of monitored sensor i: how long its reading has not changed at all,
     and how far the estimate G_i moved meanwhile (a live sensor's reading moves with the
     process it measures). Returns whether the reading counts as stuck at this sample."""
-    mon, sparams = c.mon, c.sparams
-    G = o.G
     fstate = st.fstate
-    sv = s[mon[i]]
+    sv = s[c.mon[i]]
     if valid and not first and sv == fstate[S_FLATVAL, i] and not math.isnan(
             fstate[S_FLATSINCE, i]):
-        fstate[S_FLATGMIN, i] = min(fstate[S_FLATGMIN, i], G[i])
-        fstate[S_FLATGMAX, i] = max(fstate[S_FLATGMAX, i], G[i])
+        fstate[S_FLATGMIN, i] = min(fstate[S_FLATGMIN, i], o.G[i])
+        fstate[S_FLATGMAX, i] = max(fstate[S_FLATGMAX, i], o.G[i])
     else:
         fstate[S_FLATSINCE, i] = t if valid else np.nan
         fstate[S_FLATVAL, i] = sv
-        fstate[S_FLATGMIN, i] = G[i]
-        fstate[S_FLATGMAX, i] = G[i]
-    return (valid and t - fstate[S_FLATSINCE, i] >= sparams[P_STUCK_S, i] - 1e-9
-            and fstate[S_FLATGMAX, i] - fstate[S_FLATGMIN, i] >= sparams[P_STUCK_MOVE, i])
+        fstate[S_FLATGMIN, i] = o.G[i]
+        fstate[S_FLATGMAX, i] = o.G[i]
+    return (valid and t - fstate[S_FLATSINCE, i] >= c.sparams[P_STUCK_S, i] - 1e-9
+            and fstate[S_FLATGMAX, i] - fstate[S_FLATGMIN, i] >= c.sparams[P_STUCK_MOVE, i])
 
 
 @njit(cache=True, inline="always")
@@ -691,32 +677,28 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
     """Steps 4–5 for every monitored sensor: learning enable, the threshold in force, the
     training-domain check, the stuck-at check and the episode logic (AE, latches, hand-back).
     Returns whether any residual-bank input is outside the training domain."""
-    iparams, fparams, sparams, mon, vlo, vhi = c.iparams, c.fparams, c.sparams, c.mon, c.vlo, c.vhi
-    Tf, sedge, sT, Tr = c.Tf, c.sedge, c.sT, c.Tr
-    LE, RF, TS, RS, AE, HB, LAT = o.LE, o.RF, o.TS, o.RS, o.AE, o.HB, o.LAT
-    FS = w.FS
-    in_n, in_idx = nets.in_n, nets.in_idx
-    fstate, istate, gflags = st.fstate, st.istate, st.gflags
+    fstate, istate = st.fstate, st.istate
+    iparams, fparams, sparams = c.iparams, c.fparams, c.sparams
     m = s.shape[0]
     outside = False
-    for i in range(mon.shape[0]):
-        j = mon[i]
+    for i in range(c.mon.shape[0]):
+        j = c.mon[i]
         sv = s[j]
-        valid = not (math.isnan(sv) or sv < vlo[j] or sv > vhi[j])
+        valid = not (math.isnan(sv) or sv < c.vlo[j] or sv > c.vhi[j])
         wd = fstate[S_WIDEN, i]
         stuck = _stuck(i, s, t, first, valid, c, st, o)
         # 4. learning enable
-        LE[i] = valid and abs(RF[i]) <= Tf[i] * wd
+        o.LE[i] = valid and abs(o.RF[i]) <= c.Tf[i] * wd
         # 5. episode logic
         b = 0  # threshold schedule: the bin of act (no edges: the constant T_slow)
-        while b < sedge.shape[1] and fstate[S_ACT, i] >= sedge[i, b]:
+        while b < c.sedge.shape[1] and fstate[S_ACT, i] >= c.sedge[i, b]:
             b += 1
-        ts_i = sT[i, b]
+        ts_i = c.sT[i, b]
         if sparams[P_ACTGAIN, i] > 0.0:
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
         ts_i *= wd
-        TS[i] = ts_i
-        hi = warm and not commissioning and abs(RS[i]) > ts_i
+        o.TS[i] = ts_i
+        hi = warm and not commissioning and abs(o.RS[i]) > ts_i
         # training-domain check: a trusted input outside its (scaled) training range by more
         # than the margin means the residual bank extrapolates; decide nothing new then, and
         # (hand-back) pass the sensor itself on: outside the domain the models were never shown,
@@ -724,9 +706,9 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
         # oil temperature together) as a failed sensor, and protection must see the reading
         ood = False
         if fparams[F_DOMAIN] > 0.0:
-            for jj in range(in_n[i]):
-                fi = in_idx[i, jj]
-                if fi < m and (FS[fi] < -fparams[F_DOMAIN] or FS[fi] > 1.0 + fparams[F_DOMAIN]):
+            for jj in range(nets.in_n[i]):
+                fi = nets.in_idx[i, jj]
+                if fi < m and (w.FS[fi] < -fparams[F_DOMAIN] or w.FS[fi] > 1.0 + fparams[F_DOMAIN]):
                     ood = True
             if ood:
                 hi = False
@@ -739,10 +721,10 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
             fstate[S_OVERSINCE, i] = t
         over = ((not valid) or stuck
                 or (hi and t - fstate[S_OVERSINCE, i] >= sparams[P_PERSIST, i] - 1e-9))
-        rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
+        rel = abs(o.RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(o.RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
-                if valid and not stuck and rel < Tr[i] * wd:
+                if valid and not stuck and rel < c.Tr[i] * wd:
                     istate[S_ACTIVE, i] = 0
                     fstate[S_EPEND, i] = t
                     if iparams[I_RELEASE_FAST] == 1:
@@ -762,13 +744,13 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
                         istate[S_LATCHED, i] = 1
         if istate[S_LATCHED, i] == 1:
             istate[S_ACTIVE, i] = 1
-            gflags[G_LATCHED] = 1
-        AE[i] = istate[S_ACTIVE, i] == 1
-        HB[i] = False
+            st.gflags[G_LATCHED] = 1
+        o.AE[i] = istate[S_ACTIVE, i] == 1
+        o.HB[i] = False
         if ood and valid and iparams[I_HANDBACK] == 1:
-            HB[i] = AE[i]  # reported: the EMS gets the raw reading of a suspect sensor
-            AE[i] = False  # the episode (or latch) stands; its replacement waits for the domain
-        LAT[i] = istate[S_LATCHED, i] == 1
+            o.HB[i] = o.AE[i]  # reported: the EMS gets the raw reading of a suspect sensor
+            o.AE[i] = False  # the episode (or latch) stands; its replacement waits for the domain
+        o.LAT[i] = istate[S_LATCHED, i] == 1
     return outside
 
 
@@ -777,51 +759,46 @@ def _approximation_bank(s, first, commissioning, inputs_ok, outside, c, nets, st
     """Step 6: A_i from the validated vector (an accommodated sensor enters as its previous
     estimate), and the commissioning sums of S against both estimates or, after a
     commissioning, its coverage count."""
-    iparams, mon, extra_src, extra_a, lo = c.iparams, c.mon, c.extra_src, c.extra_a, c.lo
-    span, fparams, vlo, vhi = c.span, c.fparams, c.vlo, c.vhi
-    AE, A, G = o.AE, o.A, o.G
-    U, FU, yhat = w.U, w.FU, w.yhat
-    lstate, lparams = nets.lstate, nets.lparams
-    fstate, held, zU, istate, gflags = st.fstate, st.held, st.zU, st.istate, st.gflags
-    protected = iparams[I_ADAPT] == 1
-    k = mon.shape[0]
+    protected = c.iparams[I_ADAPT] == 1
+    fstate = st.fstate
+    k = c.mon.shape[0]
     for j in range(s.shape[0]):
-        U[j] = held[j]
+        w.U[j] = st.held[j]
     for i in range(k):
-        if AE[i]:
-            U[mon[i]] = fstate[S_APREV, i] if not first else held[mon[i]]
-    _features_hold(U, zU, extra_src, extra_a, first, lo, span, FU, mon,
-                   istate[S_ACTIVE])
+        if o.AE[i]:
+            w.U[c.mon[i]] = fstate[S_APREV, i] if not first else st.held[c.mon[i]]
+    _features_hold(w.U, st.zU, c.extra_src, c.extra_a, first, c.lo, c.span, w.FU, c.mon,
+                   st.istate[S_ACTIVE])
     for i in range(k):
         b = k + i
-        a = _forward(b, FU, nets, w)
+        a = _forward(b, w.FU, nets, w)
         if protected:
-            a += _correction(lstate[b], lparams[b], a)
-        yhat[b] = a
-        j = mon[i]
-        A[i] = fstate[S_AA, i] + fstate[S_AB, i] * (lo[j] + span[j] * a)
-        if fparams[F_DOMAIN] > 0.0:
-            A[i] = min(max(A[i], vlo[j]), vhi[j])  # as G above
+            a += _correction(nets.lstate[b], nets.lparams[b], a)
+        w.yhat[b] = a
+        j = c.mon[i]
+        o.A[i] = fstate[S_AA, i] + fstate[S_AB, i] * (c.lo[j] + c.span[j] * a)
+        if c.fparams[F_DOMAIN] > 0.0:
+            o.A[i] = min(max(o.A[i], c.vlo[j]), c.vhi[j])  # as G above
         if commissioning and inputs_ok and not outside:
             # the least-squares sums of S against both estimates, on fully valid samples
             sv = s[j]
             fstate[S_CN, i] += 1.0
-            fstate[S_CG, i] += G[i]
-            fstate[S_CGG, i] += G[i] * G[i]
-            fstate[S_CGS, i] += G[i] * sv
-            fstate[S_CA, i] += A[i]
-            fstate[S_CAA, i] += A[i] * A[i]
-            fstate[S_CAS, i] += A[i] * sv
+            fstate[S_CG, i] += o.G[i]
+            fstate[S_CGG, i] += o.G[i] * o.G[i]
+            fstate[S_CGS, i] += o.G[i] * sv
+            fstate[S_CA, i] += o.A[i]
+            fstate[S_CAA, i] += o.A[i] * o.A[i]
+            fstate[S_CAS, i] += o.A[i] * sv
             fstate[S_CS, i] += sv
-            fstate[S_CGMIN, i] = min(fstate[S_CGMIN, i], G[i])
-            fstate[S_CGMAX, i] = max(fstate[S_CGMAX, i], G[i])
-        elif gflags[G_COMMISSIONED] == 1:
+            fstate[S_CGMIN, i] = min(fstate[S_CGMIN, i], o.G[i])
+            fstate[S_CGMAX, i] = max(fstate[S_CGMAX, i], o.G[i])
+        elif st.gflags[G_COMMISSIONED] == 1:
             # coverage: how often the engine runs where the stretch never took the estimate
             # (in the corrected scale: the range maps through G ← a + b·G with b > 0)
             fstate[S_CAFTER, i] += 1.0
             ga = fstate[S_GA, i]
             gb = fstate[S_GB, i]
-            if G[i] < ga + gb * fstate[S_CGMIN, i] or G[i] > ga + gb * fstate[S_CGMAX, i]:
+            if o.G[i] < ga + gb * fstate[S_CGMIN, i] or o.G[i] > ga + gb * fstate[S_CGMAX, i]:
                 fstate[S_COUT, i] += 1.0
 
 
@@ -829,54 +806,49 @@ def _approximation_bank(s, first, commissioning, inputs_ok, outside, c, nets, st
 def _validated_output(s, first, c, st, o):
     """V_i = A_i where accommodated (else S_i), clamped to the configuration's physical bounds;
     the previous estimate and the replacement's bias d̄ kept for the next sample."""
-    mon, vlo, vhi, sparams, iparams = c.mon, c.vlo, c.vhi, c.sparams, c.iparams
-    V, A, AE = o.V, o.A, o.AE
-    fstate, istate, held = st.fstate, st.istate, st.held
-    k = mon.shape[0]
+    fstate = st.fstate
+    k = c.mon.shape[0]
     for j in range(s.shape[0]):
-        V[j] = s[j]
+        o.V[j] = s[j]
     for i in range(k):
-        fstate[S_APREV, i] = A[i]
+        fstate[S_APREV, i] = o.A[i]
         # the replacement's bias against a reading trusted at this sample (for the history)
-        j = mon[i]
+        j = c.mon[i]
         sv = s[j]
-        if istate[S_ACTIVE, i] == 0 and not (math.isnan(sv) or sv < vlo[j]
-                                                or sv > vhi[j]):
+        if st.istate[S_ACTIVE, i] == 0 and not (math.isnan(sv) or sv < c.vlo[j]
+                                                or sv > c.vhi[j]):
             if first:
-                fstate[S_DBAR, i] = sv - A[i]
+                fstate[S_DBAR, i] = sv - o.A[i]
             else:
-                a_d = sparams[P_ADBAR, i]
-                fstate[S_DBAR, i] = a_d * fstate[S_DBAR, i] + (1.0 - a_d) * (sv - A[i])
-        if AE[i] and iparams[I_ACCOM] == 1:
-            V[j] = A[i]
+                a_d = c.sparams[P_ADBAR, i]
+                fstate[S_DBAR, i] = a_d * fstate[S_DBAR, i] + (1.0 - a_d) * (sv - o.A[i])
+        if o.AE[i] and c.iparams[I_ACCOM] == 1:
+            o.V[j] = o.A[i]
     # physical bounds of the configuration on an accommodated sensor's output (the estimate the
     # EMS receives; A itself, fed back to the approximation bank, is left as the networks made it)
     for i in range(k):
-        if AE[i] and iparams[I_ACCOM] == 1:
-            vb = V[mon[i]]
-            vb = max(vb, _bound_in_force(sparams, i, P_VMIN_REF, V, held))
-            vb = min(vb, _bound_in_force(sparams, i, P_VMAX_REF, V, held))
-            V[mon[i]] = vb
+        if o.AE[i] and c.iparams[I_ACCOM] == 1:
+            vb = o.V[c.mon[i]]
+            vb = max(vb, _bound_in_force(c.sparams, i, P_VMIN_REF, o.V, st.held))
+            vb = min(vb, _bound_in_force(c.sparams, i, P_VMAX_REF, o.V, st.held))
+            o.V[c.mon[i]] = vb
 
 
 @njit(cache=True, inline="always")
 def _learn_protected(s, t, common, c, nets, st, w, o):
     """Step 7, ``protected``: the per-network gates (module docstring), then the confirmation
     ring (:func:`_protected_learning`). Returns whether every gate was open."""
-    mon, Tf = c.mon, c.Tf
-    LE, R = o.LE, o.R
-    gate = w.gate
+    k = c.mon.shape[0]
     fstate, istate = st.fstate, st.istate
-    k = mon.shape[0]
     any_sus = False
     for i in range(k):
-        sus = (not LE[i] or not abs(R[i]) <= 2.0 * Tf[i] * fstate[S_WIDEN, i]
+        sus = (not o.LE[i] or not abs(o.R[i]) <= 2.0 * c.Tf[i] * fstate[S_WIDEN, i]
                or istate[S_ACTIVE, i] == 1
                or istate[S_LATCHED, i] == 1)
-        gate[i] = common and not sus
+        w.gate[i] = common and not sus
         any_sus = any_sus or sus
     for i in range(k):
-        gate[k + i] = common and not any_sus
+        w.gate[k + i] = common and not any_sus
     _protected_learning(s, t, c, nets, st, w)
     return common and not any_sus
 
@@ -885,37 +857,32 @@ def _learn_protected(s, t, common, c, nets, st, w, o):
 def _learn_seed(s, t, learn, c, nets, st, w, o):
     """Step 7, ``seed``: an EMRAN step of every network on this sample if ``learn`` and every
     sensor's LE and raw residual allow it. Returns whether it learned."""
-    mon, Tf, iparams, fparams, lo, span = c.mon, c.Tf, c.iparams, c.fparams, c.lo, c.span
-    LE, R, AE = o.LE, o.R, o.AE
-    yhat, x, d, phi, dmin, inear, ifars = w.yhat, w.x, w.d, w.phi, w.dmin, w.inear, w.ifars
-    in_n, C, SIG, ISIG, W, CNT = nets.in_n, nets.C, nets.SIG, nets.ISIG, nets.W, nets.CNT
-    EF, P = nets.EF, nets.P
+    k = c.mon.shape[0]
     fstate = st.fstate
-    k = mon.shape[0]
     for i in range(k):
         # LE uses the filtered residual, which lags a sudden fault by a few samples; the raw
         # residual of *this* sample must be plausible too (2·T_fast leaves room for noise), or the first faulty samples would be
         # learned (EMRAN would grow a neuron with w = e and absorb the fault in one step).
-        if not LE[i] or not abs(R[i]) <= 2.0 * Tf[i]:
+        if not o.LE[i] or not abs(o.R[i]) <= 2.0 * c.Tf[i]:
             learn = False
-        if AE[i] and iparams[I_LEARN_ACC] == 0:
+        if o.AE[i] and c.iparams[I_LEARN_ACC] == 0:
             learn = False
     if learn:
         # the forward passes above left x, d, φ and ŷ of every network for this sample
-        tl = fparams[F_TLEARN0] + t
+        tl = c.fparams[F_TLEARN0] + t
         for net in range(2 * k):
-            n_in = in_n[net]
+            n_in = nets.in_n[net]
             i = net % k
-            j = mon[i]
+            j = c.mon[i]
             # the networks learn the sensor as the commissioning correction maps it back,
             # (S − a)/b, so the correction and the networks do not both absorb the same error
             ca, cb = ((fstate[S_GA, i], fstate[S_GB, i]) if net < k
                       else (fstate[S_AA, i], fstate[S_AB, i]))
-            e = ((s[j] - ca) / cb - lo[j]) / span[j] - yhat[net]
-            emran_learn(x[net, :n_in], e, tl, C[net, :n_in], SIG[net],
-                        ISIG[net], W[net], CNT[net : net + 1],
-                        EF[net : net + 1], P[net], d[net], phi[net], dmin[net],
-                        inear[net], ifars[net])
+            e = ((s[j] - ca) / cb - c.lo[j]) / c.span[j] - w.yhat[net]
+            emran_learn(w.x[net, :n_in], e, tl, nets.C[net, :n_in], nets.SIG[net],
+                        nets.ISIG[net], nets.W[net], nets.CNT[net : net + 1],
+                        nets.EF[net : net + 1], nets.P[net], w.d[net], w.phi[net], w.dmin[net],
+                        w.inear[net], w.ifars[net])
     return learn
 
 

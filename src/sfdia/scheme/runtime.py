@@ -225,7 +225,6 @@ class Scheme:
         self._widening_last: dict[str, float] | None = None
         self._step_buf: KN.Work | None = None
         self._step_out: KN.Out | None = None
-        self._flat: tuple[np.ndarray, ...] | None = None  # _flat_args(), built on first use
         self._n_steps = 0
 
     def disable_stuck_check(self, sensors: list[str]) -> list[str]:
@@ -249,7 +248,6 @@ class Scheme:
         self.reset()
         self._widening_last = w
         (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF, self._lstate) = keep
-        self._flat = None  # the arrays changed: the streaming arguments are built anew
         # samples of the last trip waiting for confirmation are dropped with the ring; the new
         # trip's clock starts again, so the suspect times of the old one no longer apply
         self._lstate[:, KN.L_SUSPECT] = -np.inf
@@ -265,17 +263,6 @@ class Scheme:
         return KN.Nets(self._in_idx, self._in_n, self._plin, self._bkind, self._P, self._C,
                        self._SIG, self._ISIG, self._W, self._CNT, self._EF, self._lp,
                        self._lstate)
-
-    def _flat_args(self) -> tuple[np.ndarray, ...]:
-        """Every array of the groups and the step's work buffers, in
-        :data:`~sfdia.scheme.kernel.FLAT_FIELDS` order up to the outputs: the arguments of
-        :func:`~sfdia.scheme.kernel.scheme_step_flat` for one sample, built once (a step is
-        ≈ 20 µs; building the groups again at every sample would add a fifth) and again
-        after :meth:`reset` and :meth:`restart`, the only places that replace arrays."""
-        if self._flat is None:
-            self._ensure_buffers()
-            self._flat = (*self._const(), *self._nets(), *self._state(), *self._step_buf)
-        return self._flat
 
     def _state(self) -> KN.State:
         return KN.State(self._ring, self._rtime, self._held, self._zS, self._zU, self._fstate,
@@ -305,7 +292,8 @@ class Scheme:
             t = self._n_steps / self.rate_hz
         self._ensure_buffers()
         out = self._step_out
-        learning = KN.scheme_step_flat(s, float(t), self._first, *self._flat_args(), *out)
+        learning = KN.scheme_step_flat(s, float(t), self._first, *self._const(), *self._nets(),
+                                       *self._state(), *self._step_buf, *out)
         self._first = False
         self._n_steps += 1
         V, A, G, R, RF, RS, LE, AE, LAT, HB, TS = (a.copy() for a in out)
@@ -317,7 +305,8 @@ class Scheme:
         handed_back[, threshold in force]]) to fill, e.g. row views of preallocated trace arrays
         (rows left out go to scratch rows). Returns whether learning was on."""
         self._ensure_buffers()
-        learning = KN.scheme_step_flat(s, float(t), self._first, *self._flat_args(), *out,
+        learning = KN.scheme_step_flat(s, float(t), self._first, *self._const(), *self._nets(),
+                                       *self._state(), *self._step_buf, *out,
                                        *self._step_out[len(out):])
         self._first = False
         self._n_steps += 1
