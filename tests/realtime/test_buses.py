@@ -210,7 +210,7 @@ from sfdia.plant import EngineSimulator
 from sfdia.plant.engine_bus import EngineBus
 import can
 ch = 'warm-{uuid.uuid4().hex[:6]}'
-n0 = len(KN.scheme_step_flat.signatures)
+n0 = len(KN.scheme_step.signatures)
 r = Runner(Scheme(load_model({str(model_dir)!r})), RunOptions(channel=ch, duration_s=3.0,
            idle_advance_s=None, warm_up={warm}, address_claim=False))
 eng = can.Bus(interface='virtual', channel=ch, preserve_timestamps=True)
@@ -219,11 +219,11 @@ eng = can.Bus(interface='virtual', channel=ch, preserve_timestamps=True)
 sim = EngineSimulator('steady', 20.0, seed=3, ambient_kpa=101.3, duration_s=4.0)
 bus_engine = EngineBus(sim, eng, speed=None, t0=1.7e9, claim_name=None)
 r.start()
-n1 = len(KN.scheme_step_flat.signatures)
+n1 = len(KN.scheme_step.signatures)
 bus_engine.run()
 s = r.run()
 eng.shutdown()
-print(json.dumps([n0, n1, len(KN.scheme_step_flat.signatures), s.steps]))
+print(json.dumps([n0, n1, len(KN.scheme_step.signatures), s.steps]))
 """
 
 

@@ -1,9 +1,7 @@
 """The running scheme: ``Scheme.step(sample)`` for streams, ``Scheme.run(frame)`` for whole arrays.
 
-Both call the same compiled :func:`sfdia.scheme.kernel.scheme_step` (a stream through its flat
-entry point :func:`~sfdia.scheme.kernel.scheme_step_flat`, a batch in the compiled loop
-:func:`~sfdia.scheme.kernel.scheme_run`), so a stream of samples and a batch replay give
-identical outputs and identical final network state.
+Both call the same compiled :func:`sfdia.scheme.kernel.scheme_step`, so a stream of samples and a
+batch replay give identical outputs and identical final network state.
 
 A ``Scheme`` owns a *copy* of the model's networks: online learning adapts the copy, never the model
 on disk (``Scheme.adapted_model()`` hands the adapted networks back).
