@@ -340,7 +340,7 @@ def _rls_learn(ls, lp, y_base, y_target, t_sample):
     ls[L_TLAST] = t_sample
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _protected_learning(s, t, c, nets, st, w):
     """Step 7, ``protected``: close the gate of every suspect network (``w.gate[net]`` False: its
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
@@ -531,14 +531,10 @@ def step_outputs(m: int, k: int, n: int | None = None) -> Out:
                *(np.zeros(sh(k), dtype=np.bool_) for _ in range(4)), np.empty(sh(k)))
 
 
-#: The parameters of :func:`scheme_step_flat` after (s, t, first): the fields of the five groups.
-FLAT_FIELDS = (*Const._fields, *Nets._fields, *State._fields, *Work._fields, *Out._fields)
-
-
 # --- the stages of one step ---------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _start(t, first, c, st):
     """Warm-up and commissioning clocks; at the end of a commissioning stretch, the correction of
     both banks' estimates (module docstring, step 5). Returns (warm, commissioning)."""
@@ -570,7 +566,7 @@ def _start(t, first, c, st):
     return warm, commissioning
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _check_inputs(s, first, c, st):
     """Step 1: a value that is NaN or outside its valid range is invalid; ``held`` keeps each
     sensor's last valid value (the mid-range or the clipped value before any). Returns whether
@@ -588,7 +584,7 @@ def _check_inputs(s, first, c, st):
     return ok
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _forward(net, F, nets, w):
     """The output of network ``net`` on the features ``F`` (ADALINE basis + RBF), leaving its
     input, distances, activations and nearest-neuron facts in ``w`` for a learning step."""
@@ -604,7 +600,7 @@ def _forward(net, F, nets, w):
     return y
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _residual_bank(s, first, c, nets, st, w, o):
     """Steps 2–3: the residual bank's estimates G_i from the trusted features (history features
     of a sensor in an episode follow its replacement, :func:`_features_follow`), the movement
@@ -652,7 +648,7 @@ def _residual_bank(s, first, c, nets, st, w, o):
         o.RS[i] = fstate[S_SLOW, i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stuck(i, s, t, first, valid, c, st, o):
     """The stuck-at check of monitored sensor i: how long its reading has not changed at all,
     and how far the estimate G_i moved meanwhile (a live sensor's reading moves with the
@@ -672,7 +668,7 @@ def _stuck(i, s, t, first, valid, c, st, o):
             and fstate[S_FLATGMAX, i] - fstate[S_FLATGMIN, i] >= c.sparams[P_STUCK_MOVE, i])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
     """Steps 4–5 for every monitored sensor: learning enable, the threshold in force, the
     training-domain check, the stuck-at check and the episode logic (AE, latches, hand-back).
@@ -754,7 +750,7 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
     return outside
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _approximation_bank(s, first, commissioning, inputs_ok, outside, c, nets, st, w, o):
     """Step 6: A_i from the validated vector (an accommodated sensor enters as its previous
     estimate), and the commissioning sums of S against both estimates or, after a
@@ -802,7 +798,7 @@ def _approximation_bank(s, first, commissioning, inputs_ok, outside, c, nets, st
                 fstate[S_COUT, i] += 1.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _validated_output(s, first, c, st, o):
     """V_i = A_i where accommodated (else S_i), clamped to the configuration's physical bounds;
     the previous estimate and the replacement's bias d̄ kept for the next sample."""
@@ -834,7 +830,7 @@ def _validated_output(s, first, c, st, o):
             o.V[c.mon[i]] = vb
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _learn_protected(s, t, common, c, nets, st, w, o):
     """Step 7, ``protected``: the per-network gates (module docstring), then the confirmation
     ring (:func:`_protected_learning`). Returns whether every gate was open."""
@@ -853,7 +849,7 @@ def _learn_protected(s, t, common, c, nets, st, w, o):
     return common and not any_sus
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _learn_seed(s, t, learn, c, nets, st, w, o):
     """Step 7, ``seed``: an EMRAN step of every network on this sample if ``learn`` and every
     sensor's LE and raw residual allow it. Returns whether it learned."""
@@ -913,32 +909,6 @@ def scheme_step(s, t, first, c, nets, st, w, o):
     learn = (c.iparams[I_LEARN] == 1 and inputs_ok and st.gflags[G_LATCHED] == 0 and warm
              and not outside and not commissioning)
     return _learn_seed(s, t, learn, c, nets, st, w, o)
-
-
-@njit(cache=True, nogil=True)
-def scheme_step_flat(
-    s, t, first,
-    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams, sparams,
-    in_idx, in_n, plin, bkind, P, C, SIG, ISIG, W, CNT, EF, lparams, lstate,
-    ring, rtime, held, zS, zU, fstate, istate, gflags, gtime,
-    FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
-    V, A, G, R, RF, RS, LE, AE, LAT, HB, TS,
-):
-    """:func:`scheme_step` with every array of its five groups as an argument of its own, in
-    the groups' field order (:data:`FLAT_FIELDS`): the entry point for a Python caller stepping
-    one sample at a time. Numba's dispatcher types array arguments in C but a named tuple in
-    Python, which cost ≈ 15 µs a sample; here the groups are built inside the compiled code.
-    Callers pass ``*const, *nets, *state, *work, *out`` of the named tuples, never a hand-made
-    list (``tests/scheme/test_kernel_parts.py`` checks the parameters against the fields)."""
-    return scheme_step(
-        s, t, first,
-        Const(mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams,
-              sparams),
-        Nets(in_idx, in_n, plin, bkind, P, C, SIG, ISIG, W, CNT, EF, lparams, lstate),
-        State(ring, rtime, held, zS, zU, fstate, istate, gflags, gtime),
-        Work(FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate),
-        Out(V, A, G, R, RF, RS, LE, AE, LAT, HB, TS),
-    )
 
 
 @njit(cache=True, nogil=True)

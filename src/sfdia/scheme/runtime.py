@@ -290,8 +290,8 @@ class Scheme:
             t = self._n_steps / self.rate_hz
         self._ensure_buffers()
         out = self._step_out
-        learning = KN.scheme_step_flat(s, float(t), self._first, *self._const(), *self._nets(),
-                                       *self._state(), *self._step_buf, *out)
+        learning = KN.scheme_step(s, float(t), self._first, self._const(), self._nets(),
+                                  self._state(), self._step_buf, out)
         self._first = False
         self._n_steps += 1
         V, A, G, R, RF, RS, LE, AE, LAT, HB, TS = (a.copy() for a in out)
@@ -303,9 +303,9 @@ class Scheme:
         handed_back[, threshold in force]]) to fill, e.g. row views of preallocated trace arrays
         (rows left out go to scratch rows). Returns whether learning was on."""
         self._ensure_buffers()
-        learning = KN.scheme_step_flat(s, float(t), self._first, *self._const(), *self._nets(),
-                                       *self._state(), *self._step_buf, *out,
-                                       *self._step_out[len(out):])
+        rows = KN.Out(*out, *self._step_out[len(out):])
+        learning = KN.scheme_step(s, float(t), self._first, self._const(), self._nets(),
+                                  self._state(), self._step_buf, rows)
         self._first = False
         self._n_steps += 1
         return bool(learning)
