@@ -341,14 +341,11 @@ def _rls_learn(ls, lp, y_base, y_target, t_sample):
 
 
 @njit(cache=True)
-def _protected_learning(s, t, c, nets, st, w):
-    """Step 7, ``protected``: close the gate of every suspect network (``w.gate[net]`` False: its
+def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
+                        gflags, fstate):
+    """Step 7, ``protected``: close the gate of every suspect network (``gate[net]`` False: its
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
     sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since."""
-    k = c.mon.shape[0]
-    lstate, lparams, ring, rtime, gflags, fstate = (nets.lstate, nets.lparams, st.ring, st.rtime,
-                                                    st.gflags, st.fstate)
-    gate = w.gate
     nbuf = ring.shape[1]
     for net in range(2 * k):
         if not gate[net]:
@@ -362,13 +359,13 @@ def _protected_learning(s, t, c, nets, st, w):
                 _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, t_old)
     for net in range(2 * k):
         i = net % k
-        j = c.mon[i]
+        j = mon[i]
         # the target as the networks see it: the sensor mapped back through the commissioning
         # correction, scaled (NaN while invalid: never learned)
         ca, cb = ((fstate[S_GA, i], fstate[S_GB, i]) if net < k
                   else (fstate[S_AA, i], fstate[S_AB, i]))
-        ring[net, h, 0] = w.ybase[net]
-        ring[net, h, 1] = ((s[j] - ca) / cb - c.lo[j]) / c.span[j] if gate[net] else np.nan
+        ring[net, h, 0] = ybase[net]
+        ring[net, h, 1] = ((s[j] - ca) / cb - lo[j]) / span[j] if gate[net] else np.nan
     rtime[h] = t
     gflags[G_HEAD] = (h + 1) % nbuf
     if gflags[G_FILLED] < nbuf:
@@ -845,7 +842,8 @@ def _learn_protected(s, t, common, c, nets, st, w, o):
         any_sus = any_sus or sus
     for i in range(k):
         w.gate[k + i] = common and not any_sus
-    _protected_learning(s, t, c, nets, st, w)
+    _protected_learning(t, k, c.mon, c.lo, c.span, s, w.ybase, w.gate, nets.lparams,
+                        nets.lstate, st.ring, st.rtime, st.gflags, fstate)
     return common and not any_sus
 
 
