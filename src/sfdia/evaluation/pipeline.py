@@ -127,7 +127,6 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     V = np.empty((n, m))
     A, G, R, RF, RS = (np.empty((n, k_mon)) for _ in range(5))
     LE, AE, LAT, HB = (np.zeros((n, k_mon), dtype=np.bool_) for _ in range(4))
-    TS = np.empty((n, k_mon))
     LEARN = np.zeros(n, dtype=np.bool_)
     step = max(1, n // 200)
     while sim.sample_index < n:
@@ -140,7 +139,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
             y = full[idx]
         S[k] = inj.apply(t[k], y) if inj is not None else y
         LEARN[k] = scheme.step_into(S[k], t[k], (V[k], A[k], G[k], R[k], RF[k], RS[k], LE[k],
-                                                 AE[k], LAT[k], HB[k], TS[k]))
+                                                 AE[k], LAT[k], HB[k]))
         if direct:
             sim.advance(V[k])
         else:
@@ -150,7 +149,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
             sim.advance(view)
         if progress is not None and (k % step == 0 or k + 1 == n):
             progress(k + 1, n)
-    trace = scheme.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, HB=HB, TS=TS)
+    trace = scheme.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, HB=HB)
     table = sim.table()
     return trace, table.array([f"{n}_true" for n in names]), table
 

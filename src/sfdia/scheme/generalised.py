@@ -562,8 +562,6 @@ class GeneralisedScheme:
             dst[:] = src
         if len(out) > 9:
             out[9][:] = False
-        if len(out) > 10:
-            out[10][:] = np.nan  # no single episode threshold: the sets decide
         self._log.append((int(code[0]), int(hyp[0]), ZF, ZS, RF, RS))
         return False
 
@@ -628,11 +626,9 @@ class GeneralisedScheme:
 
     def trace_of(self, t: np.ndarray, S: np.ndarray, V: np.ndarray, A: np.ndarray,
                  G: np.ndarray, R: np.ndarray, RF: np.ndarray, RS: np.ndarray, LE: np.ndarray,
-                 AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray,
-                 HB: np.ndarray | None = None, TS: np.ndarray | None = None) -> GeneralisedTrace:
-        """The trace of the samples run by a loop of :meth:`step_into` (the last len(t) ones);
-        ``HB`` and ``TS`` as :meth:`sfdia.scheme.Scheme.trace_of` takes them (this scheme has no
-        hand-back and decides on its own residual sets: both are ignored)."""
+                 AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray, act0: Any = None,
+                 HB: np.ndarray | None = None) -> GeneralisedTrace:
+        """The trace of the samples run by a loop of :meth:`step_into` (the last len(t) ones)."""
         n = len(t)
         log = self._log[-n:] if n else []
         if len(log) != n:

@@ -76,17 +76,12 @@ replacement A_i corrected by d̄_i, the 60-s low-pass of S_i − A_i before the 
 history stays with the process, and a false episode on a slowly moving signal can end), in the
 approximation bank they hold their state (A_i fed back into its own inputs could drift).
 
-The step takes five named groups of arrays (:class:`Const`, :class:`Nets`, :class:`State`,
-:class:`Work`, :class:`Out`; row and column layouts in the constants below) and runs in stages,
-one compiled function each: :func:`_start`, :func:`_check_inputs`, :func:`_residual_bank`,
-:func:`_decide`, :func:`_approximation_bank`, :func:`_validated_output`, :func:`_learn_protected`
-or :func:`_learn_seed`.
+State and parameters are plain arrays (see :class:`sfdia.scheme.runtime.Scheme` for their layout).
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -404,139 +399,34 @@ def _net_input(F, idx, n_in, x):
         x[j] = F[idx[j]]
 
 
-class Const(NamedTuple):
-    """What a scheme's step reads and never writes, but for the networks (:class:`Nets`).
+@njit(cache=True, nogil=True)
+def scheme_step(
+    s, t, first,
+    # constant configuration
+    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams, sparams,
+    in_idx, in_n, plin, bkind, P, lparams,
+    # network state (2k networks: 0..k-1 residual bank, k..2k-1 approximation bank)
+    C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
+    # scheme state
+    held, zS, zU, fstate, istate, gflags, gtime,
+    # work buffers
+    FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
+    # outputs for this sample
+    V, A, G, R, RF, RS, LE, AE, LAT, HB,
+):
+    """One SFDIA time step; see the module docstring. Returns 1 if learning was on at this step.
 
-    ``mon`` (k) the monitored sensors' columns; ``vlo``/``vhi`` (m) the valid ranges; ``lo``/
-    ``span`` (nf) the feature scaling; ``extra_src``/``extra_a`` (q) the history features' source
-    columns and low-pass coefficients; ``Tf``, ``Tr`` (k) T_fast and T_release; ``sedge``/``sT``
-    the threshold schedule (k, nb) and (k, nb + 1) (no edges: sT[:, 0] is T_slow); ``iparams``
-    (I_*), ``fparams`` (F_*), ``sparams`` (P_*, one column per monitored sensor).
+    ``HB`` (k, out): 1 where a sensor in an episode or latched is *handed back* at this sample
+    (outside the training domain with I_HANDBACK: V_i = S_i although AE would replace it).
+
+    ``gflags``: see G_* (latched ever, commissioning applied, the confirmation ring's head and
+    fill). ``gtime``: [0] time of the first sample (warm-up: residual filters and history features
+    settle before any decision). ``ybase``/``gate``: per network its output before the protected
+    correction and whether it may learn this sample (work buffers).
     """
-
-    mon: np.ndarray
-    vlo: np.ndarray
-    vhi: np.ndarray
-    lo: np.ndarray
-    span: np.ndarray
-    extra_src: np.ndarray
-    extra_a: np.ndarray
-    Tf: np.ndarray
-    sedge: np.ndarray
-    sT: np.ndarray
-    Tr: np.ndarray
-    iparams: np.ndarray
-    fparams: np.ndarray
-    sparams: np.ndarray
-
-
-class Nets(NamedTuple):
-    """The 2k networks of both banks (0..k−1 residual, k..2k−1 approximation), stacked: their
-    inputs (``in_idx`` feature indices, ``in_n`` how many), linear parts (``plin``, basis
-    ``bkind``), online-learning settings ``P``, RBF centres ``C`` (net, input, neuron), widths
-    ``SIG`` and their inverses ``ISIG``, weights ``W``, neuron counts ``CNT`` and error
-    windows ``EF`` (EMRAN), and the protected correction's settings ``lparams`` (L_*) and state
-    ``lstate`` (L_* columns). The step changes C, SIG, ISIG, W, CNT, EF (seed adaptation) and
-    lstate (protected) in place."""
-
-    in_idx: np.ndarray
-    in_n: np.ndarray
-    plin: np.ndarray
-    bkind: np.ndarray
-    P: np.ndarray
-    C: np.ndarray
-    SIG: np.ndarray
-    ISIG: np.ndarray
-    W: np.ndarray
-    CNT: np.ndarray
-    EF: np.ndarray
-    lparams: np.ndarray
-    lstate: np.ndarray
-
-
-class State(NamedTuple):
-    """The scheme's state between samples: the confirmation ring (``ring`` (net, slot, 2) and its
-    times ``rtime``), the last valid values ``held`` (m), the history features' filters of both
-    banks ``zS``/``zU`` (q), per monitored sensor ``fstate`` (S_* rows) and ``istate``
-    (S_ACTIVE, S_EPISODES, S_LATCHED), ``gflags`` (G_*) and ``gtime`` ([0]: the first sample's
-    time)."""
-
-    ring: np.ndarray
-    rtime: np.ndarray
-    held: np.ndarray
-    zS: np.ndarray
-    zU: np.ndarray
-    fstate: np.ndarray
-    istate: np.ndarray
-    gflags: np.ndarray
-    gtime: np.ndarray
-
-
-class Work(NamedTuple):
-    """Work buffers of one step (no meaning between samples): the features of both banks
-    ``FS``/``FU``, the validated input vector ``U``, per network its input ``x``, distances ``d``
-    and activations ``phi`` per neuron, nearest-neuron facts (``dmin``, ``inear``, ``ifars``),
-    output ``yhat``, output before the protected correction ``ybase`` and learning ``gate``."""
-
-    FS: np.ndarray
-    FU: np.ndarray
-    U: np.ndarray
-    x: np.ndarray
-    d: np.ndarray
-    phi: np.ndarray
-    dmin: np.ndarray
-    inear: np.ndarray
-    ifars: np.ndarray
-    yhat: np.ndarray
-    ybase: np.ndarray
-    gate: np.ndarray
-
-
-class Out(NamedTuple):
-    """One sample's outputs: the validated vector ``V`` (m); per monitored sensor (k) the
-    approximation and residual-bank estimates ``A``, ``G``, the residual ``R`` and its fast and
-    slow filters ``RF``, ``RS``, the flags ``LE``, ``AE``, ``LAT`` (latched), ``HB`` (handed
-    back) and ``TS``, the episode threshold in force at this sample (T_slow from the schedule,
-    plus the transient allowance, times the guard's widening)."""
-
-    V: np.ndarray
-    A: np.ndarray
-    G: np.ndarray
-    R: np.ndarray
-    RF: np.ndarray
-    RS: np.ndarray
-    LE: np.ndarray
-    AE: np.ndarray
-    LAT: np.ndarray
-    HB: np.ndarray
-    TS: np.ndarray
-
-
-def work_buffers(m: int, nf: int, n_nets: int, n_max: int) -> Work:
-    """Fresh :class:`Work` buffers for m sensors, nf features and n_nets networks of at most
-    n_max neurons."""
-    return Work(np.empty(nf), np.empty(nf), np.empty(m), np.empty((n_nets, nf)),
-                np.empty((n_nets, n_max)), np.empty((n_nets, n_max)), np.empty(n_nets),
-                np.zeros(n_nets, dtype=np.int64), np.zeros(n_nets, dtype=np.int64),
-                np.empty(n_nets), np.empty(n_nets), np.zeros(n_nets, dtype=np.bool_))
-
-
-def step_outputs(m: int, k: int, n: int | None = None) -> Out:
-    """:class:`Out` arrays for one sample (``n`` None) or rows of ``n`` samples."""
-    sh = (lambda w: (w,)) if n is None else (lambda w: (n, w))
-    return Out(np.empty(sh(m)), *(np.empty(sh(k)) for _ in range(5)),
-               *(np.zeros(sh(k), dtype=np.bool_) for _ in range(4)), np.empty(sh(k)))
-
-
-# --- the stages of one step ---------------------------------------------------------------------
-
-
-@njit(cache=True)
-def _start(t, first, c, st):
-    """Warm-up and commissioning clocks; at the end of a commissioning stretch, the correction of
-    both banks' estimates (module docstring, step 5). Returns (warm, commissioning)."""
-    fstate, gflags, gtime = st.fstate, st.gflags, st.gtime
-    k = c.mon.shape[0]
+    protected = iparams[I_ADAPT] == 1
+    m = s.shape[0]
+    k = mon.shape[0]
     if first:
         gtime[0] = t
         for i in range(k):
@@ -544,154 +434,105 @@ def _start(t, first, c, st):
             fstate[S_AB, i] = 1.0
             fstate[S_CGMIN, i] = np.inf
             fstate[S_CGMAX, i] = -np.inf
-    warm = t - gtime[0] >= c.fparams[F_WARMUP]
+    warm = t - gtime[0] >= fparams[F_WARMUP]
     # commissioning: decisions and learning wait, the re-calibration sums run (module docstring)
-    commissioning = warm and t - gtime[0] < c.fparams[F_WARMUP] + c.fparams[F_COMMISSION]
-    if (c.fparams[F_COMMISSION] > 0.0 and warm and not commissioning
-            and gflags[G_COMMISSIONED] == 0):
+    commissioning = warm and t - gtime[0] < fparams[F_WARMUP] + fparams[F_COMMISSION]
+    if fparams[F_COMMISSION] > 0.0 and warm and not commissioning and gflags[G_COMMISSIONED] == 0:
         gflags[G_COMMISSIONED] = 1
         for i in range(k):
-            j = c.mon[i]
-            f = fstate[:, i]
-            fstate[S_GA, i], fstate[S_GB, i] = fit_affine(f[S_CN], f[S_CG], f[S_CGG], f[S_CGS],
-                                                           f[S_CS], c.span[j])
-            fstate[S_AA, i], fstate[S_AB, i] = fit_affine(f[S_CN], f[S_CA], f[S_CAA], f[S_CAS],
-                                                           f[S_CS], c.span[j])
+            j = mon[i]
+            c = fstate[:, i]
+            fstate[S_GA, i], fstate[S_GB, i] = fit_affine(c[S_CN], c[S_CG], c[S_CGG], c[S_CGS],
+                                                           c[S_CS], span[j])
+            fstate[S_AA, i], fstate[S_AB, i] = fit_affine(c[S_CN], c[S_CA], c[S_CAA], c[S_CAS],
+                                                           c[S_CS], span[j])
             fstate[S_FAST, i] = 0.0
             fstate[S_SLOW, i] = 0.0
             fstate[S_GPREV, i] = fstate[S_GA, i] + fstate[S_GB, i] * fstate[S_GPREV, i]
-    return warm, commissioning
-
-
-@njit(cache=True)
-def _check_inputs(s, first, c, st):
-    """Step 1: a value that is NaN or outside its valid range is invalid; ``held`` keeps each
-    sensor's last valid value (the mid-range or the clipped value before any). Returns whether
-    every input is valid."""
-    ok = True
-    for j in range(s.shape[0]):
+    outside = False  # any residual-bank input outside the training domain (F_DOMAIN)
+    # 1. input check; trusted invalid inputs hold their last valid value
+    inputs_ok = True
+    for j in range(m):
         v = s[j]
-        if math.isnan(v) or v < c.vlo[j] or v > c.vhi[j]:
+        if math.isnan(v) or v < vlo[j] or v > vhi[j]:
             if first:
-                st.held[j] = (0.5 * (c.vlo[j] + c.vhi[j]) if math.isnan(v)
-                              else min(max(v, c.vlo[j]), c.vhi[j]))
-            ok = False
+                held[j] = 0.5 * (vlo[j] + vhi[j]) if math.isnan(v) else min(max(v, vlo[j]), vhi[j])
+            inputs_ok = False
         else:
-            st.held[j] = v
-    return ok
-
-
-@njit(cache=True)
-def _forward(net, F, nets, w):
-    """The output of network ``net`` on the features ``F`` (ADALINE basis + RBF), leaving its
-    input, distances, activations and nearest-neuron facts in ``w`` for a learning step."""
-    n_in = nets.in_n[net]
-    _net_input(F, nets.in_idx[net], n_in, w.x[net, :n_in])
-    yr, im, dm, ifar = rbf_forward(w.x[net, :n_in], nets.C[net, :n_in], nets.ISIG[net],
-                                   nets.W[net], nets.CNT[net], w.d[net], w.phi[net])
-    w.dmin[net] = dm
-    w.inear[net] = im
-    w.ifars[net] = ifar
-    y = basis_forward(w.x[net, :n_in], nets.plin[net], nets.bkind[net]) + yr
-    w.ybase[net] = y
-    return y
-
-
-@njit(cache=True)
-def _residual_bank(s, first, c, nets, st, w, o):
-    """Steps 2–3: the residual bank's estimates G_i from the trusted features (history features
-    of a sensor in an episode follow its replacement, :func:`_features_follow`), the movement
-    act_i of each estimate, the residuals R_i and their fast and slow filters (held while the
-    sensor is invalid)."""
-    protected = c.iparams[I_ADAPT] == 1
-    k = c.mon.shape[0]
-    fstate = st.fstate
-    _features_follow(st.held, st.zS, c.extra_src, c.extra_a, first, c.lo, c.span, w.FS, c.mon,
-                     st.istate[S_ACTIVE], fstate[S_APREV], fstate[S_DBAR])
+            held[j] = v
+    # 2. residual bank on trusted features (the held copy of S). History features of a monitored
+    # sensor in an episode follow its replacement A + d̄ (_features_follow): residual-bank inputs only
+    # with own_history (sfdia.training.fit.default_inputs); without them nothing reads these.
+    _features_follow(held, zS, extra_src, extra_a, first, lo, span, FS, mon, istate[S_ACTIVE],
+                     fstate[S_APREV], fstate[S_DBAR])
     for i in range(k):
-        g = _forward(i, w.FS, nets, w)
-        wd = 1.0
+        n_in = in_n[i]
+        _net_input(FS, in_idx[i], n_in, x[i, :n_in])
+        yr, im, dm, ifar = rbf_forward(x[i, :n_in], C[i, :n_in], ISIG[i], W[i], CNT[i], d[i],
+                                       phi[i])
+        dmin[i] = dm
+        inear[i] = im
+        ifars[i] = ifar
+        g = basis_forward(x[i, :n_in], plin[i], bkind[i]) + yr
+        ybase[i] = g
+        w = 1.0
         if protected:
-            if c.sparams[P_GUARD, i] > 1.0:
-                wd = _widening(nets.lstate[i], nets.lparams[i], g, c.sparams[P_GUARD, i])
-            g += _correction(nets.lstate[i], nets.lparams[i], g)
-        fstate[S_WIDEN, i] = wd
-        w.yhat[i] = g
-        j = c.mon[i]
-        o.G[i] = fstate[S_GA, i] + fstate[S_GB, i] * (c.lo[j] + c.span[j] * g)
-        if c.fparams[F_DOMAIN] > 0.0:
+            if sparams[P_GUARD, i] > 1.0:
+                w = _widening(lstate[i], lparams[i], g, sparams[P_GUARD, i])
+            g += _correction(lstate[i], lparams[i], g)
+        fstate[S_WIDEN, i] = w
+        yhat[i] = g
+        j = mon[i]
+        G[i] = fstate[S_GA, i] + fstate[S_GB, i] * (lo[j] + span[j] * g)
+        if fparams[F_DOMAIN] > 0.0:
             # with the domain check on, an estimate never leaves the sensor's valid range (an
             # RBF network extrapolating in a transient can predict 150 kPa for a 110 kPa sensor)
-            o.G[i] = min(max(o.G[i], c.vlo[j]), c.vhi[j])
+            G[i] = min(max(G[i], vlo[j]), vhi[j])
         # movement of the estimate (transient allowance): act = lp(|ΔG|), from the first sample
         if first:
             fstate[S_ACT, i] = 0.0
         else:
-            a_a = c.sparams[P_AACT, i]
+            a_a = sparams[P_AACT, i]
             fstate[S_ACT, i] = (a_a * fstate[S_ACT, i]
-                                + (1.0 - a_a) * abs(o.G[i] - fstate[S_GPREV, i]))
-        fstate[S_GPREV, i] = o.G[i]
+                                + (1.0 - a_a) * abs(G[i] - fstate[S_GPREV, i]))
+        fstate[S_GPREV, i] = G[i]
         sv = s[j]
-        if not (math.isnan(sv) or sv < c.vlo[j] or sv > c.vhi[j]):
-            o.R[i] = sv - o.G[i]
+        valid = not (math.isnan(sv) or sv < vlo[j] or sv > vhi[j])
+        if valid:
+            R[i] = sv - G[i]
             # 3. residual filters (state kept while the sensor is invalid)
-            a_f = c.sparams[P_AFAST, i]
-            a_s = c.sparams[P_ASLOW, i]
-            fstate[S_FAST, i] = a_f * fstate[S_FAST, i] + (1.0 - a_f) * o.R[i]
-            fstate[S_SLOW, i] = a_s * fstate[S_SLOW, i] + (1.0 - a_s) * o.R[i]
+            a_f = sparams[P_AFAST, i]
+            a_s = sparams[P_ASLOW, i]
+            fstate[S_FAST, i] = a_f * fstate[S_FAST, i] + (1.0 - a_f) * R[i]
+            fstate[S_SLOW, i] = a_s * fstate[S_SLOW, i] + (1.0 - a_s) * R[i]
         else:
-            o.R[i] = np.nan
-        o.RF[i] = fstate[S_FAST, i]
-        o.RS[i] = fstate[S_SLOW, i]
-
-
-@njit(cache=True)
-def _stuck(i, s, t, first, valid, c, st, o):
-    """The stuck-at check of monitored sensor i: how long its reading has not changed at all,
-    and how far the estimate G_i moved meanwhile (a live sensor's reading moves with the
-    process it measures). Returns whether the reading counts as stuck at this sample."""
-    fstate = st.fstate
-    sv = s[c.mon[i]]
-    if valid and not first and sv == fstate[S_FLATVAL, i] and not math.isnan(
-            fstate[S_FLATSINCE, i]):
-        fstate[S_FLATGMIN, i] = min(fstate[S_FLATGMIN, i], o.G[i])
-        fstate[S_FLATGMAX, i] = max(fstate[S_FLATGMAX, i], o.G[i])
-    else:
-        fstate[S_FLATSINCE, i] = t if valid else np.nan
-        fstate[S_FLATVAL, i] = sv
-        fstate[S_FLATGMIN, i] = o.G[i]
-        fstate[S_FLATGMAX, i] = o.G[i]
-    return (valid and t - fstate[S_FLATSINCE, i] >= c.sparams[P_STUCK_S, i] - 1e-9
-            and fstate[S_FLATGMAX, i] - fstate[S_FLATGMIN, i] >= c.sparams[P_STUCK_MOVE, i])
-
-
-@njit(cache=True)
-def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
-    """Steps 4–5 for every monitored sensor: learning enable, the threshold in force, the
-    training-domain check, the stuck-at check and the episode logic (AE, latches, hand-back).
-    Returns whether any residual-bank input is outside the training domain."""
-    fstate, istate = st.fstate, st.istate
-    iparams, fparams, sparams = c.iparams, c.fparams, c.sparams
-    m = s.shape[0]
-    outside = False
-    for i in range(c.mon.shape[0]):
-        j = c.mon[i]
-        sv = s[j]
-        valid = not (math.isnan(sv) or sv < c.vlo[j] or sv > c.vhi[j])
-        wd = fstate[S_WIDEN, i]
-        stuck = _stuck(i, s, t, first, valid, c, st, o)
+            R[i] = np.nan
+        RF[i] = fstate[S_FAST, i]
+        RS[i] = fstate[S_SLOW, i]
+        # stuck-at check: how long the reading has not changed at all, and how far the estimate
+        # moved meanwhile (a live sensor's reading moves with the process it measures)
+        if valid and not first and sv == fstate[S_FLATVAL, i] and not math.isnan(
+                fstate[S_FLATSINCE, i]):
+            fstate[S_FLATGMIN, i] = min(fstate[S_FLATGMIN, i], G[i])
+            fstate[S_FLATGMAX, i] = max(fstate[S_FLATGMAX, i], G[i])
+        else:
+            fstate[S_FLATSINCE, i] = t if valid else np.nan
+            fstate[S_FLATVAL, i] = sv
+            fstate[S_FLATGMIN, i] = G[i]
+            fstate[S_FLATGMAX, i] = G[i]
+        stuck = (valid and t - fstate[S_FLATSINCE, i] >= sparams[P_STUCK_S, i] - 1e-9
+                 and fstate[S_FLATGMAX, i] - fstate[S_FLATGMIN, i] >= sparams[P_STUCK_MOVE, i])
         # 4. learning enable
-        o.LE[i] = valid and abs(o.RF[i]) <= c.Tf[i] * wd
+        LE[i] = valid and abs(RF[i]) <= Tf[i] * w
         # 5. episode logic
         b = 0  # threshold schedule: the bin of act (no edges: the constant T_slow)
-        while b < c.sedge.shape[1] and fstate[S_ACT, i] >= c.sedge[i, b]:
+        while b < sedge.shape[1] and fstate[S_ACT, i] >= sedge[i, b]:
             b += 1
-        ts_i = c.sT[i, b]
+        ts_i = sT[i, b]
         if sparams[P_ACTGAIN, i] > 0.0:
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
-        ts_i *= wd
-        o.TS[i] = ts_i
-        hi = warm and not commissioning and abs(o.RS[i]) > ts_i
+        ts_i *= w
+        hi = warm and not commissioning and abs(RS[i]) > ts_i
         # training-domain check: a trusted input outside its (scaled) training range by more
         # than the margin means the residual bank extrapolates; decide nothing new then, and
         # (hand-back) pass the sensor itself on: outside the domain the models were never shown,
@@ -699,9 +540,9 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
         # oil temperature together) as a failed sensor, and protection must see the reading
         ood = False
         if fparams[F_DOMAIN] > 0.0:
-            for jj in range(nets.in_n[i]):
-                fi = nets.in_idx[i, jj]
-                if fi < m and (w.FS[fi] < -fparams[F_DOMAIN] or w.FS[fi] > 1.0 + fparams[F_DOMAIN]):
+            for jj in range(n_in):
+                fi = in_idx[i, jj]
+                if fi < m and (FS[fi] < -fparams[F_DOMAIN] or FS[fi] > 1.0 + fparams[F_DOMAIN]):
                     ood = True
             if ood:
                 hi = False
@@ -714,10 +555,10 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
             fstate[S_OVERSINCE, i] = t
         over = ((not valid) or stuck
                 or (hi and t - fstate[S_OVERSINCE, i] >= sparams[P_PERSIST, i] - 1e-9))
-        rel = abs(o.RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(o.RS[i])
+        rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
-                if valid and not stuck and rel < c.Tr[i] * wd:
+                if valid and not stuck and rel < Tr[i] * w:
                     istate[S_ACTIVE, i] = 0
                     fstate[S_EPEND, i] = t
                     if iparams[I_RELEASE_FAST] == 1:
@@ -737,194 +578,162 @@ def _decide(s, t, first, warm, commissioning, c, nets, st, w, o):
                         istate[S_LATCHED, i] = 1
         if istate[S_LATCHED, i] == 1:
             istate[S_ACTIVE, i] = 1
-            st.gflags[G_LATCHED] = 1
-        o.AE[i] = istate[S_ACTIVE, i] == 1
-        o.HB[i] = False
+            gflags[G_LATCHED] = 1
+        AE[i] = istate[S_ACTIVE, i] == 1
+        HB[i] = False
         if ood and valid and iparams[I_HANDBACK] == 1:
-            o.HB[i] = o.AE[i]  # reported: the EMS gets the raw reading of a suspect sensor
-            o.AE[i] = False  # the episode (or latch) stands; its replacement waits for the domain
-        o.LAT[i] = istate[S_LATCHED, i] == 1
-    return outside
-
-
-@njit(cache=True)
-def _approximation_bank(s, first, commissioning, inputs_ok, outside, c, nets, st, w, o):
-    """Step 6: A_i from the validated vector (an accommodated sensor enters as its previous
-    estimate), and the commissioning sums of S against both estimates or, after a
-    commissioning, its coverage count."""
-    protected = c.iparams[I_ADAPT] == 1
-    fstate = st.fstate
-    k = c.mon.shape[0]
-    for j in range(s.shape[0]):
-        w.U[j] = st.held[j]
+            HB[i] = AE[i]  # reported: the EMS gets the raw reading of a suspect sensor
+            AE[i] = False  # the episode (or latch) stands; its replacement waits for the domain
+        LAT[i] = istate[S_LATCHED, i] == 1
+    # 6. approximation bank on the validated vector
+    for j in range(m):
+        U[j] = held[j]
     for i in range(k):
-        if o.AE[i]:
-            w.U[c.mon[i]] = fstate[S_APREV, i] if not first else st.held[c.mon[i]]
-    _features_hold(w.U, st.zU, c.extra_src, c.extra_a, first, c.lo, c.span, w.FU, c.mon,
-                   st.istate[S_ACTIVE])
+        if AE[i]:
+            U[mon[i]] = fstate[S_APREV, i] if not first else held[mon[i]]
+    _features_hold(U, zU, extra_src, extra_a, first, lo, span, FU, mon, istate[S_ACTIVE])
     for i in range(k):
         b = k + i
-        a = _forward(b, w.FU, nets, w)
+        n_in = in_n[b]
+        _net_input(FU, in_idx[b], n_in, x[b, :n_in])
+        yr, im, dm, ifar = rbf_forward(x[b, :n_in], C[b, :n_in], ISIG[b], W[b], CNT[b], d[b],
+                                       phi[b])
+        dmin[b] = dm
+        inear[b] = im
+        ifars[b] = ifar
+        a = basis_forward(x[b, :n_in], plin[b], bkind[b]) + yr
+        ybase[b] = a
         if protected:
-            a += _correction(nets.lstate[b], nets.lparams[b], a)
-        w.yhat[b] = a
-        j = c.mon[i]
-        o.A[i] = fstate[S_AA, i] + fstate[S_AB, i] * (c.lo[j] + c.span[j] * a)
-        if c.fparams[F_DOMAIN] > 0.0:
-            o.A[i] = min(max(o.A[i], c.vlo[j]), c.vhi[j])  # as G above
+            a += _correction(lstate[b], lparams[b], a)
+        yhat[b] = a
+        j = mon[i]
+        A[i] = fstate[S_AA, i] + fstate[S_AB, i] * (lo[j] + span[j] * a)
+        if fparams[F_DOMAIN] > 0.0:
+            A[i] = min(max(A[i], vlo[j]), vhi[j])  # as G above
         if commissioning and inputs_ok and not outside:
             # the least-squares sums of S against both estimates, on fully valid samples
             sv = s[j]
             fstate[S_CN, i] += 1.0
-            fstate[S_CG, i] += o.G[i]
-            fstate[S_CGG, i] += o.G[i] * o.G[i]
-            fstate[S_CGS, i] += o.G[i] * sv
-            fstate[S_CA, i] += o.A[i]
-            fstate[S_CAA, i] += o.A[i] * o.A[i]
-            fstate[S_CAS, i] += o.A[i] * sv
+            fstate[S_CG, i] += G[i]
+            fstate[S_CGG, i] += G[i] * G[i]
+            fstate[S_CGS, i] += G[i] * sv
+            fstate[S_CA, i] += A[i]
+            fstate[S_CAA, i] += A[i] * A[i]
+            fstate[S_CAS, i] += A[i] * sv
             fstate[S_CS, i] += sv
-            fstate[S_CGMIN, i] = min(fstate[S_CGMIN, i], o.G[i])
-            fstate[S_CGMAX, i] = max(fstate[S_CGMAX, i], o.G[i])
-        elif st.gflags[G_COMMISSIONED] == 1:
+            fstate[S_CGMIN, i] = min(fstate[S_CGMIN, i], G[i])
+            fstate[S_CGMAX, i] = max(fstate[S_CGMAX, i], G[i])
+        elif gflags[G_COMMISSIONED] == 1:
             # coverage: how often the engine runs where the stretch never took the estimate
             # (in the corrected scale: the range maps through G ← a + b·G with b > 0)
             fstate[S_CAFTER, i] += 1.0
             ga = fstate[S_GA, i]
             gb = fstate[S_GB, i]
-            if o.G[i] < ga + gb * fstate[S_CGMIN, i] or o.G[i] > ga + gb * fstate[S_CGMAX, i]:
+            if G[i] < ga + gb * fstate[S_CGMIN, i] or G[i] > ga + gb * fstate[S_CGMAX, i]:
                 fstate[S_COUT, i] += 1.0
-
-
-@njit(cache=True)
-def _validated_output(s, first, c, st, o):
-    """V_i = A_i where accommodated (else S_i), clamped to the configuration's physical bounds;
-    the previous estimate and the replacement's bias d̄ kept for the next sample."""
-    fstate = st.fstate
-    k = c.mon.shape[0]
-    for j in range(s.shape[0]):
-        o.V[j] = s[j]
+    for j in range(m):
+        V[j] = s[j]
     for i in range(k):
-        fstate[S_APREV, i] = o.A[i]
+        fstate[S_APREV, i] = A[i]
         # the replacement's bias against a reading trusted at this sample (for the history)
-        j = c.mon[i]
-        sv = s[j]
-        if st.istate[S_ACTIVE, i] == 0 and not (math.isnan(sv) or sv < c.vlo[j]
-                                                or sv > c.vhi[j]):
+        sv = s[mon[i]]
+        if istate[S_ACTIVE, i] == 0 and not (math.isnan(sv) or sv < vlo[mon[i]]
+                                             or sv > vhi[mon[i]]):
             if first:
-                fstate[S_DBAR, i] = sv - o.A[i]
+                fstate[S_DBAR, i] = sv - A[i]
             else:
-                a_d = c.sparams[P_ADBAR, i]
-                fstate[S_DBAR, i] = a_d * fstate[S_DBAR, i] + (1.0 - a_d) * (sv - o.A[i])
-        if o.AE[i] and c.iparams[I_ACCOM] == 1:
-            o.V[j] = o.A[i]
+                a_d = sparams[P_ADBAR, i]
+                fstate[S_DBAR, i] = a_d * fstate[S_DBAR, i] + (1.0 - a_d) * (sv - A[i])
+        if AE[i] and iparams[I_ACCOM] == 1:
+            V[mon[i]] = A[i]
     # physical bounds of the configuration on an accommodated sensor's output (the estimate the
     # EMS receives; A itself, fed back to the approximation bank, is left as the networks made it)
     for i in range(k):
-        if o.AE[i] and c.iparams[I_ACCOM] == 1:
-            vb = o.V[c.mon[i]]
-            vb = max(vb, _bound_in_force(c.sparams, i, P_VMIN_REF, o.V, st.held))
-            vb = min(vb, _bound_in_force(c.sparams, i, P_VMAX_REF, o.V, st.held))
-            o.V[c.mon[i]] = vb
-
-
-@njit(cache=True)
-def _learn_protected(s, t, common, c, nets, st, w, o):
-    """Step 7, ``protected``: the per-network gates (module docstring), then the confirmation
-    ring (:func:`_protected_learning`). Returns whether every gate was open."""
-    k = c.mon.shape[0]
-    fstate, istate = st.fstate, st.istate
-    any_sus = False
-    for i in range(k):
-        sus = (not o.LE[i] or not abs(o.R[i]) <= 2.0 * c.Tf[i] * fstate[S_WIDEN, i]
-               or istate[S_ACTIVE, i] == 1
-               or istate[S_LATCHED, i] == 1)
-        w.gate[i] = common and not sus
-        any_sus = any_sus or sus
-    for i in range(k):
-        w.gate[k + i] = common and not any_sus
-    _protected_learning(t, k, c.mon, c.lo, c.span, s, w.ybase, w.gate, nets.lparams,
-                        nets.lstate, st.ring, st.rtime, st.gflags, fstate)
-    return common and not any_sus
-
-
-@njit(cache=True)
-def _learn_seed(s, t, learn, c, nets, st, w, o):
-    """Step 7, ``seed``: an EMRAN step of every network on this sample if ``learn`` and every
-    sensor's LE and raw residual allow it. Returns whether it learned."""
-    k = c.mon.shape[0]
-    fstate = st.fstate
+        if AE[i] and iparams[I_ACCOM] == 1:
+            vb = V[mon[i]]
+            vb = max(vb, _bound_in_force(sparams, i, P_VMIN_REF, V, held))
+            vb = min(vb, _bound_in_force(sparams, i, P_VMAX_REF, V, held))
+            V[mon[i]] = vb
+    # 7. online learning, only when nothing is suspect
+    if protected:
+        if iparams[I_LEARN] == 0:
+            return False
+        # per network gates (module docstring, step 7); sample-wide conditions first
+        common = inputs_ok and warm and not commissioning and not outside
+        any_sus = False
+        for i in range(k):
+            sus = (not LE[i] or not abs(R[i]) <= 2.0 * Tf[i] * fstate[S_WIDEN, i]
+                   or istate[S_ACTIVE, i] == 1
+                   or istate[S_LATCHED, i] == 1)
+            gate[i] = common and not sus
+            any_sus = any_sus or sus
+        for i in range(k):
+            gate[k + i] = common and not any_sus
+        _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
+                            gflags, fstate)
+        return common and not any_sus
+    learn = (iparams[I_LEARN] == 1 and inputs_ok and gflags[G_LATCHED] == 0 and warm
+             and not outside and not commissioning)
     for i in range(k):
         # LE uses the filtered residual, which lags a sudden fault by a few samples; the raw
         # residual of *this* sample must be plausible too (2·T_fast leaves room for noise), or the first faulty samples would be
         # learned (EMRAN would grow a neuron with w = e and absorb the fault in one step).
-        if not o.LE[i] or not abs(o.R[i]) <= 2.0 * c.Tf[i]:
+        if not LE[i] or not abs(R[i]) <= 2.0 * Tf[i]:
             learn = False
-        if o.AE[i] and c.iparams[I_LEARN_ACC] == 0:
+        if AE[i] and iparams[I_LEARN_ACC] == 0:
             learn = False
     if learn:
         # the forward passes above left x, d, φ and ŷ of every network for this sample
-        tl = c.fparams[F_TLEARN0] + t
+        tl = fparams[F_TLEARN0] + t
         for net in range(2 * k):
-            n_in = nets.in_n[net]
+            n_in = in_n[net]
             i = net % k
-            j = c.mon[i]
+            j = mon[i]
             # the networks learn the sensor as the commissioning correction maps it back,
             # (S − a)/b, so the correction and the networks do not both absorb the same error
             ca, cb = ((fstate[S_GA, i], fstate[S_GB, i]) if net < k
                       else (fstate[S_AA, i], fstate[S_AB, i]))
-            e = ((s[j] - ca) / cb - c.lo[j]) / c.span[j] - w.yhat[net]
-            emran_learn(w.x[net, :n_in], e, tl, nets.C[net, :n_in], nets.SIG[net],
-                        nets.ISIG[net], nets.W[net], nets.CNT[net : net + 1],
-                        nets.EF[net : net + 1], nets.P[net], w.d[net], w.phi[net], w.dmin[net],
-                        w.inear[net], w.ifars[net])
+            e = ((s[j] - ca) / cb - lo[j]) / span[j] - yhat[net]
+            emran_learn(x[net, :n_in], e, tl, C[net, :n_in], SIG[net], ISIG[net], W[net],
+                        CNT[net : net + 1], EF[net : net + 1], P[net], d[net], phi[net], dmin[net],
+                        inear[net], ifars[net])
     return learn
 
 
-# --- the step, and the batch loop ---------------------------------------------------------------
-
-
 @njit(cache=True, nogil=True)
-def scheme_step(s, t, first, c, nets, st, w, o):
-    """One SFDIA time step on the raw sample ``s`` at time ``t`` (``first``: the first sample of
-    a fresh scheme); see the module docstring for the steps and :class:`Const`, :class:`Nets`,
-    :class:`State`, :class:`Work`, :class:`Out` for the arguments. Returns 1 if learning was on
-    at this step.
-
-    ``o.HB``: 1 where a sensor in an episode or latched is *handed back* at this sample (outside
-    the training domain with I_HANDBACK: V_i = S_i although AE would replace it).
-    """
-    warm, commissioning = _start(t, first, c, st)
-    inputs_ok = _check_inputs(s, first, c, st)
-    _residual_bank(s, first, c, nets, st, w, o)
-    outside = _decide(s, t, first, warm, commissioning, c, nets, st, w, o)
-    _approximation_bank(s, first, commissioning, inputs_ok, outside, c, nets, st, w, o)
-    _validated_output(s, first, c, st, o)
-    if c.iparams[I_ADAPT] == 1:
-        if c.iparams[I_LEARN] == 0:
-            return False
-        common = inputs_ok and warm and not commissioning and not outside
-        return _learn_protected(s, t, common, c, nets, st, w, o)
-    learn = (c.iparams[I_LEARN] == 1 and inputs_ok and st.gflags[G_LATCHED] == 0 and warm
-             and not outside and not commissioning)
-    return _learn_seed(s, t, learn, c, nets, st, w, o)
-
-
-@njit(cache=True, nogil=True)
-def scheme_run(S, t, first, c, nets, st, O, LEARN):
-    """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop; ``O`` an
-    :class:`Out` of (n, ·) arrays, ``LEARN`` (n) whether learning was on."""
+def scheme_run(
+    S, t, first,
+    mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams, sparams,
+    in_idx, in_n, plin, bkind, P, lparams,
+    C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
+    held, zS, zU, fstate, istate, gflags, gtime,
+    V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN,
+):
+    """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop."""
     n, m = S.shape
-    nf = c.lo.shape[0]
-    n_max = nets.SIG.shape[1]
-    n_nets = nets.SIG.shape[0]
-    w = Work(np.empty(nf), np.empty(nf), np.empty(m), np.empty((n_nets, nf)),
-             np.empty((n_nets, n_max)), np.empty((n_nets, n_max)), np.empty(n_nets),
-             np.zeros(n_nets, dtype=np.int64), np.zeros(n_nets, dtype=np.int64),
-             np.empty(n_nets), np.empty(n_nets), np.zeros(n_nets, dtype=np.bool_))
+    nf = lo.shape[0]
+    n_max = SIG.shape[1]
+    n_nets = SIG.shape[0]
+    FS = np.empty(nf)
+    FU = np.empty(nf)
+    U = np.empty(m)
+    x = np.empty((n_nets, nf))
+    d = np.empty((n_nets, n_max))
+    phi = np.empty((n_nets, n_max))
+    dmin = np.empty(n_nets)
+    inear = np.zeros(n_nets, dtype=np.int64)
+    ifars = np.zeros(n_nets, dtype=np.int64)
+    yhat = np.empty(n_nets)
+    ybase = np.empty(n_nets)
+    gate = np.zeros(n_nets, dtype=np.bool_)
     for r in range(n):
         init = first and r == 0
         LEARN[r] = scheme_step(
-            S[r], t[r], init, c, nets, st, w,
-            Out(O.V[r], O.A[r], O.G[r], O.R[r], O.RF[r], O.RS[r], O.LE[r], O.AE[r], O.LAT[r],
-                O.HB[r], O.TS[r]),
+            S[r], t[r], init,
+            mon, vlo, vhi, lo, span, extra_src, extra_a, Tf, sedge, sT, Tr, iparams, fparams, sparams,
+            in_idx, in_n, plin, bkind, P, lparams,
+            C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
+            held, zS, zU, fstate, istate, gflags, gtime,
+            FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
+            V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r], HB[r],
         )

@@ -42,9 +42,6 @@ class StepStatus:
     #: per monitored sensor: in an episode or latched, but handed back to the EMS (outside the
     #: training domain, ``domain_handback``): V is the raw reading at this sample
     handed_back: np.ndarray | None = None
-    #: per monitored sensor: the episode threshold in force at this sample (T_slow, or its
-    #: schedule's bin, plus the transient allowance, times the guard's widening)
-    T_slow_eff: np.ndarray | None = None
 
 
 #: share of the samples after a commissioning stretch with the estimate outside the range the
@@ -221,8 +218,8 @@ class Scheme:
         self._gtime = np.zeros(1)
         self._first = True
         self._widening_last: dict[str, float] | None = None
-        self._step_buf: KN.Work | None = None
-        self._step_out: KN.Out | None = None
+        self._step_buf: tuple[np.ndarray, ...] | None = None
+        self._step_out: tuple[np.ndarray, ...] = ()
         self._n_steps = 0
 
     def disable_stuck_check(self, sensors: list[str]) -> list[str]:
@@ -250,21 +247,17 @@ class Scheme:
         # trip's clock starts again, so the suspect times of the old one no longer apply
         self._lstate[:, KN.L_SUSPECT] = -np.inf
 
-    # the compiled step's argument groups, built from the current arrays at each call (restart
-    # and reset replace some of them)
-    def _const(self) -> KN.Const:
-        return KN.Const(self._mon, self._vlo, self._vhi, self._lo, self._span, self._extra_src,
-                        self._extra_a, self._Tf, self._sedge, self._sT, self._Tr, self._ip,
-                        self._fp, self._sp)
+    def _const(self):
+        return (self._mon, self._vlo, self._vhi, self._lo, self._span, self._extra_src,
+                self._extra_a, self._Tf, self._sedge, self._sT, self._Tr, self._ip, self._fp,
+                self._sp,
+                self._in_idx, self._in_n, self._plin, self._bkind, self._P, self._lp)
 
-    def _nets(self) -> KN.Nets:
-        return KN.Nets(self._in_idx, self._in_n, self._plin, self._bkind, self._P, self._C,
-                       self._SIG, self._ISIG, self._W, self._CNT, self._EF, self._lp,
-                       self._lstate)
-
-    def _state(self) -> KN.State:
-        return KN.State(self._ring, self._rtime, self._held, self._zS, self._zU, self._fstate,
-                        self._istate, self._gflags, self._gtime)
+    def _state(self):
+        return (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF,
+                self._lstate, self._ring, self._rtime,
+                self._held, self._zS, self._zU, self._fstate, self._istate, self._gflags,
+                self._gtime)
 
     # --- streaming -----------------------------------------------------------------------------
     def _sample_vector(self, sample: np.ndarray | Mapping[str, float]) -> np.ndarray:
@@ -290,22 +283,23 @@ class Scheme:
             t = self._n_steps / self.rate_hz
         self._ensure_buffers()
         out = self._step_out
-        learning = KN.scheme_step(s, float(t), self._first, self._const(), self._nets(),
-                                  self._state(), self._step_buf, out)
+        learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
+                                  *self._step_buf, *out)
         self._first = False
         self._n_steps += 1
-        V, A, G, R, RF, RS, LE, AE, LAT, HB, TS = (a.copy() for a in out)
-        return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning), HB, TS)
+        V, A, G, R, RF, RS, LE, AE, LAT, HB = (a.copy() for a in out)
+        return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning), HB)
 
     def step_into(self, s: np.ndarray, t: float, out: tuple[np.ndarray, ...]) -> bool:
         """Fast path of :meth:`step` for loops that record every sample: ``s`` a float64 vector
         in ``names`` order, ``out`` the rows (V, A, G, R, R_fast, R_slow, LE, AE, latched[,
-        handed_back[, threshold in force]]) to fill, e.g. row views of preallocated trace arrays
-        (rows left out go to scratch rows). Returns whether learning was on."""
+        handed_back]) to fill, e.g. row views of preallocated trace arrays (without a
+        handed_back row the flags go to a scratch row). Returns whether learning was on."""
         self._ensure_buffers()
-        rows = KN.Out(*out, *self._step_out[len(out):])
-        learning = KN.scheme_step(s, float(t), self._first, self._const(), self._nets(),
-                                  self._state(), self._step_buf, rows)
+        if len(out) == 9:
+            out = (*out, self._step_out[9])
+        learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
+                                  *self._step_buf, *out)
         self._first = False
         self._n_steps += 1
         return bool(learning)
@@ -314,9 +308,15 @@ class Scheme:
         if self._step_buf is not None:
             return
         m, k = len(self.names), len(self.monitored)
-        self._step_buf = KN.work_buffers(m, self._lo.shape[0], self._SIG.shape[0],
-                                         self._SIG.shape[1])
-        self._step_out = KN.step_outputs(m, k)
+        nf = self._lo.shape[0]
+        n_max = self._SIG.shape[1]
+        nn = self._SIG.shape[0]
+        self._step_buf = (np.empty(nf), np.empty(nf), np.empty(m), np.empty((nn, nf)),
+                          np.empty((nn, n_max)), np.empty((nn, n_max)), np.empty(nn),
+                          np.zeros(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64),
+                          np.empty(nn), np.empty(nn), np.zeros(nn, dtype=np.bool_))
+        self._step_out = (np.empty(m), *(np.empty(k) for _ in range(5)),
+                          *(np.zeros(k, dtype=np.bool_) for _ in range(4)))
 
     # --- batch ---------------------------------------------------------------------------------
     def run(self, data: Table | np.ndarray, t: np.ndarray | None = None, reset: bool = True
@@ -345,13 +345,18 @@ class Scheme:
                 )
         if reset:
             self.reset()
-        O = KN.step_outputs(len(self.names), len(self.monitored), n)
+        m, k = len(self.names), len(self.monitored)
+        V = np.empty((n, m))
+        A, G, R, RF, RS = (np.empty((n, k)) for _ in range(5))
+        LE, AE, LAT, HB = (np.zeros((n, k), dtype=np.bool_) for _ in range(4))
         LEARN = np.zeros(n, dtype=np.bool_)
+        act0 = (self._first, self._fstate[KN.S_ACT].copy(), self._fstate[KN.S_GPREV].copy())
         if n:
-            KN.scheme_run(S, t, self._first, self._const(), self._nets(), self._state(), O, LEARN)
+            KN.scheme_run(S, t, self._first, *self._const(), *self._state(),
+                          V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN)
             self._first = False
             self._n_steps += n
-        return self.trace_of(t, S, *O[:9], LEARN, HB=O.HB, TS=O.TS)
+        return self.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, act0, HB)
 
     def run_recording(self, S: np.ndarray, t: np.ndarray) -> SchemeTrace:
         """One recording with time gaps (the resampler leaves no samples inside a gap) from a
@@ -365,26 +370,39 @@ class Scheme:
     def trace_of(self, t: np.ndarray, S: np.ndarray, V: np.ndarray, A: np.ndarray,
                  G: np.ndarray, R: np.ndarray, RF: np.ndarray, RS: np.ndarray, LE: np.ndarray,
                  AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray,
-                 HB: np.ndarray | None = None, TS: np.ndarray | None = None) -> SchemeTrace:
+                 act0: tuple | None = None, HB: np.ndarray | None = None) -> SchemeTrace:
         """The record of samples this scheme ran (by :meth:`run`, or by a loop of
-        :meth:`step_into`): the arrays with this scheme's thresholds and the commissioning
-        report. ``HB`` the hand-back flags, ``TS`` the episode threshold in force at each sample,
-        as the compiled step reported it (None: not recorded); the trace keeps ``TS`` as
-        ``T_slow_eff`` where this scheme's threshold can vary (a schedule, a transient allowance
-        or guarded tracking), and None where it is the constant T_slow."""
+        :meth:`step_into`): the arrays with this scheme's thresholds, the threshold in force
+        and the commissioning report. ``act0`` (first, act, G) is the state before the first of
+        them (default: a fresh scheme). ``HB`` the hand-back flags (None: not recorded)."""
         com = self.commissioning() if self._fp[KN.F_COMMISSION] > 0 else None
-        eff = TS if TS is not None and self.threshold_varies else None
         return SchemeTrace(t, list(self.names), list(self.monitored), S, V, A, G, R, RF, RS,
                            LE, AE, LAT, LEARN, self._Tf.copy(), self._Ts.copy(), self._Tr.copy(),
-                           eff, com, HB)
+                           self.episode_threshold(G, *(act0 or (True,))), com, HB)
 
-    @property
-    def threshold_varies(self) -> bool:
-        """Whether the episode threshold can differ from the constant T_slow at some sample: a
-        schedule over act, a transient allowance β > 0, or guarded tracking (protected
-        adaptation with a guard g > 1, which widens it until the correction has learned)."""
-        guarded = self._ip[KN.I_ADAPT] == 1 and bool(np.any(self._sp[KN.P_GUARD] > 1.0))
-        return bool(self._sedge.shape[1] > 0 or np.any(self._sp[KN.P_ACTGAIN] > 0) or guarded)
+    def episode_threshold(self, G: np.ndarray, first: bool = True, act0: np.ndarray | None = None,
+                          gprev0: np.ndarray | None = None) -> np.ndarray | None:
+        """The episode threshold T_slow,i(act) + β_i·act_i the compiled step used at each sample,
+        from the residual-bank estimates ``G`` (n, k) of a run (act recomputed exactly as the step
+        does, from the state before the run: ``first`` run of a fresh scheme, or the previous act
+        and estimate). None when every sensor's threshold is constant."""
+        from scipy.signal import lfilter
+
+        gain = self._sp[KN.P_ACTGAIN]
+        if self._sedge.shape[1] == 0 and not np.any(gain > 0):
+            return None
+        G = np.asarray(G, dtype=np.float64)
+        n, k = G.shape
+        out = np.empty((n, k))
+        for i in range(k):
+            a = self._sp[KN.P_AACT, i]
+            prev = G[0, i] if first or gprev0 is None else gprev0[i]
+            d = np.abs(np.diff(G[:, i], prepend=prev))
+            z0 = 0.0 if first or act0 is None else a * act0[i]
+            act = lfilter([1.0 - a], [1.0, -a], d, zi=[z0])[0] if n else d
+            b = np.searchsorted(self._sedge[i], act, side="right")
+            out[:, i] = self._sT[i, b] + gain[i] * act
+        return out
 
     # --- introspection -------------------------------------------------------------------------
     def network_state(self) -> dict[str, np.ndarray]:
@@ -463,7 +481,7 @@ class Scheme:
         return bool(self._gflags[KN.G_LATCHED])
 
     def memory_bytes(self) -> int:
-        arrs = (*self._const(), *self._nets(), *self._state())
+        arrs = self._const() + self._state()
         return int(sum(a.nbytes for a in arrs))
 
     def corrections(self) -> dict[str, dict[str, dict[str, float]]]:
