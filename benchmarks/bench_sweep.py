@@ -36,16 +36,11 @@ import time
 from pathlib import Path
 
 
-def strip(x):
-    if isinstance(x, dict):
-        return {k: strip(v) for k, v in x.items() if k not in ("timing", "provenance")}
-    if isinstance(x, list):
-        return [strip(v) for v in x]
-    return x
-
-
 def digest(doc) -> str:
-    return hashlib.sha256(json.dumps(strip(doc), sort_keys=True, default=str).encode()).hexdigest()
+    from sfdia.provenance import without_run_details
+
+    text = json.dumps(without_run_details(doc), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def main() -> None:

@@ -69,3 +69,19 @@ def jsonable(x: Any, *, nonfinite: str = "null", strict: bool = True) -> Any:
     if strict:
         raise TypeError(f"cannot write {type(x).__name__} to a JSON file")
     return str(x)
+
+
+#: The blocks of a result document that differ between two runs of the same work (wall times,
+#: versions, paths, host): left out when two documents are compared.
+RUN_DETAILS = ("timing", "provenance")
+
+
+def without_run_details(doc: Any) -> Any:
+    """``doc`` (a result document: nested dicts and lists) without its :data:`RUN_DETAILS`
+    blocks, at any depth: what two runs of the same work must agree on exactly (in process and on
+    a cluster, one worker or two)."""
+    if isinstance(doc, Mapping):
+        return {k: without_run_details(v) for k, v in doc.items() if k not in RUN_DETAILS}
+    if isinstance(doc, list):
+        return [without_run_details(v) for v in doc]
+    return doc

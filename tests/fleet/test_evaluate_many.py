@@ -12,18 +12,12 @@ import pytest
 from sfdia.cli import main
 from sfdia.cli.evaluate import scenario_files
 from sfdia.errors import ConfigError
+from sfdia.provenance import without_run_details
 
 SWEEP = {"sensors": ["FUELP"], "modes": ["step", "stuck"], "amplitudes_pct_range": [0.5, 50],
          "onsets_s": [40.0, 100.0], "window_s": 60.0}
 
 
-def strip(x):
-    """A document without its timing and provenance blocks (wall times, versions, paths)."""
-    if isinstance(x, dict):
-        return {k: strip(v) for k, v in x.items() if k not in ("timing", "provenance")}
-    if isinstance(x, list):
-        return [strip(v) for v in x]
-    return x
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +57,7 @@ def test_many_scenarios_are_each_the_scenario_run_alone(fleet_dir, scenarios, tm
         alone = tmp_path / f"{name}.json"
         assert main(["evaluate", "--model", str(fleet_dir / "model"), "--scenario",
                      str(scenarios / f"{name}.toml"), "--json", str(alone)]) == 0
-        assert strip(json.loads(alone.read_text())) == strip(json.loads((out / f"{name}.json")
+        assert without_run_details(json.loads(alone.read_text())) == without_run_details(json.loads((out / f"{name}.json")
                                                                         .read_text())), name
     assert (out / "c_sweep.csv").read_text() == (tmp_path / "c_sweep.csv").read_text()
     doc = json.loads((out / "summary.json").read_text())
@@ -90,7 +84,7 @@ def test_many_scenarios_on_a_cluster_are_the_in_process_run(fleet_dir, scenarios
     assert run_many(fleet_dir, scenarios, b, "--scheduler", cluster.scheduler.address) == 2
     for name in ("a_step", "b_nominal", "c_sweep"):
         da, db = (json.loads((d / f"{name}.json").read_text()) for d in (a, b))
-        assert strip(da) == strip(db), name
+        assert without_run_details(da) == without_run_details(db), name
     assert "Dask" in json.loads((b / "c_sweep.json").read_text())["timing"]["mode"]
     assert sorted(p.name for p in (b / "cases" / "c_sweep").iterdir()) == sorted(
         p.name for p in (a / "cases" / "c_sweep").iterdir())
@@ -108,7 +102,7 @@ def test_threads_give_the_same_results(fleet_dir, scenarios, tmp_path):
     assert run_many(fleet_dir, scenarios, a) == 2
     assert run_many(fleet_dir, scenarios, b, "--workers", "2") == 2
     for name in ("a_step", "b_nominal", "c_sweep"):
-        assert strip(json.loads((a / f"{name}.json").read_text())) == strip(
+        assert without_run_details(json.loads((a / f"{name}.json").read_text())) == without_run_details(
             json.loads((b / f"{name}.json").read_text())), name
 
 
@@ -155,5 +149,5 @@ def test_one_scenario_as_argument_with_json_is_the_scenario_option(fleet_dir, sc
                  str(scenarios / "a_step.toml"), "--json", str(tmp_path / "x.json")]) == 0
     assert main(["evaluate", "--model", str(fleet_dir / "model"), "--scenario",
                  str(scenarios / "a_step.toml"), "--json", str(tmp_path / "y.json")]) == 0
-    assert strip(json.loads((tmp_path / "x.json").read_text())) == strip(
+    assert without_run_details(json.loads((tmp_path / "x.json").read_text())) == without_run_details(
         json.loads((tmp_path / "y.json").read_text()))

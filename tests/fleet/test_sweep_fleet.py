@@ -16,18 +16,12 @@ from sfdia.cli import main
 from sfdia.evaluation.scenario import scenario_from_dict
 from sfdia.evaluation.sweep import run_sweep
 from sfdia.fleet import executor
+from sfdia.provenance import without_run_details
 
 SWEEP = {"sensors": ["PRES", "FUELP"], "modes": ["step", "stuck"],
          "amplitudes_pct_range": [0.5, 50], "onsets_s": [40.0, 100.0], "window_s": 60.0}
 
 
-def strip(x):
-    """A document without its timing and provenance blocks (wall times, versions, paths)."""
-    if isinstance(x, dict):
-        return {k: strip(v) for k, v in x.items() if k not in ("timing", "provenance")}
-    if isinstance(x, list):
-        return [strip(v) for v in x]
-    return x
 
 
 def write_scenario(d: Path, log: Path, sweep: dict = SWEEP) -> Path:
@@ -51,13 +45,13 @@ def test_a_sweep_on_a_cluster_is_the_in_process_sweep_row_for_row(fleet_dir, clu
     da, db = (json.loads((d / "sweep.json").read_text()) for d in (a, b))
     assert len(db["cases"]) == 20 and db["nominal_case"] is not None
     assert [c["sweep_case"]["index"] for c in db["cases"]] == list(range(20))
-    assert strip(da) == strip(db)
+    assert without_run_details(da) == without_run_details(db)
     assert da["cells"] and any(c["detected"] for c in db["cells"])  # a sweep that did detect
     assert (a / "sweep.csv").read_text() == (b / "sweep.csv").read_text()
     names = sorted(p.name for p in (b / "cases").iterdir())
     assert names == sorted(p.name for p in (a / "cases").iterdir()) and len(names) == 21
     for n in names:
-        assert strip(json.loads((a / "cases" / n).read_text())) == strip(
+        assert without_run_details(json.loads((a / "cases" / n).read_text())) == without_run_details(
             json.loads((b / "cases" / n).read_text()))
     assert db["timing"]["workers"] == 2 and "Dask" in db["timing"]["mode"]
     assert "Dask" not in da["timing"]["mode"]
@@ -76,7 +70,7 @@ def test_closed_loop_cases_run_on_the_cluster_as_in_process(small_hdde9_model, c
     # bit for bit, the engine's floating-point figures (power, emission RMS %) included: they
     # differed in their last bits while the plant was compiled with fastmath (a kernel compiled
     # in this process and the same one loaded from numba's cache on a worker; docs/fleet.md)
-    assert strip(a.document()) == strip(b.document())
+    assert without_run_details(a.document()) == without_run_details(b.document())
     assert a.info["timing"]["workers"] == 1 and b.info["timing"]["workers"] == 2
 
 
@@ -100,7 +94,7 @@ def test_a_worker_killed_mid_sweep_loses_and_duplicates_no_case(fleet_dir, clust
     with executor(scheduler=cluster.scheduler.address) as ex:
         got = run_sweep(model, scn, executor=ex, progress=progress)
     assert sorted(seen) == sorted([*(c.label for c in ref.cases), "nominal"])  # each case once
-    assert strip(got.document()) == strip(ref.document())
+    assert without_run_details(got.document()) == without_run_details(ref.document())
     cluster.wait_for_workers(2, timeout=60)  # the nanny restarted it: the module's cluster is whole
     assert pids[0] not in cluster.run(os.getpid).values()  # the kill did happen
 
@@ -115,7 +109,7 @@ def test_processes_start_a_local_cluster(fleet_dir, tmp_path):
         pytest.skip(f"no local cluster here: {exc}")
     assert rc == 0
     da, db = (json.loads((tmp_path / d / "sweep.json").read_text()) for d in ("a", "b"))
-    assert strip(da) == strip(db)
+    assert without_run_details(da) == without_run_details(db)
     assert da["timing"]["workers"] == 2 and "Dask" not in da["timing"]["mode"]
     assert db["timing"]["mode"].endswith("on 2 Dask worker(s) (local)")
 
