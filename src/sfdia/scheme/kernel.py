@@ -707,9 +707,11 @@ def scheme_run(
     in_idx, in_n, plin, bkind, P, lparams,
     C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
     held, zS, zU, fstate, istate, gflags, gtime,
-    V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN,
+    V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN, WID,
 ):
-    """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop."""
+    """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop; ``WID``
+    (n, k) receives each sample's guard widening w (``S_WIDEN``), which the threshold in force
+    includes."""
     n, m = S.shape
     nf = lo.shape[0]
     n_max = SIG.shape[1]
@@ -737,3 +739,5 @@ def scheme_run(
             FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
             V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r], HB[r],
         )
+        for i in range(WID.shape[1]):
+            WID[r, i] = fstate[S_WIDEN, i]
