@@ -122,16 +122,17 @@ def test_streaming_equals_batch_with_the_guard(synth_model, data):
 
 
 def test_the_trace_records_the_widened_threshold_the_step_used(synth_model, data):
-    """The threshold in force of the trace (T_slow_eff) includes the guard's widening: on the
-    offset engine the slow residual stands above T_slow for minutes without an episode (the
-    guard holds it off), so the recorded threshold must stand above |R_slow| there; and a loop
-    of ``step_into`` records the same thresholds as the batch replay."""
+    """The threshold in force of the trace (T_slow_eff) is the one the compiled step compared
+    |R_slow| with, the guard's widening included: on the offset engine the slow residual stands
+    above T_slow for minutes without an episode (the guard holds it off), so the recorded
+    threshold must stand above |R_slow| there; and a loop of ``step_into`` records the same
+    thresholds as the batch replay."""
     model = synth_model
     i = model.monitored.index(SENSOR)
     S, _ = _offset_engine(model, data, 2.0)
     st = _guarded(model, 4.0)
     sch = Scheme(model, st)
-    assert sch.guarded
+    assert sch.threshold_varies and not Scheme(model).threshold_varies
     tr = sch.run(S, data.t)
     assert not tr.AE[:, i].any()
     ts = float(model.thresholds.T_slow[i])
@@ -142,38 +143,48 @@ def test_the_trace_records_the_widened_threshold_the_step_used(synth_model, data
     # without the widening the trace would show minutes over the threshold with no episode
     assert np.all(rs[over] <= eff[over] * (1.0 + 1e-12))
     assert eff.min() >= ts * (1.0 - 1e-12) and eff.max() > 2.0 * ts
+    # the widening is the guard's, sample by sample: w = 4 before anything is learned
+    assert eff[0] == pytest.approx(4.0 * ts, rel=1e-12)
     # streaming records the same
     n = 2000
     sch2 = Scheme(model, st)
     k, m = len(model.monitored), len(model.config.names)
     V, A, G, R, RF, RS = (np.empty((n, c)) for c in (m, k, k, k, k, k))
     LE, AE, LAT, HB = (np.zeros((n, k), dtype=bool) for _ in range(4))
-    WID = np.empty((n, k))
+    TSE = np.empty((n, k))
     LEARN = np.zeros(n, dtype=bool)
-    act0 = sch2.trace_start()
     for r in range(n):
         LEARN[r] = sch2.step_into(S[r], data.t[r], (V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r],
-                                                    AE[r], LAT[r], HB[r]), WID[r])
-    tr2 = sch2.trace_of(data.t[:n], S[:n], V, A, G, R, RF, RS, LE, AE, LAT, LEARN, act0, HB, WID)
+                                                    AE[r], LAT[r], HB[r]), TSE[r])
+    tr2 = sch2.trace_of(data.t[:n], S[:n], V, A, G, R, RF, RS, LE, AE, LAT, LEARN, HB, TSE)
     np.testing.assert_array_equal(tr2.T_slow_eff, tr.T_slow_eff[:n])
-    # a guarded scheme's threshold cannot be recomputed without the widening: one clear error
-    with pytest.raises(ValueError, match="widening"):
-        sch2.episode_threshold(G)
+    # a varying threshold cannot be traced without what the step recorded: one clear error
+    with pytest.raises(ValueError, match="threshold the step recorded"):
+        sch2.trace_of(data.t[:n], S[:n], V, A, G, R, RF, RS, LE, AE, LAT, LEARN, HB)
 
 
-def test_a_carried_scheme_traces_from_its_own_state(synth_model, data):
-    """The trace of a scheme carried on from an earlier run starts from that run's act, not
-    from a fresh scheme's (the threshold in force of the second half equals the whole run's)."""
+def test_the_transient_allowance_in_force_by_hand(synth_model, data):
+    """With a transient allowance β the threshold in force is T_slow + β·act, act the low-pass
+    of |ΔG| from the first sample (by hand, from the trace's G), also for a scheme carried on
+    from an earlier run (its act continues)."""
+    from scipy.signal import lfilter
+
     model = synth_model
-    st = model.settings.with_(activity_gain=2.0)
+    st = model.settings.with_(activity_gain=2.0, activity_tau_s=3.0)
     S = data.array(model.config.names)
     whole = Scheme(model, st).run(S, data.t)
-    assert whole.T_slow_eff is not None
+    a = math.exp(-1.0 / (3.0 * RATE))
+    for i in range(len(model.monitored)):
+        d = np.abs(np.diff(whole.G[:, i], prepend=whole.G[0, i]))
+        act = lfilter([1.0 - a], [1.0, -a], d)
+        beta = 2.0 * RATE  # the gain per sample (act per sample, β per second)
+        np.testing.assert_allclose(whole.T_slow_eff[:, i],
+                                   model.thresholds.T_slow[i] + beta * act, rtol=1e-9, atol=1e-12)
     sch = Scheme(model, st)
     h = len(data.t) // 2
     sch.run(S[:h], data.t[:h])
     second = sch.run(S[h:], data.t[h:], reset=False)
-    np.testing.assert_allclose(second.T_slow_eff, whole.T_slow_eff[h:], rtol=1e-12)
+    np.testing.assert_array_equal(second.T_slow_eff, whole.T_slow_eff[h:])
 
 
 def test_adapted_calibration_ignores_each_recordings_own_offset(synth_model):

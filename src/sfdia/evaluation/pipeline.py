@@ -128,8 +128,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
     A, G, R, RF, RS = (np.empty((n, k_mon)) for _ in range(5))
     LE, AE, LAT, HB = (np.zeros((n, k_mon), dtype=np.bool_) for _ in range(4))
     LEARN = np.zeros(n, dtype=np.bool_)
-    WID = np.ones((n, k_mon))  # the guard's widening of each threshold (guarded tracking)
-    act0 = scheme.trace_start()  # a scheme carried in from service is not a fresh one
+    TSE = np.empty((n, k_mon))  # the episode threshold in force, as the step used it
     step = max(1, n // 200)
     while sim.sample_index < n:
         k = sim.sample_index
@@ -141,7 +140,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
             y = full[idx]
         S[k] = inj.apply(t[k], y) if inj is not None else y
         LEARN[k] = scheme.step_into(S[k], t[k], (V[k], A[k], G[k], R[k], RF[k], RS[k], LE[k],
-                                                 AE[k], LAT[k], HB[k]), WID[k])
+                                                 AE[k], LAT[k], HB[k]), TSE[k])
         if direct:
             sim.advance(V[k])
         else:
@@ -151,7 +150,7 @@ def run_plant(model: Model, settings: SchemeSettings, plant: dict[str, Any], fau
             sim.advance(view)
         if progress is not None and (k % step == 0 or k + 1 == n):
             progress(k + 1, n)
-    trace = scheme.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, act0, HB, WID)
+    trace = scheme.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, HB, TSE)
     table = sim.table()
     return trace, table.array([f"{n}_true" for n in names]), table
 

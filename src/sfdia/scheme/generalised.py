@@ -554,25 +554,18 @@ class GeneralisedScheme:
                                     self.hypotheses[h] if h >= 0 else None, ZS)
 
     def step_into(self, s: np.ndarray, t: float, out: tuple[np.ndarray, ...],
-                  widening: np.ndarray | None = None) -> bool:
+                  threshold: np.ndarray | None = None) -> bool:
         """The loop form of :meth:`step` (closed loop): fills the rows (V, A, G, R, R_fast,
         R_slow, LE, AE, latched[, handed_back]) and keeps the pattern for :meth:`trace_of`
-        (``widening``: 1, no guarded tracking here)."""
+        (``threshold``: left as it is; this scheme's thresholds are per residual, in its trace)."""
         V, A, R, EF, ES, LE, AE, LAT, ZF, ZS, RF, RS, code, hyp = self._step(
             np.ascontiguousarray(s, dtype=np.float64), t)
         for dst, src in zip(out, (V, A, A, R, EF, ES, LE, AE, LAT), strict=False):
             dst[:] = src
         if len(out) > 9:
             out[9][:] = False
-        if widening is not None:
-            widening[:] = 1.0
         self._log.append((int(code[0]), int(hyp[0]), ZF, ZS, RF, RS))
         return False
-
-    def trace_start(self) -> None:
-        """What :meth:`trace_of` needs of the state before a loop of :meth:`step_into`:
-        nothing here (the pattern log is kept per sample)."""
-        return None
 
     # --- batch -----------------------------------------------------------------------------------
     def run(self, data: Table | np.ndarray, t: np.ndarray | None = None, reset: bool = True
@@ -635,8 +628,8 @@ class GeneralisedScheme:
 
     def trace_of(self, t: np.ndarray, S: np.ndarray, V: np.ndarray, A: np.ndarray,
                  G: np.ndarray, R: np.ndarray, RF: np.ndarray, RS: np.ndarray, LE: np.ndarray,
-                 AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray, act0: Any = None,
-                 HB: np.ndarray | None = None, WID: np.ndarray | None = None
+                 AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray,
+                 HB: np.ndarray | None = None, TSE: np.ndarray | None = None
                  ) -> GeneralisedTrace:
         """The trace of the samples run by a loop of :meth:`step_into` (the last len(t) ones)."""
         n = len(t)

@@ -189,7 +189,8 @@ S_FLATVAL = 26  # that value
 S_FLATGMIN = 27  # range of the estimate G_i since then
 S_FLATGMAX = 28
 S_DBAR = 29  # d̄_i: low-passed S_i − A_i outside episodes (the replacement's bias, for the history)
-N_FSTATE = 30
+S_TSEFF = 30  # the episode threshold in force at this sample: (T_slow,i(act) + β_i·act_i)·w_i
+N_FSTATE = 31
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -532,6 +533,7 @@ def scheme_step(
         if sparams[P_ACTGAIN, i] > 0.0:
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
         ts_i *= w
+        fstate[S_TSEFF, i] = ts_i
         hi = warm and not commissioning and abs(RS[i]) > ts_i
         # training-domain check: a trusted input outside its (scaled) training range by more
         # than the margin means the residual bank extrapolates; decide nothing new then, and
@@ -707,11 +709,10 @@ def scheme_run(
     in_idx, in_n, plin, bkind, P, lparams,
     C, SIG, ISIG, W, CNT, EF, lstate, ring, rtime,
     held, zS, zU, fstate, istate, gflags, gtime,
-    V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN, WID,
+    V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN, TSE,
 ):
-    """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop; ``WID``
-    (n, k) receives each sample's guard widening w (``S_WIDEN``), which the threshold in force
-    includes."""
+    """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop; ``TSE``
+    (n, k) receives the episode threshold in force at each sample (``S_TSEFF``)."""
     n, m = S.shape
     nf = lo.shape[0]
     n_max = SIG.shape[1]
@@ -739,5 +740,5 @@ def scheme_run(
             FS, FU, U, x, d, phi, dmin, inear, ifars, yhat, ybase, gate,
             V[r], A[r], G[r], R[r], RF[r], RS[r], LE[r], AE[r], LAT[r], HB[r],
         )
-        for i in range(WID.shape[1]):
-            WID[r, i] = fstate[S_WIDEN, i]
+        for i in range(TSE.shape[1]):
+            TSE[r, i] = fstate[S_TSEFF, i]

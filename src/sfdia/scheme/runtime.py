@@ -291,20 +291,20 @@ class Scheme:
         return V, StepStatus(A, G, R, RF, RS, LE, AE, LAT, bool(learning), HB)
 
     def step_into(self, s: np.ndarray, t: float, out: tuple[np.ndarray, ...],
-                  widening: np.ndarray | None = None) -> bool:
+                  threshold: np.ndarray | None = None) -> bool:
         """Fast path of :meth:`step` for loops that record every sample: ``s`` a float64 vector
         in ``names`` order, ``out`` the rows (V, A, G, R, R_fast, R_slow, LE, AE, latched[,
         handed_back]) to fill, e.g. row views of preallocated trace arrays (without a
-        handed_back row the flags go to a scratch row); ``widening`` (k,) receives the guard's
-        widening of each threshold at this sample (for :meth:`trace_of`). Returns whether
-        learning was on."""
+        handed_back row the flags go to a scratch row); ``threshold`` (k,) receives the episode
+        threshold in force at this sample (for :meth:`trace_of`). Returns whether learning was
+        on."""
         self._ensure_buffers()
         if len(out) == 9:
             out = (*out, self._step_out[9])
         learning = KN.scheme_step(s, float(t), self._first, *self._const(), *self._state(),
                                   *self._step_buf, *out)
-        if widening is not None:
-            widening[:] = self._fstate[KN.S_WIDEN, : len(self.monitored)]
+        if threshold is not None:
+            threshold[:] = self._fstate[KN.S_TSEFF, : len(self.monitored)]
         self._first = False
         self._n_steps += 1
         return bool(learning)
@@ -355,14 +355,13 @@ class Scheme:
         A, G, R, RF, RS = (np.empty((n, k)) for _ in range(5))
         LE, AE, LAT, HB = (np.zeros((n, k), dtype=np.bool_) for _ in range(4))
         LEARN = np.zeros(n, dtype=np.bool_)
-        WID = np.ones((n, k))
-        act0 = self.trace_start()
+        TSE = np.empty((n, k))
         if n:
             KN.scheme_run(S, t, self._first, *self._const(), *self._state(),
-                          V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN, WID)
+                          V, A, G, R, RF, RS, LE, AE, LAT, HB, LEARN, TSE)
             self._first = False
             self._n_steps += n
-        return self.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, act0, HB, WID)
+        return self.trace_of(t, S, V, A, G, R, RF, RS, LE, AE, LAT, LEARN, HB, TSE)
 
     def run_recording(self, S: np.ndarray, t: np.ndarray) -> SchemeTrace:
         """One recording with time gaps (the resampler leaves no samples inside a gap) from a
@@ -373,66 +372,35 @@ class Scheme:
                  for k, (a, b) in enumerate(grid_runs(np.asarray(t), self.rate_hz))]
         return concat_traces(parts)
 
-    def trace_start(self) -> tuple[bool, np.ndarray, np.ndarray]:
-        """What :meth:`trace_of` needs of the state before a loop of :meth:`step_into` (its
-        ``act0``): whether the next sample is a fresh scheme's first, act and the last G."""
-        return (self._first, self._fstate[KN.S_ACT].copy(), self._fstate[KN.S_GPREV].copy())
-
     def trace_of(self, t: np.ndarray, S: np.ndarray, V: np.ndarray, A: np.ndarray,
                  G: np.ndarray, R: np.ndarray, RF: np.ndarray, RS: np.ndarray, LE: np.ndarray,
                  AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray,
-                 act0: tuple | None = None, HB: np.ndarray | None = None,
-                 WID: np.ndarray | None = None) -> SchemeTrace:
+                 HB: np.ndarray | None = None, TSE: np.ndarray | None = None) -> SchemeTrace:
         """The record of samples this scheme ran (by :meth:`run`, or by a loop of
         :meth:`step_into`): the arrays with this scheme's thresholds, the threshold in force
-        and the commissioning report. ``act0`` (first, act, G) is the state before the first of
-        them (default: a fresh scheme). ``HB`` the hand-back flags (None: not recorded);
-        ``WID`` (n, k) the guard's widening per sample (``step_into(..., widening=)``), needed
-        when a sensor has guarded tracking."""
+        and the commissioning report. ``HB`` the hand-back flags (None: not recorded); ``TSE``
+        (n, k) the episode threshold in force as the compiled step used it at each sample
+        (``step_into(..., threshold=)``), needed when it varies (:attr:`threshold_varies`)."""
+        eff = None
+        if self.threshold_varies:
+            if TSE is None:
+                raise ValueError("trace_of: this scheme's episode threshold varies (a schedule, "
+                                 "a transient allowance or guarded tracking); pass the "
+                                 "threshold the step recorded (TSE, step_into(threshold=))")
+            eff = np.asarray(TSE, dtype=np.float64)
         com = self.commissioning() if self._fp[KN.F_COMMISSION] > 0 else None
         return SchemeTrace(t, list(self.names), list(self.monitored), S, V, A, G, R, RF, RS,
                            LE, AE, LAT, LEARN, self._Tf.copy(), self._Ts.copy(), self._Tr.copy(),
-                           self.episode_threshold(G, *(act0 or (True,)), widening=WID), com, HB)
+                           eff, com, HB)
 
     @property
-    def guarded(self) -> bool:
-        """Whether a sensor's thresholds are widened by guarded tracking (``track_guard`` > 1
-        under ``protected``): then the threshold in force varies with the correction's
-        uncertainty."""
-        return bool(self._ip[KN.I_ADAPT] == 1) and bool(np.any(self._sp[KN.P_GUARD] > 1.0))
-
-    def episode_threshold(self, G: np.ndarray, first: bool = True, act0: np.ndarray | None = None,
-                          gprev0: np.ndarray | None = None, widening: np.ndarray | None = None
-                          ) -> np.ndarray | None:
-        """The episode threshold (T_slow,i(act) + β_i·act_i)·w_i the compiled step used at each
-        sample, from the residual-bank estimates ``G`` (n, k) of a run (act recomputed exactly as
-        the step does, from the state before the run: ``first`` run of a fresh scheme, or the
-        previous act and estimate) and, with guarded tracking, the widening w (n, k) the step
-        recorded (``widening``; w = 1 without the guard). None when every sensor's threshold is
-        constant."""
-        from scipy.signal import lfilter
-
-        gain = self._sp[KN.P_ACTGAIN]
-        guarded = self.guarded
-        if guarded and widening is None:
-            raise ValueError("episode_threshold: this scheme widens its thresholds (guarded "
-                             "tracking); pass the widening the step recorded (widening=)")
-        if self._sedge.shape[1] == 0 and not np.any(gain > 0) and not guarded:
-            return None
-        G = np.asarray(G, dtype=np.float64)
-        n, k = G.shape
-        out = np.empty((n, k))
-        for i in range(k):
-            a = self._sp[KN.P_AACT, i]
-            prev = G[0, i] if first or gprev0 is None else gprev0[i]
-            d = np.abs(np.diff(G[:, i], prepend=prev))
-            z0 = 0.0 if first or act0 is None else a * act0[i]
-            act = lfilter([1.0 - a], [1.0, -a], d, zi=[z0])[0] if n else d
-            b = np.searchsorted(self._sedge[i], act, side="right")
-            out[:, i] = self._sT[i, b] + gain[i] * act
-        if guarded:
-            out *= np.asarray(widening, dtype=np.float64)
-        return out
+    def threshold_varies(self) -> bool:
+        """Whether the episode threshold in force, (T_slow,i(act) + β_i·act_i)·w_i, can differ
+        from the constant T_slow: a threshold schedule over act, a transient allowance β > 0, or
+        guarded tracking's widening w (``track_guard`` > 1 under ``protected``). The compiled
+        step computes it at every sample (``S_TSEFF``); a trace records it only then."""
+        guarded = bool(self._ip[KN.I_ADAPT] == 1) and bool(np.any(self._sp[KN.P_GUARD] > 1.0))
+        return self._sedge.shape[1] > 0 or bool(np.any(self._sp[KN.P_ACTGAIN] > 0)) or guarded
 
     # --- introspection -------------------------------------------------------------------------
     def network_state(self) -> dict[str, np.ndarray]:
