@@ -19,6 +19,7 @@ residual by ``SET:TARGET`` (``"BP:CT"``: coolant temperature estimated without B
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,6 +37,9 @@ from sfdia.scheme.settings import SchemeSettings
 from sfdia.scheme.trace import SchemeTrace
 from sfdia.signals import SensorConfig
 
+#: the compiled step's argument groups read from the scheme by name (gkernel.CONST_ARGS, ...)
+_CONST = operator.attrgetter(*(GK.ARG_ATTRS.get(n, "_" + n) for n in GK.CONST_ARGS))
+_STATE = operator.attrgetter(*(GK.ARG_ATTRS.get(n, "_" + n) for n in GK.STATE_ARGS))
 #: estimator families the generalised scheme evaluates (linear in their parameters: n·(n − 1)
 #: of them must fit in seconds and run at hundreds of times real time)
 FAMILIES = {"ridge": "affine", "poly2": "quadratic"}
@@ -498,15 +502,12 @@ class GeneralisedScheme:
     restart = reset
 
     def _const(self) -> tuple[np.ndarray, ...]:
-        return (self._vlo, self._vhi, self._lo, self._span, self._extra_src, self._extra_a,
-                self._res_target, self._res_set, self._res_idx, self._res_n, self._res_p,
-                self._res_kind, self._acc_idx, self._acc_n, self._acc_p, self._acc_kind,
-                self._pair_net, self._sens, self._hyp_sig, self._hyp_a, self._hyp_b, self._Tf,
-                self._Ts, self._ip, self._fp)
+        """The compiled step's constant arguments, packed by name (:data:`GK.CONST_ARGS`)."""
+        return _CONST(self)
 
     def _state(self) -> tuple[np.ndarray, ...]:
-        return (self._held, self._zS, self._zU, self._rf, self._rs, self._fstate, self._istate,
-                self._gstate, self._hstate)
+        """The compiled step's state arguments, packed by name (:data:`GK.STATE_ARGS`)."""
+        return _STATE(self)
 
     # --- streaming ---------------------------------------------------------------------------------
     def _sample_vector(self, sample: np.ndarray | Mapping[str, float]) -> np.ndarray:

@@ -160,6 +160,23 @@ def _weakest_evidence(k, z, hyp_sig):
     return best
 
 
+#: :func:`gos_step`'s parameters by group, in order (after ``s``/``S``, ``t``, ``first``); the
+#: scheme packs the constant and state groups by these names (:data:`ARG_ATTRS`) and
+#: tests/scheme/test_kernel_args.py checks both signatures against them (as
+#: :data:`sfdia.scheme.kernel.CONST_ARGS`)
+CONST_ARGS = ("vlo", "vhi", "lo", "span", "extra_src", "extra_a",
+              "res_target", "res_set", "res_idx", "res_n", "res_p", "res_kind",
+              "acc_idx", "acc_n", "acc_p", "acc_kind", "pair_net",
+              "sens", "hyp_sig", "hyp_a", "hyp_b", "Tf", "Ts", "iparams", "fparams")
+STATE_ARGS = ("held", "zS", "zU", "rf", "rs", "fstate", "istate", "gstate", "hstate")
+WORK_ARGS = ("FS", "FU", "U", "x", "fired")
+STEP_OUT_ARGS = ("V", "A", "R", "EF", "ES", "LE", "AE", "LAT", "ZF", "ZS", "RF", "RS",
+                 "out_code", "out_hyp")
+RUN_OUT_ARGS = ("V", "A", "R", "EF", "ES", "LE", "AE", "LAT", "ZF", "ZS", "RF", "RS", "CODE",
+                "HYP")
+ARG_ATTRS = {"iparams": "_ip", "fparams": "_fp"}
+
+
 @njit(cache=True, nogil=True)
 def gos_step(
     s, t, first,

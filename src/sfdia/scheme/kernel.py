@@ -400,6 +400,24 @@ def _net_input(F, idx, n_in, x):
         x[j] = F[idx[j]]
 
 
+#: The compiled step's parameters, group by group, in the order :func:`scheme_step` and
+#: :func:`scheme_run` take them (after ``s``/``S``, ``t`` and ``first``). The hot loop keeps plain
+#: array arguments (grouping them in tuples or records was measured 20–35 % slower in batch,
+#: docs/benchmarks.md); the names are kept here instead: :class:`sfdia.scheme.runtime.Scheme`
+#: packs each group from its attributes by these names (:data:`ARG_ATTRS`), and
+#: tests/scheme/test_kernel_args.py checks both signatures against them, so an argument added,
+#: dropped or swapped in one place fails a test instead of compiling silently.
+CONST_ARGS = ("mon", "vlo", "vhi", "lo", "span", "extra_src", "extra_a", "Tf", "sedge", "sT", "Tr",
+              "iparams", "fparams", "sparams", "in_idx", "in_n", "plin", "bkind", "P", "lparams")
+STATE_ARGS = ("C", "SIG", "ISIG", "W", "CNT", "EF", "lstate", "ring", "rtime",
+              "held", "zS", "zU", "fstate", "istate", "gflags", "gtime")
+WORK_ARGS = ("FS", "FU", "U", "x", "d", "phi", "dmin", "inear", "ifars", "yhat", "ybase", "gate")
+STEP_OUT_ARGS = ("V", "A", "G", "R", "RF", "RS", "LE", "AE", "LAT", "HB")
+RUN_OUT_ARGS = (*STEP_OUT_ARGS, "LEARN", "TSE")
+#: the Scheme attribute holding each constant and state argument (``_<name>`` unless named here)
+ARG_ATTRS = {"iparams": "_ip", "fparams": "_fp", "sparams": "_sp", "lparams": "_lp"}
+
+
 @njit(cache=True, nogil=True)
 def scheme_step(
     s, t, first,

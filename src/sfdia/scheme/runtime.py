@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -24,6 +25,10 @@ from sfdia.scheme import kernel as KN
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.scheme.trace import SchemeTrace, concat_traces
+
+#: the compiled step's argument groups read from a Scheme by name (kernel.CONST_ARGS, STATE_ARGS)
+_CONST = operator.attrgetter(*(KN.ARG_ATTRS.get(n, "_" + n) for n in KN.CONST_ARGS))
+_STATE = operator.attrgetter(*(KN.ARG_ATTRS.get(n, "_" + n) for n in KN.STATE_ARGS))
 
 
 @dataclass
@@ -247,17 +252,13 @@ class Scheme:
         # trip's clock starts again, so the suspect times of the old one no longer apply
         self._lstate[:, KN.L_SUSPECT] = -np.inf
 
-    def _const(self):
-        return (self._mon, self._vlo, self._vhi, self._lo, self._span, self._extra_src,
-                self._extra_a, self._Tf, self._sedge, self._sT, self._Tr, self._ip, self._fp,
-                self._sp,
-                self._in_idx, self._in_n, self._plin, self._bkind, self._P, self._lp)
+    def _const(self) -> tuple[np.ndarray, ...]:
+        """The compiled step's constant arguments, packed by name (:data:`KN.CONST_ARGS`)."""
+        return _CONST(self)
 
-    def _state(self):
-        return (self._C, self._SIG, self._ISIG, self._W, self._CNT, self._EF,
-                self._lstate, self._ring, self._rtime,
-                self._held, self._zS, self._zU, self._fstate, self._istate, self._gflags,
-                self._gtime)
+    def _state(self) -> tuple[np.ndarray, ...]:
+        """The compiled step's state arguments, packed by name (:data:`KN.STATE_ARGS`)."""
+        return _STATE(self)
 
     # --- streaming -----------------------------------------------------------------------------
     def _sample_vector(self, sample: np.ndarray | Mapping[str, float]) -> np.ndarray:
