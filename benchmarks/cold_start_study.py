@@ -27,24 +27,33 @@ a CT step of 6 °C and a CT ramp of 23.8 °C over 300 s on the warm engine. ``�
 by the end of the run. For the ``ours`` calibration of each model the fault-free runs and the CT
 step in the warm-up are repeated closed loop (the EMS reads the validated vector).
 
-Run: ``python benchmarks/cold_start_study.py [--json OUT]`` (about 80 s on 2 cores; the data
-are simulated on the fly, about 10 s).
+Run: ``python benchmarks/cold_start_study.py [--only static,load] [--json OUT] [--workers N |
+--scheduler ADDRESS]`` (about 80 s on 2 cores; the data are simulated on the fly, about 10 s).
+``--workers`` / ``--scheduler`` (``docs/fleet.md``): each set-up's fit is a task of the execution
+layer of ``sfdia.fleet``, then each row (a calibration with its runs) and each set-up's notes;
+the data are simulated here and sent to every worker once; the figures are those of the run in
+this process (the JSON minus its ``timing`` and ``provenance`` blocks).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+import study_fleet
+from sfdia.errors import SfdiaError
 from sfdia.evaluation.metrics import run_metrics
 from sfdia.faults import Fault, inject
+from sfdia.io.atomic import write_text_atomic
 from sfdia.io.table import Table
 from sfdia.plant import EngineSimulator, make_cycle
 from sfdia.scheme import Feature, Model, Scheme
@@ -69,9 +78,9 @@ GRID = SearchGrid.single(0.05, 0.2, 0.6)
 T_WARMUP, T_WARM = 300.0, 1400.0
 
 
-def simulate(hot: bool) -> tuple[Table, Table]:
+def simulate(hot: bool, train_s: float = TRAIN_S, val_s: float = VAL_S) -> tuple[Table, Table]:
     out = []
-    for name, dur in (("training", TRAIN_S), ("validation", VAL_S)):
+    for name, dur in (("training", train_s), ("validation", val_s)):
         cyc = make_cycle(name, seed=0, duration_s=dur)
         if hot:
             cyc = dataclasses.replace(cyc, soak_s=())
@@ -83,9 +92,11 @@ def whtc(cold: bool) -> Table:
     return EngineSimulator("whtc", rate_hz=RUN_RATE, seed=3, cold_start=cold).run()
 
 
-def fit(tr: Table, va: Table, features: list[Feature], own: str = "none") -> Model:
+def fit(tr: Table, va: Table, features: list[Feature], own: str = "none", n_jobs: int = 2
+        ) -> Model:
+    """``n_jobs``: threads of the candidate fits (the same networks whatever their number)."""
     return train(tr, va, CFG, rate_hz=DATA_RATE, features=features, grid=GRID,
-                 feature_search=bool(features), own_history=own, n_jobs=2).model
+                 feature_search=bool(features), own_history=own, n_jobs=n_jobs).model
 
 
 def faults(amp: dict[str, float]) -> list[tuple[str, Fault]]:
@@ -164,69 +175,165 @@ def print_table(rows: list[dict[str, Any]]) -> None:
         print("| " + " | ".join(cells) + " |")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", default=None, help="write every figure to this JSON file")
-    args = ap.parse_args(argv)
-    t_start = time.perf_counter()
-    tr, va = simulate(hot=False)
-    trh, vah = simulate(hot=True)
+@dataclass
+class Data:
+    """What every set-up uses: the simulated training and validation data (with and without
+    their cold starts), the two WHTC runs, the step amplitudes and the warm-ups found."""
+
+    tr: Table
+    va: Table
+    trh: Table
+    vah: Table
+    runs: dict[str, Table]
+    amp: dict[str, float]
+    wu_tr: list[Any]
+    wu_va: list[Any]
+    simulated_s: float = 0.0
+
+    @property
+    def warm_only(self) -> np.ndarray:
+        return ~warmup_mask(self.va, self.wu_va)
+
+
+def prepare(train_s: float = TRAIN_S, val_s: float = VAL_S) -> Data:
+    """The study's data (``train_s`` / ``val_s`` of the training / validation cycles)."""
+    t0 = time.perf_counter()
+    tr, va = simulate(False, train_s, val_s)
+    trh, vah = simulate(True, train_s, val_s)
     runs = {"cold": whtc(True), "hot": whtc(False)}
     amp = {n: 0.25 * float(np.nanmax(va.array([n])) - np.nanmin(va.array([n])))
            for n in ("BP", "CT", "FP")}
-    wu_tr, wu_va = find_warmups(tr, CFG), find_warmups(va, CFG)
-    print(f"data simulated in {time.perf_counter() - t_start:.0f} s; warm-ups in the training "
-          f"data: {len(wu_tr)}, validation: " + "; ".join(w.describe("degC") for w in wu_va))
-    print("step amplitudes (25 % of the cold-start validation range): "
-          + ", ".join(f"{k} {v:.1f}" for k, v in amp.items()))
-    wfeat = warmup_features(wu_tr, CFG)
-    models = {
-        "hot": (trh, vah, [], "none"),
-        "static": (tr, va, [], "none"),
-        "load": (tr, va, [Feature.parse(f) for f in LOAD], "none"),
-        "warm-up": (tr, va, wfeat, "residual"),
-        "warm-up+load": (tr, va, [Feature.parse(f) for f in LOAD] + wfeat, "residual"),
-    }
-    rows: list[dict[str, Any]] = []
-    notes: dict[str, Any] = {}
-    warm_only = ~warmup_mask(va, wu_va)
-    for key, (a, b, feats, own) in models.items():
-        model = fit(a, b, feats, own)
-        ict = model.monitored.index("CT")
-        notes[key] = {"CT_residual_inputs": model.residual_inputs[ict]}
-        for cal, kw in calibrations(key):
-            kw = dict(kw)
-            mask = warm_only if kw.pop("warm_only", False) else None
-            model.thresholds = tune(model, b, mask=mask, **kw).thresholds
-            r = {"inputs": key, "calibration": cal,
-                 "T_slow_CT": float(model.thresholds.T_slow[ict]),
-                 "T_slow": dict(zip(model.monitored, map(float, model.thresholds.T_slow),
-                                    strict=True)),
-                 **evaluate(model, runs, amp)}
-            if cal == "ours":
-                r["closed_loop"] = closed_loop(model, amp["CT"])
-            rows.append(r)
-            print(f"  {key:13s} {cal:22s} CT T_slow {r['T_slow_CT']:6.2f}  false cold/hot "
-                  f"{len(r['cold']['false'])}/{len(r['hot']['false'])}", flush=True)
-        if key != "hot":
-            peaks = {p["sensor"]: p for p in warmup_peaks(model, va, wu_va)}["CT"]
-            notes[key]["CT_max_slow_warmup"] = peaks["max_slow_warmup"]
-            notes[key]["CT_max_slow_warm"] = peaks["max_slow_warm"]
-        if key == "static":
-            # why an activity schedule cannot single out the warm-up: act is the low-passed
-            # change of the estimate per sample, which sensor noise dominates
-            from sfdia.scheme import Thresholds
+    return Data(tr, va, trh, vah, runs, amp, find_warmups(tr, CFG), find_warmups(va, CFG),
+                time.perf_counter() - t0)
 
-            inf = Thresholds(np.full(3, np.inf), np.full(3, np.inf))
-            trc = Scheme(model, model.settings.with_(online_learning=False, accommodation=False),
-                         inf).run(va.array(NAMES), va.t)
-            act = activity(trc.G[:, ict], math.exp(-1.0 / (model.settings.activity_tau_s
-                                                         * DATA_RATE)))
-            inside = warmup_mask(va, [w for w in wu_va if w.sensor == "CT"])
-            notes["act_CT_warmup_mean"] = float(act[inside].mean())
-            notes["act_CT_warm_mean"] = float(act[~inside & (va.t > 30)].mean())
-            ct = va.array(["CT"])[:, 0]
-            notes["CT_rise_per_sample_warmup"] = float(np.nanmean(np.diff(ct[inside])))
+
+def setups(d: Data) -> dict[str, tuple[bool, list[Feature], str]]:
+    """The models: key → (trained on the data without cold starts, inputs, own history)."""
+    wfeat = warmup_features(d.wu_tr, CFG)
+    return {
+        "hot": (True, [], "none"),
+        "static": (False, [], "none"),
+        "load": (False, [Feature.parse(f) for f in LOAD], "none"),
+        "warm-up": (False, wfeat, "residual"),
+        "warm-up+load": (False, [Feature.parse(f) for f in LOAD] + wfeat, "residual"),
+    }
+
+
+def fit_task(shared: tuple[Data, int], item: tuple[str, tuple[bool, list[Feature], str]]
+             ) -> Model:
+    """A task: one set-up's model trained; ``shared`` = (data, threads of the candidate
+    fits)."""
+    d, n_jobs = shared
+    _key, (hot, feats, own) = item
+    return fit(d.trh if hot else d.tr, d.vah if hot else d.va, feats, own, n_jobs)
+
+
+def row_task(shared: tuple[Data, dict[str, Model]],
+             item: tuple[str, bool, str, dict[str, Any]]) -> dict[str, Any]:
+    """A task: one row of the table, ``item`` = (set-up, whether it was trained on the data
+    without cold starts, calibration, its options): the model's thresholds calibrated so (on
+    the validation data it was trained with), then the open-loop runs (and for ``ours`` the
+    closed loop)."""
+    d, models = shared
+    key, hot, cal, kw = item
+    kw = dict(kw)
+    mask = d.warm_only if kw.pop("warm_only", False) else None
+    model = copy.copy(models[key])  # the same networks, these thresholds
+    ict = model.monitored.index("CT")
+    model.thresholds = tune(model, d.vah if hot else d.va, mask=mask, **kw).thresholds
+    r = {"inputs": key, "calibration": cal, "T_slow_CT": float(model.thresholds.T_slow[ict]),
+         "T_slow": dict(zip(model.monitored, map(float, model.thresholds.T_slow), strict=True)),
+         **evaluate(model, d.runs, d.amp)}
+    if cal == "ours":
+        r["closed_loop"] = closed_loop(model, d.amp["CT"])
+    return r
+
+
+def notes_task(shared: tuple[Data, dict[str, Model]], key: str) -> dict[str, Any]:
+    """A task: the notes on one set-up's model (its CT inputs, CT's largest slow residual in
+    and out of the warm-ups; for ``static`` why an activity schedule cannot single out the
+    warm-up). Its own notes under ``key``, the others beside."""
+    d, models = shared
+    model = models[key]
+    ict = model.monitored.index("CT")
+    out: dict[str, Any] = {key: {"CT_residual_inputs": model.residual_inputs[ict]}}
+    if key != "hot":
+        peaks = {p["sensor"]: p for p in warmup_peaks(model, d.va, d.wu_va)}["CT"]
+        out[key]["CT_max_slow_warmup"] = peaks["max_slow_warmup"]
+        out[key]["CT_max_slow_warm"] = peaks["max_slow_warm"]
+    if key == "static":
+        # why an activity schedule cannot single out the warm-up: act is the low-passed
+        # change of the estimate per sample, which sensor noise dominates
+        from sfdia.scheme import Thresholds
+
+        va = d.va
+        inf = Thresholds(np.full(3, np.inf), np.full(3, np.inf))
+        trc = Scheme(model, model.settings.with_(online_learning=False, accommodation=False),
+                     inf).run(va.array(NAMES), va.t)
+        act = activity(trc.G[:, ict], math.exp(-1.0 / (model.settings.activity_tau_s
+                                                     * DATA_RATE)))
+        inside = warmup_mask(va, [w for w in d.wu_va if w.sensor == "CT"])
+        out["act_CT_warmup_mean"] = float(act[inside].mean())
+        out["act_CT_warm_mean"] = float(act[~inside & (va.t > 30)].mean())
+        ct = va.array(["CT"])[:, 0]
+        out["CT_rise_per_sample_warmup"] = float(np.nanmean(np.diff(ct[inside])))
+    return out
+
+
+def run_study(d: Data, ex: Any = None, only: list[str] | None = None
+              ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Every set-up (``only``: those) trained, calibrated and run: (rows of the table, notes).
+    ``ex`` (:mod:`sfdia.fleet`): the fits, then the rows and notes, as its tasks; the results
+    are those of the run in this process."""
+    keys = [(k, v) for k, v in setups(d).items() if not only or k in only]
+    cluster = study_fleet.on_cluster(ex)
+    fitted = study_fleet.run_tasks(ex, fit_task, keys, shared=(d, 1 if cluster else 2),
+                                   name=lambda it: f"set-up {it[0]}: fit")
+    models = {k: m for (k, _), m in zip(keys, fitted, strict=True)}
+    items: list[Any] = []
+    for k, (hot, _, _) in keys:
+        items += [("row", (k, hot, cal, kw)) for cal, kw in calibrations(k)]
+        items.append(("notes", k))
+    got = study_fleet.run_tasks(ex, _part, items, shared=(d, models),
+                                name=lambda it: f"set-up {it[1][0] if it[0] == 'row' else it[1]}"
+                                                f": {it[1][1] if it[0] == 'row' else 'notes'}")
+    rows = [v for (kind, _), v in zip(items, got, strict=True) if kind == "row"]
+    notes: dict[str, Any] = {}
+    for (kind, _), v in zip(items, got, strict=True):
+        if kind == "notes":
+            notes.update(v)
+    return rows, notes
+
+
+def _part(shared: tuple[Data, dict[str, Model]], item: tuple[str, Any]) -> Any:
+    kind, arg = item
+    return row_task(shared, arg) if kind == "row" else notes_task(shared, arg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", default=None, help="write every figure to this JSON file")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated set-ups (hot, static, load, warm-up, warm-up+load)")
+    study_fleet.add_options(ap, "the set-ups' fits and rows")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    d = prepare()
+    print(f"data simulated in {d.simulated_s:.0f} s; warm-ups in the training "
+          f"data: {len(d.wu_tr)}, validation: " + "; ".join(w.describe("degC") for w in d.wu_va))
+    print("step amplitudes (25 % of the cold-start validation range): "
+          + ", ".join(f"{k} {v:.1f}" for k, v in d.amp.items()))
+    only = args.only.split(",") if args.only else None
+    try:
+        with study_fleet.layer(args, "the set-ups' fits and rows") as ex:
+            rows, notes = run_study(d, ex, only)
+            execution = study_fleet.execution(ex)
+    except SfdiaError as exc:
+        print(f"cold_start_study: error: {exc}", file=sys.stderr)
+        return 2
+    for r in rows:
+        print(f"  {r['inputs']:13s} {r['calibration']:22s} CT T_slow {r['T_slow_CT']:6.2f}  "
+              f"false cold/hot {len(r['cold']['false'])}/{len(r['hot']['false'])}", flush=True)
     print()
     print_table(rows)
     print("\nclosed loop (EMS on the validated vector), calibration ours:")
@@ -238,12 +345,16 @@ def main(argv: list[str] | None = None) -> int:
     print()
     for key, n in notes.items():
         print(f"{key}: {n}")
-    print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
+    total = time.perf_counter() - t_start
+    print(f"\ntotal {total:.0f} s")
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump({"rows": rows, "notes": notes, "amplitudes": amp}, fh, indent=1)
+        write_text_atomic(args.json, json.dumps(
+            {"rows": rows, "notes": notes, "amplitudes": d.amp,
+             "provenance": {"execution": execution}, "timing": {"seconds": total}}, indent=1))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import cold_start_study  # the tasks travel to the workers by this name, not as __main__'s
+
+    sys.exit(cold_start_study.main())

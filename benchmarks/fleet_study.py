@@ -34,6 +34,7 @@ import sys
 import time
 from pathlib import Path
 
+import study_fleet
 from sfdia.demo.experiment import seed_mode_faults
 from sfdia.evaluation.fleet import (
     EVAL_FLEET_AMBIENT_C,
@@ -79,11 +80,8 @@ def fleet_on(ex, model, st, pop, sets, hist: float) -> FleetResult:
     population's runs, as in process (a run's cases depend on that run only)."""
     t0 = time.perf_counter()
     runs = pop.runs()
-    got: list = [None] * len(runs)
-    for o in ex.map_unordered(_run_cases, runs, shared=(model, st, sets, hist)):
-        if not o.ok:
-            raise SystemExit(f"run {o.item.label()}: {o.error}")
-        got[o.index] = o.value
+    got = study_fleet.run_tasks(ex, _run_cases, runs, shared=(model, st, sets, hist),
+                                name=lambda run: f"run {run.label()}")
     res = FleetResult(pop, st, cases=[c for cs in got for c in cs],
                       fault_sets={k: list(v) for k, v in sets.items()}, history_s=float(hist))
     res.seconds = time.perf_counter() - t0
@@ -137,16 +135,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="seconds of fault-free service before each run (repeatable: one study "
                          "each; default 0, the engine's first trip)")
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--workers", type=int, default=None,
-                    help="run on a local Dask cluster of N worker processes (docs/fleet.md)")
-    ap.add_argument("--scheduler", default=None,
-                    help="run on a running Dask cluster (tcp://HOST:8786; default "
-                         "$DASK_SCHEDULER_ADDRESS when set and --workers is not given)")
+    study_fleet.add_options(ap, "each engine's runs")
     args = ap.parse_args(argv)
-    from sfdia.fleet import executor
+    from sfdia.errors import SfdiaError
 
-    with executor(workers=args.workers, scheduler=args.scheduler) as ex:
-        return _main(args, ex)
+    try:
+        with study_fleet.layer(args, "each engine's runs") as ex:
+            return _main(args, ex)
+    except SfdiaError as exc:
+        print(f"fleet_study: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def _main(args, ex) -> int:

@@ -69,6 +69,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 from scipy.signal import lfilter
 
 import peer_models as PM
+import study_fleet
 from sfdia.demo.experiment import DemoConfig
 from sfdia.errors import ConfigError, ModelError
 from sfdia.evaluation.metrics import rms_pct
@@ -391,16 +392,8 @@ def evaluate_scheme(row: Row, recs: list[Recording], H: dict[str, float],
     a recording are a task of it; the results are those of the run in this process."""
     model = row.model
     items = [(r, s) for r in range(len(recs)) for s in (None, *MON)]
-    if executor is None or executor.kind == "in-process":
-        got = [_scheme_task((model, recs, H, onsets), it) for it in items]
-    else:
-        got = [None] * len(items)
-        for o in executor.map_unordered(_scheme_task, items, shared=(model, recs, H, onsets)):
-            if not o.ok:
-                if o.exception is not None:
-                    raise o.exception
-                raise RuntimeError(f"{row.label}, recording {o.item[0]}, {o.item[1]}: {o.error}")
-            got[o.index] = o.value
+    got = study_fleet.run_tasks(executor, _scheme_task, items, shared=(model, recs, H, onsets),
+                                name=lambda it: f"{row.label}, recording {it[0]}, {it[1]}")
     res: dict[str, Any] = {"cases": [], "false_by": dict.fromkeys(MON, 0), "rms_test": {}}
     for (_r, s), v in zip(items, got, strict=True):  # in this process's order
         if s is None:
@@ -602,12 +595,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train", type=Path, default=None, help="training table (default: cache)")
     ap.add_argument("--val", type=Path, default=None, help="validation table (default: cache)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "peers.md")
-    ap.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="run our scheme's cases on a local Dask cluster of N worker processes "
-                         "(docs/fleet.md); the results are the same")
-    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="run our scheme's cases on a running Dask cluster (tcp://HOST:8786; "
-                         "default $DASK_SCHEDULER_ADDRESS when set and --workers is not given)")
+    study_fleet.add_options(ap, "our scheme's cases")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
 
@@ -692,16 +680,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from sfdia.errors import SfdiaError
     from sfdia.evaluation.sweep import warm_up
-    from sfdia.fleet import executor
 
     try:
-        with executor(workers=args.workers, scheduler=args.scheduler,
-                      warmup=functools.partial(warm_up, next(iter(models.values())))) as ex:
-            if ex.kind != "in-process":
-                log(f"our scheme's cases on {ex.workers} Dask worker(s) ({ex.kind}, "
-                    f"{ex.address})")
+        with study_fleet.layer(args, "our scheme's cases", log=log,
+                               warmup=functools.partial(warm_up, next(iter(models.values())))
+                               ) as ex:
             results = run_sets(rows, recs, H, onsets, log, ex)
-            execution = {"kind": ex.kind, "workers": ex.workers}
+            execution = study_fleet.execution(ex)
     except SfdiaError as exc:
         print(f"peers: error: {exc}", file=sys.stderr)
         return 2

@@ -12,21 +12,31 @@ accommodated within 10 rows, with the false accommodations beside it. The model 
 never read.
 
 The false accommodations counted are MAP's (the other sensors' settings are not candidates here;
-theirs are printed beside). Run: ``python benchmarks/real_data_cv.py [--quick]`` (about 1.5
-minutes on 2 cores).
+theirs are printed beside). Run: ``python benchmarks/real_data_cv.py [--quick] [--evaluate]
+[--json OUT] [--workers N | --scheduler ADDRESS]`` (about 1.5 minutes on 2 cores). ``--json``:
+the candidates' figures and the best one. ``--workers`` / ``--scheduler`` (``docs/fleet.md``):
+each candidate on each held-out tuning trip is a task of the execution layer of ``sfdia.fleet``
+(with ``--evaluate``, each evaluated configuration too); the model is fitted once, here; the
+figures are those of the run in this process.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import json
 import sys
+import time
 from itertools import product
+from typing import Any
 
 import numpy as np
 
 import real_data_study as study
+import study_fleet
+from sfdia.errors import SfdiaError
 from sfdia.faults import Fault, inject
+from sfdia.io.atomic import write_text_atomic
 from sfdia.io.hygiene import check
 from sfdia.io.load import load_data, load_many
 from sfdia.scheme import Scheme, SchemeSettings
@@ -37,8 +47,9 @@ from sfdia.training.robust import hygiene_mask
 MAP = "INTAKE_MANIFOLD_PRESSURE"
 STRIDE = 11  # rows between onsets
 #: which candidates: every one of the grid, or (``--quick``) those of the chosen row's neighbourhood
-QUICK = ({"persist_s": 8.0, "bins": b, "activity_gain": g, "activity_tau_s": 4.0}
-         for b in (0, 4, 8) for g in (0.0, 1.0))
+#: (a tuple: a generator would be empty the second time main() runs in one process)
+QUICK = tuple({"persist_s": 8.0, "bins": b, "activity_gain": g, "activity_tau_s": 4.0}
+              for b in (0, 4, 8) for g in (0.0, 1.0))
 LEAD = 120  # rows of the window before the onset
 AMPLITUDE = 25.0  # % of the validation range
 
@@ -89,30 +100,64 @@ def step_share(model, st: SchemeSettings, tab, mask: np.ndarray) -> tuple[int, i
     return caught, total
 
 
-def evaluate(model, cfg, configs: list[dict]) -> None:
-    """The same measures on the evaluation trips, thresholds from all 6 tuning trips."""
+def fold_task(shared: tuple[Any, Any, dict[str, Any], dict[str, np.ndarray]],
+              item: tuple[dict, str]) -> tuple[int, int, int, int]:
+    """One candidate on one held-out tuning trip (a task of the execution layer): thresholds
+    calibrated on the other tuning trips, the held-out trip run fault-free and with the MAP
+    steps. (MAP false accommodations, the other sensors' false accommodations, steps caught
+    within 10 rows, steps.)"""
+    model, cfg, trips, masks = shared
+    c, held = item
+    st = settings_for(c)
+    rest = [n for n in study.TUNE if n != held]
+    va = load_many(study.paths(rest), cfg, study.RATE_HZ)
+    mask = hygiene_mask(study.paths(rest), cfg, study.RATE_HZ)
+    th = tune(model, va, method="robust", mask=mask, target_hours=study.TARGET_HOURS,
+              settings=st, schedule_bins={MAP: c["bins"]}).thresholds
+    tab = trips[held]
+    m_h = copy.copy(model)  # the same networks, these thresholds
+    m_h.thresholds = th
+    fas = study.run_one(m_h, st, tab, [])["false_accommodations"]
+    k, n = step_share(m_h, st, tab, masks[held])
+    return (sum(d["sensor"] == MAP for d in fas), sum(d["sensor"] != MAP for d in fas), k, n)
+
+
+def evaluated_task(shared: tuple[Any, Any], c: dict) -> dict[str, Any]:
+    """One configuration on the evaluation trips, thresholds from all 6 tuning trips (a task of
+    the execution layer)."""
+    model, cfg = shared
     va = load_many(study.paths(study.TUNE), cfg, study.RATE_HZ)
     mask = hygiene_mask(study.paths(study.TUNE), cfg, study.RATE_HZ)
-    trips = {n: load_data(study.DATA / f"{n}.csv", cfg, study.RATE_HZ) for n in study.EVAL}
+    st = settings_for(c)
+    m = copy.copy(model)
+    m.thresholds = tune(model, va, method="robust", mask=mask,
+                        target_hours=study.TARGET_HOURS, settings=st,
+                        schedule_bins={MAP: c["bins"]}).thresholds
+    fa = caught = total = 0
+    for n in study.EVAL:
+        tab = load_data(study.DATA / f"{n}.csv", cfg, study.RATE_HZ)
+        fas = study.run_one(m, st, tab, [])["false_accommodations"]
+        fa += sum(d["sensor"] == MAP for d in fas)
+        k, n_on = step_share(m, st, tab, check(tab, cfg).mask)
+        caught += k
+        total += n_on
+    return {**c, "false_accommodations": fa, "caught_within_10": caught, "onsets": total}
+
+
+def evaluate(model, cfg, configs: list[dict], ex: Any = None) -> list[dict[str, Any]]:
+    """The same measures on the evaluation trips, thresholds from all 6 tuning trips (one task
+    per configuration on ``ex``)."""
     print("\n| persistence | bins | β | τ | MAP false acc. (evaluation trips) | "
           "25 % within 10 rows, every onset |")
     print("|---|---|---|---|---|---|")
-    for c in configs:
-        st = settings_for(c)
-        m = copy.copy(model)
-        m.thresholds = tune(model, va, method="robust", mask=mask,
-                            target_hours=study.TARGET_HOURS, settings=st,
-                            schedule_bins={MAP: c["bins"]}).thresholds
-        fa = caught = total = 0
-        for tab in trips.values():
-            fas = study.run_one(m, st, tab, [])["false_accommodations"]
-            fa += sum(d["sensor"] == MAP for d in fas)
-            k, n = step_share(m, st, tab, check(tab, cfg).mask)
-            caught += k
-            total += n
-        print(f"| {c['persist_s']:g} | {c['bins']} | {c['activity_gain']:g} | "
-              f"{c['activity_tau_s']:g} | {fa} | {100 * caught / total:.1f} % of {total} |",
+    out = study_fleet.run_tasks(ex, evaluated_task, configs, shared=(model, cfg),
+                                name=lambda c: f"evaluation of {c}")
+    for r in out:
+        print(f"| {r['persist_s']:g} | {r['bins']} | {r['activity_gain']:g} | "
+              f"{r['activity_tau_s']:g} | {r['false_accommodations']} | "
+              f"{100 * r['caught_within_10'] / r['onsets']:.1f} % of {r['onsets']} |",
               flush=True)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -122,54 +167,78 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--evaluate", action="store_true",
                     help="also the chosen, the previous and the unbounded candidate on the "
                          "evaluation trips (after the choice)")
+    ap.add_argument("--json", default=None, help="write the candidates' figures as JSON here")
+    study_fleet.add_options(ap, "the candidates × held-out trips")
+    # for the tests: the first K candidates, the first N tuning trips held out in turn
+    ap.add_argument("--candidates", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--held", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if not study.DATA.is_dir():
         print(f"data folder {study.DATA} is absent", file=sys.stderr)
         return 2
+    t_start = time.perf_counter()
     cfg = load_config(study.CONFIG)
     v = next(x for x in study.variants(False) if x.name == a.variant)
     study.fit(v, cfg)
     model = v.model
     trips = {n: load_data(study.DATA / f"{n}.csv", cfg, study.RATE_HZ) for n in study.TUNE}
     masks = {n: check(t, cfg).mask for n, t in trips.items()}
-    rows = []
-    for c in (list(QUICK) if a.quick else candidates()):
-        st = settings_for(c)
-        fa = fa_other = caught = total = 0
-        for held in study.TUNE:
-            rest = [n for n in study.TUNE if n != held]
-            va = load_many(study.paths(rest), cfg, study.RATE_HZ)
-            mask = hygiene_mask(study.paths(rest), cfg, study.RATE_HZ)
-            th = tune(model, va, method="robust", mask=mask, target_hours=study.TARGET_HOURS,
-                      settings=st, schedule_bins={MAP: c["bins"]}).thresholds
-            tab = trips[held]
-            m_h = copy.copy(model)  # the same networks, these thresholds
-            m_h.thresholds = th
-            fas = study.run_one(m_h, st, tab, [])["false_accommodations"]
-            fa += sum(d["sensor"] == MAP for d in fas)
-            fa_other += sum(d["sensor"] != MAP for d in fas)
-            k, n = step_share(m_h, st, tab, masks[held])
-            caught += k
-            total += n
+    cands = [dict(c) for c in (QUICK if a.quick else candidates())][:a.candidates]
+    held_out = study.TUNE[:a.held]
+    items = [(c, held) for c in cands for held in held_out]
+    finished = [0] * len(cands)
+    sums: list[list[int]] = [[0, 0, 0, 0] for _ in cands]
+
+    def line(k: int) -> None:
+        c = cands[k]
+        fa, fa_other, caught, total = sums[k]
         share = caught / total if total else float("nan")
-        rows.append({**c, "false_accommodations": fa, "other_false_accommodations": fa_other,
-                     "share_within_10": share, "onsets": total})
         print(f"persist {c['persist_s']:g} bins {c['bins']} beta {c['activity_gain']:g} "
               f"tau {c['activity_tau_s']:g}: false acc. MAP {fa} (other sensors {fa_other}), "
               f"25 % steps within 10 rows {100 * share:.1f} % of {total}", flush=True)
-    ok = [r for r in rows if r["false_accommodations"] == 0]
-    best = max(ok, key=lambda r: r["share_within_10"]) if ok else None
-    print("\n| persistence | bins | β | τ | MAP false acc. | 25 % within 10 rows |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        mark = " **(best here)**" if r is best else ""
-        print(f"| {r['persist_s']:g} | {r['bins']} | {r['activity_gain']:g} | "
-              f"{r['activity_tau_s']:g} | {r['false_accommodations']} | "
-              f"{100 * r['share_within_10']:.1f} %{mark} |")
-    if a.evaluate:
-        evaluate(model, cfg, EVALUATED)
+
+    def done(item: tuple[dict, str], val: tuple[int, ...]) -> None:
+        k = next(i for i, c in enumerate(cands) if c is item[0])
+        sums[k] = [x + y for x, y in zip(sums[k], val, strict=True)]
+        finished[k] += 1
+        if finished[k] == len(held_out):
+            line(k)
+
+    try:
+        with study_fleet.layer(a, "the candidates × held-out trips") as ex:
+            study_fleet.run_tasks(ex, fold_task, items, shared=(model, cfg, trips, masks),
+                                  name=lambda it: f"candidate {it[0]}, held out {it[1]}",
+                                  done=done)
+            rows = []
+            for c, (fa, fa_other, caught, total) in zip(cands, sums, strict=True):
+                share = caught / total if total else float("nan")
+                rows.append({**c, "false_accommodations": fa,
+                             "other_false_accommodations": fa_other,
+                             "share_within_10": share, "onsets": total})
+            ok = [r for r in rows if r["false_accommodations"] == 0]
+            best = max(ok, key=lambda r: r["share_within_10"]) if ok else None
+            print("\n| persistence | bins | β | τ | MAP false acc. | 25 % within 10 rows |")
+            print("|---|---|---|---|---|---|")
+            for r in rows:
+                mark = " **(best here)**" if r is best else ""
+                print(f"| {r['persist_s']:g} | {r['bins']} | {r['activity_gain']:g} | "
+                      f"{r['activity_tau_s']:g} | {r['false_accommodations']} | "
+                      f"{100 * r['share_within_10']:.1f} %{mark} |")
+            evaluated = evaluate(model, cfg, EVALUATED, ex) if a.evaluate else None
+            execution = study_fleet.execution(ex)
+    except SfdiaError as exc:
+        print(f"real_data_cv: error: {exc}", file=sys.stderr)
+        return 2
+    if a.json:
+        doc = {"variant": a.variant, "held_out": held_out, "candidates": rows,
+               "best": None if best is None else rows.index(best), "evaluated": evaluated,
+               "provenance": {"execution": execution},
+               "timing": {"seconds": time.perf_counter() - t_start}}
+        write_text_atomic(a.json, json.dumps(doc, indent=1, default=float) + "\n")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    import real_data_cv  # the tasks travel to the workers by this name, not as __main__'s
+
+    raise SystemExit(real_data_cv.main())

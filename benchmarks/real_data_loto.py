@@ -28,10 +28,14 @@ varied with ``--set KEY=VALUE`` (scheme settings; ``KEY@SENSOR=VALUE`` per senso
 the study; ``all``, every training trip of the fold). Trained networks do not depend on either, so
 they are cached per fold (``--cache``, default ``~/.cache/sfdia/loto``).
 
-Run: ``python benchmarks/real_data_loto.py [--quick] [--dev] [--json OUT]`` (about 5 minutes on 2
-cores with the networks cached, 6 without; ``--quick``: the linear estimators, which the
-study found equal to ours on these logs, 3 onsets per trip). Rows are samples (one per second of
-the logs' implicit time base; docs/real-data.md).
+Run: ``python benchmarks/real_data_loto.py [--quick] [--dev] [--json OUT] [--workers N |
+--scheduler ADDRESS]`` (about 5 minutes on 2 cores with the networks cached, 6 without;
+``--quick``: the linear estimators, which the study found equal to ours on these logs, 3 onsets
+per trip). Rows are samples (one per second of the logs' implicit time base; docs/real-data.md).
+``--workers`` / ``--scheduler`` (``docs/fleet.md``): each fold (training or reading the cache,
+calibration, the held-out trips) is a task of the execution layer of ``sfdia.fleet``; the cache
+entries are written by the workers, each renamed into place whole; the figures are those of the
+run in this process (the JSON minus its ``timing`` and ``provenance`` blocks).
 """
 
 from __future__ import annotations
@@ -52,8 +56,11 @@ from typing import Any
 import numpy as np
 
 import real_data_study as study
+import study_fleet
+from sfdia.errors import SfdiaError
 from sfdia.evaluation.results import build_result
 from sfdia.faults import Fault, inject
+from sfdia.io.atomic import write_text_atomic
 from sfdia.io.hygiene import check
 from sfdia.io.load import load_data, load_many
 from sfdia.nets import EmranConfig
@@ -175,10 +182,17 @@ def paths(names: list[str]) -> list[Path]:
     return [DATA / f"{n}.csv" for n in names]
 
 
-def fit_model(rec: Recipe, fit_trips: list[str], cal_trips: list[str], cfg, cache: Path | None
-              ) -> Model:
+def fit_model(rec: Recipe, fit_trips: list[str], cal_trips: list[str], cfg, cache: Path | None,
+              n_jobs: int = 2) -> Model:
     """The networks of ``rec`` fitted on ``fit_trips``, selected on ``cal_trips`` (as ``sfdia
-    train --hygiene --own-history residual``); cached by trips and recipe."""
+    train --hygiene --own-history residual``); cached by trips and recipe. ``n_jobs``: threads
+    of the candidate fits (the same networks whatever their number).
+
+    The cache is safe to share between processes (the folds on a cluster, two runs at once): a
+    model directory is written beside its place and renamed into it (``save_model``), so a
+    reader sees a whole model or none; should another process have put the same entry there
+    first, theirs is kept (the same trips and recipe: the same networks); an entry that cannot
+    be read (being replaced that instant, damaged) is trained again."""
     st = SchemeSettings.preset("unified", **rec.settings)
     key = hashlib.sha256(json.dumps([rec.name, fit_trips, cal_trips, rec.grid.points(),
                                      [str(f) for f in study.ours_features()], rec.scale_on,
@@ -187,16 +201,24 @@ def fit_model(rec: Recipe, fit_trips: list[str], cal_trips: list[str], cfg, cach
                          ).hexdigest()[:16]
     where = cache / key if cache else None
     if where is not None and (where / "manifest.json").is_file():
-        return load_model(where)
+        try:
+            return load_model(where)
+        except SfdiaError:
+            pass  # trained again below
     tr = load_many(paths(fit_trips), cfg, RATE_HZ)
     va = load_many(paths(cal_trips), cfg, RATE_HZ)
     res = train(tr, va, cfg, rate_hz=RATE_HZ, features=study.ours_features(), grid=rec.grid,
                 base=EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=200),
                 settings=st, train_mask=hygiene_mask(paths(fit_trips), cfg, RATE_HZ),
                 val_mask=hygiene_mask(paths(cal_trips), cfg, RATE_HZ), own_history="residual",
-                n_jobs=2, scale_on=rec.scale_on)
+                n_jobs=n_jobs, scale_on=rec.scale_on)
     if where is not None:
-        save_model(res.model, where)
+        try:
+            save_model(res.model, where)
+        except SfdiaError:
+            # two writers of one entry at once: the one renamed in first stands
+            if not (where / "manifest.json").is_file():
+                raise
     return res.model
 
 
@@ -392,6 +414,46 @@ def versions() -> dict[str, str]:
     return out
 
 
+@dataclass
+class FoldJob:
+    """What every fold shares (sent to each worker once on a cluster)."""
+
+    rec: Recipe
+    st: SchemeSettings
+    folds: list[list[str]]
+    final: list[str]  # the final fold's trips, left out of everything (--dev)
+    cfg: Any
+    cache: Path | None
+    calibrate_on: str  # cal | all
+    n_onsets: int
+    seed: int
+    n_jobs: int = 2
+
+
+def fold_task(job: FoldJob, i: int) -> dict[str, Any]:
+    """One fold (a task of the execution layer): the networks trained (or read from the cache)
+    and calibrated on the other trips, then every held-out trip run; the fold's seed is
+    ``job.seed + 1 + i`` wherever it runs."""
+    t0 = time.perf_counter()
+    held = job.folds[i]
+    rest = sorted(t for t in TRIPS if t not in held and t not in job.final)
+    fit_trips, cal_trips = inner_split(rest, job.seed + 1 + i)
+    model = fit_model(job.rec, fit_trips, cal_trips, job.cfg, job.cache, job.n_jobs)
+    cal_on = cal_trips if job.calibrate_on == "cal" else rest
+    m = calibrate(model, job.rec, job.st, cal_on, job.cfg)
+    trips = [evaluate_trip(m, job.st, t, job.cfg, job.n_onsets) for t in held]
+    th = m.thresholds.to_dict(m.monitored)
+    return {"fold": i, "held_out": held, "fit": fit_trips, "calibration": cal_on,
+            "thresholds": th, "ranges": {s: m.ranges()[s] for s in m.monitored},
+            "trips": trips, "timing": {"seconds": time.perf_counter() - t0}}
+
+
+def _fold_done(_i: int, f: dict[str, Any]) -> None:
+    print(f"fold {f['fold']}: held out {' '.join(f['held_out'])}: {f['timing']['seconds']:.0f} s; "
+          f"false acc. {sum(len(t['false_accommodations']) for t in f['trips'])}",
+          file=sys.stderr, flush=True)
+
+
 def run(a: argparse.Namespace) -> dict[str, Any]:
     cfg = load_config(study.CONFIG)
     if a.drop:
@@ -413,7 +475,7 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
     cache = None if a.no_cache else Path(a.cache).expanduser()
     n_onsets = a.onsets if a.onsets else (3 if a.quick else 6)
     out: dict[str, Any] = {
-        "date": time.strftime("%Y-%m-%d"), "versions": versions(), "seed": a.seed,
+        "provenance": {"date": time.strftime("%Y-%m-%d"), "versions": versions()}, "seed": a.seed,
         "n_folds": a.folds, "final_fold": FINAL_FOLD, "dev": a.dev, "folds_trips": fl,
         "recipe": {"name": rec.name, "grid": rec.grid.points(), "settings": rec.settings,
                    "schedule_bins": rec.schedule, "target_hours": rec.target_hours,
@@ -422,22 +484,13 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
                    "sensors": cfg.names},
         "amplitude_pct": AMPLITUDE, "onsets_per_trip": n_onsets, "horizon_rows": HORIZON,
         "folds": []}
-    for i in run_folds:
-        t0 = time.perf_counter()
-        held = fl[i]
-        rest = sorted(t for t in TRIPS if t not in held and t not in final)
-        fit_trips, cal_trips = inner_split(rest, a.seed + 1 + i)
-        model = fit_model(rec, fit_trips, cal_trips, cfg, cache)
-        cal_on = cal_trips if a.calibrate == "cal" else rest
-        m = calibrate(model, rec, st, cal_on, cfg)
-        trips = [evaluate_trip(m, st, t, cfg, n_onsets) for t in held]
-        th = m.thresholds.to_dict(m.monitored)
-        out["folds"].append({"fold": i, "held_out": held, "fit": fit_trips,
-                             "calibration": cal_on, "thresholds": th,
-                             "ranges": {s: m.ranges()[s] for s in m.monitored},
-                             "trips": trips, "seconds": time.perf_counter() - t0})
-        print(f"fold {i}: held out {' '.join(held)}: {time.perf_counter() - t0:.0f} s; false acc. "
-              f"{sum(len(t['false_accommodations']) for t in trips)}", file=sys.stderr, flush=True)
+    job = FoldJob(rec, st, fl, sorted(final), cfg, cache, a.calibrate, n_onsets, a.seed)
+    with study_fleet.layer(a, "the folds") as ex:
+        if study_fleet.on_cluster(ex):
+            job.n_jobs = 1  # a worker process has one core: its candidate fits on one thread
+        out["folds"] = study_fleet.run_tasks(ex, fold_task, run_folds, shared=job,
+                                             name=lambda i: f"fold {i}", done=_fold_done)
+        out["provenance"]["execution"] = study_fleet.execution(ex)
     out["summary"] = summarise([t for f in out["folds"] for t in f["trips"]])
     out["targets"] = [{"target": n, "met": ok, "figures": fig} for n, ok, fig in
                       targets(out["summary"])]
@@ -470,21 +523,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=os.environ.get("SFDIA_LOTO_CACHE", "~/.cache/sfdia/loto"))
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--json", default=None, help="write everything as JSON here")
+    study_fleet.add_options(ap, "the folds")
     a = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"data folder {DATA} is absent", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    res = run(a)
-    res["seconds"] = time.perf_counter() - t0
+    try:
+        res = run(a)
+    except SfdiaError as exc:
+        print(f"real_data_loto: error: {exc}", file=sys.stderr)
+        return 2
+    res["timing"] = {"seconds": time.perf_counter() - t0}
     print_tables(res)
     if a.json:
         # a temporary file renamed: an interrupted run leaves no half-written JSON
-        tmp = Path(a.json).with_name(Path(a.json).name + ".tmp")
-        tmp.write_text(json.dumps(res, indent=1, default=float) + "\n")
-        tmp.replace(a.json)
+        write_text_atomic(a.json, json.dumps(res, indent=1, default=float) + "\n")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    import real_data_loto  # the tasks travel to the workers by this name, not as __main__'s
+
+    raise SystemExit(real_data_loto.main())

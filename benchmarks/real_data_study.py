@@ -23,8 +23,12 @@ model's validation range) on every evaluation trip: accommodation delay, learnin
 misses, RMS % during accommodation; the minimum detectable step (smallest step, in % of range,
 accommodated within 10 rows on every evaluation trip).
 
-Run: ``python benchmarks/real_data_study.py [--quick] [--only ours] [--json OUT]`` (about 3
-minutes on 2 cores; ``--quick`` about 1).
+Run: ``python benchmarks/real_data_study.py [--quick] [--only ours] [--json OUT]
+[--workers N | --scheduler ADDRESS]`` (about 3 minutes on 2 cores; ``--quick`` about 1).
+``--workers`` / ``--scheduler`` (``docs/fleet.md``): each variant's fit is a task of the
+execution layer of ``sfdia.fleet``, then each variant's nominal runs and each of its sensors'
+failures (with the minimum detectable step) are one; the figures are those of the run in this
+process (the JSON minus its ``timing`` and ``provenance`` blocks).
 """
 
 from __future__ import annotations
@@ -41,8 +45,11 @@ from typing import Any
 
 import numpy as np
 
+import study_fleet
+from sfdia.errors import SfdiaError
 from sfdia.evaluation.results import build_result
 from sfdia.faults import Fault, inject
+from sfdia.io.atomic import write_text_atomic
 from sfdia.io.load import load_data, load_many
 from sfdia.nets import EmranConfig
 from sfdia.scheme import Feature, Model, Scheme, SchemeSettings
@@ -136,7 +143,10 @@ def paths(names: list[str]) -> list[Path]:
     return [DATA / f"{n}.csv" for n in names]
 
 
-def fit(v: Variant, cfg) -> None:
+def fit(v: Variant, cfg, n_jobs: int = 2) -> None:
+    """``v`` trained on the training trips and tuned on the tuning trips (``v.model``,
+    ``v.tune_rows``); ``n_jobs``: threads of the candidate fits (the same networks whatever
+    their number)."""
     tr = load_many(paths(TRAIN), cfg, RATE_HZ)
     va = load_many(paths(TUNE), cfg, RATE_HZ)
     mtr = hygiene_mask(paths(TRAIN), cfg, RATE_HZ) if v.hygiene else None
@@ -144,7 +154,7 @@ def fit(v: Variant, cfg) -> None:
     res = train(tr, va, cfg, rate_hz=RATE_HZ, features=v.features, grid=v.grid,
                 base=EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6, n_max=200),
                 settings=v.settings, train_mask=mtr, val_mask=mva, own_history=v.own_history,
-                n_jobs=2)
+                n_jobs=n_jobs)
     model = res.model
     mask = hygiene_mask(paths(TUNE), cfg, RATE_HZ) if v.tune_method == "robust" else None
     robust = v.tune_method == "robust"
@@ -177,67 +187,110 @@ def fault_for(sensor: str, mode: str, pct: float) -> Fault:
     return Fault(**kw)
 
 
-def study(v: Variant, tables: dict[str, Any]) -> dict[str, Any]:
-    model = v.model
-    assert model is not None
-    st = v.settings
-    out: dict[str, Any] = {"variant": v.name, "thresholds": model.thresholds.to_dict(
-        model.monitored), "ranges": {s: model.ranges()[s] for s in model.monitored}}
-    # nominal runs: false accommodations on the held-out fault-free trips
+def nominal_part(model: Model, st: SchemeSettings, tables: dict[str, Any]) -> dict[str, Any]:
+    """False accommodations on the held-out fault-free trips."""
     fa, hours, per_trip = 0, 0.0, {}
     for n, tab in tables.items():
         r = run_one(model, st, tab, [])
         per_trip[n] = [(d["sensor"], d["start_s"]) for d in r["false_accommodations"]]
         fa += len(r["false_accommodations"])
         hours += r["nominal_hours"]
-    out["nominal"] = {"false_accommodations": fa, "hours": hours,
-                      "per_hour": fa / hours if hours else None, "per_trip": per_trip}
-    # injected failures
+    return {"false_accommodations": fa, "hours": hours,
+            "per_hour": fa / hours if hours else None, "per_trip": per_trip}
+
+
+def sensor_part(model: Model, st: SchemeSettings, tables: dict[str, Any], sensor: str
+                ) -> tuple[list[dict[str, Any]], int | None]:
+    """One monitored sensor's injected failures on every evaluation trip (its rows of the
+    table) and its minimum detectable step."""
     rows = []
-    for sensor in model.monitored:
-        for mode in ("step", "ramp", "intermittent", "stuck"):
-            for pct in (AMPLITUDES if mode != "stuck" else (None,)):
-                acc, ls, rms, miss, fa_f, latched = [], [], [], 0, 0, 0
-                for tab in tables.values():
-                    r = run_one(model, st, tab, [fault_for(sensor, mode, pct or 0.0)])
-                    f = r["faults"][0]
-                    fa_f += len(r["false_accommodations"])
-                    if f["accommodated_s"] is None:
-                        miss += 1
-                    else:
-                        acc.append(f["accommodated_s"])
-                        if f["rms_pct_accommodated"] is not None:
-                            rms.append(f["rms_pct_accommodated"])
-                    if f["learning_stopped_s"] is not None:
-                        ls.append(f["learning_stopped_s"])
-                    latched += f["latched_s"] is not None
-                rows.append({
-                    "sensor": sensor, "mode": mode, "pct": pct, "runs": len(tables),
-                    "misses": miss, "latched": latched,
-                    "accommodated_median": float(np.median(acc)) if acc else None,
-                    "accommodated_max": float(np.max(acc)) if acc else None,
-                    "within_10": int(sum(a <= WITHIN for a in acc)),
-                    "learning_stopped_median": float(np.median(ls)) if ls else None,
-                    "rms_pct_accommodated": float(np.mean(rms)) if rms else None,
-                    "false_accommodations": fa_f})
-    out["faults"] = rows
-    # minimum detectable step: smallest % of range accommodated within 10 rows on every trip
-    mds = {}
-    for sensor in model.monitored:
-        found = None
-        for pct in MDS_GRID:
-            ok = True
+    for mode in ("step", "ramp", "intermittent", "stuck"):
+        for pct in (AMPLITUDES if mode != "stuck" else (None,)):
+            acc, ls, rms, miss, fa_f, latched = [], [], [], 0, 0, 0
             for tab in tables.values():
-                f = run_one(model, st, tab, [fault_for(sensor, "step", float(pct))])["faults"][0]
-                if f["accommodated_s"] is None or f["accommodated_s"] > WITHIN:
-                    ok = False
-                    break
-            if ok:
-                found = pct
+                r = run_one(model, st, tab, [fault_for(sensor, mode, pct or 0.0)])
+                f = r["faults"][0]
+                fa_f += len(r["false_accommodations"])
+                if f["accommodated_s"] is None:
+                    miss += 1
+                else:
+                    acc.append(f["accommodated_s"])
+                    if f["rms_pct_accommodated"] is not None:
+                        rms.append(f["rms_pct_accommodated"])
+                if f["learning_stopped_s"] is not None:
+                    ls.append(f["learning_stopped_s"])
+                latched += f["latched_s"] is not None
+            rows.append({
+                "sensor": sensor, "mode": mode, "pct": pct, "runs": len(tables),
+                "misses": miss, "latched": latched,
+                "accommodated_median": float(np.median(acc)) if acc else None,
+                "accommodated_max": float(np.max(acc)) if acc else None,
+                "within_10": int(sum(a <= WITHIN for a in acc)),
+                "learning_stopped_median": float(np.median(ls)) if ls else None,
+                "rms_pct_accommodated": float(np.mean(rms)) if rms else None,
+                "false_accommodations": fa_f})
+    # minimum detectable step: smallest % of range accommodated within 10 rows on every trip
+    found = None
+    for pct in MDS_GRID:
+        ok = True
+        for tab in tables.values():
+            f = run_one(model, st, tab, [fault_for(sensor, "step", float(pct))])["faults"][0]
+            if f["accommodated_s"] is None or f["accommodated_s"] > WITHIN:
+                ok = False
                 break
-        mds[sensor] = found
-    out["min_detectable_step_pct"] = mds
-    return out
+        if ok:
+            found = pct
+            break
+    return rows, found
+
+
+def assemble(v: Variant, nominal: dict[str, Any],
+             per_sensor: list[tuple[list[dict[str, Any]], int | None]]) -> dict[str, Any]:
+    """A variant's figures from its parts (:func:`nominal_part`, :func:`sensor_part` of each
+    monitored sensor in order)."""
+    model = v.model
+    assert model is not None
+    return {"variant": v.name,
+            "thresholds": model.thresholds.to_dict(model.monitored),
+            "ranges": {s: model.ranges()[s] for s in model.monitored},
+            "nominal": nominal,
+            "faults": [r for rows, _ in per_sensor for r in rows],
+            "min_detectable_step_pct": {s: found for s, (_, found)
+                                        in zip(model.monitored, per_sensor, strict=True)}}
+
+
+def study(v: Variant, tables: dict[str, Any]) -> dict[str, Any]:
+    """A fitted variant's figures on the evaluation trips ``tables``."""
+    model = v.model
+    assert model is not None
+    return assemble(v, nominal_part(model, v.settings, tables),
+                    [sensor_part(model, v.settings, tables, s) for s in model.monitored])
+
+
+# --- the units of work as tasks of the execution layer (benchmarks/study_fleet.py) ----------
+
+
+def fit_task(shared: tuple[Any, int], v: Variant) -> tuple[Variant, float]:
+    """A task: ``v`` fitted (:func:`fit`), with its seconds; ``shared`` = (configuration,
+    threads of the candidate fits)."""
+    cfg, n_jobs = shared
+    t0 = time.perf_counter()
+    fit(v, cfg, n_jobs)
+    return v, time.perf_counter() - t0
+
+
+def part_task(shared: tuple[dict[str, Any], dict[str, tuple[Model, SchemeSettings]]],
+              item: tuple[str, str | None]) -> tuple[Any, float]:
+    """A task: one part of a fitted variant's runs, ``item`` = (variant, None for the nominal
+    runs or a monitored sensor), with its seconds; ``shared`` = (evaluation tables, the fitted
+    variants' models and settings)."""
+    tables, models = shared
+    name, sensor = item
+    model, st = models[name]
+    t0 = time.perf_counter()
+    val = (nominal_part(model, st, tables) if sensor is None
+           else sensor_part(model, st, tables, sensor))
+    return val, time.perf_counter() - t0
 
 
 def fmt(v: Any, spec: str = "{:.1f}") -> str:
@@ -294,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="quick E1/E2/λ grid")
     ap.add_argument("--only", default=None, help="comma-separated variants (seed,ours,linear)")
     ap.add_argument("--json", default=None, help="write the figures as JSON here")
+    study_fleet.add_options(ap, "the variants' fits and runs")
     a = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"data folder {DATA} is absent", file=sys.stderr)
@@ -303,23 +357,42 @@ def main(argv: list[str] | None = None) -> int:
     rows_eval = sum(len(t) for t in tables.values())
     print(f"split: train {len(TRAIN)} trips, tune {len(TUNE)}, evaluate {len(EVAL)} "
           f"({rows_eval} rows = {rows_eval / 3600:.2f} h at one row per sample)")
+    chosen = [v for v in variants(a.quick) if not a.only or v.name in a.only.split(",")]
+    try:
+        with study_fleet.layer(a, "the variants' fits and runs") as ex:
+            # the fits (one task each; on a worker the candidate fits run on its one thread),
+            # then every variant's runs in parts: its nominal runs, each sensor's failures
+            cluster = study_fleet.on_cluster(ex)
+            fitted = study_fleet.run_tasks(ex, fit_task, chosen, shared=(cfg, 1 if cluster else 2),
+                                           name=lambda v: f"variant {v.name}: fit")
+            items = [(v.name, s) for v, _ in fitted for s in (None, *v.model.monitored)]
+            parts = study_fleet.run_tasks(
+                ex, part_task, items,
+                shared=(tables, {v.name: (v.model, v.settings) for v, _ in fitted}),
+                name=lambda it: f"variant {it[0]}: {it[1] or 'nominal runs'}")
+            execution = study_fleet.execution(ex)
+    except SfdiaError as exc:
+        print(f"real_data_study: error: {exc}", file=sys.stderr)
+        return 2
     results = []
-    for v in variants(a.quick):
-        if a.only and v.name not in a.only.split(","):
-            continue
-        t0 = time.perf_counter()
-        fit(v, cfg)
-        res = study(v, tables)
-        res["seconds"] = time.perf_counter() - t0
+    for v, fit_s in fitted:
+        mine = [p for it, p in zip(items, parts, strict=True) if it[0] == v.name]
+        res = assemble(v, mine[0][0], [p for p, _ in mine[1:]])
+        res["timing"] = {"seconds": fit_s + sum(t for _, t in mine), "fit_s": fit_s,
+                         "runs_s": sum(t for _, t in mine)}
         res["neurons"] = {"residual": [e.neurons for e in v.model.residual],
                           "approximation": [e.neurons for e in v.model.approximation]}
+        res["provenance"] = {"execution": execution}
         results.append(res)
-        print(f"{v.name}: {res['seconds']:.0f} s, neurons {res['neurons']}", file=sys.stderr)
+        print(f"{v.name}: {res['timing']['seconds']:.0f} s, neurons {res['neurons']}",
+              file=sys.stderr)
     print_tables(results)
     if a.json:
-        Path(a.json).write_text(json.dumps(results, indent=1, default=float) + "\n")
+        write_text_atomic(a.json, json.dumps(results, indent=1, default=float) + "\n")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    import real_data_study  # the tasks travel to the workers by this name, not as __main__'s
+
+    raise SystemExit(real_data_study.main())

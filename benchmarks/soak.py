@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+import study_fleet
 from sfdia.demo.experiment import seed_mode_faults
 from sfdia.evaluation.fleet import in_domain
 from sfdia.evaluation.pipeline import run_plant
@@ -463,13 +464,9 @@ def run_soak(model: Model, settings: SchemeSettings, trips: list[Trip], points: 
                      row["rss_mb"], time.perf_counter() - t_start)
             next_report = 10.0 * (math.floor(done_h / 10.0) + 1)
     if later:
-        got: dict[int, dict[str, Any]] = {}
-        for o in executor.map_unordered(_probe_task, later, shared=(model, settings, rate_hz)):
-            if not o.ok:
-                if o.exception is not None:
-                    raise o.exception
-                raise RuntimeError(f"probe {o.item[3]}, {o.item[2]}: {o.error}")
-            got[o.index] = o.value
+        got = study_fleet.run_tasks(executor, _probe_task, later,
+                                    shared=(model, settings, rate_hz),
+                                    name=lambda it: f"probe {it[3]}, {it[2]}")
         for k, (_, _, mode, _) in enumerate(later):  # in order: the runs' keys as in process
             probes[k // len(PROBE_RUNS)]["runs"][mode] = got[k]
     hours = sum(t.duration_s for t in trips) / 3600.0
@@ -505,12 +502,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="scheme setting override (repeatable)")
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="run the probes on a local Dask cluster of N worker processes (the "
-                         "trips stay here: one scheme is carried across them; docs/fleet.md)")
-    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="run the probes on a running Dask cluster (tcp://HOST:8786; default "
-                         "$DASK_SCHEDULER_ADDRESS when set and --workers is not given)")
+    study_fleet.add_options(ap, "the probes (the trips stay here: one scheme is carried "
+                                "across them)")
     args = ap.parse_args(argv)
     if args.quick:
         args.hours, args.probes = min(args.hours, 3.0), min(args.probes, 1)
@@ -541,18 +534,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from sfdia.errors import SfdiaError
     from sfdia.evaluation.sweep import warm_up
-    from sfdia.fleet import executor
 
     try:
-        with executor(workers=args.workers, scheduler=args.scheduler,
-                      warmup=functools.partial(warm_up, model)) as ex:
-            if ex.kind != "in-process":
-                print(f"probes on {ex.workers} Dask worker(s) ({ex.kind}, {ex.address})",
-                      file=sys.stderr, flush=True)
+        with study_fleet.layer(args, "probes", warmup=functools.partial(warm_up, model)) as ex:
             res = run_soak(model, st, trips, points, rate_hz=rate,
                            probe_ambient=(args.probe_ambient_c, args.probe_ambient_kpa),
                            progress=progress, executor=ex)
-            execution = {"kind": ex.kind, "workers": ex.workers}
+            execution = study_fleet.execution(ex)
     except SfdiaError as exc:
         print(f"soak: error: {exc}", file=sys.stderr)
         return 2

@@ -337,7 +337,7 @@ def blas_threads() -> int | None:
 _BLAS: list[Any] = []  # this process's threadpoolctl controller (its introspection is slow)
 
 
-def _blas_limit(n: int | None) -> contextlib.AbstractContextManager[Any]:
+def blas_limit(n: int | None) -> contextlib.AbstractContextManager[Any]:
     """BLAS threads = ``n`` while it lasts (nothing when ``n`` is None or threadpoolctl is not
     installed)."""
     if n is None:
@@ -360,7 +360,7 @@ def _fit_group(search: _Search, task: tuple[str, str, list[str], list[Any]]
     (a batch RBF fit's normal equations at one λ), fitted with the BLAS threads of the process
     that made the search (bit for bit its numbers)."""
     bank, name, ins, cands = task
-    with _blas_limit(search.blas_threads):
+    with blas_limit(search.blas_threads):
         return [_fit_candidate(search, (bank, name, ins, c)) for c in cands]
 
 
