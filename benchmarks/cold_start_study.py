@@ -318,14 +318,19 @@ def main(argv: list[str] | None = None) -> int:
     study_fleet.add_options(ap, "the set-ups' fits and rows")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
-    d = prepare()
-    print(f"data simulated in {d.simulated_s:.0f} s; warm-ups in the training "
-          f"data: {len(d.wu_tr)}, validation: " + "; ".join(w.describe("degC") for w in d.wu_va))
-    print("step amplitudes (25 % of the cold-start validation range): "
-          + ", ".join(f"{k} {v:.1f}" for k, v in d.amp.items()))
     only = args.only.split(",") if args.only else None
+    if only and not set(only) <= {"hot", "static", "load", "warm-up", "warm-up+load"}:
+        ap.error(f"--only: unknown set-up in {args.only!r} (hot, static, load, warm-up, "
+                 "warm-up+load)")
     try:
+        # the layer first: a bad --workers or an unreachable scheduler stops before the work
         with study_fleet.layer(args, "the set-ups' fits and rows") as ex:
+            d = prepare()
+            print(f"data simulated in {d.simulated_s:.0f} s; warm-ups in the training data: "
+                  f"{len(d.wu_tr)}, validation: "
+                  + "; ".join(w.describe("degC") for w in d.wu_va))
+            print("step amplitudes (25 % of the cold-start validation range): "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in d.amp.items()), flush=True)
             rows, notes = run_study(d, ex, only)
             execution = study_fleet.execution(ex)
     except SfdiaError as exc:

@@ -178,9 +178,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t_start = time.perf_counter()
     cfg = load_config(study.CONFIG)
-    v = next(x for x in study.variants(False) if x.name == a.variant)
-    study.fit(v, cfg)
-    model = v.model
     trips = {n: load_data(study.DATA / f"{n}.csv", cfg, study.RATE_HZ) for n in study.TUNE}
     masks = {n: check(t, cfg).mask for n, t in trips.items()}
     cands = [dict(c) for c in (QUICK if a.quick else candidates())][:a.candidates]
@@ -205,7 +202,11 @@ def main(argv: list[str] | None = None) -> int:
             line(k)
 
     try:
+        # the layer first: a bad --workers or an unreachable scheduler stops before the work
         with study_fleet.layer(a, "the candidates × held-out trips") as ex:
+            v = next(x for x in study.variants(False) if x.name == a.variant)
+            study.fit(v, cfg)  # the one model: here
+            model = v.model
             study_fleet.run_tasks(ex, fold_task, items, shared=(model, cfg, trips, masks),
                                   name=lambda it: f"candidate {it[0]}, held out {it[1]}",
                                   done=done)
