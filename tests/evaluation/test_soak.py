@@ -17,6 +17,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _soak_module() -> ModuleType:
+    bench = str(ROOT / "benchmarks")
+    if bench not in sys.path:  # the script imports its sibling study_fleet.py, as when run
+        sys.path.insert(0, bench)
     spec = importlib.util.spec_from_file_location("soak_bench", ROOT / "benchmarks" / "soak.py")
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
