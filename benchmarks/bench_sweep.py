@@ -45,12 +45,17 @@ def digest(doc) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2,
+                    help="workers of the local cluster (at least 2; the in-process figures are "
+                         "measured in every run)")
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the recording")
     ap.add_argument("--onsets", type=int, default=8)
     ap.add_argument("--train", action="store_true", help="also time the training search")
     ap.add_argument("--no-sweep", action="store_true", help="only the training search")
     a = ap.parse_args()
+    if a.workers < 2:
+        ap.error(f"--workers: the cluster part needs at least 2 workers, got {a.workers} (the "
+                 "in-process figures, one thread and threads, are measured in every run)")
 
     from sfdia.cli import main as cli
     from sfdia.evaluation.pipeline import scenario_data
