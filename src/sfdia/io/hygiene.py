@@ -63,7 +63,7 @@ from sfdia.io.resample import (
     usability,
 )
 from sfdia.io.table import Table
-from sfdia.signals import SensorConfig
+from sfdia.signals import SensorConfig, SensorSpec
 
 
 @dataclass(frozen=True)
@@ -193,6 +193,33 @@ def _equal_prev(x: np.ndarray) -> np.ndarray:
     return eq
 
 
+@dataclass
+class _Scan:
+    """One table under :func:`check`: its times ``t`` and median step ``dt``, the policy, the
+    channels a sample needs (``required``), and what the checks found so far: ``findings``,
+    ``reasons`` (per sample, the bit mask of why it is excluded) and the checks ``skipped``."""
+
+    table: Table
+    pol: HygienePolicy
+    t: np.ndarray
+    dt: float
+    required: list[str]
+    findings: list[Finding] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    reasons: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.reasons = np.zeros(self.n, np.uint32)
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+    def span(self, a: int, b: int) -> tuple[float, float, int]:
+        """Start time, end time and length of the samples [a, b)."""
+        return float(self.t[a]), float(self.t[b - 1]), b - a
+
+
 def check(
     table: Table,
     config: SensorConfig | None = None,
@@ -208,13 +235,9 @@ def check(
     """
     pol = policy or HygienePolicy()
     t = table.t
-    n = t.size
     dt = median_interval(t)
     if not math.isfinite(dt) or dt <= 0:
         dt = 1.0
-    findings: list[Finding] = []
-    skipped: list[str] = []
-    reasons = np.zeros(n, np.uint32)
     required = config.names if config is not None else table.channels
     if config is not None:
         missing = [s for s in config.names if s not in table.channels]
@@ -223,73 +246,102 @@ def check(
                 f"{table.meta.get('source', 'data')}: configuration {config.name!r} needs "
                 f"channel(s) {', '.join(missing)} that the data lacks"
             )
+    scan = _Scan(table, pol, t, dt, list(required))
+    running = _check_engine_off(scan, _rpm_channel(table, config, rpm_channel))
+    x_all = table.array(table.channels)
+    _check_stale(scan, x_all)
+    _check_frozen(scan, x_all, running)
+    _check_resets(scan, x_all)
+    _check_gaps(scan)
+    if config is None:
+        scan.skipped.append("out of range/glitch: no sensor configuration (ranges)")
+    else:
+        for spec in config:
+            _check_range_and_glitches(scan, spec, running)
+    usable = usability(table, list(required), min_segment_s=pol.min_segment_s,
+                       extra=scan.reasons)
+    scan.findings.sort(key=lambda f: (f.start_s, f.kind))
+    return HygieneReport(str(table.meta.get("source", "data")), scan.n, scan.findings, usable, pol,
+                         scan.skipped)
 
-    def span(a: int, b: int) -> tuple[float, float, int]:
-        return float(t[a]), float(t[b - 1]), b - a
 
-    # 1. engine off and engine starts
-    rpm_name = _rpm_channel(table, config, rpm_channel)
+def _check_engine_off(scan: _Scan, rpm_name: str | None) -> np.ndarray:
+    """1. Engine off and engine starts (the settling after each); returns where the engine runs
+    (everywhere when there is no engine-speed channel)."""
+    t, n, pol, reasons = scan.t, scan.n, scan.pol, scan.reasons
     running = np.ones(n, np.bool_)
     if rpm_name is None:
-        skipped.append("engine off/start: no engine-speed channel (unit rpm)")
-    else:
-        rpm = table.array([rpm_name])[:, 0]
-        off = np.isfinite(rpm) & (rpm < pol.engine_off_rpm)
-        running = ~off
-        for a, b in runs(off):
-            findings.append(Finding("engine_off", rpm_name, *span(a, b),
-                                    f"{rpm_name} < {pol.engine_off_rpm:g}"))
-        reasons[off] |= ENGINE_OFF
-        starts = [b for a, b in runs(off) if b < n]
-        for s in starts:
-            settle = (t >= t[s]) & (t < t[s] + pol.start_settle_s)
-            reasons[settle] |= ENGINE_START
-            idx = np.flatnonzero(settle)
-            if idx.size:
-                findings.append(Finding("engine_start", rpm_name, float(t[idx[0]]),
-                                        float(t[idx[-1]]), int(idx.size),
-                                        f"settling {pol.start_settle_s:g} s after the start"))
+        scan.skipped.append("engine off/start: no engine-speed channel (unit rpm)")
+        return running
+    rpm = scan.table.array([rpm_name])[:, 0]
+    off = np.isfinite(rpm) & (rpm < pol.engine_off_rpm)
+    running = ~off
+    for a, b in runs(off):
+        scan.findings.append(Finding("engine_off", rpm_name, *scan.span(a, b),
+                                     f"{rpm_name} < {pol.engine_off_rpm:g}"))
+    reasons[off] |= ENGINE_OFF
+    starts = [b for a, b in runs(off) if b < n]
+    for s in starts:
+        settle = (t >= t[s]) & (t < t[s] + pol.start_settle_s)
+        reasons[settle] |= ENGINE_START
+        idx = np.flatnonzero(settle)
+        if idx.size:
+            scan.findings.append(Finding("engine_start", rpm_name, float(t[idx[0]]),
+                                         float(t[idx[-1]]), int(idx.size),
+                                         f"settling {pol.start_settle_s:g} s after the start"))
+    return running
 
-    # 2. stale rows: every channel repeats the previous row
-    chans = table.channels
-    x_all = table.array(chans)
-    if n > 1 and chans:
-        same = np.ones(n, np.bool_)
-        same[0] = False
-        fin = np.isfinite(x_all)
-        eq = np.zeros_like(fin)
-        eq[1:] = (x_all[1:] == x_all[:-1]) | (~fin[1:] & ~fin[:-1])
-        same[1:] = np.all(eq[1:], axis=1)
-        for a, b in runs(same):
-            # run [a, b) repeats row a-1: stale if the frozen stretch lasts stale_s or longer
-            if (t[b - 1] - t[a - 1]) >= pol.stale_s:
-                reasons[a:b] |= STALE
-                findings.append(Finding("stale", None, *span(a, b),
-                                        f"all {len(chans)} channels repeat the row at {t[a - 1]:g} s"))
 
-    # 3. frozen and constant channels
-    for c, name in enumerate(chans):
+def _check_stale(scan: _Scan, x_all: np.ndarray) -> None:
+    """2. Stale rows: every channel repeats the previous row for ``stale_s`` or longer."""
+    t, n, chans = scan.t, scan.n, scan.table.channels
+    if not (n > 1 and chans):
+        return
+    same = np.ones(n, np.bool_)
+    same[0] = False
+    fin = np.isfinite(x_all)
+    eq = np.zeros_like(fin)
+    eq[1:] = (x_all[1:] == x_all[:-1]) | (~fin[1:] & ~fin[:-1])
+    same[1:] = np.all(eq[1:], axis=1)
+    for a, b in runs(same):
+        # run [a, b) repeats row a-1: stale if the frozen stretch lasts stale_s or longer
+        if (t[b - 1] - t[a - 1]) >= scan.pol.stale_s:
+            scan.reasons[a:b] |= STALE
+            scan.findings.append(Finding("stale", None, *scan.span(a, b),
+                                         f"all {len(chans)} channels repeat the row at "
+                                         f"{t[a - 1]:g} s"))
+
+
+def _check_frozen(scan: _Scan, x_all: np.ndarray, running: np.ndarray) -> None:
+    """3. Empty, constant and frozen channels (frozen: a value held while the engine runs)."""
+    t, n, pol = scan.t, scan.n, scan.pol
+    for c, name in enumerate(scan.table.channels):
         x = x_all[:, c]
         fin = np.isfinite(x)
         if not fin.any():
-            findings.append(Finding("empty", name, float(t[0]), float(t[-1]), n, "no values at all"))
+            scan.findings.append(Finding("empty", name, float(t[0]), float(t[-1]), n,
+                                         "no values at all"))
             continue
         xf = x[fin]
         if np.all(xf == xf[0]):
-            findings.append(Finding("constant", name, float(t[0]), float(t[-1]), n,
-                                    f"always {xf[0]:g}"))
+            scan.findings.append(Finding("constant", name, float(t[0]), float(t[-1]), n,
+                                         f"always {xf[0]:g}"))
             continue
         eq = _equal_prev(x) & running
         eq[1:] &= running[:-1]
         for a, b in runs(eq):
             if t[b - 1] - t[a - 1] >= pol.frozen_s:
-                findings.append(Finding("frozen", name, float(t[a - 1]), float(t[b - 1]),
-                                        b - a + 1, f"holds {x[a - 1]:g} while the engine runs"))
-                if pol.mask_frozen and name in required:
-                    reasons[a - 1 : b] |= FROZEN
+                scan.findings.append(Finding("frozen", name, float(t[a - 1]), float(t[b - 1]),
+                                             b - a + 1,
+                                             f"holds {x[a - 1]:g} while the engine runs"))
+                if pol.mask_frozen and name in scan.required:
+                    scan.reasons[a - 1 : b] |= FROZEN
 
-    # 4. value resets of counters
-    for c, name in enumerate(chans):
+
+def _check_resets(scan: _Scan, x_all: np.ndarray) -> None:
+    """4. Value resets of counter-like channels (mostly rising, then a large drop)."""
+    t, pol, table = scan.t, scan.pol, scan.table
+    for c, name in enumerate(table.channels):
         x = x_all[:, c]
         fin = np.flatnonzero(np.isfinite(x))
         if fin.size < 10:
@@ -300,71 +352,70 @@ def check(
             continue  # not counter-like: mostly constant, or it goes down as often as up
         drop = pol.reset_frac * float(np.ptp(x[fin]))
         # A reset excludes the sample if the channel is needed, or is the engine's clock.
-        masks = name in required or name == table.meta.get("clock_channel")
+        masks = name in scan.required or name == table.meta.get("clock_channel")
         for j in np.flatnonzero(d < -drop):
             i = int(fin[j + 1])
             if masks:
-                reasons[i] |= RESET
-            findings.append(Finding("reset", name, float(t[i]), float(t[i]), 1,
-                                    f"counter drops from {x[fin[j]]:g} to {x[i]:g}"))
+                scan.reasons[i] |= RESET
+            scan.findings.append(Finding("reset", name, float(t[i]), float(t[i]), 1,
+                                         f"counter drops from {x[fin[j]]:g} to {x[i]:g}"))
 
-    # 5. gaps: long time steps and clock jumps recorded by the reader
+
+def _check_gaps(scan: _Scan) -> None:
+    """5. Gaps: long time steps, and the clock jumps the reader recorded."""
+    t, n, dt, table = scan.t, scan.n, scan.dt, scan.table
     if n > 1:
         d = np.diff(t)
         for j in np.flatnonzero(d > 1.5 * dt):
-            reasons[j + 1] |= GAP
-            findings.append(Finding("gap", None, float(t[j]), float(t[j + 1]), 0,
-                                    f"no samples for {d[j]:g} s"))
+            scan.reasons[j + 1] |= GAP
+            scan.findings.append(Finding("gap", None, float(t[j]), float(t[j + 1]), 0,
+                                         f"no samples for {d[j]:g} s"))
     for ts, jump in table.meta.get("clock_jumps", []) or []:
         i = int(np.searchsorted(t, ts - 1e-9 * dt))
         if i < n and abs(t[i] - ts) <= 0.5 * dt:
-            reasons[i] |= GAP
-            findings.append(Finding("gap", table.meta.get("clock_channel"), float(t[i]),
-                                    float(t[i]), 1,
-                                    f"engine clock jumps {jump:g} s between two rows"))
+            scan.reasons[i] |= GAP
+            scan.findings.append(Finding("gap", table.meta.get("clock_channel"), float(t[i]),
+                                         float(t[i]), 1,
+                                         f"engine clock jumps {jump:g} s between two rows"))
 
-    # 6. out of range and 7. glitches (configured sensors only: they have ranges)
-    if config is None:
-        skipped.append("out of range/glitch: no sensor configuration (ranges)")
-    else:
-        w = pol.glitch_window
-        h = w // 2
-        for spec in config:
-            x = table.array([spec.name])[:, 0]
-            with np.errstate(invalid="ignore"):
-                bad = np.isfinite(x) & ((x < spec.lo) | (x > spec.hi))
-            if bad.any():
-                reasons[bad] |= OUT_OF_RANGE
-                for a, b in runs(bad):
-                    ext = x[a:b][np.argmax(np.abs(x[a:b] - 0.5 * (spec.lo + spec.hi)))]
-                    findings.append(Finding("out_of_range", spec.name, *span(a, b),
-                                            f"{ext:g} {spec.unit} outside "
-                                            f"[{spec.lo:g}, {spec.hi:g}]"))
-            if n < w:
-                continue
-            thr = pol.glitch_frac * spec.span
-            pad = np.pad(x, h, mode="edge")
-            win = np.lib.stride_tricks.sliding_window_view(pad, w)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
-                med = np.nanmedian(win, axis=1)
-            prev = np.r_[x[0], x[:-1]]
-            nxt = np.r_[x[1:], x[-1]]
-            with np.errstate(invalid="ignore"):
-                dev = x - med
-                spike = (
-                    np.isfinite(dev) & (np.abs(dev) > thr)
-                    & (np.sign(x - prev) == np.sign(dev)) & (np.abs(x - prev) > thr)
-                    & (np.sign(x - nxt) == np.sign(dev)) & (np.abs(x - nxt) > thr)
-                )
-            spike &= running
-            if spike.any():
-                reasons[spike] |= GLITCH
-                for i in np.flatnonzero(spike):
-                    findings.append(Finding("glitch", spec.name, float(t[i]), float(t[i]), 1,
-                                            f"{x[i]:g} {spec.unit} against neighbours "
-                                            f"{prev[i]:g}, {nxt[i]:g}"))
 
-    usable = usability(table, list(required), min_segment_s=pol.min_segment_s, extra=reasons)
-    findings.sort(key=lambda f: (f.start_s, f.kind))
-    return HygieneReport(str(table.meta.get("source", "data")), n, findings, usable, pol, skipped)
+def _check_range_and_glitches(scan: _Scan, spec: SensorSpec, running: np.ndarray) -> None:
+    """6. Out of range and 7. glitches of one configured sensor ``spec`` (it has a range): a
+    single sample off the running median of its window, against both neighbours."""
+    t, n, pol, reasons = scan.t, scan.n, scan.pol, scan.reasons
+    w = pol.glitch_window
+    h = w // 2
+    x = scan.table.array([spec.name])[:, 0]
+    with np.errstate(invalid="ignore"):
+        bad = np.isfinite(x) & ((x < spec.lo) | (x > spec.hi))
+    if bad.any():
+        reasons[bad] |= OUT_OF_RANGE
+        for a, b in runs(bad):
+            ext = x[a:b][np.argmax(np.abs(x[a:b] - 0.5 * (spec.lo + spec.hi)))]
+            scan.findings.append(Finding("out_of_range", spec.name, *scan.span(a, b),
+                                         f"{ext:g} {spec.unit} outside "
+                                         f"[{spec.lo:g}, {spec.hi:g}]"))
+    if n < w:
+        return
+    thr = pol.glitch_frac * spec.span
+    pad = np.pad(x, h, mode="edge")
+    win = np.lib.stride_tricks.sliding_window_view(pad, w)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
+        med = np.nanmedian(win, axis=1)
+    prev = np.r_[x[0], x[:-1]]
+    nxt = np.r_[x[1:], x[-1]]
+    with np.errstate(invalid="ignore"):
+        dev = x - med
+        spike = (
+            np.isfinite(dev) & (np.abs(dev) > thr)
+            & (np.sign(x - prev) == np.sign(dev)) & (np.abs(x - prev) > thr)
+            & (np.sign(x - nxt) == np.sign(dev)) & (np.abs(x - nxt) > thr)
+        )
+    spike &= running
+    if spike.any():
+        reasons[spike] |= GLITCH
+        for i in np.flatnonzero(spike):
+            scan.findings.append(Finding("glitch", spec.name, float(t[i]), float(t[i]), 1,
+                                         f"{x[i]:g} {spec.unit} against neighbours "
+                                         f"{prev[i]:g}, {nxt[i]:g}"))
