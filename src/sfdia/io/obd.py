@@ -39,7 +39,7 @@ import re
 from collections import Counter
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import polars as pl
@@ -227,6 +227,35 @@ def _parse_time(
     return t, meta
 
 
+class _Cells(NamedTuple):
+    """The parsed body of a wide CSV: the column names and header units, the columns of cell
+    texts, the file line of each row, and whether the cells use a decimal comma."""
+
+    names: list[str]
+    units: list[str]
+    cols: list[Any]
+    line_nos: list[int]
+    decimal_comma: bool
+
+
+class _TimeBase(NamedTuple):
+    """Where a wide CSV's times come from (the options of :func:`read_wide_csv` of that name)."""
+
+    time_column: str | None
+    rate_hz: float | None
+    clock_jump_s: float
+
+
+class _Head(NamedTuple):
+    """What the leading ``#`` lines said: ``own`` (the file is sfdia's), its notes and metadata;
+    ``k`` the index of the header line."""
+
+    k: int
+    own: bool
+    notes: list[str]
+    meta: dict[str, str]
+
+
 def read_wide_csv(
     path: str | Path,
     *,
@@ -251,22 +280,45 @@ def read_wide_csv(
         raise DataError(f"{path}: rate_hz must be a positive number, got {rate_hz!r}")
     if bad_rows not in ("error", "blank"):
         raise DataError(f"bad_rows must be 'error' or 'blank', got {bad_rows!r}")
+    text, notes = _decode(path, _read_bytes(path))
+    all_lines = text.splitlines()
+    head = _file_head(path, all_lines, own)
+    own, k = head.own, head.k
+    header_line_no = k + 1
+    delim, names, units = _header(path, all_lines[k], header_line_no, notes)
+    timing = _TimeBase(time_column, rate_hz, clock_jump_s)
+
+    fast = None if delim == ";" else _fast_columns(all_lines[k + 1 :], delim, len(names), own)
+    if fast is not None:
+        cols, n_rows, trailing_all = fast
+        if trailing_all:
+            notes.append("rows: trailing delimiter (empty last field) dropped")
+        line_nos = list(range(header_line_no + 1, header_line_no + 1 + n_rows))
+        cells = _Cells(names, units, cols, line_nos, False)
+    else:
+        cells = _tolerant_rows(path, all_lines[k + 1 :], header_line_no, delim, names, units,
+                               own=own, bad_rows=bad_rows, notes=notes)
+    return _finish(path, cells, timing, own, notes, head.notes, head.meta)
+
+
+def _read_bytes(path: Path) -> bytes:
+    """The file's bytes, or one DataError saying why they cannot be read."""
     try:
-        raw = path.read_bytes()
+        return path.read_bytes()
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise DataError(f"{path}: is a directory, not a data file") from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read: {exc.strerror}") from None
-    text, notes = _decode(path, raw)
-    all_lines = text.splitlines()
 
-    # Leading '#' lines: free comments; "# note: ..." and "# meta.KEY: ..." are what sfdia's CSV
-    # writer kept there before its sidecar JSON (still read).
+
+def _file_head(path: Path, all_lines: list[str], own: bool) -> _Head:
+    """The leading ``#`` and blank lines: free comments; "# note: ..." and "# meta.KEY: ..." are
+    what sfdia's CSV writer kept there before its sidecar JSON (still read), "# sfdia-table/1"
+    marks a file it wrote (units and notes complete already)."""
     file_notes: list[str] = []
     file_meta: dict[str, str] = {}
-    # own: a file written by sfdia.io.formats: units and notes are complete already
     k = 0
     while k < len(all_lines) and (all_lines[k].lstrip().startswith("#") or not all_lines[k].strip()):
         s = all_lines[k].lstrip()[1:].strip()
@@ -280,10 +332,14 @@ def read_wide_csv(
         k += 1
     if k >= len(all_lines):
         raise DataError(f"{path}: empty file (no header line)")
-    header_line_no = k + 1
-    header_text = all_lines[k]
+    return _Head(k, own, file_notes, file_meta)
+
+
+def _header(path: Path, header_text: str, header_line_no: int,
+            notes: list[str]) -> tuple[str, list[str], list[str]]:
+    """The header line's delimiter, column names (misspellings fixed) and units; one DataError
+    for an empty header, a column without a name or a duplicate name."""
     delim = _sniff_delimiter(header_text)
-    decimal_comma = False
     header = next(csv.reader([header_text], delimiter=delim, skipinitialspace=True))
     header = [h.strip() for h in header]
     while header and header[-1] == "":
@@ -303,42 +359,27 @@ def read_wide_csv(
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise DataError(f"{path}: line {header_line_no}: duplicate column name(s) {', '.join(dup)}")
+    return delim, names, units
 
-    # --- rows -----------------------------------------------------------------------------
-    fast = None if delim == ";" else _fast_columns(all_lines[k + 1 :], delim, len(names), own)
-    if fast is not None:
-        cols, n_rows, trailing_all = fast
-        if trailing_all:
-            notes.append("rows: trailing delimiter (empty last field) dropped")
-        line_nos = list(range(header_line_no + 1, header_line_no + 1 + n_rows))
-        return _finish(path, names, units, cols, line_nos, n_rows, time_column, rate_hz,
-                       clock_jump_s, False, own, notes, file_notes, file_meta)
 
-    # The tolerant path. csv.reader over the already split lines: row j is on line
-    # header_line_no + 1 + j.
-    parsed = list(csv.reader(all_lines[k + 1 :], delimiter=delim, skipinitialspace=True))
+def _tolerant_rows(path: Path, lines: list[str], header_line_no: int, delim: str,
+                   names: list[str], units: list[str], *, own: bool, bad_rows: BadRows,
+                   notes: list[str]) -> _Cells:
+    """The tolerant path: blank lines skipped, trailing delimiters and a decimal comma
+    recognised, the row width fitted to the header (see :func:`_fit_width`)."""
+    # csv.reader over the already split lines: row j is on line header_line_no + 1 + j.
+    parsed = list(csv.reader(lines, delimiter=delim, skipinitialspace=True))
     first = header_line_no + 1
     keep = [j for j, r in enumerate(parsed) if r and (len(r) > 1 or r[0].strip())]
     blank_lines = len(parsed) - len(keep)
     rows: list[list[str]] = [parsed[j] for j in keep]
     line_nos: list[int] = [first + j for j in keep]
     del parsed
-    trailing = 0
     if not rows:
         raise DataError(f"{path}: no data rows after the header (line {header_line_no})")
-    # A trailing delimiter: an empty field beyond the header's names, or a file whose every row
-    # ends in one (a logger writing fewer values than the header names, plus the delimiter; the
-    # last name then has no data either way). In a file written by sfdia a row of exactly the
-    # header's length keeps its empty last cell: that is a missing value.
-    n_names = len(names)
-    all_end_empty = all(len(r) > 1 and r[-1].strip() == "" for r in rows)
-    for i, r in enumerate(rows):
-        if len(r) > 1 and r[-1].strip() == "" and (
-            len(r) == n_names + 1 or (all_end_empty and (len(r) != n_names or not own))
-        ):
-            rows[i] = r[:-1]
-            trailing += 1
+    trailing = _drop_trailing_delimiters(rows, len(names), own)
     # A ';'-delimited file whose cells use a decimal comma ("1,5"): commas inside cells.
+    decimal_comma = False
     if delim == ";":
         decimal_comma = any("," in c for c in rows[0])
         if decimal_comma:
@@ -350,7 +391,36 @@ def read_wide_csv(
         )
     if blank_lines:
         notes.append(f"rows: {blank_lines} blank line(s) skipped")
+    names, units = _fit_width(path, rows, line_nos, names, units, bad_rows, notes)
+    cols = [list(c) for c in zip(*rows, strict=True)]
+    return _Cells(names, units, cols, line_nos, decimal_comma)
 
+
+def _drop_trailing_delimiters(rows: list[list[str]], n_names: int, own: bool) -> int:
+    """Drop the empty last field of the rows that end in a trailing delimiter (in place); returns
+    how many did.
+
+    A trailing delimiter: an empty field beyond the header's names, or a file whose every row
+    ends in one (a logger writing fewer values than the header names, plus the delimiter; the
+    last name then has no data either way). In a file written by sfdia a row of exactly the
+    header's length keeps its empty last cell: that is a missing value."""
+    trailing = 0
+    all_end_empty = all(len(r) > 1 and r[-1].strip() == "" for r in rows)
+    for i, r in enumerate(rows):
+        if len(r) > 1 and r[-1].strip() == "" and (
+            len(r) == n_names + 1 or (all_end_empty and (len(r) != n_names or not own))
+        ):
+            rows[i] = r[:-1]
+            trailing += 1
+    return trailing
+
+
+def _fit_width(path: Path, rows: list[list[str]], line_nos: list[int], names: list[str],
+               units: list[str], bad_rows: BadRows,
+               notes: list[str]) -> tuple[list[str], list[str]]:
+    """Fit the rows (in place) and the header to each other: the names without data dropped when
+    every row is shorter, a truncated last line dropped, other rows of the wrong length an error
+    or (``bad_rows="blank"``) missing samples; returns the names and units kept."""
     body = rows[:-1] if len(rows) > 1 else rows
     body_counts = Counter(len(r) for r in body)
     width = body_counts.most_common(1)[0][0]
@@ -395,10 +465,7 @@ def read_wide_csv(
     if blanked:
         shown = ", ".join(str(x) for x in blanked[:5]) + (" ..." if len(blanked) > 5 else "")
         notes.append(f"rows of the wrong length made missing samples: {len(blanked)} (lines {shown})")
-
-    cols = [list(c) for c in zip(*rows, strict=True)]
-    return _finish(path, names, units, cols, line_nos, len(rows), time_column, rate_hz,
-                   clock_jump_s, decimal_comma, own, notes, file_notes, file_meta)
+    return names, units
 
 
 def _fast_columns(
@@ -429,13 +496,12 @@ def _fast_columns(
     return series, df.height, trailing
 
 
-def _finish(
-    path: Path, names: list[str], units: list[str], cols: list[Any], line_nos: list[int],
-    n: int, time_column: str | None, rate_hz: float | None, clock_jump_s: float,
-    decimal_comma: bool, own: bool, notes: list[str], file_notes: list[str],
-    file_meta: dict[str, str],
-) -> Table:
+def _finish(path: Path, cells: _Cells, timing: _TimeBase, own: bool, notes: list[str],
+            file_notes: list[str], file_meta: dict[str, str]) -> Table:
     """Columns of cell texts -> Table: time column or implicit time base, units, notes."""
+    names, units, cols, line_nos, decimal_comma = cells
+    time_column, rate_hz, clock_jump_s = timing
+    n = len(line_nos)
     tname: str | None = None
     if time_column is not None:
         if time_column not in names:
