@@ -303,6 +303,36 @@ def _s(x: float) -> float:
     return round(float(x), 6)
 
 
+class _Decisions(NamedTuple):
+    """A trace's per-sample decisions as arrays: ``thr`` the episode threshold in force, ``bad``
+    the invalid readings (n × sensors), ``AE``/``LAT``/``HB`` accommodated, latched, handed back
+    (n × monitored, bool)."""
+
+    thr: np.ndarray
+    bad: np.ndarray
+    AE: np.ndarray
+    LAT: np.ndarray
+    HB: np.ndarray
+
+    @classmethod
+    def of(cls, trace: SchemeTrace, config: SensorConfig) -> _Decisions:
+        LAT = np.asarray(trace.latched, dtype=bool)
+        HB = (np.zeros_like(LAT) if trace.handed_back is None
+              else np.asarray(trace.handed_back, dtype=bool))
+        return cls(episode_threshold(trace), invalid_mask(trace.S, config),
+                   np.asarray(trace.AE, dtype=bool), LAT, HB)
+
+
+class _FmiWindow(NamedTuple):
+    """Where fault codes come from: ``spn_cfg`` the configuration with the SPNs, ``missing`` a CAN
+    log's reasons for missing values, the live core's FMI window (``lookback_s``, ``settle_s``)."""
+
+    spn_cfg: SensorConfig
+    missing: Mapping[str, Any]
+    lookback_s: float
+    settle_s: float
+
+
 def validate_table(
     model: Model,
     table: Table,
@@ -334,19 +364,64 @@ def validate_table(
     decisions anew; the online corrections and adapted networks kept) and run from that state
     (``sfdia validate --by-vehicle``). ``settings`` are then the scheme's own.
     """
-    from sfdia.io.resample import resample
-
     if model.thresholds is None:
         raise ModelError("the model has no thresholds yet: run `sfdia tune` on it first")
     cfg = model.config
-    spn_cfg = config or cfg
     src = source or str(table.meta.get("source", "data"))
     rate = check_rate(rate_hz or model.rate_hz, error=DataError)
+    fw = _FmiWindow(config or cfg, table.meta.get("missing") or {}, fmi_lookback_s, fmi_settle_s)
+    table, notes = _on_model_grid(table, cfg, src, rate)
+    resumed = scheme is not None and continued
+    scheme = _scheme_at(model, settings, scheme, src, rate)
+    notes.extend(_stuck_check_notes(table, scheme))
+    S, t = table.array(cfg.names), table.t
+    if resumed:
+        scheme.restart()
+        trace = concat_traces([scheme.run(S[a:b], t[a:b], reset=False)
+                               for a, b in grid_runs(t, rate)])
+    else:
+        trace = run_recording(scheme, S, t)
+    dec = _Decisions.of(trace, cfg)
+    cols, units, fmi_cols = _output_columns(trace, dec, cfg, fw.spn_cfg)
+    eps, per_sensor = _episodes_and_sensors(trace, dec, t, cfg, fw, fmi_cols, rate)
+    summary = _run_summary(trace, dec, table, cfg, fw.spn_cfg, src=src, rate=rate,
+                           per_sensor=per_sensor, eps=eps, notes=notes, hygiene=hygiene)
+    provenance = {
+        "format": FORMAT,
+        "versions": versions(),
+        "model": dict(model_info) if model_info is not None else None,
+        # the thresholds in force (their calibration details stay in the model's manifest)
+        "thresholds": {k: v for k, v in model.thresholds.to_dict(cfg.monitored).items()
+                       if k != "details"},
+        "settings": scheme.settings.to_dict(),
+        "rate_hz": rate,
+        "input": src,
+        "fmi": {"lookback_s": fw.lookback_s, "settle_s": fw.settle_s,
+                "config": fw.spn_cfg.name} if fmi_cols else None,
+    }
+    out_notes = [*notes, f"validated by sfdia at {rate:g} Hz"
+                 + (f" with the model {model_info['path']}" if model_info else "")
+                 + f": {len(eps)} accommodation episode(s)"]
+    from sfdia.io.describe import describe_columns
+
+    meta = {"provenance": jsonable(provenance, strict=False),
+            "input_meta": jsonable(table.meta, strict=False), "rate_hz": rate,
+            # what each column is: the MF4 channel comments, the CSV sidecar
+            "channel_info": describe_columns(cols, fw.spn_cfg, source=f"sfdia validate of {src}")}
+    out = Table.from_arrays(t, cols, units, out_notes, meta)
+    return Validated(out, jsonable(summary, strict=False), trace)
+
+
+def _on_model_grid(table: Table, cfg: SensorConfig, src: str,
+                   rate: float) -> tuple[Table, list[str]]:
+    """``table`` reduced to the model's sensors and put on the scheme's grid, with its notes (and
+    one naming the channels left out); one DataError for a recording the scheme cannot run on."""
+    from sfdia.io.resample import resample
+
     if len(table) == 0:
         raise DataError(f"{src}: no samples")
     check_sensors(table, cfg, src)
-    missing = table.meta.get("missing") or {}  # a CAN log's reasons for missing values
-    names, mon = cfg.names, cfg.monitored
+    names = cfg.names
     extra = [c for c in table.channels if c not in names]
     table = _only(table, names)
     if not on_grid(table.t, rate):
@@ -357,123 +432,152 @@ def validate_table(
     notes = list(table.notes)
     if extra:
         notes.append(f"kept the {len(names)} sensors of the model; not used: {', '.join(extra)}")
-    S = table.array(names)
-    t = table.t
-    fresh = scheme is None
-    if scheme is None:
-        st = settings or model.settings
-        scheme = Scheme(model, st, rate_hz=rate)
-    else:
-        st = scheme.settings
-        if abs(scheme.rate_hz - rate) > 1e-9 * rate:
-            raise DataError(f"{src}: the scheme carried over runs at {scheme.rate_hz:g} Hz, the "
-                            f"log at {rate:g} Hz")
-    if table.meta.get("quantised"):
-        # as the live core does on the bus: a stuck-at check calibrated on continuous readings
-        # would take a quantised reading's flat stretch for a frozen sensor
-        off = scheme.disable_stuck_check(scheme.thresholds.stuck_on_continuous())
-        if off:
-            notes.append(f"stuck-at check off for {', '.join(off)}: calibrated on readings that "
-                         "never repeated, and a bus log's readings are quantised")
-    if not fresh and continued:
-        scheme.restart()
-        trace = concat_traces([scheme.run(S[a:b], t[a:b], reset=False)
-                               for a, b in grid_runs(t, rate)])
-    else:
-        trace = run_recording(scheme, S, t)
-    n = trace.n
-    thr = episode_threshold(trace)
-    bad = invalid_mask(trace.S, cfg)
-    AE = np.asarray(trace.AE, dtype=bool)
-    LAT = np.asarray(trace.latched, dtype=bool)
-    HB = (np.zeros_like(LAT) if trace.handed_back is None
-          else np.asarray(trace.handed_back, dtype=bool))
+    return table, notes
 
-    # --- the output table (the status log's names) ---------------------------------------------
+
+def _scheme_at(model: Model, settings: SchemeSettings | None, scheme: Scheme | None, src: str,
+               rate: float) -> Scheme:
+    """A fresh scheme of ``model`` at ``rate`` (``settings`` or the model's), or the one carried
+    over, which must run at that rate."""
+    if scheme is None:
+        return Scheme(model, settings or model.settings, rate_hz=rate)
+    if abs(scheme.rate_hz - rate) > 1e-9 * rate:
+        raise DataError(f"{src}: the scheme carried over runs at {scheme.rate_hz:g} Hz, the "
+                        f"log at {rate:g} Hz")
+    return scheme
+
+
+def _stuck_check_notes(table: Table, scheme: Scheme) -> list[str]:
+    """For a quantised recording (a bus log), the stuck-at check turned off where it was calibrated
+    on continuous readings; the note saying so, if any."""
+    if not table.meta.get("quantised"):
+        return []
+    # as the live core does on the bus: a stuck-at check calibrated on continuous readings
+    # would take a quantised reading's flat stretch for a frozen sensor
+    off = scheme.disable_stuck_check(scheme.thresholds.stuck_on_continuous())
+    if not off:
+        return []
+    return [f"stuck-at check off for {', '.join(off)}: calibrated on readings that "
+            "never repeated, and a bus log's readings are quantised"]
+
+
+def _output_columns(trace: SchemeTrace, dec: _Decisions, cfg: SensorConfig,
+                    spn_cfg: SensorConfig
+                    ) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, np.ndarray]]:
+    """The validated table's columns and units (the status log's names), and the ``_fmi``
+    columns of the sensors with an SPN (all NaN, filled in per episode)."""
+    n = trace.n
     cols: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     for c, s in enumerate(cfg.sensors):
         cols[s.name], units[s.name] = trace.V[:, c], s.unit
         cols[column(s.name, "meas")], units[column(s.name, "meas")] = trace.S[:, c], s.unit
     fmi_cols: dict[str, np.ndarray] = {}
-    for i, name in enumerate(mon):
+    for i, name in enumerate(cfg.monitored):
         u = cfg[name].unit
         # the status log's columns (io.describe.MONITORED_SUFFIXES, in its order), then the
         # threshold in force
         arrays = (trace.A[:, i], trace.R[:, i], trace.R_fast[:, i], trace.R_slow[:, i],
-                  AE[:, i].astype(np.float64), LAT[:, i].astype(np.float64),
-                  HB[:, i].astype(np.float64), thr[:, i])
+                  dec.AE[:, i].astype(np.float64), dec.LAT[:, i].astype(np.float64),
+                  dec.HB[:, i].astype(np.float64), dec.thr[:, i])
         for suffix, arr in zip((*MONITORED_SUFFIXES, "threshold"), arrays, strict=True):
             cols[column(name, suffix)], units[column(name, suffix)] = arr, suffix_unit(suffix, u)
         if spn_cfg[name].spn is not None:
             fmi_cols[name] = np.full(n, np.nan)
             cols[column(name, "fmi")], units[column(name, "fmi")] = fmi_cols[name], "-"
     cols["learning"], units["learning"] = np.asarray(trace.learning, np.float64), "-"
+    return cols, units, fmi_cols
 
-    # --- episodes and fault codes --------------------------------------------------------------
-    dt = 1.0 / rate
+
+def _episodes_and_sensors(trace: SchemeTrace, dec: _Decisions, t: np.ndarray, cfg: SensorConfig,
+                          fw: _FmiWindow, fmi_cols: dict[str, np.ndarray], rate: float
+                          ) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
+    """Every accommodation episode (in time order) with its fault code, and the per-sensor
+    summary, over the recording's times ``t``; the episodes' FMIs are written into
+    ``fmi_cols``."""
+    n, mon = trace.n, cfg.monitored
     eps: list[dict[str, Any]] = []
     per_sensor: dict[str, dict[str, Any]] = {}
     for i, name in enumerate(mon):
         c = cfg.index(name)
-        spec = spn_cfg[name]
-        sens_eps = []
-        for e in episodes(t, AE[:, i]):
-            end = e.end_idx if e.end_idx is not None else n
-            lat = np.flatnonzero(LAT[e.start_idx:end, i])
-            d: dict[str, Any] = {
-                "sensor": name, "start_s": e.start_s, "end_s": e.end_s,
-                "duration_s": _s((t[end - 1] + dt if e.end_idx is None else t[end]) - t[e.start_idx]),
-                "latched": bool(lat.size),
-                "latched_s": _s(t[e.start_idx + lat[0]]) if lat.size else None,
-                "invalid_samples": int(bad[e.start_idx:end, c].sum()),
-            }
-            if spec.spn is not None:
-                why = (reason_at(missing.get(name), float(t[e.start_idx]), 0.5 * dt)
-                       if not math.isfinite(trace.S[e.start_idx, c]) else None)
-                first, fin, at = episode_fmi(
-                    spec, t, trace.S[:, c], trace.A[:, i], trace.R_fast[:, i], trace.R_slow[:, i],
-                    float(trace.T_fast[i]), float(trace.T_slow[i]), e.start_idx, end, rate,
-                    lookback_s=fmi_lookback_s, settle_s=fmi_settle_s, reason=why)
-                col = fmi_cols[name]
-                col[e.start_idx:end] = first.fmi
-                if at is not None:
-                    col[at:end] = fin.fmi
-                d.update(spn=spec.spn, fmi=fin.fmi, fmi_nature=fin.nature.value,
-                         fmi_detail=fin.detail, fmi_initial=first.fmi)
-            sens_eps.append(d)
-        first_lat = np.flatnonzero(LAT[:, i])
+        sens_eps = [_episode(trace, dec, t, (i, c, name), e, fw, fmi_cols, rate)
+                    for e in episodes(t, dec.AE[:, i])]
+        first_lat = np.flatnonzero(dec.LAT[:, i])
         with np.errstate(invalid="ignore"):
-            ratio = np.abs(trace.R_slow[:, i]) / thr[:, i]
+            ratio = np.abs(trace.R_slow[:, i]) / dec.thr[:, i]
         fin_r = ratio[np.isfinite(ratio)]
         per_sensor[name] = {
             "role": "monitored",
             "episodes": len(sens_eps),
-            "accommodated_samples": int(AE[:, i].sum()),
-            "accommodated_share": float(AE[:, i].mean()) if n else 0.0,
+            "accommodated_samples": int(dec.AE[:, i].sum()),
+            "accommodated_share": float(dec.AE[:, i].mean()) if n else 0.0,
             "latched": bool(first_lat.size),
             "latched_s": _s(t[first_lat[0]]) if first_lat.size else None,
-            "invalid_samples": int(bad[:, c].sum()),
+            "invalid_samples": int(dec.bad[:, c].sum()),
             "peak_slow_ratio": float(fin_r.max()) if fin_r.size else None,
-            "spn": spec.spn,
+            "spn": fw.spn_cfg[name].spn,
         }
         eps.extend(sens_eps)
     for c, s in enumerate(cfg.sensors):
         if not s.monitored:
-            per_sensor[s.name] = {"role": "trusted", "invalid_samples": int(bad[:, c].sum()),
-                                  "spn": spn_cfg[s.name].spn}
+            per_sensor[s.name] = {"role": "trusted", "invalid_samples": int(dec.bad[:, c].sum()),
+                                  "spn": fw.spn_cfg[s.name].spn}
     eps.sort(key=lambda d: (d["start_s"], mon.index(d["sensor"])))
+    return eps, per_sensor
+
+
+def _episode(trace: SchemeTrace, dec: _Decisions, t: np.ndarray, sensor: tuple[int, int, str],
+             e: Any, fw: _FmiWindow, fmi_cols: dict[str, np.ndarray],
+             rate: float) -> dict[str, Any]:
+    """One episode ``e`` of a monitored sensor (``sensor``: its index among the monitored, its
+    column, its name): its times, latch and invalid readings, and for a sensor with an SPN the
+    live core's FMI (written into ``fmi_cols`` too)."""
+    i, c, name = sensor
+    n, dt = trace.n, 1.0 / rate
+    spec = fw.spn_cfg[name]
+    end = e.end_idx if e.end_idx is not None else n
+    lat = np.flatnonzero(dec.LAT[e.start_idx:end, i])
+    d: dict[str, Any] = {
+        "sensor": name, "start_s": e.start_s, "end_s": e.end_s,
+        "duration_s": _s((t[end - 1] + dt if e.end_idx is None else t[end]) - t[e.start_idx]),
+        "latched": bool(lat.size),
+        "latched_s": _s(t[e.start_idx + lat[0]]) if lat.size else None,
+        "invalid_samples": int(dec.bad[e.start_idx:end, c].sum()),
+    }
+    if spec.spn is not None:
+        why = (reason_at(fw.missing.get(name), float(t[e.start_idx]), 0.5 * dt)
+               if not math.isfinite(trace.S[e.start_idx, c]) else None)
+        first, fin, at = episode_fmi(
+            spec, t, trace.S[:, c], trace.A[:, i], trace.R_fast[:, i], trace.R_slow[:, i],
+            float(trace.T_fast[i]), float(trace.T_slow[i]), e.start_idx, end, rate,
+            lookback_s=fw.lookback_s, settle_s=fw.settle_s, reason=why)
+        col = fmi_cols[name]
+        col[e.start_idx:end] = first.fmi
+        if at is not None:
+            col[at:end] = fin.fmi
+        d.update(spn=spec.spn, fmi=fin.fmi, fmi_nature=fin.nature.value,
+                 fmi_detail=fin.detail, fmi_initial=first.fmi)
+    return d
+
+
+def _run_summary(trace: SchemeTrace, dec: _Decisions, table: Table, cfg: SensorConfig,
+                 spn_cfg: SensorConfig, *, src: str, rate: float,
+                 per_sensor: dict[str, dict[str, Any]], eps: list[dict[str, Any]],
+                 notes: list[str], hygiene: bool) -> dict[str, Any]:
+    """The recording's summary: its grid, the per-sensor lines, the episodes, hand-backs and
+    notes, and where they apply the commissioning, electrical range and hygiene findings."""
+    t, n, names = table.t, trace.n, cfg.names
     segs = grid_runs(t, rate)
     summary: dict[str, Any] = {
         "file": src,
         "samples": int(n),
         "start_s": _s(t[0]),
-        "duration_s": _s(n * dt),
+        "duration_s": _s(n * (1.0 / rate)),
         "rate_hz": rate,
         "time_gaps": len(segs) - 1,
         "sensors": list(names),
-        "monitored": list(mon),
-        "accommodated": bool(AE.any()),
+        "monitored": list(cfg.monitored),
+        "accommodated": bool(dec.AE.any()),
         "learning_share": float(np.mean(trace.learning)) if n else 0.0,
         "per_sensor": {s: per_sensor[s] for s in names},
         "episodes": eps,
@@ -496,31 +600,7 @@ def validate_table(
         rep = check(table, cfg)
         summary["hygiene"] = rep.to_dict()
         summary["hygiene"]["notes"] = rep.notes()
-
-    settings_d = st.to_dict()
-    provenance = {
-        "format": FORMAT,
-        "versions": versions(),
-        "model": dict(model_info) if model_info is not None else None,
-        # the thresholds in force (their calibration details stay in the model's manifest)
-        "thresholds": {k: v for k, v in model.thresholds.to_dict(mon).items() if k != "details"},
-        "settings": settings_d,
-        "rate_hz": rate,
-        "input": src,
-        "fmi": {"lookback_s": fmi_lookback_s, "settle_s": fmi_settle_s,
-                "config": spn_cfg.name} if fmi_cols else None,
-    }
-    out_notes = [*notes, f"validated by sfdia at {rate:g} Hz"
-                 + (f" with the model {model_info['path']}" if model_info else "")
-                 + f": {len(eps)} accommodation episode(s)"]
-    from sfdia.io.describe import describe_columns
-
-    meta = {"provenance": jsonable(provenance, strict=False),
-            "input_meta": jsonable(table.meta, strict=False), "rate_hz": rate,
-            # what each column is: the MF4 channel comments, the CSV sidecar
-            "channel_info": describe_columns(cols, spn_cfg, source=f"sfdia validate of {src}")}
-    out = Table.from_arrays(t, cols, units, out_notes, meta)
-    return Validated(out, jsonable(summary, strict=False), trace)
+    return summary
 
 
 class FileJob(NamedTuple):
