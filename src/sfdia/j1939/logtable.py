@@ -20,8 +20,8 @@ import numpy as np
 from sfdia.errors import DataError
 from sfdia.io.canlog import CanFrames, read_can_log
 from sfdia.io.table import Table
-from sfdia.j1939.channels import SensorMap
-from sfdia.j1939.codec import J1939Codec, Reason, default_codec
+from sfdia.j1939.channels import SensorChannel, SensorMap
+from sfdia.j1939.codec import DecodedArrays, J1939Codec, Reason, default_codec
 from sfdia.j1939.ids import pgns_of
 from sfdia.rates import DATA_RATE, check_rate
 from sfdia.signals import SensorConfig, load_config
@@ -198,6 +198,20 @@ def _any_valid(frames: CanFrames, mask: np.ndarray, params, pgn: int) -> bool:
     return False
 
 
+class _Held:
+    """A log's decoded parameters (``dec``, per SPN) held onto the table's ``grid`` from the
+    frames' times ``t``; ``stale_s`` the staleness limit (None: each parameter's default)."""
+
+    def __init__(self, dec: dict[int, DecodedArrays], t: np.ndarray, grid: np.ndarray, stale_s: float | None) -> None:
+        self.dec, self.t, self.grid, self.stale_s = dec, t, grid, stale_s
+
+    def values(self, spn: int) -> tuple[np.ndarray, float]:
+        """The parameter's values on the grid (zero-order hold) and the staleness limit used."""
+        d = self.dec[spn]
+        lim = self.stale_s if self.stale_s is not None else default_stale_s(d.parameter.period_s)
+        return hold_resample(self.t[d.index], d.value, self.grid, lim), lim
+
+
 def can_log_to_table(
     log: str | Path | CanFrames,
     config=None,
@@ -243,65 +257,24 @@ def can_log_to_table(
     # times from the log's start exactly k / rate (t0 + k/rate − t0 would carry the rounding of
     # an absolute timestamp, ~1e-7 s at 1.7e9 s, into every time and gap of the table)
     rel = np.arange(n) / rate_hz
-    grid = t0 + rel
+    held = _Held(dec, frames.t, t0 + rel, stale_s)
+    baro = _barometric(smap, held, n, notes) if smap.needs_baro else None
     columns: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     counts: dict[str, dict[str, int]] = {}
     stale_used: dict[str, float] = {}
-
-    def held(spn: int) -> tuple[np.ndarray, float]:
-        d = dec[spn]
-        lim = stale_s if stale_s is not None else default_stale_s(d.parameter.period_s)
-        return hold_resample(frames.t[d.index], d.value, grid, lim), lim
-
     missing: dict[str, list[list]] = {}  # why a sample has no value: sfdia validate's FMI
-
-    baro = None
-    if smap.needs_baro:
-        b_arr = dec.get(smap.baro.spn) if smap.baro is not None else None
-        if b_arr is not None and np.isfinite(b_arr.value).any():
-            baro, _ = held(smap.baro.spn)
-            n_def = int(np.count_nonzero(~np.isfinite(baro)))
-            msg = "barometric pressure SPN 108 (AMB) from the log"
-            if n_def:
-                msg += f", {smap.baro_default_kpa} kPa default at {n_def} of {n} samples without it"
-        else:
-            msg = (f"default barometric pressure {smap.baro_default_kpa} kPa "
-                   "(no valid SPN 108 in the log)")
-        baro = smap.baro_or_default(baro if baro is not None else np.full(n, np.nan))
-        gauged = ", ".join(c.sensor for c in smap.channels if c.add_baro)
-        notes.append(f"{gauged}: J1939 gauge pressure made absolute with {msg}")
-
     for ch in smap.channels:
         d = dec[ch.spn]
         counts[ch.sensor] = d.counts()
-        v, lim = held(ch.spn)
+        v, lim = held.values(ch.spn)
         stale_used[ch.sensor] = lim
         columns[ch.sensor] = ch.to_sensor(v, baro) if ch.add_baro else ch.to_sensor(v)
-        runs = missing_runs(rel, hold_reasons(frames.t[d.index], d.reason, grid, lim))
+        runs = missing_runs(rel, hold_reasons(frames.t[d.index], d.reason, held.grid, lim))
         if runs:
             missing[ch.sensor] = runs
         units[ch.sensor] = ch.unit
-        p = d.parameter
-        n_frames = int(d.index.size)
-        if n_frames == 0:
-            notes.append(
-                f"{ch.sensor} (SPN {ch.spn}, {p.message} PGN {p.pgn}): no frames in the log"
-            )
-            continue
-        bad = {k: v2 for k, v2 in counts[ch.sensor].items() if k != Reason.OK.text}
-        if bad:
-            txt = ", ".join(f"{v2} {k}" for k, v2 in bad.items())
-            notes.append(
-                f"{ch.sensor} (SPN {ch.spn}, {p.message}): {n_frames} frame(s), {txt} "
-                f"(missing values, not numbers)"
-            )
-        n_miss = int(np.count_nonzero(~np.isfinite(columns[ch.sensor])))
-        if n_miss:
-            notes.append(
-                f"{ch.sensor}: {n_miss} of {n} samples missing (not available, error, or no "
-                f"message within {lim:g} s)"
-            )
+        notes.extend(_channel_notes(ch, d, counts[ch.sensor], columns[ch.sensor], lim))
     for s in smap.not_on_bus:
         notes.append(f"{s}: no SPN in the configuration, not taken from the bus")
     notes.append(
@@ -324,3 +297,48 @@ def can_log_to_table(
         "config": cfg.name,
     }
     return Table.from_arrays(rel, columns, units, notes, meta)
+
+
+def _barometric(smap: SensorMap, held: _Held, n: int, notes: list[str]) -> np.ndarray:
+    """The barometric pressure that makes the J1939 gauge pressures absolute: SPN 108 from the
+    log where it has a value, the configured default elsewhere (and the note saying which)."""
+    baro = None
+    b_arr = held.dec.get(smap.baro.spn) if smap.baro is not None else None
+    if b_arr is not None and np.isfinite(b_arr.value).any():
+        baro, _ = held.values(smap.baro.spn)
+        n_def = int(np.count_nonzero(~np.isfinite(baro)))
+        msg = "barometric pressure SPN 108 (AMB) from the log"
+        if n_def:
+            msg += f", {smap.baro_default_kpa} kPa default at {n_def} of {n} samples without it"
+    else:
+        msg = (f"default barometric pressure {smap.baro_default_kpa} kPa "
+               "(no valid SPN 108 in the log)")
+    baro = smap.baro_or_default(baro if baro is not None else np.full(n, np.nan))
+    gauged = ", ".join(c.sensor for c in smap.channels if c.add_baro)
+    notes.append(f"{gauged}: J1939 gauge pressure made absolute with {msg}")
+    return baro
+
+
+def _channel_notes(ch: SensorChannel, d: DecodedArrays, counts: dict[str, int], column: np.ndarray,
+                   lim: float) -> list[str]:
+    """The notes on one sensor's parameter ``ch`` (decoded as ``d``): no frames at all, frames
+    without a number, samples missing on the grid (staleness limit ``lim``)."""
+    p = d.parameter
+    n_frames = int(d.index.size)
+    if n_frames == 0:
+        return [f"{ch.sensor} (SPN {ch.spn}, {p.message} PGN {p.pgn}): no frames in the log"]
+    notes = []
+    bad = {k: v2 for k, v2 in counts.items() if k != Reason.OK.text}
+    if bad:
+        txt = ", ".join(f"{v2} {k}" for k, v2 in bad.items())
+        notes.append(
+            f"{ch.sensor} (SPN {ch.spn}, {p.message}): {n_frames} frame(s), {txt} "
+            f"(missing values, not numbers)"
+        )
+    n_miss = int(np.count_nonzero(~np.isfinite(column)))
+    if n_miss:
+        notes.append(
+            f"{ch.sensor}: {n_miss} of {column.size} samples missing (not available, error, or no "
+            f"message within {lim:g} s)"
+        )
+    return notes
