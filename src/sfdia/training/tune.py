@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -92,6 +92,66 @@ def _step_delay(T: float, H: float, omega: float) -> float:
     return -math.log(1.0 - T / H) / omega
 
 
+@dataclass(frozen=True)
+class _Rule:
+    """The threshold rule of the ``seed`` / ``ours`` methods: the factors on the fast and slow
+    peaks (``slow_factor`` one number or per sensor) and, for ``ours`` with ``target_hours``, the
+    Gumbel floor over blocks of ``block_s`` at ``rate_hz``."""
+
+    method: str
+    fast_factor: float
+    slow_factor: float | Mapping[str, float]
+    target_hours: float | None
+    block_s: float
+    rate_hz: float
+
+    def slow_factor_of(self, name: str) -> float:
+        """The slow factor of sensor ``name`` (the method's default where a mapping lacks it)."""
+        default = 1.15 if self.method == "seed" else 1.25
+        if isinstance(self.slow_factor, Mapping):
+            return float(self.slow_factor.get(name, default))
+        return float(self.slow_factor)
+
+    def levels(self, rf: np.ndarray, rs: np.ndarray, ks: float) -> tuple[float, float, float,
+                                                                         float, float, float]:
+        """(T_fast, T_slow, fmax, smax, Gumbel fast, Gumbel slow) of |rf|, |rs| by the rule."""
+        fmax = float(np.max(np.abs(rf)))
+        smax = float(np.max(np.abs(rs)))
+        tf = self.fast_factor * fmax
+        # ours: the slow filter's own peak, but never below SLOW_FLOOR of the fast peak — a
+        # residual with fast transients (fuel pressure) shows a small slow peak on the
+        # calibration data that longer transients elsewhere exceed
+        ts = ks * (fmax if self.method == "seed" else max(smax, SLOW_FLOOR * fmax))
+        g_fast = g_slow = float("nan")
+        if self.method == "ours" and self.target_hours is not None:
+            block = max(1, round(self.block_s * self.rate_hz))
+            nblocks = self.target_hours * 3600.0 / self.block_s
+            g_fast = gumbel_level(np.abs(rf), block, nblocks)
+            g_slow = gumbel_level(np.abs(rs), block, nblocks)
+            if np.isfinite(g_fast):
+                tf = max(tf, g_fast)
+            if np.isfinite(g_slow):
+                ts = max(ts, g_slow)
+        return tf, ts, fmax, smax, g_fast, g_slow
+
+
+class _Nominal(NamedTuple):
+    """The validation data's nominal residuals: ``S`` the readings, ``G`` the residual bank's
+    estimates, ``R_fast``/``R_slow`` the filtered residuals calibrated on (the affine-corrected
+    ones when adapted), ``raw_fast``/``raw_slow`` the uncorrected ones, ``use`` the samples past
+    each recording's warm-up (``warm`` s), ``recs`` the recordings' [a, b) ranges."""
+
+    S: np.ndarray
+    G: np.ndarray
+    R_fast: np.ndarray
+    R_slow: np.ndarray
+    raw_fast: np.ndarray
+    raw_slow: np.ndarray
+    use: np.ndarray
+    warm: float
+    recs: list[tuple[int, int]]
+
+
 def tune(
     model: Model,
     val_data: Table,
@@ -109,6 +169,9 @@ def tune(
     stuck: bool = True,
 ) -> TuneResult:
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
+
+    Long on purpose: one keyword per calibration option, the signature of ``sfdia tune``, the
+    training pipeline, the demo and the tests alike.
 
     ``slow_factor`` may be one number or a per-sensor mapping (seed: ``{"BP": 1.2}``, 1.15 otherwise).
     Defaults: seed 1.1 / 1.15; ours 1.25 / 1.25, with a Gumbel floor when ``target_hours`` is given.
@@ -145,6 +208,37 @@ def tune(
         raise ConfigError("threshold schedules (schedule_bins) need the robust tuning method")
     if adapted and method != "ours":
         raise ConfigError("adapted calibration (guarded tracking) needs the ours tuning method")
+    nom = _nominal_residuals(model, val_data, settings, adapted)
+    use = nom.use
+    if mask is not None:
+        use &= np.asarray(mask, dtype=bool)
+    use &= np.all(np.isfinite(nom.R_fast), axis=1)
+    if use.sum() < 10:
+        raise ConfigError("too few usable validation samples to calibrate thresholds")
+    for name in model.monitored:
+        valid_samples(model, nom.S, name, use)
+    rule = _Rule(method, fast_factor, slow_factor, target_hours, block_s, model.rate_hz)
+    Tf, Ts, rows, trade, guards = _calibrate(model, nom, rule, settings, h_pct, adapted)
+    stuck_th: dict[str, tuple[float, float]] = {}
+    stuck_report: dict[str, Any] = {}
+    if stuck and method == "ours":
+        stuck_th = _stuck_check(model, val_data, Ts, settings, stuck_report, nom.G, nom.recs)
+        for row in rows:
+            row.update(stuck_s=stuck_th[row["sensor"]][0], stuck_move=stuck_th[row["sensor"]][1])
+    details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
+               "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
+               "rows": rows, "val_samples": int(use.sum()), "warmup_s": nom.warm,
+               **({"adapted": True, "guards": guards} if adapted else {})}
+    if stuck_th:
+        details["stuck"] = stuck_report["stuck"]
+    return TuneResult(Thresholds(Tf, Ts, method, details, stuck=stuck_th), rows, trade, guards)
+
+
+def _nominal_residuals(model: Model, val_data: Table, settings: SchemeSettings,
+                       adapted: bool) -> _Nominal:
+    """The validation data through the scheme with learning and accommodation off and infinite
+    thresholds, recording by recording; with ``adapted`` also each recording's residual after
+    its own affine correction, filtered anew."""
     mon = model.monitored
     k = len(mon)
     off = settings.with_(online_learning=False, accommodation=False)
@@ -167,7 +261,6 @@ def tune(
         use[a:b] = t[a:b] - t[a] >= warm
     raw_fast, raw_slow = R_fast, R_slow
     if adapted:
-        # each recording's residual after its own affine correction, filtered anew
         R_fast = np.full_like(raw_fast, np.nan)
         R_slow = np.full_like(raw_slow, np.nan)
         for i, name in enumerate(mon):
@@ -182,88 +275,49 @@ def tune(
                 r = np.where(ok_r, r, np.nan)
                 R_fast[a:b, i] = _filtered(r, a_f)
                 R_slow[a:b, i] = _filtered(r, a_s)
+    return _Nominal(S_all, G_all, R_fast, R_slow, raw_fast, raw_slow, use, warm, recs)
 
-    if mask is not None:
-        use &= np.asarray(mask, dtype=bool)
-    use &= np.all(np.isfinite(R_fast), axis=1)
-    if use.sum() < 10:
-        raise ConfigError("too few usable validation samples to calibrate thresholds")
-    for name in mon:
-        valid_samples(model, S_all, name, use)
 
-    def factor(name: str, default: float) -> float:
-        if isinstance(slow_factor, Mapping):
-            return float(slow_factor.get(name, default))
-        return float(slow_factor)
-
-    def levels(rf: np.ndarray, rs: np.ndarray, ks: float) -> tuple[float, float, float, float,
-                                                                    float, float]:
-        """(T_fast, T_slow, fmax, smax, Gumbel fast, Gumbel slow) of |rf|, |rs| by the rule."""
-        fmax = float(np.max(np.abs(rf)))
-        smax = float(np.max(np.abs(rs)))
-        tf = fast_factor * fmax
-        # ours: the slow filter's own peak, but never below SLOW_FLOOR of the fast peak — a
-        # residual with fast transients (fuel pressure) shows a small slow peak on the
-        # calibration data that longer transients elsewhere exceed
-        ts = ks * (fmax if method == "seed" else max(smax, SLOW_FLOOR * fmax))
-        g_fast = g_slow = float("nan")
-        if method == "ours" and target_hours is not None:
-            block = max(1, round(block_s * model.rate_hz))
-            nblocks = target_hours * 3600.0 / block_s
-            g_fast = gumbel_level(np.abs(rf), block, nblocks)
-            g_slow = gumbel_level(np.abs(rs), block, nblocks)
-            if np.isfinite(g_fast):
-                tf = max(tf, g_fast)
-            if np.isfinite(g_slow):
-                ts = max(ts, g_slow)
-        return tf, ts, fmax, smax, g_fast, g_slow
-
+def _calibrate(model: Model, nom: _Nominal, rule: _Rule, settings: SchemeSettings, h_pct: float,
+               adapted: bool) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]],
+                                       list[dict[str, Any]], dict[str, float]]:
+    """T_fast and T_slow of every monitored sensor by ``rule`` over the usable samples, with the
+    report rows, the factor / delay trade-off rows and (``adapted``) the guards."""
+    k = len(model.monitored)
     Tf, Ts, rows, trade = np.empty(k), np.empty(k), [], []
     guards: dict[str, float] = {}
-    for i, name in enumerate(mon):
+    for i, name in enumerate(model.monitored):
         # the peaks only where the sensor itself reads a valid value: while it is missing or out
         # of range the scheme holds its residuals, which would calibrate a threshold of zero
-        ok = use & valid_samples(model, S_all, name)
-        ks = factor(name, 1.15 if method == "seed" else 1.25)
-        Tf[i], Ts[i], fmax, smax, g_fast, g_slow = levels(R_fast[ok, i], R_slow[ok, i], ks)
+        ok = nom.use & valid_samples(model, nom.S, name)
+        ks = rule.slow_factor_of(name)
+        Tf[i], Ts[i], fmax, smax, g_fast, g_slow = rule.levels(nom.R_fast[ok, i],
+                                                              nom.R_slow[ok, i], ks)
         extra: dict[str, float] = {}
         if adapted:
-            tf_raw, ts_raw, *_ = levels(raw_fast[ok, i], raw_slow[ok, i], ks)
+            tf_raw, ts_raw, *_ = rule.levels(nom.raw_fast[ok, i], nom.raw_slow[ok, i], ks)
             guards[name] = max(1.0, tf_raw / Tf[i], ts_raw / Ts[i])
             extra = {"T_fast_unadapted": tf_raw, "T_slow_unadapted": ts_raw,
                      "guard": guards[name]}
         lo, hi = model.validation_range.get(name, (np.nan, np.nan))
         H = h_pct / 100.0 * (hi - lo)
+        omega_slow = settings.for_sensor(name).omega_slow
         rows.append({
             "sensor": name, "unit": model.config[name].unit, "val_max": hi, "val_min": lo, "H": H,
             "max_fast": fmax, "max_slow": smax, "p999_fast": float(np.quantile(
-                np.abs(R_fast[ok, i]), 0.999)),
-            "factor_fast": fast_factor, "factor_slow": ks, "gumbel_fast": g_fast,
+                np.abs(nom.R_fast[ok, i]), 0.999)),
+            "factor_fast": rule.fast_factor, "factor_slow": ks, "gumbel_fast": g_fast,
             "gumbel_slow": g_slow, "T_fast": float(Tf[i]),
             "T_slow": float(Ts[i]),
-            "predicted_step_delay_s": _step_delay(float(Ts[i]), H,
-                                                  settings.for_sensor(name).omega_slow),
+            "predicted_step_delay_s": _step_delay(float(Ts[i]), H, omega_slow),
             **extra,
         })
         for f in (1.0, 1.1, 1.2, 1.5, 2.0):
             for base_name, base in (("max_fast", fmax), ("max_slow", smax)):
                 T = f * base
                 trade.append({"sensor": name, "base": base_name, "factor": f, "T_slow": T,
-                              "predicted_step_delay_s": _step_delay(
-                                  T, H, settings.for_sensor(name).omega_slow)})
-    stuck_th: dict[str, tuple[float, float]] = {}
-    stuck_report: dict[str, Any] = {}
-    if stuck and method == "ours":
-        stuck_th = _stuck_check(model, val_data, Ts, settings, stuck_report, G_all, recs)
-        for row in rows:
-            row.update(stuck_s=stuck_th[row["sensor"]][0], stuck_move=stuck_th[row["sensor"]][1])
-    details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
-               "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
-               "rows": rows, "val_samples": int(use.sum()), "warmup_s": warm,
-               **({"adapted": True, "guards": guards} if adapted else {})}
-    if stuck_th:
-        details["stuck"] = stuck_report["stuck"]
-    return TuneResult(Thresholds(Tf, Ts, method, details, stuck=stuck_th), rows, trade, guards)
+                              "predicted_step_delay_s": _step_delay(T, H, omega_slow)})
+    return Tf, Ts, rows, trade, guards
 
 
 def _stuck_check(model: Model, val_data: Table, T_slow: np.ndarray, settings: SchemeSettings,
