@@ -37,7 +37,7 @@ from sfdia.evaluation.sweep import (
 
 if TYPE_CHECKING:
     from sfdia.evaluation.scenario import Scenario
-    from sfdia.fleet.executor import Executor
+    from sfdia.fleet.executor import Executor, Outcome
     from sfdia.scheme import Model, SchemeSettings
 
 #: The ``--summary`` document of a run over many scenarios.
@@ -157,7 +157,48 @@ def run_batch(
         if on_done is not None:
             on_done(e)
 
-    # every sweep is planned (checked, its data read or simulated once) before any case runs
+    plans = _plan_all(model, scenarios, entries, settings=settings, model_path=model_path,
+                      max_delay_s=max_delay_s)
+    for e in entries:
+        if not e.ok:
+            finish(e)
+    queue = _TaskQueue.of(entries, plans, BatchContext(model, settings, model_path), plots_of,
+                          max(1, executor.workers))
+    total = sum(e.cases for e in entries if e.ok)
+    tasks_left = {e.index: 0 for e in entries}
+    for i in queue.owner:
+        tasks_left[i] += 1
+    collected: dict[int, list[dict[str, Any] | None]] = {
+        i: [None] * plans[i].total for i in plans if entries[i].ok}
+    done = 0
+
+    def n_failed() -> int:
+        return sum(1 for e in entries if not e.ok)
+
+    if progress is not None:
+        progress(0, total, n_failed())
+    for o in executor.map_unordered(run_batch_task, queue.items, contexts=queue.contexts):
+        e = entries[queue.owner[o.index]]
+        tasks_left[e.index] -= 1
+        done += 1 if e.kind == "scenario" else len(o.item[1])
+        if e.ok:
+            _take_outcome(e, o, queue.offset[o.index], collected)
+        if e.ok and tasks_left[e.index] == 0 and e.kind == "sweep":
+            _finish_sweep(e, plans[e.index], collected.pop(e.index), executor)
+        if tasks_left[e.index] == 0:
+            finish(e)
+        if progress is not None:
+            progress(done, total, n_failed())
+    for e in entries:  # a scenario without tasks (none here) or failed before running
+        finish(e)
+    return entries
+
+
+def _plan_all(model: Model, scenarios: Sequence[tuple[str, Scenario | BaseException]],
+              entries: list[BatchEntry], *, settings: SchemeSettings | None,
+              model_path: str | Path | None, max_delay_s: float | None) -> dict[int, SweepPlan]:
+    """Every sweep planned (checked, its data read or simulated once) before any case runs;
+    each entry gets its scenario, kind and number of cases, or its failure."""
     plans: dict[int, SweepPlan] = {}
     for e, (_, scn) in zip(entries, scenarios, strict=True):
         if isinstance(scn, BaseException):
@@ -178,78 +219,65 @@ def run_batch(
     for e in entries:
         if e.index in plans:
             e.cases = plans[e.index].total
-    for e in entries:
-        if not e.ok:
-            finish(e)
+    return plans
 
-    # one queue of tasks: plain scenarios (context 0) and chunks of every sweep (its context)
-    contexts: list[Any] = [BatchContext(model, settings, model_path)]
-    items: list[tuple[int, Any]] = []
-    owner: list[int] = []  # task -> scenario index
-    offset: list[int] = []  # task -> its first case in its sweep (0: a plain scenario)
-    workers = max(1, executor.workers)
-    for e in entries:
-        if not e.ok:
-            continue
-        if e.kind == "scenario":
-            pdir = plots_of(e.index) if plots_of is not None else None
-            items.append((0, ScenarioTask(e.index, e.scenario,
-                                          None if pdir is None else str(pdir))))
-            owner.append(e.index)
-            offset.append(0)
-        else:
-            plan = plans[e.index]
-            contexts.append(plan.ctx)
-            k = len(contexts) - 1
-            its = plan.items
-            size = chunk_size(len(its), workers)
-            for j in range(0, len(its), size):
-                items.append((k, its[j:j + size]))
-                owner.append(e.index)
-                offset.append(j)
-    total = sum(e.cases for e in entries if e.ok)
-    tasks_left = {e.index: 0 for e in entries}
-    for i in owner:
-        tasks_left[i] += 1
-    collected: dict[int, list[dict[str, Any] | None]] = {
-        i: [None] * plans[i].total for i in plans if entries[i].ok}
-    done = 0
 
-    def n_failed() -> int:
-        return sum(1 for e in entries if not e.ok)
+@dataclass
+class _TaskQueue:
+    """One queue of tasks for the executor: plain scenarios (context 0) and chunks of every
+    sweep (its context). Per task: ``items`` (context index, task), ``owner`` its scenario's
+    index, ``offset`` its first case in its sweep (0: a plain scenario)."""
 
-    if progress is not None:
-        progress(0, total, n_failed())
-    for o in executor.map_unordered(run_batch_task, items, contexts=contexts):
-        e = entries[owner[o.index]]
-        tasks_left[e.index] -= 1
-        n_cases = 1 if e.kind == "scenario" else len(o.item[1])
-        done += n_cases
-        if e.ok:
-            if not o.ok:
-                if o.kind == "crash":
-                    _fail(e, o.error or "", crash=True)
-                else:
-                    _fail(e, o.exception if o.exception is not None else (o.error or ""))
-                    if o.exception is None and e.kind == "sweep":
-                        first, last = o.item[1][0], o.item[1][-1]
-                        e.error = f"sweep cases {first.label} … {last.label}: {o.error}"
-            elif e.kind == "scenario":
-                e.result = o.value
-                e.wall_s = (o.value.get("timing") or {}).get("wall_s")
+    contexts: list[Any]
+    items: list[tuple[int, Any]] = field(default_factory=list)
+    owner: list[int] = field(default_factory=list)
+    offset: list[int] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, entries: list[BatchEntry], plans: dict[int, SweepPlan], base: BatchContext,
+           plots_of: Callable[[int], str | Path | None] | None, workers: int) -> _TaskQueue:
+        """The tasks of the entries still ok; a sweep in chunks sized for ``workers``."""
+        q = cls([base])
+        for e in entries:
+            if not e.ok:
+                continue
+            if e.kind == "scenario":
+                pdir = plots_of(e.index) if plots_of is not None else None
+                q.items.append((0, ScenarioTask(e.index, e.scenario,
+                                                None if pdir is None else str(pdir))))
+                q.owner.append(e.index)
+                q.offset.append(0)
             else:
-                pos = offset[o.index]  # the chunk's first case in the sweep
-                for c, res in enumerate(o.value):
-                    collected[e.index][pos + c] = res
-        if e.ok and tasks_left[e.index] == 0 and e.kind == "sweep":
-            _finish_sweep(e, plans[e.index], collected.pop(e.index), executor)
-        if tasks_left[e.index] == 0:
-            finish(e)
-        if progress is not None:
-            progress(done, total, n_failed())
-    for e in entries:  # a scenario without tasks (none here) or failed before running
-        finish(e)
-    return entries
+                plan = plans[e.index]
+                q.contexts.append(plan.ctx)
+                k = len(q.contexts) - 1
+                its = plan.items
+                size = chunk_size(len(its), workers)
+                for j in range(0, len(its), size):
+                    q.items.append((k, its[j:j + size]))
+                    q.owner.append(e.index)
+                    q.offset.append(j)
+        return q
+
+
+def _take_outcome(e: BatchEntry, o: Outcome, pos: int,
+                  collected: dict[int, list[dict[str, Any] | None]]) -> None:
+    """One task's outcome ``o`` into its entry ``e`` (still ok): its failure, a scenario's result,
+    or a sweep chunk's case results from the sweep's case ``pos`` on."""
+    if not o.ok:
+        if o.kind == "crash":
+            _fail(e, o.error or "", crash=True)
+        else:
+            _fail(e, o.exception if o.exception is not None else (o.error or ""))
+            if o.exception is None and e.kind == "sweep":
+                first, last = o.item[1][0], o.item[1][-1]
+                e.error = f"sweep cases {first.label} … {last.label}: {o.error}"
+    elif e.kind == "scenario":
+        e.result = o.value
+        e.wall_s = (o.value.get("timing") or {}).get("wall_s")
+    else:
+        for c, res in enumerate(o.value):
+            collected[e.index][pos + c] = res
 
 
 def _finish_sweep(e: BatchEntry, plan: SweepPlan, got: list[dict[str, Any] | None],

@@ -172,38 +172,9 @@ def scenario_from_dict(
     file: Path | None = None
     plant: dict[str, Any] | None = None
     if has_file:
-        fv = data["file"]
-        if not isinstance(fv, str) or not fv:
-            raise _fail(source, "data.file", f"expected a file name, got {fv!r}")
-        file = Path(fv).expanduser()
-        if not file.is_absolute() and base_dir is not None:
-            file = Path(base_dir) / file
-        if check_file and not file.is_file():
-            hint = f" (relative paths are taken from {base_dir})" if base_dir is not None else ""
-            raise _fail(source, "data.file", f"no such data file {str(file)!r}{hint}")
+        file = _data_file(source, data["file"], base_dir, check_file)
     else:
-        pv = data["plant"]
-        if not isinstance(pv, Mapping):
-            raise _fail(source, "data.plant", "expected a table such as "
-                        "{ cycle = \"whtc\", seed = 3 }")
-        for k, v in pv.items():
-            if k not in PLANT_KEYS:
-                raise _fail(source, f"data.plant.{k}",
-                            f"unknown key; allowed: {', '.join(PLANT_KEYS)}")
-            types = PLANT_KEYS[k]
-            if (isinstance(v, bool) and types != (bool,)) or not isinstance(v, types):
-                kind = "a string" if types == (str,) else (
-                    "an integer" if types == (int,) else (
-                        "true or false" if types == (bool,) else "a number"))
-                raise _fail(source, f"data.plant.{k}", f"expected {kind}, got {v!r}")
-            if isinstance(v, float) and not math.isfinite(v):
-                raise _fail(source, f"data.plant.{k}", f"expected a finite number, got {v!r}")
-        if "ambient_kpa" in pv and pv["ambient_kpa"] <= 0:
-            raise _fail(source, "data.plant.ambient_kpa", f"must be > 0, got {pv['ambient_kpa']}")
-        if "duration_s" in pv and pv["duration_s"] <= 0:
-            raise _fail(source, "data.plant.duration_s", f"must be > 0, got {pv['duration_s']}")
-        plant = dict(pv)
-
+        plant = _plant_options(source, data["plant"])
     rate = data.get("rate_hz")
     if rate is not None:
         if isinstance(rate, bool) or not isinstance(rate, int | float) or not (
@@ -220,8 +191,61 @@ def scenario_from_dict(
     if not isinstance(raw_faults, list):
         raise _fail(source, "fault", "expected [[fault]] tables")
     faults = tuple(fault_from_dict(d, f"{source}: fault[{k}]") for k, d in enumerate(raw_faults))
+    scheme = _scheme_table(source, doc.get("scheme", {}))
+    sweep = None
+    if "sweep" in doc:
+        if raw_faults:
+            raise _fail(source, "sweep", "a sweep makes its own faults (one per case): remove "
+                        "the [[fault]] tables, or the [sweep] table to run those faults")
+        sweep = SweepSpec.from_dict(doc["sweep"], source)
 
-    scheme = doc.get("scheme", {})
+    scn = Scenario(source=source, file=file, plant=plant, rate_hz=rate, closed_loop=closed,
+                   accommodation=acc, faults=faults, seed=seed, name=name, description=desc,
+                   scheme=dict(scheme), raw=dict(doc), sweep=sweep)
+    return scn.check(names=names, span=span, ranges=ranges)
+
+
+def _data_file(source: str, fv: Any, base_dir: str | Path | None, check_file: bool) -> Path:
+    """``data.file``: the log's path (a relative one from ``base_dir``), existing if
+    ``check_file``."""
+    if not isinstance(fv, str) or not fv:
+        raise _fail(source, "data.file", f"expected a file name, got {fv!r}")
+    file = Path(fv).expanduser()
+    if not file.is_absolute() and base_dir is not None:
+        file = Path(base_dir) / file
+    if check_file and not file.is_file():
+        hint = f" (relative paths are taken from {base_dir})" if base_dir is not None else ""
+        raise _fail(source, "data.file", f"no such data file {str(file)!r}{hint}")
+    return file
+
+
+def _plant_options(source: str, pv: Any) -> dict[str, Any]:
+    """``data.plant``: the built-in engine's options, each of the type :data:`PLANT_KEYS` gives."""
+    if not isinstance(pv, Mapping):
+        raise _fail(source, "data.plant", "expected a table such as "
+                    "{ cycle = \"whtc\", seed = 3 }")
+    for k, v in pv.items():
+        if k not in PLANT_KEYS:
+            raise _fail(source, f"data.plant.{k}",
+                        f"unknown key; allowed: {', '.join(PLANT_KEYS)}")
+        types = PLANT_KEYS[k]
+        if (isinstance(v, bool) and types != (bool,)) or not isinstance(v, types):
+            kind = "a string" if types == (str,) else (
+                "an integer" if types == (int,) else (
+                    "true or false" if types == (bool,) else "a number"))
+            raise _fail(source, f"data.plant.{k}", f"expected {kind}, got {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise _fail(source, f"data.plant.{k}", f"expected a finite number, got {v!r}")
+    if "ambient_kpa" in pv and pv["ambient_kpa"] <= 0:
+        raise _fail(source, "data.plant.ambient_kpa", f"must be > 0, got {pv['ambient_kpa']}")
+    if "duration_s" in pv and pv["duration_s"] <= 0:
+        raise _fail(source, "data.plant.duration_s", f"must be > 0, got {pv['duration_s']}")
+    return dict(pv)
+
+
+def _scheme_table(source: str, scheme: Any) -> Mapping[str, Any]:
+    """``[scheme]``: scheme settings (an optional ``preset`` and overrides), checked here so that
+    a bad one fails when the scenario is read, not when it runs."""
     if not isinstance(scheme, Mapping):
         raise _fail(source, "scheme", "expected a [scheme] table of scheme settings")
     if scheme:
@@ -234,18 +258,7 @@ def scenario_from_dict(
             SchemeSettings.from_dict({**base.to_dict(), **sd})
         except ConfigError as exc:
             raise ConfigError(f"{source}: scheme: {exc}") from None
-
-    sweep = None
-    if "sweep" in doc:
-        if raw_faults:
-            raise _fail(source, "sweep", "a sweep makes its own faults (one per case): remove "
-                        "the [[fault]] tables, or the [sweep] table to run those faults")
-        sweep = SweepSpec.from_dict(doc["sweep"], source)
-
-    scn = Scenario(source=source, file=file, plant=plant, rate_hz=rate, closed_loop=closed,
-                   accommodation=acc, faults=faults, seed=seed, name=name, description=desc,
-                   scheme=dict(scheme), raw=dict(doc), sweep=sweep)
-    return scn.check(names=names, span=span, ranges=ranges)
+    return scheme
 
 
 def load_scenario(
