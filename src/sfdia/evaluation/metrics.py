@@ -217,20 +217,9 @@ def fault_metrics(
     """
     t = np.asarray(trace.t, dtype=np.float64)
     run_end = float(t[-1])
-    f = fault.resolved(ranges)
+    amplitude = fault.resolved(ranges).amplitude
     t0, t1 = fault.window(run_end)
-    out: dict[str, Any] = {
-        "sensor": fault.sensor, "mode": fault.mode, "start_s": fault.start_s, "end_s": fault.end_s,
-        "amplitude": f.amplitude,
-    }
-    if fault.amplitude_pct_range is not None:
-        out["amplitude_pct_range"] = fault.amplitude_pct_range
-    if fault.mode == "ramp":
-        out["ramp_s"] = fault.ramp_s
-    if fault.mode == "intermittent":
-        out.update(pulse_s=fault.pulse_s, gap_s=fault.gap_s, pulses=fault.pulses)
-    if fault.mode == "spike":
-        out["period_s"] = fault.period_s
+    out = _fault_description(fault, amplitude)
     out["window_s"] = [_s(t0), _s(t1)]
     out["monitored"] = fault.sensor in trace.monitored
     # Global learning flag: defined for faults on trusted sensors too (they disturb every residual).
@@ -250,9 +239,40 @@ def fault_metrics(
     k0 = int(np.searchsorted(t, t0 - 1e-9))
     out["pre_accommodated"] = bool(k0 > 0 and AE[k0 - 1]) if k0 < len(t) else False
     out["latched_s"] = _first(t, latched, t0, t1)
-
-    # Each episode starting in the window; for faults that clear, measure the hand-back delay.
     intervals = fault.active_intervals(run_end)
+    out["episodes"] = _fault_episodes(t, AE, fault, (t0, t1), intervals)
+    if fault.mode == "intermittent":
+        out["pulse_metrics"] = _pulse_metrics(t, AE, intervals, t1)
+    sel = AE & (t >= t0) & (t <= t1)
+    out["accommodated_samples"] = int(sel.sum())
+    out["rms_pct_accommodated"] = _accommodated_rms(trace, fault.sensor, true_values, sel)
+    out.update(isolation_metrics(trace, fault, faults))
+    return out
+
+
+def _fault_description(fault: Fault, amplitude: float) -> dict[str, Any]:
+    """The fault as the metrics report it: sensor, mode, times, the resolved ``amplitude`` and
+    its mode's own parameters."""
+    out: dict[str, Any] = {
+        "sensor": fault.sensor, "mode": fault.mode, "start_s": fault.start_s, "end_s": fault.end_s,
+        "amplitude": amplitude,
+    }
+    if fault.amplitude_pct_range is not None:
+        out["amplitude_pct_range"] = fault.amplitude_pct_range
+    if fault.mode == "ramp":
+        out["ramp_s"] = fault.ramp_s
+    if fault.mode == "intermittent":
+        out.update(pulse_s=fault.pulse_s, gap_s=fault.gap_s, pulses=fault.pulses)
+    if fault.mode == "spike":
+        out["period_s"] = fault.period_s
+    return out
+
+
+def _fault_episodes(t: np.ndarray, AE: np.ndarray, fault: Fault, window: tuple[float, float],
+                    intervals: list[tuple[float, float]]) -> list[dict[str, Any]]:
+    """Each accommodation episode starting in the fault's ``window``; for faults that clear, the
+    hand-back delay after the end of the pulse (of ``intervals``) it belongs to."""
+    t0, t1 = window
     clears = fault.mode == "intermittent" or fault.end_s is not None
     eps = []
     for e in episodes(t, AE):
@@ -266,35 +286,41 @@ def fault_metrics(
                 d["pulse"] = p
             d["release_delay_s"] = None if e.end_s is None else _s(e.end_s - intervals[p][1])
         eps.append(d)
-    out["episodes"] = eps
+    return eps
 
-    if fault.mode == "intermittent":
-        pulses = []
-        for p, (a, b) in enumerate(intervals):
-            # A pulse's span runs to the next pulse's start (the last one: to the window's end).
-            span_end = intervals[p + 1][0] if p + 1 < len(intervals) else t1
-            acc = _first(t, AE, a, span_end)
-            rel = None
-            if acc is not None:
-                off = np.flatnonzero(~AE & (t >= b) & (t <= span_end))
-                rel = _s(t[off[0]] - b) if off.size else None
-            pulses.append({"start_s": a, "end_s": b, "accommodated_s": acc, "release_delay_s": rel})
-        out["pulse_metrics"] = pulses
 
-    sel = AE & (t >= t0) & (t <= t1)
-    out["accommodated_samples"] = int(sel.sum())
+def _pulse_metrics(t: np.ndarray, AE: np.ndarray, intervals: list[tuple[float, float]],
+                   t1: float) -> list[dict[str, Any]]:
+    """Per pulse of an intermittent fault: when it was accommodated and the release delay after
+    it ended."""
+    pulses = []
+    for p, (a, b) in enumerate(intervals):
+        # A pulse's span runs to the next pulse's start (the last one: to the window's end).
+        span_end = intervals[p + 1][0] if p + 1 < len(intervals) else t1
+        acc = _first(t, AE, a, span_end)
+        rel = None
+        if acc is not None:
+            off = np.flatnonzero(~AE & (t >= b) & (t <= span_end))
+            rel = _s(t[off[0]] - b) if off.size else None
+        pulses.append({"start_s": a, "end_s": b, "accommodated_s": acc, "release_delay_s": rel})
+    return pulses
+
+
+def _accommodated_rms(trace: SchemeTrace, sensor: str,
+                      true_values: np.ndarray | Mapping[str, np.ndarray] | None,
+                      sel: np.ndarray) -> float | None:
+    """RMS error (% of the true value's span) of the validated output over the accommodated
+    samples ``sel``; None without true values or accommodation."""
     y = _true_matrix(trace, true_values)
-    rms = None
-    if y is not None and sel.any():
-        c = sensor_index(trace, fault.sensor)
-        ytrue = y[:, c]
-        fin = ytrue[np.isfinite(ytrue)]
-        if fin.size:
-            rms = rms_pct(ytrue[sel], np.asarray(trace.V, dtype=np.float64)[sel, c],
-                          span=float(fin.max() - fin.min()))
-    out["rms_pct_accommodated"] = rms
-    out.update(isolation_metrics(trace, fault, faults))
-    return out
+    if y is None or not sel.any():
+        return None
+    c = sensor_index(trace, sensor)
+    ytrue = y[:, c]
+    fin = ytrue[np.isfinite(ytrue)]
+    if not fin.size:
+        return None
+    return rms_pct(ytrue[sel], np.asarray(trace.V, dtype=np.float64)[sel, c],
+                   span=float(fin.max() - fin.min()))
 
 
 def run_metrics(

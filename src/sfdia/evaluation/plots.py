@@ -16,8 +16,10 @@ from __future__ import annotations
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -75,6 +77,20 @@ def _true_col(trace: SchemeTrace, true_values, sensor: str) -> np.ndarray | None
     return np.asarray(true_values, dtype=np.float64)[:, sensor_index(trace, sensor)]
 
 
+class _Panel(NamedTuple):
+    """What the panels of one sensor's figure draw from: the trace, the samples shown (``sel``,
+    their times ``ts``), the sensor's column ``c`` and monitored index ``i``, its name and the
+    axis-label unit suffix ``u``."""
+
+    trace: SchemeTrace
+    sel: slice
+    ts: np.ndarray
+    c: int
+    i: int
+    sensor: str
+    u: str
+
+
 def plot_sensor(
     trace: SchemeTrace,
     sensor: str,
@@ -101,73 +117,20 @@ def plot_sensor(
     fig = Figure(figsize=(11, 8.5), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     ax_a, ax_b, ax_c = fig.subplots(3, 1, sharex=True, height_ratios=[3, 2, 1.5])
-    u = f" [{unit}]" if unit else ""
-
-    # (a) signals
-    y = _true_col(trace, true_values, sensor)
-    ax_a.plot(*_envelope(ts, np.asarray(trace.S)[sel, c]), color=_C["S"], lw=1.0, label=f"sensor S ({sensor})")
-    ax_a.plot(*_envelope(ts, np.asarray(trace.A)[sel, i]), color=_C["A"], lw=0.9, alpha=0.8,
-              label="estimate A")
-    ax_a.plot(*_envelope(ts, np.asarray(trace.V)[sel, c]), color=_C["V"], lw=1.2, label="validated V")
-    if y is not None:  # drawn last, thin, so it stays visible where V follows it
-        ax_a.plot(*_envelope(ts, y[sel]), color="k", lw=0.8, ls="--", label="true value")
-    shaded = False
-    for e in episodes(ts, AE):
-        end = e.end_s if e.end_s is not None else ts[-1]
-        ax_a.axvspan(e.start_s, end, color=_C["shade"], alpha=0.25, lw=0,
-                     label=None if shaded else "accommodated")
-        shaded = True
+    p = _Panel(trace, sel, ts, c, i, sensor, f" [{unit}]" if unit else "")
     onsets = [f for f in faults if f.sensor == sensor]
+    _signals_panel(ax_a, p, _true_col(trace, true_values, sensor), AE)
     for k, f in enumerate(onsets):
         for ax in (ax_a, ax_b):
             ax.axvline(f.start_s, color="k", lw=0.8, ls=":",
                        label=("fault onset" if (k == 0 and ax is ax_a) else None))
-    ax_a.set_ylabel(f"{sensor}{u}")
+    ax_a.set_ylabel(f"{sensor}{p.u}")
     ax_a.set_title(f"{sensor}: sensor, true value, estimate and validated output"
                    + (f" — {', '.join(sorted({f.mode for f in onsets}))} fault" if onsets else ""))
     ax_a.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, borderaxespad=0)
     ax_a.grid(alpha=0.3)
-
-    # (b) residuals and thresholds
-    ax_b.plot(*_envelope(ts, np.abs(np.asarray(trace.R_fast)[sel, i])), color=_C["fast"], lw=1.0,
-              label="|fast residual|")
-    ax_b.plot(*_envelope(ts, np.abs(np.asarray(trace.R_slow)[sel, i])), color=_C["slow"], lw=1.2,
-              label="|slow residual|")
-    eff = getattr(trace, "T_slow_eff", None)
-    eff = None if eff is None else np.asarray(eff)[sel, i]
-    varies = eff is not None and eff.size and float(np.ptp(eff)) > 0
-    if varies:  # a threshold schedule or transient allowance: the threshold in force
-        ax_b.plot(*_envelope(ts, eff), color=_C["slow"], ls="--", lw=1.0,
-                  label=f"T_slow in force ({float(eff.min()):.4g}–{float(eff.max()):.4g})")
-    for val, ls, lab, col in ((trace.T_fast[i], "--", "T_fast", _C["fast"]),
-                              (np.nan if varies else trace.T_slow[i], "--", "T_slow", _C["slow"]),
-                              (trace.T_release[i], ":", "T_release", _C["slow"])):
-        if np.isfinite(val):
-            ax_b.axhline(float(val), color=col, ls=ls, lw=1.0, label=f"{lab} = {float(val):.4g}")
-    ax_b.set_ylabel(f"residual{u}")
-    ax_b.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, borderaxespad=0)
-    ax_b.grid(alpha=0.3)
-
-    # (c) logic timeline, one lane per flag
-    active = np.zeros(ts.shape, dtype=bool)
-    run_end = float(t[-1])
-    for f in onsets:
-        for a, b in f.active_intervals(run_end):
-            active |= (ts >= a) & (ts < b)
-    lanes = [("fault", active), ("LE", np.asarray(trace.LE, dtype=bool)[sel, i]), ("AE", AE),
-             ("latched", np.asarray(trace.latched, dtype=bool)[sel, i]),
-             ("learning", np.asarray(trace.learning, dtype=bool)[sel])]
-    for k, (_, flag) in enumerate(lanes):
-        base = (len(lanes) - 1 - k) * 1.5
-        col = "0.35" if k == 0 else f"C{k - 1}"
-        tf, ff = _flags(ts, flag)
-        ax_c.fill_between(tf, base, base + 0.9 * ff, step="post", color=col, alpha=0.6, lw=0)
-        ax_c.step(tf, base + 0.9 * ff, where="post", color=col, lw=0.8)
-    ax_c.set_yticks([(len(lanes) - 1 - k) * 1.5 + 0.45 for k in range(len(lanes))],
-                    [name for name, _ in lanes])
-    ax_c.set_ylim(-0.3, len(lanes) * 1.5 - 0.3)
-    ax_c.set_xlabel("time [s]")
-    ax_c.grid(alpha=0.3, axis="x")
+    _residuals_panel(ax_b, p)
+    _flags_panel(ax_c, p, onsets, AE, float(t[-1]))
     if xlim is not None:
         ax_c.set_xlim(*xlim)
     else:
@@ -177,6 +140,72 @@ def plot_sensor(
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     return path
+
+
+def _signals_panel(ax: Axes, p: _Panel, y: np.ndarray | None, AE: np.ndarray) -> None:
+    """(a) the signals: sensor S, estimate A, validated V, the true value where known, and the
+    accommodated stretches shaded."""
+    tr, sel, ts = p.trace, p.sel, p.ts
+    ax.plot(*_envelope(ts, np.asarray(tr.S)[sel, p.c]), color=_C["S"], lw=1.0,
+            label=f"sensor S ({p.sensor})")
+    ax.plot(*_envelope(ts, np.asarray(tr.A)[sel, p.i]), color=_C["A"], lw=0.9, alpha=0.8,
+            label="estimate A")
+    ax.plot(*_envelope(ts, np.asarray(tr.V)[sel, p.c]), color=_C["V"], lw=1.2, label="validated V")
+    if y is not None:  # drawn last, thin, so it stays visible where V follows it
+        ax.plot(*_envelope(ts, y[sel]), color="k", lw=0.8, ls="--", label="true value")
+    shaded = False
+    for e in episodes(ts, AE):
+        end = e.end_s if e.end_s is not None else ts[-1]
+        ax.axvspan(e.start_s, end, color=_C["shade"], alpha=0.25, lw=0,
+                   label=None if shaded else "accommodated")
+        shaded = True
+
+
+def _residuals_panel(ax: Axes, p: _Panel) -> None:
+    """(b) the filtered residuals and the thresholds (the one in force where it varies)."""
+    tr, sel, ts, i = p.trace, p.sel, p.ts, p.i
+    ax.plot(*_envelope(ts, np.abs(np.asarray(tr.R_fast)[sel, i])), color=_C["fast"], lw=1.0,
+            label="|fast residual|")
+    ax.plot(*_envelope(ts, np.abs(np.asarray(tr.R_slow)[sel, i])), color=_C["slow"], lw=1.2,
+            label="|slow residual|")
+    eff = getattr(tr, "T_slow_eff", None)
+    eff = None if eff is None else np.asarray(eff)[sel, i]
+    varies = eff is not None and eff.size and float(np.ptp(eff)) > 0
+    if varies:  # a threshold schedule or transient allowance: the threshold in force
+        ax.plot(*_envelope(ts, eff), color=_C["slow"], ls="--", lw=1.0,
+                label=f"T_slow in force ({float(eff.min()):.4g}–{float(eff.max()):.4g})")
+    for val, ls, lab, col in ((tr.T_fast[i], "--", "T_fast", _C["fast"]),
+                              (np.nan if varies else tr.T_slow[i], "--", "T_slow", _C["slow"]),
+                              (tr.T_release[i], ":", "T_release", _C["slow"])):
+        if np.isfinite(val):
+            ax.axhline(float(val), color=col, ls=ls, lw=1.0, label=f"{lab} = {float(val):.4g}")
+    ax.set_ylabel(f"residual{p.u}")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, borderaxespad=0)
+    ax.grid(alpha=0.3)
+
+
+def _flags_panel(ax: Axes, p: _Panel, onsets: Sequence[Fault], AE: np.ndarray,
+                 run_end: float) -> None:
+    """(c) the logic timeline, one lane per flag: fault active, LE, AE, latched, learning."""
+    tr, sel, ts, i = p.trace, p.sel, p.ts, p.i
+    active = np.zeros(ts.shape, dtype=bool)
+    for f in onsets:
+        for a, b in f.active_intervals(run_end):
+            active |= (ts >= a) & (ts < b)
+    lanes = [("fault", active), ("LE", np.asarray(tr.LE, dtype=bool)[sel, i]), ("AE", AE),
+             ("latched", np.asarray(tr.latched, dtype=bool)[sel, i]),
+             ("learning", np.asarray(tr.learning, dtype=bool)[sel])]
+    for k, (_, flag) in enumerate(lanes):
+        base = (len(lanes) - 1 - k) * 1.5
+        col = "0.35" if k == 0 else f"C{k - 1}"
+        tf, ff = _flags(ts, flag)
+        ax.fill_between(tf, base, base + 0.9 * ff, step="post", color=col, alpha=0.6, lw=0)
+        ax.step(tf, base + 0.9 * ff, where="post", color=col, lw=0.8)
+    ax.set_yticks([(len(lanes) - 1 - k) * 1.5 + 0.45 for k in range(len(lanes))],
+                  [name for name, _ in lanes])
+    ax.set_ylim(-0.3, len(lanes) * 1.5 - 0.3)
+    ax.set_xlabel("time [s]")
+    ax.grid(alpha=0.3, axis="x")
 
 
 def write_plots(
