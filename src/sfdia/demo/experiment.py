@@ -789,123 +789,170 @@ def _n(k: int, what: str) -> str:
     return f"{k} {what}{'' if k == 1 else 's'}"
 
 
+class _Checks(list):
+    """The checks of :func:`demo_checks` so far, in the report's order."""
+
+    def add(self, name: str, ok: bool, figure: str, problem: str) -> None:
+        """One check: its name, passed or not, the figure it shows, what is wrong if not."""
+        self.append(Check(name, bool(ok), figure, "" if ok else problem))
+
+
 def demo_checks(res: DemoResult) -> list[Check]:
     """Every check a run of the demo makes, in the report's order, passed or not."""
-    out: list[Check] = []
+    out = _Checks()
+    _allmon_checks(res, out)
+    _run_checks(res, out)
+    _sweep_checks(res, out)
+    _cycle_and_repeat_checks(res, out)
+    _electrical_checks(res, out)
+    _accommodation_benefit_check(res, out)
+    return list(out)
 
-    def add(name: str, ok: bool, figure: str, problem: str) -> None:
-        out.append(Check(name, bool(ok), figure, "" if ok else problem))
 
+def _allmon_checks(res: DemoResult, out: _Checks) -> None:
+    """Every sensor monitored: a quiet nominal run, and nothing accommodated on a double
+    failure (not isolable)."""
     a = res.allmon
-    if a is not None:
-        nf = len(a.nominal["false"])
-        add("all nine monitored: no false accommodation on the nominal run", nf == 0,
+    if a is None:
+        return
+    nf = len(a.nominal["false"])
+    out.add("all nine monitored: no false accommodation on the nominal run", nf == 0,
             _n(nf, "false accommodation"),
             f"all nine monitored: {nf} false accommodation(s) on the nominal run")
-        wrong = a.double["accommodated"]
-        add("all nine monitored: two failures at once are not isolable and nothing is "
+    wrong = a.double["accommodated"]
+    out.add("all nine monitored: two failures at once are not isolable and nothing is "
             "accommodated", not wrong, "nothing accommodated" if not wrong else
             ", ".join(wrong), "all nine monitored: two simultaneous failures accommodated "
             + ", ".join(wrong))
+
+
+def _run_checks(res: DemoResult, out: _Checks) -> None:
+    """The runs: fault-free ones quiet, each failure of FM1–FM3 and the BP step accommodated and
+    nothing else, and commissioning no worse than deciding at once on the aged engine."""
     for r in res.runs:
         fa = r.result["false_accommodations"]
         if r.mode == "nominal":
-            add(f"{r.name}: no false accommodation on a fault-free run", not fa,
-                _n(len(fa), "false accommodation"),
-                f"{r.name}: {len(fa)} false accommodation(s) on a fault-free run")
+            out.add(f"{r.name}: no false accommodation on a fault-free run", not fa,
+                    _n(len(fa), "false accommodation"),
+                    f"{r.name}: {len(fa)} false accommodation(s) on a fault-free run")
         if r.mode in ("FM1", "FM2", "FM3", "BP-step") and r.variant != "peer":
             for f in r.result["faults"]:
                 acc = f["accommodated_s"]
-                add(f"{r.name}: the {f['sensor']} failure is accommodated", acc is not None,
-                    "never" if acc is None else f"after {acc:.2f} s",
-                    f"{r.name}: the {f['sensor']} failure was never accommodated")
-            add(f"{r.name}: no false accommodation", not fa, _n(len(fa), "false accommodation"),
-                f"{r.name}: {len(fa)} false accommodation(s)")
+                out.add(f"{r.name}: the {f['sensor']} failure is accommodated", acc is not None,
+                        "never" if acc is None else f"after {acc:.2f} s",
+                        f"{r.name}: the {f['sensor']} failure was never accommodated")
+            out.add(f"{r.name}: no false accommodation", not fa,
+                    _n(len(fa), "false accommodation"),
+                    f"{r.name}: {len(fa)} false accommodation(s)")
     aged = {r.mode: r for r in res.runs if r.mode in ("aged", "aged-commissioned")}
     if len(aged) == 2:
         n0 = len(aged["aged"].result["false_accommodations"])
         n1 = len(aged["aged-commissioned"].result["false_accommodations"])
-        add("aged engine: commissioning gives no more false accommodations than deciding at "
-            "once", n1 <= n0, f"{n1} with commissioning, {n0} without",
-            f"commissioning on the aged engine gave more false accommodations "
-            f"({n1}) than deciding from the start ({n0})")
+        out.add("aged engine: commissioning gives no more false accommodations than deciding at "
+                "once", n1 <= n0, f"{n1} with commissioning, {n0} without",
+                f"commissioning on the aged engine gave more false accommodations "
+                f"({n1}) than deciding from the start ({n0})")
+
+
+def _sweep_checks(res: DemoResult, out: _Checks) -> None:
+    """The sweeps: a quiet nominal run each, and (ours) every detected fault isolated."""
     for variant, by_name in res.sweeps.items():
         for name, sw in by_name.items():
             nom = sw.get("nominal_case")
             if nom is not None:
                 k = len(nom["false_accommodations"])
-                add(f"sweep {name!r} ({variant}): no false accommodation on its nominal run",
-                    not k, _n(k, "false accommodation"),
-                    f"sweep {name!r} ({variant}): {k} false accommodation(s) on its nominal run")
+                out.add(f"sweep {name!r} ({variant}): no false accommodation on its nominal run",
+                        not k, _n(k, "false accommodation"),
+                        f"sweep {name!r} ({variant}): {k} false accommodation(s) on its "
+                        "nominal run")
             if variant == "ours":
                 det = [f for r in sw["cases"] for f in r["faults"]
                        if f.get("accommodated_s") is not None]
                 wrong = [f for f in det if not f.get("isolated_correctly")]
-                add(f"sweep {name!r} (ours): every detected fault isolated to its sensor alone",
-                    not wrong, f"{len(wrong)} of {len(det)} detected cases with another sensor "
-                    "accommodated too",
-                    f"sweep {name!r} (ours): {len(wrong)} case(s) where another "
-                    "sensor was accommodated too")
+                out.add(f"sweep {name!r} (ours): every detected fault isolated to its sensor "
+                        "alone", not wrong, f"{len(wrong)} of {len(det)} detected cases with "
+                        "another sensor accommodated too",
+                        f"sweep {name!r} (ours): {len(wrong)} case(s) where another "
+                        "sensor was accommodated too")
+
+
+def _cycle_and_repeat_checks(res: DemoResult, out: _Checks) -> None:
+    """Our accommodated runs still valid test cycles, and the fault-free runs with sfdia in the
+    loop inside the E178 limits of the runs without it."""
     for name, v in res.cycle_validation.items():
         run = next((r for r in res.runs if r.name == name), None)
         # our accommodated runs must still be valid test cycles (seed Table 37's criterion)
         if run is not None and run.variant == "ours" and run.mode != "BP-step-noacc":
-            add(f"{name}: a valid test cycle (40 CFR 1065.514)", v.passed,
-                "all limits met" if v.passed else "outside: " + ", ".join(v.failures),
-                f"{name}: outside the 40 CFR 1065.514 limits ({', '.join(v.failures)})")
+            out.add(f"{name}: a valid test cycle (40 CFR 1065.514)", v.passed,
+                    "all limits met" if v.passed else "outside: " + ", ".join(v.failures),
+                    f"{name}: outside the 40 CFR 1065.514 limits ({', '.join(v.failures)})")
     stats = repeat_statistics(res)
     if "baseline" in stats:
         for r in res.repeats.get("sfdia", []):
             bad = [q for q, col in REPEAT_QUANTITIES.items()
                    if not stats["baseline"][q].within(r[col])]
-            add(f"fault-free run with sfdia in the loop (noise seed {r['noise_seed']}): inside "
-                "the E178 limits of the runs without sfdia", not bad,
-                "every quantity inside" if not bad else "outside: " + ", ".join(bad),
-                f"fault-free run with sfdia in the loop (noise seed "
-                f"{r['noise_seed']}): {', '.join(bad)} outside the baseline "
-                "runs' E178 limits")
+            out.add(f"fault-free run with sfdia in the loop (noise seed {r['noise_seed']}): "
+                    "inside the E178 limits of the runs without sfdia", not bad,
+                    "every quantity inside" if not bad else "outside: " + ", ".join(bad),
+                    f"fault-free run with sfdia in the loop (noise seed "
+                    f"{r['noise_seed']}): {', '.join(bad)} outside the baseline "
+                    "runs' E178 limits")
+
+
+def _ems_events(r: ElectricalRun, sensor: str) -> list[dict[str, Any]]:
+    """The EMS's own range-check events of ``sensor`` in an electrical run."""
+    return ((r.result.get("electrical") or {}).get("ems") or {}).get(sensor, {}).get(
+        "events", [])
+
+
+def _own_events(r: ElectricalRun, sensor: str) -> list[dict[str, Any]]:
+    """sfdia's voltage-check events of ``sensor`` in an electrical run."""
+    return (r.result.get("electrical") or {}).get("sfdia", {}).get(sensor, [])
+
+
+def _electrical_checks(res: DemoResult, out: _Checks) -> None:
+    """The four electrical runs (a BP step inside the voltage limits, an open CT outside them;
+    with and without sfdia): who sees what."""
     el = {(r.case, r.sfdia): r for r in res.electrical}
-    if len(el) == 4:
-        def ems_events(r: ElectricalRun, sensor: str) -> list[dict[str, Any]]:
-            return ((r.result.get("electrical") or {}).get("ems") or {}).get(sensor, {}).get(
-                "events", [])
-
-        def own_events(r: ElectricalRun, sensor: str) -> list[dict[str, Any]]:
-            return (r.result.get("electrical") or {}).get("sfdia", {}).get(sensor, [])
-
-        e = ems_events(el["inside", False], "BP")
-        add("electrical: the BP step inside the voltage limits is invisible to the EMS's range "
+    if len(el) != 4:
+        return
+    e = _ems_events(el["inside", False], "BP")
+    out.add("electrical: the BP step inside the voltage limits is invisible to the EMS's range "
             "check", not e, _n(len(e), "EMS range event"),
             f"the EMS's range check flagged the BP step inside the limits ({len(e)} event(s))")
-        acc_s = el["inside", True].result["faults"][0]["accommodated_s"]
-        add("electrical: sfdia accommodates the BP step inside the voltage limits",
+    acc_s = el["inside", True].result["faults"][0]["accommodated_s"]
+    out.add("electrical: sfdia accommodates the BP step inside the voltage limits",
             acc_s is not None, "never" if acc_s is None else f"after {acc_s:.2f} s",
             "sfdia never accommodated the BP step inside the voltage limits")
-        mine = own_events(el["outside", True], "CT")
-        at_once = bool(mine) and mine[0]["fmi"] == 3 and mine[0]["start_s"] == 300.0
-        add("electrical: sfdia's voltage check flags the open CT at its first sample (FMI 3)",
+    mine = _own_events(el["outside", True], "CT")
+    at_once = bool(mine) and mine[0]["fmi"] == 3 and mine[0]["start_s"] == 300.0
+    out.add("electrical: sfdia's voltage check flags the open CT at its first sample (FMI 3)",
             at_once, f"FMI {mine[0]['fmi']} from {mine[0]['start_s']:g} s" if mine else "no event",
             "sfdia's voltage check did not flag the open CT with FMI 3 at its first sample")
-        alone = ems_events(el["outside", False], "CT")
-        fed = ems_events(el["outside", True], "CT")
-        add("electrical: the open CT is caught by the EMS alone too, and with sfdia the EMS is "
+    alone = _ems_events(el["outside", False], "CT")
+    fed = _ems_events(el["outside", True], "CT")
+    out.add("electrical: the open CT is caught by the EMS alone too, and with sfdia the EMS is "
             "fed the estimate (its check sees nothing)",
             bool(alone) and alone[0]["fmi"] == 3 and not fed,
             f"EMS alone: {_n(len(alone), 'event')}; with sfdia: {_n(len(fed), 'event')}",
             "the EMS alone did not flag the open CT, or flagged it with sfdia in the loop")
+
+
+def _accommodation_benefit_check(res: DemoResult, out: _Checks) -> None:
+    """The BP step: the engine deviates more from the baseline without accommodation."""
     noacc = [r for r in res.runs if r.mode == "BP-step-noacc"]
     acc = [r for r in res.runs if r.mode == "BP-step"]
-    if noacc and acc:
-        a = acc[0].result["engine"]
-        b = noacc[0].result["engine"]
-        worse = any((b.get(k) or 0) > (a.get(k) or math.inf) for k in ("power_rms_pct", "nox_rms_pct"))
-        fig = ", ".join(f"{lab} RMS {_fmt(b.get(k))} % without vs. {_fmt(a.get(k))} % with"
-                        for k, lab in (("power_rms_pct", "power"), ("nox_rms_pct", "NOx")))
-        add("BP step: the engine deviates more from the baseline without accommodation than "
+    if not (noacc and acc):
+        return
+    a = acc[0].result["engine"]
+    b = noacc[0].result["engine"]
+    worse = any((b.get(k) or 0) > (a.get(k) or math.inf) for k in ("power_rms_pct", "nox_rms_pct"))
+    fig = ", ".join(f"{lab} RMS {_fmt(b.get(k))} % without vs. {_fmt(a.get(k))} % with"
+                    for k, lab in (("power_rms_pct", "power"), ("nox_rms_pct", "NOx")))
+    out.add("BP step: the engine deviates more from the baseline without accommodation than "
             "with it", worse, fig,
             "the run without accommodation did not deviate more from the baseline "
             "than the accommodated one")
-    return out
 
 
 def _fmt(v: Any) -> str:

@@ -632,81 +632,8 @@ def _fleet_section(res: DemoResult, fig_dir: Path, base: Path) -> str:
     issue's targets say, and engine by engine the fleet model in service."""
     if not res.fleet:
         return ""
-    cfg = res.config
-    pops = cfg.fleet_populations()
-    ev, tr, va = pops["evaluation"], pops["training"], pops["validation"]
-    guards = ", ".join(f"{k} {v:.2f}" for k, v in res.fleet_guards.items()) or "—"
-    parts = [FLEET_HEADING,
-             f"The evaluation fleet: {ev.engines} engines of the built-in engine's production "
-             "spread (spread seeds no training population uses), new, half aged and aged in "
-             f"turn, each on a WHTC ({ev.run_s:g} s) of its own seed at {cfg.run_rate_hz:g} Hz, "
-             f"closed loop (engines of their own: no design choice of the fleet model looked at "
-             f"them), at a point of the ambient grid "
-             f"{' / '.join(f'{v:g}' for v in ev.ambient_c)} °C × "
-             f"{' / '.join(f'{v:g}' for v in ev.ambient_kpa)} kPa from a hot or a cold start. "
-             "Every engine runs three times: fault-free, the seed's FM1 (BP, CT and FP steps) "
-             "and its FM2 (ramps), at the seed's onsets and amplitudes.",
-             "Two models. *ours (test cell)*: the model of the sections above, trained and "
-             "calibrated on one hot engine at one ambient, with its own settings. *fleet*: the "
-             f"same training (features, families, search) on {tr.engines} runs of "
-             f"{tr.run_s:g} s of the nominal engine at "
-             f"{' / '.join(f'{v:g}' for v in tr.ambient_c)} °C × "
-             f"{' / '.join(f'{v:g}' for v in tr.ambient_kpa)} kPa, hot and cold, with the "
-             "barometric pressure among its inputs (the `hdde10` sensors), and the adapted "
-             f"calibration on a population of {va.engines} other engines (production spread, "
-             f"aging, {' / '.join(f'{v:g}' for v in va.ambient_kpa)} kPa; "
-             "`tune(..., adapted=True)`), with guarded tracking. *First trip*: the scheme meets "
-             "the engine fresh at the run's start; *in service*: it has first driven this engine "
-             f"fault-free for {cfg.fleet_history_s:g} s (another cycle seed, the same ambient) "
-             "and starts the run as a new trip, keeping what it learned (`Scheme.restart`).",
-             "Guarded tracking (docs/scheme.md, `track_guard`): an engine the model never saw "
-             "reads off its estimates everywhere, and thresholds tight enough for the training "
-             "engine would reject every sample its correction could learn from. Each sensor's "
-             "thresholds are widened by w = 1 + (g − 1)·u, u the correction's standard error "
-             "relative to its prior one: g at the start, falling towards 1 as the correction "
-             "learns the engine. The thresholds come from each validation engine's residual "
-             "after its own affine correction, g from what the uncorrected residuals would need "
-             f"(this run's g: {guards}; prior of the correction {_fleet_prior(res)} s of samples). "
-             "The price: a failure on a first trip meets wide thresholds. "
-             "docs/fleet-training.md tells the whole story."]
-    rows, drows = [], []
-    for st in res.fleet:
-        s = st.result.summary()
-        rows.append([st.label, s["engines"], s["runs"], round(s["hours"], 2),
-                     s["false_accommodations_nominal"], s["false_accommodations_fault_runs"],
-                     s["engines_with_false_accommodations"], s["in_domain_min"]])
-        for mode, per in s["delays"].items():
-            for sensor, d in per.items():
-                limit = FLEET_TARGET_DELAY_S.get(mode, {}).get(sensor)
-                ok = (d["missed"] == 0 and d["max_s"] is not None and limit is not None
-                      and d["max_s"] <= limit)
-                drows.append([st.label, mode, sensor, d["median_s"], d["max_s"],
-                              f"{d['missed']} of {d['cases']}", d["wrongly_isolated"],
-                              limit, "met" if ok else "not met"])
-    parts.append("Totals per model and condition (false accommodations: an episode outside a "
-                 "fault's window or on another sensor; in-domain share: samples with every "
-                 "sensor inside the model's training range, the least of any run):\n\n"
-                 + _table(["model, condition", "engines", "runs", "hours",
-                           "false acc., fault-free runs", "false acc., fault runs",
-                           "engines with any", "least in-domain share"], rows))
-    parts.append("Accommodation delays (s from onset) over the fleet, against the issue's "
-                 "targets (met: every engine within the target, none missed). A delay of 0 s: "
-                 "the sensor was already being accommodated at the onset, a false episode "
-                 "still running; wrongly isolated: another sensor was accommodated in the "
-                 "fault's window too"
-                 + (" — quick mode: a tiny fleet and little data, the numbers say little"
-                    if cfg.quick else "") + ":\n\n"
-                 + _table(["model, condition", "fault", "sensor", "median s", "max s", "missed",
-                           "wrongly isolated", "target s", "target"], drows))
-    verdict = []
-    for st in res.fleet:
-        met, unmet = fleet_targets(st.result.summary())
-        verdict.append(f"- {st.label}: " + ("every target met" if not unmet else
-                       "NOT MET: " + "; ".join(unmet))
-                       + (f". Met: {'; '.join(met)}" if met and unmet else ""))
-    parts.append("The issue's targets (0 false accommodations; FM1 ≤ 1 s on BP and FP, ≤ 5 s "
-                 "on CT; FM2 ≤ 30 s on BP and FP, ≤ 60 s on CT), said plainly:\n\n"
-                 + "\n".join(verdict))
+    parts = [FLEET_HEADING, *_fleet_intro(res)]
+    parts.extend(_fleet_tables(res))
     served = next((st for st in res.fleet if st.model == "fleet" and st.result.history_s > 0),
                   None)
     if served is not None:
@@ -722,6 +649,90 @@ def _fleet_section(res: DemoResult, fig_dir: Path, base: Path) -> str:
     parts.append("Every run of every study, as `sfdia-fleet/1` documents: `fleet.json` beside "
                  "this report.")
     return "\n\n".join(parts)
+
+
+def _fleet_intro(res: DemoResult) -> list[str]:
+    """The fleet section's opening paragraphs: the evaluation fleet, the two models, guarded
+    tracking."""
+    cfg = res.config
+    pops = cfg.fleet_populations()
+    ev, tr, va = pops["evaluation"], pops["training"], pops["validation"]
+    guards = ", ".join(f"{k} {v:.2f}" for k, v in res.fleet_guards.items()) or "—"
+    return [f"The evaluation fleet: {ev.engines} engines of the built-in engine's production "
+            "spread (spread seeds no training population uses), new, half aged and aged in "
+            f"turn, each on a WHTC ({ev.run_s:g} s) of its own seed at {cfg.run_rate_hz:g} Hz, "
+            f"closed loop (engines of their own: no design choice of the fleet model looked at "
+            f"them), at a point of the ambient grid "
+            f"{' / '.join(f'{v:g}' for v in ev.ambient_c)} °C × "
+            f"{' / '.join(f'{v:g}' for v in ev.ambient_kpa)} kPa from a hot or a cold start. "
+            "Every engine runs three times: fault-free, the seed's FM1 (BP, CT and FP steps) "
+            "and its FM2 (ramps), at the seed's onsets and amplitudes.",
+            "Two models. *ours (test cell)*: the model of the sections above, trained and "
+            "calibrated on one hot engine at one ambient, with its own settings. *fleet*: the "
+            f"same training (features, families, search) on {tr.engines} runs of "
+            f"{tr.run_s:g} s of the nominal engine at "
+            f"{' / '.join(f'{v:g}' for v in tr.ambient_c)} °C × "
+            f"{' / '.join(f'{v:g}' for v in tr.ambient_kpa)} kPa, hot and cold, with the "
+            "barometric pressure among its inputs (the `hdde10` sensors), and the adapted "
+            f"calibration on a population of {va.engines} other engines (production spread, "
+            f"aging, {' / '.join(f'{v:g}' for v in va.ambient_kpa)} kPa; "
+            "`tune(..., adapted=True)`), with guarded tracking. *First trip*: the scheme meets "
+            "the engine fresh at the run's start; *in service*: it has first driven this engine "
+            f"fault-free for {cfg.fleet_history_s:g} s (another cycle seed, the same ambient) "
+            "and starts the run as a new trip, keeping what it learned (`Scheme.restart`).",
+            "Guarded tracking (docs/scheme.md, `track_guard`): an engine the model never saw "
+            "reads off its estimates everywhere, and thresholds tight enough for the training "
+            "engine would reject every sample its correction could learn from. Each sensor's "
+            "thresholds are widened by w = 1 + (g − 1)·u, u the correction's standard error "
+            "relative to its prior one: g at the start, falling towards 1 as the correction "
+            "learns the engine. The thresholds come from each validation engine's residual "
+            "after its own affine correction, g from what the uncorrected residuals would need "
+            f"(this run's g: {guards}; prior of the correction {_fleet_prior(res)} s of samples). "
+            "The price: a failure on a first trip meets wide thresholds. "
+            "docs/fleet-training.md tells the whole story."]
+
+
+def _fleet_tables(res: DemoResult) -> list[str]:
+    """The fleet's totals and accommodation delays per study, and the targets' verdict."""
+    rows, drows = [], []
+    for st in res.fleet:
+        s = st.result.summary()
+        rows.append([st.label, s["engines"], s["runs"], round(s["hours"], 2),
+                     s["false_accommodations_nominal"], s["false_accommodations_fault_runs"],
+                     s["engines_with_false_accommodations"], s["in_domain_min"]])
+        for mode, per in s["delays"].items():
+            for sensor, d in per.items():
+                limit = FLEET_TARGET_DELAY_S.get(mode, {}).get(sensor)
+                ok = (d["missed"] == 0 and d["max_s"] is not None and limit is not None
+                      and d["max_s"] <= limit)
+                drows.append([st.label, mode, sensor, d["median_s"], d["max_s"],
+                              f"{d['missed']} of {d['cases']}", d["wrongly_isolated"],
+                              limit, "met" if ok else "not met"])
+    verdict = []
+    for st in res.fleet:
+        met, unmet = fleet_targets(st.result.summary())
+        verdict.append(f"- {st.label}: " + ("every target met" if not unmet else
+                       "NOT MET: " + "; ".join(unmet))
+                       + (f". Met: {'; '.join(met)}" if met and unmet else ""))
+    return [
+        "Totals per model and condition (false accommodations: an episode outside a "
+        "fault's window or on another sensor; in-domain share: samples with every "
+        "sensor inside the model's training range, the least of any run):\n\n"
+        + _table(["model, condition", "engines", "runs", "hours",
+                  "false acc., fault-free runs", "false acc., fault runs",
+                  "engines with any", "least in-domain share"], rows),
+        "Accommodation delays (s from onset) over the fleet, against the issue's "
+        "targets (met: every engine within the target, none missed). A delay of 0 s: "
+        "the sensor was already being accommodated at the onset, a false episode "
+        "still running; wrongly isolated: another sensor was accommodated in the "
+        "fault's window too"
+        + (" — quick mode: a tiny fleet and little data, the numbers say little"
+           if res.config.quick else "") + ":\n\n"
+        + _table(["model, condition", "fault", "sensor", "median s", "max s", "missed",
+                  "wrongly isolated", "target s", "target"], drows),
+        "The issue's targets (0 false accommodations; FM1 ≤ 1 s on BP and FP, ≤ 5 s "
+        "on CT; FM2 ≤ 30 s on BP and FP, ≤ 60 s on CT), said plainly:\n\n"
+        + "\n".join(verdict)]
 
 
 def _fleet_prior(res: DemoResult) -> str:
