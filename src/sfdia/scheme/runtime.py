@@ -24,6 +24,7 @@ from sfdia.scheme import kernel as KN
 from sfdia.scheme.model import Model, Thresholds
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.scheme.trace import SchemeTrace, concat_traces
+from sfdia.signals import SensorConfig, SensorSpec
 
 
 @dataclass
@@ -49,6 +50,127 @@ class StepStatus:
 COVERAGE_WARN_SHARE = 0.10
 
 
+# --- the constant arrays of the compiled step (sfdia.scheme.kernel's parameter tables) ----------
+def _check_thresholds(th: Thresholds, monitored: Sequence[str]) -> None:
+    """One ModelError unless T_fast and T_slow hold one positive value per monitored sensor."""
+    k_mon = len(monitored)
+    for label, arr in (("T_fast", th.T_fast), ("T_slow", th.T_slow)):
+        a = np.asarray(arr, dtype=np.float64)
+        if a.shape != (k_mon,) or np.any(np.isnan(a)) or np.any(a <= 0):
+            raise ModelError(f"thresholds {label}: expected {k_mon} positive values (one per "
+                             f"monitored sensor {', '.join(monitored)}), got {a.tolist()}")
+
+
+def _int_params(st: SchemeSettings) -> np.ndarray:
+    """The step's integer settings (``KN.I_*``): latch count and the switches."""
+    ip = np.zeros(KN.N_IPARAMS, dtype=np.int64)
+    ip[KN.I_NLATCH] = int(st.n_latch)
+    ip[KN.I_ACCOM] = int(st.accommodation)
+    ip[KN.I_LEARN] = int(st.online_learning and st.eta_online > 0)
+    ip[KN.I_LEARN_ACC] = int(st.learn_while_accommodated)
+    ip[KN.I_RELEASE_FAST] = int(st.release_on == "fast")
+    ip[KN.I_HANDBACK] = int(st.domain_handback)
+    ip[KN.I_INVALID_COUNTS] = int(st.invalid_counts)
+    ip[KN.I_ADAPT] = int(st.adaptation == "protected")
+    return ip
+
+
+def _float_params(st: SchemeSettings, rate_hz: float, t_trained_s: float) -> np.ndarray:
+    """The step's global real settings (``KN.F_*``) at ``rate_hz``; an infinite time is 1e300."""
+    fp = np.zeros(KN.N_FPARAMS)
+    fp[KN.F_AFAST] = math.exp(-st.omega_fast / rate_hz)
+    fp[KN.F_ASLOW] = math.exp(-st.omega_slow / rate_hz)
+    fp[KN.F_TPERSIST] = st.t_persist_s if math.isfinite(st.t_persist_s) else 1e300
+    fp[KN.F_TLEARN0] = t_trained_s
+    fp[KN.F_WARMUP] = st.warmup_s
+    fp[KN.F_PERSIST] = st.persist_s
+    fp[KN.F_DOMAIN] = st.domain_margin  # 0: no training-domain check
+    fp[KN.F_COMMISSION] = st.commission_s
+    fp[KN.F_LATCHWIN] = st.latch_window_s if math.isfinite(st.latch_window_s) else 1e300
+    return fp
+
+
+def _sensor_params(st: SchemeSettings, th: Thresholds, cfg: SensorConfig,
+                   rate_hz: float) -> np.ndarray:
+    """(``KN.N_SPARAMS``, k) the per-monitored-sensor settings (``KN.P_*``; the sensor's own
+    values of ``SchemeSettings.sensors`` over the global ones), the stuck-at check and the
+    bounds on the accommodated output."""
+    monitored = cfg.monitored
+    sp = np.zeros((KN.N_SPARAMS, len(monitored)))
+    for i, name in enumerate(monitored):
+        si = st.for_sensor(name)
+        sp[KN.P_AFAST, i] = math.exp(-si.omega_fast / rate_hz)
+        sp[KN.P_ASLOW, i] = math.exp(-si.omega_slow / rate_hz)
+        sp[KN.P_PERSIST, i] = si.persist_s
+        sp[KN.P_ACTGAIN, i] = si.activity_gain * rate_hz  # β / Ts
+        sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * rate_hz))
+        sp[KN.P_GUARD, i] = si.track_guard
+        sp[KN.P_ADBAR, i] = math.exp(-1.0 / (60.0 * rate_hz))
+        # the stuck-at check, where the calibration set one (+inf: off)
+        sp[KN.P_STUCK_S, i], sp[KN.P_STUCK_MOVE, i] = th.stuck.get(
+            name, (np.inf, np.inf)) if st.stuck_check else (np.inf, np.inf)
+        _estimate_bounds(sp, i, cfg, cfg[name])
+    return sp
+
+
+def _estimate_bounds(sp: np.ndarray, i: int, cfg: SensorConfig, spec: SensorSpec) -> None:
+    """Column ``i`` of ``sp``: the physical bounds on the accommodated output of ``spec``
+    (configuration; none: ±inf), each a reference sensor and offset with an optional condition
+    and alternative."""
+    for row_ref, row_if, b, none in (
+            (KN.P_VMIN_REF, KN.P_VMIN_IF_REF, spec.estimate_min, -np.inf),
+            (KN.P_VMAX_REF, KN.P_VMAX_IF_REF, spec.estimate_max, np.inf)):
+        sp[row_ref, i] = -1.0 if b is None or b.ref is None else cfg.index(b.ref)
+        sp[row_ref + 1, i] = none if b is None else b.offset
+        cond = None if b is None else b.when
+        other = None if b is None else b.otherwise
+        sp[row_if, i] = -1.0 if cond is None else cfg.index(cond.ref)
+        sp[row_if + 1, i] = 0.0 if cond is None else cond.level
+        sp[row_if + 2, i] = 1.0 if cond is None or cond.op == ">" else -1.0
+        sp[row_if + 3, i] = (-1.0 if other is None or other.ref is None
+                             else cfg.index(other.ref))
+        sp[row_if + 4, i] = none if other is None else other.offset
+
+
+def _bank_arrays(model: Model, nets: Sequence, eta_online: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The 2k networks' constant arrays (residual bank, then approximation bank): input feature
+    indices and counts, linear parameters, basis kinds and online-learning vectors."""
+    k2 = len(nets)
+    inputs = model.residual_inputs + model.approximation_inputs
+    in_idx = np.zeros((k2, len(model.feature_names)), dtype=np.int64)
+    in_n = np.zeros(k2, dtype=np.int64)
+    plin = np.zeros((k2, max(e.p.shape[0] for e in nets)))
+    bkind = np.array([e.kind for e in nets], dtype=np.int64)
+    P = np.zeros((k2, len(nets[0].config.vector())))
+    for b, (est, names) in enumerate(zip(nets, inputs, strict=True)):
+        idx = [model.feature_index(n) for n in names]
+        in_idx[b, : len(idx)] = idx
+        in_n[b] = len(idx)
+        plin[b, : est.p.shape[0]] = est.p
+        P[b] = est.online_vector(eta_online)
+    return in_idx, in_n, plin, bkind, P
+
+
+def _learning_params(st: SchemeSettings, cfg: SensorConfig, Ts: np.ndarray, span: np.ndarray,
+                     rate_hz: float) -> np.ndarray:
+    """(2k, ``KN.N_LPARAMS``) protected adaptation (kernel step 7): the bound B of each network's
+    correction, a fraction of its sensor's T_slow in scaled units; forgetting and prior per
+    sample."""
+    monitored = cfg.monitored
+    k = len(monitored)
+    lp = np.zeros((2 * k, KN.N_LPARAMS))
+    for b in range(2 * k):
+        i = b % k
+        j = cfg.index(monitored[i])
+        # guarded tracking: the correction may take up the whole widening, g − 1 of T_slow
+        bound = st.track_bound + st.for_sensor(monitored[i]).track_guard - 1.0
+        lp[b, KN.L_BOUND] = bound * float(Ts[i]) / float(span[j])
+        lp[b, KN.L_FORGET] = math.exp(-1.0 / (st.track_tau_s * rate_hz))
+        lp[b, KN.L_P0] = 1.0 / max(1.0, st.track_prior_s * rate_hz)
+    return lp
+
+
 class Scheme:
     """SFDIA on one model. ``settings`` and ``thresholds`` default to those stored in the model."""
 
@@ -68,20 +190,13 @@ class Scheme:
         if th is None:
             raise ModelError("the model has no thresholds yet: run `sfdia tune` on it first")
         self.thresholds = th
-        k_mon = len(model.monitored)
-        for label, arr in (("T_fast", th.T_fast), ("T_slow", th.T_slow)):
-            a = np.asarray(arr, dtype=np.float64)
-            if a.shape != (k_mon,) or np.any(np.isnan(a)) or np.any(a <= 0):
-                raise ModelError(f"thresholds {label}: expected {k_mon} positive values (one per "
-                                 f"monitored sensor {', '.join(model.monitored)}), got {a.tolist()}")
+        _check_thresholds(th, model.monitored)
         self.rate_hz = float(rate_hz or model.rate_hz)
         check_rate(self.rate_hz, error=ModelError)
         cfg = model.config
         self.names = cfg.names
         self.monitored = cfg.monitored
-        k = len(self.monitored)
         nets = model.residual + model.approximation
-        inputs = model.residual_inputs + model.approximation_inputs
         nf = len(model.feature_names)
         n_max = max(int(e.config.n_max) for e in nets)
         # --- constant configuration ---------------------------------------------------------
@@ -103,77 +218,14 @@ class Scheme:
         # (set to the fast value at release) cannot re-open an episode at once
         base = np.minimum(self._Tf, self._Ts) if st.release_on == "fast" else self._Ts
         self._Tr = base * st.release_ratio
-        self._ip = np.zeros(KN.N_IPARAMS, dtype=np.int64)
-        self._ip[KN.I_NLATCH] = int(st.n_latch)
-        self._ip[KN.I_ACCOM] = int(st.accommodation)
-        self._ip[KN.I_LEARN] = int(st.online_learning and st.eta_online > 0)
-        self._ip[KN.I_LEARN_ACC] = int(st.learn_while_accommodated)
-        self._ip[KN.I_RELEASE_FAST] = int(st.release_on == "fast")
-        self._ip[KN.I_HANDBACK] = int(st.domain_handback)
-        self._ip[KN.I_INVALID_COUNTS] = int(st.invalid_counts)
-        self._ip[KN.I_ADAPT] = int(st.adaptation == "protected")
-        self._fp = np.zeros(KN.N_FPARAMS)
-        self._fp[KN.F_AFAST] = math.exp(-st.omega_fast / self.rate_hz)
-        self._fp[KN.F_ASLOW] = math.exp(-st.omega_slow / self.rate_hz)
-        self._fp[KN.F_TPERSIST] = st.t_persist_s if math.isfinite(st.t_persist_s) else 1e300
-        self._fp[KN.F_TLEARN0] = model.t_trained_s
-        self._fp[KN.F_WARMUP] = st.warmup_s
-        self._fp[KN.F_PERSIST] = st.persist_s
-        self._fp[KN.F_DOMAIN] = st.domain_margin  # 0: no training-domain check
-        self._fp[KN.F_COMMISSION] = st.commission_s
-        self._fp[KN.F_LATCHWIN] = st.latch_window_s if math.isfinite(st.latch_window_s) else 1e300
+        self._ip = _int_params(st)
+        self._fp = _float_params(st, self.rate_hz, model.t_trained_s)
         # per-sensor decision settings (SchemeSettings.sensors overrides the global values)
         st.check_sensors(self.monitored)
-        self._sp = np.zeros((KN.N_SPARAMS, k))
-        for i, name in enumerate(self.monitored):
-            si = st.for_sensor(name)
-            self._sp[KN.P_AFAST, i] = math.exp(-si.omega_fast / self.rate_hz)
-            self._sp[KN.P_ASLOW, i] = math.exp(-si.omega_slow / self.rate_hz)
-            self._sp[KN.P_PERSIST, i] = si.persist_s
-            self._sp[KN.P_ACTGAIN, i] = si.activity_gain * self.rate_hz  # β / Ts
-            self._sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * self.rate_hz))
-            self._sp[KN.P_GUARD, i] = si.track_guard
-            self._sp[KN.P_ADBAR, i] = math.exp(-1.0 / (60.0 * self.rate_hz))
-            # the stuck-at check, where the calibration set one (+inf: off)
-            self._sp[KN.P_STUCK_S, i], self._sp[KN.P_STUCK_MOVE, i] = th.stuck.get(
-                name, (np.inf, np.inf)) if st.stuck_check else (np.inf, np.inf)
-            # physical bounds on the accommodated output (configuration; none: ±inf)
-            spec = cfg[name]
-            for row_ref, row_if, b, none in (
-                    (KN.P_VMIN_REF, KN.P_VMIN_IF_REF, spec.estimate_min, -np.inf),
-                    (KN.P_VMAX_REF, KN.P_VMAX_IF_REF, spec.estimate_max, np.inf)):
-                self._sp[row_ref, i] = -1.0 if b is None or b.ref is None else cfg.index(b.ref)
-                self._sp[row_ref + 1, i] = none if b is None else b.offset
-                cond = None if b is None else b.when
-                other = None if b is None else b.otherwise
-                self._sp[row_if, i] = -1.0 if cond is None else cfg.index(cond.ref)
-                self._sp[row_if + 1, i] = 0.0 if cond is None else cond.level
-                self._sp[row_if + 2, i] = 1.0 if cond is None or cond.op == ">" else -1.0
-                self._sp[row_if + 3, i] = (-1.0 if other is None or other.ref is None
-                                           else cfg.index(other.ref))
-                self._sp[row_if + 4, i] = none if other is None else other.offset
-        self._in_idx = np.zeros((2 * k, nf), dtype=np.int64)
-        self._in_n = np.zeros(2 * k, dtype=np.int64)
-        self._plin = np.zeros((2 * k, max(e.p.shape[0] for e in nets)))
-        self._bkind = np.array([e.kind for e in nets], dtype=np.int64)
-        self._P = np.zeros((2 * k, len(nets[0].config.vector())))
-        for b, (est, names) in enumerate(zip(nets, inputs, strict=True)):
-            idx = [model.feature_index(n) for n in names]
-            self._in_idx[b, : len(idx)] = idx
-            self._in_n[b] = len(idx)
-            self._plin[b, : est.p.shape[0]] = est.p
-            self._P[b] = est.online_vector(st.eta_online)
-        # protected adaptation (kernel step 7): the bound B of each network's correction, a
-        # fraction of its sensor's T_slow in scaled units; forgetting and prior per sample
-        self._lp = np.zeros((2 * k, KN.N_LPARAMS))
-        for b in range(2 * k):
-            i = b % k
-            j = cfg.index(self.monitored[i])
-            # guarded tracking: the correction may take up the whole widening, g − 1 of T_slow
-            bound = st.track_bound + st.for_sensor(self.monitored[i]).track_guard - 1.0
-            self._lp[b, KN.L_BOUND] = bound * float(self._Ts[i]) / float(self._span[j])
-            self._lp[b, KN.L_FORGET] = math.exp(-1.0 / (st.track_tau_s * self.rate_hz))
-            self._lp[b, KN.L_P0] = 1.0 / max(1.0, st.track_prior_s * self.rate_hz)
+        self._sp = _sensor_params(st, th, cfg, self.rate_hz)
+        (self._in_idx, self._in_n, self._plin, self._bkind,
+         self._P) = _bank_arrays(model, nets, st.eta_online)
+        self._lp = _learning_params(st, cfg, self._Ts, self._span, self.rate_hz)
         self._nbuf = max(1, math.ceil(st.confirm_s * self.rate_hz - 1e-9))
         self._nets0 = (nets, n_max, nf)
         self._t = 0.0
