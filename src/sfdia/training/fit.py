@@ -445,6 +445,9 @@ def train(
 ) -> TrainResult:
     """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
 
+    Long on purpose: one keyword per training option, the names of ``sfdia train``'s options,
+    of the pipeline's ``[train]`` settings and of the demo; every caller passes them by name.
+
     ``base``: the EMRAN settings every grid point shares (E1, E2 and λ are the grid's; default
     the seed's training settings, a constant E2); with ``base.E2_min`` each grid E2 decays to
     that floor over the training time (:class:`sfdia.nets.EmranConfig`), and an E2 of the grid
@@ -468,35 +471,16 @@ def train(
     model is the one this process would choose, network for network.
     """
     t_start = time.perf_counter()
-    if config.all_monitored:
-        raise ConfigError(f"{config.source}: every sensor is monitored (no trusted sensor); such a "
-                          "configuration is trained by sfdia.training.generalised."
-                          "train_generalised (the generalised scheme; `sfdia train` chooses it "
-                          "by itself)")
     grid = grid or SearchGrid()
-    grid.check()
-    families = [check_family(f) for f in families]
-    if not families or len(set(families)) != len(families):
-        raise ConfigError(f"estimator families: expected distinct names among "
-                          f"{', '.join(FAMILIES)}, got {list(families)}")
-    if select not in SELECT:
-        raise ConfigError(f"network selection {select!r}; allowed: {', '.join(SELECT)}")
-    if scale_on not in SCALE_ON:
-        raise ConfigError(f"scale_on {scale_on!r}; allowed: {', '.join(SCALE_ON)}")
-    if not ridge_grid or any(not (isinstance(a, int | float) and 0 < a < 10) for a in ridge_grid):
-        raise ConfigError(f"ridge grid: expected penalties in (0, 10), got {list(ridge_grid)}")
-    if settings is not None:
-        settings.check_sensors(config.monitored)  # per-sensor settings name monitored sensors
+    families = _check_train_options(config, grid, families, select=select, scale_on=scale_on,
+                                    ridge_grid=ridge_grid, settings=settings)
     base = base or EmranConfig(E3=0.01, eta_w=1e-6, eta_sigma=1e-6, eta_c=1e-6)
     check_e2_floor(base, grid)
     names = config.names
     Xtr = train_data.array(names)
     Xva = val_data.array(names)
     if rate_hz is None:
-        dt = np.median(np.diff(train_data.t)) if len(train_data) > 1 else 0.0
-        if not dt > 0:
-            raise DataError("cannot infer the sample rate of the training data; pass rate_hz")
-        rate_hz = float(round(1.0 / dt, 6))
+        rate_hz = _rate_of(train_data)
     for f in features:
         config.index(f.source)
     ok_tr = _usable(Xtr, train_mask, config)
@@ -505,57 +489,15 @@ def train(
         raise DataError(f"only {int(ok_tr.sum())} usable (complete, fault-free) training samples")
     if ok_va.sum() < 10:
         raise DataError(f"only {int(ok_va.sum())} usable validation samples")
-    m = len(names)
-    # scaling over the usable training data: features in [0, 1]
-    proto = Model(config, rate_hz, list(features), np.zeros(m + len(features)),
-                  np.ones(m + len(features)), [], [], [], [])
-    Ftr_raw = feature_matrix(proto, np.where(np.isfinite(Xtr), Xtr, np.nan))
-    F_dom = Ftr_raw[ok_tr]
-    if scale_on == "train+val":
-        Fva_raw = feature_matrix(proto, np.where(np.isfinite(Xva), Xva, np.nan))
-        F_dom = np.concatenate([F_dom, Fva_raw[ok_va]])
-    lo = np.nanmin(F_dom, axis=0)
-    hi = np.nanmax(F_dom, axis=0)
-    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
-    # a sensor that never moves in the training data cannot be estimated
-    flat = [names[j] for j in range(m) if hi[j] - lo[j] <= 1e-12]
-    if set(flat) & set(config.monitored):
-        raise DataError(f"monitored sensor(s) {sorted(set(flat) & set(config.monitored))} are constant "
-                        "in the training data; nothing to learn")
-    proto.lo, proto.span = lo, span
+    proto = _scaled_model(config, rate_hz, features, (Xtr, ok_tr), (Xva, ok_va), scale_on)
+    lo, span = proto.lo, proto.span
     Ftr = feature_matrix(proto, Xtr)
     Fva = feature_matrix(proto, Xva)
     ttr = train_data.t - train_data.t[0]
-    res_in, app_in = default_inputs(config, features, own_history)
-    res_static, app_static = default_inputs(config, ())
-    fnames = proto.feature_names
-    jobs = []
-    for bank, ins, static in (("residual", res_in, res_static),
-                              ("approximation", app_in, app_static)):
-        for i, name in enumerate(config.monitored):
-            cands = [ins[i]]
-            if feature_search and features and static[i] != ins[i]:
-                cands.append(static[i])
-            jobs.append((bank, name, cands))
-    # every candidate of a network: (family, ridge α, (E1, E2, λ)); a family without an RBF part
-    # has no E1/E2/λ to search, a family with one keeps the seed's least squares for its linear
-    # part unless it is polynomial (many more weights: ridge-penalised)
-    points: list[tuple[str, float, tuple[float, float, float]]] = []
-    for fam in families:
-        basis, rbf = FAMILIES[fam]
-        if rbf == "ls":  # a batch RBF fit: over the widths λ and the penalty, not E1 / E2
-            points += [(fam, a, (grid.E1[0], grid.E2[0], lam)) for lam in LS_LAMBDAS
-                       for a in LS_RIDGE]
-            continue
-        alphas = [LSQ_RIDGE] if basis == "affine" and rbf else list(ridge_grid)
-        if rbf and basis != "affine":
-            alphas = [min(ridge_grid)]
-        pts = grid.points() if rbf else [grid.points()[0]]
-        points += [(fam, a, pt) for a in alphas for pt in pts]
-    total = sum(len(c) for _, _, c in jobs) * len(points)
-    done = [0]
-    search = _Search(config, Ftr, Fva, Xva, ok_tr, ok_va, ttr, lo, span, fnames, base, passes,
-                     select, settings or SchemeSettings(), rate_hz,
+    jobs = _network_jobs(config, features, own_history, feature_search)
+    points = _candidate_points(families, grid, ridge_grid)
+    search = _Search(config, Ftr, Fva, Xva, ok_tr, ok_va, ttr, lo, span, proto.feature_names,
+                     base, passes, select, settings or SchemeSettings(), rate_hz,
                      blas_threads() if executor is not None else None)
     by_peak_of = {"residual": select == "detection", "approximation": False}
 
@@ -567,54 +509,20 @@ def train(
     def candidates(cands: list[list[str]]) -> list[tuple[list[str], Any]]:
         return [(ins, cand) for ins in cands for cand in points]
 
-    # per network: (rms, candidate, neurons, inputs, peak) of each candidate, and the winner
-    found: dict[tuple[str, str], tuple[list[tuple], HybridEstimator, int]] = {}
-    on_cluster = executor is not None and executor.kind != "in-process"
-    if on_cluster:
-        assert executor is not None
+    total = sum(len(c) for _, _, c in jobs) * len(points)
+    if executor is not None and executor.kind != "in-process":
         found = _search_on(executor, search, jobs, candidates, order_key, total, progress)
     else:
-        n_jobs = n_jobs or os.cpu_count() or 1
-        with ThreadPoolExecutor(max_workers=n_jobs) as pool:
-            for bank, name, cands in jobs:
-                futures = [(pool.submit(_fit_candidate, search, (bank, name, ins, cand)), cand,
-                            ins) for ins, cand in candidates(cands)]
-                rows_, ests = [], []
-                for fut, cand, ins in futures:
-                    est, r, peak = fut.result()
-                    rows_.append((r if np.isfinite(r) else np.inf, cand, est.neurons, ins,
-                                  peak if np.isfinite(peak) else np.inf))
-                    ests.append(est)
-                    done[0] += 1
-                    if progress:
-                        progress(done[0], total, f"{bank} {name}")
-                k = min(range(len(rows_)), key=lambda q: order_key(
-                    bank, rows_[q][0], rows_[q][4], rows_[q][2]))
-                found[(bank, name)] = (rows_, ests[k], k)
+        found = _search_here(search, jobs, candidates, order_key, total, progress,
+                             n_jobs or os.cpu_count() or 1)
     reports: list[NetReport] = []
     estimators: dict[tuple[str, str], HybridEstimator] = {}
     chosen_inputs: dict[tuple[str, str], list[str]] = {}
     for bank, name, _cands in jobs:
-        results, best, k = found[(bank, name)]
-        best_r, best_cand, _, ins, best_peak = results[k]
-        by_peak = by_peak_of[bank]
-        best_fam, best_alpha, best_pt = best_cand
-        chosen_inputs[(bank, name)] = ins
-        results = [z for z in results if z[3] == ins]
-        j = config.index(name)
-        idx = [fnames.index(n) for n in ins]
-        ytr = lo[j] + span[j] * best.predict(np.where(np.isfinite(Ftr[:, idx]), Ftr[:, idx], 0.0))
-        ylin = lo[j] + span[j] * best.predict_linear(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
-        reports.append(NetReport(
-            bank, name, ins, best_pt[0], best_pt[1], best_pt[2], best.neurons,
-            _rms(np.where(ok_tr, Xtr[:, j], np.nan), ytr),
-            float(best_r), _rms(np.where(ok_va, Xva[:, j], np.nan), ylin),
-            [{"family": c[0], "ridge": c[1], "E1": c[2][0], "E2": c[2][1], "lambda": c[2][2],
-              "rms_pct_val": float(r), "neurons": neurons,
-              **({"peak_val": float(pk)} if by_peak else {})}
-             for r, c, neurons, _, pk in results],
-            best_fam, best_alpha, float(best_peak) if by_peak else float("nan"),
-        ))
+        report, best = _net_report(search, Xtr, bank, name, found[(bank, name)],
+                                   by_peak_of[bank])
+        reports.append(report)
+        chosen_inputs[(bank, name)] = report.inputs
         estimators[(bank, name)] = best
     vrange = {n: (float(np.nanmin(Xva[ok_va, j])), float(np.nanmax(Xva[ok_va, j])))
               for j, n in enumerate(names)}
@@ -646,3 +554,161 @@ def train(
         t_trained_s=float(ttr[-1]) * passes if len(ttr) else 0.0,
     )
     return TrainResult(model, reports, time.perf_counter() - t_start)
+
+
+def _check_train_options(config: SensorConfig, grid: SearchGrid, families: Sequence[str], *,
+                         select: str, scale_on: str, ridge_grid: Sequence[float],
+                         settings: SchemeSettings | None) -> list[str]:
+    """One ConfigError for an option :func:`train` cannot work with; the families checked."""
+    if config.all_monitored:
+        raise ConfigError(f"{config.source}: every sensor is monitored (no trusted sensor); such a "
+                          "configuration is trained by sfdia.training.generalised."
+                          "train_generalised (the generalised scheme; `sfdia train` chooses it "
+                          "by itself)")
+    grid.check()
+    checked = [check_family(f) for f in families]
+    if not checked or len(set(checked)) != len(checked):
+        raise ConfigError(f"estimator families: expected distinct names among "
+                          f"{', '.join(FAMILIES)}, got {list(checked)}")
+    if select not in SELECT:
+        raise ConfigError(f"network selection {select!r}; allowed: {', '.join(SELECT)}")
+    if scale_on not in SCALE_ON:
+        raise ConfigError(f"scale_on {scale_on!r}; allowed: {', '.join(SCALE_ON)}")
+    if not ridge_grid or any(not (isinstance(a, int | float) and 0 < a < 10) for a in ridge_grid):
+        raise ConfigError(f"ridge grid: expected penalties in (0, 10), got {list(ridge_grid)}")
+    if settings is not None:
+        settings.check_sensors(config.monitored)  # per-sensor settings name monitored sensors
+    return checked
+
+
+def _rate_of(train_data: Table) -> float:
+    """The training data's sample rate from its median step (one DataError if it has none)."""
+    dt = np.median(np.diff(train_data.t)) if len(train_data) > 1 else 0.0
+    if not dt > 0:
+        raise DataError("cannot infer the sample rate of the training data; pass rate_hz")
+    return float(round(1.0 / dt, 6))
+
+
+def _scaled_model(config: SensorConfig, rate_hz: float, features: Sequence[Feature],
+                  train: tuple[np.ndarray, np.ndarray], val: tuple[np.ndarray, np.ndarray],
+                  scale_on: str) -> Model:
+    """A model without networks whose feature scaling (``lo``, ``span``: features in [0, 1]) is
+    taken over the usable training samples (``train``: readings and usable mask), and the usable
+    validation samples too with ``scale_on="train+val"``; one DataError for a monitored sensor
+    constant there (it cannot be estimated)."""
+    (Xtr, ok_tr), (Xva, ok_va) = train, val
+    names = config.names
+    m = len(names)
+    proto = Model(config, rate_hz, list(features), np.zeros(m + len(features)),
+                  np.ones(m + len(features)), [], [], [], [])
+    Ftr_raw = feature_matrix(proto, np.where(np.isfinite(Xtr), Xtr, np.nan))
+    F_dom = Ftr_raw[ok_tr]
+    if scale_on == "train+val":
+        Fva_raw = feature_matrix(proto, np.where(np.isfinite(Xva), Xva, np.nan))
+        F_dom = np.concatenate([F_dom, Fva_raw[ok_va]])
+    lo = np.nanmin(F_dom, axis=0)
+    hi = np.nanmax(F_dom, axis=0)
+    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
+    # a sensor that never moves in the training data cannot be estimated
+    flat = [names[j] for j in range(m) if hi[j] - lo[j] <= 1e-12]
+    if set(flat) & set(config.monitored):
+        raise DataError(f"monitored sensor(s) {sorted(set(flat) & set(config.monitored))} are constant "
+                        "in the training data; nothing to learn")
+    proto.lo, proto.span = lo, span
+    return proto
+
+
+def _network_jobs(config: SensorConfig, features: Sequence[Feature], own_history: bool | str,
+                  feature_search: bool) -> list[tuple[str, str, list[list[str]]]]:
+    """Every network to fit, residual bank then approximation bank: (bank, sensor, its input
+    sets: the default one, and without history features when ``feature_search``)."""
+    res_in, app_in = default_inputs(config, features, own_history)
+    res_static, app_static = default_inputs(config, ())
+    jobs = []
+    for bank, ins, static in (("residual", res_in, res_static),
+                              ("approximation", app_in, app_static)):
+        for i, name in enumerate(config.monitored):
+            cands = [ins[i]]
+            if feature_search and features and static[i] != ins[i]:
+                cands.append(static[i])
+            jobs.append((bank, name, cands))
+    return jobs
+
+
+def _candidate_points(families: Sequence[str], grid: SearchGrid, ridge_grid: Sequence[float]
+                      ) -> list[tuple[str, float, tuple[float, float, float]]]:
+    """Every candidate of a network: (family, ridge α, (E1, E2, λ)).
+
+    A family without an RBF part has no E1/E2/λ to search, a family with one keeps the seed's
+    least squares for its linear part unless it is polynomial (many more weights:
+    ridge-penalised)."""
+    points: list[tuple[str, float, tuple[float, float, float]]] = []
+    for fam in families:
+        basis, rbf = FAMILIES[fam]
+        if rbf == "ls":  # a batch RBF fit: over the widths λ and the penalty, not E1 / E2
+            points += [(fam, a, (grid.E1[0], grid.E2[0], lam)) for lam in LS_LAMBDAS
+                       for a in LS_RIDGE]
+            continue
+        alphas = [LSQ_RIDGE] if basis == "affine" and rbf else list(ridge_grid)
+        if rbf and basis != "affine":
+            alphas = [min(ridge_grid)]
+        pts = grid.points() if rbf else [grid.points()[0]]
+        points += [(fam, a, pt) for a in alphas for pt in pts]
+    return points
+
+
+def _search_here(search: _Search, jobs: list[tuple[str, str, list]],
+                 candidates: Callable[[list[list[str]]], list[tuple[list[str], Any]]],
+                 order_key: Callable[[str, float, float, int], tuple], total: int,
+                 progress: Callable[[int, int, str], None] | None, n_jobs: int
+                 ) -> dict[tuple[str, str], tuple[list[tuple], HybridEstimator, int]]:
+    """Every candidate of every network on ``n_jobs`` threads of this process; per network the
+    rows (rms, candidate, neurons, inputs, peak) of its candidates in their order, the winner
+    (the smallest ``order_key``, the first of equals) and its index."""
+    found: dict[tuple[str, str], tuple[list[tuple], HybridEstimator, int]] = {}
+    done = 0
+    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+        for bank, name, cands in jobs:
+            futures = [(pool.submit(_fit_candidate, search, (bank, name, ins, cand)), cand,
+                        ins) for ins, cand in candidates(cands)]
+            rows_, ests = [], []
+            for fut, cand, ins in futures:
+                est, r, peak = fut.result()
+                rows_.append((r if np.isfinite(r) else np.inf, cand, est.neurons, ins,
+                              peak if np.isfinite(peak) else np.inf))
+                ests.append(est)
+                done += 1
+                if progress:
+                    progress(done, total, f"{bank} {name}")
+            k = min(range(len(rows_)), key=lambda q: order_key(
+                bank, rows_[q][0], rows_[q][4], rows_[q][2]))
+            found[(bank, name)] = (rows_, ests[k], k)
+    return found
+
+
+def _net_report(search: _Search, Xtr: np.ndarray, bank: str, name: str,
+                found: tuple[list[tuple], HybridEstimator, int],
+                by_peak: bool) -> tuple[NetReport, HybridEstimator]:
+    """The report of one network's search (its winner's errors on the training readings ``Xtr``
+    and the validation data, every candidate of the winning input set) and the winning
+    estimator."""
+    results, best, k = found
+    best_r, best_cand, _, ins, best_peak = results[k]
+    best_fam, best_alpha, best_pt = best_cand
+    results = [z for z in results if z[3] == ins]
+    j = search.config.index(name)
+    idx = [search.fnames.index(n) for n in ins]
+    lo, span, Ftr, Fva = search.lo, search.span, search.Ftr, search.Fva
+    ytr = lo[j] + span[j] * best.predict(np.where(np.isfinite(Ftr[:, idx]), Ftr[:, idx], 0.0))
+    ylin = lo[j] + span[j] * best.predict_linear(np.where(np.isfinite(Fva[:, idx]), Fva[:, idx], 0.0))
+    report = NetReport(
+        bank, name, ins, best_pt[0], best_pt[1], best_pt[2], best.neurons,
+        _rms(np.where(search.ok_tr, Xtr[:, j], np.nan), ytr),
+        float(best_r), _rms(np.where(search.ok_va, search.Xva[:, j], np.nan), ylin),
+        [{"family": c[0], "ridge": c[1], "E1": c[2][0], "E2": c[2][1], "lambda": c[2][2],
+          "rms_pct_val": float(r), "neurons": neurons,
+          **({"peak_val": float(pk)} if by_peak else {})}
+         for r, c, neurons, _, pk in results],
+        best_fam, best_alpha, float(best_peak) if by_peak else float("nan"),
+    )
+    return report, best

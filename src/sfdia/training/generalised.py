@@ -43,7 +43,14 @@ from sfdia.scheme.generalised import (
 from sfdia.scheme.model import Feature, feature_matrix
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig, config_from_dict
-from sfdia.training.fit import RIDGE_GRID, _rms, _usable, detection_peak, out_of_range_counts
+from sfdia.training.fit import (
+    RIDGE_GRID,
+    _rate_of,
+    _rms,
+    _usable,
+    detection_peak,
+    out_of_range_counts,
+)
 from sfdia.training.nominal import calibration_warmup, gumbel_level, recording_ranges
 from sfdia.training.tune import SLOW_FLOOR
 
@@ -92,22 +99,15 @@ def train_generalised(
     progress: Callable[[int, int, str], None] | None = None,
 ) -> GeneralisedTrainResult:
     """Fit every residual set and the accommodation estimators (module docstring); the model
-    has no thresholds yet (:func:`tune_generalised`)."""
+    has no thresholds yet (:func:`tune_generalised`).
+
+    Long on purpose: one keyword per training option, as :func:`sfdia.training.fit.train` and
+    ``sfdia train --every-sensor`` have them.
+    """
     t_start = time.perf_counter()
-    if family not in FAMILIES:
-        raise ConfigError(f"estimator family {family!r} for every sensor monitored; allowed: "
-                          f"{', '.join(FAMILIES)} (the generalised scheme fits m·(m − 1) "
-                          "estimators and evaluates them every sample)")
-    if not ridge_grid or any(not (isinstance(a, int | float) and 0 < a < 10) for a in ridge_grid):
-        raise ConfigError(f"ridge grid: expected penalties in (0, 10), got {list(ridge_grid)}")
+    _check_options(config, family, ridge_grid, pairs)
     names = config.names
     m = len(names)
-    if m < 3:
-        raise ConfigError(f"{config.source}: every sensor monitored needs at least 3 sensors (a "
-                          f"set excluding one sensor must still estimate another from a third); "
-                          f"got {m}")
-    if pairs and m < 4:
-        raise ConfigError("pair sets need at least 4 sensors")
     settings = settings or SchemeSettings()
     check_settings(settings)
     for f in features:
@@ -115,100 +115,31 @@ def train_generalised(
     Xtr = train_data.array(names)
     Xva = val_data.array(names)
     if rate_hz is None:
-        dt = np.median(np.diff(train_data.t)) if len(train_data) > 1 else 0.0
-        if not dt > 0:
-            raise DataError("cannot infer the sample rate of the training data; pass rate_hz")
-        rate_hz = float(round(1.0 / dt, 6))
+        rate_hz = _rate_of(train_data)
     ok_tr = _usable(Xtr, train_mask, config)
     ok_va = _usable(Xva, val_mask, config)
     if ok_tr.sum() < 50:
         raise DataError(f"only {int(ok_tr.sum())} usable (complete, fault-free) training samples")
     if ok_va.sum() < 10:
         raise DataError(f"only {int(ok_va.sum())} usable validation samples")
-    nq = len(features)
-    proto = GeneralisedModel(config, rate_hz, list(features), np.zeros(m + nq), np.ones(m + nq),
-                             [], [], [])
-    Fraw = feature_matrix(proto, np.where(np.isfinite(Xtr), Xtr, np.nan))  # type: ignore[arg-type]
-    lo = np.nanmin(Fraw[ok_tr], axis=0)
-    hi = np.nanmax(Fraw[ok_tr], axis=0)
-    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
-    flat = [names[j] for j in range(m) if hi[j] - lo[j] <= 1e-12]
-    if flat:
-        raise DataError(f"sensor(s) {flat} are constant in the training data; with every sensor "
-                        "monitored each must be estimated from the others")
-    proto.lo, proto.span = lo, span
+    proto = _scaled_prototype(config, rate_hz, features, Xtr, ok_tr)
+    lo, span = proto.lo, proto.span
     Ftr = feature_matrix(proto, Xtr)  # type: ignore[arg-type]
     Fva = feature_matrix(proto, Xva)  # type: ignore[arg-type]
-    fnames = proto.feature_names
     # evenly spaced usable training rows (MAX_ROWS at most)
     rows_tr = np.flatnonzero(ok_tr & np.all(np.isfinite(Ftr), axis=1))
     if rows_tr.size > MAX_ROWS:
         rows_tr = rows_tr[np.linspace(0, rows_tr.size - 1, MAX_ROWS).round().astype(np.int64)]
-    va_ok = ok_va & np.all(np.isfinite(Fva), axis=1)
-    kind = basis_kind(FAMILIES[family])
     alphas = sorted(float(a) for a in ridge_grid)
-    # the jobs: residuals of single (and pair) sets, then the accommodation estimators
-    excl_sets: list[tuple[str, ...]] = [(k,) for k in names]
-    if pairs:
-        excl_sets += [(names[a], names[b]) for a in range(m) for b in range(a + 1, m)]
-    jobs: list[tuple[str, tuple[str, ...], str]] = []
-    for ex in excl_sets:
-        jobs += [("residual", ex, j) for j in names if j not in ex]
-    jobs += [("accommodation", (), j) for j in names]
-    total = len(jobs)
+    fit = _Fitting(config, list(features), proto.feature_names, lo, span, Xva,
+                   ok_va & np.all(np.isfinite(Fva), axis=1), alphas, rate_hz, settings,
+                   feature_search, _Gram(Ftr[rows_tr], Fva, m, basis_kind(FAMILIES[family])))
+    jobs = _jobs(names, pairs)
     reports: list[dict[str, Any]] = []
     residuals: list[Residual] = []
     acc: dict[str, tuple[LinearNet, list[str]]] = {}
-    # Every estimator's basis is a subset of the columns of the basis over *all* features (1, x_a,
-    # x_a·x_b), so one Gram matrix over all of them, and one right-hand side per target, serve
-    # every job as sub-blocks: m·(m − 1) fits for the price of one design.
-    P_tr = design(Ftr[rows_tr], kind)
-    P_va = design(np.nan_to_num(Fva), kind)
-    G_full = P_tr.T @ P_tr
-    B_full = P_tr.T @ Ftr[rows_tr, :m]
-    nfeat = Ftr.shape[1]
-    pair_col = np.full((nfeat, nfeat), -1, dtype=np.int64)
-    a_i, b_i = np.triu_indices(nfeat)
-    pair_col[a_i, b_i] = 1 + nfeat + np.arange(a_i.size)
-
-    def columns(idx: list[int]) -> list[int]:
-        """The full basis' columns of the basis over features ``idx``, in :func:`design`'s order."""
-        cols = [0] + [1 + i for i in idx]
-        if kind == KIND_QUADRATIC:  # every product x_a·x_b, a ≤ b in idx's order
-            cols += [int(pair_col[min(x, y), max(x, y)])
-                     for q, x in enumerate(idx) for y in idx[q:]]
-        return cols
-
     for n_done, (bank, ex, target) in enumerate(jobs):
-        j = names.index(target)
-        full = (set_inputs(config, features, ex, target) if bank == "residual"
-                else set_inputs(config, features, (), target))
-        cands = [full]
-        static = [n for n in full if n in names]
-        if feature_search and features and static != full:
-            cands.append(static)
-        y_va = Xva[:, j]
-        best: tuple[float, float, list[str], np.ndarray, float, float] | None = None
-        tried = []
-        for ins in cands:
-            idx = [fnames.index(n) for n in ins]
-            cols = columns(idx)
-            Gm = G_full[np.ix_(cols, cols)]
-            b = B_full[cols, j]
-            Pv = P_va[:, cols]
-            for a in alphas:
-                p = _ridge_solve(Gm, b, a)
-                yhat = lo[j] + span[j] * (Pv @ p)
-                rms = _rms(np.where(va_ok, y_va, np.nan), yhat)
-                peak = (detection_peak(y_va, yhat, va_ok, rate_hz, settings.omega_fast,
-                                       settings.omega_slow) if bank == "residual" else rms)
-                score = peak if np.isfinite(peak) else np.inf
-                tried.append({"ridge": a, "history": ins is full and len(cands) > 1,
-                              "rms_pct_val": rms, "peak_val": peak})
-                if best is None or score < best[0]:
-                    best = (score, a, ins, p, rms, peak)
-        assert best is not None
-        _, a_best, ins_best, p_best, rms_best, peak_best = best
+        a_best, ins_best, p_best, rms_best, peak_best = fit.best(bank, ex, target)
         net = LinearNet(family, a_best, np.ascontiguousarray(p_best))
         if bank == "residual":
             residuals.append(Residual(ex, target, list(ins_best), net))
@@ -220,7 +151,7 @@ def train_generalised(
                         "family": family, "ridge": a_best, "rms_pct_val": rms_best,
                         "peak_val": peak_best if bank == "residual" else float("nan")})
         if progress:
-            progress(n_done + 1, total, f"{bank} {'+'.join(ex) + ':' if ex else ''}{target}")
+            progress(n_done + 1, len(jobs), f"{bank} {'+'.join(ex) + ':' if ex else ''}{target}")
     vrange = {n: (float(np.nanmin(Xva[ok_va, j])), float(np.nanmax(Xva[ok_va, j])))
               for j, n in enumerate(names)}
     model = GeneralisedModel(
@@ -243,6 +174,140 @@ def train_generalised(
         })
     model.check()
     return GeneralisedTrainResult(model, reports, time.perf_counter() - t_start)
+
+
+def _check_options(config: SensorConfig, family: str, ridge_grid: Sequence[float],
+                   pairs: bool) -> None:
+    """One ConfigError for a family, ridge grid or configuration the generalised scheme cannot
+    be trained with."""
+    if family not in FAMILIES:
+        raise ConfigError(f"estimator family {family!r} for every sensor monitored; allowed: "
+                          f"{', '.join(FAMILIES)} (the generalised scheme fits m·(m − 1) "
+                          "estimators and evaluates them every sample)")
+    if not ridge_grid or any(not (isinstance(a, int | float) and 0 < a < 10) for a in ridge_grid):
+        raise ConfigError(f"ridge grid: expected penalties in (0, 10), got {list(ridge_grid)}")
+    m = len(config.names)
+    if m < 3:
+        raise ConfigError(f"{config.source}: every sensor monitored needs at least 3 sensors (a "
+                          f"set excluding one sensor must still estimate another from a third); "
+                          f"got {m}")
+    if pairs and m < 4:
+        raise ConfigError("pair sets need at least 4 sensors")
+
+
+def _scaled_prototype(config: SensorConfig, rate_hz: float, features: Sequence[Feature],
+                      Xtr: np.ndarray, ok_tr: np.ndarray) -> GeneralisedModel:
+    """A model without networks whose feature scaling (``lo``, ``span``) spans the usable
+    training rows; one DataError for a sensor constant there."""
+    names = config.names
+    m, nq = len(names), len(features)
+    proto = GeneralisedModel(config, rate_hz, list(features), np.zeros(m + nq), np.ones(m + nq),
+                             [], [], [])
+    Fraw = feature_matrix(proto, np.where(np.isfinite(Xtr), Xtr, np.nan))  # type: ignore[arg-type]
+    lo = np.nanmin(Fraw[ok_tr], axis=0)
+    hi = np.nanmax(Fraw[ok_tr], axis=0)
+    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
+    flat = [names[j] for j in range(m) if hi[j] - lo[j] <= 1e-12]
+    if flat:
+        raise DataError(f"sensor(s) {flat} are constant in the training data; with every sensor "
+                        "monitored each must be estimated from the others")
+    proto.lo, proto.span = lo, span
+    return proto
+
+
+def _jobs(names: Sequence[str], pairs: bool) -> list[tuple[str, tuple[str, ...], str]]:
+    """The fits, in order: (bank, excluded sensors, target) of the residuals of single (and
+    pair) sets, then the accommodation estimators."""
+    m = len(names)
+    excl_sets: list[tuple[str, ...]] = [(k,) for k in names]
+    if pairs:
+        excl_sets += [(names[a], names[b]) for a in range(m) for b in range(a + 1, m)]
+    jobs: list[tuple[str, tuple[str, ...], str]] = []
+    for ex in excl_sets:
+        jobs += [("residual", ex, j) for j in names if j not in ex]
+    jobs += [("accommodation", (), j) for j in names]
+    return jobs
+
+
+class _Gram:
+    """One least-squares design for every job.
+
+    Every estimator's basis is a subset of the columns of the basis over *all* features (1, x_a,
+    x_a·x_b), so one Gram matrix ``G`` over all of them, and one right-hand side ``B`` per
+    target, serve every job as sub-blocks: m·(m − 1) fits for the price of one design. ``P_va``
+    the full basis over the validation rows."""
+
+    def __init__(self, F_rows: np.ndarray, Fva: np.ndarray, m: int, kind: int) -> None:
+        self.kind = kind
+        P_tr = design(F_rows, kind)
+        self.P_va = design(np.nan_to_num(Fva), kind)
+        self.G = P_tr.T @ P_tr
+        self.B = P_tr.T @ F_rows[:, :m]
+        nfeat = F_rows.shape[1]
+        self.pair_col = np.full((nfeat, nfeat), -1, dtype=np.int64)
+        a_i, b_i = np.triu_indices(nfeat)
+        self.pair_col[a_i, b_i] = 1 + nfeat + np.arange(a_i.size)
+
+    def columns(self, idx: list[int]) -> list[int]:
+        """The full basis' columns of the basis over features ``idx``, in :func:`design`'s order."""
+        cols = [0] + [1 + i for i in idx]
+        if self.kind == KIND_QUADRATIC:  # every product x_a·x_b, a ≤ b in idx's order
+            cols += [int(self.pair_col[min(x, y), max(x, y)])
+                     for q, x in enumerate(idx) for y in idx[q:]]
+        return cols
+
+
+@dataclass
+class _Fitting:
+    """What every job's fit shares: the configuration and features, the feature names and
+    scaling, the validation readings and their usable rows, the ridge penalties, the rate and
+    settings of the detection-peak score, whether the inputs without history are tried too, and
+    the design."""
+
+    config: SensorConfig
+    features: list[Feature]
+    fnames: list[str]
+    lo: np.ndarray
+    span: np.ndarray
+    Xva: np.ndarray
+    va_ok: np.ndarray
+    alphas: list[float]
+    rate_hz: float
+    settings: SchemeSettings
+    feature_search: bool
+    gram: _Gram
+
+    def best(self, bank: str, ex: tuple[str, ...],
+             target: str) -> tuple[float, list[str], np.ndarray, float, float]:
+        """The best (ridge, inputs, parameters, validation RMS, detection peak) of one job: the
+        lowest detection peak for a residual, the lowest RMS for an accommodation estimator."""
+        names = self.config.names
+        j = names.index(target)
+        full = (set_inputs(self.config, self.features, ex, target) if bank == "residual"
+                else set_inputs(self.config, self.features, (), target))
+        cands = [full]
+        static = [n for n in full if n in names]
+        if self.feature_search and self.features and static != full:
+            cands.append(static)
+        y_va = self.Xva[:, j]
+        best: tuple[float, float, list[str], np.ndarray, float, float] | None = None
+        for ins in cands:
+            cols = self.gram.columns([self.fnames.index(n) for n in ins])
+            Gm = self.gram.G[np.ix_(cols, cols)]
+            b = self.gram.B[cols, j]
+            Pv = self.gram.P_va[:, cols]
+            for a in self.alphas:
+                p = _ridge_solve(Gm, b, a)
+                yhat = self.lo[j] + self.span[j] * (Pv @ p)
+                rms = _rms(np.where(self.va_ok, y_va, np.nan), yhat)
+                peak = (detection_peak(y_va, yhat, self.va_ok, self.rate_hz,
+                                       self.settings.omega_fast, self.settings.omega_slow)
+                        if bank == "residual" else rms)
+                score = peak if np.isfinite(peak) else np.inf
+                if best is None or score < best[0]:
+                    best = (score, a, ins, p, rms, peak)
+        assert best is not None
+        return best[1:]
 
 
 def tune_generalised(model: GeneralisedModel, val_data: Table, *, fast_factor: float = 1.25,
