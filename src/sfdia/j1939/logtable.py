@@ -242,12 +242,8 @@ def can_log_to_table(
     cfg = config if isinstance(config, SensorConfig) else load_config(config or "hdde9")
     codec = default_codec() if dbc is None else J1939Codec(dbc)
     smap = SensorMap.from_config(cfg, codec)
-    frames = log if isinstance(log, CanFrames) else read_can_log(log, fmt)
-    if channel is not None:
-        frames = frames.only_channel(str(channel))
-    else:
-        frames = _one_channel(frames, smap, codec)
-    frames = _one_source(frames, smap, source_address)
+    frames = _frames_of(log, smap, codec, fmt=fmt, channel=channel,
+                        source_address=source_address)
     notes = frames.report()
     if len(frames) == 0:
         raise DataError(f"{frames.source}: no CAN frames to decode")
@@ -297,6 +293,19 @@ def can_log_to_table(
         "config": cfg.name,
     }
     return Table.from_arrays(rel, columns, units, notes, meta)
+
+
+def _frames_of(log: str | Path | CanFrames, smap: SensorMap, codec: J1939Codec, *,
+               fmt: str | None, channel: str | None, source_address: int | None) -> CanFrames:
+    """The log's frames (read if need be) of one bus channel and one sender per parameter
+    group: ``channel`` / ``source_address`` as given, else the only ones that carry the
+    sensors' groups (:func:`_one_channel`, :func:`_one_source`)."""
+    frames = log if isinstance(log, CanFrames) else read_can_log(log, fmt)
+    if channel is not None:
+        frames = frames.only_channel(str(channel))
+    else:
+        frames = _one_channel(frames, smap, codec)
+    return _one_source(frames, smap, source_address)
 
 
 def _barometric(smap: SensorMap, held: _Held, n: int, notes: list[str]) -> np.ndarray:
