@@ -67,6 +67,32 @@ def _finite(name: str, v: Any, lo: float | None = None, hi: float | None = None)
     return f
 
 
+def _engine_parameters(params: Mapping[str, float] | None) -> dict[str, float]:
+    """The engine's default parameters with ``params`` over them (by name; one ConfigError for a
+    name the engine does not have)."""
+    base = default_parameters()
+    if params:
+        unknown = set(params) - set(base)
+        if unknown:
+            raise ConfigError(f"unknown engine parameter(s) {', '.join(sorted(unknown))}")
+        base.update({k: float(v) for k, v in params.items()})
+    return base
+
+
+def _range_check(ems_range_check: bool | Mapping[str, Any]) -> EmsRangeCheck | None:
+    """The EMS's out-of-range voltage check of ``EngineSimulator(ems_range_check=...)``."""
+    if ems_range_check is True:
+        from sfdia.electrical import SEED_ELECTRICAL
+
+        return EmsRangeCheck(list(SENSOR_NAMES), dict(SEED_ELECTRICAL))
+    if isinstance(ems_range_check, Mapping):
+        return EmsRangeCheck(list(SENSOR_NAMES), dict(ems_range_check))
+    if ems_range_check is not False:
+        raise ConfigError(f"ems_range_check: expected true, false or a table of transfer "
+                          f"functions, got {ems_range_check!r}")
+    return None
+
+
 class EngineSimulator:
     """The built-in heavy-duty diesel in its test cell, one output sample at a time.
 
@@ -99,7 +125,12 @@ class EngineSimulator:
     ) -> None:
         """``ems_range_check``: the EMS's own out-of-range voltage check (:class:`EmsRangeCheck`);
         True: on BP, CT and FP with the built-in transfer functions and the seed's limits; a
-        mapping sensor → transfer function: on those; False (default): none, as before."""
+        mapping sensor → transfer function: on those; False (default): none, as before.
+
+        Long on purpose: one keyword per option of the built-in engine, the names of a
+        scenario's ``[data.plant]`` table, of :func:`simulate` and of ``sfdia simulate``; some
+        ninety callers pass them by name or position.
+        """
         self.sensor_names: list[str] = list(SENSOR_NAMES)
         self.sensor_units: dict[str, str] = dict(SENSOR_UNITS)
         self.seed = int(seed)
@@ -114,60 +145,15 @@ class EngineSimulator:
         self.sensor_noise = bool(sensor_noise)
         self.quantise = bool(quantise)
         self.cold_start = bool(cold_start)
-        base = default_parameters()
-        if params:
-            unknown = set(params) - set(base)
-            if unknown:
-                raise ConfigError(f"unknown engine parameter(s) {', '.join(sorted(unknown))}")
-            base.update({k: float(v) for k, v in params.items()})
-        self.params = self.variant.apply(base)
+        self.params = self.variant.apply(_engine_parameters(params))
         self.P = to_vector(self.params)
         self.E = ems_vector(dict(ems_params or {}))
-        self._range: EmsRangeCheck | None = None
-        if ems_range_check is True:
-            from sfdia.electrical import SEED_ELECTRICAL
-
-            self._range = EmsRangeCheck(list(SENSOR_NAMES), dict(SEED_ELECTRICAL))
-        elif isinstance(ems_range_check, Mapping):
-            self._range = EmsRangeCheck(list(SENSOR_NAMES), dict(ems_range_check))
-        elif ems_range_check is not False:
-            raise ConfigError(f"ems_range_check: expected true, false or a table of transfer "
-                              f"functions, got {ems_range_check!r}")
-        # ambient on the cycle grid
-        nc = self.cycle.t.size
-        if ambient_c is not None:
-            ta = np.full(nc, _finite("ambient_c", ambient_c, -50.0, 60.0))
-        elif self.cycle.ambient_c is not None:
-            ta = self.cycle.ambient_c.copy()
-        else:
-            ta = np.full(nc, DEFAULT_AMBIENT_C)
-        if ambient_kpa is not None:
-            pa = np.full(nc, _finite("ambient_kpa", ambient_kpa, 50.0, 110.0))
-        elif self.cycle.ambient_kpa is not None:
-            pa = self.cycle.ambient_kpa.copy()
-        else:
-            pa = np.full(nc, DEFAULT_AMBIENT_KPA)
-        self._ta = ta + 273.15
-        self._pa = pa * 1e3
-        self.ambient_c = float(ta[0]) if np.all(ta == ta[0]) else None
-        self.ambient_kpa = float(pa[0]) if np.all(pa == pa[0]) else None
+        self._range: EmsRangeCheck | None = _range_check(ems_range_check)
+        self._set_ambient(ambient_c, ambient_kpa)
         self._cn = self.cycle.speed_rpm.astype(np.float64).copy()
         self._cm = np.where(np.isfinite(self.cycle.torque_nm), self.cycle.torque_nm, 0.0)
         self._cmot = self.cycle.motoring.astype(np.float64)
-        # output grid
-        self.period = 1.0 / self.rate_hz
-        self.n_sub = max(1, round(self.period / dt_s))
-        self.dt_s = self.period / self.n_sub
-        self.n_samples = math.floor(self.cycle.duration_s * self.rate_hz + 1e-9)
-        if self.n_samples < 1:
-            raise ConfigError("the cycle is shorter than one output period")
-        self._soak = np.zeros(self.n_samples, dtype=np.bool_)
-        for s in self.cycle.soak_s:
-            k = math.ceil(s * self.rate_hz - 1e-9)
-            if 0 <= k < self.n_samples:
-                self._soak[k] = True
-        if self.cold_start:
-            self._soak[0] = True
+        self._set_output_grid(dt_s)
         self._noise = make_noise(self.n_samples, self.rate_hz, self.seed, self.sensor_noise)
         # the auxiliary channels' noise from a stream of its own: the nine sensors' draws (and
         # every earlier result) stay exactly as they were
@@ -185,6 +171,45 @@ class EngineSimulator:
         self._y = np.zeros(9)
         self._view = np.zeros((1, 9))
         self._init_state()
+
+    def _set_ambient(self, ambient_c: float | None, ambient_kpa: float | None) -> None:
+        """The ambient temperature and pressure on the cycle grid (K, Pa): a constant given, else
+        the cycle's schedule, else the defaults; ``ambient_c``/``ambient_kpa`` the constant or
+        None where it varies."""
+        nc = self.cycle.t.size
+        if ambient_c is not None:
+            ta = np.full(nc, _finite("ambient_c", ambient_c, -50.0, 60.0))
+        elif self.cycle.ambient_c is not None:
+            ta = self.cycle.ambient_c.copy()
+        else:
+            ta = np.full(nc, DEFAULT_AMBIENT_C)
+        if ambient_kpa is not None:
+            pa = np.full(nc, _finite("ambient_kpa", ambient_kpa, 50.0, 110.0))
+        elif self.cycle.ambient_kpa is not None:
+            pa = self.cycle.ambient_kpa.copy()
+        else:
+            pa = np.full(nc, DEFAULT_AMBIENT_KPA)
+        self._ta = ta + 273.15
+        self._pa = pa * 1e3
+        self.ambient_c = float(ta[0]) if np.all(ta == ta[0]) else None
+        self.ambient_kpa = float(pa[0]) if np.all(pa == pa[0]) else None
+
+    def _set_output_grid(self, dt_s: float) -> None:
+        """The output period and samples, the internal steps per sample (≤ ``dt_s`` each) and the
+        samples where the engine starts from a soak."""
+        self.period = 1.0 / self.rate_hz
+        self.n_sub = max(1, round(self.period / dt_s))
+        self.dt_s = self.period / self.n_sub
+        self.n_samples = math.floor(self.cycle.duration_s * self.rate_hz + 1e-9)
+        if self.n_samples < 1:
+            raise ConfigError("the cycle is shorter than one output period")
+        self._soak = np.zeros(self.n_samples, dtype=np.bool_)
+        for s in self.cycle.soak_s:
+            k = math.ceil(s * self.rate_hz - 1e-9)
+            if 0 <= k < self.n_samples:
+                self._soak[k] = True
+        if self.cold_start:
+            self._soak[0] = True
 
     # ---------------------------------------------------------------------------------------
     def _init_state(self) -> None:
@@ -471,7 +496,9 @@ def simulate(
 ) -> Table:
     """Open-loop run of a whole cycle. With ``faults`` (``sfdia.faults.Fault`` objects) the
     failures are injected between the sensors and the EMS: the EMS reads the faulty vector, and
-    the table's sensor channels are the faulty readings (``<name>_true`` stay fault-free)."""
+    the table's sensor channels are the faulty readings (``<name>_true`` stay fault-free).
+
+    Long on purpose: :class:`EngineSimulator`'s options in its order, and the run's."""
     sim = EngineSimulator(cycle, rate_hz, variant, ambient_c, ambient_kpa, seed, sensor_noise,
                           quantise, cold_start, duration_s=duration_s, **kwargs)
     return run_open_loop(sim, faults, fault_ranges=fault_ranges, progress=progress)
