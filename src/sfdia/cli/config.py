@@ -60,7 +60,11 @@ def command(log: Path, out: Path | None, monitor: tuple[str, ...], trust: tuple[
             exclude: tuple[str, ...], max_monitored: int, max_trusted: int, min_valid: float,
             min_steps: float, name: str | None, channel: str | None, dbc: Path | None,
             as_json: bool, quiet: bool) -> None:
-    """Build a sensor configuration from what a CAN log carries."""
+    """Build a sensor configuration from what a CAN log carries.
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    and turned into the library's arguments here."""
     from rich.console import Console
 
     from sfdia.io.atomic import atomic_path

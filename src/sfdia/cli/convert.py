@@ -78,7 +78,11 @@ def command(log: Path, out: Path, config: str | None, rate_hz: float, stale_s: f
             fmt: str, dbc: Path | None, channel: str | None, source_address: str | None,
             all_spns: bool, start_s: float | None, end_s: float | None, quiet: bool) -> None:
     """Convert a CAN log (J1939) or a data file into a table of sensor channels at a uniform
-    rate."""
+    rate.
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    and turned into the library's arguments here."""
     from rich.console import Console
 
     from sfdia.io.canlog import read_can_log

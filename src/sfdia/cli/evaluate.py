@@ -432,7 +432,11 @@ def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path
     validates the run against its reference cycle with the 40 CFR 1065.514 regressions
     (docs/cycle-statistics.md). A scenario with a [sweep] table runs a grid of one-fault cases
     instead and writes a sweep summary (docs/evaluation.md, "Sweeps"). Hand-backs outside the
-    training domain are printed and written to the result file (hand_backs)."""
+    training domain are printed and written to the result file (hand_backs).
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    and turned into the library's arguments here."""
     from sfdia.errors import ConfigError
     from sfdia.evaluation.pipeline import evaluate
     from sfdia.evaluation.results import write_result

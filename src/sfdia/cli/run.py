@@ -128,7 +128,11 @@ def command(model_dir: str, interface: str, channel: str, out_channel: str | Non
             elm_baud: int | None, sim_trip: str | None, ecu_reply_ms: str, ecu_miss: float,
             ecu_rows_per_s: float | None, step_hz: float | None) -> None:
     """Run the scheme in real time on a CAN bus (J1939 monitor or gateway) or on a car's OBD-II
-    port (--obd, --elm327: monitor only)."""
+    port (--obd, --elm327: monitor only).
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    and turned into the library's arguments here."""
     from sfdia.cli.common import console, parse_address, quiet
     from sfdia.cli.status import live_view, summary_lines
     from sfdia.j1939.address import J1939Name, default_identity

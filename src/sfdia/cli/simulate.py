@@ -114,7 +114,11 @@ def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | 
             hot: bool, quantise: bool, no_noise: bool, fault_specs: tuple[str, ...],
             ems_range_check: bool, population: str | None, out_path: str | None,
             **bus_kw) -> None:
-    """Run the built-in engine model over a cycle and write a data file."""
+    """Run the built-in engine model over a cycle and write a data file.
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    and turned into the library's arguments here."""
     from sfdia.cli.common import console, progress_bar
     from sfdia.cli.simulate_bus import run_on_bus, wants_bus
 

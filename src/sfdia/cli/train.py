@@ -252,7 +252,11 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     A configuration with every sensor monitored (no role = "trusted", e.g. --config hdde9_all)
     is trained as the generalised scheme: residual set k estimates every other sensor without
     sensor k, a signature table names the failed sensor (docs/scheme.md, "Every sensor
-    monitored"). Its estimators are ridge or poly2 (default poly2), thresholds by the ours rule."""
+    monitored"). Its estimators are ridge or poly2 (default poly2), thresholds by the ours rule.
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    and turned into the library's arguments here."""
     if adapted and not (tune and tune_method == "ours"):
         raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
                           "it cannot be combined with --no-tune or another method")

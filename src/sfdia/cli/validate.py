@@ -204,6 +204,10 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     bad input (one line naming it). Hand-backs (a sensor in an episode or latched passed on
     unreplaced because the inputs left the training domain) are printed per log, counted in
     the last line and written to the summary (hand_backs) and the table (<M>_handed_back).
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    and turned into the library's arguments here.
     """
     from sfdia.evaluation.apply import (
         SUMMARY_SUFFIXES,

@@ -277,7 +277,10 @@ def episode_fmi(spec: SensorSpec, t: np.ndarray, y: np.ndarray, a: np.ndarray, r
     known (:func:`reason_at`; default ``Reason.OK``: judged by the values). Returns (choice at
     the declaration, choice in force at the episode's end, index of the sample where it was
     re-chosen or None), :class:`~sfdia.j1939.fmi.FmiChoice` each, exactly as
-    :class:`sfdia.realtime.monitor.ValidationCore` does on a live bus."""
+    :class:`sfdia.realtime.monitor.ValidationCore` does on a live bus.
+
+    Long on purpose: one sensor's arrays and thresholds as FmiTracker takes them, and the live
+    core's FMI window by name."""
     from sfdia.j1939.codec import Reason
     from sfdia.j1939.fmi import FmiTracker
 

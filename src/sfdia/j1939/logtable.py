@@ -277,7 +277,16 @@ def can_log_to_table(
         f"resampled to {rate_hz:g} Hz by zero-order hold (latest value at or before each sample, "
         f"missing when older than the staleness limit: 3 message periods unless set)"
     )
-    meta = {
+    meta = {**_frames_meta(frames), "t0_s": t0, "rate_hz": float(rate_hz),
+            "stale_s": stale_used, "reason_counts": counts, "missing": missing,
+            "config": cfg.name}
+    return Table.from_arrays(rel, columns, units, notes, meta)
+
+
+def _frames_meta(frames: CanFrames) -> dict[str, object]:
+    """What the table's metadata keeps of the frames read: their source and format, how many,
+    what was skipped or garbled, the bus channels, whether the log was cut short."""
+    return {
         "source": frames.source,
         "format": frames.format,
         "frames": len(frames),
@@ -285,14 +294,7 @@ def can_log_to_table(
         "skipped": dict(frames.skipped),
         "channels": frames.channel_counts(),
         "truncated": frames.truncated,
-        "t0_s": t0,
-        "rate_hz": float(rate_hz),
-        "stale_s": stale_used,
-        "reason_counts": counts,
-        "missing": missing,
-        "config": cfg.name,
     }
-    return Table.from_arrays(rel, columns, units, notes, meta)
 
 
 def _frames_of(log: str | Path | CanFrames, smap: SensorMap, codec: J1939Codec, *,

@@ -151,6 +151,9 @@ def emran_learn(x, e, t, cT, sig, isig, w, count, ef, P, d2, phi, dmin, imin, if
     with the current state, and ``e = y − ŷ(x)``. Updates the state in place; returns the action:
     1 added, 2 replaced, 3 updated, 0 nothing (a non-finite ``e``, which is never learned).
 
+    Long on purpose: the numba-compiled EMRAN update on the network's flat arrays, called at
+    every learning sample.
+
     *Replaced* is the neuron of largest ‖x − c‖²/2σ² (``ifar``; on equal values the first),
     which is the reference's argmin φ wherever the reference's activations exp(−‖x − c‖²/2σ²)
     differ. Where several of them underflow to the same double (‖x − c‖²/2σ² ≳ 708, all but

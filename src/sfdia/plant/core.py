@@ -148,6 +148,9 @@ def we_eval(
 ) -> None:
     """Right-hand side of the five core states and the algebraic quantities, into ``out``.
 
+    Long on purpose: the numba-compiled right-hand side of the engine model, evaluated at every
+    internal step on flat arrays.
+
     ``t_in`` is the compressor inlet temperature, ``t_1`` the cylinder charge temperature at inlet
     valve closing (the paper's T_1), ``eta_theta`` multiplies the indicated work and ``te_factor``
     the Seiliger exhaust temperature (both 1 in the paper).

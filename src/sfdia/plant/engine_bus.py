@@ -120,6 +120,11 @@ class EngineBus:
         phase_s: float = 0.003,
         claim_name: J1939Name | None = None,
     ) -> None:
+        """``sim`` (an :class:`~sfdia.plant.simulator.EngineSimulator`) as the engine ECU on ``bus``.
+
+        Long on purpose: one keyword per option of the simulated ECU (faults, addresses, pacing,
+        silences, feedback bus, codec), all passed by name, as ``sfdia simulate --interface``
+        has them."""
         if speed is not None and not (math.isfinite(speed) and speed > 0):
             raise ConfigError(f"expected a positive factor, got {speed}", param="speed")
         self.sim = sim

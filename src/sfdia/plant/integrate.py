@@ -140,6 +140,9 @@ def run_samples(
 ) -> None:
     """Advance samples k0..k1-1 (times t_out0 + k·period), recording row k of ``rec`` each.
 
+    Long on purpose: the plant's numba-compiled integration loop over flat arrays (one call per
+    run; docs/benchmarks.md).
+
     ``views`` row (k − k0) is the EMS view for sample k when ``use_views``; otherwise the EMS
     reads the readings of sample k. ``noise`` row k is sample k's measurement noise.
     """

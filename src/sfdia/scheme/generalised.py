@@ -624,6 +624,10 @@ class GeneralisedScheme:
 
     def _trace(self, t, S, V, A, R, EF, ES, LE, AE, LAT, CODE, HYP, ZF, ZS, RF, RS
                ) -> GeneralisedTrace:
+        """The trace record of samples run, from their arrays.
+
+        Long on purpose: one argument per array of the trace record, in GeneralisedTrace's
+        order."""
         n, m = V.shape
         ones = np.ones(m)
         return GeneralisedTrace(
@@ -638,7 +642,10 @@ class GeneralisedScheme:
                  AE: np.ndarray, LAT: np.ndarray, LEARN: np.ndarray, act0: Any = None,
                  HB: np.ndarray | None = None, WID: np.ndarray | None = None
                  ) -> GeneralisedTrace:
-        """The trace of the samples run by a loop of :meth:`step_into` (the last len(t) ones)."""
+        """The trace of the samples run by a loop of :meth:`step_into` (the last len(t) ones).
+
+        Long on purpose: the signature of Scheme.trace_of (the live core calls either), one
+        argument per array of the trace record."""
         n = len(t)
         log = self._log[-n:] if n else []
         if len(log) != n:

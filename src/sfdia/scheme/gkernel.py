@@ -176,7 +176,10 @@ def gos_step(
     V, A, R, EF, ES, LE, AE, LAT, ZF, ZS, RF, RS, out_code, out_hyp,
 ):
     """One step of the generalised scheme (module docstring). ``sens[s, k]``: set s reads
-    sensor k; ``out_code[0]``/``out_hyp[0]`` the slow pattern's code and hypothesis."""
+    sensor k; ``out_code[0]``/``out_hyp[0]`` the slow pattern's code and hypothesis.
+
+    Long on purpose: one numba-compiled step over flat arrays, as
+    :func:`sfdia.scheme.kernel.scheme_step` (docs/benchmarks.md)."""
     m = s.shape[0]
     nr = res_target.shape[0]
     n_s = sens.shape[0]
@@ -322,7 +325,10 @@ def gos_run(
     held, zS, zU, rf, rs, fstate, istate, gstate, hstate,
     V, A, R, EF, ES, LE, AE, LAT, ZF, ZS, RF, RS, CODE, HYP,
 ):
-    """Batch replay: :func:`gos_step` over every row of ``S`` in one compiled loop."""
+    """Batch replay: :func:`gos_step` over every row of ``S`` in one compiled loop.
+
+    Long on purpose: the flat arguments of :func:`gos_step`, passed through (numba hot loop).
+    """
     n = S.shape[0]
     nf = lo.shape[0]
     FS = np.empty(nf)

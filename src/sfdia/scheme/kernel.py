@@ -340,7 +340,10 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
                         gflags, fstate):
     """Step 7, ``protected``: close the gate of every suspect network (``gate[net]`` False: its
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
-    sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since."""
+    sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since.
+
+    Long on purpose: a stage inlined into the compiled step, on its flat arrays (numba hot
+    loop, docs/benchmarks.md)."""
     nbuf = ring.shape[1]
     for net in range(2 * k):
         if not gate[net]:
@@ -415,6 +418,9 @@ def scheme_step(
     V, A, G, R, RF, RS, LE, AE, LAT, HB,
 ):
     """One SFDIA time step; see the module docstring. Returns 1 if learning was on at this step.
+
+    Long on purpose: one numba-compiled step over flat arrays; the named-parts rewrite was
+    measured 20–35 % slower and reverted (docs/benchmarks.md).
 
     ``HB`` (k, out): 1 where a sensor in an episode or latched is *handed back* at this sample
     (outside the training domain with I_HANDBACK: V_i = S_i although AE would replace it).
@@ -711,7 +717,10 @@ def scheme_run(
 ):
     """Batch replay: :func:`scheme_step` over every row of ``S`` in one compiled loop; ``WID``
     (n, k) receives each sample's guard widening w (``S_WIDEN``), which the threshold in force
-    includes."""
+    includes.
+
+    Long on purpose: the flat arguments of :func:`scheme_step`, passed through (numba hot loop,
+    docs/benchmarks.md)."""
     n, m = S.shape
     nf = lo.shape[0]
     n_max = SIG.shape[1]

@@ -440,7 +440,10 @@ class Scheme:
         and the commissioning report. ``act0`` (first, act, G) is the state before the first of
         them (default: a fresh scheme). ``HB`` the hand-back flags (None: not recorded);
         ``WID`` (n, k) the guard's widening per sample (``step_into(..., widening=)``), needed
-        when a sensor has guarded tracking."""
+        when a sensor has guarded tracking.
+
+        Long on purpose: one argument per array of the trace record, in SchemeTrace's order;
+        GeneralisedScheme.trace_of takes the same (the live core calls either)."""
         com = self.commissioning() if self._fp[KN.F_COMMISSION] > 0 else None
         return SchemeTrace(t, list(self.names), list(self.monitored), S, V, A, G, R, RF, RS,
                            LE, AE, LAT, LEARN, self._Tf.copy(), self._Ts.copy(), self._Tr.copy(),
