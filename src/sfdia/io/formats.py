@@ -46,6 +46,7 @@ import math
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -542,6 +543,19 @@ def _mdf_channel_info(comment: str) -> dict[str, Any]:
     return out
 
 
+@dataclass
+class _MdfRead:
+    """What reading the channel groups of one MDF file gathers: ``own`` (a file sfdia wrote),
+    the channel names seen, those skipped, the channel comments of a foreign file, the count of
+    samples marked invalid."""
+
+    own: bool
+    seen: set[str] = field(default_factory=set)
+    skipped: list[str] = field(default_factory=list)
+    foreign_info: dict[str, dict[str, Any]] = field(default_factory=dict)
+    invalid: int = 0
+
+
 def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
     doc = _mdf_header_doc(getattr(mdf.header, "comment", "") or "")
     own = doc.get("format") == TABLE_FORMAT
@@ -555,58 +569,20 @@ def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
             start = None
         if isinstance(start, datetime) and start.replace(tzinfo=UTC) != NO_START:
             meta["start_time"] = start.isoformat()
-    foreign_info: dict[str, dict[str, Any]] = {}
+    read = _MdfRead(own)
     groups: list[tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]] = []
-    seen: set[str] = set()
-    skipped: list[str] = []
-    invalid = 0
     for gi, grp in enumerate(mdf.groups):
-        master = mdf.masters_db.get(gi)
-        names = [ch.name for ch in grp.channels]
-        if any(n.startswith("CAN_DataFrame") for n in names):
-            raise DataError(
-                f"{path}: an MDF bus log (CAN frames), not sensor channels; "
-                f"decode it with `sfdia convert`"
-            )
-        cols: dict[str, np.ndarray] = {}
-        units: dict[str, str] = {}
-        t = None
-        for ci, name in enumerate(names):
-            if ci == master:
-                continue
-            # every record, with the invalidation bits: an invalid sample is a missing value
-            sig = mdf.get(group=gi, index=ci, ignore_invalidation_bits=True)
-            x = np.asarray(sig.samples)
-            if x.ndim != 1 or not (np.issubdtype(x.dtype, np.number) or x.dtype == np.bool_):
-                skipped.append(name)
-                continue
-            if name in seen:
-                skipped.append(f"{name} (duplicate in group {gi})")
-                continue
-            seen.add(name)
-            x = x.astype(np.float64)
-            bits = getattr(sig, "invalidation_bits", None)
-            if bits is not None:
-                bad = np.asarray(bits, dtype=bool)
-                if bad.shape == x.shape and bad.any():
-                    x[bad] = np.nan
-                    invalid += int(bad.sum())
-            cols[name] = x
-            units[name] = str(sig.unit or "")
-            if not own:
-                ci_info = _mdf_channel_info(str(getattr(sig, "comment", "") or ""))
-                if ci_info:
-                    foreign_info[name] = ci_info
-            t = np.asarray(sig.timestamps, dtype=np.float64)
-        if cols and t is not None:
-            _check_time(t, path, f"channel group {gi}")
-            groups.append((t, cols, units))
-    if skipped:
-        notes.append("MDF channels not read (not numeric scalars or duplicates): " + ", ".join(skipped))
-    if invalid and not own:
-        notes.append(f"{invalid} sample(s) marked invalid in the MDF (invalidation bits): missing")
-    if foreign_info:
-        meta["channel_info"] = foreign_info
+        g = _mdf_group(mdf, gi, grp, path, read)
+        if g is not None:
+            groups.append(g)
+    if read.skipped:
+        notes.append("MDF channels not read (not numeric scalars or duplicates): "
+                     + ", ".join(read.skipped))
+    if read.invalid and not own:
+        notes.append(f"{read.invalid} sample(s) marked invalid in the MDF (invalidation bits): "
+                     "missing")
+    if read.foreign_info:
+        meta["channel_info"] = read.foreign_info
     if not groups:
         raise DataError(f"{path}: no numeric channels")
     if all(g[0].shape == groups[0][0].shape and np.array_equal(g[0], groups[0][0]) for g in groups):
@@ -616,8 +592,61 @@ def _mdf_to_table(mdf: Any, path: Path, rate_hz: float | None) -> Table:
             cols.update(c)
             units.update(u)
         return Table.from_arrays(t, cols, units, notes, meta)
-    # Channel groups on different time bases: interpolate onto one raster, each channel only
-    # within its own time span (outside it: missing), and say so.
+    return _mdf_on_one_time_base(groups, rate_hz, notes, meta)
+
+
+def _mdf_group(mdf: Any, gi: int, grp: Any, path: Path, read: _MdfRead
+               ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]] | None:
+    """Channel group ``gi``'s numeric scalar channels (time, values, units), samples marked
+    invalid missing; None if it has none. One DataError for a group of CAN frames."""
+    master = mdf.masters_db.get(gi)
+    names = [ch.name for ch in grp.channels]
+    if any(n.startswith("CAN_DataFrame") for n in names):
+        raise DataError(
+            f"{path}: an MDF bus log (CAN frames), not sensor channels; "
+            f"decode it with `sfdia convert`"
+        )
+    cols: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    t = None
+    for ci, name in enumerate(names):
+        if ci == master:
+            continue
+        # every record, with the invalidation bits: an invalid sample is a missing value
+        sig = mdf.get(group=gi, index=ci, ignore_invalidation_bits=True)
+        x = np.asarray(sig.samples)
+        if x.ndim != 1 or not (np.issubdtype(x.dtype, np.number) or x.dtype == np.bool_):
+            read.skipped.append(name)
+            continue
+        if name in read.seen:
+            read.skipped.append(f"{name} (duplicate in group {gi})")
+            continue
+        read.seen.add(name)
+        x = x.astype(np.float64)
+        bits = getattr(sig, "invalidation_bits", None)
+        if bits is not None:
+            bad = np.asarray(bits, dtype=bool)
+            if bad.shape == x.shape and bad.any():
+                x[bad] = np.nan
+                read.invalid += int(bad.sum())
+        cols[name] = x
+        units[name] = str(sig.unit or "")
+        if not read.own:
+            ci_info = _mdf_channel_info(str(getattr(sig, "comment", "") or ""))
+            if ci_info:
+                read.foreign_info[name] = ci_info
+        t = np.asarray(sig.timestamps, dtype=np.float64)
+    if cols and t is not None:
+        _check_time(t, path, f"channel group {gi}")
+        return t, cols, units
+    return None
+
+
+def _mdf_on_one_time_base(groups: list[tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]],
+                          rate_hz: float | None, notes: list[str], meta: dict[str, Any]) -> Table:
+    """Channel groups on different time bases, interpolated onto one raster (``rate_hz``, else
+    the time base of the group with the most samples), each channel only within its own time
+    span (outside it: missing); the notes say so."""
     if rate_hz is not None:
         start = max(g[0][0] for g in groups)
         stop = min(g[0][-1] for g in groups)

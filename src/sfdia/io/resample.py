@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -292,6 +292,21 @@ def median_interval(t: np.ndarray) -> float:
     return float(np.median(np.diff(t))) if t.size > 1 else math.nan
 
 
+class _Grid(NamedTuple):
+    """The source times ``ts`` and the output grid kept (``grid``; per grid sample ``idx`` the
+    source sample bracketing it and ``on`` whether it coincides with one), the output step
+    ``dt``, the gap and bridge limits and the time tolerance ``eps``."""
+
+    ts: np.ndarray
+    grid: np.ndarray
+    idx: np.ndarray
+    on: np.ndarray
+    dt: float
+    gap_s: float
+    bridge_s: float
+    eps: float
+
+
 def resample(
     table: Table,
     rate_hz: float,
@@ -337,57 +352,15 @@ def resample(
     grid = ts[0] + np.arange(m, dtype=np.float64) / float(rate_hz)  # t_0 + k / rate, exactly
     idx, on = _bracket(ts, grid, eps)
     keep = _keep_rows(ts, idx, on, gap_s, bridge_s)
-    grid_k, idx_k, on_k = grid[keep], idx[keep], on[keep]
-
-    columns: dict[str, np.ndarray] = {}
-    bridged_iv: dict[str, list[list[float]]] = {}
-    missing_in: dict[str, int] = {}
-    x_all = table.array(table.channels)
-    for c, name in enumerate(table.channels):
-        x = np.ascontiguousarray(x_all[:, c])
-        out = np.empty(grid_k.size, np.float64)
-        if method == "mean":
-            _mean_channel(ts, x, grid_k, dt, out)
-            br = np.zeros(grid_k.size, np.bool_)
-        elif method == "cell":
-            br = np.zeros(grid_k.size, np.bool_)
-            _cell_channel(ts, x, grid_k, dt, gap_s, bridge_s, eps, out, br)
-        else:
-            br = np.zeros(grid_k.size, np.bool_)
-            _interp_channel(ts, x, grid_k, idx_k, on_k, gap_s, bridge_s, method == "previous",
-                            out, br)
-        columns[name] = out
-        nmiss = int(np.count_nonzero(~np.isfinite(x)))
-        if nmiss:
-            missing_in[name] = nmiss
-        if br.any():
-            bridged_iv[name] = [[float(grid_k[a]), float(grid_k[b - 1])] for a, b in runs(br)]
+    g = _Grid(ts, grid[keep], idx[keep], on[keep], dt, gap_s, bridge_s, eps)
+    columns, bridged_iv, missing_in = _resample_channels(table, g, method)
 
     # What happened, in words.
     d = np.diff(ts)
     gaps = np.flatnonzero((d > gap_s) & (d > bridge_s))
     notes = list(table.notes)
-    src_rate = f"{1 / src_dt:g} Hz" if math.isfinite(src_dt) and src_dt > 0 else "one sample"
-    how = {"cell": "cell mean, anti-aliased", "previous": "zero-order hold"}.get(method, method)
-    notes.append(
-        f"resampled from {src_rate} to {rate_hz:g} Hz ({how}): {ts.size} -> {grid_k.size} samples"
-    )
-    if gaps.size:
-        notes.append(
-            f"{gaps.size} time gap(s) longer than {gap_s:g} s (largest {d[gaps].max():g} s) left "
-            f"as breaks between segments; {int((~keep).sum())} grid samples not produced"
-        )
-    if missing_in:
-        notes.append(
-            "missing values kept missing (source samples): "
-            + ", ".join(f"{k} {v}" for k, v in sorted(missing_in.items()))
-        )
-    if bridged_iv:
-        notes.append(
-            f"bridged gaps of at most {bridge_s:g} s by {'hold' if method == 'previous' else 'interpolation'}"
-            " (flagged, kept out of training unless allowed): "
-            + ", ".join(f"{k} {len(v)} gap(s)" for k, v in sorted(bridged_iv.items()))
-        )
+    notes.extend(_resample_notes(g, method, rate_hz, src_dt, gaps, int((~keep).sum()),
+                                 missing_in, bridged_iv))
     meta = dict(table.meta)
     meta.pop("implicit_time", None)
     meta["rate_hz"] = float(rate_hz)
@@ -401,7 +374,67 @@ def resample(
         for k, v in bridged_iv.items():
             prev[k] = list(prev.get(k, [])) + v
         meta["bridged"] = prev
-    return Table.from_arrays(grid_k, columns, dict(table.units), notes, meta)
+    return Table.from_arrays(g.grid, columns, dict(table.units), notes, meta)
+
+
+def _resample_channels(table: Table, g: _Grid, method: str
+                       ) -> tuple[dict[str, np.ndarray], dict[str, list[list[float]]],
+                                  dict[str, int]]:
+    """Every channel of ``table`` on the grid by ``method``; with the bridged intervals and the
+    count of missing source values of each channel that has any."""
+    columns: dict[str, np.ndarray] = {}
+    bridged_iv: dict[str, list[list[float]]] = {}
+    missing_in: dict[str, int] = {}
+    x_all = table.array(table.channels)
+    n = g.grid.size
+    for c, name in enumerate(table.channels):
+        x = np.ascontiguousarray(x_all[:, c])
+        out = np.empty(n, np.float64)
+        br = np.zeros(n, np.bool_)
+        if method == "mean":
+            _mean_channel(g.ts, x, g.grid, g.dt, out)
+        elif method == "cell":
+            _cell_channel(g.ts, x, g.grid, g.dt, g.gap_s, g.bridge_s, g.eps, out, br)
+        else:
+            _interp_channel(g.ts, x, g.grid, g.idx, g.on, g.gap_s, g.bridge_s,
+                            method == "previous", out, br)
+        columns[name] = out
+        nmiss = int(np.count_nonzero(~np.isfinite(x)))
+        if nmiss:
+            missing_in[name] = nmiss
+        if br.any():
+            bridged_iv[name] = [[float(g.grid[a]), float(g.grid[b - 1])] for a, b in runs(br)]
+    return columns, bridged_iv, missing_in
+
+
+def _resample_notes(g: _Grid, method: str, rate_hz: float, src_dt: float, gaps: np.ndarray,
+                    not_produced: int, missing_in: dict[str, int],
+                    bridged_iv: dict[str, list[list[float]]]) -> list[str]:
+    """What the resampling did, in words: the rates and method, the time gaps left as breaks,
+    the missing values kept, the gaps bridged."""
+    ts, gap_s, bridge_s = g.ts, g.gap_s, g.bridge_s
+    d = np.diff(ts)
+    src_rate = f"{1 / src_dt:g} Hz" if math.isfinite(src_dt) and src_dt > 0 else "one sample"
+    how = {"cell": "cell mean, anti-aliased", "previous": "zero-order hold"}.get(method, method)
+    notes = [f"resampled from {src_rate} to {rate_hz:g} Hz ({how}): {ts.size} -> {g.grid.size} "
+             "samples"]
+    if gaps.size:
+        notes.append(
+            f"{gaps.size} time gap(s) longer than {gap_s:g} s (largest {d[gaps].max():g} s) left "
+            f"as breaks between segments; {not_produced} grid samples not produced"
+        )
+    if missing_in:
+        notes.append(
+            "missing values kept missing (source samples): "
+            + ", ".join(f"{k} {v}" for k, v in sorted(missing_in.items()))
+        )
+    if bridged_iv:
+        notes.append(
+            f"bridged gaps of at most {bridge_s:g} s by {'hold' if method == 'previous' else 'interpolation'}"
+            " (flagged, kept out of training unless allowed): "
+            + ", ".join(f"{k} {len(v)} gap(s)" for k, v in sorted(bridged_iv.items()))
+        )
+    return notes
 
 
 # --- usable samples -----------------------------------------------------------------------------
