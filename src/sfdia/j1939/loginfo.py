@@ -9,7 +9,7 @@ import numpy as np
 
 from sfdia.errors import DataError
 from sfdia.io.canlog import DEFAULT_BITRATE, CanFrames, frame_bits
-from sfdia.j1939.codec import Reason, default_codec
+from sfdia.j1939.codec import J1939Codec, Reason, default_codec
 from sfdia.j1939.ids import pgns_of
 from sfdia.j1939.pgn_names import SA_NAMES, pgn_name
 
@@ -39,8 +39,45 @@ def summarise_frames(frames: CanFrames, codec=None, bitrate: float = DEFAULT_BIT
         import datetime as dt
 
         out["start"] = dt.datetime.fromtimestamp(float(t[0]), dt.UTC).isoformat()
+    out["bus_load"] = _bus_load(frames, duration, bitrate)
+    if n > 1:  # the longest time without any frame: a logger dropout or the bus going quiet
+        d_all = np.diff(t)
+        k = int(np.argmax(d_all))
+        out["longest_silence_s"] = float(d_all[k])
+        out["longest_silence_at_s"] = float(t[k] - t[0])
     ext = frames.extended
-    bits, bits_worst = frame_bits(ext, frames.dlc)
+    pgn = pgns_of(frames.can_id)
+    sa = (frames.can_id & 0xFF).astype(np.int64)
+    out["groups"] = _groups(frames, pgn, sa, codec)
+    sas = []
+    for a in np.unique(sa[ext]):
+        m = ext & (sa == a)
+        sas.append({"sa": int(a), "name": SA_NAMES.get(int(a), ""), "frames": int(m.sum()),
+                    "pgns": len(np.unique(pgn[m]))})
+    out["source_addresses"] = sas
+    out["parameters"] = _parameters(frames, sa, codec)
+    unknown = sorted({int(g) for g in np.unique(pgn[ext]) if int(g) not in codec.by_pgn})
+    errors = {
+        "garbage": frames.garbage,
+        "garbage_examples": [{"line": ln, "text": txt} for ln, txt in frames.garbage_examples],
+        "skipped": dict(frames.skipped),
+        "out_of_order": frames.out_of_order,
+        "standard_frames": int(np.count_nonzero(~ext)),
+        "groups_not_decoded": len(unknown),
+        "frames_not_decoded": int(np.count_nonzero(ext & ~np.isin(pgn, np.array(
+            sorted(codec.by_pgn), dtype=np.uint32)))),
+        "truncated": frames.truncated,
+        "notes": frames.report(),
+    }
+    out["errors"] = errors
+    return out
+
+
+def _bus_load(frames: CanFrames, duration: float, bitrate: float) -> dict:
+    """The bus load in % of ``bitrate``: the mean (nominal and with worst-case bit stuffing) and
+    the busiest second (logs of at least 1 s)."""
+    t = frames.t
+    bits, bits_worst = frame_bits(frames.extended, frames.dlc)
     load = {"mean_pct": None, "mean_worst_stuffing_pct": None, "peak_1s_pct": None,
             "peak_1s_at_s": None}
     if duration > 0:
@@ -52,14 +89,13 @@ def summarise_frames(frames: CanFrames, codec=None, bitrate: float = DEFAULT_BIT
             k = int(np.argmax(per))
             load["peak_1s_pct"] = 100.0 * float(per[k]) / bitrate
             load["peak_1s_at_s"] = float(k)
-    out["bus_load"] = load
-    if n > 1:  # the longest time without any frame: a logger dropout or the bus going quiet
-        d_all = np.diff(t)
-        k = int(np.argmax(d_all))
-        out["longest_silence_s"] = float(d_all[k])
-        out["longest_silence_at_s"] = float(t[k] - t[0])
-    pgn = pgns_of(frames.can_id)
-    sa = (frames.can_id & 0xFF).astype(np.int64)
+    return load
+
+
+def _groups(frames: CanFrames, pgn: np.ndarray, sa: np.ndarray, codec: J1939Codec) -> list[dict]:
+    """Per parameter group and source address of the extended frames: name, frames, rate and
+    gaps against the database's period, data lengths, whether the database decodes it."""
+    t, ext = frames.t, frames.extended
     groups = []
     keys = np.where(ext, pgn.astype(np.int64) * 256 + sa, -1)
     for key in np.unique(keys[ext]):
@@ -82,14 +118,15 @@ def summarise_frames(frames: CanFrames, codec=None, bitrate: float = DEFAULT_BIT
             "dlc": sorted({int(x) for x in frames.dlc[m]}),
             "decoded": bool(params),
         })
-    out["groups"] = groups
-    sas = []
-    for a in np.unique(sa[ext]):
-        m = ext & (sa == a)
-        sas.append({"sa": int(a), "name": SA_NAMES.get(int(a), ""), "frames": int(m.sum()),
-                    "pgns": len(np.unique(pgn[m]))})
-    out["source_addresses"] = sas
-    dec = codec.decode_arrays(frames.can_id, frames.data, frames.dlc, ext) if n else {}
+    return groups
+
+
+def _parameters(frames: CanFrames, sa: np.ndarray, codec: J1939Codec) -> list[dict]:
+    """Every parameter of the database the log carries, per sender: frames, valid / not
+    available / error / reserved / short-frame counts, the valid values' range; sorted by
+    group, SPN and sender."""
+    ext = frames.extended
+    dec = codec.decode_arrays(frames.can_id, frames.data, frames.dlc, ext) if len(frames) else {}
     rows = []
     for spn, arr in dec.items():
         if arr.index.size == 0:
@@ -114,19 +151,4 @@ def summarise_frames(frames: CanFrames, codec=None, bitrate: float = DEFAULT_BIT
                 "distinct": int(np.unique(v[ok]).size),
                 "dbc_range": [p.minimum, p.maximum],
             })
-    out["parameters"] = sorted(rows, key=lambda r: (r["pgn"], r["spn"], r["sa"]))
-    unknown = sorted({int(g) for g in np.unique(pgn[ext]) if int(g) not in codec.by_pgn})
-    errors = {
-        "garbage": frames.garbage,
-        "garbage_examples": [{"line": ln, "text": txt} for ln, txt in frames.garbage_examples],
-        "skipped": dict(frames.skipped),
-        "out_of_order": frames.out_of_order,
-        "standard_frames": int(np.count_nonzero(~ext)),
-        "groups_not_decoded": len(unknown),
-        "frames_not_decoded": int(np.count_nonzero(ext & ~np.isin(pgn, np.array(
-            sorted(codec.by_pgn), dtype=np.uint32)))),
-        "truncated": frames.truncated,
-        "notes": frames.report(),
-    }
-    out["errors"] = errors
-    return out
+    return sorted(rows, key=lambda r: (r["pgn"], r["spn"], r["sa"]))

@@ -86,6 +86,26 @@ def published_groups(config: SensorConfig, codec: J1939Codec | None = None
     return dict(sorted(groups.items()))
 
 
+class _Dbc:
+    """The sections of a DBC file as they are built: messages with their signals, comments,
+    attribute values, value tables."""
+
+    def __init__(self) -> None:
+        self.msgs: list[str] = []
+        self.comments: list[str] = []
+        self.attrs: list[str] = []
+        self.values: list[str] = []
+
+    def message(self, fid: int, name: str, sigs: list[str], comment: str,
+                period_ms: int | None) -> None:
+        """One message ``fid`` of ``name`` with its signal lines, comment and cycle time."""
+        self.msgs.append(f"BO_ {fid} {name}: 8 SFDIA\n" + "".join(sigs))
+        self.comments.append(f'CM_ BO_ {fid} "{_q(comment)}";')
+        self.attrs.append(f'BA_ "VFrameFormat" BO_ {fid} 3;')
+        if period_ms:
+            self.attrs.append(f'BA_ "GenMsgCycleTime" BO_ {fid} {period_ms};')
+
+
 def published_dbc(config: SensorConfig, *, sa: int = 0x80, priority: int = 6,
                   codec: J1939Codec | None = None) -> str:
     """The DBC text of what sfdia publishes for ``config`` from source address ``sa`` (see the
@@ -97,74 +117,16 @@ def published_dbc(config: SensorConfig, *, sa: int = 0x80, priority: int = 6,
     if not groups:
         raise ConfigError(f"configuration {config.name!r}: no monitored sensor has a J1939 SPN; "
                           "sfdia publishes no validated parameter group for it")
-    msgs: list[str] = []
-    comments: list[str] = []
-    attrs: list[str] = []
-    values: list[str] = []
-
-    def message(fid: int, name: str, sigs: list[str], comment: str, period_ms: int | None):
-        msgs.append(f"BO_ {fid} {name}: 8 SFDIA\n" + "".join(sigs))
-        comments.append(f'CM_ BO_ {fid} "{_q(comment)}";')
-        attrs.append(f'BA_ "VFrameFormat" BO_ {fid} 3;')
-        if period_ms:
-            attrs.append(f'BA_ "GenMsgCycleTime" BO_ {fid} {period_ms};')
-
+    dbc = _Dbc()
     for pgn, members in groups.items():
-        fid = pack_id(priority, pgn, sa) | _EXTENDED
-        msg_name = members[0][1].message
-        sigs, periods = [], []
-        for sensor, p in members:
-            sigs.append(f' SG_ {p.name} : {p.start}|{p.length}@1+ ({_num(p.scale)},'
-                        f'{_num(p.offset)}) [{_num(p.minimum)}|{_num(p.maximum)}] '
-                        f'"{p.unit}" Vector__XXX\n')
-            ref = {"gauge": " (gauge: add the barometric pressure for absolute)"}.get(
-                p.pressure_ref, "")
-            comments.append(
-                f'CM_ SG_ {fid} {p.name} "{_q(config[sensor].description or sensor)} ({sensor}),'
-                f' validated by sfdia: the measurement while healthy, its estimate while '
-                f'accommodated; SPN {p.spn}{ref}. Raw {p.raw_error:#x}: error indicator '
-                f'(no valid value), {p.raw_not_available:#x}: not available.";')
-            attrs.append(f'BA_ "SPN" SG_ {fid} {p.name} {p.spn};')
-            if p.pressure_ref in ("gauge", "absolute"):
-                attrs.append(f'BA_ "PressureReference" SG_ {fid} {p.name} '
-                             f'{1 if p.pressure_ref == "gauge" else 2};')
-            values.append(f'VAL_ {fid} {p.name} {p.raw_error} "ErrorIndicator" '
-                          f'{p.raw_not_available} "NotAvailable" ;')
-            if p.period_s:
-                periods.append(p.period_s)
-        period = round(1000 * max(periods)) if periods else None
-        sensors = ", ".join(s for s, _ in members)
-        message(fid, f"SFDIA_{msg_name}", sigs,
-                f"{msg_name} (PGN {pgn}) from sfdia at {sa:#04x}: validated {sensors}; the "
-                "group's other parameters are sent not available. Sent at the first scheme "
-                "sample after each new source frame of the group, else at the group's period.",
-                period)
-
-    for pgn, name, what in ((PGN_DM1, "DM1", "active diagnostic trouble codes, once a second "
-                             "and at once on change"),
-                            (PGN_DM2, "DM2", "previously active diagnostic trouble codes, on "
-                             "request")):
-        fid = pack_id(priority, pgn, sa) | _EXTENDED
-        sigs = [f" SG_ {s} : {b}|{n}@1+ (1,0) [0|{(1 << n) - 1}] \"\" Vector__XXX\n"
-                for s, b, n, _ in _DM_SIGNALS]
-        message(fid, name, sigs,
-                f"{name} (PGN {pgn}) from sfdia at {sa:#04x}: {what}. One DTC fits this frame; "
-                "more are sent by BAM (TP.CM PGN 60416, TP.DT PGN 60160), DTC n at bytes "
-                "3+4(n-1)..6+4(n-1) of the reassembled payload.",
-                1000 if pgn == PGN_DM1 else None)
-        for s, _, _, c in _DM_SIGNALS:
-            comments.append(f'CM_ SG_ {fid} {s} "{_q(c)}";')
-        for s, _, _, _ in _DM_SIGNALS[:4]:
-            values.append(f"VAL_ {fid} {s} {_LAMPS} ;")
-        for s, _, _, _ in _DM_SIGNALS[4:8]:
-            values.append(f"VAL_ {fid} {s} {_FLASH} ;")
-
+        _validated_group(dbc, config, pgn, members, sa=sa, priority=priority)
+    _dm_messages(dbc, sa=sa, priority=priority)
     fid = pack_id(priority, PGN_ADDRESS_CLAIMED, sa, GLOBAL_ADDRESS) | _EXTENDED
     sigs = [f" SG_ {s} : {b}|{n}@1+ (1,0) [0|{(1 << n) - 1}] \"\" Vector__XXX\n"
             for s, b, n in _NAME_SIGNALS]
-    message(fid, "AddressClaimed", sigs,
-            f"Address Claimed (PGN 60928) by sfdia for {sa:#04x}: its NAME (J1939-81); sent "
-            "before any other traffic and on request", None)
+    dbc.message(fid, "AddressClaimed", sigs,
+                f"Address Claimed (PGN 60928) by sfdia for {sa:#04x}: its NAME (J1939-81); sent "
+                "before any other traffic and on request", None)
 
     head = (
         'VERSION "sfdia published J1939 groups 1"\n\n\n'
@@ -184,11 +146,67 @@ def published_dbc(config: SensorConfig, *, sa: int = 0x80, priority: int = 6,
     top = (f'CM_ "What sfdia sends from source address {sa:#04x} for configuration '
            f'{_q(config.name)}: the validated parameter groups of its monitored sensors, DM1, '
            'DM2 and its address claim (written by sfdia dbc).";')
-    comments.insert(0, top)
-    comments.insert(1, 'CM_ BU_ SFDIA "sfdia: sensor failure detection, isolation and '
-                       'accommodation (monitor mode)";')
-    return (head + "\n".join(msgs) + "\n\n" + "\n".join(comments) + "\n" + "\n".join(defs)
-            + "\n" + "\n".join(attrs) + "\n" + "\n".join(values) + "\n")
+    comments = [top, 'CM_ BU_ SFDIA "sfdia: sensor failure detection, isolation and '
+                     'accommodation (monitor mode)";', *dbc.comments]
+    return (head + "\n".join(dbc.msgs) + "\n\n" + "\n".join(comments) + "\n" + "\n".join(defs)
+            + "\n" + "\n".join(dbc.attrs) + "\n" + "\n".join(dbc.values) + "\n")
+
+
+def _validated_group(dbc: _Dbc, config: SensorConfig, pgn: int, members: list, *, sa: int,
+                     priority: int) -> None:
+    """The message of one validated parameter group (``members``: its sensors and their
+    parameters), each signal with its SPN, pressure reference and special values."""
+    fid = pack_id(priority, pgn, sa) | _EXTENDED
+    msg_name = members[0][1].message
+    sigs, periods = [], []
+    for sensor, p in members:
+        sigs.append(f' SG_ {p.name} : {p.start}|{p.length}@1+ ({_num(p.scale)},'
+                    f'{_num(p.offset)}) [{_num(p.minimum)}|{_num(p.maximum)}] '
+                    f'"{p.unit}" Vector__XXX\n')
+        ref = {"gauge": " (gauge: add the barometric pressure for absolute)"}.get(
+            p.pressure_ref, "")
+        dbc.comments.append(
+            f'CM_ SG_ {fid} {p.name} "{_q(config[sensor].description or sensor)} ({sensor}),'
+            f' validated by sfdia: the measurement while healthy, its estimate while '
+            f'accommodated; SPN {p.spn}{ref}. Raw {p.raw_error:#x}: error indicator '
+            f'(no valid value), {p.raw_not_available:#x}: not available.";')
+        dbc.attrs.append(f'BA_ "SPN" SG_ {fid} {p.name} {p.spn};')
+        if p.pressure_ref in ("gauge", "absolute"):
+            dbc.attrs.append(f'BA_ "PressureReference" SG_ {fid} {p.name} '
+                             f'{1 if p.pressure_ref == "gauge" else 2};')
+        dbc.values.append(f'VAL_ {fid} {p.name} {p.raw_error} "ErrorIndicator" '
+                          f'{p.raw_not_available} "NotAvailable" ;')
+        if p.period_s:
+            periods.append(p.period_s)
+    period = round(1000 * max(periods)) if periods else None
+    sensors = ", ".join(s for s, _ in members)
+    dbc.message(fid, f"SFDIA_{msg_name}", sigs,
+                f"{msg_name} (PGN {pgn}) from sfdia at {sa:#04x}: validated {sensors}; the "
+                "group's other parameters are sent not available. Sent at the first scheme "
+                "sample after each new source frame of the group, else at the group's period.",
+                period)
+
+
+def _dm_messages(dbc: _Dbc, *, sa: int, priority: int) -> None:
+    """DM1 and DM2: the first DTC and the lamps as signals, with their value tables."""
+    for pgn, name, what in ((PGN_DM1, "DM1", "active diagnostic trouble codes, once a second "
+                             "and at once on change"),
+                            (PGN_DM2, "DM2", "previously active diagnostic trouble codes, on "
+                             "request")):
+        fid = pack_id(priority, pgn, sa) | _EXTENDED
+        sigs = [f" SG_ {s} : {b}|{n}@1+ (1,0) [0|{(1 << n) - 1}] \"\" Vector__XXX\n"
+                for s, b, n, _ in _DM_SIGNALS]
+        dbc.message(fid, name, sigs,
+                    f"{name} (PGN {pgn}) from sfdia at {sa:#04x}: {what}. One DTC fits this "
+                    "frame; more are sent by BAM (TP.CM PGN 60416, TP.DT PGN 60160), DTC n at "
+                    "bytes 3+4(n-1)..6+4(n-1) of the reassembled payload.",
+                    1000 if pgn == PGN_DM1 else None)
+        for s, _, _, c in _DM_SIGNALS:
+            dbc.comments.append(f'CM_ SG_ {fid} {s} "{_q(c)}";')
+        for s, _, _, _ in _DM_SIGNALS[:4]:
+            dbc.values.append(f"VAL_ {fid} {s} {_LAMPS} ;")
+        for s, _, _, _ in _DM_SIGNALS[4:8]:
+            dbc.values.append(f"VAL_ {fid} {s} {_FLASH} ;")
 
 
 def write_published_dbc(path: str | Path, config: SensorConfig, *, sa: int = 0x80,
