@@ -385,6 +385,43 @@ class GeneralisedStatus:
     learning: bool = False
 
 
+def _net_arrays(model: GeneralisedModel, nets: list[tuple[LinearNet, list[str]]],
+                np_max: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The compiled step's arrays of a list of (network, inputs): input feature indices and
+    counts, parameters (padded to ``np_max``) and basis kinds."""
+    n, nf = len(nets), len(model.feature_names)
+    idx_a = np.zeros((n, nf), dtype=np.int64)
+    n_a = np.zeros(n, dtype=np.int64)
+    p_a = np.zeros((n, np_max))
+    kind_a = np.zeros(n, dtype=np.int64)
+    for r, (net, ins) in enumerate(nets):
+        idx = [model.feature_index(name) for name in ins]
+        idx_a[r, : len(idx)] = idx
+        n_a[r] = len(idx)
+        p_a[r, : net.p.shape[0]] = net.p
+        kind_a[r] = net.kind
+    return idx_a, n_a, p_a, kind_a
+
+
+def _step_params(st: SchemeSettings, rate_hz: float, isolation_persist_s: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The generalised step's integer (``GK.I_*``) and real (``GK.F_*``) settings at
+    ``rate_hz``; an infinite time is 1e300."""
+    ip = np.zeros(GK.N_IPARAMS, dtype=np.int64)
+    ip[GK.I_NLATCH] = int(st.n_latch)
+    ip[GK.I_ACCOM] = int(st.accommodation)
+    ip[GK.I_INVALID_COUNTS] = int(st.invalid_counts)
+    fp = np.zeros(GK.N_FPARAMS)
+    fp[GK.F_AFAST] = math.exp(-st.omega_fast / rate_hz)
+    fp[GK.F_ASLOW] = math.exp(-st.omega_slow / rate_hz)
+    fp[GK.F_WARMUP] = st.warmup_s
+    fp[GK.F_PERSIST] = max(st.persist_s, isolation_persist_s)
+    fp[GK.F_TPERSIST] = st.t_persist_s if math.isfinite(st.t_persist_s) else 1e300
+    fp[GK.F_RELEASE] = st.release_ratio
+    fp[GK.F_LATCHWIN] = st.latch_window_s if math.isfinite(st.latch_window_s) else 1e300
+    return ip, fp
+
+
 class GeneralisedScheme:
     """The generalised scheme on one model; the interface of :class:`sfdia.scheme.Scheme` where
     it applies (``run``, ``run_recording``, ``step``, ``step_into``, ``trace_of``, ``reset``).
@@ -412,7 +449,6 @@ class GeneralisedScheme:
         self.names = cfg.names
         self.monitored = cfg.names
         m = len(self.names)
-        nf = len(model.feature_names)
         self._vlo = np.array([s.lo for s in cfg.sensors])
         self._vhi = np.array([s.hi for s in cfg.sensors])
         self._lo = np.ascontiguousarray(model.lo, dtype=np.float64)
@@ -427,27 +463,11 @@ class GeneralisedScheme:
         self._res_set = np.array([sets.index(r.excluded) for r in model.residuals], dtype=np.int64)
         np_max = max([r.net.p.shape[0] for r in model.residuals]
                      + [a.p.shape[0] for a in model.accommodation])
-        self._res_idx = np.zeros((nr, nf), dtype=np.int64)
-        self._res_n = np.zeros(nr, dtype=np.int64)
-        self._res_p = np.zeros((nr, np_max))
-        self._res_kind = np.zeros(nr, dtype=np.int64)
-        for r, res in enumerate(model.residuals):
-            idx = [model.feature_index(n) for n in res.inputs]
-            self._res_idx[r, : len(idx)] = idx
-            self._res_n[r] = len(idx)
-            self._res_p[r, : res.net.p.shape[0]] = res.net.p
-            self._res_kind[r] = res.net.kind
-        self._acc_idx = np.zeros((m, nf), dtype=np.int64)
-        self._acc_n = np.zeros(m, dtype=np.int64)
-        self._acc_p = np.zeros((m, np_max))
-        self._acc_kind = np.zeros(m, dtype=np.int64)
-        for k, (net, ins) in enumerate(zip(model.accommodation, model.accommodation_inputs,
-                                           strict=True)):
-            idx = [model.feature_index(n) for n in ins]
-            self._acc_idx[k, : len(idx)] = idx
-            self._acc_n[k] = len(idx)
-            self._acc_p[k, : net.p.shape[0]] = net.p
-            self._acc_kind[k] = net.kind
+        self._res_idx, self._res_n, self._res_p, self._res_kind = _net_arrays(
+            model, [(res.net, res.inputs) for res in model.residuals], np_max)
+        self._acc_idx, self._acc_n, self._acc_p, self._acc_kind = _net_arrays(
+            model, list(zip(model.accommodation, model.accommodation_inputs, strict=True)),
+            np_max)
         # k estimated without k and l: the residual of k in the single set excluding l
         self._pair_net = np.full((m, m), -1, dtype=np.int64)
         for r, res in enumerate(model.residuals):
@@ -460,18 +480,7 @@ class GeneralisedScheme:
                                dtype=np.int64)
         self._Tf = np.ascontiguousarray(th.T_fast, dtype=np.float64)
         self._Ts = np.ascontiguousarray(th.T_slow, dtype=np.float64)
-        self._ip = np.zeros(GK.N_IPARAMS, dtype=np.int64)
-        self._ip[GK.I_NLATCH] = int(st.n_latch)
-        self._ip[GK.I_ACCOM] = int(st.accommodation)
-        self._ip[GK.I_INVALID_COUNTS] = int(st.invalid_counts)
-        self._fp = np.zeros(GK.N_FPARAMS)
-        self._fp[GK.F_AFAST] = math.exp(-st.omega_fast / self.rate_hz)
-        self._fp[GK.F_ASLOW] = math.exp(-st.omega_slow / self.rate_hz)
-        self._fp[GK.F_WARMUP] = st.warmup_s
-        self._fp[GK.F_PERSIST] = max(st.persist_s, model.isolation_persist_s)
-        self._fp[GK.F_TPERSIST] = st.t_persist_s if math.isfinite(st.t_persist_s) else 1e300
-        self._fp[GK.F_RELEASE] = st.release_ratio
-        self._fp[GK.F_LATCHWIN] = st.latch_window_s if math.isfinite(st.latch_window_s) else 1e300
+        self._ip, self._fp = _step_params(st, self.rate_hz, model.isolation_persist_s)
         self._log: list[tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.reset()
 

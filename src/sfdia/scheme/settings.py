@@ -139,6 +139,15 @@ class SchemeSettings:
     sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
+        self._check_filters()
+        self._check_switches()
+        self._check_times()
+        self._check_adaptation()
+        self._check_learning_and_activity()
+        object.__setattr__(self, "sensors", self._clean_sensors())
+
+    def _check_filters(self) -> None:
+        """The decision logic, the release rule, the filters' bandwidths, the release ratio."""
         if self.logic not in LOGICS:
             raise ConfigError(f"scheme logic {self.logic!r}; allowed: {', '.join(LOGICS)}")
         if self.release_on not in RELEASE_ON:
@@ -149,12 +158,19 @@ class SchemeSettings:
                 raise ConfigError(f"{name}: expected a positive bandwidth in rad/s, got {v!r}")
         if not 0 < self.release_ratio <= 1:
             raise ConfigError(f"release_ratio: expected 0 < ratio ≤ 1, got {self.release_ratio}")
+
+    def _check_switches(self) -> None:
+        """The on/off settings are booleans (numpy's made plain)."""
         for name in ("invalid_counts", "accommodation", "online_learning",
                      "learn_while_accommodated", "domain_handback", "stuck_check"):
             v = getattr(self, name)
             if not isinstance(v, bool | np.bool_):
                 raise ConfigError(f"{name}: expected true or false, got {v!r}")
             object.__setattr__(self, name, bool(v))
+
+    def _check_times(self) -> None:
+        """The latch count and the times of the decisions: persistence, latch window,
+        domain margin, commissioning, warm-up."""
         if isinstance(self.n_latch, bool) or not isinstance(self.n_latch, numbers.Integral):
             raise ConfigError(f"n_latch: expected a whole number ≥ 1, got {self.n_latch!r}")
         if int(self.n_latch) < 1:
@@ -174,6 +190,10 @@ class SchemeSettings:
                               f"{self.commission_s!r}")
         if not (self.warmup_s >= 0 and math.isfinite(self.warmup_s)):
             raise ConfigError(f"warmup_s: expected ≥ 0 seconds, got {self.warmup_s}")
+
+    def _check_adaptation(self) -> None:
+        """Protected adaptation and guarded tracking: the confirmation delay, the bound,
+        guard, forgetting time and prior of the correction."""
         if self.adaptation not in ADAPTATIONS:
             raise ConfigError(f"adaptation {self.adaptation!r}; allowed: {', '.join(ADAPTATIONS)}")
         for name, lo_ok in (("confirm_s", 0.0), ("track_bound", 0.0)):
@@ -195,6 +215,9 @@ class SchemeSettings:
             if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0
                     and math.isfinite(v)):
                 raise ConfigError(f"{name}: expected a positive time in seconds, got {v!r}")
+
+    def _check_learning_and_activity(self) -> None:
+        """The online learning rate and the activity filter's gain and time constant."""
         if not self.eta_online >= 0:
             raise ConfigError(f"eta_online: expected ≥ 0, got {self.eta_online}")
         if not (isinstance(self.activity_gain, int | float) and self.activity_gain >= 0
@@ -205,6 +228,10 @@ class SchemeSettings:
                 and math.isfinite(self.activity_tau_s)):
             raise ConfigError(f"activity_tau_s: expected a positive time constant in seconds, "
                               f"got {self.activity_tau_s!r}")
+
+    def _clean_sensors(self) -> dict[str, dict[str, float]]:
+        """The per-sensor overrides, each a setting of PER_SENSOR with a number that passes
+        the global checks; as plain floats."""
         if not isinstance(self.sensors, Mapping):
             raise ConfigError("sensors: expected a table {sensor name: {setting: value}}, got "
                               f"{self.sensors!r}")
@@ -225,7 +252,7 @@ class SchemeSettings:
             except ConfigError as exc:
                 raise ConfigError(f"sensors.{name}.{exc}") from None
             clean[str(name)] = {k: float(v) for k, v in over.items()}
-        object.__setattr__(self, "sensors", clean)
+        return clean
 
     def for_sensor(self, name: str) -> SchemeSettings:
         """The settings monitored sensor ``name`` sees (global values with its overrides)."""
