@@ -718,32 +718,41 @@ def run_sweep(
         nominal, results = _run_on(executor, ctx, cases, plan.spec.nominal, tick)
         n_workers = executor.workers
     else:
-        def run_case(case: SweepCase) -> dict[str, Any]:
-            res = run_case_in(ctx, case)
-            tick(case.label)
-            return res
-
-        # the nominal case first and alone: it also loads the compiled kernels before any thread
-        nominal = None
-        if plan.spec.nominal:
-            nominal_ev = plan.nominal_evaluation()
-            nominal = nominal_ev.result
-            nominal["sweep_case"] = SweepCase(None).to_dict()
-            tick(SweepCase(None).label)
-        if n_workers <= 1 or len(cases) <= 1:
-            results = [run_case(c) for c in cases]
-        else:
-            with cf.ThreadPoolExecutor(max_workers=n_workers) as pool:
-                futs = [pool.submit(run_case, c) for c in cases]
-                try:
-                    results = [f.result() for f in futs]
-                except BaseException:
-                    for f in futs:
-                        f.cancel()
-                    raise
+        nominal, nominal_ev, results = _run_here(plan, n_workers, tick)
     return finish_sweep(plan, nominal, results, workers=n_workers,
                         mode=_mode(closed, executor if on_cluster else None),
                         nominal_ev=nominal_ev)
+
+
+def _run_here(plan: SweepPlan, n_workers: int, tick: Callable[[str], None]
+              ) -> tuple[dict[str, Any] | None, Any, list[dict[str, Any]]]:
+    """The sweep's cases in this process, on ``n_workers`` threads: the nominal case first and
+    alone (it also loads the compiled kernels before any thread), then the others; returns the
+    nominal result and evaluation (None without one) and the cases' results in their order.
+    ``tick(label)`` after each case."""
+    ctx, cases = plan.ctx, plan.cases
+
+    def run_case(case: SweepCase) -> dict[str, Any]:
+        res = run_case_in(ctx, case)
+        tick(case.label)
+        return res
+
+    nominal, nominal_ev = None, None
+    if plan.spec.nominal:
+        nominal_ev = plan.nominal_evaluation()
+        nominal = nominal_ev.result
+        nominal["sweep_case"] = SweepCase(None).to_dict()
+        tick(SweepCase(None).label)
+    if n_workers <= 1 or len(cases) <= 1:
+        return nominal, nominal_ev, [run_case(c) for c in cases]
+    with cf.ThreadPoolExecutor(max_workers=n_workers) as pool:
+        futs = [pool.submit(run_case, c) for c in cases]
+        try:
+            return nominal, nominal_ev, [f.result() for f in futs]
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
 
 
 # --- files --------------------------------------------------------------------------------------

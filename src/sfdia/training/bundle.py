@@ -194,43 +194,9 @@ def _build(manifest: dict[str, Any], arrays: dict[str, np.ndarray], mf: Path, np
     ests: dict[tuple[str, str], tuple[HybridEstimator, list[str]]] = {}
     for net in manifest["networks"]:
         bank, sensor = net["bank"], net["sensor"]
-        where = f"networks entry {bank}.{sensor}"
-        if bank not in ("residual", "approximation") or sensor not in mon:
-            raise ModelError(f"{mf}: {where}: expected bank residual or approximation and a "
-                             f"monitored sensor ({', '.join(mon)})")
-        if (bank, sensor) in ests:
-            raise ModelError(f"{mf}: {where}: given more than once")
-        inputs = net["inputs"]
-        if not isinstance(inputs, list) or not inputs or any(i not in fnames for i in inputs):
-            raise ModelError(f"{mf}: {where}: inputs must be features of this model "
-                             f"({', '.join(fnames)}), got {inputs!r}")
-        key, n_in = net["key"], len(inputs)
-        # models written before the estimator families are the seed's hybrid
-        family = net.get("family", "emran")
-        if family not in FAMILIES:
-            raise ModelError(f"{mf}: {where}: family {family!r}; allowed: {', '.join(FAMILIES)}")
-        ridge = net.get("ridge", LSQ_RIDGE)
-        if isinstance(ridge, bool) or not isinstance(ridge, int | float) or not (
-                math.isfinite(ridge) and ridge >= 0):
-            raise ModelError(f"{mf}: {where}: ridge: expected a number ≥ 0, got {ridge!r}")
-        n_p = basis_size(basis_kind(FAMILIES[family][0]), n_in)
-        why = f" (for the {n_in} inputs of {where}, family {family}, in the manifest)"
-        sig = _array(arrays, f"{key}.sig", (-1,), npz)
-        n = sig.shape[0]
-        state = {"p": _array(arrays, f"{key}.p", (n_p,), npz, why),
-                 "c": _array(arrays, f"{key}.c", (n, n_in), npz, why), "sig": sig,
-                 "w": _array(arrays, f"{key}.w", (n,), npz, why),
-                 "ef": _array(arrays, f"{key}.ef", (1,), npz)}
-        if not np.all(sig > 0):
-            raise ModelError(f"{npz}: array {key + '.sig'!r} must be positive (neuron widths)")
-        try:
-            hyper = EmranConfig.from_dict({k: _unclean(v) for k, v in net["hyper"].items()})
-        except ConfigError as exc:  # e.g. an E2_min above E2: named with its network
-            raise ModelError(f"{mf}: {where}: hyper: {exc}") from None
-        if n > hyper.n_max:
-            raise ModelError(f"{mf}: {where}: {n} neurons, more than its n_max = {hyper.n_max}")
-        ests[(bank, sensor)] = (HybridEstimator.from_state(state, hyper, family, float(ridge)),
-                                inputs)
+        if bank in ("residual", "approximation") and sensor in mon and (bank, sensor) in ests:
+            raise ModelError(f"{mf}: networks entry {bank}.{sensor}: given more than once")
+        ests[(bank, sensor)] = _network(net, arrays, mon, fnames, mf, npz)
     missing = [f"{b}.{n}" for b in ("residual", "approximation") for n in mon if (b, n) not in ests]
     if missing:
         raise ModelError(f"{mf}: networks: no estimator for {', '.join(missing)}")
@@ -262,3 +228,44 @@ def _build(manifest: dict[str, Any], arrays: dict[str, np.ndarray], mf: Path, np
                 raise ModelError(f"{mf}: thresholds.{name}.{bad[0]}: expected a positive number; "
                                  "run `sfdia tune` on the model again")
     return model
+
+
+def _network(net: dict[str, Any], arrays: dict[str, np.ndarray], mon: list[str],
+             fnames: list[str], mf: Path, npz: Path) -> tuple[HybridEstimator, list[str]]:
+    """One ``networks`` entry of the manifest with its arrays: the estimator and its inputs;
+    one ModelError naming the entry for anything that does not fit."""
+    bank, sensor = net["bank"], net["sensor"]
+    where = f"networks entry {bank}.{sensor}"
+    if bank not in ("residual", "approximation") or sensor not in mon:
+        raise ModelError(f"{mf}: {where}: expected bank residual or approximation and a "
+                         f"monitored sensor ({', '.join(mon)})")
+    inputs = net["inputs"]
+    if not isinstance(inputs, list) or not inputs or any(i not in fnames for i in inputs):
+        raise ModelError(f"{mf}: {where}: inputs must be features of this model "
+                         f"({', '.join(fnames)}), got {inputs!r}")
+    key, n_in = net["key"], len(inputs)
+    # models written before the estimator families are the seed's hybrid
+    family = net.get("family", "emran")
+    if family not in FAMILIES:
+        raise ModelError(f"{mf}: {where}: family {family!r}; allowed: {', '.join(FAMILIES)}")
+    ridge = net.get("ridge", LSQ_RIDGE)
+    if isinstance(ridge, bool) or not isinstance(ridge, int | float) or not (
+            math.isfinite(ridge) and ridge >= 0):
+        raise ModelError(f"{mf}: {where}: ridge: expected a number ≥ 0, got {ridge!r}")
+    n_p = basis_size(basis_kind(FAMILIES[family][0]), n_in)
+    why = f" (for the {n_in} inputs of {where}, family {family}, in the manifest)"
+    sig = _array(arrays, f"{key}.sig", (-1,), npz)
+    n = sig.shape[0]
+    state = {"p": _array(arrays, f"{key}.p", (n_p,), npz, why),
+             "c": _array(arrays, f"{key}.c", (n, n_in), npz, why), "sig": sig,
+             "w": _array(arrays, f"{key}.w", (n,), npz, why),
+             "ef": _array(arrays, f"{key}.ef", (1,), npz)}
+    if not np.all(sig > 0):
+        raise ModelError(f"{npz}: array {key + '.sig'!r} must be positive (neuron widths)")
+    try:
+        hyper = EmranConfig.from_dict({k: _unclean(v) for k, v in net["hyper"].items()})
+    except ConfigError as exc:  # e.g. an E2_min above E2: named with its network
+        raise ModelError(f"{mf}: {where}: hyper: {exc}") from None
+    if n > hyper.n_max:
+        raise ModelError(f"{mf}: {where}: {n} neurons, more than its n_max = {hyper.n_max}")
+    return HybridEstimator.from_state(state, hyper, family, float(ridge)), inputs

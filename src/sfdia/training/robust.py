@@ -52,6 +52,7 @@ sensor's nominal residual peaks in the warm-ups or on the warm engine.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -168,6 +169,26 @@ def nominal_residuals(
     return fast, slow, use, act
 
 
+def _margin_of(margin_slow: float | Mapping[str, float], name: str) -> float:
+    """The slow margin of sensor ``name`` (1.25 where a mapping does not name it)."""
+    if isinstance(margin_slow, Mapping):
+        return float(margin_slow.get(name, 1.25))
+    return float(margin_slow)
+
+
+def _persistent_level(val_data: Table, slow: np.ndarray, window: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The persistent level of one sensor's slow residual ``slow`` (its minimum over ``window``
+    samples), per recording of ``val_data`` on the full series, and the sample where each
+    window's minimum sits (its act decides the bin of a schedule)."""
+    s_all = np.full(len(slow), np.nan)
+    at = np.zeros(len(slow), dtype=np.int64)
+    for a, b in recording_ranges(val_data):
+        s_all[a:b], at[a:b] = persistent_argmin(np.nan_to_num(slow[a:b], nan=0.0), window)
+        at[a:b] += a
+    return s_all, at
+
+
 def tune_robust(
     model: Model,
     val_data: Table,
@@ -190,11 +211,7 @@ def tune_robust(
     (module docstring); 0 or 1: one constant T_slow.
     """
     settings = settings or model.settings
-    def m_slow(name: str) -> float:
-        if isinstance(margin_slow, Mapping):
-            return float(margin_slow.get(name, 1.25))
-        return float(margin_slow)
-
+    m_slow = functools.partial(_margin_of, margin_slow)
     if not (margin_fast >= 1.0 and all(m_slow(n) >= 1.0 for n in model.monitored)):
         raise ConfigError(f"robust tuning: margins must be >= 1, got {margin_fast}, {margin_slow}")
     settings.check_sensors(model.monitored)
@@ -216,11 +233,7 @@ def tune_robust(
         f = fast[ok, i]
         # the persistent level, computed per recording on the full series, then masked; and the
         # sample where each window's minimum sits (its act decides the bin of a schedule)
-        s_all = np.full(len(use), np.nan)
-        at = np.zeros(len(use), dtype=np.int64)
-        for a, b in recording_ranges(val_data):
-            s_all[a:b], at[a:b] = persistent_argmin(np.nan_to_num(slow[a:b, i], nan=0.0), window)
-            at[a:b] += a
+        s_all, at = _persistent_level(val_data, slow[:, i], window)
         s = s_all[ok]
         g_fast = gumbel_level(f, block, nblocks) if target_hours else math.nan
         g_slow = gumbel_level(s, block, nblocks) if target_hours else math.nan
