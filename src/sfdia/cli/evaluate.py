@@ -224,18 +224,76 @@ def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_del
 
     from sfdia.cli.common import err_console, quiet
     from sfdia.errors import ConfigError, SfdiaError
-    from sfdia.evaluation.batch import batch_document, run_batch
-    from sfdia.evaluation.results import write_result
+    from sfdia.evaluation.batch import run_batch
     from sfdia.evaluation.scenario import load_scenario
-    from sfdia.evaluation.sweep import warm_up, write_sweep
+    from sfdia.evaluation.sweep import warm_up
     from sfdia.fleet import Threads, executor
-    from sfdia.io.atomic import write_text_atomic
     from sfdia.training import load_model
 
     if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
         raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
     files = scenario_files(args)
     out = Path(out_dir)
+    outputs = _batch_outputs(files, out, model_dir, summary_path, plots_dir, cases_dir)
+    model = load_model(model_dir)
+    loaded: list = []
+    for f in files:
+        try:
+            loaded.append((str(f), load_scenario(f, names=model.config.names,
+                                                 ranges=model.ranges())))
+        except SfdiaError as exc:
+            loaded.append((str(f), exc))
+    show = not quiet()
+    threads = workers if not processes else None
+    # --workers N: threads of this process; --processes: a local cluster; --scheduler (or
+    # $DASK_SCHEDULER_ADDRESS): a running one; none: one scenario after the other, here
+    layer = (contextlib.nullcontext(Threads(threads)) if threads is not None
+             else executor(workers=workers, scheduler=scheduler,
+                           warmup=functools.partial(warm_up, model)))
+    writer = _BatchWriter(outputs, plots_dir, cases_dir, show)
+    with layer as ex:
+        if ex.kind != "in-process" and show:
+            err_console.print(f"{len(files)} scenario(s) on {ex.workers} Dask worker(s) "
+                              f"({ex.kind}, {ex.address})", markup=False, highlight=False)
+        with contextlib.ExitStack() as stack:
+            bar: list = []
+
+            def upd(done: int, total: int, failed: int) -> None:
+                if not bar:  # the number of cases is known once the sweeps are planned
+                    bar.append(stack.enter_context(fleet_progress("evaluate", total)))
+                bar[0](done, failed)
+
+            entries = run_batch(model, loaded, executor=ex, model_path=model_dir,
+                                max_delay_s=max_delay_s,
+                                plots_of=(lambda i: Path(plots_dir) / Path(files[i]).stem)
+                                if plots_dir else None,
+                                progress=upd, on_done=writer.on_done)
+        execution = {"kind": ex.kind, "workers": ex.workers,
+                     "threads": threads is not None}
+    written = [writer.written.get(e.index) for e in entries]
+    if show:
+        console.print(batch_table(entries, written))
+    if summary_path is not None:
+        _write_batch_summary(summary_path, entries, model_dir, execution, written)
+    n_bad = sum(1 for e in entries if not e.ok)
+    n_cases = sum(e.cases for e in entries if e.ok)
+    if show:
+        console.print(f"{len(entries) - n_bad} of {len(entries)} scenario(s) evaluated "
+                      f"({n_cases} case(s)), results in {out}"
+                      + (f"; summary written to {summary_path}" if summary_path else ""))
+    if n_bad:
+        if show:
+            console.print(f"{n_bad} scenario(s) failed: "
+                          + ", ".join(Path(e.source).name for e in entries if not e.ok))
+        raise click.exceptions.Exit(2)
+
+
+def _batch_outputs(files: list[Path], out: Path, model_dir, summary_path, plots_dir,
+                   cases_dir) -> dict[str, Path]:
+    """The result file of each scenario in ``out``, every output checked: writable, and none of
+    them one of the inputs (the scenarios, the model) or another output."""
+    from sfdia.errors import ConfigError
+
     check_output(out, "--out", directory=True)
     for opt, d in (("--plots", plots_dir), ("--cases", cases_dir)):
         if d:
@@ -253,38 +311,38 @@ def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_del
         check_not_input(summary_path, inputs, "--summary")
         if Path(summary_path).resolve() in {o.resolve() for o in outputs.values()}:
             raise ConfigError(f"--summary {summary_path} would overwrite a scenario's result")
-    model = load_model(model_dir)
-    loaded: list = []
-    for f in files:
-        try:
-            loaded.append((str(f), load_scenario(f, names=model.config.names,
-                                                 ranges=model.ranges())))
-        except SfdiaError as exc:
-            loaded.append((str(f), exc))
-    show = not quiet()
-    threads = workers if not processes else None
-    # --workers N: threads of this process; --processes: a local cluster; --scheduler (or
-    # $DASK_SCHEDULER_ADDRESS): a running one; none: one scenario after the other, here
-    layer = (contextlib.nullcontext(Threads(threads)) if threads is not None
-             else executor(workers=workers, scheduler=scheduler,
-                           warmup=functools.partial(warm_up, model)))
-    written: dict[int, str] = {}
-    lines: list[str] = []
+    return outputs
 
-    def on_done(e) -> None:
+
+class _BatchWriter:
+    """Writes each scenario's result as it completes (a sweep's cases and plots too) and prints
+    its line; a scenario that failed, or whose result cannot be written, is printed as failed.
+    ``written``: scenario index → result file."""
+
+    def __init__(self, outputs: dict[str, Path], plots_dir, cases_dir, show: bool) -> None:
+        self.outputs, self.plots_dir, self.cases_dir, self.show = (outputs, plots_dir,
+                                                                   cases_dir, show)
+        self.written: dict[int, str] = {}
+
+    def on_done(self, e) -> None:
+        from sfdia.cli.common import err_console
+        from sfdia.errors import SfdiaError
+        from sfdia.evaluation.results import write_result
+        from sfdia.evaluation.sweep import write_sweep
+
         if not e.ok:
             err_console.print(f"sfdia: {e.source}: failed: {e.error}", markup=False,
                               highlight=False, soft_wrap=True)
             return
-        dst = outputs[e.name]
+        dst = self.outputs[e.name]
         try:
             if e.kind == "sweep":
-                cdir = Path(cases_dir) / e.name if cases_dir else None
+                cdir = Path(self.cases_dir) / e.name if self.cases_dir else None
                 write_sweep(dst, e.result, cases_dir=cdir)
-                if plots_dir:
+                if self.plots_dir:
                     from sfdia.evaluation.plots import write_sweep_plots
 
-                    write_sweep_plots(e.result, Path(plots_dir) / e.name)
+                    write_sweep_plots(e.result, Path(self.plots_dir) / e.name)
             else:
                 write_result(dst, e.result)
         except SfdiaError as exc:
@@ -292,54 +350,27 @@ def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_del
             err_console.print(f"sfdia: {e.source}: failed: {e.error}", markup=False,
                               highlight=False, soft_wrap=True)
             return
-        written[e.index] = str(dst)
-        line = f"{e.source}: {_entry_line(e)} → {dst}"
-        lines.append(line)
-        if show:
-            console.print(line, markup=False, highlight=False, soft_wrap=True)
+        self.written[e.index] = str(dst)
+        if self.show:
+            console.print(f"{e.source}: {_entry_line(e)} → {dst}", markup=False,
+                          highlight=False, soft_wrap=True)
 
-    with layer as ex:
-        if ex.kind != "in-process" and show:
-            err_console.print(f"{len(files)} scenario(s) on {ex.workers} Dask worker(s) "
-                              f"({ex.kind}, {ex.address})", markup=False, highlight=False)
-        with contextlib.ExitStack() as stack:
-            bar: list = []
 
-            def upd(done: int, total: int, failed: int) -> None:
-                if not bar:  # the number of cases is known once the sweeps are planned
-                    bar.append(stack.enter_context(fleet_progress("evaluate", total)))
-                bar[0](done, failed)
+def _write_batch_summary(summary_path, entries: list, model_dir, execution: dict,
+                         written: list[str | None]) -> None:
+    """The batch's summary document (``--summary``), written atomically."""
+    import json
 
-            entries = run_batch(model, loaded, executor=ex, model_path=model_dir,
-                                max_delay_s=max_delay_s,
-                                plots_of=(lambda i: Path(plots_dir) / Path(files[i]).stem)
-                                if plots_dir else None,
-                                progress=upd, on_done=on_done)
-        execution = {"kind": ex.kind, "workers": ex.workers,
-                     "threads": threads is not None}
-    if show:
-        console.print(batch_table(entries, [written.get(e.index) for e in entries]))
-    if summary_path is not None:
-        import json
+    from sfdia.errors import ConfigError
+    from sfdia.evaluation.batch import batch_document
+    from sfdia.io.atomic import write_text_atomic
 
-        doc = batch_document(entries, model_path=model_dir, execution=execution,
-                             outputs=[written.get(e.index) for e in entries])
-        try:
-            write_text_atomic(summary_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
-        except OSError as exc:
-            raise ConfigError(f"--summary {summary_path}: cannot write it "
-                              f"({exc.strerror or exc})") from None
-    n_bad = sum(1 for e in entries if not e.ok)
-    n_cases = sum(e.cases for e in entries if e.ok)
-    if show:
-        console.print(f"{len(entries) - n_bad} of {len(entries)} scenario(s) evaluated "
-                      f"({n_cases} case(s)), results in {out}"
-                      + (f"; summary written to {summary_path}" if summary_path else ""))
-    if n_bad:
-        if show:
-            console.print(f"{n_bad} scenario(s) failed: "
-                          + ", ".join(Path(e.source).name for e in entries if not e.ok))
-        raise click.exceptions.Exit(2)
+    doc = batch_document(entries, model_path=model_dir, execution=execution, outputs=written)
+    try:
+        write_text_atomic(summary_path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    except OSError as exc:
+        raise ConfigError(f"--summary {summary_path}: cannot write it "
+                          f"({exc.strerror or exc})") from None
 
 
 def _entry_line(e) -> str:

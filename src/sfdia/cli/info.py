@@ -147,8 +147,6 @@ def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:
     """A model manifest laid out for reading: what it monitors, its networks, thresholds (with
     schedules), the settings that differ from the defaults, training facts. Returns the keys
     shown; a key of an unexpected shape is left to the raw listing."""
-    from rich.table import Table as RichTable
-
     from sfdia.scheme.settings import SchemeSettings
 
     shown: set[str] = set()
@@ -169,37 +167,13 @@ def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:
         shown |= {"config", "rate_hz"}
     nets = doc.get("networks")
     if isinstance(nets, list) and all(isinstance(n, dict) for n in nets):
-        tab = RichTable(title="networks", title_justify="left")
-        for col in ("bank", "sensor", "family", "inputs", "neurons", "E1", "E2", "λ", "ridge"):
-            tab.add_column(col, justify="left" if col in ("bank", "sensor", "family") else "right",
-                           no_wrap=col == "family", min_width=11 if col == "family" else None)
-        for n in nets:
-            hyper = n.get("hyper") or {}
-            fam = str(n.get("family", "emran"))
-            em = "emran" in fam  # E1, E2 belong to a sequentially fitted RBF part, λ to any
-            tab.add_row(str(n.get("bank", "")), str(n.get("sensor", "")), fam,
-                        str(len(n.get("inputs") or [])), str(n.get("neurons", "")),
-                        _g(hyper.get("E1")) if em else "—", _g(hyper.get("E2")) if em else "—",
-                        _g(hyper.get("lam")) if em or "rbf" in fam else "—", _g(n.get("ridge")))
+        tab = _networks_table(nets)
         console.print(tab)
         shown |= {"networks", "features", "feature_names", "scaling", "memory_bytes"}
     th = doc.get("thresholds")
     if isinstance(th, dict) and isinstance(th.get("T_slow"), dict):
         sched = th.get("T_slow_schedule") or {}
-        vr = doc.get("validation_range") or {}
-        tab = RichTable(title=f"thresholds ({th.get('method', '?')} calibration)",
-                        title_justify="left")
-        for col in ("sensor", "unit", "T_fast", "T_slow", "schedule", "validation range"):
-            tab.add_column(col, justify="left" if col in ("sensor", "unit") else "right")
-        for name, ts in th["T_slow"].items():
-            unit = ((sensors or {}).get(name) or {}).get("unit", "")
-            sc = sched.get(name)
-            vals = sc.get("T_slow", []) if isinstance(sc, dict) else []
-            sc_text = (f"{len(vals)} bins, {_g(min(vals))}–{_g(max(vals))}" if vals else "—")
-            rng = vr.get(name)
-            tab.add_row(name, unit, _g((th.get("T_fast") or {}).get(name)), _g(ts), sc_text,
-                        f"{_g(rng[0])} … {_g(rng[1])}" if isinstance(rng, list | tuple)
-                        and len(rng) == 2 else "")
+        tab = _thresholds_table(th, sensors, doc.get("validation_range") or {})
         console.print(tab)
         if sched:
             console.print("  schedules: T_slow per bin of act, the estimate's rate of change; "
@@ -233,6 +207,47 @@ def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:
         console.print(f"  training: {text or '(no summary)'}", markup=False, highlight=False)
         shown |= {"training", "t_trained_s"}
     return shown
+
+
+def _networks_table(nets: list[dict[str, Any]]) -> Any:
+    """The manifest's networks: bank, sensor, family, inputs, neurons and hyper-parameters."""
+    from rich.table import Table as RichTable
+
+    tab = RichTable(title="networks", title_justify="left")
+    for col in ("bank", "sensor", "family", "inputs", "neurons", "E1", "E2", "λ", "ridge"):
+        tab.add_column(col, justify="left" if col in ("bank", "sensor", "family") else "right",
+                       no_wrap=col == "family", min_width=11 if col == "family" else None)
+    for n in nets:
+        hyper = n.get("hyper") or {}
+        fam = str(n.get("family", "emran"))
+        em = "emran" in fam  # E1, E2 belong to a sequentially fitted RBF part, λ to any
+        tab.add_row(str(n.get("bank", "")), str(n.get("sensor", "")), fam,
+                    str(len(n.get("inputs") or [])), str(n.get("neurons", "")),
+                    _g(hyper.get("E1")) if em else "—", _g(hyper.get("E2")) if em else "—",
+                    _g(hyper.get("lam")) if em or "rbf" in fam else "—", _g(n.get("ridge")))
+    return tab
+
+
+def _thresholds_table(th: dict[str, Any], sensors: dict[str, Any] | None,
+                      vr: dict[str, Any]) -> Any:
+    """The manifest's thresholds per sensor, with its schedule and validation range ``vr``."""
+    from rich.table import Table as RichTable
+
+    sched = th.get("T_slow_schedule") or {}
+    tab = RichTable(title=f"thresholds ({th.get('method', '?')} calibration)",
+                    title_justify="left")
+    for col in ("sensor", "unit", "T_fast", "T_slow", "schedule", "validation range"):
+        tab.add_column(col, justify="left" if col in ("sensor", "unit") else "right")
+    for name, ts in th["T_slow"].items():
+        unit = ((sensors or {}).get(name) or {}).get("unit", "")
+        sc = sched.get(name)
+        vals = sc.get("T_slow", []) if isinstance(sc, dict) else []
+        sc_text = (f"{len(vals)} bins, {_g(min(vals))}–{_g(max(vals))}" if vals else "—")
+        rng = vr.get(name)
+        tab.add_row(name, unit, _g((th.get("T_fast") or {}).get(name)), _g(ts), sc_text,
+                    f"{_g(rng[0])} … {_g(rng[1])}" if isinstance(rng, list | tuple)
+                    and len(rng) == 2 else "")
+    return tab
 
 
 def _g(v: Any) -> str:
@@ -288,60 +303,17 @@ def _show_can_log(path: Path, frames: Any, bitrate: float, dbc: Path | None, as_
     for a in info["source_addresses"]:
         tab.add_row(f"{a['sa']} (0x{a['sa']:02X})", a["name"], str(a["frames"]), str(a["pgns"]))
     console.print(tab)
-    groups = info["groups"]
-    tab = RichTable(title=f"parameter groups ({len({g['pgn'] for g in groups})} PGNs, "
-                          f"{len(groups)} with their sender)", title_justify="left",
-                    show_edge=False)
-    for col in ("PGN", "acronym", "name", "SA", "frames", "Hz", "max gap s", "decoded"):
-        tab.add_column(col, justify="left" if col in ("PGN", "acronym", "name", "decoded")
-                       else "right", no_wrap=True,
-                       overflow="ellipsis", max_width=40 if col == "name" else None)
-    for g in groups:
-        nom = g["nominal_period_s"]
-        late = nom is not None and g["max_gap_s"] is not None and g["max_gap_s"] > 3 * nom
-        tab.add_row(f"{g['pgn']} ({g['pgn_hex']})", g["acronym"], g["name"] or "(unknown)",
-                    str(g["sa"]), str(g["frames"]),
-                    "" if g["rate_hz"] is None else f"{g['rate_hz']:.3g}",
-                    "" if g["max_gap_s"] is None else f"{g['max_gap_s']:.3g}" + (" late" if late
-                                                                                else ""),
-                    "yes" if g["decoded"] else "")
-    console.print(tab)
+    console.print(_groups_table(info["groups"]))
     rows = info["parameters"]
     shown = rows if all_groups else [r for r in rows if r["valid"]]
-    tab = RichTable(title=f"J1939 parameters ({len({r['spn'] for r in rows if r['valid']})} SPNs "
-                          f"with valid values, {len({r['spn'] for r in rows})} carried)",
-                    title_justify="left", show_edge=False)
-    for col in ("SPN", "short", "name", "group", "SA", "unit", "min", "max", "valid%", "n/a%",
-                "err%", "kind"):
-        tab.add_column(col, justify="left" if col in ("short", "name", "group", "unit", "kind")
-                       else "right", no_wrap=True, overflow="ellipsis",
-                       max_width=32 if col == "name" else None,
-                       min_width=8 if col in ("kind", "min", "max") else None)
-    for r in shown:
-        f = r["frames"]
-        tab.add_row(str(r["spn"]), r["short_name"], r["name"], r["message"], str(r["sa"]),
-                    r["unit"],
-                    _fmt(r["min"]), _fmt(r["max"]), f"{100 * r['valid'] / f:.0f}",
-                    f"{100 * r['not_available'] / f:.0f}",
-                    f"{100 * (r['error'] + r['reserved'] + r['short_frame']) / f:.0f}", r["kind"])
-    console.print(tab)
+    console.print(_parameters_table(rows, shown))
     hidden = len(rows) - len(shown)
     if hidden:
         pr(f"  {hidden} parameter(s) carried but never valid (not available or error) not "
            "shown: --all to list them")
     e = info["errors"]
     pr("errors and notes:")
-    items = [f"{e['garbage']} malformed line(s)/record(s)" + (
-        " (" + "; ".join(f"line {x['line']}: {x['text'][:60]!r}" if x["line"] > 0 else
-                         repr(x["text"][:80]) for x in e["garbage_examples"]) + ")"
-        if e["garbage_examples"] else ""),
-        f"{e['out_of_order']} frame(s) out of time order (sorted)",
-        f"{e['standard_frames']} standard (11-bit) frame(s), not J1939",
-        f"{e['frames_not_decoded']} frame(s) of {e['groups_not_decoded']} group(s) sfdia's "
-        "database does not decode (named above where known)"]
-    items += [f"{v} {k} skipped" for k, v in e["skipped"].items()]
-    if e["truncated"]:
-        items.append(f"truncated at {e['truncated']}")
+    items = _error_items(e)
     for x in items:
         pr(f"  - {x}")
     for note in e["notes"]:
@@ -460,3 +432,68 @@ def command(target: str | None, config_name: str | None, time_column: str | None
                 _show_can_log(p, frames, bitrate * 1000.0, dbc, as_json, all_rows)
                 return
         _show_data(p, config_name, time_column, rate_hz, as_json)
+
+
+def _groups_table(groups: list[dict[str, Any]]) -> Any:
+    """A log's parameter groups per sender: rate, largest gap (late: over 3 nominal periods),
+    whether sfdia's database decodes it."""
+    from rich.table import Table as RichTable
+
+    tab = RichTable(title=f"parameter groups ({len({g['pgn'] for g in groups})} PGNs, "
+                          f"{len(groups)} with their sender)", title_justify="left",
+                    show_edge=False)
+    for col in ("PGN", "acronym", "name", "SA", "frames", "Hz", "max gap s", "decoded"):
+        tab.add_column(col, justify="left" if col in ("PGN", "acronym", "name", "decoded")
+                       else "right", no_wrap=True,
+                       overflow="ellipsis", max_width=40 if col == "name" else None)
+    for g in groups:
+        nom = g["nominal_period_s"]
+        late = nom is not None and g["max_gap_s"] is not None and g["max_gap_s"] > 3 * nom
+        tab.add_row(f"{g['pgn']} ({g['pgn_hex']})", g["acronym"], g["name"] or "(unknown)",
+                    str(g["sa"]), str(g["frames"]),
+                    "" if g["rate_hz"] is None else f"{g['rate_hz']:.3g}",
+                    "" if g["max_gap_s"] is None else f"{g['max_gap_s']:.3g}" + (" late" if late
+                                                                                else ""),
+                    "yes" if g["decoded"] else "")
+    return tab
+
+
+def _parameters_table(rows: list[dict[str, Any]], shown: list[dict[str, Any]]) -> Any:
+    """The J1939 parameters a log carries (``shown`` of all ``rows``): range and shares of
+    valid, not available and error values."""
+    from rich.table import Table as RichTable
+
+    tab = RichTable(title=f"J1939 parameters ({len({r['spn'] for r in rows if r['valid']})} SPNs "
+                          f"with valid values, {len({r['spn'] for r in rows})} carried)",
+                    title_justify="left", show_edge=False)
+    for col in ("SPN", "short", "name", "group", "SA", "unit", "min", "max", "valid%", "n/a%",
+                "err%", "kind"):
+        tab.add_column(col, justify="left" if col in ("short", "name", "group", "unit", "kind")
+                       else "right", no_wrap=True, overflow="ellipsis",
+                       max_width=32 if col == "name" else None,
+                       min_width=8 if col in ("kind", "min", "max") else None)
+    for r in shown:
+        f = r["frames"]
+        tab.add_row(str(r["spn"]), r["short_name"], r["name"], r["message"], str(r["sa"]),
+                    r["unit"],
+                    _fmt(r["min"]), _fmt(r["max"]), f"{100 * r['valid'] / f:.0f}",
+                    f"{100 * r['not_available'] / f:.0f}",
+                    f"{100 * (r['error'] + r['reserved'] + r['short_frame']) / f:.0f}", r["kind"])
+    return tab
+
+
+def _error_items(e: dict[str, Any]) -> list[str]:
+    """The errors found in a log, one line each: malformed lines (with examples), frames out of
+    order, standard frames, groups not decoded, frames skipped, a truncated file."""
+    items = [f"{e['garbage']} malformed line(s)/record(s)" + (
+        " (" + "; ".join(f"line {x['line']}: {x['text'][:60]!r}" if x["line"] > 0 else
+                         repr(x["text"][:80]) for x in e["garbage_examples"]) + ")"
+        if e["garbage_examples"] else ""),
+        f"{e['out_of_order']} frame(s) out of time order (sorted)",
+        f"{e['standard_frames']} standard (11-bit) frame(s), not J1939",
+        f"{e['frames_not_decoded']} frame(s) of {e['groups_not_decoded']} group(s) sfdia's "
+        "database does not decode (named above where known)"]
+    items += [f"{v} {k} skipped" for k, v in e["skipped"].items()]
+    if e["truncated"]:
+        items.append(f"truncated at {e['truncated']}")
+    return items

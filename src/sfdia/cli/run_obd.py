@@ -70,6 +70,11 @@ def run_obd(*, model_dir: str, interface: str, channel: str, bitrate: int | None
             commission_s: float, no_live: bool, elm_port: str | None, elm_baud: int | None,
             sim_trip: str | None, ecu_reply_ms: str, ecu_miss: float,
             ecu_rows_per_s: float | None, step_hz: float | None) -> None:
+    """``sfdia run --obd``: the scheme on a car's OBD-II port (CAN or an ELM327), optionally
+    against a simulated ECU replaying a trip.
+
+    Long on purpose: the ``--obd`` options of ``sfdia run``, one keyword each, passed on by
+    name from the click command."""
     from sfdia.cli.common import console, quiet
     from sfdia.obd.live import ObdOptions, ObdRunner, summary_lines
     from sfdia.obd.pids import pids_for_config
@@ -126,19 +131,9 @@ def run_obd(*, model_dir: str, interface: str, channel: str, bitrate: int | None
             what = link.name + (f" on {interface}:{channel}" if elm_port is None else "")
             if ecu is not None:
                 what += f", simulated ECU answering from {sim_trip}"
-            live = not no_live and not quiet() and console.is_terminal
             console.print(f"sfdia run --obd: {what}; {len(runner.groups)} request(s) per cycle, "
                           f"scheme at {runner.step_hz:g} samples/s; Ctrl-C to stop")
-            if live:
-                from rich.live import Live
-
-                with Live(live_view(runner), console=console, refresh_per_second=4) as view:
-                    while runner.alive() and not runner.stop_event.is_set():
-                        runner.wait(0.25)
-                        view.update(live_view(runner))
-            else:
-                while runner.alive() and not runner.stop_event.is_set():
-                    runner.wait(0.25)
+            _watch(runner, live=not no_live and not quiet() and console.is_terminal)
         finally:
             summary = runner.finish()
             for sig, h in stop_old.items():
@@ -159,3 +154,20 @@ def run_obd(*, model_dir: str, interface: str, channel: str, bitrate: int | None
             console.print(line, markup=False, highlight=False, soft_wrap=True)
     if runner.fatal:
         raise ConfigError(runner.fatal)
+
+
+def _watch(runner, *, live: bool) -> None:
+    """Wait for the run to end (Ctrl-C, its duration, a fatal error), showing the live view on a
+    terminal."""
+    from sfdia.cli.common import console
+
+    if live:
+        from rich.live import Live
+
+        with Live(live_view(runner), console=console, refresh_per_second=4) as view:
+            while runner.alive() and not runner.stop_event.is_set():
+                runner.wait(0.25)
+                view.update(live_view(runner))
+    else:
+        while runner.alive() and not runner.stop_event.is_set():
+            runner.wait(0.25)

@@ -494,7 +494,10 @@ def _warmup_note(model, va, warmups, warmup_inputs: bool) -> None:
 def _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logic, tune,
                        tune_method, sets, families, pairs, hygiene, unused: dict) -> None:
     """``sfdia train`` for a configuration with every sensor monitored (the generalised scheme,
-    :mod:`sfdia.training.generalised`)."""
+    :mod:`sfdia.training.generalised`).
+
+    Long on purpose: the options of ``sfdia train`` that apply here, passed on from its click
+    command; ``unused`` those that do not (flag → given)."""
     from sfdia.io.load import load_many
     from sfdia.scheme import SchemeSettings
     from sfdia.training import save_model
@@ -514,18 +517,7 @@ def _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logi
         raise ConfigError(f"--tune-method {tune_method}: with every sensor monitored the "
                           "thresholds are calibrated by the ours rule only")
     if rate_hz is None:
-        import math
-
-        from sfdia.io.load import load_data
-        from sfdia.io.resample import median_interval
-
-        first = load_data(data[0], cfg)
-        dt = median_interval(first.t)
-        if not (math.isfinite(dt) and dt > 0):
-            raise DataError(f"{data[0]}: {len(first)} sample(s): the sample rate cannot be "
-                            "inferred; give --rate-hz")
-        rate_hz = round(1.0 / dt, 6)
-        check_rate(rate_hz, f"{data[0]}: sample rate")
+        rate_hz = _rate_of_first(data, cfg)
     tr = load_many(list(data), cfg, rate_hz)
     va = load_many(list(val), cfg, rate_hz)
     console.print(f"every sensor monitored ({len(cfg.names)}): the generalised scheme; "
@@ -556,25 +548,49 @@ def _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logi
     if tune:
         model.thresholds, rows = tune_generalised(model, va, mask=va_mask)
         console.print(generalised_tune_table(rows))
-        iso = model.isolability()
-        for r in rows:
-            if not r["detectable"]:
-                console.print(f"warning: {r['sensor']}: its residual in set {r['worst_set']} "
-                              f"needs a step above T_slow = {r['T_slow_max']:.4g} {r['unit']} "
-                              f"(≥ H = {r['H']:.4g}, 50 % of its validation range); that set "
-                              "may fire for a failure of it, it is not waited for",
-                              markup=False, highlight=False, soft_wrap=True, style="bold yellow")
-        if iso["not_isolable"]:
-            console.print(f"warning: not separable from every other sensor by the signature "
-                          f"table at the reference step: {', '.join(iso['not_isolable'])} "
-                          "(a failure of one may be taken for another until more sets fire; "
-                          "docs/scheme.md)", markup=False, highlight=False, soft_wrap=True,
-                          style="bold yellow")
-        console.print(f"two failures at once: {iso['pairs_not_isolable']} sensor pair(s) without "
-                      "a pair set are not isolable (every set fires)"
-                      + ("" if pairs else "; --pairs adds them"), markup=False, highlight=False)
+        _warn_generalised(model, rows, pairs)
     save_model(model, out)
     console.print(f"model written to {out} ({model.memory_bytes() / 1024:.0f} KiB of estimators)")
+
+
+def _rate_of_first(data, cfg) -> float:
+    """The sample rate of the first training file (its median interval), for a command given no
+    --rate-hz."""
+    import math
+
+    from sfdia.io.load import load_data
+    from sfdia.io.resample import median_interval
+
+    first = load_data(data[0], cfg)
+    dt = median_interval(first.t)
+    if not (math.isfinite(dt) and dt > 0):
+        raise DataError(f"{data[0]}: {len(first)} sample(s): the sample rate cannot be "
+                        "inferred; give --rate-hz")
+    rate_hz = round(1.0 / dt, 6)
+    check_rate(rate_hz, f"{data[0]}: sample rate")
+    return rate_hz
+
+
+def _warn_generalised(model, rows: list[dict], pairs: bool) -> None:
+    """The warnings of a tuned generalised model: sets that may fire for a failure they are not
+    waited for, sensors not separable by the signature table, pairs not isolable."""
+    iso = model.isolability()
+    for r in rows:
+        if not r["detectable"]:
+            console.print(f"warning: {r['sensor']}: its residual in set {r['worst_set']} "
+                          f"needs a step above T_slow = {r['T_slow_max']:.4g} {r['unit']} "
+                          f"(≥ H = {r['H']:.4g}, 50 % of its validation range); that set "
+                          "may fire for a failure of it, it is not waited for",
+                          markup=False, highlight=False, soft_wrap=True, style="bold yellow")
+    if iso["not_isolable"]:
+        console.print(f"warning: not separable from every other sensor by the signature "
+                      f"table at the reference step: {', '.join(iso['not_isolable'])} "
+                      "(a failure of one may be taken for another until more sets fire; "
+                      "docs/scheme.md)", markup=False, highlight=False, soft_wrap=True,
+                      style="bold yellow")
+    console.print(f"two failures at once: {iso['pairs_not_isolable']} sensor pair(s) without "
+                  "a pair set are not isolable (every set fires)"
+                  + ("" if pairs else "; --pairs adds them"), markup=False, highlight=False)
 
 
 def generalised_tune_table(rows: list[dict]) -> RichTable:
