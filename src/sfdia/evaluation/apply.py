@@ -272,15 +272,15 @@ def episode_fmi(spec: SensorSpec, t: np.ndarray, y: np.ndarray, a: np.ndarray, r
                 settle_s: float = FMI_SETTLE_S, reason=None) -> tuple[Any, Any, int | None]:
     """The FMI the live core chooses for an episode [start, end) of one monitored sensor.
 
+    Long on purpose: one sensor's arrays and thresholds as FmiTracker takes them, and the live
+    core's FMI window by name.
+
     ``y`` the raw readings, ``a`` the estimates, ``rf``/``rs`` the filtered residuals of the whole
     recording; ``reason`` why the reading at the declaration is missing, if it is and that is
     known (:func:`reason_at`; default ``Reason.OK``: judged by the values). Returns (choice at
     the declaration, choice in force at the episode's end, index of the sample where it was
     re-chosen or None), :class:`~sfdia.j1939.fmi.FmiChoice` each, exactly as
-    :class:`sfdia.realtime.monitor.ValidationCore` does on a live bus.
-
-    Long on purpose: one sensor's arrays and thresholds as FmiTracker takes them, and the live
-    core's FMI window by name."""
+    :class:`sfdia.realtime.monitor.ValidationCore` does on a live bus."""
     from sfdia.j1939.codec import Reason
     from sfdia.j1939.fmi import FmiTracker
 
