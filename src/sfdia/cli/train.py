@@ -261,44 +261,19 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
         raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
                           "it cannot be combined with --no-tune or another method")
     from sfdia.io.load import load_many
-    from sfdia.scheme import Feature, SchemeSettings
+    from sfdia.scheme import SchemeSettings
     from sfdia.signals import load_config
     from sfdia.training import SearchGrid, save_model
-    from sfdia.training import tune as tune_fn
 
     # every argument and the output folder are checked before the (long) training
-    check_rate(rate_hz)
-    if n_max < 1 or passes < 1:
-        raise ConfigError("--n-max and --passes must be ≥ 1")
-    if jobs is not None and jobs < 1:
-        raise ConfigError(f"--jobs: expected a number of parallel fits >= 1, got {jobs}")
-    from sfdia.fleet import resolve_scheduler
-
-    if workers is not None and (workers < 1 or jobs is not None):
-        raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1"
-                          if workers < 1 else "--jobs and --workers: give one (--jobs: threads "
-                          "of this process; --workers: a local cluster of worker processes)")
-    if scheduler is not None and jobs is not None:
-        raise ConfigError("--jobs and --scheduler: give one (--jobs: threads of this process; "
-                          "--scheduler: a running cluster)")
-    resolve_scheduler(scheduler, workers)  # --workers with --scheduler: one clear error
-    check_output(out, "--out", directory=True)
-    check_not_input(out, [*data, *val], "--out")
-    if Path(out).is_dir() and not (Path(out) / "manifest.json").exists() and any(
-            Path(out).iterdir()):
-        raise ConfigError(f"--out {out}: exists and is not a model directory; not overwriting it")
+    _check_options(data, val, out, rate_hz, n_max=n_max, passes=passes, jobs=jobs,
+                   workers=workers, scheduler=scheduler)
     cfg = load_config(config_name)
     if pairs and not cfg.all_monitored:
         raise ConfigError("--pairs belongs to a configuration with every sensor monitored (no "
                           f"trusted sensor); {cfg.name} has trusted sensors "
                           f"{', '.join(cfg.trusted)}")
-    feats = [Feature.parse(f) for f in features]
-    for f in feats:
-        cfg.index(f.source)
-    names = [f.name for f in feats]
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise ConfigError(f"--feature {dup[0]} is given more than once")
+    feats = _features(features, cfg)
     if cfg.all_monitored:
         _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logic, tune,
                            tune_method, sets, families, pairs, hygiene,
@@ -313,32 +288,15 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                    parse_floats(lam, "lambda") or g.lam)
     g.check()
     base = _emran_base(n_max, e2_min, e2_gamma, g)
-    from sfdia.nets.estimator import check_family
-
-    try:
-        fams = [check_family(f.strip()) for f in families.split(",") if f.strip()]
-    except ConfigError as exc:
-        raise ConfigError(f"--family: {exc}") from None
-    if not fams or len(set(fams)) != len(fams):
-        raise ConfigError(f"--family: expected distinct family names, got {families!r}")
-    first = load_many(list(data[:1]), cfg, rate_hz) if rate_hz else None
+    fams = _families(families)
     if rate_hz is None:
-        from sfdia.io.load import load_data
-        from sfdia.io.resample import median_interval
-
-        first = load_data(data[0], cfg)
-        dt = median_interval(first.t)
-        if not (math.isfinite(dt) and dt > 0):
-            raise DataError(f"{data[0]}: {len(first)} sample(s): the sample rate cannot be "
-                            "inferred; give --rate-hz")
-        rate_hz = round(1.0 / dt, 6)
-        check_rate(rate_hz, f"{data[0]}: sample rate")
+        rate_hz = _rate_of_first(data, cfg)
     tr = load_many(list(data), cfg, rate_hz)
     va = load_many(list(val), cfg, rate_hz)
     console.print(f"training data: {len(tr)} samples at {rate_hz:g} Hz; validation: {len(va)}")
     for n in tr.notes + va.notes:
         console.print(f"  note: {n}")
-    from sfdia.training.robust import find_warmups, warmup_features
+    from sfdia.training.robust import find_warmups
 
     wu_tr, wu_va = find_warmups(tr, cfg), find_warmups(va, cfg)
     for label, wus in (("training", wu_tr), ("validation", wu_va)):
@@ -346,13 +304,7 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
             console.print(f"warm-ups (cold starts) in the {label} data: " + "; ".join(
                 w.describe(cfg[w.sensor].unit) for w in wus))
     if warmup_inputs:
-        extra = [f for f in warmup_features(wu_tr, cfg) if f.name not in {x.name for x in feats}]
-        feats = feats + extra
-        if extra and own_history == "none":
-            own_history = "residual"
-        console.print("warm-up inputs: " + (", ".join(f.name for f in extra) + (
-            f" (own history: {own_history})") if extra else "none (no warm-up in the training "
-                                                             "data)"))
+        feats, own_history = _with_warmup_inputs(feats, own_history, wu_tr, cfg)
     settings = SchemeSettings.preset(logic)
     if sets:
         settings = SchemeSettings.from_dict({**settings.to_dict(), **parse_settings(sets)})
@@ -387,14 +339,7 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                       f"(training data: {model.training['train_duration_s'] * passes:.0f} s "
                       f"over {passes} pass(es))")
     if tune:
-        tr_res = tune_fn(model, va, method=tune_method,
-                         mask=va_mask if tune_method == "robust" else None, adapted=adapted)
-        model.thresholds = tr_res.thresholds
-        console.print(tune_summary_table(tr_res.rows, tune_method))
-        warn_detectability(model.thresholds, tr_res.rows, tr_res.tradeoff)
-        if adapted:
-            model.settings = tr_res.guarded_settings(model.settings)
-            console.print(guard_table(tr_res.rows))
+        _tune_model(model, va, tune_method, va_mask, adapted=adapted)
         if wu_va:
             _warmup_note(model, va, wu_va, warmup_inputs)
     model.training["warmups"] = {"training": [asdict(w) for w in wu_tr],
@@ -405,6 +350,88 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                   f"{res.seconds:.1f} s)"
                   + (f"; {n_warn} sensor(s) with a detectability warning, noted in the manifest"
                      if n_warn else ""))
+
+
+def _check_options(data, val, out, rate_hz, *, n_max, passes, jobs, workers, scheduler) -> None:
+    """One ConfigError for an option of ``sfdia train`` that cannot work: the rate, the search
+    sizes, how the fits run, an output folder that is an input or not a model's."""
+    check_rate(rate_hz)
+    if n_max < 1 or passes < 1:
+        raise ConfigError("--n-max and --passes must be ≥ 1")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs: expected a number of parallel fits >= 1, got {jobs}")
+    from sfdia.fleet import resolve_scheduler
+
+    if workers is not None and (workers < 1 or jobs is not None):
+        raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1"
+                          if workers < 1 else "--jobs and --workers: give one (--jobs: threads "
+                          "of this process; --workers: a local cluster of worker processes)")
+    if scheduler is not None and jobs is not None:
+        raise ConfigError("--jobs and --scheduler: give one (--jobs: threads of this process; "
+                          "--scheduler: a running cluster)")
+    resolve_scheduler(scheduler, workers)  # --workers with --scheduler: one clear error
+    check_output(out, "--out", directory=True)
+    check_not_input(out, [*data, *val], "--out")
+    if Path(out).is_dir() and not (Path(out) / "manifest.json").exists() and any(
+            Path(out).iterdir()):
+        raise ConfigError(f"--out {out}: exists and is not a model directory; not overwriting it")
+
+
+def _features(features, cfg) -> list:
+    """The ``--feature`` history features, each of a sensor of ``cfg`` and given once."""
+    from sfdia.scheme import Feature
+
+    feats = [Feature.parse(f) for f in features]
+    for f in feats:
+        cfg.index(f.source)
+    names = [f.name for f in feats]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"--feature {dup[0]} is given more than once")
+    return feats
+
+
+def _families(families: str) -> list[str]:
+    """``--family``: distinct estimator family names, comma-separated."""
+    from sfdia.nets.estimator import check_family
+
+    try:
+        fams = [check_family(f.strip()) for f in families.split(",") if f.strip()]
+    except ConfigError as exc:
+        raise ConfigError(f"--family: {exc}") from None
+    if not fams or len(set(fams)) != len(fams):
+        raise ConfigError(f"--family: expected distinct family names, got {families!r}")
+    return fams
+
+
+def _with_warmup_inputs(feats: list, own_history: str, wu_tr: list, cfg) -> tuple[list, str]:
+    """``--warmup-inputs``: the history features of the training data's warm-ups added (and the
+    residual bank's own history, unless set), said in one line."""
+    from sfdia.training.robust import warmup_features
+
+    extra = [f for f in warmup_features(wu_tr, cfg) if f.name not in {x.name for x in feats}]
+    feats = feats + extra
+    if extra and own_history == "none":
+        own_history = "residual"
+    console.print("warm-up inputs: " + (", ".join(f.name for f in extra) + (
+        f" (own history: {own_history})") if extra else "none (no warm-up in the training "
+                                                         "data)"))
+    return feats, own_history
+
+
+def _tune_model(model, va, tune_method: str, va_mask, *, adapted: bool) -> None:
+    """``--tune``: the model's thresholds calibrated on the validation data (and with
+    ``--adapted`` its guards), the tables and the detectability warnings printed."""
+    from sfdia.training import tune as tune_fn
+
+    tr_res = tune_fn(model, va, method=tune_method,
+                     mask=va_mask if tune_method == "robust" else None, adapted=adapted)
+    model.thresholds = tr_res.thresholds
+    console.print(tune_summary_table(tr_res.rows, tune_method))
+    warn_detectability(model.thresholds, tr_res.rows, tr_res.tradeoff)
+    if adapted:
+        model.settings = tr_res.guarded_settings(model.settings)
+        console.print(guard_table(tr_res.rows))
 
 
 def _search(tr, va, cfg, jobs: int | None, workers: int | None, scheduler: str | None,

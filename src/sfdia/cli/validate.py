@@ -209,19 +209,8 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     Long on purpose: a click command, one parameter per option (click's convention), each checked
     and turned into the library's arguments here.
     """
-    from sfdia.evaluation.apply import (
-        SUMMARY_SUFFIXES,
-        build_summary,
-        model_identity,
-        write_summary,
-    )
-    from sfdia.evaluation.fleet_validate import (
-        LogJob,
-        ValidateSpec,
-        remember_model,
-        validate_logs,
-        warmup,
-    )
+    from sfdia.evaluation.apply import build_summary, model_identity, write_summary
+    from sfdia.evaluation.fleet_validate import ValidateSpec, remember_model, warmup
     from sfdia.fleet import executor, resolve_scheduler
     from sfdia.training import load_model
 
@@ -232,105 +221,24 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: expected a number of worker processes >= 1")
     resolve_scheduler(scheduler, workers)
-    for summary_path in summary_paths:
-        if summary_path.suffix.lower() not in SUMMARY_SUFFIXES:
-            raise ConfigError(f"--summary {summary_path}: unsupported file type "
-                              f"{summary_path.suffix or '(none)'!r}; allowed: "
-                              f"{', '.join(SUMMARY_SUFFIXES)}")
-    _check_logs(log_list)
     vehicles = [vehicle_of(p) for p in log_list] if by_vehicle else None
-    outs, out_is_dir = output_paths(log_list, out, fmt, vehicles)
-    check_output(out, "--out", directory=out_is_dir)
-    for summary_path in summary_paths:
-        check_output(summary_path, "--summary")
-        r = summary_path.resolve()
-        clash = [p for p in [*log_list, *outs, *summary_paths] if p.resolve() == r
-                 and p is not summary_path]
-        if clash:
-            raise ConfigError(f"--summary {summary_path} would overwrite {clash[0]}")
-    if plots_dir is not None:
-        check_output(plots_dir, "--plots", directory=True)
+    outs, out_is_dir = _checked_outputs(log_list, out, fmt, summary_paths, plots_dir, vehicles)
     sa = parse_address(source_address)
     model = load_model(model_dir)
     settings = model.settings.with_(commission_s=commission_s) if commission_s else None
-    if model.thresholds is None:
-        raise ModelError(f"{model_dir}: the model has no thresholds yet: run `sfdia tune` on it "
-                         "first")
-    cfg = model.config
-    if config_name is not None:
-        from sfdia.signals import load_config
-
-        cfg = load_config(config_name)
-        if cfg.names != model.config.names:
-            raise ConfigError(f"--config {config_name}: sensors {', '.join(cfg.names)}; the model "
-                              f"was trained on {', '.join(model.config.names)}")
-    from sfdia.evaluation.apply import CAN_SUFFIXES
-
-    can_logs = [p for p in log_list if p.suffix.lower() in CAN_SUFFIXES]
-    if can_logs and not any(x.spn is not None for x in cfg.sensors):
-        raise ConfigError(f"{can_logs[0]}: a CAN log, but configuration {cfg.name!r} has no J1939 "
-                          "SPNs to decode it with; give one that has (--config FILE.toml)")
+    cfg = _config_for(model, model_dir, config_name, log_list)
     info = model_identity(model_dir)
     rate = float(rate_hz or model.rate_hz)
     show = not (be_quiet or quiet())
-
-    def plots_of(k: int) -> Path | None:
-        if plots_dir is None:
-            return None
-        if vehicles:
-            return plots_dir / vehicles[k] / log_list[k].stem
-        return plots_dir / log_list[k].stem if len(log_list) > 1 else plots_dir
-
-    jobs = [LogJob(k, log, dst, plots_of(k), vehicles[k] if vehicles else None)
-            for k, (log, dst) in enumerate(zip(log_list, outs, strict=True))]
-    if vehicles:  # one task per vehicle, its logs in file-name order
-        groups: dict[str, list[LogJob]] = {}
-        for j in jobs:
-            groups.setdefault(j.vehicle or "", []).append(j)
-        tasks = [tuple(sorted(g, key=lambda j: (j.log.name, j.index))) for g in groups.values()]
-    else:
-        tasks = [(j,) for j in jobs]
+    tasks = _tasks(log_list, outs, vehicles, plots_dir)
     spec = ValidateSpec(str(model_dir), info, cfg, rate, settings, channel, sa, hygiene, resume,
                         carry=by_vehicle)
     remember_model(spec, model)
 
-    results: dict[int, dict[str, Any]] = {}
     with executor(workers=workers, scheduler=scheduler,
                   warmup=functools.partial(warmup, spec)) as ex:
         fleet = ex.kind != "in-process"
-        keep = keep_going or fleet
-        n_failed = 0
-        if fleet and show:
-            err_console.print(f"validating {len(log_list)} log(s) in {len(tasks)} task(s) on "
-                              f"{ex.workers} worker(s) ({ex.kind}, {ex.address})",
-                              markup=False, highlight=False)
-        bar = (fleet_progress("validate", len(log_list)) if fleet and show
-               else contextlib.nullcontext(lambda done, failed: None))
-        spinner = (err_console.status(f"validating {len(log_list)} log(s) ...")
-                   if show and not fleet else contextlib.nullcontext())
-        with bar as update, spinner:
-            for outc in ex.map_unordered(functools.partial(validate_logs, spec), tasks):
-                if outc.ok:
-                    rs = outc.value
-                else:  # the whole task: a bug in it, or lost on the cluster
-                    if not keep and outc.exception is not None:
-                        raise outc.exception
-                    what = ("internal error: " if outc.kind == "crash" else "") + str(outc.error)
-                    rs = [{"index": j.index, "status": "failed", "error": what}
-                          for j in outc.item]
-                for r in sorted(rs, key=lambda r: r["index"]):
-                    results[r["index"]] = r
-                    log = log_list[r["index"]]
-                    if r["status"] == "failed":
-                        if not keep:
-                            raise r.get("exception") or SfdiaError(r["error"])
-                        n_failed += 1
-                        err_console.print(f"sfdia: {log}: skipped: {r['error']}", markup=False,
-                                          highlight=False, soft_wrap=True)
-                    elif show:
-                        _print_file(r["summary"], hygiene,
-                                    resumed=r["status"] == "resumed")
-                update(len(results), n_failed)
+        results = _run_tasks(ex, spec, tasks, log_list, keep=keep_going or fleet, show=show)
         execution = {"kind": ex.kind, "workers": ex.workers, "by_vehicle": by_vehicle}
 
     summaries = [results[k]["summary"] for k in sorted(results)
@@ -365,6 +273,122 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
         raise click.exceptions.Exit(2)
     if fail_on_accommodation and doc["accommodated"]:
         raise click.exceptions.Exit(1)  # screening scripts rely on this status
+
+
+def _checked_outputs(log_list: list[Path], out: Path, fmt: str | None,
+                     summary_paths: tuple[Path, ...], plots_dir: Path | None,
+                     vehicles: list[str] | None) -> tuple[list[Path], bool]:
+    """The output table of each log (and whether ``out`` is a folder), every output checked:
+    a summary of a supported type, writable, overwriting no log and no other output."""
+    from sfdia.evaluation.apply import SUMMARY_SUFFIXES
+
+    for summary_path in summary_paths:
+        if summary_path.suffix.lower() not in SUMMARY_SUFFIXES:
+            raise ConfigError(f"--summary {summary_path}: unsupported file type "
+                              f"{summary_path.suffix or '(none)'!r}; allowed: "
+                              f"{', '.join(SUMMARY_SUFFIXES)}")
+    _check_logs(log_list)
+    outs, out_is_dir = output_paths(log_list, out, fmt, vehicles)
+    check_output(out, "--out", directory=out_is_dir)
+    for summary_path in summary_paths:
+        check_output(summary_path, "--summary")
+        r = summary_path.resolve()
+        clash = [p for p in [*log_list, *outs, *summary_paths] if p.resolve() == r
+                 and p is not summary_path]
+        if clash:
+            raise ConfigError(f"--summary {summary_path} would overwrite {clash[0]}")
+    if plots_dir is not None:
+        check_output(plots_dir, "--plots", directory=True)
+    return outs, out_is_dir
+
+
+def _config_for(model, model_dir: Path, config_name: str | None, log_list: list[Path]):
+    """The configuration of the fault codes: ``--config``'s, which must have the model's
+    sensors, or the model's; CAN logs need one with SPNs. The model must have thresholds."""
+    from sfdia.evaluation.apply import CAN_SUFFIXES
+
+    if model.thresholds is None:
+        raise ModelError(f"{model_dir}: the model has no thresholds yet: run `sfdia tune` on it "
+                         "first")
+    cfg = model.config
+    if config_name is not None:
+        from sfdia.signals import load_config
+
+        cfg = load_config(config_name)
+        if cfg.names != model.config.names:
+            raise ConfigError(f"--config {config_name}: sensors {', '.join(cfg.names)}; the model "
+                              f"was trained on {', '.join(model.config.names)}")
+    can_logs = [p for p in log_list if p.suffix.lower() in CAN_SUFFIXES]
+    if can_logs and not any(x.spn is not None for x in cfg.sensors):
+        raise ConfigError(f"{can_logs[0]}: a CAN log, but configuration {cfg.name!r} has no J1939 "
+                          "SPNs to decode it with; give one that has (--config FILE.toml)")
+    return cfg
+
+
+def _tasks(log_list: list[Path], outs: list[Path], vehicles: list[str] | None,
+           plots_dir: Path | None) -> list[tuple]:
+    """The logs as tasks: one per log, or with ``vehicles`` one per vehicle, its logs in
+    file-name order; each log with its output and plots folder."""
+    from sfdia.evaluation.fleet_validate import LogJob
+
+    def plots_of(k: int) -> Path | None:
+        if plots_dir is None:
+            return None
+        if vehicles:
+            return plots_dir / vehicles[k] / log_list[k].stem
+        return plots_dir / log_list[k].stem if len(log_list) > 1 else plots_dir
+
+    jobs = [LogJob(k, log, dst, plots_of(k), vehicles[k] if vehicles else None)
+            for k, (log, dst) in enumerate(zip(log_list, outs, strict=True))]
+    if not vehicles:
+        return [(j,) for j in jobs]
+    groups: dict[str, list[LogJob]] = {}
+    for j in jobs:
+        groups.setdefault(j.vehicle or "", []).append(j)
+    return [tuple(sorted(g, key=lambda j: (j.log.name, j.index))) for g in groups.values()]
+
+
+def _run_tasks(ex, spec, tasks: list[tuple], log_list: list[Path], *, keep: bool,
+               show: bool) -> dict[int, dict[str, Any]]:
+    """Every task on the executor ``ex``, each log's result by its index as they come in (a
+    failed one stops the run unless ``keep``), with a progress bar on a cluster, a spinner
+    here, and each log's lines printed."""
+    from sfdia.evaluation.fleet_validate import validate_logs
+
+    results: dict[int, dict[str, Any]] = {}
+    fleet = ex.kind != "in-process"
+    n_failed = 0
+    if fleet and show:
+        err_console.print(f"validating {len(log_list)} log(s) in {len(tasks)} task(s) on "
+                          f"{ex.workers} worker(s) ({ex.kind}, {ex.address})",
+                          markup=False, highlight=False)
+    bar = (fleet_progress("validate", len(log_list)) if fleet and show
+           else contextlib.nullcontext(lambda done, failed: None))
+    spinner = (err_console.status(f"validating {len(log_list)} log(s) ...")
+               if show and not fleet else contextlib.nullcontext())
+    with bar as update, spinner:
+        for outc in ex.map_unordered(functools.partial(validate_logs, spec), tasks):
+            if outc.ok:
+                rs = outc.value
+            else:  # the whole task: a bug in it, or lost on the cluster
+                if not keep and outc.exception is not None:
+                    raise outc.exception
+                what = ("internal error: " if outc.kind == "crash" else "") + str(outc.error)
+                rs = [{"index": j.index, "status": "failed", "error": what}
+                      for j in outc.item]
+            for r in sorted(rs, key=lambda r: r["index"]):
+                results[r["index"]] = r
+                log = log_list[r["index"]]
+                if r["status"] == "failed":
+                    if not keep:
+                        raise r.get("exception") or SfdiaError(r["error"])
+                    n_failed += 1
+                    err_console.print(f"sfdia: {log}: skipped: {r['error']}", markup=False,
+                                      highlight=False, soft_wrap=True)
+                elif show:
+                    _print_file(r["summary"], spec.hygiene, resumed=r["status"] == "resumed")
+            update(len(results), n_failed)
+    return results
 
 
 def _print_file(s: dict[str, Any], hygiene: bool, resumed: bool = False) -> None:
