@@ -373,6 +373,65 @@ def _write_batch_summary(summary_path, entries: list, model_dir, execution: dict
                           f"({exc.strerror or exc})") from None
 
 
+def _check_one_scenario(json_out, out_dir, summary_path, plots_dir, cases_dir,
+                        max_delay_s) -> None:
+    """The outputs of one scenario (``--json``, ``--plots``, ``--cases``) and its delay bound
+    checked; the options of many scenarios refused."""
+    from sfdia.errors import ConfigError
+
+    for opt, v in (("--out", out_dir), ("--summary", summary_path)):
+        if v is not None:
+            raise ConfigError(f"{opt}: for many scenarios (given as arguments); one scenario "
+                              "writes --json")
+    if json_out is None:
+        raise ConfigError("--json: give the result file to write (--json OUT.json)")
+    check_output(json_out, "--json")
+    if plots_dir:
+        check_output(plots_dir, "--plots", directory=True)
+    if cases_dir:
+        check_output(cases_dir, "--cases", directory=True)
+    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
+        raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
+
+
+def _print_result(r: dict, model) -> None:
+    """One scenario's result on the terminal: notes, the fault table, false accommodations and
+    learning stops, hand-backs, the electrical range checks, commissioning, the engine against
+    its baseline and the cycle validation."""
+    for n in r.get("notes", []):
+        console.print(f"  note: {n}", markup=False, highlight=False)
+    console.print(fault_table(r))
+    console.print(f"false accommodations: {len(r['false_accommodations'])} "
+                  f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "
+                  f"{r['false_learning_stops']}")
+    _print_hand_backs(r.get("hand_backs"), {s.name: s.unit for s in model.config.sensors})
+    if r.get("electrical"):
+        from sfdia.electrical import range_lines
+
+        el = r["electrical"]
+        lines = range_lines(el["sfdia"]) + (range_lines(
+            {n: e["events"] for n, e in el["ems"].items()}, who="the engine's EMS")
+            if el.get("ems") is not None else [])
+        for line in lines:
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
+    if r.get("commissioning"):
+        from sfdia.cli.common import commissioning_lines
+
+        for line in commissioning_lines(r["commissioning"]):
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
+    if r.get("engine") and r["faults"]:
+        e = r["engine"]
+        console.print("engine vs. baseline: " + ", ".join(
+            f"{k} {e[k + '_rms_pct']:.2f} %" for k in ("power", "nox", "co", "hc")
+            if e.get(k + "_rms_pct") is not None) + f"  (RMS % over {e['phase']})")
+    cv = (r.get("engine") or {}).get("cycle_validation")
+    if cv:
+        verdict = (cv["error"] if "error" in cv else "all limits met" if cv["passed"]
+                   else "outside: " + ", ".join(cv["failures"]))
+        console.print(f"cycle validation (40 CFR 1065.514): {verdict}", markup=False,
+                      highlight=False)
+
+
 def _entry_line(e) -> str:
     """One line per completed scenario."""
     from sfdia.evaluation.batch import entry_row
@@ -463,11 +522,7 @@ def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path
     validates the run against its reference cycle with the 40 CFR 1065.514 regressions
     (docs/cycle-statistics.md). A scenario with a [sweep] table runs a grid of one-fault cases
     instead and writes a sweep summary (docs/evaluation.md, "Sweeps"). Hand-backs outside the
-    training domain are printed and written to the result file (hand_backs).
-
-    \f
-    Long on purpose: a click command, one parameter per option (click's convention), each checked
-    and turned into the library's arguments here."""
+    training domain are printed and written to the result file (hand_backs)."""
     from sfdia.errors import ConfigError
     from sfdia.evaluation.pipeline import evaluate
     from sfdia.evaluation.results import write_result
@@ -493,19 +548,7 @@ def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path
     if scenario_path is None:
         raise ConfigError("no scenario: give --scenario FILE.toml --json OUT.json, or "
                           "scenario files with --out DIR")
-    for opt, v in (("--out", out_dir), ("--summary", summary_path)):
-        if v is not None:
-            raise ConfigError(f"{opt}: for many scenarios (given as arguments); one scenario "
-                              "writes --json")
-    if json_out is None:
-        raise ConfigError("--json: give the result file to write (--json OUT.json)")
-    check_output(json_out, "--json")
-    if plots_dir:
-        check_output(plots_dir, "--plots", directory=True)
-    if cases_dir:
-        check_output(cases_dir, "--cases", directory=True)
-    if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
-        raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
+    _check_one_scenario(json_out, out_dir, summary_path, plots_dir, cases_dir, max_delay_s)
     _check_layer_options(workers, processes, scheduler)
     model = load_model(model_dir)
     scn = load_scenario(scenario_path, names=model.config.names, ranges=model.ranges())
@@ -525,39 +568,7 @@ def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path
     with progress_bar("scenario") as upd:
         run = evaluate(model, scn, model_path=model_dir, progress=upd)
     write_result(json_out, run.result)
-    r = run.result
-    for n in r.get("notes", []):
-        console.print(f"  note: {n}", markup=False, highlight=False)
-    console.print(fault_table(r))
-    console.print(f"false accommodations: {len(r['false_accommodations'])} "
-                  f"({r['nominal_hours']:.3f} nominal hours); false learning stops: "
-                  f"{r['false_learning_stops']}")
-    _print_hand_backs(r.get("hand_backs"), {s.name: s.unit for s in model.config.sensors})
-    if r.get("electrical"):
-        from sfdia.electrical import range_lines
-
-        el = r["electrical"]
-        lines = range_lines(el["sfdia"]) + (range_lines(
-            {n: e["events"] for n, e in el["ems"].items()}, who="the engine's EMS")
-            if el.get("ems") is not None else [])
-        for line in lines:
-            console.print(line, markup=False, highlight=False, soft_wrap=True)
-    if r.get("commissioning"):
-        from sfdia.cli.common import commissioning_lines
-
-        for line in commissioning_lines(r["commissioning"]):
-            console.print(line, markup=False, highlight=False, soft_wrap=True)
-    if r.get("engine") and r["faults"]:
-        e = r["engine"]
-        console.print("engine vs. baseline: " + ", ".join(
-            f"{k} {e[k + '_rms_pct']:.2f} %" for k in ("power", "nox", "co", "hc")
-            if e.get(k + "_rms_pct") is not None) + f"  (RMS % over {e['phase']})")
-    cv = (r.get("engine") or {}).get("cycle_validation")
-    if cv:
-        verdict = (cv["error"] if "error" in cv else "all limits met" if cv["passed"]
-                   else "outside: " + ", ".join(cv["failures"]))
-        console.print(f"cycle validation (40 CFR 1065.514): {verdict}", markup=False,
-                      highlight=False)
+    _print_result(run.result, model)
     if plots_dir:
         from sfdia.evaluation.plots import write_plots
 
