@@ -500,21 +500,8 @@ def train(
                      base, passes, select, settings or SchemeSettings(), rate_hz,
                      blas_threads() if executor is not None else None)
     by_peak_of = {"residual": select == "detection", "approximation": False}
-
-    def order_key(bank: str, r: float, peak: float, neurons: int) -> tuple:
-        """What the network of ``bank`` is chosen by (the smallest wins; the first on a tie)."""
-        return ((peak, r) if by_peak_of[bank] else (r,)) + (neurons,)
-
-    # one network's candidates, in the order they are compared: (inputs, candidate)
-    def candidates(cands: list[list[str]]) -> list[tuple[list[str], Any]]:
-        return [(ins, cand) for ins in cands for cand in points]
-
-    total = sum(len(c) for _, _, c in jobs) * len(points)
-    if executor is not None and executor.kind != "in-process":
-        found = _search_on(executor, search, jobs, candidates, order_key, total, progress)
-    else:
-        found = _search_here(search, jobs, candidates, order_key, total, progress,
-                             n_jobs or os.cpu_count() or 1)
+    found = _run_search(search, jobs, points, by_peak_of, executor=executor, n_jobs=n_jobs,
+                        progress=progress)
     reports: list[NetReport] = []
     estimators: dict[tuple[str, str], HybridEstimator] = {}
     chosen_inputs: dict[tuple[str, str], list[str]] = {}
@@ -655,6 +642,31 @@ def _candidate_points(families: Sequence[str], grid: SearchGrid, ridge_grid: Seq
         pts = grid.points() if rbf else [grid.points()[0]]
         points += [(fam, a, pt) for a in alphas for pt in pts]
     return points
+
+
+def _run_search(search: _Search, jobs: list[tuple[str, str, list]],
+                points: list[tuple[str, float, tuple[float, float, float]]],
+                by_peak_of: dict[str, bool], *, executor: Executor | None, n_jobs: int | None,
+                progress: Callable[[int, int, str], None] | None
+                ) -> dict[tuple[str, str], tuple[list[tuple], HybridEstimator, int]]:
+    """Every candidate (``points``, for each input set) of every network, on a cluster of
+    ``executor`` or on ``n_jobs`` threads here; per network its rows and the winner: the
+    smallest detection peak then RMS where ``by_peak_of`` its bank, else the smallest RMS, then
+    the fewest neurons, the first of equals."""
+
+    def order_key(bank: str, r: float, peak: float, neurons: int) -> tuple:
+        """What the network of ``bank`` is chosen by (the smallest wins; the first on a tie)."""
+        return ((peak, r) if by_peak_of[bank] else (r,)) + (neurons,)
+
+    # one network's candidates, in the order they are compared: (inputs, candidate)
+    def candidates(cands: list[list[str]]) -> list[tuple[list[str], Any]]:
+        return [(ins, cand) for ins in cands for cand in points]
+
+    total = sum(len(c) for _, _, c in jobs) * len(points)
+    if executor is not None and executor.kind != "in-process":
+        return _search_on(executor, search, jobs, candidates, order_key, total, progress)
+    return _search_here(search, jobs, candidates, order_key, total, progress,
+                        n_jobs or os.cpu_count() or 1)
 
 
 def _search_here(search: _Search, jobs: list[tuple[str, str, list]],
