@@ -238,12 +238,3 @@ def test_window_runs_equal_runs_from_the_start(gos_model, gos_data):
         assert run_metrics(w, faults[on], None)["faults"][0]["accommodated_s"] == run_metrics(
             full, faults[on], None)["faults"][0]["accommodated_s"]
 
-
-def test_the_generalised_scheme_packs_each_argument_by_its_name(gos_model):
-    from sfdia.scheme import gkernel as GK
-
-    sch = GeneralisedScheme(gos_model)
-    for names, packed in ((GK.CONST_ARGS, sch._const()), (GK.STATE_ARGS, sch._state())):
-        assert len(packed) == len(names)
-        for name, arr in zip(names, packed, strict=True):
-            assert arr is getattr(sch, GK.ARG_ATTRS.get(name, "_" + name)), name

@@ -30,12 +30,34 @@ def test_the_signatures_follow_the_declaration(mod, step, run):
     assert len(set(names)) == len(names)
 
 
-def test_the_scheme_packs_each_argument_by_its_name(synth_model):
-    sch = Scheme(synth_model)
-    for names, packed in ((KN.CONST_ARGS, sch._const()), (KN.STATE_ARGS, sch._state())):
+def _assert_packed_by_name(sch, mod) -> None:
+    """Every array a scheme passes to its compiled step is its attribute of the declared name."""
+    for names, packed in ((mod.CONST_ARGS, sch._const()), (mod.STATE_ARGS, sch._state())):
         assert len(packed) == len(names)
         for name, arr in zip(names, packed, strict=True):
-            assert arr is getattr(sch, KN.ARG_ATTRS.get(name, "_" + name)), name
+            assert arr is getattr(sch, mod.ARG_ATTRS.get(name, "_" + name)), name
+
+
+def test_the_generalised_scheme_packs_each_argument_by_its_name():
+    import dataclasses
+
+    from sfdia.scheme.generalised import GeneralisedScheme
+    from sfdia.signals import SensorConfig
+    from sfdia.synthetic import synthetic_config, synthetic_table
+    from sfdia.training.generalised import train_generalised, tune_generalised
+
+    cfg = synthetic_config()
+    every = SensorConfig("synthetic_all", tuple(dataclasses.replace(s, role="monitored")
+                                                for s in cfg.sensors), "every sensor monitored")
+    va = synthetic_table(300, 5.0, seed=12)
+    model = train_generalised(synthetic_table(600, 5.0, seed=11), va, every).model
+    model.thresholds, _ = tune_generalised(model, va)
+    _assert_packed_by_name(GeneralisedScheme(model), GK)
+
+
+def test_the_scheme_packs_each_argument_by_its_name(synth_model):
+    sch = Scheme(synth_model)
+    _assert_packed_by_name(sch, KN)
     # the arrays are the scheme's own (a restart keeps the networks, the state is new)
     C = sch._C
     sch.restart()
