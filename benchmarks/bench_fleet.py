@@ -5,7 +5,9 @@ same fleet of logs, and a check that the outputs are identical.
 
 Synthetic plant logs at 5 Hz and a small model trained on the same plant, in a temporary folder.
 The cluster's start (worker processes, imports, the compiled kernels loaded by the warm-up) is
-timed on its own and left out of the throughput: it is paid once per run, not per log.
+timed on its own and left out of the throughput: it is paid once per run, not per log. With
+``--workers`` ≥ 2 the fleet also runs on one worker: the layer's own cost per task (one worker
+against the loop in process) and the speed-up of N workers over one.
 """
 
 from __future__ import annotations
@@ -69,14 +71,22 @@ def main() -> None:
             assert all(o.ok for o in ex.map_unordered(fn, tasks("a")))
         t_in = time.perf_counter() - t0
 
-        t0 = time.perf_counter()
-        with executor(workers=a.workers, warmup=functools.partial(warmup, spec)) as ex:
-            t_start = time.perf_counter() - t0
-            t1 = time.perf_counter()
-            assert all(o.ok for o in ex.map_unordered(fn, tasks("b")))
-            t_run = time.perf_counter() - t1
+        def on_cluster(workers: int, out: str) -> tuple[float, float]:
+            """(start, run) seconds of the fleet on a local cluster of ``workers`` workers."""
+            t0 = time.perf_counter()
+            with executor(workers=workers, warmup=functools.partial(warmup, spec),
+                          cluster=True) as ex:
+                t_start = time.perf_counter() - t0
+                t1 = time.perf_counter()
+                assert all(o.ok for o in ex.map_unordered(fn, tasks(out)))
+                return t_start, time.perf_counter() - t1
+
+        # one worker: the layer's own cost per task against the loop in process
+        t_start1, t_one = on_cluster(1, "c") if a.workers > 1 else (0.0, float("nan"))
+        t_start, t_run = on_cluster(a.workers, "b")
         same = all(read_table(d / "a" / f"{p.stem}.validated.parquet").frame.equals(
-            read_table(d / "b" / f"{p.stem}.validated.parquet").frame) for p in logs)
+            read_table(d / o / f"{p.stem}.validated.parquet").frame)
+            for p in logs for o in (("b", "c") if a.workers > 1 else ("b",)))
 
     hours = a.logs * a.minutes / 60
     print(f"{a.logs} logs of {a.minutes:g} min at 5 Hz ({hours:g} h of recording)")
@@ -84,6 +94,11 @@ def main() -> None:
           f"{hours * 3600 / t_in:7.0f} x real time)")
     print(f"--workers {a.workers:<2}      : {t_run:7.2f} s  ({a.logs / t_run:6.2f} logs/s, "
           f"{hours * 3600 / t_run:7.0f} x real time) + {t_start:.1f} s to start the cluster")
+    if a.workers > 1:
+        print(f"--workers 1       : {t_one:7.2f} s  ({a.logs / t_one:6.2f} logs/s) + "
+              f"{t_start1:.1f} s to start; overhead per task against in process: "
+              f"{100.0 * (t_one - t_in) / t_in:+.1f} % ({1e3 * (t_one - t_in) / a.logs:+.1f} ms)")
+        print(f"speed-up {a.workers} / 1 workers: {t_one / t_run:.2f} x")
     print(f"speed-up          : {t_in / t_run:.2f} x (with the start: {t_in / (t_run + t_start):.2f} x)")
     print(f"outputs identical : {same}")
 

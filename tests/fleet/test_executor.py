@@ -60,6 +60,15 @@ def test_in_process_returns_failures_per_item_and_never_imports_dask():
                          check=True).stdout.split()
     assert out == ["in-process", "['ok',", "'ok',", "'crash']", "False"]
     with executor(workers=1) as ex:
+        assert ex.kind == "in-process"
+        check_outcomes(list(ex.map_unordered(work, range(6))))
+
+
+def test_one_worker_on_a_local_cluster_when_asked():
+    """``cluster=True``: a local cluster even for one worker (the benchmark's measure of the
+    layer's own cost per task); the outcomes are those of the loop in process."""
+    with executor(workers=1, cluster=True) as ex:
+        assert ex.kind == "local" and ex.workers == 1
         check_outcomes(list(ex.map_unordered(work, range(6))))
 
 

@@ -269,7 +269,7 @@ def resolve_scheduler(scheduler: str | None, workers: int | None) -> str | None:
 @contextlib.contextmanager
 def executor(workers: int | None = None, scheduler: str | None = None, *,
              warmup: Callable[[], None] | None = None, retries: int = 2,
-             timeout_s: float = 5.0) -> Iterator[Executor]:
+             timeout_s: float = 5.0, cluster: bool = False) -> Iterator[Executor]:
     """The execution layer for one run (a context manager).
 
     ``scheduler`` (or ``$DASK_SCHEDULER_ADDRESS`` when ``workers`` is not given): a running Dask
@@ -279,13 +279,15 @@ def executor(workers: int | None = None, scheduler: str | None = None, *,
     ``warmup`` runs once on each worker as it joins (e.g. loading compiled numba kernels), not in
     process. ``retries``: resubmissions of a task beyond the scheduler's own re-runs after worker
     deaths (a task's own exception is never retried: it comes back as a failed :class:`Outcome`).
+    ``cluster``: a local cluster even for one worker (to measure the layer's own cost per task
+    against the loop in process, ``benchmarks/bench_fleet.py``).
     """
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise ConfigError("expected a number of worker processes >= 1", param="workers",
                           value=workers)
     address = resolve_scheduler(scheduler, workers)
-    if address is None and (workers is None or workers == 1):
+    if address is None and (workers is None or (workers == 1 and not cluster)):
         yield InProcess()
         return
     try:
