@@ -195,6 +195,20 @@ def _usable(X: np.ndarray, mask: np.ndarray | None, config: SensorConfig) -> np.
     return ok
 
 
+def usable_pair(Xtr: np.ndarray, Xva: np.ndarray, train_mask: np.ndarray | None,
+                val_mask: np.ndarray | None, config: SensorConfig
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The usable rows (:func:`_usable`) of the training and the validation data; one DataError
+    when fewer than 50 training or 10 validation rows are left."""
+    ok_tr = _usable(Xtr, train_mask, config)
+    ok_va = _usable(Xva, val_mask, config)
+    if ok_tr.sum() < 50:
+        raise DataError(f"only {int(ok_tr.sum())} usable (complete, fault-free) training samples")
+    if ok_va.sum() < 10:
+        raise DataError(f"only {int(ok_va.sum())} usable validation samples")
+    return ok_tr, ok_va
+
+
 def out_of_range_counts(X: np.ndarray, config: SensorConfig) -> dict[str, int]:
     """Per sensor, the finite values of ``X`` outside the sensor's valid range (not trained on)."""
     out = {}
@@ -483,12 +497,7 @@ def train(
         rate_hz = _rate_of(train_data)
     for f in features:
         config.index(f.source)
-    ok_tr = _usable(Xtr, train_mask, config)
-    ok_va = _usable(Xva, val_mask, config)
-    if ok_tr.sum() < 50:
-        raise DataError(f"only {int(ok_tr.sum())} usable (complete, fault-free) training samples")
-    if ok_va.sum() < 10:
-        raise DataError(f"only {int(ok_va.sum())} usable validation samples")
+    ok_tr, ok_va = usable_pair(Xtr, Xva, train_mask, val_mask, config)
     proto = _scaled_model(config, rate_hz, features, (Xtr, ok_tr), (Xva, ok_va), scale_on)
     lo, span = proto.lo, proto.span
     Ftr = feature_matrix(proto, Xtr)

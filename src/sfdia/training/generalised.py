@@ -47,9 +47,9 @@ from sfdia.training.fit import (
     RIDGE_GRID,
     _rate_of,
     _rms,
-    _usable,
     detection_peak,
     out_of_range_counts,
+    usable_pair,
 )
 from sfdia.training.nominal import calibration_warmup, gumbel_level, recording_ranges
 from sfdia.training.tune import SLOW_FLOOR
@@ -116,12 +116,7 @@ def train_generalised(
     Xva = val_data.array(names)
     if rate_hz is None:
         rate_hz = _rate_of(train_data)
-    ok_tr = _usable(Xtr, train_mask, config)
-    ok_va = _usable(Xva, val_mask, config)
-    if ok_tr.sum() < 50:
-        raise DataError(f"only {int(ok_tr.sum())} usable (complete, fault-free) training samples")
-    if ok_va.sum() < 10:
-        raise DataError(f"only {int(ok_va.sum())} usable validation samples")
+    ok_tr, ok_va = usable_pair(Xtr, Xva, train_mask, val_mask, config)
     proto = _scaled_prototype(config, rate_hz, features, Xtr, ok_tr)
     lo, span = proto.lo, proto.span
     Ftr = feature_matrix(proto, Xtr)  # type: ignore[arg-type]
