@@ -133,3 +133,21 @@ def test_a_scheduler_that_cannot_be_reached_is_one_clear_error():
                                           "scheduler"):
         with executor(scheduler=f"tcp://127.0.0.1:{port}", timeout_s=1.0):
             pass
+
+
+def _allocator_env(_: int) -> tuple[str | None, str | None, str | None]:
+    return (os.environ.get("MALLOC_ARENA_MAX"), os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+            os.environ.get("OPENBLAS_NUM_THREADS"))
+
+
+def test_local_workers_get_the_allocator_settings_and_this_process_keeps_its_own(monkeypatch):
+    """One malloc arena in each local worker, and not Dask's MALLOC_TRIM_THRESHOLD_ (which pins
+    glibc's mmap threshold: the per-log work ran ≈ 25 % slower for the two); set before the
+    spawn, and this process's own environment unchanged afterwards."""
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    monkeypatch.delenv("MALLOC_ARENA_MAX", raising=False)
+    before = dict(os.environ)
+    with executor(workers=1, cluster=True) as ex:
+        (out,) = list(ex.map_unordered(_allocator_env, [0]))
+    assert out.value == ("1", None, "1")
+    assert dict(os.environ) == before

@@ -168,3 +168,37 @@ def test_an_unreachable_scheduler_is_one_line_and_status_2(fleet_dir, tmp_path, 
     assert rc == 2 and len(err) == 1
     assert err[0].startswith(f"sfdia: error: --scheduler tcp://127.0.0.1:{port}: cannot reach")
     assert not (tmp_path / "out").exists()
+
+
+def test_logs_batched_into_tasks_keep_their_order_and_each_log_once():
+    from sfdia.evaluation.fleet_validate import LOGS_PER_TASK, TASKS_PER_WORKER, LogJob, batched
+
+    jobs = [LogJob(i, Path(f"l{i}.csv"), Path(f"o{i}.parquet")) for i in range(203)]
+    for workers in (1, 2, 7, 64):
+        tasks = batched(jobs, workers)
+        assert [j for t in tasks for j in t] == jobs
+        per = max(len(t) for t in tasks)
+        assert per <= LOGS_PER_TASK and all(len(t) == per for t in tasks[:-1])
+        # enough tasks to balance the workers, unless every log already has its own
+        assert len(tasks) >= min(len(jobs), TASKS_PER_WORKER * workers)
+    assert batched(jobs[:5], 2) == [(j,) for j in jobs[:5]]
+    assert batched([], 2) == []
+
+
+def test_a_failing_log_does_not_fail_the_others_of_its_task(fleet_dir, cluster, tmp_path,
+                                                             capsys, monkeypatch):
+    """With two logs a task (fewer tasks a worker than usual), a broken log shares its task with a
+    good one: the good one is validated exactly as in process."""
+    import sfdia.evaluation.fleet_validate as fv
+
+    monkeypatch.setattr(fv, "TASKS_PER_WORKER", 1)
+    bad = tmp_path / "broken.csv"
+    bad.write_text("time_s,LOAD\n0,1\n0.2,2\n")
+    good = logs_of(fleet_dir / "logs")[:3]
+    assert validate(fleet_dir, good, tmp_path / "a") == 0
+    assert validate(fleet_dir, [good[0], bad, *good[1:]], tmp_path / "b", "--scheduler",
+                    cluster.scheduler.address, "--summary", str(tmp_path / "s.json")) == 2
+    assert "broken.csv: skipped: " in capsys.readouterr().err
+    doc = json.loads((tmp_path / "s.json").read_text())
+    assert [f["file"] for f in doc["failed"]] == [str(bad)] and len(doc["files"]) == 3
+    assert_same_outputs(tmp_path / "a", tmp_path / "b")

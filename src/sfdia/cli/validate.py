@@ -230,7 +230,6 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     info = model_identity(model_dir)
     rate = float(rate_hz or model.rate_hz)
     show = not (be_quiet or quiet())
-    tasks = _tasks(log_list, outs, vehicles, plots_dir)
     spec = ValidateSpec(str(model_dir), info, cfg, rate, settings, channel, sa, hygiene, resume,
                         carry=by_vehicle)
     remember_model(spec, model)
@@ -238,6 +237,7 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     with executor(workers=workers, scheduler=scheduler,
                   warmup=functools.partial(warmup, spec)) as ex:
         fleet = ex.kind != "in-process"
+        tasks = _tasks(log_list, outs, vehicles, plots_dir, ex.workers if fleet else None)
         results = _run_tasks(ex, spec, tasks, log_list, keep=keep_going or fleet, show=show)
         execution = {"kind": ex.kind, "workers": ex.workers, "by_vehicle": by_vehicle}
 
@@ -326,10 +326,11 @@ def _config_for(model, model_dir: Path, config_name: str | None, log_list: list[
 
 
 def _tasks(log_list: list[Path], outs: list[Path], vehicles: list[str] | None,
-           plots_dir: Path | None) -> list[tuple]:
-    """The logs as tasks: one per log, or with ``vehicles`` one per vehicle, its logs in
-    file-name order; each log with its output and plots folder."""
-    from sfdia.evaluation.fleet_validate import LogJob
+           plots_dir: Path | None, workers: int | None = None) -> list[tuple]:
+    """The logs as tasks: one per log (on a cluster of ``workers``, a few consecutive logs per
+    task: :func:`~sfdia.evaluation.fleet_validate.batched`), or with ``vehicles`` one per
+    vehicle, its logs in file-name order; each log with its output and plots folder."""
+    from sfdia.evaluation.fleet_validate import LogJob, batched
 
     def plots_of(k: int) -> Path | None:
         if plots_dir is None:
@@ -341,7 +342,7 @@ def _tasks(log_list: list[Path], outs: list[Path], vehicles: list[str] | None,
     jobs = [LogJob(k, log, dst, plots_of(k), vehicles[k] if vehicles else None)
             for k, (log, dst) in enumerate(zip(log_list, outs, strict=True))]
     if not vehicles:
-        return [(j,) for j in jobs]
+        return batched(jobs, workers) if workers else [(j,) for j in jobs]
     groups: dict[str, list[LogJob]] = {}
     for j in jobs:
         groups.setdefault(j.vehicle or "", []).append(j)

@@ -203,6 +203,27 @@ def validate_logs(spec: ValidateSpec, jobs: tuple[LogJob, ...]) -> list[dict[str
     return out
 
 
+#: At most this many logs in one task of a run without ``carry``; and at least
+#: :data:`TASKS_PER_WORKER` tasks a worker (where there are logs enough), so the last ones still
+#: balance the load.
+LOGS_PER_TASK = 4
+TASKS_PER_WORKER = 8
+
+
+def batched(jobs: list[LogJob], workers: int) -> list[tuple[LogJob, ...]]:
+    """The logs of a run (without ``carry``) as tasks of up to :data:`LOGS_PER_TASK`
+    consecutive logs, in order.
+
+    Why: a task costs the cluster's scheduler and client a few milliseconds of a core, which the
+    workers of a small machine share; one 10-minute log is only ≈ 0.1 s of work, and one task per
+    log spent ≈ 10 % of a core on that (``docs/benchmarks.md``, "Fleet validation"). A log that
+    fails does not fail the others of its task (:func:`validate_logs`)."""
+    if not jobs:
+        return []
+    per = max(1, min(LOGS_PER_TASK, len(jobs) // (TASKS_PER_WORKER * max(1, workers))))
+    return [tuple(jobs[i:i + per]) for i in range(0, len(jobs), per)]
+
+
 def _resumed(job: LogJob, key: str | None) -> dict[str, Any] | None:
     if key is None:
         return None
@@ -213,5 +234,6 @@ def _resumed(job: LogJob, key: str | None) -> dict[str, Any] | None:
     return dict(s) if isinstance(s, dict) else None
 
 
-__all__ = ["RECORD_FORMAT", "LogJob", "ValidateSpec", "file_sha256", "model_of",
+__all__ = ["LOGS_PER_TASK", "RECORD_FORMAT", "TASKS_PER_WORKER", "LogJob", "ValidateSpec",
+           "batched", "file_sha256", "model_of",
            "output_record", "remember_model", "validate_logs", "warmup"]

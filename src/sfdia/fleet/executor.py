@@ -39,6 +39,23 @@ SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 #: Environment of each local worker process: one thread for every pool a worker could start.
 WORKER_ENV = {"POLARS_MAX_THREADS": "1", "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
               "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: glibc's allocator in each local worker, set before the process starts (malloc reads it once).
+#: A task runs on a worker thread, whose own malloc arena hands large arrays back to the kernel
+#: and maps them afresh; Dask also sets MALLOC_TRIM_THRESHOLD_, which pins glibc's mmap threshold.
+#: Together they made the same per-log work about 25 % slower in a worker than in process
+#: (docs/benchmarks.md, "Fleet validation"); one arena and glibc's default thresholds restore it.
+WORKER_MALLOC_ENV: dict[str, Any] = {"MALLOC_ARENA_MAX": "1", "MALLOC_TRIM_THRESHOLD_": None}
+#: A local cluster's housekeeping, slowed down: its scheduler shares this machine's cores with
+#: the workers, and at Dask's defaults (event-loop tick every 20 ms, memory and system monitors,
+#: the statistical profiler every 10 ms) an idle worker used 5 % of a core and the scheduler 7 %;
+#: with these 0.5 % and 1 %. Nothing of ours reads the profiles, and the dashboard is off.
+LOCAL_CLUSTER_QUIET: dict[str, Any] = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.worker.profile.enabled": False,
+}
 
 
 @dataclass
@@ -330,7 +347,11 @@ def _local_cluster(workers: int) -> Iterator[Any]:
 
     with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
                           "distributed.scheduler.allowed-failures": 3,
-                          "distributed.worker.daemon": False}), _quiet_dask():
+                          "distributed.worker.daemon": False,
+                          **LOCAL_CLUSTER_QUIET,
+                          **{f"distributed.nanny.pre-spawn-environ.{k}": v
+                             for k, v in WORKER_MALLOC_ENV.items()}}), _quiet_dask(), \
+            _environ_restored():
         try:
             with warnings.catch_warnings():  # "port 8787 in use": the HTTP server moves, fine
                 warnings.simplefilter("ignore", UserWarning)
@@ -350,6 +371,22 @@ def _local_cluster(workers: int) -> Iterator[Any]:
         finally:
             with contextlib.suppress(Exception):
                 cluster.close()
+
+
+@contextlib.contextmanager
+def _environ_restored() -> Iterator[None]:
+    """This process's environment as it was, once the cluster is closed: Dask's nanny writes the
+    workers' pre-spawn variables (``MALLOC_ARENA_MAX``, ...) into it before each spawn, and they
+    would reach every process this one starts later."""
+    before = dict(os.environ)
+    try:
+        yield
+    finally:
+        for k in set(os.environ) - set(before):
+            del os.environ[k]
+        for k, v in before.items():
+            if os.environ.get(k) != v:
+                os.environ[k] = v
 
 
 @contextlib.contextmanager
