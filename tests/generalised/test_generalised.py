@@ -54,6 +54,29 @@ def test_pair_sets_isolate_two_failures():
     assert GK.match_pattern(np.ones(5, dtype=np.bool_), sig) == (GK.NOT_ISOLABLE, -1)
 
 
+def test_a_partner_about_to_match_on_the_fast_scores_holds_the_isolation():
+    """Sensors 0 and 1 mostly explain each other (each one's residual in the other's set is too
+    coarse: −1). A failure of 0 fires set 2 first; sensor 1's only must-fire set is set 2, so
+    the slow pattern names 1 for a moment while 0's second must-fire set (3) is still rising.
+    When the fast score of set 3 is already over its threshold, 0 is as possible as 1: wait."""
+    sig = np.array([[0, -1, 1, 1],  # sensor 0: set 0 quiet, sets 2 and 3 must fire
+                    [-1, 0, 1, 0],  # sensor 1: set 1 quiet, set 2 must fire
+                    [1, 1, 0, 1],
+                    [1, 1, 1, 0]], dtype=np.int8)
+    zs = np.array([0.3, 0.4, 1.6, 0.7])  # slow scores: only set 2 over its threshold
+    fired = zs > 1.0
+    assert GK.match_pattern(fired, sig) == (GK.ISOLATED, 1)
+    rising = np.array([0.5, 0.6, 2.4, 1.2])  # fast: set 3 over too, set 0 still quiet
+    assert GK.rival_pending(1, rising, zs, sig)
+    calm = np.array([0.5, 0.6, 2.4, 0.9])  # fast: set 3 below: nothing else is as possible
+    assert not GK.rival_pending(1, calm, zs, sig)
+    # a rival whose quiet set fired on the slow scores is out, however its must-fire sets look
+    assert not GK.rival_pending(1, rising, np.array([1.2, 0.4, 1.6, 0.7]), sig)
+    # once 0's pattern is complete on the slow scores it matches alone (set 3 is 1's quiet set)
+    assert GK.match_pattern(np.array([0, 0, 1, 1], dtype=np.bool_), sig) == (GK.ISOLATED, 0)
+    assert not GK.rival_pending(0, rising, np.array([0.3, 0.4, 1.6, 1.1]), sig)
+
+
 def test_two_columns_alike_are_not_isolable():
     sig = np.array([[0, 1], [0, 1]], dtype=np.int8)
     assert GK.match_pattern(np.array([0, 1], dtype=np.bool_), sig) == (GK.NOT_ISOLABLE, -1)

@@ -131,6 +131,28 @@ def match_pattern(fired, hyp_sig):
 
 
 @njit(cache=True)
+def rival_pending(h, zf, zs, hyp_sig):
+    """Whether another hypothesis than ``h`` (the one the slow pattern isolates) is still as
+    possible: its quiet sets quiet on the slow scores ``zs`` and every set it must fire over its
+    threshold on the fast scores ``zf``. The fast filters lead the slow ones, so such a rival is
+    about to match too: at the onset of a failure of one of two sensors that mostly explain each
+    other (on the built-in engine AT/BT, BP/VTS), the partner's fewer must-fire sets complete
+    first on the slow scores and would name it for a moment."""
+    n_h, n_s = hyp_sig.shape
+    for g in range(n_h):
+        if g == h:
+            continue
+        possible = True
+        for q in range(n_s):
+            if (hyp_sig[g, q] == 0 and zs[q] > 1.0) or (hyp_sig[g, q] == 1 and zf[q] <= 1.0):
+                possible = False
+                break
+        if possible:
+            return True
+    return False
+
+
+@njit(cache=True)
 def _evidence_score(k, z, hyp_sig, sens, active, m):
     """The largest score of the sets that must fire for a failure of sensor ``k`` (hypothesis
     k) and read no other accommodated sensor (−1: no such set)."""
@@ -245,6 +267,9 @@ def gos_step(
     for q in range(n_s):
         fired[q] = ZS[q] > 1.0
     code, hyp = match_pattern(fired, hyp_sig)
+    if code == ISOLATED and rival_pending(hyp, ZF, ZS, hyp_sig):
+        code = INCOMPLETE
+        hyp = -1
     if code == ISOLATED:
         # a hypothesis must keep every sensor latched on the pattern's evidence (a latch is for
         # good); one in an episode only is handed back when the pattern names another (below)
