@@ -103,29 +103,23 @@ class CoreDriver:
     def feed(self, msg, w: float) -> bool:
         """One received message (``w``: perf_counter at its reception); False if the scheme
         raised (reported; the caller stops feeding)."""
-        core = self.core
-        n0 = core.steps
+        return self._drive(self.core.feed_message, msg, w)
+
+    def advance(self, t: float, w: float) -> bool:
+        """Bus time ``t`` reached on a silent bus; False if the scheme raised."""
+        return self._drive(self.core.advance, t, w)
+
+    def _drive(self, fn, arg, w: float) -> bool:
+        """``fn(arg)`` on the core: its frames sent, its new samples counted; False if it raised."""
+        n0 = self.core.steps
         try:
-            out = core.feed_message(msg)
+            out = fn(arg)
         except Exception as exc:
             self.failed(exc)
             return False
         if out:
             self.send(out)
-        self.count(core.steps - n0, w)
-        return True
-
-    def advance(self, t: float, w: float) -> bool:
-        """Bus time ``t`` reached on a silent bus; False if the scheme raised."""
-        core = self.core
-        n0 = core.steps
-        try:
-            out = core.advance(t)
-        except Exception as exc:
-            self.failed(exc)
-            return False
-        self.send(out)
-        self.count(core.steps - n0, w)
+        self.count(self.core.steps - n0, w)
         return True
 
     def failed(self, exc: BaseException) -> None:
