@@ -40,10 +40,11 @@ SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 WORKER_ENV = {"POLARS_MAX_THREADS": "1", "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
               "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: glibc's allocator in each local worker, set before the process starts (malloc reads it once).
-#: A task runs on a worker thread, whose own malloc arena hands large arrays back to the kernel
-#: and maps them afresh; Dask also sets MALLOC_TRIM_THRESHOLD_, which pins glibc's mmap threshold.
-#: Together they made the same per-log work about 25 % slower in a worker than in process
-#: (docs/benchmarks.md, "Fleet validation"); one arena and glibc's default thresholds restore it.
+#: Dask sets MALLOC_TRIM_THRESHOLD_, which also pins glibc's mmap threshold: every array over
+#: 128 KiB is mapped and unmapped afresh (alone, in process: 117 → 144 ms a 10-minute log); and a
+#: task runs on a worker thread, with a malloc arena of its own. Without the one and with a single
+#: arena a worker runs the logs as fast as the loop in process (docs/benchmarks.md, "Fleet
+#: validation").
 WORKER_MALLOC_ENV: dict[str, Any] = {"MALLOC_ARENA_MAX": "1", "MALLOC_TRIM_THRESHOLD_": None}
 #: A local cluster's housekeeping, slowed down: its scheduler shares this machine's cores with
 #: the workers, and at Dask's defaults (event-loop tick every 20 ms, memory and system monitors,
