@@ -439,7 +439,8 @@ def scheme_step(
     """One SFDIA time step; see the module docstring. Returns 1 if learning was on at this step.
 
     Long on purpose: one numba-compiled step over flat arrays; the named-parts rewrite was
-    measured 20–35 % slower and reverted (docs/benchmarks.md).
+    measured 20–35 % slower and reverted, a split into stages over the same arrays (inlined in
+    numba's IR) 2–8 % slower and not kept (docs/benchmarks.md, "Scheme").
 
     ``HB`` (k, out): 1 where a sensor in an episode or latched is *handed back* at this sample
     (outside the training domain with I_HANDBACK: V_i = S_i although AE would replace it).
