@@ -343,7 +343,7 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
     sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since.
 
-    Long on purpose: a stage inlined into the compiled step, on its flat arrays (numba hot
+    Long on purpose: a stage of the compiled step (a plain numba call), on its flat arrays (numba hot
     loop, docs/benchmarks.md)."""
     nbuf = ring.shape[1]
     for net in range(2 * k):
