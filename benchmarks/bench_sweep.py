@@ -31,6 +31,7 @@ import functools
 import hashlib
 import json
 import pickle
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -52,16 +53,18 @@ def main() -> None:
     ap.add_argument("--onsets", type=int, default=8)
     ap.add_argument("--train", action="store_true", help="also time the training search")
     ap.add_argument("--no-sweep", action="store_true", help="only the training search")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time the sweep's three set-ups in turn this many times; medians are "
+                         "printed (and every run's figures)")
     a = ap.parse_args()
+    if a.repeat < 1:
+        ap.error(f"--repeat: expected a number of runs >= 1, got {a.repeat}")
     if a.workers < 2:
         ap.error(f"--workers: the cluster part needs at least 2 workers, got {a.workers} (the "
                  "in-process figures, one thread and threads, are measured in every run)")
 
     from sfdia.cli import main as cli
-    from sfdia.evaluation.pipeline import scenario_data
     from sfdia.evaluation.scenario import load_scenario
-    from sfdia.evaluation.sweep import SweepContext, run_sweep, warm_up
-    from sfdia.fleet import executor
     from sfdia.io.formats import write_table
     from sfdia.signals import config_to_toml
     from sfdia.synthetic import synthetic_config, synthetic_table
@@ -87,62 +90,84 @@ def main() -> None:
             f"amplitudes_pct_range = {amps}\nonsets_s = {onsets}\nwindow_s = 120.0\n")
         model = load_model(d / "model")
         scn = load_scenario(d / "sweep.toml", names=model.config.names, ranges=model.ranges())
-        out = {}
         if not a.no_sweep:
-            warm_up(model)
-            t0 = time.perf_counter()
-            c1 = time.process_time()
-            one = run_sweep(model, scn, workers=1)
-            cpu_one = time.process_time() - c1
-            out["in process, 1 thread"] = (time.perf_counter() - t0, one)
-            t0 = time.perf_counter()
-            thr = run_sweep(model, scn)
-            out[f"in process, {thr.info['timing']['workers']} threads"] = (
-                time.perf_counter() - t0, thr)
-
-            # shipping the data: scatter once vs each worker rebuilding it
-            t0 = time.perf_counter()
-            m2 = load_model(d / "model")
-            data = scenario_data(m2, scn)
-            t_rebuild = time.perf_counter() - t0
-            ctx = SweepContext(model, scn, data, None, d / "model")
-            size = len(pickle.dumps(ctx))
-
-            t0 = time.perf_counter()
-            with executor(workers=a.workers, warmup=functools.partial(warm_up, model)) as ex:
-                t_start = time.perf_counter() - t0
-                t1 = time.perf_counter()
-                h = ex.client.scatter(ctx, broadcast=True, hash=False)
-                h.result()
-                t_scatter = time.perf_counter() - t1
-                h.release()
-                cpu0 = sum(ex.client.run(time.process_time).values())
-                c0 = time.process_time()
-                t1 = time.perf_counter()
-                dsk = run_sweep(model, scn, executor=ex)
-                out[f"--workers {a.workers} --processes"] = (time.perf_counter() - t1, dsk)
-                cpu_w = sum(ex.client.run(time.process_time).values()) - cpu0
-                cpu_c = time.process_time() - c0
-            cases = one.info["timing"]["cases"]
-            ref = out["in process, 1 thread"][0]
-            print(f"sweep: {cases} cases on {a.minutes:g} min at 5 Hz "
-                  f"({len(onsets)} onsets, window 120 s)")
-            for k, (t, r) in out.items():
-                print(f"  {k:<24}: {t:7.2f} s  ({cases / t:6.1f} cases/s)  {digest(r.document())[:16]}")
-            t_d = out[f"--workers {a.workers} --processes"][0]
-            print(f"  cluster start           : {t_start:7.2f} s (once per run)")
-            print(f"  CPU time                : in process {cpu_one:.2f} s; on the cluster "
-                  f"{cpu_w:.2f} s in the workers + {cpu_c:.2f} s in this process (with the "
-                  f"scheduler's thread)")
-            print(f"  target                  : {t_d:.2f} s <= 1.1 x {ref:.2f} / {a.workers} = "
-                  f"{1.1 * ref / a.workers:.2f} s: {t_d <= 1.1 * ref / a.workers}")
-            print(f"  shared data             : {size / 1e6:.2f} MB pickled; scatter to "
-                  f"{a.workers} workers {t_scatter * 1e3:.0f} ms; rebuild (model + recording) "
-                  f"{t_rebuild * 1e3:.0f} ms per worker")
-            print(f"  documents identical     : "
-                  f"{len({digest(r.document()) for _, r in out.values()}) == 1}")
+            sweep_bench(a, d, model, scn, len(onsets))
         if a.train:
             train_bench(d, a.workers)
+
+
+def sweep_bench(a: argparse.Namespace, d: Path, model, scn, n_onsets: int) -> None:
+    """The sweep in process on one thread, on the default threads and on a local cluster of
+    ``a.workers``, in turn, ``a.repeat`` times: medians (and each run) of the wall times and CPU
+    times; the cluster's start, the shipping of the data and the documents' digests."""
+    from sfdia.evaluation.pipeline import scenario_data
+    from sfdia.evaluation.sweep import SweepContext, run_sweep, warm_up
+    from sfdia.fleet import executor
+    from sfdia.training import load_model
+
+    warm_up(model)
+    # shipping the data: scatter once vs each worker rebuilding it
+    t0 = time.perf_counter()
+    data = scenario_data(load_model(d / "model"), scn)
+    t_rebuild = time.perf_counter() - t0
+    ctx = SweepContext(model, scn, data, None, d / "model")
+    size = len(pickle.dumps(ctx))
+    keys = ("in process, 1 thread", "in process, threads", f"--workers {a.workers} --processes")
+    wall: dict[str, list[float]] = {k: [] for k in keys}
+    cpu: dict[str, list[float]] = {"in process": [], "workers": [], "command": [], "start": [],
+                                   "scatter": []}
+    digests: set[str] = set()
+    n_threads = cases = 0
+    for _ in range(a.repeat):
+        t0 = time.perf_counter()
+        c1 = time.process_time()
+        one = run_sweep(model, scn, workers=1)
+        wall[keys[0]].append(time.perf_counter() - t0)
+        cpu["in process"].append(time.process_time() - c1)
+        t0 = time.perf_counter()
+        thr = run_sweep(model, scn)
+        wall[keys[1]].append(time.perf_counter() - t0)
+        n_threads = thr.info["timing"]["workers"]
+        t0 = time.perf_counter()
+        with executor(workers=a.workers, warmup=functools.partial(warm_up, model)) as ex:
+            cpu["start"].append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            h = ex.client.scatter(ctx, broadcast=True, hash=False)
+            h.result()
+            cpu["scatter"].append(time.perf_counter() - t1)
+            h.release()
+            cpu0 = sum(ex.client.run(time.process_time).values())
+            c0 = time.process_time()
+            t1 = time.perf_counter()
+            dsk = run_sweep(model, scn, executor=ex)
+            wall[keys[2]].append(time.perf_counter() - t1)
+            cpu["workers"].append(sum(ex.client.run(time.process_time).values()) - cpu0)
+            cpu["command"].append(time.process_time() - c0)
+        cases = one.info["timing"]["cases"]
+        digests |= {digest(r.document()) for r in (one, thr, dsk)}
+    med = {k: statistics.median(v) for k, v in (wall | cpu).items()}
+    ref, t_d = med[keys[0]], med[keys[2]]
+    print(f"sweep: {cases} cases on {a.minutes:g} min at 5 Hz ({n_onsets} onsets, window 120 s); "
+          f"medians of {a.repeat} run(s) in turn")
+    for k in keys:
+        label = k.replace("threads", f"{n_threads} threads") if k == keys[1] else k
+        runs = ", ".join(f"{x:.2f}" for x in wall[k]) if a.repeat > 1 else ""
+        print(f"  {label:<24}: {med[k]:7.2f} s  ({cases / med[k]:6.1f} cases/s)"
+              + (f"  (runs: {runs})" if runs else ""))
+    print(f"  cluster start           : {med['start']:7.2f} s (once per run)")
+    print(f"  CPU time                : in process {med['in process']:.2f} s; on the cluster "
+          f"{med['workers']:.2f} s in the workers + {med['command']:.2f} s in this process (with "
+          f"the scheduler's thread)")
+    print(f"  target                  : {t_d:.2f} s <= 1.1 x {ref:.2f} / {a.workers} = "
+          f"{1.1 * ref / a.workers:.2f} s: {t_d <= 1.1 * ref / a.workers}")
+    if a.repeat > 1:
+        ratios = ", ".join(f"{c / (o / a.workers):.2f}" for c, o in zip(wall[keys[2]], wall[keys[0]],
+                                                                          strict=True))
+        print(f"  run by run              : cluster / (1 thread / {a.workers}) = {ratios}")
+    print(f"  shared data             : {size / 1e6:.2f} MB pickled; scatter to "
+          f"{a.workers} workers {med['scatter'] * 1e3:.0f} ms; rebuild (model + recording) "
+          f"{t_rebuild * 1e3:.0f} ms per worker")
+    print(f"  documents identical     : {len(digests) == 1} ({next(iter(digests))[:16]})")
 
 
 def train_bench(d: Path, workers: int) -> None:
