@@ -30,6 +30,9 @@ def main() -> None:
     ap.add_argument("--one-log-per-task", action="store_true",
                     help="on the cluster too, one task per log (sfdia validate batches a few)")
     a = ap.parse_args()
+    if a.repeat < 1 or a.logs < 1 or a.workers < 1 or not a.minutes > 0:
+        ap.error(f"expected --repeat, --logs, --workers >= 1 and --minutes > 0, got "
+                 f"{a.repeat}, {a.logs}, {a.workers}, {a.minutes:g}")
 
     from sfdia.cli import main as cli
     from sfdia.evaluation.apply import model_identity

@@ -202,3 +202,44 @@ def test_a_failing_log_does_not_fail_the_others_of_its_task(fleet_dir, cluster, 
     doc = json.loads((tmp_path / "s.json").read_text())
     assert [f["file"] for f in doc["failed"]] == [str(bad)] and len(doc["files"]) == 3
     assert_same_outputs(tmp_path / "a", tmp_path / "b")
+
+
+def test_the_html_fleet_report_lists_vehicles_sensors_and_failures(fleet_dir, tmp_path):
+    """``--summary FILE.html``: one page whose tables are the Parquet summary's, summed per
+    vehicle and per sensor by hand here; a failed log listed with its error; two plots."""
+    import re
+
+    from sfdia.evaluation.fleet_report import sensor_table, vehicle_table
+
+    bad = tmp_path / "broken.csv"
+    bad.write_text("time_s,LOAD\n0,1\n0.2,2\n")
+    logs = [*logs_of(fleet_dir / "logs")[:3], bad]
+    rep, js, pqt = tmp_path / "fleet.html", tmp_path / "s.json", tmp_path / "s.parquet"
+    assert validate(fleet_dir, logs, tmp_path / "out", "--keep-going", "--summary", str(rep),
+                    "--summary", str(js), "--summary", str(pqt)) == 2
+    doc = json.loads(js.read_text())
+    rows = [r for r in pq.read_table(pqt).to_pylist() if r["status"] != "failed"]
+    veh = vehicle_table(doc)
+    assert [v["vehicle"] for v in veh if v["logs"]] == sorted(
+        (r["file"] for r in rows), key=lambda f: (-next(r["episodes"] for r in rows
+                                                        if r["file"] == f), f))
+    for v in veh:
+        mine = [r for r in rows if r["file"] == v["vehicle"]]
+        if mine:
+            assert v["episodes"] == mine[0]["episodes"] and v["logs"] == 1
+    sens = {s["sensor"]: s for s in sensor_table(doc)}
+    for m in doc["files"][0]["monitored"]:
+        assert sens[m]["episodes"] == sum(r[f"{m}_episodes"] for r in rows)
+        assert sens[m]["peak_slow_ratio"] == max(r[f"{m}_peak_slow_ratio"] for r in rows)
+    page = rep.read_text()
+    assert page.startswith("<!DOCTYPE html>") and page.rstrip().endswith("</html>")
+    assert "broken.csv" in page and "lacks sensor(s)" in page
+    assert len(re.findall(r"src='data:image/png;base64,", page)) == 2
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_an_unknown_summary_type_names_the_html_report_too(fleet_dir, tmp_path, capsys):
+    assert validate(fleet_dir, logs_of(fleet_dir / "logs")[:1], tmp_path / "o",
+                    "--summary", str(tmp_path / "s.xlsx")) == 2
+    err = capsys.readouterr().err
+    assert "unsupported file type '.xlsx'" in err and ".html" in err

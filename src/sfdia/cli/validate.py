@@ -145,8 +145,9 @@ def file_tables(s: dict[str, Any]) -> list[RichTable]:
               help="Format of the tables in an --out directory (default parquet).")
 @click.option("--summary", "summary_paths", type=click.Path(dir_okay=False, path_type=Path),
               multiple=True, help="Summary over all files: .json (sfdia-validate/1), .csv (one "
-                                  "row per episode) or .parquet (one row per log); may be given "
-                                  "several times.")
+                                  "row per episode), .parquet (one row per log) or .html (the "
+                                  "fleet report: vehicles, the worst sensors, plots); may be "
+                                  "given several times.")
 @click.option("--plots", "plots_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for the per-sensor plots (per log in DIR/<stem>/ "
                                  "when several logs are given).")
@@ -209,7 +210,8 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     Long on purpose: a click command, one parameter per option (click's convention), each checked
     and turned into the library's arguments here.
     """
-    from sfdia.evaluation.apply import build_summary, model_identity, write_summary
+    from sfdia.evaluation.apply import build_summary, model_identity
+    from sfdia.evaluation.fleet_report import write_fleet_summary
     from sfdia.evaluation.fleet_validate import ValidateSpec, remember_model, warmup
     from sfdia.fleet import executor, resolve_scheduler
     from sfdia.training import load_model
@@ -255,7 +257,7 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     doc = build_summary(summaries, model_info=info, settings=settings or model.settings,
                         rate_hz=rate, extra=extra, failed=failed)
     for summary_path in summary_paths:
-        write_summary(summary_path, doc)
+        write_fleet_summary(summary_path, doc)
     if show:
         n_acc = sum(1 for s in summaries if s["accommodated"])
         console.print(f"{len(summaries)} log(s) validated"
@@ -280,13 +282,13 @@ def _checked_outputs(log_list: list[Path], out: Path, fmt: str | None,
                      vehicles: list[str] | None) -> tuple[list[Path], bool]:
     """The output table of each log (and whether ``out`` is a folder), every output checked:
     a summary of a supported type, writable, overwriting no log and no other output."""
-    from sfdia.evaluation.apply import SUMMARY_SUFFIXES
+    from sfdia.evaluation.fleet_report import FLEET_SUMMARY_SUFFIXES
 
     for summary_path in summary_paths:
-        if summary_path.suffix.lower() not in SUMMARY_SUFFIXES:
+        if summary_path.suffix.lower() not in FLEET_SUMMARY_SUFFIXES:
             raise ConfigError(f"--summary {summary_path}: unsupported file type "
                               f"{summary_path.suffix or '(none)'!r}; allowed: "
-                              f"{', '.join(SUMMARY_SUFFIXES)}")
+                              f"{', '.join(FLEET_SUMMARY_SUFFIXES)}")
     _check_logs(log_list)
     outs, out_is_dir = output_paths(log_list, out, fmt, vehicles)
     check_output(out, "--out", directory=out_is_dir)
