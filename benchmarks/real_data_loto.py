@@ -25,7 +25,9 @@ cross-validation chose (:data:`CHOSEN`); ``study`` is the study's recipe unchang
 Decision settings and calibration options can be
 varied with ``--set KEY=VALUE`` (scheme settings; ``KEY@SENSOR=VALUE`` per sensor) and
 ``--calibrate`` (which trips the thresholds are calibrated on: ``cal``, the calibration trips, as in
-the study; ``all``, every training trip of the fold). Trained networks do not depend on either, so
+the study; ``all``, every training trip of the fold; ``crossfit``, every training trip out of
+fold — the trips dealt into ``--cross-fit-k`` groups, each replayed by an inner model trained and
+selected without its group, :mod:`sfdia.training.crossfit`). Trained networks do not depend on either, so
 they are cached per fold (``--cache``, default ``~/.cache/sfdia/loto``).
 
 Run: ``python benchmarks/real_data_loto.py [--quick] [--dev] [--json OUT] [--workers N |
@@ -68,6 +70,7 @@ from sfdia.scheme import Model, Scheme, SchemeSettings
 from sfdia.signals import load_config
 from sfdia.training import SearchGrid, train, tune
 from sfdia.training.bundle import load_model, save_model
+from sfdia.training.crossfit import cross_fit, models_by_recording
 from sfdia.training.robust import hygiene_mask
 
 DATA = study.DATA
@@ -223,12 +226,15 @@ def fit_model(rec: Recipe, fit_trips: list[str], cal_trips: list[str], cfg, cach
 
 
 def calibrate(model: Model, rec: Recipe, st: SchemeSettings, trips: list[str], cfg,
-              method: str = "robust") -> Model:
+              method: str = "robust", recording_models: list[Model] | None = None) -> Model:
     """A copy of ``model`` with thresholds calibrated (``sfdia tune --method robust
-    --target-hours 10 --schedule-bins ...``) on ``trips``."""
+    --target-hours 10 --schedule-bins ...``) on ``trips``; ``recording_models``: the model
+    replaying each trip (cross-fitting, one per trip), else ``model``."""
     va = load_many(paths(trips), cfg, RATE_HZ)
+    per_rec = None if recording_models is None else models_by_recording(va, recording_models)
     th = tune(model, va, method=method, mask=hygiene_mask(paths(trips), cfg, RATE_HZ),
-              target_hours=rec.target_hours, settings=st, schedule_bins=rec.schedule).thresholds
+              target_hours=rec.target_hours, settings=st, schedule_bins=rec.schedule,
+              recording_models=per_rec).thresholds
     m = copy.copy(model)
     m.thresholds = th
     m.settings = st
@@ -424,10 +430,11 @@ class FoldJob:
     final: list[str]  # the final fold's trips, left out of everything (--dev)
     cfg: Any
     cache: Path | None
-    calibrate_on: str  # cal | all
+    calibrate_on: str  # cal | all | crossfit
     n_onsets: int
     seed: int
     n_jobs: int = 2
+    cross_k: int = 3
 
 
 def fold_task(job: FoldJob, i: int) -> dict[str, Any]:
@@ -439,8 +446,18 @@ def fold_task(job: FoldJob, i: int) -> dict[str, Any]:
     rest = sorted(t for t in TRIPS if t not in held and t not in job.final)
     fit_trips, cal_trips = inner_split(rest, job.seed + 1 + i)
     model = fit_model(job.rec, fit_trips, cal_trips, job.cfg, job.cache, job.n_jobs)
-    cal_on = cal_trips if job.calibrate_on == "cal" else rest
-    m = calibrate(model, job.rec, job.st, cal_on, job.cfg)
+    if job.calibrate_on == "crossfit":
+        # every training trip scored by an inner model fitted (and selected) without it
+        def inner(others: list[str], _group: list[str]) -> Model:
+            f, c = inner_split(others, job.seed + 101 + i)
+            return fit_model(job.rec, f, c, job.cfg, job.cache, job.n_jobs)
+        cf = cross_fit(rest, job.cross_k, inner, seed=job.seed + 1 + i, kind=kind)
+        cal_on = cf.order
+        m = calibrate(model, job.rec, job.st, cal_on, job.cfg,
+                      recording_models=cf.recording_models)
+    else:
+        cal_on = cal_trips if job.calibrate_on == "cal" else rest
+        m = calibrate(model, job.rec, job.st, cal_on, job.cfg)
     trips = [evaluate_trip(m, job.st, t, job.cfg, job.n_onsets) for t in held]
     th = m.thresholds.to_dict(m.monitored)
     return {"fold": i, "held_out": held, "fit": fit_trips, "calibration": cal_on,
@@ -484,7 +501,8 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
                    "sensors": cfg.names},
         "amplitude_pct": AMPLITUDE, "onsets_per_trip": n_onsets, "horizon_rows": HORIZON,
         "folds": []}
-    job = FoldJob(rec, st, fl, sorted(final), cfg, cache, a.calibrate, n_onsets, a.seed)
+    job = FoldJob(rec, st, fl, sorted(final), cfg, cache, a.calibrate, n_onsets, a.seed,
+                  cross_k=a.cross_fit_k)
     with study_fleet.layer(a, "the folds") as ex:
         if study_fleet.on_cluster(ex):
             job.n_jobs = 1  # a worker process has one core: its candidate fits on one thread
@@ -518,8 +536,12 @@ def main(argv: list[str] | None = None) -> int:
                          "fit and calibration trips (train+val)")
     ap.add_argument("--drop", default=None,
                     help="comma-separated trusted sensors left out of the configuration")
-    ap.add_argument("--calibrate", default="cal", choices=("cal", "all"),
-                    help="thresholds on the calibration trips (cal) or every training trip (all)")
+    ap.add_argument("--calibrate", default="cal", choices=("cal", "all", "crossfit"),
+                    help="thresholds on the calibration trips (cal), every training trip (all, "
+                         "in-sample for the fitted ones) or every training trip out of fold "
+                         "(crossfit: each replayed by an inner model trained without it)")
+    ap.add_argument("--cross-fit-k", type=int, default=3,
+                    help="groups (inner models) of --calibrate crossfit")
     ap.add_argument("--cache", default=os.environ.get("SFDIA_LOTO_CACHE", "~/.cache/sfdia/loto"))
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--json", default=None, help="write everything as JSON here")

@@ -241,9 +241,20 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="Every sensor monitored (a configuration without trusted sensors): also fit "
                    "a residual set excluding each pair of sensors, so that two failures at once "
                    "can be isolated (m·(m−1)/2 more sets; docs/scheme.md).")
+@click.option("--cross-fit", "cross_fit", type=int, default=None, metavar="K",
+              help="Calibrate the thresholds on every log out of fold (cross-fitting): the DATA "
+                   "and --val logs dealt into K groups, K inner models each trained and selected "
+                   "without one group, and each log replayed by the inner model that never saw "
+                   "it; thresholds that hold on the next trip or vehicle as on these. Costs K "
+                   "more trainings (docs/fleet-training.md).")
+@click.option("--cross-fit-by", type=click.Choice(["file", "folder"]), default="file",
+              show_default=True,
+              help="What --cross-fit deals into groups: each log file, or each folder of logs "
+                   "(one vehicle or engine per folder: thresholds for the next vehicle).")
 def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, e2_min,
             e2_gamma, n_max, passes, jobs, workers, scheduler, logic, tune, tune_method, scale_on,
-            adapted, own_history, hygiene, warmup_inputs, sets, families, select, pairs) -> None:
+            adapted, own_history, hygiene, warmup_inputs, sets, families, select, pairs,
+            cross_fit, cross_fit_by) -> None:
     """Fit the residual and approximation banks on fault-free DATA files.
 
     With --tune, a sensor the thresholds leave blind gets a warning line naming it (see
@@ -260,6 +271,9 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     if adapted and not (tune and tune_method == "ours"):
         raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
                           "it cannot be combined with --no-tune or another method")
+    if cross_fit is not None and not (tune and tune_method in ("ours", "robust")):
+        raise ConfigError("--cross-fit calibrates the thresholds: it needs --tune with "
+                          "--tune-method ours (the default) or robust")
     from sfdia.io.load import load_many
     from sfdia.scheme import SchemeSettings
     from sfdia.signals import load_config
@@ -281,7 +295,8 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                             "--own-history": own_history != "none",
                             "--scale-on": scale_on != "train", "--E2-min": e2_min is not None,
                             "--select": select != "rms", "--workers": workers is not None,
-                            "--scheduler": scheduler is not None})
+                            "--scheduler": scheduler is not None,
+                            "--cross-fit": cross_fit is not None})
         return
     g = SearchGrid() if grid == "full" else SearchGrid.quick()
     g = SearchGrid(parse_floats(e1, "E1") or g.E1, parse_floats(e2, "E2") or g.E2,
@@ -316,10 +331,12 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
         va_mask = hygiene_mask(list(val), cfg, rate_hz)
         console.print(f"hygiene: training on {int(tr_mask.sum())} of {len(tr_mask)} samples, "
                       f"validating on {int(va_mask.sum())} of {len(va_mask)}")
-    res = _search(tr, va, cfg, jobs, workers, scheduler, rate_hz=rate_hz, features=feats,
-                  grid=g, base=base, settings=settings, passes=passes,
-                  feature_search=feature_search, train_mask=tr_mask, val_mask=va_mask,
-                  own_history=own_history, families=fams, select=select, scale_on=scale_on)
+    search_kw = {"rate_hz": rate_hz, "features": feats, "grid": g, "base": base,
+                 "settings": settings, "passes": passes, "feature_search": feature_search,
+                 "own_history": own_history, "families": fams, "select": select,
+                 "scale_on": scale_on}
+    res = _search(tr, va, cfg, jobs, workers, scheduler, train_mask=tr_mask, val_mask=va_mask,
+                  **search_kw)
     model = res.model
     for label in ("train", "val"):
         bad = model.training.get(f"{label}_out_of_range") or {}
@@ -338,8 +355,16 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
                       f"{base.E2_min:g}), at its floor after {min(at):.0f}–{max(at):.0f} s "
                       f"(training data: {model.training['train_duration_s'] * passes:.0f} s "
                       f"over {passes} pass(es))")
-    if tune:
+    if tune and cross_fit is not None:
+        cal, cal_mask, rec_models, groups = _cross_fitted(
+            data, val, cfg, cross_fit, cross_fit_by, hygiene, (jobs, workers, scheduler),
+            search_kw)
+        model.training["cross_fit"] = {"k": cross_fit, "by": cross_fit_by, "groups": groups}
+        _tune_model(model, cal, tune_method, cal_mask, adapted=adapted,
+                    recording_models=rec_models)
+    elif tune:
         _tune_model(model, va, tune_method, va_mask, adapted=adapted)
+    if tune:
         if wu_va:
             _warmup_note(model, va, wu_va, warmup_inputs)
     model.training["warmups"] = {"training": [asdict(w) for w in wu_tr],
@@ -419,19 +444,71 @@ def _with_warmup_inputs(feats: list, own_history: str, wu_tr: list, cfg) -> tupl
     return feats, own_history
 
 
-def _tune_model(model, va, tune_method: str, va_mask, *, adapted: bool) -> None:
+def _tune_model(model, va, tune_method: str, va_mask, *, adapted: bool,
+                recording_models=None) -> None:
     """``--tune``: the model's thresholds calibrated on the validation data (and with
-    ``--adapted`` its guards), the tables and the detectability warnings printed."""
+    ``--adapted`` its guards), the tables and the detectability warnings printed;
+    ``recording_models``: each recording's out-of-fold model (``--cross-fit``)."""
     from sfdia.training import tune as tune_fn
 
     tr_res = tune_fn(model, va, method=tune_method,
-                     mask=va_mask if tune_method == "robust" else None, adapted=adapted)
+                     mask=va_mask if tune_method == "robust" else None, adapted=adapted,
+                     recording_models=recording_models)
     model.thresholds = tr_res.thresholds
     console.print(tune_summary_table(tr_res.rows, tune_method))
     warn_detectability(model.thresholds, tr_res.rows, tr_res.tradeoff)
     if adapted:
         model.settings = tr_res.guarded_settings(model.settings)
         console.print(guard_table(tr_res.rows))
+
+
+def _cross_fitted(data, val, cfg, k: int, by: str, hygiene: bool, how: tuple, search_kw: dict):
+    """``--cross-fit K``: the calibration table of every DATA and --val log (group after group),
+    its hygiene mask (or None), the model replaying each of its recordings and the groups (the
+    log files each inner model was trained without) — for each of the
+    K groups of files (or folders) an inner model searched as the final one (``search_kw``;
+    ``how``: jobs, workers, scheduler) on the other groups' DATA logs, selected on their --val
+    logs (:mod:`sfdia.training.crossfit`)."""
+    from sfdia.io.load import load_many
+    from sfdia.training.crossfit import deal, models_by_recording
+    from sfdia.training.robust import hygiene_mask
+
+    logs = [(p, "train") for p in data] + [(p, "val") for p in val]
+
+    def unit(p: str) -> str:
+        q = Path(p).resolve()
+        return str(q.parent if by == "folder" else q)
+
+    units = sorted({unit(p) for p, _ in logs})
+    if not 2 <= k <= len(units):
+        raise ConfigError(f"--cross-fit {k}: expected 2 to {len(units)} groups (the DATA and "
+                          f"--val logs make {len(units)} {'folders' if by == 'folder' else 'files'})")
+    rate_hz = search_kw["rate_hz"]
+    order: list[str] = []
+    part_models: list = []
+    held_logs: list[list[str]] = []
+    for gi, group in enumerate(deal(units, k, seed=0)):
+        held = set(group)
+        tr_f = [p for p, r in logs if r == "train" and unit(p) not in held]
+        va_f = [p for p, r in logs if r == "val" and unit(p) not in held]
+        if not tr_f or not va_f:
+            raise ConfigError(f"--cross-fit {k}: group {gi + 1} holds every "
+                              f"{'DATA' if not tr_f else '--val'} log, so its inner model has "
+                              "none to " + ("train on" if not tr_f else "be selected on")
+                              + "; give more logs of that kind or a smaller K")
+        console.print(f"cross-fitting: inner model {gi + 1} of {k} ({len(group)} "
+                      f"{'folder' if by == 'folder' else 'file'}(s) held out)")
+        masks = ({"train_mask": hygiene_mask(tr_f, cfg, rate_hz),
+                  "val_mask": hygiene_mask(va_f, cfg, rate_hz)} if hygiene else {})
+        inner = _search(load_many(tr_f, cfg, rate_hz), load_many(va_f, cfg, rate_hz), cfg,
+                        *how, **masks, **search_kw).model
+        mine = [p for p, _ in logs if unit(p) in held]
+        held_logs.append([str(Path(p)) for p in mine])
+        order += mine
+        part_models += [inner] * len(mine)
+    cal = load_many(order, cfg, rate_hz)
+    return (cal, hygiene_mask(order, cfg, rate_hz) if hygiene else None,
+            models_by_recording(cal, part_models), held_logs)
 
 
 def _search(tr, va, cfg, jobs: int | None, workers: int | None, scheduler: str | None,

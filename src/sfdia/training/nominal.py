@@ -12,11 +12,12 @@ skip is the one they record in the thresholds' details (``warmup_s``).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from sfdia.errors import DataError
+from sfdia.errors import ConfigError, DataError
 from sfdia.io.table import Table
 from sfdia.scheme.model import Model
 from sfdia.scheme.runtime import Scheme
@@ -67,6 +68,26 @@ def recording_ranges(table: Table) -> list[tuple[int, int]]:
         inner = sorted({c for c in cuts if a < c < b})
         split += [(x, y) for x, y in zip([a, *inner], [*inner, b], strict=True)]
     return split
+
+
+def per_recording(model: Model, recording_models: Sequence[Model] | None,
+                  n_recordings: int) -> list[Model]:
+    """The model that replays each of ``n_recordings`` validation recordings: ``model`` for every
+    one, or the given ones (cross-fitting), which must be as many as the recordings and share
+    ``model``'s sensors and monitored sensors (their residuals are pooled column by column)."""
+    if recording_models is None:
+        return [model] * n_recordings
+    models = list(recording_models)
+    if len(models) != n_recordings:
+        raise ConfigError(f"cross-fitting: {len(models)} models for {n_recordings} validation "
+                          "recordings; give one model per recording, in order")
+    for m in models:
+        if m.config.names != model.config.names or m.monitored != model.monitored:
+            raise ConfigError("cross-fitting: a recording's model has other sensors "
+                              f"({', '.join(m.config.names)}; monitored {', '.join(m.monitored)}) "
+                              f"than the model calibrated ({', '.join(model.config.names)}; "
+                              f"monitored {', '.join(model.monitored)})")
+    return models
 
 
 def gumbel_level(x: np.ndarray, block: int, target_blocks: float) -> float:

@@ -72,6 +72,7 @@ from sfdia.training.nominal import (  # noqa: F401 - engine_starts: this module'
     engine_starts,
     gumbel_level,
     nominal_run,
+    per_recording,
     recording_ranges,
     valid_samples,
 )
@@ -134,12 +135,14 @@ def persistent_argmin(x: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarra
 
 
 def nominal_residuals(
-    model: Model, val_data: Table, settings: SchemeSettings, mask: np.ndarray | None = None
+    model: Model, val_data: Table, settings: SchemeSettings, mask: np.ndarray | None = None,
+    recording_models: Sequence[Model] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """|fast| and the slow excess |slow| − β·act (n, k) of a nominal replay, restarted per
     recording, the mask of samples to calibrate on (after each recording's warm-up, ``mask``
     applied) and act (n, k). Without a transient allowance (β = 0, the default) the excess is
-    |slow|."""
+    |slow|. ``recording_models``: the model that replays each recording (cross-fitting,
+    :func:`sfdia.training.crossfit.cross_fit`); None: ``model`` for every one."""
     k = len(model.monitored)
     off = settings.with_(online_learning=False, accommodation=False)
     inf = Thresholds(np.full(k, np.inf), np.full(k, np.inf))
@@ -153,9 +156,11 @@ def nominal_residuals(
     warm = calibration_warmup(settings)  # filters start at zero: never less than 10 s
     rate = model.rate_hz
     per = [settings.for_sensor(n) for n in model.monitored]
-    for a, b in recording_ranges(val_data):
+    recs = recording_ranges(val_data)
+    models = per_recording(model, recording_models, len(recs))
+    for (a, b), m in zip(recs, models, strict=True):
         # time gaps inside a recording: the state is carried over them (nominal_run)
-        r_fast, r_slow, g = nominal_run(Scheme(model, off, inf), S[a:b], t[a:b])
+        r_fast, r_slow, g = nominal_run(Scheme(m, off, inf), S[a:b], t[a:b])
         fast[a:b] = np.abs(r_fast)
         slow[a:b] = np.abs(r_slow)
         for i, si in enumerate(per):
@@ -201,14 +206,19 @@ def tune_robust(
     mask: np.ndarray | None = None,
     resolution_steps: float = 2.0,
     schedule_bins: int | Mapping[str, int] = 0,
+    recording_models: Sequence[Model] | None = None,
 ) -> tuple[Thresholds, list[dict[str, Any]]]:
     """Per-recording, warm-up-aware, persistence-aware thresholds with an extreme-value floor.
+
+    Long on purpose: one keyword per calibration option, as :func:`sfdia.training.tune.tune`.
 
     ``resolution_steps``: no threshold below this many quantisation steps of the sensor (the
     smallest change between consecutive values in the validation data; OBD-II reports whole
     degrees): a residual of one step is the sensor's resolution, not evidence.
     ``schedule_bins``: N ≥ 2 (one number, or per sensor) calibrates T_slow per activity bin
     (module docstring); 0 or 1: one constant T_slow.
+    ``recording_models``: one model per recording of ``val_data`` whose residuals are calibrated
+    on (cross-fitting: each recording replayed by a model that never saw it); None: ``model``.
     """
     settings = settings or model.settings
     m_slow = functools.partial(_margin_of, margin_slow)
@@ -216,7 +226,7 @@ def tune_robust(
         raise ConfigError(f"robust tuning: margins must be >= 1, got {margin_fast}, {margin_slow}")
     settings.check_sensors(model.monitored)
     bins = _bins_per_sensor(schedule_bins, model.monitored)
-    fast, slow, use, act = nominal_residuals(model, val_data, settings, mask)
+    fast, slow, use, act = nominal_residuals(model, val_data, settings, mask, recording_models)
     if use.sum() < 10:
         raise ConfigError("too few usable validation samples to calibrate thresholds")
     rate = model.rate_hz
@@ -265,6 +275,7 @@ def tune_robust(
         "block_s": block_s, "persist_s": settings.persist_s,
         "warmup_s": calibration_warmup(settings),  # what nominal_residuals skipped
         "recordings": len(recording_ranges(val_data)), "val_samples": int(use.sum()), "rows": rows,
+        **({"cross_fitted": len({id(m) for m in recording_models})} if recording_models else {}),
         "schedule_bins": {n: b for n, b in bins.items() if b >= 2}}, schedule), rows
 
 

@@ -20,7 +20,7 @@ filter's step response t = −ln(1 − T_slow / H) / ω_slow.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -37,6 +37,7 @@ from sfdia.training.nominal import (  # noqa: F401 - MIN_VALID: this module's AP
     calibration_warmup,
     gumbel_level,
     nominal_run,
+    per_recording,
     recording_ranges,
     stuck_levels,
     valid_samples,
@@ -167,6 +168,7 @@ def tune(
     schedule_bins: int | Mapping[str, int] = 0,
     adapted: bool = False,
     stuck: bool = True,
+    recording_models: Sequence[Model] | None = None,
 ) -> TuneResult:
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
 
@@ -188,6 +190,10 @@ def tune(
     ``stuck`` (``ours`` and ``robust``): also calibrate each sensor's stuck-at check on the
     validation data's flat stretches (:func:`sfdia.training.nominal.stuck_levels`); the seed's
     rule has none.
+    ``recording_models`` (``ours`` and ``robust``): one model per recording of ``val_data`` that
+    replays it instead of ``model`` — cross-fitting (:mod:`sfdia.training.crossfit`): every
+    recording's residuals come from a model that never saw it, so the thresholds hold on the
+    next engine or trip as they held on these; ``model``'s thresholds are calibrated on them.
     """
     if fast_factor is None:
         fast_factor = 1.1 if method == "seed" else 1.25
@@ -200,7 +206,8 @@ def tune(
         # per recording, warm-up and persistence aware, heavy-tail floor: see training/robust.py
         th, rrows = tune_robust(model, val_data, settings=settings, margin_fast=fast_factor,
                                 margin_slow=slow_factor, target_hours=target_hours,
-                                block_s=block_s, mask=mask, schedule_bins=schedule_bins)
+                                block_s=block_s, mask=mask, schedule_bins=schedule_bins,
+                                recording_models=recording_models)
         if stuck:
             th.stuck = _stuck_check(model, val_data, th.T_slow, settings, th.details)
         return TuneResult(th, _robust_rows(model, th, rrows, settings, h_pct), [])
@@ -208,7 +215,10 @@ def tune(
         raise ConfigError("threshold schedules (schedule_bins) need the robust tuning method")
     if adapted and method != "ours":
         raise ConfigError("adapted calibration (guarded tracking) needs the ours tuning method")
-    nom = _nominal_residuals(model, val_data, settings, adapted)
+    if recording_models is not None and method != "ours":
+        raise ConfigError("cross-fitted calibration (recording_models) needs the ours or robust "
+                          "tuning method")
+    nom = _nominal_residuals(model, val_data, settings, adapted, recording_models)
     use = nom.use
     if mask is not None:
         use &= np.asarray(mask, dtype=bool)
@@ -228,17 +238,21 @@ def tune(
     details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
                "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
                "rows": rows, "val_samples": int(use.sum()), "warmup_s": nom.warm,
-               **({"adapted": True, "guards": guards} if adapted else {})}
+               **({"adapted": True, "guards": guards} if adapted else {}),
+               **({"cross_fitted": len({id(m) for m in recording_models})}
+                  if recording_models else {})}
     if stuck_th:
         details["stuck"] = stuck_report["stuck"]
     return TuneResult(Thresholds(Tf, Ts, method, details, stuck=stuck_th), rows, trade, guards)
 
 
 def _nominal_residuals(model: Model, val_data: Table, settings: SchemeSettings,
-                       adapted: bool) -> _Nominal:
+                       adapted: bool, recording_models: Sequence[Model] | None = None
+                       ) -> _Nominal:
     """The validation data through the scheme with learning and accommodation off and infinite
-    thresholds, recording by recording; with ``adapted`` also each recording's residual after
-    its own affine correction, filtered anew."""
+    thresholds, recording by recording (each by its own model when ``recording_models`` is
+    given); with ``adapted`` also each recording's residual after its own affine correction,
+    filtered anew."""
     mon = model.monitored
     k = len(mon)
     off = settings.with_(online_learning=False, accommodation=False)
@@ -253,11 +267,16 @@ def _nominal_residuals(model: Model, val_data: Table, settings: SchemeSettings,
     R_slow = np.full((len(t), k), np.nan)
     warm = calibration_warmup(settings)  # skipped, and recorded as such in the details
     use = np.zeros(len(t), dtype=bool)
-    sch = Scheme(model, off, inf)
     G_all = np.full((len(t), k), np.nan)
-    recs = [(a, b) for a, b in recording_ranges(val_data) if b - a >= 2]
-    for a, b in recs:
-        R_fast[a:b], R_slow[a:b], G_all[a:b] = nominal_run(sch, S_all[a:b], t[a:b])
+    all_recs = recording_ranges(val_data)
+    models = per_recording(model, recording_models, len(all_recs))
+    schemes = {id(m): Scheme(m, off, inf) for m in models}
+    recs = []
+    for (a, b), m in zip(all_recs, models, strict=True):
+        if b - a < 2:
+            continue
+        recs.append((a, b))
+        R_fast[a:b], R_slow[a:b], G_all[a:b] = nominal_run(schemes[id(m)], S_all[a:b], t[a:b])
         use[a:b] = t[a:b] - t[a] >= warm
     raw_fast, raw_slow = R_fast, R_slow
     if adapted:
