@@ -16,7 +16,14 @@ from sfdia.synthetic import synthetic_config, synthetic_table
 
 
 @pytest.fixture(scope="module")
-def cluster():
+def cluster_tmp(tmp_path_factory):
+    """The temporary folder of the cluster's worker processes (their ``TMPDIR``): a test can
+    see what they left there."""
+    return tmp_path_factory.mktemp("worker-tmp")
+
+
+@pytest.fixture(scope="module")
+def cluster(cluster_tmp):
     """A running local cluster (2 worker processes, 1 thread each): its client."""
     distributed = pytest.importorskip("distributed", reason="dask[distributed] is not installed")
     import dask
@@ -29,7 +36,7 @@ def cluster():
             warnings.simplefilter("ignore", UserWarning)  # port 8787 taken: moved elsewhere
             lc = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                           dashboard_address=None, silence_logs=logging.ERROR,
-                                          env=dict(WORKER_ENV))
+                                          env={**WORKER_ENV, "TMPDIR": str(cluster_tmp)})
     except Exception as exc:  # no sockets or no subprocesses in this environment
         pytest.skip(f"cannot start a local Dask cluster here: {type(exc).__name__}: {exc}")
     client = distributed.Client(lc, set_as_default=False)

@@ -111,10 +111,20 @@ def fleet_progress(description: str, total: int) -> Iterator[Callable[[int, int]
         yield update
 
 
-def check_output(path: str | Path, option: str, *, directory: bool = False) -> Path:
+def check_output(path: str | Path, option: str, *, directory: bool = False) -> Path | str:
     """Check before any work that ``path`` can be written: a file (or, with ``directory``, a
     folder) whose nearest existing ancestor is a writable directory. Missing parent folders are
-    fine (the writers create them). Raises one :class:`ConfigError` naming the option."""
+    fine (the writers create them). Raises one :class:`ConfigError` naming the option. A URL
+    (``s3://…``): its protocol loads, it is not a folder (or a file, with ``directory``) and a
+    probe object can be written there (:func:`sfdia.io.remote.check_writable`)."""
+    from sfdia.io.remote import check_writable, is_url
+
+    if is_url(path):
+        try:
+            check_writable(str(path), directory=directory)
+        except SfdiaError as exc:
+            raise ConfigError(f"{option} {exc.detail}") from None
+        return path  # type: ignore[return-value]
     p = Path(path)
     if not directory and p.is_dir():
         raise ConfigError(f"{option} {p}: is a directory; give a file name")

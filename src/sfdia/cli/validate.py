@@ -9,6 +9,11 @@ and thresholds (the live status log's column names), and the provenance in its m
 per file is printed (episodes, accommodated share, latches, invalid samples, fault codes);
 ``--summary`` writes them all as JSON (``sfdia-validate/1``) or CSV (one row per episode).
 
+Every LOG, ``--model``, ``--out``, ``--summary`` and ``--plots`` may be an fsspec URL
+(``s3://bucket/logs/*.blf``, ``gs://…``, ``file://…``, ``simplecache::s3://…``; a quoted glob
+expanded by fsspec): :mod:`sfdia.io.remote`, ``docs/fleet.md``. A local path is used exactly as
+before, without fsspec.
+
 Exit status: 0; 1 with ``--fail-on-accommodation`` when any sensor of any file was accommodated;
 2 for a user mistake (one line naming it; nothing is written for the file concerned).
 """
@@ -33,6 +38,8 @@ from sfdia.cli.common import (
     quiet,
 )
 from sfdia.errors import ConfigError, ModelError, SfdiaError
+from sfdia.io import remote
+from sfdia.io.remote import Location, location
 from sfdia.io.suffixes import FORMAT_SUFFIX, TABLE_FORMATS, WRITABLE_SUFFIXES
 from sfdia.rates import DATA_RATE, check_rate
 
@@ -40,37 +47,42 @@ OUT_FORMATS = FORMAT_SUFFIX
 _OUT_SUFFIXES = {s: TABLE_FORMATS[s] for s in WRITABLE_SUFFIXES}
 
 
-def vehicle_of(log: Path) -> str:
-    """The vehicle a log belongs to for ``--by-vehicle``: the name of its folder."""
-    return log.resolve().parent.name or "."
+def vehicle_of(log: Location) -> str:
+    """The vehicle a log belongs to for ``--by-vehicle``: the name of its folder (a URL's: the
+    last part of its prefix, ``s3://b/trucks/A/trip.blf`` -> ``A``)."""
+    if remote.is_url(log):
+        return remote.name(remote.parent(log)) or "."
+    return Path(log).resolve().parent.name or "."
 
 
-def output_paths(logs: list[Path], out: Path, fmt: str | None,
-                 vehicles: list[str] | None = None) -> tuple[list[Path], bool]:
-    """Where each log's validated table goes, and whether ``out`` is a directory.
+def output_paths(logs: list[Location], out: Location, fmt: str | None,
+                 vehicles: list[str] | None = None) -> tuple[list[Location], bool]:
+    """Where each log's validated table goes, and whether ``out`` is a directory (local paths
+    or URLs alike).
 
     One log and ``out`` with a table suffix: ``out`` itself. Otherwise ``out`` is a directory and
     each log gives ``<stem>.validated.<ext>`` (``ext`` from ``fmt``, default Parquet), in
     ``<vehicle>/`` below it when ``vehicles`` are given."""
-    suf = out.suffix.lower()
-    as_file = len(logs) == 1 and suf in _OUT_SUFFIXES and not out.is_dir()
+    suf = remote.suffix(out).lower()
+    out_is_dir = remote.isdir(out)
+    as_file = len(logs) == 1 and suf in _OUT_SUFFIXES and not out_is_dir
     if as_file:
         if fmt is not None and _OUT_SUFFIXES[suf] != fmt:
             raise ConfigError(f"--out {out} is a .{_OUT_SUFFIXES[suf]} file but --format is {fmt}")
         paths = [out]
     else:
-        if len(logs) > 1 and suf in _OUT_SUFFIXES and not out.is_dir():
+        if len(logs) > 1 and suf in _OUT_SUFFIXES and not out_is_dir:
             raise ConfigError(f"--out {out}: {len(logs)} logs give one table each; --out must be "
                               "a directory")
-        if out.exists() and not out.is_dir():
+        if not out_is_dir and remote.exists(out):
             raise ConfigError(f"--out {out}: exists and is not a directory")
         ext = OUT_FORMATS[fmt or "parquet"]
-        paths = [(out / v if vehicles else out) / f"{p.stem}.validated{ext}"
+        paths = [remote.join(out, *([v] if vehicles else []), f"{remote.stem(p)}.validated{ext}")
                  for p, v in zip(logs, vehicles or logs, strict=True)]
-    seen: dict[Path, Path] = {}
-    inputs = {p.resolve(): p for p in logs}
+    seen: dict[str, Location] = {}
+    inputs = {remote.identity(p): p for p in logs}
     for log, dst in zip(logs, paths, strict=True):
-        r = dst.resolve()
+        r = remote.identity(dst)
         if r in inputs:
             raise ConfigError(f"--out {dst} would overwrite the input {inputs[r]}")
         if r in seen:
@@ -80,7 +92,18 @@ def output_paths(logs: list[Path], out: Path, fmt: str | None,
     return paths, not as_file
 
 
-def _check_logs(logs: list[Path]) -> None:
+def expand_logs(args: tuple[str, ...]) -> list[Location]:
+    """The LOG arguments as locations: a local path as given (the shell expanded its globs); a
+    URL as given, or the files its glob pattern matches (quoted, so the shell left it alone),
+    sorted. A pattern that matches nothing is one error naming it."""
+    out: list[Location] = []
+    for a in args:
+        loc = location(a)
+        out.extend(remote.expand(a) if remote.is_url(loc) else [loc])
+    return out
+
+
+def _check_logs(logs: list[Location]) -> None:
     from sfdia.evaluation.apply import check_log_path
 
     for p in logs:
@@ -135,21 +158,21 @@ def file_tables(s: dict[str, Any]) -> list[RichTable]:
 
 
 @click.command("validate")
-@click.argument("logs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--model", "model_dir", required=True, type=click.Path(path_type=Path),
-              help="Model directory (from sfdia train / sfdia tune).")
-@click.option("--out", "-o", "out", required=True, type=click.Path(path_type=Path),
+@click.argument("logs", nargs=-1, required=True, type=str)
+@click.option("--model", "model_dir", required=True, type=str,
+              help="Model directory (from sfdia train / sfdia tune), or its URL (fetched once "
+                   "per process into ~/.cache/sfdia, $SFDIA_CACHE_DIR).")
+@click.option("--out", "-o", "out", required=True, type=str,
               help="Output table for one log (.parquet, .csv, .mf4), or a directory: "
-                   "OUT/<stem>.validated.<ext> per log.")
+                   "OUT/<stem>.validated.<ext> per log. A URL too: each table is written "
+                   "locally and uploaded whole.")
 @click.option("--format", "fmt", type=click.Choice(sorted(OUT_FORMATS)), default=None,
               help="Format of the tables in an --out directory (default parquet).")
-@click.option("--summary", "summary_paths", type=click.Path(dir_okay=False, path_type=Path),
-              multiple=True, help="Summary over all files: .json (sfdia-validate/1), .csv (one "
+@click.option("--summary", "summary_paths", type=str, multiple=True, help="Summary over all files: .json (sfdia-validate/1), .csv (one "
                                   "row per episode), .parquet (one row per log) or .html (the "
                                   "fleet report: vehicles, the worst sensors, plots); may be "
                                   "given several times.")
-@click.option("--plots", "plots_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=None, help="Directory for the per-sensor plots (per log in DIR/<stem>/ "
+@click.option("--plots", "plots_dir", type=str, default=None, help="Directory for the per-sensor plots (per log in DIR/<stem>/ "
                                  "when several logs are given).")
 @click.option("--rate-hz", type=float, default=None, metavar="HZ",
               help="The scheme's rate (default: the model's); table logs are resampled to it "
@@ -191,17 +214,25 @@ def file_tables(s: dict[str, Any]) -> list[RichTable]:
 @click.option("--resume", is_flag=True,
               help="Keep each output that exists and was made from the same input content with "
                    "the same model and options (its summary is read back); validate the others.")
+@click.option("--storage-option", "storage_items", multiple=True, metavar="KEY=VALUE",
+              help="An fsspec storage option for the URLs (e.g. anon=true, endpoint_url=http://"
+                   "minio:9000, client_kwargs.region_name=eu-west-1; a JSON value or text); may "
+                   "be given several times. Sent to the workers with the tasks: give credentials "
+                   "through the environment or fsspec's configuration instead (docs/fleet.md).")
 @click.option("--quiet", "-q", "be_quiet", is_flag=True, help="Print only errors.")
-def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
-            summary_paths: tuple[Path, ...], plots_dir: Path | None, rate_hz: float | None,
+def command(logs: tuple[str, ...], model_dir: str, out: str, fmt: str | None,
+            summary_paths: tuple[str, ...], plots_dir: str | None, rate_hz: float | None,
             hygiene: bool, fail_on_accommodation: bool, config_name: str | None,
             channel: str | None, source_address: str | None, commission_s: float,
             keep_going: bool, workers: int | None, scheduler: str | None, by_vehicle: bool,
-            resume: bool, be_quiet: bool) -> None:
+            resume: bool, storage_items: tuple[str, ...], be_quiet: bool) -> None:
     """Apply MODEL to recorded LOGs: validated signals, accommodation episodes, fault codes.
 
     LOGs: .csv, .parquet, .mf4, .mdf tables or CAN logs (.log candump, .asc, .blf, .trc, bus
-    .mf4). Exit status 0; 1 with --fail-on-accommodation when a sensor was accommodated; 2 for
+    .mf4), local paths or fsspec URLs (s3://bucket/logs/*.blf quoted: the glob is expanded by
+    fsspec; gs://, az://, file://, simplecache::s3://; s3fs / gcsfs / adlfs from
+    pip install "sfdia[cloud]"). A remote log is fetched to a local temporary file, read and
+    deleted; outputs at a URL are written locally and uploaded whole. Exit status 0; 1 with --fail-on-accommodation when a sensor was accommodated; 2 for
     bad input (one line naming it). Hand-backs (a sensor in an episode or latched passed on
     unreplaced because the inputs left the training domain) are printed per log, counted in
     the last line and written to the summary (hand_backs) and the table (<M>_handed_back).
@@ -216,7 +247,13 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     from sfdia.fleet import executor, resolve_scheduler
     from sfdia.training import load_model
 
-    log_list = list(logs)
+    opts = remote.parse_storage_options(storage_items)
+    remote.set_storage_options(opts)
+    log_list = expand_logs(logs)
+    model_dir = location(model_dir)
+    out = location(out)
+    summary_paths = tuple(location(p) for p in summary_paths)
+    plots_dir = None if plots_dir is None else location(plots_dir)
     # every argument is checked before anything is read or written
     if rate_hz is not None:
         check_rate(rate_hz, limit=DATA_RATE)
@@ -233,7 +270,7 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     rate = float(rate_hz or model.rate_hz)
     show = not (be_quiet or quiet())
     spec = ValidateSpec(str(model_dir), info, cfg, rate, settings, channel, sa, hygiene, resume,
-                        carry=by_vehicle)
+                        carry=by_vehicle, storage_options=tuple(opts.items()))
     remember_model(spec, model)
 
     with executor(workers=workers, scheduler=scheduler,
@@ -271,31 +308,32 @@ def command(logs: tuple[Path, ...], model_dir: Path, out: Path, fmt: str | None,
     if failed:
         if show:
             console.print(f"{len(failed)} log(s) could not be validated: "
-                          + ", ".join(Path(f["file"]).name for f in failed))
+                          + ", ".join(remote.name(f["file"]) for f in failed))
         raise click.exceptions.Exit(2)
     if fail_on_accommodation and doc["accommodated"]:
         raise click.exceptions.Exit(1)  # screening scripts rely on this status
 
 
-def _checked_outputs(log_list: list[Path], out: Path, fmt: str | None,
-                     summary_paths: tuple[Path, ...], plots_dir: Path | None,
-                     vehicles: list[str] | None) -> tuple[list[Path], bool]:
+def _checked_outputs(log_list: list[Location], out: Location, fmt: str | None,
+                     summary_paths: tuple[Location, ...], plots_dir: Location | None,
+                     vehicles: list[str] | None) -> tuple[list[Location], bool]:
     """The output table of each log (and whether ``out`` is a folder), every output checked:
     a summary of a supported type, writable, overwriting no log and no other output."""
     from sfdia.evaluation.fleet_report import FLEET_SUMMARY_SUFFIXES
 
     for summary_path in summary_paths:
-        if summary_path.suffix.lower() not in FLEET_SUMMARY_SUFFIXES:
+        suf = remote.suffix(summary_path)
+        if suf.lower() not in FLEET_SUMMARY_SUFFIXES:
             raise ConfigError(f"--summary {summary_path}: unsupported file type "
-                              f"{summary_path.suffix or '(none)'!r}; allowed: "
+                              f"{suf or '(none)'!r}; allowed: "
                               f"{', '.join(FLEET_SUMMARY_SUFFIXES)}")
     _check_logs(log_list)
     outs, out_is_dir = output_paths(log_list, out, fmt, vehicles)
     check_output(out, "--out", directory=out_is_dir)
     for summary_path in summary_paths:
         check_output(summary_path, "--summary")
-        r = summary_path.resolve()
-        clash = [p for p in [*log_list, *outs, *summary_paths] if p.resolve() == r
+        r = remote.identity(summary_path)
+        clash = [p for p in [*log_list, *outs, *summary_paths] if remote.identity(p) == r
                  and p is not summary_path]
         if clash:
             raise ConfigError(f"--summary {summary_path} would overwrite {clash[0]}")
@@ -304,7 +342,8 @@ def _checked_outputs(log_list: list[Path], out: Path, fmt: str | None,
     return outs, out_is_dir
 
 
-def _config_for(model, model_dir: Path, config_name: str | None, log_list: list[Path]):
+def _config_for(model, model_dir: Location, config_name: str | None,
+                log_list: list[Location]):
     """The configuration of the fault codes: ``--config``'s, which must have the model's
     sensors, or the model's; CAN logs need one with SPNs. The model must have thresholds."""
     from sfdia.evaluation.apply import CAN_SUFFIXES
@@ -320,26 +359,27 @@ def _config_for(model, model_dir: Path, config_name: str | None, log_list: list[
         if cfg.names != model.config.names:
             raise ConfigError(f"--config {config_name}: sensors {', '.join(cfg.names)}; the model "
                               f"was trained on {', '.join(model.config.names)}")
-    can_logs = [p for p in log_list if p.suffix.lower() in CAN_SUFFIXES]
+    can_logs = [p for p in log_list if remote.suffix(p).lower() in CAN_SUFFIXES]
     if can_logs and not any(x.spn is not None for x in cfg.sensors):
         raise ConfigError(f"{can_logs[0]}: a CAN log, but configuration {cfg.name!r} has no J1939 "
                           "SPNs to decode it with; give one that has (--config FILE.toml)")
     return cfg
 
 
-def _tasks(log_list: list[Path], outs: list[Path], vehicles: list[str] | None,
-           plots_dir: Path | None, workers: int | None = None) -> list[tuple]:
+def _tasks(log_list: list[Location], outs: list[Location], vehicles: list[str] | None,
+           plots_dir: Location | None, workers: int | None = None) -> list[tuple]:
     """The logs as tasks: one per log (on a cluster of ``workers``, a few consecutive logs per
     task: :func:`~sfdia.evaluation.fleet_validate.batched`), or with ``vehicles`` one per
     vehicle, its logs in file-name order; each log with its output and plots folder."""
     from sfdia.evaluation.fleet_validate import LogJob, batched
 
-    def plots_of(k: int) -> Path | None:
+    def plots_of(k: int) -> Location | None:
         if plots_dir is None:
             return None
         if vehicles:
-            return plots_dir / vehicles[k] / log_list[k].stem
-        return plots_dir / log_list[k].stem if len(log_list) > 1 else plots_dir
+            return remote.join(plots_dir, vehicles[k], remote.stem(log_list[k]))
+        return remote.join(plots_dir, remote.stem(log_list[k])) if len(log_list) > 1 \
+            else plots_dir
 
     jobs = [LogJob(k, log, dst, plots_of(k), vehicles[k] if vehicles else None)
             for k, (log, dst) in enumerate(zip(log_list, outs, strict=True))]
@@ -348,10 +388,11 @@ def _tasks(log_list: list[Path], outs: list[Path], vehicles: list[str] | None,
     groups: dict[str, list[LogJob]] = {}
     for j in jobs:
         groups.setdefault(j.vehicle or "", []).append(j)
-    return [tuple(sorted(g, key=lambda j: (j.log.name, j.index))) for g in groups.values()]
+    return [tuple(sorted(g, key=lambda j: (remote.name(j.log), j.index)))
+            for g in groups.values()]
 
 
-def _run_tasks(ex, spec, tasks: list[tuple], log_list: list[Path], *, keep: bool,
+def _run_tasks(ex, spec, tasks: list[tuple], log_list: list[Location], *, keep: bool,
                show: bool) -> dict[int, dict[str, Any]]:
     """Every task on the executor ``ex``, each log's result by its index as they come in (a
     failed one stops the run unless ``keep``), with a progress bar on a cluster, a spinner

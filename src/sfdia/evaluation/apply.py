@@ -51,8 +51,10 @@ import numpy as np
 
 from sfdia.errors import DataError, ModelError
 from sfdia.evaluation.metrics import episodes
+from sfdia.io import remote
 from sfdia.io.describe import MONITORED_SUFFIXES, column, suffix_unit
 from sfdia.io.load import grid_runs, on_grid
+from sfdia.io.remote import Location, location
 from sfdia.io.suffixes import (
     CAN_LOG_SUFFIXES,
     LOG_SUFFIXES,
@@ -93,12 +95,19 @@ class Validated(NamedTuple):
 
 
 # --- reading ------------------------------------------------------------------------------------
-def check_log_path(path: str | Path) -> Path:
-    """``path`` as a Path if it is an existing log file of a supported type, else one DataError."""
-    p = Path(path)
-    if p.suffix.lower() not in LOG_SUFFIXES:
-        raise DataError(f"{p}: unsupported file type {p.suffix or '(no suffix)'!r}; supported: "
+def check_log_path(path: str | Path) -> Location:
+    """``path`` as a location (a Path; a URL's text) if it is an existing log file of a supported
+    type, else one DataError (a URL: also its protocol unknown or its package missing, a
+    permission refused; :mod:`sfdia.io.remote`)."""
+    p = location(path)
+    suf = remote.suffix(p)
+    if suf.lower() not in LOG_SUFFIXES:
+        raise DataError(f"{p}: unsupported file type {suf or '(no suffix)'!r}; supported: "
                         f"{', '.join(LOG_SUFFIXES)}")
+    if remote.is_url(p):
+        remote.check_file(str(p))
+        return p
+    assert isinstance(p, Path)
     if not p.exists():
         raise DataError(f"{p}: no such file")
     if p.is_dir():
@@ -107,7 +116,8 @@ def check_log_path(path: str | Path) -> Path:
 
 
 def read_log(path: str | Path, config: SensorConfig, rate_hz: float, *,
-             channel: str | None = None, source_address: int | None = None) -> Table:
+             channel: str | None = None, source_address: int | None = None,
+             source: str | None = None) -> Table:
     """One recording → a :class:`Table` on the ``rate_hz`` grid.
 
     A table file keeps every channel it has until :func:`validate_table` checks and selects the
@@ -115,12 +125,39 @@ def read_log(path: str | Path, config: SensorConfig, rate_hz: float, *,
     channels (a parameter never on the bus is an all-missing column) and starts at the first
     sample at which every sensor on the bus has a value. ``channel`` keeps one bus channel of a
     multi-channel CAN log, ``source_address`` the sensors' parameter groups of one sender
-    (:func:`sfdia.j1939.logtable.can_log_to_table`).
+    (:func:`sfdia.j1939.logtable.can_log_to_table`). ``path`` is a local file; a URL is fetched
+    to a temporary local copy first, read and deleted (:class:`sfdia.io.remote.LocalCopies`).
+    ``source``: the name the log goes by when ``path`` is its local copy (its URL): the table's
+    ``source`` and its errors name it.
     """
+    if remote.is_url(path):
+        url = str(check_log_path(path))
+        with remote.LocalCopies() as copies:
+            return read_log(copies.path(url), config, rate_hz, channel=channel,
+                            source_address=source_address, source=source or url)
+    with remote.reported_as(Path(path), source or path):
+        table = _read_local_log(Path(path), config, rate_hz, channel, source_address)
+    if source is not None and source != str(path):
+        _rename_source(table, str(path), source)
+    return table
+
+
+def _rename_source(table: Table, local: str, source: str) -> None:
+    """A table read from ``local``, the copy of ``source``, names ``source`` (meta, notes)."""
+    table.meta["source"] = source
+    for k, v in list(table.meta.items()):
+        if isinstance(v, str) and local in v:
+            table.meta[k] = v.replace(local, source)
+    table.notes[:] = [n.replace(local, source) for n in table.notes]
+
+
+def _read_local_log(p: Path, config: SensorConfig, rate_hz: float, channel: str | None,
+                    source_address: int | None) -> Table:
+    """:func:`read_log` of a local file."""
     from sfdia.io.formats import read_table
     from sfdia.io.resample import resample
 
-    p = check_log_path(path)
+    check_log_path(p)
     suf = p.suffix.lower()
     if suf in CAN_SUFFIXES or suf == MDF4:
         from sfdia.io.canlog import read_can_log
@@ -205,7 +242,13 @@ def check_sensors(table: Table, config: SensorConfig, source: str) -> None:
 
 def model_identity(model_dir: str | Path) -> dict[str, Any]:
     """What identifies a model directory: its path, its manifest's format and configuration, the
-    thresholds' method, the sfdia version that wrote it and a SHA-256 of its two files."""
+    thresholds' method, the sfdia version that wrote it and a SHA-256 of its two files. A URL
+    is hashed from its local copy (:func:`sfdia.training.bundle.local_model_dir`) and keeps its
+    URL as ``path``."""
+    if remote.is_url(model_dir):
+        from sfdia.training.bundle import local_model_dir
+
+        return {**model_identity(local_model_dir(model_dir)), "path": str(model_dir)}
     d = Path(model_dir)
     mf = d / "manifest.json"
     try:
@@ -607,11 +650,14 @@ def _run_summary(trace: SchemeTrace, dec: _Decisions, table: Table, cfg: SensorC
 
 
 class FileJob(NamedTuple):
-    """One log for :func:`validate_file`: where it is, where its table goes, its plots folder."""
+    """One log for :func:`validate_file`: where it is, where its table goes, its plots folder
+    (each a local path or a URL), and ``local``: a local copy of a URL ``log`` to read instead
+    of fetching it again (:class:`sfdia.io.remote.LocalCopies`)."""
 
-    log: Path
-    output: Path
-    plots: Path | None = None
+    log: Location
+    output: Location
+    plots: Location | None = None
+    local: Path | None = None
 
 
 def validate_file(model: Model, job: FileJob, *, config: SensorConfig, rate_hz: float,
@@ -627,7 +673,8 @@ def validate_file(model: Model, job: FileJob, *, config: SensorConfig, rate_hz: 
     (``sfdia validate --resume`` reads it back)."""
     from sfdia.io.formats import write_table
 
-    table = read_log(job.log, config, rate_hz, channel=channel, source_address=source_address)
+    table = read_log(job.local or job.log, config, rate_hz, channel=channel,
+                     source_address=source_address, source=str(job.log))
     res = validate_table(model, table, settings=settings, rate_hz=rate_hz, source=str(job.log),
                          config=config, hygiene=hygiene, model_info=model_info, scheme=scheme,
                          continued=continued)
@@ -636,8 +683,11 @@ def validate_file(model: Model, job: FileJob, *, config: SensorConfig, rate_hz: 
     if job.plots is not None:
         from sfdia.evaluation.plots import write_plots
 
-        s["plots"] = [str(p) for p in write_plots(
-            res.trace, job.plots, units={x.name: x.unit for x in model.config.sensors})]
+        with remote.staged_folder(job.plots) as folder:  # a URL: uploaded once all are drawn
+            drawn = write_plots(res.trace, folder,
+                                units={x.name: x.unit for x in model.config.sensors})
+        s["plots"] = [str(remote.join(job.plots, *Path(p).relative_to(folder).parts))
+                      for p in drawn]
     out = res.table
     if record is not None:
         out.meta["validate_job"] = jsonable({**dict(record), "summary": s}, strict=False)
@@ -758,7 +808,7 @@ def _summary_parquet(doc: Mapping[str, Any], tmp: Path) -> None:
                                         schema=schema), tmp)
 
 
-def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
+def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Location:
     """Write the summary atomically: ``.json`` (strict JSON), ``.csv`` (one row per episode; the
     whole document in the sidecar ``FILE.csv.meta.json``, written before the CSV is renamed, as
     :func:`sfdia.io.formats.write_csv_sidecar` does for tables) or ``.parquet`` (one row per
@@ -766,8 +816,8 @@ def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
     ``sfdia``)."""
     from sfdia.io.atomic import atomic_path, write_text_atomic
 
-    p = Path(path)
-    suf = p.suffix.lower()
+    p = location(path)  # a URL too: written locally, uploaded once complete
+    suf = remote.suffix(p).lower()
     if suf == ".json":
         text = json.dumps(jsonable(doc), indent=2, allow_nan=False) + "\n"
     elif suf == ".csv":
@@ -782,7 +832,7 @@ def write_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
             _summary_parquet(doc, tmp)
         return p
     else:
-        raise DataError(f"{p}: summary file type {p.suffix or '(none)'!r}; allowed: "
+        raise DataError(f"{p}: summary file type {remote.suffix(p) or '(none)'!r}; allowed: "
                         f"{', '.join(SUMMARY_SUFFIXES)}")
     write_text_atomic(p, text)
     return p

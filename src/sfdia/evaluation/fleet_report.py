@@ -27,6 +27,7 @@ from typing import Any
 
 from sfdia.evaluation.apply import summary_rows, write_summary
 from sfdia.io.atomic import write_text_atomic
+from sfdia.io.remote import Location, location, suffix
 from sfdia.io.suffixes import SUMMARY_SUFFIXES
 
 #: Vehicles drawn in the episodes plot (the ones with most episodes); the tables list them all.
@@ -201,11 +202,12 @@ def fleet_report_html(doc: Mapping[str, Any]) -> str:
 FLEET_SUMMARY_SUFFIXES = (*SUMMARY_SUFFIXES, ".html")
 
 
-def write_fleet_summary(path: str | Path, doc: Mapping[str, Any]) -> Path:
+def write_fleet_summary(path: str | Path, doc: Mapping[str, Any]) -> Location:
     """``doc`` to ``path``: the HTML page for ``.html``, else the summary file of its type
-    (:func:`sfdia.evaluation.apply.write_summary`); written atomically either way."""
-    p = Path(path)
-    if p.suffix.lower() == ".html":
+    (:func:`sfdia.evaluation.apply.write_summary`); written atomically either way (a URL:
+    written locally and uploaded once complete, :mod:`sfdia.io.remote`)."""
+    p = location(path)
+    if suffix(p).lower() == ".html":
         write_text_atomic(p, fleet_report_html(doc))
         return p
     return write_summary(p, doc)

@@ -12,7 +12,12 @@ of validating the log again.
 
 Everything a task needs travels with it (:class:`ValidateSpec`, :class:`LogJob`: paths and
 small settings); the model is loaded once per worker process from ``model_dir`` (a shared file
-system on a real cluster, ``docs/fleet.md``).
+system on a real cluster, or a URL fetched once per worker process, ``docs/fleet.md``).
+
+Logs, outputs, plots and the model may be fsspec URLs (:mod:`sfdia.io.remote`): a task opens them
+itself, with the credentials of its worker's environment and fsspec configuration and the
+``storage_options`` of the run. A remote log is fetched once to a local temporary file, hashed on
+the way, validated from there and deleted; its outputs are written locally and uploaded whole.
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sfdia.errors import SfdiaError
+from sfdia.errors import ModelError, SfdiaError
+from sfdia.io import remote
+from sfdia.io.remote import Location
 from sfdia.scheme import Model, SchemeSettings
 from sfdia.signals import SensorConfig
 
@@ -47,21 +54,27 @@ class ValidateSpec:
     hygiene: bool = False
     resume: bool = False
     carry: bool = False
+    #: fsspec storage options of the URLs (``--storage-option``), as (key, value) pairs; the
+    #: credentials are better left to the workers' environment (docs/fleet.md)
+    storage_options: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclass(frozen=True)
 class LogJob:
-    """One log: its place in the command line, where it is and where its outputs go."""
+    """One log: its place in the command line, where it is and where its outputs go (local
+    paths or URLs)."""
 
     index: int
-    log: Path
-    output: Path
-    plots: Path | None = None
+    log: Location
+    output: Location
+    plots: Location | None = None
     vehicle: str | None = None
 
 
 def file_sha256(path: str | Path) -> str:
-    """SHA-256 of a file's content."""
+    """SHA-256 of a file's content (a URL's streamed, :func:`sfdia.io.remote.sha256`)."""
+    if remote.is_url(path):
+        return remote.sha256(path)
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -75,11 +88,22 @@ def remember_model(spec: ValidateSpec, model: Model) -> None:
 
 
 def model_of(spec: ValidateSpec) -> Model:
-    """The model of ``spec``, loaded once per process (keyed by path and content hash)."""
+    """The model of ``spec``, loaded once per process (keyed by path and content hash). A URL
+    is fetched once per process; a model that changed there since the run began is refused."""
     key = (spec.model_dir, spec.model_info["sha256"])
     if key not in _MODELS:
         from sfdia.training import load_model
 
+        if remote.is_url(spec.model_dir):
+            from sfdia.training.bundle import MODEL_FILES, local_model_dir
+
+            remote.set_storage_options(dict(spec.storage_options))
+            local_model_dir(spec.model_dir)
+            got = remote.fetch_folder(spec.model_dir, MODEL_FILES, "models").sha256
+            if got != spec.model_info["sha256"]:
+                raise ModelError(f"{spec.model_dir}: the model changed since this run began "
+                                 f"(SHA-256 {got[:12]}…, the run's {spec.model_info['sha256'][:12]}"
+                                 "…); run the command again")
         _MODELS[key] = load_model(spec.model_dir)
     return _MODELS[key]
 
@@ -91,6 +115,7 @@ def warmup(spec: ValidateSpec) -> None:
 
     from sfdia.scheme import Scheme
 
+    remote.set_storage_options(dict(spec.storage_options))
     model = model_of(spec)
     cfg = model.config
     mid = np.array([(s.lo + s.hi) / 2 if np.isfinite(s.lo + s.hi) else 0.0 for s in cfg])
@@ -115,92 +140,131 @@ def _key(spec: ValidateSpec, job: LogJob, input_sha: str, prev: str | None) -> s
 
 
 def output_record(path: str | Path) -> dict[str, Any] | None:
-    """The ``validate_job`` record of a validated table (None: none, or unreadable). Parquet and
-    CSV are read from their header only."""
-    p = Path(path)
+    """The ``validate_job`` record of a validated table, a local path or a URL (None: none, or
+    unreadable). Parquet is read from its footer only (a URL's by ranged reads), CSV from its
+    sidecar (when it still describes the CSV: the SHA-256 it names is the CSV's), MF4 whole."""
+    p = remote.location(path)
     try:
-        if not p.is_file():
+        if not remote.isfile(p):
             return None
-        suf = p.suffix.lower()
+        suf = remote.suffix(p).lower()
         if suf in (".parquet", ".pq"):
             import pyarrow.parquet as pq
 
-            md = pq.read_schema(p).metadata or {}
+            with remote.open_read(p) as fh:
+                md = pq.read_schema(fh).metadata or {}
             meta = json.loads(md.get(b"sfdia", b"{}")).get("meta", {})
         elif suf == ".csv":
-            meta = {}
-            with open(p, encoding="utf-8") as fh:
-                for line in fh:
-                    if not line.startswith("#"):
-                        break
-                    if line.startswith("# meta.validate_job:"):
-                        meta["validate_job"] = json.loads(line.split(":", 1)[1])
+            meta = _csv_meta(p)
         else:
             from sfdia.io.formats import read_table
 
-            meta = read_table(p).meta
+            with remote.LocalCopies() as copies:
+                meta = read_table(copies.path(p)).meta
         rec = meta.get("validate_job")
         return rec if isinstance(rec, dict) else None
     except Exception:  # an output we cannot read is simply made again
         return None
 
 
-def validate_logs(spec: ValidateSpec, jobs: tuple[LogJob, ...]) -> list[dict[str, Any]]:
-    """One task: validate ``jobs`` (one log, or with ``spec.carry`` one vehicle's logs in
-    order). Returns one result per log: ``{"index", "status": "ok" | "resumed" | "failed",
-    "summary" | "error"}``; a log that fails does not stop the others (a carried scheme goes on
-    from the state it had)."""
-    from sfdia.evaluation.apply import FileJob, validate_file
-    from sfdia.scheme import Scheme
+def _csv_meta(p: Location) -> dict[str, Any]:
+    """The metadata of a CSV that sfdia wrote: its sidecar's (``OUT.csv.meta.json``) if that
+    still describes it, else the ``# meta.KEY:`` lines of a CSV written before sidecars."""
+    from sfdia.io.formats import TABLE_FORMAT, csv_sidecar_path
 
-    model = model_of(spec)
+    side = csv_sidecar_path(p)
+    if remote.isfile(side):
+        doc = json.loads(remote.read_bytes(side))
+        if (isinstance(doc, dict) and doc.get("format") == TABLE_FORMAT
+                and doc.get("sha256") == remote.sha256(p)):
+            return dict(doc.get("meta") or {})
+        return {}
+    meta: dict[str, Any] = {}
+    with remote.open_read(p) as fh:
+        for raw in fh:
+            line = raw.decode("utf-8")
+            if not line.startswith("#"):
+                break
+            if line.startswith("# meta.validate_job:"):
+                meta["validate_job"] = json.loads(line.split(":", 1)[1])
+    return meta
+
+
+def _keys(spec: ValidateSpec, jobs: tuple[LogJob, ...], copies: remote.LocalCopies
+          ) -> tuple[list[str | None], list[str | None]]:
+    """The record key and input SHA-256 of each job (None: the log cannot be read; its
+    validation then reports why). With ``spec.carry`` a key also covers the previous log's."""
     keys: list[str | None] = []
     shas: list[str | None] = []
     prev: str | None = None
     for job in jobs:
         try:
-            sha = file_sha256(job.log)
-        except OSError as exc:
+            sha: str | None = copies.sha256(job.log)
+        except (OSError, SfdiaError) as exc:
             sha = None
             prev = f"unreadable:{exc}"
         shas.append(sha)
         keys.append(None if sha is None else _key(spec, job, sha, prev if spec.carry else None))
         prev = keys[-1]
-    if spec.resume:
-        kept = [_resumed(job, k) for job, k in zip(jobs, keys, strict=True)]
-        if spec.carry and any(r is None for r in kept):
-            # a vehicle's state runs through all its logs: all of them again, or none
+    return keys, shas
+
+
+def validate_logs(spec: ValidateSpec, jobs: tuple[LogJob, ...]) -> list[dict[str, Any]]:
+    """One task: validate ``jobs`` (one log, or with ``spec.carry`` one vehicle's logs in
+    order). Returns one result per log: ``{"index", "status": "ok" | "resumed" | "failed",
+    "summary" | "error"}``; a log that fails does not stop the others (a carried scheme goes on
+    from the state it had). A log at a URL is fetched once, to a local temporary copy that is
+    hashed on the way and deleted once the log is done; with ``carry`` every log of the vehicle
+    is hashed first, so each is streamed for its hash and fetched when validated (no copies pile
+    up)."""
+    from sfdia.evaluation.apply import FileJob, validate_file
+    from sfdia.scheme import Scheme
+
+    remote.set_storage_options(dict(spec.storage_options))
+    model = model_of(spec)
+    with remote.LocalCopies(keep=not spec.carry) as copies:
+        keys, shas = _keys(spec, jobs, copies)
+        if spec.resume:
+            kept = [_resumed(job, k) for job, k in zip(jobs, keys, strict=True)]
+            if spec.carry and any(r is None for r in kept):
+                # a vehicle's state runs through all its logs: all of them again, or none
+                kept = [None] * len(jobs)
+        else:
             kept = [None] * len(jobs)
-    else:
-        kept = [None] * len(jobs)
-    scheme = (Scheme(model, spec.settings or model.settings, rate_hz=spec.rate_hz)
-              if spec.carry else None)
-    ran = False
-    out: list[dict[str, Any]] = []
-    for i, job in enumerate(jobs):
-        if kept[i] is not None:
-            s = kept[i]
-            if job.vehicle is not None:
-                s["vehicle"] = job.vehicle
-            out.append({"index": job.index, "status": "resumed", "summary": s})
-            continue
-        rec = None if shas[i] is None else {"format": RECORD_FORMAT, "key": keys[i],
-                                            "input_sha256": shas[i]}
-        try:
-            s = validate_file(model, FileJob(job.log, job.output, job.plots),
-                              config=spec.config, rate_hz=spec.rate_hz, settings=spec.settings,
-                              channel=spec.channel, source_address=spec.source_address,
-                              hygiene=spec.hygiene, model_info=spec.model_info, scheme=scheme,
-                              continued=ran, record=rec)
-        except SfdiaError as exc:
-            out.append({"index": job.index, "status": "failed", "error": str(exc),
-                        "exception": exc})
-            continue
-        ran = scheme is not None  # the next log of the vehicle goes on from this one's state
-        if job.vehicle is not None:
-            s["vehicle"] = job.vehicle
-        out.append({"index": job.index, "status": "ok", "summary": s})
+        scheme = (Scheme(model, spec.settings or model.settings, rate_hz=spec.rate_hz)
+                  if spec.carry else None)
+        ran = False
+        out: list[dict[str, Any]] = []
+        for i, job in enumerate(jobs):
+            if kept[i] is not None:
+                copies.release(job.log)
+                out.append(_result(job, "resumed", kept[i]))
+                continue
+            rec = None if shas[i] is None else {"format": RECORD_FORMAT, "key": keys[i],
+                                                "input_sha256": shas[i]}
+            try:
+                local = copies.path(job.log) if remote.is_url(job.log) else None
+                s = validate_file(model, FileJob(job.log, job.output, job.plots, local),
+                                  config=spec.config, rate_hz=spec.rate_hz,
+                                  settings=spec.settings, channel=spec.channel,
+                                  source_address=spec.source_address, hygiene=spec.hygiene,
+                                  model_info=spec.model_info, scheme=scheme, continued=ran,
+                                  record=rec)
+            except SfdiaError as exc:
+                out.append({"index": job.index, "status": "failed", "error": str(exc),
+                            "exception": exc})
+                continue
+            finally:
+                copies.release(job.log)
+            ran = scheme is not None  # the next log of the vehicle goes on from this one's state
+            out.append(_result(job, "ok", s))
     return out
+
+
+def _result(job: LogJob, status: str, summary: dict[str, Any]) -> dict[str, Any]:
+    if job.vehicle is not None:
+        summary["vehicle"] = job.vehicle
+    return {"index": job.index, "status": status, "summary": summary}
 
 
 #: At most this many logs in one task of a run without ``carry``; and at least

@@ -3,6 +3,10 @@
 A crash or a full disk never leaves a half-written output; the old file (if any) stays intact.
 A target that cannot be written at all (read-only folder, a file where a folder should be) is
 one :class:`~sfdia.errors.DataError` naming it.
+
+A target that is a URL (``s3://…``, ``file://…``; :mod:`sfdia.io.remote`) is written to a local
+temporary file and uploaded once complete: one ``put`` to an object store, which shows an object
+only once it is whole; a temporary name moved onto the target elsewhere.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from sfdia.errors import DataError
+from sfdia.io.remote import is_url, staged_output
 
 
 @contextlib.contextmanager
@@ -21,7 +26,13 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
     """Yield a temporary path beside ``target``; on success rename it onto ``target``.
 
     ``suffix`` defaults to the target's suffix, so writers that pick a format by suffix still work.
+    A URL target: a local temporary file uploaded onto it on success
+    (:func:`sfdia.io.remote.staged_output`).
     """
+    if is_url(target):
+        with staged_output(str(target), suffix) as tmp:
+            yield tmp
+        return
     target = Path(target)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)

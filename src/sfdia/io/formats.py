@@ -59,6 +59,9 @@ from sfdia.errors import DataError
 from sfdia.io.atomic import atomic_path, write_text_atomic
 from sfdia.io.describe import channel_info, describe_columns, recording_start
 from sfdia.io.obd import TIME_NAMES, read_wide_csv
+from sfdia.io.remote import Location, location, sidecar_of
+from sfdia.io.remote import name as location_name
+from sfdia.io.remote import suffix as location_suffix
 from sfdia.io.suffixes import table_suffixes
 from sfdia.io.table import TIME, Table, first_non_increasing
 from sfdia.provenance import jsonable
@@ -69,7 +72,7 @@ TABLE_FORMAT = "sfdia-table/1"
 Reader = Callable[..., Table]
 Writer = Callable[[Table, Path], None]
 #: ``finish(table, tmp, target)``: files beside the target, written before it is renamed
-Finisher = Callable[[Table, Path, Path], None]
+Finisher = Callable[[Table, Path, Location], None]
 
 _READERS: dict[str, Reader] = {}
 _WRITERS: dict[str, Writer] = {}
@@ -103,8 +106,8 @@ def writable_suffixes() -> list[str]:
     return sorted(_WRITERS)
 
 
-def _suffix(path: Path) -> str:
-    return path.suffix.lower()
+def _suffix(path: Location) -> str:
+    return location_suffix(path).lower()
 
 
 # --- units ---------------------------------------------------------------------------------
@@ -199,13 +202,14 @@ def read_table(
     return table
 
 
-def write_table(table: Table, path: str | Path) -> Path:
-    """Write ``table`` to ``path`` atomically in the format of its suffix; returns the path."""
-    p = Path(path)
+def write_table(table: Table, path: str | Path) -> Location:
+    """Write ``table`` to ``path`` atomically in the format of its suffix; returns the path. A URL
+    (``s3://…``) is written locally and uploaded once complete (:mod:`sfdia.io.remote`)."""
+    p = location(path)
     writer = _WRITERS.get(_suffix(p))
     if writer is None:
         raise DataError(
-            f"{p}: cannot write file type {p.suffix or '(no suffix)'!r}; writable: "
+            f"{p}: cannot write file type {location_suffix(p) or '(no suffix)'!r}; writable: "
             f"{', '.join(writable_suffixes())}"
         )
     finish = _FINISHERS.get(_suffix(p))
@@ -257,10 +261,10 @@ def _find_time_column(columns: list[str], time_column: str | None, path: Path) -
 SIDECAR_SUFFIX = ".meta.json"
 
 
-def csv_sidecar_path(path: str | Path) -> Path:
-    """The sidecar JSON of a CSV: ``out.csv`` -> ``out.csv.meta.json`` beside it."""
-    p = Path(path)
-    return p.with_name(p.name + SIDECAR_SUFFIX)
+def csv_sidecar_path(path: str | Path) -> Location:
+    """The sidecar JSON of a CSV: ``out.csv`` -> ``out.csv.meta.json`` beside it (a URL's
+    beside it at the URL)."""
+    return sidecar_of(location(path), SIDECAR_SUFFIX)
 
 
 def csv_times(t: np.ndarray) -> np.ndarray:
@@ -373,11 +377,11 @@ def csv_sidecar_doc(table: Table, rows: int | None = None) -> dict[str, Any]:
     }
 
 
-def write_csv_sidecar(doc: Mapping[str, Any], csv_file: Path, target: Path) -> Path:
+def write_csv_sidecar(doc: Mapping[str, Any], csv_file: Path, target: Location) -> Location:
     """Write the sidecar of ``target`` (atomically) for the complete CSV ``csv_file`` (the
     temporary file about to be renamed onto ``target``): ``doc`` (its ``format`` first, by
     default :data:`TABLE_FORMAT`) plus the CSV's name, size and SHA-256."""
-    full = {"format": doc.get("format", TABLE_FORMAT), "csv": target.name,
+    full = {"format": doc.get("format", TABLE_FORMAT), "csv": location_name(target),
             "bytes": csv_file.stat().st_size, "sha256": _sha256(csv_file),
             **{k: v for k, v in doc.items() if k != "format"}}
     side = csv_sidecar_path(target)
@@ -393,7 +397,7 @@ def write_csv_body(table: Table, tmp: Path) -> None:
     csv_frame(table).write_csv(tmp, null_value="")
 
 
-def _finish_csv(table: Table, tmp: Path, target: Path) -> None:
+def _finish_csv(table: Table, tmp: Path, target: Location) -> None:
     write_csv_sidecar(csv_sidecar_doc(table), tmp, target)
 
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError, DataError, ModelError, SfdiaError
+from sfdia.io.remote import fetch_folder, is_url, reported_as
 from sfdia.nets import EmranConfig, HybridEstimator
 from sfdia.nets.basis import basis_kind, basis_size
 from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE
@@ -33,6 +34,9 @@ from sfdia.signals import config_from_dict
 from sfdia.training.generalised import generalised_from_manifest, generalised_manifest
 
 FORMAT = "sfdia-model/1"
+
+#: The files of a model directory: what its identity hashes, what is fetched of a URL.
+MODEL_FILES = ("manifest.json", "networks.npz")
 
 
 def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
@@ -113,8 +117,30 @@ def _unclean(v: Any) -> Any:
 def load_model(path: str | Path) -> Model:
     """Read a model directory back (an all-monitored one, ``structure = "generalised"``, as a
     :class:`sfdia.scheme.generalised.GeneralisedModel`); a damaged or hand-edited one is one :class:`ModelError`
-    naming the file and what is wrong (never a model that silently computes nonsense)."""
-    path = Path(path)
+    naming the file and what is wrong (never a model that silently computes nonsense). A URL
+    (``s3://bucket/model``) is read from its local copy (:func:`local_model_dir`)."""
+    if is_url(path):
+        local = local_model_dir(path)
+        with reported_as(local, path):
+            return _load_local(local)
+    return _load_local(Path(path))
+
+
+def local_model_dir(path: str | Path) -> Path:
+    """A model directory as a local folder: a local path as it is; a URL's files
+    (:data:`MODEL_FILES`) fetched once per process into the local cache, in a folder named by
+    their SHA-256 (:func:`sfdia.io.remote.fetch_folder`). A URL that cannot be fetched is one
+    ModelError naming it."""
+    if not is_url(path):
+        return Path(path)
+    try:
+        return fetch_folder(str(path), MODEL_FILES, "models").path
+    except DataError as exc:
+        raise ModelError(f"{path}: cannot fetch the model directory ({exc})") from None
+
+
+def _load_local(path: Path) -> Model:
+    """:func:`load_model` of a local directory."""
     mf = path / "manifest.json"
     if not mf.is_file():
         raise ModelError(f"{path}: not a model directory (no manifest.json); train one with `sfdia train`")
