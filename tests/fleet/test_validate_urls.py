@@ -15,6 +15,8 @@ import fsspec
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from fsspec.implementations.memory import MemoryFileSystem
+from fsspec.registry import _registry, known_implementations
 
 from sfdia.cli import main
 from sfdia.io.formats import read_table
@@ -270,3 +272,74 @@ def test_file_urls_on_the_cluster_give_the_local_tables(fleet_dir, cluster, clus
     assert b["provenance"]["execution"]["kind"] == "cluster"
     assert not [p for p in cluster_tmp.iterdir() if p.name.startswith("sfdia-")]
     assert not [p for p in (tmp_path / "b").iterdir() if p.name.startswith(".")]
+
+
+class _DenyFS(MemoryFileSystem):
+    """A store that refuses every request, as a bucket without the right permissions does."""
+
+    protocol = "sfdiadeny"
+
+    def info(self, path, **kwargs):
+        raise PermissionError(f"AccessDenied: {path}")
+
+    def isdir(self, path):
+        raise PermissionError(f"AccessDenied: {path}")
+
+
+@pytest.fixture
+def bad_protocols(monkeypatch):
+    """``sfdiadeny://`` (refuses everything) and ``sfdiamissing://`` (a backend whose package is
+    not installed: fsspec knows it, its import fails)."""
+    monkeypatch.setitem(_registry, "sfdiadeny", _DenyFS)
+    monkeypatch.setitem(known_implementations, "sfdiamissing",
+                        {"class": "sfdia_no_such_backend.FileSystem",
+                         "err": "Install sfdia-no-such-backend to access sfdiamissing"})
+
+
+@pytest.mark.parametrize("where, url, expected", [
+    ("log", "foo://b/x.parquet", "foo://b/x.parquet: unknown protocol 'foo'"),
+    ("log", "sfdiamissing://b/x.parquet", "sfdiamissing://b/x.parquet: the sfdiamissing:// "
+     "protocol needs a package that is not installed (Install sfdia-no-such-backend"),
+    ("log", "MEM/logs/none.parquet", "MEM/logs/none.parquet: no such file"),
+    ("log", "MEM/logs/*.blf", "MEM/logs/*.blf: matches no file"),
+    ("log", "MEM/logs", "MEM/logs: unsupported file type '(no suffix)'"),
+    ("log", "sfdiadeny://b/x.parquet", "sfdiadeny://b/x.parquet: permission denied "
+     "(AccessDenied"),
+    ("out", "foo://b/out", "--out foo://b/out: unknown protocol 'foo'"),
+    ("out", "sfdiadeny://b/out", "--out sfdiadeny://b/out: permission denied (AccessDenied"),
+    ("summary", "sfdiamissing://b/s.json", "--summary sfdiamissing://b/s.json: the "
+     "sfdiamissing:// protocol needs a package"),
+    ("summary", "MEM/s.xlsx", "--summary MEM/s.xlsx: unsupported file type '.xlsx'"),
+    ("model", "MEM/nomodel", "MEM/nomodel: cannot fetch the model directory (MEM/nomodel/"
+     "manifest.json: no such file)"),
+    ("option", "anon", "--storage-option anon: expected KEY=VALUE"),
+])
+def test_a_bad_url_is_one_line_naming_it(fleet_dir, mem, local_tmp, bad_protocols, capsys,
+                                         where, url, expected):
+    fs, murl = mem
+    root = murl.removeprefix("memory:/")
+    fs.pipe_file(f"{root}/logs/log0.parquet", (fleet_dir / "logs" / "log0.parquet").read_bytes())
+    url, expected = url.replace("MEM", murl), expected.replace("MEM", murl)
+    log = url if where == "log" else f"{murl}/logs/log0.parquet"
+    argv = ["validate", "--model", url if where == "model" else str(fleet_dir / "model"), log,
+            "--out", url if where == "out" else f"{murl}/out", "-q"]
+    argv += {"summary": ["--summary", url], "option": ["--storage-option", url]}.get(where, [])
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"sfdia: error: {expected}"), err
+    assert not fs.exists(f"{root}/out") and list(local_tmp.iterdir()) == []
+
+
+def test_s3_without_s3fs_names_the_package_and_the_extra(capsys, tmp_path):
+    try:
+        import s3fs  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("s3fs is installed here: the missing-backend message cannot show")
+    assert main(["validate", "--model", str(tmp_path / "m"), "s3://bucket/logs/*.blf", "--out",
+                 str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sfdia: error: s3://bucket/logs/*.blf: the s3:// "
+                                               "protocol needs a package that is not installed")
+    assert "s3fs" in err[0] and 'pip install "sfdia[cloud]"' in err[0]

@@ -39,6 +39,7 @@ FLAGS: dict[str, str] = {
     "trust": "--trust",
     "exclude": "--exclude",
     "max_trusted": "--max-trusted",
+    "storage_options": "--storage-option",
 }
 
 

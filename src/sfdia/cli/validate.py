@@ -37,7 +37,7 @@ from sfdia.cli.common import (
     parse_address,
     quiet,
 )
-from sfdia.errors import ConfigError, ModelError, SfdiaError
+from sfdia.errors import ConfigError, DataError, ModelError, SfdiaError
 from sfdia.io import remote
 from sfdia.io.remote import Location, location
 from sfdia.io.suffixes import FORMAT_SUFFIX, TABLE_FORMATS, WRITABLE_SUFFIXES
@@ -159,20 +159,20 @@ def file_tables(s: dict[str, Any]) -> list[RichTable]:
 
 @click.command("validate")
 @click.argument("logs", nargs=-1, required=True, type=str)
-@click.option("--model", "model_dir", required=True, type=str,
+@click.option("--model", "model_dir", required=True, type=str, metavar="DIR|URL",
               help="Model directory (from sfdia train / sfdia tune), or its URL (fetched once "
                    "per process into ~/.cache/sfdia, $SFDIA_CACHE_DIR).")
-@click.option("--out", "-o", "out", required=True, type=str,
+@click.option("--out", "-o", "out", required=True, type=str, metavar="PATH|URL",
               help="Output table for one log (.parquet, .csv, .mf4), or a directory: "
                    "OUT/<stem>.validated.<ext> per log. A URL too: each table is written "
                    "locally and uploaded whole.")
 @click.option("--format", "fmt", type=click.Choice(sorted(OUT_FORMATS)), default=None,
               help="Format of the tables in an --out directory (default parquet).")
-@click.option("--summary", "summary_paths", type=str, multiple=True, help="Summary over all files: .json (sfdia-validate/1), .csv (one "
+@click.option("--summary", "summary_paths", type=str, multiple=True, metavar="FILE|URL", help="Summary over all files: .json (sfdia-validate/1), .csv (one "
                                   "row per episode), .parquet (one row per log) or .html (the "
                                   "fleet report: vehicles, the worst sensors, plots); may be "
                                   "given several times.")
-@click.option("--plots", "plots_dir", type=str, default=None, help="Directory for the per-sensor plots (per log in DIR/<stem>/ "
+@click.option("--plots", "plots_dir", type=str, default=None, metavar="DIR|URL", help="Directory for the per-sensor plots (per log in DIR/<stem>/ "
                                  "when several logs are given).")
 @click.option("--rate-hz", type=float, default=None, metavar="HZ",
               help="The scheme's rate (default: the model's); table logs are resampled to it "
@@ -232,7 +232,7 @@ def command(logs: tuple[str, ...], model_dir: str, out: str, fmt: str | None,
     .mf4), local paths or fsspec URLs (s3://bucket/logs/*.blf quoted: the glob is expanded by
     fsspec; gs://, az://, file://, simplecache::s3://; s3fs / gcsfs / adlfs from
     pip install "sfdia[cloud]"). A remote log is fetched to a local temporary file, read and
-    deleted; outputs at a URL are written locally and uploaded whole. Exit status 0; 1 with --fail-on-accommodation when a sensor was accommodated; 2 for
+    deleted; outputs at a URL are written locally and uploaded whole (docs/fleet.md). Exit status 0; 1 with --fail-on-accommodation when a sensor was accommodated; 2 for
     bad input (one line naming it). Hand-backs (a sensor in an episode or latched passed on
     unreplaced because the inputs left the training domain) are printed per log, counted in
     the last line and written to the summary (hand_backs) and the table (<M>_handed_back).
@@ -328,7 +328,10 @@ def _checked_outputs(log_list: list[Location], out: Location, fmt: str | None,
                               f"{suf or '(none)'!r}; allowed: "
                               f"{', '.join(FLEET_SUMMARY_SUFFIXES)}")
     _check_logs(log_list)
-    outs, out_is_dir = output_paths(log_list, out, fmt, vehicles)
+    try:
+        outs, out_is_dir = output_paths(log_list, out, fmt, vehicles)
+    except DataError as exc:  # a URL --out that cannot be looked up (remote's own error)
+        raise ConfigError(f"--out {exc.detail}") from None
     check_output(out, "--out", directory=out_is_dir)
     for summary_path in summary_paths:
         check_output(summary_path, "--summary")

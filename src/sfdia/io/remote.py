@@ -145,8 +145,7 @@ def parse_storage_options(items: Iterable[str]) -> dict[str, Any]:
     for item in items:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError(f"storage option {item!r}: expected KEY=VALUE",
-                              param="storage_options")
+            raise ConfigError("expected KEY=VALUE", param="storage_options", value=item)
         try:
             value: Any = json.loads(text)
         except ValueError:
@@ -156,8 +155,8 @@ def parse_storage_options(items: Iterable[str]) -> dict[str, Any]:
         for k in path:
             d = d.setdefault(k, {})
             if not isinstance(d, dict):
-                raise ConfigError(f"storage option {item!r}: {k} is set both as a value and "
-                                  "as a group", param="storage_options")
+                raise ConfigError(f"{k} is set both as a value and as a group of options",
+                                  param="storage_options", value=item)
         d[last] = value
     return out
 
@@ -480,7 +479,8 @@ def staged_folder(loc: Location) -> Iterator[Path]:
 def check_writable(url: str, *, directory: bool = False) -> None:
     """Before any work: ``url`` can be written (a file, or with ``directory`` a folder to write
     files into). Its protocol must load, a file must not be a folder (and a folder not a file),
-    and a small probe object written beside it (removed at once) proves the permission. One
+    and a small probe object written where it goes (removed at once; on a file system with
+    folders, in the nearest folder that exists: none is made) proves the permission. One
     DataError naming what is wrong."""
     fs, path = filesystem(url, write=True)
     with storage_errors(url, "look it up"):
@@ -490,16 +490,16 @@ def check_writable(url: str, *, directory: bool = False) -> None:
         raise DataError(f"{url}: is a directory; give a file name")
     if directory and is_file:
         raise DataError(f"{url}: exists and is not a directory")
-    where = str(url if directory else parent(url))
-    probe = str(join(where, f".sfdia-probe.{uuid.uuid4().hex[:12]}"))
-    pfs, ppath = filesystem(probe, write=True)
+    folder = path if directory else fs._parent(path)
     with storage_errors(url, "write there"):
-        folder = pfs._parent(ppath)
-        if protocol(url) not in OBJECT_STORES and folder:
-            pfs.makedirs(folder, exist_ok=True)
-        pfs.pipe_file(ppath, b"")
+        if protocol(url) not in OBJECT_STORES:
+            # folders are made by the writers: probe the nearest one that exists, make none
+            while folder and not fs.exists(folder) and fs._parent(folder) != folder:
+                folder = fs._parent(folder)
+        probe = f"{folder.rstrip('/')}/.sfdia-probe.{uuid.uuid4().hex[:12]}"
+        fs.pipe_file(probe, b"")
     with contextlib.suppress(Exception):  # allowed to write but not to delete: harmless
-        pfs.rm(ppath)
+        fs.rm(probe)
 
 
 # --- folders fetched whole and cached -------------------------------------------------------------
