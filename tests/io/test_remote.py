@@ -218,3 +218,48 @@ def test_storage_errors_become_one_data_error_naming_the_url():
             raise exc
         assert str(err.value) == f"s3://b/k: {text}"
     assert json.dumps(remote.storage_options()) == "{}"
+
+
+def test_a_file_named_in_a_document_resolves_against_its_folder():
+    assert remote.resolve("memory://b/scn", "../logs/a.csv") == "memory://b/logs/a.csv"
+    assert remote.resolve("s3://b/x/y", "./z/../a.csv") == "s3://b/x/y/a.csv"
+    assert remote.resolve("s3://b", "../../a.csv") == "s3://b/a.csv"  # never above the bucket
+    assert remote.resolve("s3://b/x", "gs://c/a.csv") == "gs://c/a.csv"
+    assert remote.resolve("s3://b/x", "/data/a.csv") == Path("/data/a.csv")
+    assert remote.resolve(Path("/d/scn"), "../a.csv") == Path("/d/scn/../a.csv")  # as before
+    assert remote.resolve(Path("/d"), "s3://b/a.csv") == "s3://b/a.csv"
+
+
+def test_shared_copies_fetch_a_file_once_and_delete_it_at_the_end(mem, monkeypatch, tmp_path):
+    fs, root, url = mem
+    fs.pipe_file(f"{root}/a.parquet", b"x" * 10)
+    fetched: list[str] = []
+    real = remote.fetch
+    monkeypatch.setattr(remote, "fetch", lambda u, d, also=None: (fetched.append(u),
+                                                                  real(u, d, also))[1])
+    with remote.shared_copies():
+        with remote.local_copy(f"{url}/a.parquet") as a:
+            pass
+        with remote.local_copy(f"{url}/a.parquet") as b:
+            assert a == b and b.read_bytes() == b"x" * 10
+    assert fetched == [f"{url}/a.parquet"] and not a.exists()
+    with remote.local_copy(f"{url}/a.parquet") as c:  # outside: fetched for the read alone
+        assert c.exists()
+    assert not c.exists() and len(fetched) == 2
+    with pytest.raises(DataError, match=f"^{url}/none.parquet: no such file"):
+        with remote.local_copy(f"{url}/none.parquet"):
+            pass
+
+
+def test_an_upload_into_a_fetched_folder_makes_the_next_read_fetch_it_again(mem, tmp_path,
+                                                                           monkeypatch):
+    fs, root, url = mem
+    monkeypatch.setenv("SFDIA_CACHE_DIR", str(tmp_path / "cache"))
+    fs.pipe_file(f"{root}/m/a.txt", b"old")
+    first = remote.fetch_folder(f"{url}/m", ["a.txt"], "t")
+    assert remote.fetched_folder(f"{url}/m", ["a.txt"]) == first
+    (tmp_path / "new.txt").write_bytes(b"new")
+    remote.upload(tmp_path / "new.txt", f"{url}/m/a.txt")
+    assert remote.fetched_folder(f"{url}/m", ["a.txt"]) is None
+    again = remote.fetch_folder(f"{url}/m", ["a.txt"], "t")
+    assert (again.path / "a.txt").read_bytes() == b"new" and again.sha256 != first.sha256

@@ -149,14 +149,82 @@ def check_output(path: str | Path, option: str, *, directory: bool = False) -> P
 
 def check_not_input(out: str | Path, inputs: Iterable[str | Path | None], option: str) -> None:
     """``out`` must not be one of the input files, nor (for an output folder that is replaced
-    whole, a model directory) contain one: an output never overwrites what the command reads."""
-    o = Path(out).resolve()
+    whole, a model directory) contain one: an output never overwrites what the command reads.
+    Local paths and URLs alike (a ``file://`` URL is the local file it names;
+    :func:`sfdia.io.remote.identity`)."""
+    from sfdia.io.remote import identity
+
+    o = identity(out)
+    below = o.rstrip("/") + "/"
     for i in inputs:
         if i is None:
             continue
-        r = Path(i).resolve()
-        if r == o or o in r.parents:
+        r = identity(i)
+        if r == o or r.startswith(below):
             raise ConfigError(f"{option} {out} would overwrite the input {i}")
+
+
+class PathOrURL(click.ParamType):
+    """A command-line path that may also be an fsspec URL (``s3://b/k``, ``memory://…``): a URL
+    is passed on as its text (``click.Path`` would check it as a local file); a local path is
+    checked by ``click.Path(file_okay=…, dir_okay=…)`` exactly as before."""
+
+    name = "path"
+
+    def __init__(self, *, file_okay: bool = True, dir_okay: bool = True) -> None:
+        self._local = click.Path(file_okay=file_okay, dir_okay=dir_okay)
+
+    def convert(self, value, param, ctx):
+        from sfdia.io.remote import is_url
+
+        if isinstance(value, str) and is_url(value):
+            return value
+        return self._local.convert(value, param, ctx)
+
+
+def expand_locations(args: Iterable[str]) -> list:
+    """File arguments as locations (:mod:`sfdia.io.remote`): a local path as given (the shell
+    expanded its globs), a :class:`~pathlib.Path`; a URL as given, or the files its glob pattern
+    matches (quoted, so the shell left it alone), sorted. A pattern that matches nothing, an
+    unknown protocol or a backend not installed is one error naming the URL."""
+    from sfdia.io import remote
+
+    out: list = []
+    for a in args:
+        loc = remote.location(a)
+        out.extend(remote.expand(str(a)) if remote.is_url(loc) else [loc])
+    return out
+
+
+def check_remote_inputs(locs: Iterable, option: str = "") -> None:
+    """Before any work: every URL among ``locs`` is an existing file (local paths are left to
+    the readers, as before). One DataError naming the URL (and ``option``)."""
+    from sfdia.io import remote
+
+    for loc in locs:
+        if remote.is_url(loc):
+            try:
+                remote.check_file(str(loc))
+            except SfdiaError as exc:
+                if not option:
+                    raise
+                raise type(exc)(f"{option} {exc.detail}") from None
+
+
+def use_storage_options(items: Iterable[str]) -> None:
+    """``--storage-option KEY=VALUE`` texts as the fsspec options of this process's URLs."""
+    from sfdia.io import remote
+
+    remote.set_storage_options(remote.parse_storage_options(items))
+
+
+storage_option = click.option(
+    "--storage-option", "storage_items", multiple=True, metavar="KEY=VALUE",
+    help="An fsspec storage option for the URLs of this command (e.g. anon=true, "
+         "endpoint_url=http://minio:9000, client_kwargs.region_name=eu-west-1; a JSON value or "
+         "text); may be given several times. Credentials: the environment or fsspec's "
+         "configuration (docs/fleet.md).",
+)
 
 
 def check_rate(rate_hz: float | None, option: str = "--rate-hz",

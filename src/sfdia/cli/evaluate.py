@@ -8,7 +8,17 @@ from pathlib import Path
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import check_not_input, check_output, console, fleet_progress, progress_bar
+from sfdia.cli.common import (
+    PathOrURL,
+    check_not_input,
+    check_output,
+    console,
+    fleet_progress,
+    progress_bar,
+    storage_option,
+    use_storage_options,
+)
+from sfdia.io import remote
 
 
 def fault_table(result: dict) -> RichTable:
@@ -100,11 +110,10 @@ def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir,
     import contextlib
     import functools
 
-    from sfdia.evaluation.sweep import csv_path, run_sweep, warm_up, write_sweep
+    from sfdia.evaluation.sweep import csv_path, run_sweep, write_sweep
     from sfdia.fleet import InProcess, executor
 
-    inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",
-              Path(model_dir) / "networks.npz"]
+    inputs = [scenario_path, scn.file, *_model_files(model_dir)]
     check_not_input(csv_path(json_out), inputs, "--json")
     if cases_dir:
         check_not_input(cases_dir, inputs, "--cases")
@@ -113,7 +122,8 @@ def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir,
     threads = workers if not processes else None
     layer = (contextlib.nullcontext(InProcess()) if threads is not None
              else executor(workers=workers, scheduler=scheduler,
-                           warmup=functools.partial(warm_up, model)))
+                           warmup=functools.partial(warm_worker, model,
+                                                    remote.storage_options())))
     with layer as ex:
         if ex.kind == "in-process":
             with progress_bar("sweep") as upd:
@@ -159,6 +169,22 @@ def _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir,
     console.print(f"sweep written to {json_out}, its cells to {written['csv']}")
 
 
+def _model_files(model_dir) -> list:
+    """The two files of a model directory (a local one's or a URL's): no output may be one."""
+    d = remote.location(model_dir)
+    return [remote.join(d, "manifest.json"), remote.join(d, "networks.npz")]
+
+
+def warm_worker(model, options: dict) -> None:
+    """Run once on each Dask worker as it joins: this command's ``--storage-option`` options for
+    the URLs its tasks open (a scenario's log, plots at a URL), then the model's kernels
+    compiled (:func:`sfdia.evaluation.sweep.warm_up`)."""
+    from sfdia.evaluation.sweep import warm_up
+
+    remote.set_storage_options(options)
+    warm_up(model)
+
+
 def _check_layer_options(workers, processes, scheduler) -> None:
     from sfdia.errors import ConfigError
 
@@ -179,41 +205,71 @@ def _check_layer_options(workers, processes, scheduler) -> None:
 _GLOB = set("*?[")
 
 
-def scenario_files(args) -> list[Path]:
+def scenario_files(args) -> list:
     """The scenario files of the arguments: a file as given, a folder's ``*.toml`` (sorted), a
-    glob pattern's matches (sorted; quoted, so the shell left it alone). A path that does not
+    glob pattern's matches (sorted; quoted, so the shell left it alone); local paths or fsspec
+    URLs alike (a URL folder: the ``*.toml`` objects below its prefix). A path that does not
     exist, a folder without ``*.toml`` or a pattern without match is one error; so are two
     scenarios with the same file name (their results would have the same name)."""
+    from sfdia.errors import ConfigError
+
+    files: list = []
+    for a in args:
+        files += _url_scenarios(str(a)) if remote.is_url(str(a)) else _local_scenarios(a)
+    seen: dict[str, object] = {}
+    for f in files:
+        st = remote.stem(f)
+        if st in seen:
+            if remote.identity(seen[st]) == remote.identity(f):  # type: ignore[arg-type]
+                raise ConfigError(f"{f}: given twice")
+            raise ConfigError(f"{seen[st]} and {f}: two scenarios named {st!r} would "
+                              f"write the same result {st}.json; rename one")
+        seen[st] = f
+    return files
+
+
+def _local_scenarios(a) -> list[Path]:
+    """:func:`scenario_files` of one local argument."""
     import glob
 
     from sfdia.errors import ConfigError
 
-    files: list[Path] = []
-    for a in args:
-        p = Path(a)
-        if p.is_dir():
-            got = sorted(q for q in p.glob("*.toml") if q.is_file())
-            if not got:
-                raise ConfigError(f"{p}: a folder without scenario files (*.toml)")
-            files += got
-        elif p.exists():
-            files.append(p)
-        elif _GLOB & set(str(a)):
-            got = sorted(Path(q) for q in glob.glob(str(a)) if Path(q).is_file())
-            if not got:
-                raise ConfigError(f"{a}: no scenario file matches")
-            files += got
-        else:
-            raise ConfigError(f"{p}: no such scenario file")
-    seen: dict[str, Path] = {}
-    for f in files:
-        if f.stem in seen:
-            if seen[f.stem].resolve() == f.resolve():
-                raise ConfigError(f"{f}: given twice")
-            raise ConfigError(f"{seen[f.stem]} and {f}: two scenarios named {f.stem!r} would "
-                              f"write the same result {f.stem}.json; rename one")
-        seen[f.stem] = f
-    return files
+    p = Path(a)
+    if p.is_dir():
+        got = sorted(q for q in p.glob("*.toml") if q.is_file())
+        if not got:
+            raise ConfigError(f"{p}: a folder without scenario files (*.toml)")
+        return got
+    if p.exists():
+        return [p]
+    if _GLOB & set(str(a)):
+        got = sorted(Path(q) for q in glob.glob(str(a)) if Path(q).is_file())
+        if not got:
+            raise ConfigError(f"{a}: no scenario file matches")
+        return got
+    raise ConfigError(f"{p}: no such scenario file")
+
+
+def _url_scenarios(url: str) -> list[str]:
+    """:func:`scenario_files` of one URL: a file, a glob pattern, or a folder (prefix)."""
+    from sfdia.errors import ConfigError, DataError
+
+    magic = bool(_GLOB & set(url.split("://", 1)[-1]))
+    if not magic and remote.isdir(url):
+        try:
+            return remote.expand(str(remote.join(url, "*.toml")))
+        except DataError:
+            raise ConfigError(f"{url}: a folder without scenario files (*.toml)") from None
+    if magic:
+        try:
+            return remote.expand(url)
+        except DataError as exc:
+            if "matches no file" not in exc.detail:
+                raise
+            raise ConfigError(f"{url}: no scenario file matches") from None
+    if not remote.isfile(url):
+        raise ConfigError(f"{url}: no such scenario file")
+    return [url]
 
 
 def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_delay_s, workers,
@@ -226,14 +282,13 @@ def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_del
     from sfdia.errors import ConfigError, SfdiaError
     from sfdia.evaluation.batch import run_batch
     from sfdia.evaluation.scenario import load_scenario
-    from sfdia.evaluation.sweep import warm_up
     from sfdia.fleet import Threads, executor
     from sfdia.training import load_model
 
     if max_delay_s is not None and not (math.isfinite(max_delay_s) and max_delay_s > 0):
         raise ConfigError(f"--max-delay-s {max_delay_s:g}: expected a number of seconds > 0")
     files = scenario_files(args)
-    out = Path(out_dir)
+    out = remote.location(out_dir)
     outputs = _batch_outputs(files, out, model_dir, summary_path, plots_dir, cases_dir)
     model = load_model(model_dir)
     loaded: list = []
@@ -249,7 +304,8 @@ def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_del
     # $DASK_SCHEDULER_ADDRESS): a running one; none: one scenario after the other, here
     layer = (contextlib.nullcontext(Threads(threads)) if threads is not None
              else executor(workers=workers, scheduler=scheduler,
-                           warmup=functools.partial(warm_up, model)))
+                           warmup=functools.partial(warm_worker, model,
+                                                    remote.storage_options())))
     writer = _BatchWriter(outputs, plots_dir, cases_dir, show)
     with layer as ex:
         if ex.kind != "in-process" and show:
@@ -265,7 +321,8 @@ def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_del
 
             entries = run_batch(model, loaded, executor=ex, model_path=model_dir,
                                 max_delay_s=max_delay_s,
-                                plots_of=(lambda i: Path(plots_dir) / Path(files[i]).stem)
+                                plots_of=(lambda i: remote.join(plots_dir,
+                                                                remote.stem(files[i])))
                                 if plots_dir else None,
                                 progress=upd, on_done=writer.on_done)
         execution = {"kind": ex.kind, "workers": ex.workers,
@@ -284,12 +341,12 @@ def _batch(args, model_dir, out_dir, summary_path, plots_dir, cases_dir, max_del
     if n_bad:
         if show:
             console.print(f"{n_bad} scenario(s) failed: "
-                          + ", ".join(Path(e.source).name for e in entries if not e.ok))
+                          + ", ".join(remote.name(e.source) for e in entries if not e.ok))
         raise click.exceptions.Exit(2)
 
 
-def _batch_outputs(files: list[Path], out: Path, model_dir, summary_path, plots_dir,
-                   cases_dir) -> dict[str, Path]:
+def _batch_outputs(files: list, out, model_dir, summary_path, plots_dir,
+                   cases_dir) -> dict[str, object]:
     """The result file of each scenario in ``out``, every output checked: writable, and none of
     them one of the inputs (the scenarios, the model) or another output."""
     from sfdia.errors import ConfigError
@@ -300,16 +357,18 @@ def _batch_outputs(files: list[Path], out: Path, model_dir, summary_path, plots_
             check_output(d, opt, directory=True)
     if summary_path is not None:
         check_output(summary_path, "--summary")
-        if Path(summary_path).suffix.lower() != ".json":
+        if remote.suffix(summary_path).lower() != ".json":
             raise ConfigError(f"--summary {summary_path}: a JSON file (.json)")
-    outputs = {f.stem: out / f"{f.stem}.json" for f in files}
-    inputs = [*files, Path(model_dir) / "manifest.json", Path(model_dir) / "networks.npz"]
+    from sfdia.evaluation.sweep import csv_path
+
+    outputs = {remote.stem(f): remote.join(out, f"{remote.stem(f)}.json") for f in files}
+    inputs = [*files, *_model_files(model_dir)]
     for o in outputs.values():
         check_not_input(o, inputs, "--out")
-        check_not_input(o.with_suffix(".csv"), inputs, "--out")
+        check_not_input(csv_path(o), inputs, "--out")
     if summary_path is not None:
         check_not_input(summary_path, inputs, "--summary")
-        if Path(summary_path).resolve() in {o.resolve() for o in outputs.values()}:
+        if remote.identity(summary_path) in {remote.identity(o) for o in outputs.values()}:
             raise ConfigError(f"--summary {summary_path} would overwrite a scenario's result")
     return outputs
 
@@ -319,7 +378,7 @@ class _BatchWriter:
     its line; a scenario that failed, or whose result cannot be written, is printed as failed.
     ``written``: scenario index → result file."""
 
-    def __init__(self, outputs: dict[str, Path], plots_dir, cases_dir, show: bool) -> None:
+    def __init__(self, outputs: dict, plots_dir, cases_dir, show: bool) -> None:
         self.outputs, self.plots_dir, self.cases_dir, self.show = (outputs, plots_dir,
                                                                    cases_dir, show)
         self.written: dict[int, str] = {}
@@ -337,12 +396,12 @@ class _BatchWriter:
         dst = self.outputs[e.name]
         try:
             if e.kind == "sweep":
-                cdir = Path(self.cases_dir) / e.name if self.cases_dir else None
+                cdir = remote.join(self.cases_dir, e.name) if self.cases_dir else None
                 write_sweep(dst, e.result, cases_dir=cdir)
                 if self.plots_dir:
                     from sfdia.evaluation.plots import write_sweep_plots
 
-                    write_sweep_plots(e.result, Path(self.plots_dir) / e.name)
+                    write_sweep_plots(e.result, remote.join(self.plots_dir, e.name))
             else:
                 write_result(dst, e.result)
         except SfdiaError as exc:
@@ -462,34 +521,40 @@ def batch_table(entries, outputs) -> RichTable:
 
     for e, o in zip(entries, outputs, strict=True):
         r = entry_row(e)
-        tab.add_row(Path(e.source).name, f(r["kind"]), e.status,  # the error: printed above
+        tab.add_row(remote.name(e.source), f(r["kind"]), e.status,  # the error: printed above
                     f(r["cases"] if e.ok else None), f(r["faults"]), f(r["detected"]),
                     f(r["isolated_correctly"]), f(r["false_accommodations"]),
-                    f(r["wall_s"], "{:.1f}"), f(Path(o).name if o else None))
+                    f(r["wall_s"], "{:.1f}"), f(remote.name(o) if o else None))
     return tab
 
 
 @click.command("evaluate")
-@click.argument("scenarios", nargs=-1, type=click.Path(path_type=Path))
-@click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
-              help="Model directory (from sfdia train).")
-@click.option("--scenario", "scenario_path", default=None, type=click.Path(dir_okay=False),
+@click.argument("scenarios", nargs=-1, type=PathOrURL())
+@click.option("--model", "model_dir", required=True, type=PathOrURL(file_okay=False),
+              metavar="DIR|URL", help="Model directory (from sfdia train), or its URL.")
+@click.option("--scenario", "scenario_path", default=None, type=PathOrURL(dir_okay=False),
+              metavar="FILE|URL",
               help="Scenario TOML (docs/evaluation.md); with --json. For many scenarios give "
                    "them as arguments with --out instead.")
-@click.option("--json", "json_out", default=None, type=click.Path(dir_okay=False),
+@click.option("--json", "json_out", default=None, type=PathOrURL(dir_okay=False),
+              metavar="FILE|URL",
               help="Result file to write (sfdia-evaluation/1; a [sweep] scenario: sfdia-sweep/1, "
                    "with its cell table as CSV beside it).")
-@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
+@click.option("--out", "out_dir", default=None, type=PathOrURL(file_okay=False),
+              metavar="DIR|URL",
               help="Many scenarios: the folder of their results, OUT/<name>.json per scenario "
                    "file <name>.toml (a sweep: and OUT/<name>.csv).")
-@click.option("--summary", "summary_path", default=None, type=click.Path(dir_okay=False),
+@click.option("--summary", "summary_path", default=None, type=PathOrURL(dir_okay=False),
+              metavar="FILE|URL",
               help="Many scenarios: also write one row per scenario (status, cases, detected, "
                    "isolated, false accommodations, output) to this JSON file "
                    "(sfdia-evaluate-batch/1).")
-@click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
+@click.option("--plots", "plots_dir", default=None, type=PathOrURL(file_okay=False),
+              metavar="DIR|URL",
               help="Directory for PNG plots per monitored sensor (a sweep: per swept sensor); "
                    "many scenarios: PLOTS/<name>/.")
-@click.option("--cases", "cases_dir", default=None, type=click.Path(file_okay=False),
+@click.option("--cases", "cases_dir", default=None, type=PathOrURL(file_okay=False),
+              metavar="DIR|URL",
               help="Sweep only: also write each case's result (sfdia-evaluation/1) here; many "
                    "scenarios: CASES/<name>/.")
 @click.option("--max-delay-s", "max_delay_s", default=None, type=float,
@@ -508,8 +573,9 @@ def batch_table(entries, outputs) -> RichTable:
               help="A sweep or many scenarios: run the cases on a running Dask cluster "
                    "(tcp://HOST:8786; default $DASK_SCHEDULER_ADDRESS when set and --workers "
                    "is not given; docs/fleet.md).")
+@storage_option
 def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path, plots_dir,
-            cases_dir, max_delay_s, workers, processes, scheduler) -> None:
+            cases_dir, max_delay_s, workers, processes, scheduler, storage_items) -> None:
     """Run SCENARIO through MODEL and score detection, isolation and accommodation.
 
     One scenario: --scenario FILE.toml --json OUT.json. Many: give the scenario files (or
@@ -522,7 +588,16 @@ def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path
     validates the run against its reference cycle with the 40 CFR 1065.514 regressions
     (docs/cycle-statistics.md). A scenario with a [sweep] table runs a grid of one-fault cases
     instead and writes a sweep summary (docs/evaluation.md, "Sweeps"). Hand-backs outside the
-    training domain are printed and written to the result file (hand_backs)."""
+    training domain are printed and written to the result file (hand_backs).
+
+    The model, the scenario files, a scenario's [data] file (a relative one from the scenario's
+    own folder or URL prefix) and every output may be fsspec URLs (s3://, gs://, az://,
+    file://; docs/fleet.md): inputs are fetched, outputs written locally and uploaded whole.
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), each
+    checked and turned into the library's arguments here."""
+    use_storage_options(storage_items)
     from sfdia.errors import ConfigError
     from sfdia.evaluation.pipeline import evaluate
     from sfdia.evaluation.results import write_result
@@ -552,8 +627,7 @@ def command(scenarios, model_dir, scenario_path, json_out, out_dir, summary_path
     _check_layer_options(workers, processes, scheduler)
     model = load_model(model_dir)
     scn = load_scenario(scenario_path, names=model.config.names, ranges=model.ranges())
-    inputs = [scenario_path, scn.file, Path(model_dir) / "manifest.json",
-              Path(model_dir) / "networks.npz"]
+    inputs = [scenario_path, scn.file, *_model_files(model_dir)]
     check_not_input(json_out, inputs, "--json")
     if scn.sweep is not None:
         _sweep(model, model_dir, scn, scenario_path, json_out, plots_dir, cases_dir, max_delay_s,

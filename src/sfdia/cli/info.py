@@ -26,6 +26,7 @@ from typing import Any
 import click
 import numpy as np
 
+from sfdia.cli.common import storage_option, use_storage_options
 from sfdia.errors import DataError, ModelError
 from sfdia.io.suffixes import CAN_LOG_SUFFIXES, MDF4
 
@@ -107,7 +108,9 @@ def _show_config(path_or_name: str, as_json: bool) -> None:
     Console().print(tab)
 
 
-def _show_model(path: Path, as_json: bool) -> None:
+def _show_model(path: Path, as_json: bool, source: str | None = None) -> None:
+    """The manifest of the model directory ``path`` laid out; ``source``: the URL ``path`` is
+    the local copy of (shown and named in errors)."""
     manifest = path / "manifest.json"
     if not manifest.is_file():
         raise ModelError(f"{path}: a directory without manifest.json is not a model directory")
@@ -124,7 +127,7 @@ def _show_model(path: Path, as_json: bool) -> None:
 
     problem: ModelError | None = None
     try:
-        load_model(path)
+        load_model(source or path)
     except ModelError as exc:
         problem = exc
     if as_json:
@@ -133,7 +136,7 @@ def _show_model(path: Path, as_json: bool) -> None:
         from rich.console import Console
 
         console = Console()
-        shown = _model_tables(doc, console, path)
+        shown = _model_tables(doc, console, source or path)
         rest = {k: v for k, v in doc.items() if k not in shown}
         for key, val in rest.items():  # anything this view does not lay out, as it is
             text = json.dumps(val) if not isinstance(val, str) else val
@@ -143,7 +146,7 @@ def _show_model(path: Path, as_json: bool) -> None:
         click.echo(f"sfdia: warning: this model cannot be used: {problem}", err=True)
 
 
-def _model_tables(doc: dict[str, Any], console: Any, path: Path) -> set[str]:
+def _model_tables(doc: dict[str, Any], console: Any, path: Path | str) -> set[str]:
     """A model manifest laid out for reading: what it monitors, its networks, thresholds (with
     schedules), the settings that differ from the defaults, training facts. Returns the keys
     shown; a key of an unexpected shape is left to the raw listing."""
@@ -262,8 +265,8 @@ def _fmt(v: float | None) -> str:
 
 
 
-def _show_can_log(path: Path, frames: Any, bitrate: float, dbc: Path | None, as_json: bool,
-                  all_groups: bool) -> None:
+def _show_can_log(path: Path | str, frames: Any, bitrate: float, dbc: Path | None,
+                  as_json: bool, all_groups: bool) -> None:
     from rich.console import Console
     from rich.table import Table as RichTable
 
@@ -323,7 +326,9 @@ def _show_can_log(path: Path, frames: Any, bitrate: float, dbc: Path | None, as_
 
 
 def _show_data(path: Path, config_name: str | None, time_column: str | None,
-               rate_hz: float | None, as_json: bool) -> None:
+               rate_hz: float | None, as_json: bool, shown: str | None = None) -> None:
+    """A data file's channels, rate, gaps and notes (with a configuration: its hygiene);
+    ``shown``: the URL ``path`` is the local copy of."""
     from rich.console import Console
     from rich.table import Table as RichTable
 
@@ -333,8 +338,12 @@ def _show_data(path: Path, config_name: str | None, time_column: str | None,
 
     cfg = load_config(config_name) if config_name else None
     table = read_table(path, config=cfg, time_column=time_column, rate_hz=rate_hz)
+    if shown is not None:
+        from sfdia.io.remote import rename_source
+
+        rename_source(table.meta, table.notes, str(path), shown)
     info = summarise_table(table)
-    info["file"] = str(path)
+    info["file"] = shown or str(path)
     report = check(table, cfg) if cfg is not None else None
     if report is not None:
         info["hygiene"] = report.to_dict()
@@ -343,7 +352,8 @@ def _show_data(path: Path, config_name: str | None, time_column: str | None,
         return
     console = Console()
     rate = info["rate_hz"]
-    console.print(f"[bold]{path}[/bold]  ({table.meta.get('format', path.suffix.lstrip('.'))})")
+    console.print(f"[bold]{shown or path}[/bold]  "
+                  f"({table.meta.get('format', path.suffix.lstrip('.'))})")
     console.print(
         f"  {info['samples']} samples, {info['duration_s']:g} s"
         + (f", {rate:.4g} Hz" if rate else "")
@@ -392,21 +402,30 @@ def _show_data(path: Path, config_name: str | None, time_column: str | None,
 @click.option("--all", "all_rows", is_flag=True,
               help="CAN logs: list also the parameters that are never valid.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@storage_option
 def command(target: str | None, config_name: str | None, time_column: str | None,
             rate_hz: float | None, bitrate: float, channel: str | None, dbc: Path | None,
-            all_rows: bool, as_json: bool) -> None:
+            all_rows: bool, as_json: bool, storage_items: tuple[str, ...]) -> None:
     """Show built-in configurations, a data file, a CAN log, a configuration or a model directory.
 
     Without TARGET: the built-in sensor configurations. TARGET may be a data file (.csv, .parquet,
     .mf4, .mdf), a CAN log (.log candump, .asc, .blf, .trc, bus-logging .mf4: groups, source
     addresses, rates, bus load, J1939 parameters and their ranges, errors), a configuration
-    (.toml or a built-in name) or a model directory.
+    (.toml or a built-in name) or a model directory. A model directory, a data file or a CAN
+    log may be an fsspec URL (s3://bucket/models/m, gs://…, file://…; docs/fleet.md).
     """
+    use_storage_options(storage_items)
     if target is None:
         if config_name:
             _show_config(config_name, as_json)
         else:
             _list_configs(as_json)
+        return
+    from sfdia.io import remote
+
+    if remote.is_url(target):
+        _show_url(target, config_name, time_column, rate_hz, bitrate, channel, dbc, all_rows,
+                  as_json)
         return
     p = Path(target)
     if p.is_dir():
@@ -416,22 +435,49 @@ def command(target: str | None, config_name: str | None, time_column: str | None
     elif not p.exists():
         raise DataError(f"{p}: no such file")
     else:
-        if not (math.isfinite(bitrate) and 0 < bitrate <= 10_000):
-            raise DataError(f"--bitrate {bitrate}: expected a bit rate in kbit/s, e.g. 250")
-        suf = p.suffix.lower()
-        if suf in CAN_LOG_SUFFIXES or suf == MDF4:
-            from sfdia.io.canlog import read_can_log
+        _show_file(p, config_name, time_column, rate_hz, bitrate, channel, dbc, all_rows,
+                   as_json)
 
-            if suf in CAN_LOG_SUFFIXES:
-                frames = read_can_log(p, channel=channel)
-            else:  # an MF4 is a bus log or a table of channels
-                frames = read_can_log(p, "mf4", channel=channel)
-                if len(frames) == 0:
-                    frames = None
-            if frames is not None:
-                _show_can_log(p, frames, bitrate * 1000.0, dbc, as_json, all_rows)
-                return
-        _show_data(p, config_name, time_column, rate_hz, as_json)
+
+def _show_url(url: str, config_name: str | None, time_column: str | None,
+              rate_hz: float | None, bitrate: float, channel: str | None, dbc: Path | None,
+              all_rows: bool, as_json: bool) -> None:
+    """``sfdia info URL``: a model directory (a prefix with a ``manifest.json``; fetched into
+    the local cache as ``--model URL`` is), else a data file or CAN log (fetched to a
+    temporary copy, deleted after); the URL named in what is shown and in every error."""
+    from sfdia.io import remote
+
+    if remote.isdir(url) or remote.exists(remote.join(url, "manifest.json")):
+        from sfdia.training.bundle import local_model_dir
+
+        _show_model(local_model_dir(url), as_json, source=url)
+        return
+    with remote.local_copy(url) as local:
+        _show_file(local, config_name, time_column, rate_hz, bitrate, channel, dbc, all_rows,
+                   as_json, shown=url)
+
+
+def _show_file(p: Path, config_name: str | None, time_column: str | None,
+               rate_hz: float | None, bitrate: float, channel: str | None, dbc: Path | None,
+               all_rows: bool, as_json: bool, shown: str | None = None) -> None:
+    """``sfdia info FILE``: a CAN log's bus summary, else a data file's (``shown``: the URL
+    ``p`` is the local copy of)."""
+    if not (math.isfinite(bitrate) and 0 < bitrate <= 10_000):
+        raise DataError(f"--bitrate {bitrate}: expected a bit rate in kbit/s, e.g. 250")
+    suf = p.suffix.lower()
+    if suf in CAN_LOG_SUFFIXES or suf == MDF4:
+        from sfdia.io.canlog import read_can_log
+
+        if suf in CAN_LOG_SUFFIXES:
+            frames = read_can_log(p, channel=channel)
+        else:  # an MF4 is a bus log or a table of channels
+            frames = read_can_log(p, "mf4", channel=channel)
+            if len(frames) == 0:
+                frames = None
+        if frames is not None:
+            _show_can_log(shown or p, frames, bitrate * 1000.0, dbc, as_json, all_rows)
+            return
+    _show_data(p, config_name, time_column, rate_hz, as_json, shown)
 
 
 def _groups_table(groups: list[dict[str, Any]]) -> Any:

@@ -10,15 +10,21 @@ import click
 from rich.table import Table as RichTable
 
 from sfdia.cli.common import (
+    PathOrURL,
     check_not_input,
     check_output,
     check_rate,
+    check_remote_inputs,
     config_option,
     console,
+    expand_locations,
     parse_floats,
     progress_bar,
+    storage_option,
+    use_storage_options,
 )
 from sfdia.errors import ConfigError, DataError
+from sfdia.io.remote import location
 
 
 def parse_settings(items: tuple[str, ...]) -> dict:
@@ -165,10 +171,14 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 
 
 @click.command("train")
-@click.argument("data", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--val", "val", multiple=True, required=True, type=click.Path(dir_okay=False),
-              help="Fault-free validation data (model selection and threshold tuning); repeatable.")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Model directory.")
+@click.argument("data", nargs=-1, required=True, type=PathOrURL(dir_okay=False))
+@click.option("--val", "val", multiple=True, required=True, type=PathOrURL(dir_okay=False),
+              help="Fault-free validation data (model selection and threshold tuning); "
+                   "repeatable. A URL too, as DATA.")
+@click.option("--out", "out", required=True, type=PathOrURL(file_okay=False),
+              metavar="DIR|URL",
+              help="Model directory, or its URL (written locally, then its two files uploaded "
+                   "whole, the manifest last).")
 @config_option
 @click.option("--rate-hz", type=float, default=None, help="Sample rate of the scheme (default: the data's).")
 @click.option("--feature", "features", multiple=True,
@@ -251,11 +261,14 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               show_default=True,
               help="What --cross-fit deals into groups: each log file, or each folder of logs "
                    "(one vehicle or engine per folder: thresholds for the next vehicle).")
-def command(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam, e2_min,
-            e2_gamma, n_max, passes, jobs, workers, scheduler, logic, tune, tune_method, scale_on,
-            adapted, own_history, hygiene, warmup_inputs, sets, families, select, pairs,
-            cross_fit, cross_fit_by) -> None:
+@storage_option
+def command(data, val, out, storage_items, **options) -> None:
     """Fit the residual and approximation banks on fault-free DATA files.
+
+    DATA and --val files may be fsspec URLs (s3://bucket/logs/*.parquet quoted: the glob is
+    expanded by fsspec; gs://, az://, file://; s3fs / gcsfs / adlfs from
+    pip install "sfdia[cloud]"): each is fetched once to a local temporary copy, deleted when
+    the command ends; the manifest records the URLs. --out may be a URL (docs/fleet.md).
 
     With --tune, a sensor the thresholds leave blind gets a warning line naming it (see
     `sfdia tune --help`), also noted in the manifest.
@@ -265,8 +278,22 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
     sensor k, a signature table names the failed sensor (docs/scheme.md, "Every sensor
     monitored"). Its estimators are ridge or poly2 (default poly2), thresholds by the ours rule.
 
-    \f
-    Long on purpose: a click command, one parameter per option (click's convention), each checked
+    \f"""
+    from sfdia.io import remote
+
+    use_storage_options(storage_items)
+    data, val, out = expand_locations(data), expand_locations(val), location(out)
+    with remote.shared_copies():  # a remote log is fetched once, however often it is read
+        _train(data, val, out, **options)
+
+
+def _train(data, val, out, config_name, rate_hz, features, feature_search, grid, e1, e2, lam,
+           e2_min, e2_gamma, n_max, passes, jobs, workers, scheduler, logic, tune, tune_method,
+           scale_on, adapted, own_history, hygiene, warmup_inputs, sets, families, select, pairs,
+           cross_fit, cross_fit_by) -> None:
+    """``sfdia train`` once its files are locations (local paths or URLs).
+
+    Long on purpose: the options of the click command, one parameter per option, each checked
     and turned into the library's arguments here."""
     if adapted and not (tune and tune_method == "ours"):
         raise ConfigError("--adapted calibrates with --tune --tune-method ours (the default); "
@@ -344,8 +371,8 @@ def command(data, val, out, config_name, rate_hz, features, feature_search, grid
             console.print(f"  note: {'training' if label == 'train' else 'validation'} data: "
                           "samples with a value outside its sensor's range are not used ("
                           + ", ".join(f"{n} {c}" for n, c in bad.items()) + ")")
-    model.training["train_files"] = [str(Path(p)) for p in data]
-    model.training["val_files"] = [str(Path(p)) for p in val]
+    model.training["train_files"] = [str(p) for p in data]
+    model.training["val_files"] = [str(p) for p in val]
     console.print(train_summary_table(res.table_rows()))
     if base.decays:
         # where in the training data the decaying threshold reached its floor
@@ -395,9 +422,17 @@ def _check_options(data, val, out, rate_hz, *, n_max, passes, jobs, workers, sch
         raise ConfigError("--jobs and --scheduler: give one (--jobs: threads of this process; "
                           "--scheduler: a running cluster)")
     resolve_scheduler(scheduler, workers)  # --workers with --scheduler: one clear error
+    check_remote_inputs([*data, *val])
     check_output(out, "--out", directory=True)
     check_not_input(out, [*data, *val], "--out")
-    if Path(out).is_dir() and not (Path(out) / "manifest.json").exists() and any(
+    from sfdia.io.remote import is_url
+    from sfdia.training.bundle import not_a_model_folder
+
+    if is_url(out):
+        if not_a_model_folder(out):
+            raise ConfigError(f"--out {out}: exists and is not a model directory; not "
+                              "overwriting it")
+    elif Path(out).is_dir() and not (Path(out) / "manifest.json").exists() and any(
             Path(out).iterdir()):
         raise ConfigError(f"--out {out}: exists and is not a model directory; not overwriting it")
 
@@ -469,15 +504,17 @@ def _cross_fitted(data, val, cfg, k: int, by: str, hygiene: bool, how: tuple, se
     K groups of files (or folders) an inner model searched as the final one (``search_kw``;
     ``how``: jobs, workers, scheduler) on the other groups' DATA logs, selected on their --val
     logs (:mod:`sfdia.training.crossfit`)."""
+    from sfdia.io import remote
     from sfdia.io.load import load_many
     from sfdia.training.crossfit import deal, models_by_recording
     from sfdia.training.robust import hygiene_mask
 
     logs = [(p, "train") for p in data] + [(p, "val") for p in val]
 
-    def unit(p: str) -> str:
-        q = Path(p).resolve()
-        return str(q.parent if by == "folder" else q)
+    def unit(p) -> str:  # a URL's "folder": its parent prefix
+        q = remote.identity(p)
+        return str(remote.parent(q) if remote.is_url(q) else Path(q).parent) \
+            if by == "folder" else q
 
     units = sorted({unit(p) for p, _ in logs})
     if not 2 <= k <= len(units):
@@ -503,7 +540,7 @@ def _cross_fitted(data, val, cfg, k: int, by: str, hygiene: bool, how: tuple, se
         inner = _search(load_many(tr_f, cfg, rate_hz), load_many(va_f, cfg, rate_hz), cfg,
                         *how, **masks, **search_kw).model
         mine = [p for p, _ in logs if unit(p) in held]
-        held_logs.append([str(Path(p)) for p in mine])
+        held_logs.append([str(p) for p in mine])
         order += mine
         part_models += [inner] * len(mine)
     cal = load_many(order, cfg, rate_hz)
@@ -643,8 +680,8 @@ def _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logi
                                 settings=settings, train_mask=tr_mask, val_mask=va_mask,
                                 progress=upd)
     model = res.model
-    model.training["train_files"] = [str(Path(p)) for p in data]
-    model.training["val_files"] = [str(Path(p)) for p in val]
+    model.training["train_files"] = [str(p) for p in data]
+    model.training["val_files"] = [str(p) for p in val]
     n_sets = len(model.sets)
     console.print(f"{n_sets} residual sets, {len(model.residuals)} residual estimators and "
                   f"{len(model.accommodation)} accommodation estimators ({fams[0]}) in "

@@ -7,16 +7,28 @@ import math
 import click
 from rich.table import Table as RichTable
 
-from sfdia.cli.common import console, parse_factors
+from sfdia.cli.common import (
+    PathOrURL,
+    check_output,
+    check_remote_inputs,
+    console,
+    expand_locations,
+    parse_factors,
+    storage_option,
+    use_storage_options,
+)
 from sfdia.cli.train import guard_table, tune_summary_table, warn_detectability
 from sfdia.errors import ConfigError
 
 
 @click.command("tune")
-@click.option("--model", "model_dir", required=True, type=click.Path(file_okay=False),
-              help="Model directory (updated in place, atomically).")
-@click.option("--val", "val", multiple=True, required=True, type=click.Path(dir_okay=False),
-              help="Fault-free validation data; repeatable.")
+@click.option("--model", "model_dir", required=True, type=PathOrURL(file_okay=False),
+              metavar="DIR|URL",
+              help="Model directory (updated in place, atomically), or its URL (rewritten there: "
+                   "the manifest uploaded whole, one object).")
+@click.option("--val", "val", multiple=True, required=True, type=PathOrURL(dir_okay=False),
+              help="Fault-free validation data; repeatable. A URL too (a quoted glob expanded "
+                   "by fsspec), fetched to a local temporary copy.")
 @click.option("--method", type=click.Choice(["ours", "seed", "robust"]), default="ours", show_default=True,
               help="seed: T = factor·max|fast|; ours: each filter's own peak with an extreme-value "
               "floor; robust: as ours, per recording after its warm-up, hygiene-masked, "
@@ -39,14 +51,31 @@ from sfdia.errors import ConfigError
               help="ours, robust: also calibrate each sensor's stuck-at check (a reading that "
                    "does not change while its estimate moves; docs/scheme.md) on the "
                    "validation data's flat stretches.")
+@storage_option
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
-            schedule_bins, adapted, stuck_check) -> None:
+            schedule_bins, adapted, stuck_check, storage_items) -> None:
     """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it.
 
     A sensor the thresholds leave blind (T_slow at or above H, 50 % of its validation range:
     predicted step delay "never"; or above 25 % of it) gets a warning line naming it, also
-    noted in the manifest (thresholds.details.detectability)."""
+    noted in the manifest (thresholds.details.detectability).
+
+    MODEL and --val may be fsspec URLs (s3://, gs://, az://, file://; docs/fleet.md)."""
+    from sfdia.io import remote
+
+    use_storage_options(storage_items)
+    val, model_dir = expand_locations(val), remote.location(model_dir)
+    check_remote_inputs(val)
+    with remote.shared_copies():  # a remote file is fetched once (robust reads it twice)
+        _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
+              adapted, stuck_check)
+
+
+def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
+          adapted, stuck_check) -> None:
+    """``sfdia tune`` once its files are locations (local paths or URLs)."""
     from sfdia.io.load import load_many
+    from sfdia.io.remote import is_url
     from sfdia.training import load_model, save_model, tune
 
     slow = parse_factors(slow_factor, "--slow-factor")
@@ -62,6 +91,8 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
             raise ConfigError("--target-hours: the seed method has no extreme-value floor; use it "
                               "with --method ours or robust")
     model = load_model(model_dir)
+    if is_url(model_dir):  # a model at a URL is rewritten there: can it be, at all?
+        check_output(model_dir, "--model", directory=True)
     # (--schedule-bins names are checked by the robust method itself)
     unknown = sorted(set(slow) - set(model.monitored)) if isinstance(slow, dict) else []
     if unknown:

@@ -33,6 +33,7 @@ from sfdia.cli.common import (
     commissioning_lines,
     console,
     err_console,
+    expand_locations,
     fleet_progress,
     parse_address,
     quiet,
@@ -96,11 +97,7 @@ def expand_logs(args: tuple[str, ...]) -> list[Location]:
     """The LOG arguments as locations: a local path as given (the shell expanded its globs); a
     URL as given, or the files its glob pattern matches (quoted, so the shell left it alone),
     sorted. A pattern that matches nothing is one error naming it."""
-    out: list[Location] = []
-    for a in args:
-        loc = location(a)
-        out.extend(remote.expand(a) if remote.is_url(loc) else [loc])
-    return out
+    return expand_locations(args)
 
 
 def _check_logs(logs: list[Location]) -> None:

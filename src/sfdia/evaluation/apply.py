@@ -144,11 +144,7 @@ def read_log(path: str | Path, config: SensorConfig, rate_hz: float, *,
 
 def _rename_source(table: Table, local: str, source: str) -> None:
     """A table read from ``local``, the copy of ``source``, names ``source`` (meta, notes)."""
-    table.meta["source"] = source
-    for k, v in list(table.meta.items()):
-        if isinstance(v, str) and local in v:
-            table.meta[k] = v.replace(local, source)
-    table.notes[:] = [n.replace(local, source) for n in table.notes]
+    remote.rename_source(table.meta, table.notes, local, source)
 
 
 def _read_local_log(p: Path, config: SensorConfig, rate_hz: float, channel: str | None,

@@ -27,6 +27,7 @@ from sfdia.errors import DataError
 from sfdia.evaluation.metrics import episodes
 from sfdia.evaluation.trace import SchemeTrace, monitored_index, sensor_index
 from sfdia.faults import Fault
+from sfdia.io import remote
 from sfdia.io.atomic import atomic_path
 
 _C = {"S": "#d62728", "true": "#555555", "A": "#1f77b4", "V": "#2ca02c", "fast": "#ff7f0e",
@@ -219,7 +220,14 @@ def write_plots(
 ) -> list[Path]:
     """One ``<sensor>.png`` per monitored sensor over the whole run and, with ``zoom``, one
     ``<sensor>_fault<k>.png`` per fault on it around its window (detection in seconds is invisible
-    on an hour-long axis). Returns the paths written."""
+    on an hour-long axis). Returns the paths written. ``out_dir`` may be a URL: the plots are
+    drawn into a local folder and each uploaded whole once all are drawn
+    (:func:`sfdia.io.remote.staged_folder`)."""
+    if remote.is_url(out_dir):
+        with remote.staged_folder(str(out_dir)) as folder:
+            got = write_plots(trace, folder, true_values=true_values, faults=faults,
+                              units=units, zoom=zoom)
+        return [remote.join(str(out_dir), p.name) for p in got]  # type: ignore[misc]
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -323,7 +331,11 @@ def plot_sweep_sensor(doc: Mapping, sensor: str, path: str | Path) -> Path:
 
 def write_sweep_plots(doc: Mapping, out_dir: str | Path) -> list[Path]:
     """``sweep_<sensor>.png`` per swept sensor of a sweep document (:func:`plot_sweep_sensor`).
-    Returns the paths written."""
+    Returns the paths written; ``out_dir`` may be a URL, as for :func:`write_plots`."""
+    if remote.is_url(out_dir):
+        with remote.staged_folder(str(out_dir)) as folder:
+            got = write_sweep_plots(doc, folder)
+        return [remote.join(str(out_dir), p.name) for p in got]  # type: ignore[misc]
     out = Path(out_dir)
     sensors = list(dict.fromkeys(c["sensor"] for c in doc["cells"]))
     try:

@@ -21,6 +21,7 @@ from sfdia.evaluation.metrics import run_metrics
 from sfdia.evaluation.trace import SchemeTrace
 from sfdia.faults import Fault
 from sfdia.io.atomic import write_text_atomic
+from sfdia.io.remote import location
 from sfdia.provenance import jsonable, versions
 from sfdia.scheme.trace import hand_back_summary
 
@@ -94,11 +95,12 @@ def dumps(result: Mapping[str, Any]) -> str:
     return json.dumps(jsonable(result), indent=2, allow_nan=False) + "\n"
 
 
-def write_result(path: str | Path, result: Mapping[str, Any]) -> Path:
-    """Write ``result`` as JSON to ``path`` atomically; return the path."""
+def write_result(path: str | Path, result: Mapping[str, Any]) -> Path | str:
+    """Write ``result`` as JSON to ``path`` atomically (a URL: written locally and uploaded
+    whole, :mod:`sfdia.io.atomic`); return the path."""
     from sfdia.errors import DataError
 
-    path = Path(path)
+    path = location(path)
     text = dumps(result)
     try:
         write_text_atomic(path, text)

@@ -21,6 +21,11 @@ settings (``preset = "seed-latch"`` and any :class:`~sfdia.scheme.settings.Schem
 and, instead of ``[[fault]]`` tables, a ``[sweep]`` table (:mod:`sfdia.evaluation.sweep`): a grid
 of one-fault cases. Every mistake is one :class:`~sfdia.errors.ConfigError` naming the file, the
 key and the allowed values.
+
+A scenario file and its ``[data] file`` may be fsspec URLs (``s3://fleet/scenarios/a.toml``,
+``file = "s3://fleet/logs/trip.parquet"``): a relative ``file`` in a scenario at a URL is taken
+from the scenario's URL "folder" (its parent prefix), and the log is fetched when it is read
+(:func:`sfdia.io.load.load_data`, :mod:`sfdia.io.remote`).
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from typing import Any
 from sfdia.errors import ConfigError
 from sfdia.evaluation.sweep_spec import SweepSpec
 from sfdia.faults import Fault, fault_from_dict
+from sfdia.io import remote
+from sfdia.io.remote import Location
 from sfdia.rates import DATA_RATE
 
 TOP_KEYS = ("name", "description", "seed", "data", "fault", "scheme", "sweep")
@@ -54,7 +61,7 @@ class Scenario:
     """A parsed, validated scenario. Exactly one of ``file`` and ``plant`` is set."""
 
     source: str
-    file: Path | None = None
+    file: Location | None = None
     plant: dict[str, Any] | None = None
     rate_hz: float | None = None
     closed_loop: bool = True
@@ -169,7 +176,7 @@ def scenario_from_dict(
     if has_file == has_plant:
         raise _fail(source, "data", "give exactly one of file = \"<log file>\" or plant = {...}"
                     + (" (both given)" if has_file else ""))
-    file: Path | None = None
+    file: Location | None = None
     plant: dict[str, Any] | None = None
     if has_file:
         file = _data_file(source, data["file"], base_dir, check_file)
@@ -205,11 +212,22 @@ def scenario_from_dict(
     return scn.check(names=names, span=span, ranges=ranges)
 
 
-def _data_file(source: str, fv: Any, base_dir: str | Path | None, check_file: bool) -> Path:
+def _data_file(source: str, fv: Any, base_dir: str | Path | None, check_file: bool
+               ) -> Location:
     """``data.file``: the log's path (a relative one from ``base_dir``), existing if
-    ``check_file``."""
+    ``check_file``; a URL, or a relative path in a scenario at a URL (``base_dir`` a URL):
+    :func:`sfdia.io.remote.resolve`, checked at its store."""
     if not isinstance(fv, str) or not fv:
         raise _fail(source, "data.file", f"expected a file name, got {fv!r}")
+    if remote.is_url(fv) or remote.is_url(base_dir):
+        loc = remote.resolve(base_dir if base_dir is not None else ".", fv)
+        if check_file and remote.is_url(loc) and not remote.isfile(loc):
+            raise _fail(source, "data.file", f"no such data file {str(loc)!r}"
+                        + (" (relative paths are taken from the scenario's folder "
+                           f"{base_dir})" if not remote.is_url(fv) else ""))
+        if check_file and not remote.is_url(loc) and not Path(loc).is_file():
+            raise _fail(source, "data.file", f"no such data file {str(loc)!r}")
+        return loc
     file = Path(fv).expanduser()
     if not file.is_absolute() and base_dir is not None:
         file = Path(base_dir) / file
@@ -269,18 +287,20 @@ def load_scenario(
     ranges: Mapping[str, float] | None = None,
     check_file: bool = True,
 ) -> Scenario:
-    """Load and validate a scenario TOML file (see the module docstring)."""
-    p = Path(path)
-    if not p.is_file():
+    """Load and validate a scenario TOML file (see the module docstring); a URL is read from
+    its store (an unknown protocol, a missing backend, a missing file, a permission refused:
+    one error naming it)."""
+    p = remote.location(path)
+    if not remote.isfile(p):
         raise ConfigError(f"{p}: no such scenario file")
     try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+        doc = tomllib.loads(remote.read_bytes(p).decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{p}: not a text (UTF-8) TOML file") from None
-    return scenario_from_dict(doc, str(p), base_dir=p.parent, check_file=check_file, names=names,
-                              span=span, ranges=ranges)
+    return scenario_from_dict(doc, str(p), base_dir=remote.parent(p), check_file=check_file,
+                              names=names, span=span, ranges=ranges)
 
 
 __all__ = ["DATA_KEYS", "PLANT_KEYS", "TOP_KEYS", "Scenario", "load_scenario",

@@ -58,6 +58,7 @@ from sfdia.evaluation.sweep_spec import (
     sweep_error,
 )
 from sfdia.faults import Fault
+from sfdia.io import remote
 from sfdia.nets.accuracy import rms_pct
 
 if TYPE_CHECKING:
@@ -756,8 +757,13 @@ def _run_here(plan: SweepPlan, n_workers: int, tick: Callable[[str], None]
 
 
 # --- files --------------------------------------------------------------------------------------
-def csv_path(json_path: str | Path) -> Path:
-    """Where the cell table goes beside the sweep file: ``OUT.json`` → ``OUT.csv``."""
+def csv_path(json_path: str | Path) -> Path | str:
+    """Where the cell table goes beside the sweep file: ``OUT.json`` → ``OUT.csv`` (a URL's
+    too)."""
+    if remote.is_url(json_path):
+        url, suf = str(json_path), remote.suffix(json_path)
+        return url[: len(url) - len(suf)] + ".csv" if suf.lower() != ".csv" \
+            else url + ".cells.csv"
     p = Path(json_path)
     c = p.with_suffix(".csv")
     return c if c != p else p.with_name(p.name + ".cells.csv")
@@ -787,14 +793,16 @@ def write_sweep(path: str | Path, result: SweepResult | Mapping[str, Any], *,
     from sfdia.io.atomic import write_text_atomic
 
     doc = result.document() if isinstance(result, SweepResult) else dict(result)
-    path = Path(path)
+    path = remote.location(path)
     written: dict[str, Any] = {"json": path, "csv": csv_path(path), "cases": []}
     if cases_dir is not None:
-        d = Path(cases_dir)
+        d = remote.location(cases_dir)
         for r in doc.get("cases", []):
-            written["cases"].append(write_result(d / f"case-{r['sweep_case']['index']:04d}.json", r))
+            written["cases"].append(write_result(
+                remote.join(d, f"case-{r['sweep_case']['index']:04d}.json"), r))
         if doc.get("nominal_case") is not None:
-            written["cases"].append(write_result(d / "nominal.json", doc["nominal_case"]))
+            written["cases"].append(write_result(remote.join(d, "nominal.json"),
+                                                 doc["nominal_case"]))
     try:
         write_text_atomic(written["csv"], cells_csv(doc["cells"]))
         write_text_atomic(path, dumps(doc))

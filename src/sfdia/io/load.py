@@ -12,6 +12,7 @@ import numpy as np
 import polars as pl
 
 from sfdia.errors import DataError
+from sfdia.io import remote
 from sfdia.io.table import TIME, Table
 from sfdia.signals import SensorConfig
 
@@ -38,10 +39,24 @@ def grid_runs(t: np.ndarray, rate_hz: float) -> list[tuple[int, int]]:
 
 
 def load_data(path: str | Path, config: SensorConfig, rate_hz: float | None = None) -> Table:
-    """One file → a Table with exactly ``config``'s channels, resampled to ``rate_hz`` if given."""
+    """One file → a Table with exactly ``config``'s channels, resampled to ``rate_hz`` if given.
+
+    ``path`` may be an fsspec URL (``s3://…``, ``memory://…``): the file is fetched to a local
+    copy, read and the copy deleted (kept for the next read within
+    :func:`sfdia.io.remote.shared_copies`); the table's ``source``, its notes and its errors
+    name the URL (:mod:`sfdia.io.remote`)."""
+    if remote.is_url(path):
+        with remote.local_copy(path) as local:
+            table = load_data(local, config, rate_hz)
+        remote.rename_source(table.meta, table.notes, str(local), str(path))
+        return table
+    return _load_local(Path(path), config, rate_hz)
+
+
+def _load_local(p: Path, config: SensorConfig, rate_hz: float | None) -> Table:
+    """:func:`load_data` of a local file."""
     from sfdia.io.formats import read_table
 
-    p = Path(path)
     table = read_table(p, config=config)
     if rate_hz is not None and table.t.size:
         # float64 carries ~16 digits: at 1e15 s a time step of 0.2 s is not representable, and
@@ -61,7 +76,8 @@ def load_data(path: str | Path, config: SensorConfig, rate_hz: float | None = No
 
 
 def load_many(paths: Sequence[str | Path], config: SensorConfig, rate_hz: float) -> Table:
-    """Several files joined in time, each on the ``rate_hz`` grid, one missing sample between them.
+    """Several files joined in time, each on the ``rate_hz`` grid, one missing sample between them
+    (local paths or URLs, :func:`load_data`).
 
     ``meta["parts"]`` keeps each file's own meta with its time offset in the joined table.
     """

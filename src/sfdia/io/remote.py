@@ -10,12 +10,16 @@
   the CSV reader with its sidecar) want a local file, so a remote file is *fetched* whole to a
   temporary file of the same name (a CSV with its sidecar ``.meta.json``), hashed on the way,
   read and deleted (:class:`LocalCopies`). Streaming would spare the disk but not the network:
-  the SHA-256 that ``--resume`` keys on reads every byte anyway.
+  the SHA-256 that ``--resume`` keys on reads every byte anyway. :func:`local_copy` gives one
+  reader its copy; within :func:`shared_copies` (a command that reads its logs several times,
+  ``sfdia train``) each file is fetched once and its copy kept until the block ends.
 * **Writing**: every output is written to a local temporary file first and :func:`upload`\\ ed
   when complete. To an object store (:data:`OBJECT_STORES`) it is one ``put``: the store shows
   an object only once its upload is complete. To a file system with a real rename (``file://``,
   ``sftp://``, ``hdfs://``, …) it is uploaded to a hidden temporary name beside the target and
-  moved onto it. Either way no reader ever sees half a file.
+  moved onto it. Either way no reader ever sees half a file. An upload into a folder fetched
+  in this process (a model directory rewritten by ``sfdia tune``) makes the next read fetch it
+  again.
 * **Folders** fetched whole (a model directory, :func:`fetch_folder`) are fetched once per
   process into the local cache ``$SFDIA_CACHE_DIR`` (default ``~/.cache/sfdia``), in a folder
   named by the SHA-256 of their content.
@@ -32,6 +36,7 @@
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import hashlib
 import json
 import os
@@ -117,6 +122,28 @@ def join(loc: Location, *parts: str) -> Location:
     if not is_url(loc):
         return Path(loc).joinpath(*parts)
     return "/".join([str(loc).rstrip("/"), *(p.strip("/") for p in parts)])
+
+
+def resolve(folder: Location, ref: str) -> Location:
+    """A file named by ``ref`` in a document kept in ``folder`` (a scenario's ``[data] file``):
+    a URL as it is; an absolute local path (``~`` expanded) as it is; a relative one below
+    ``folder``, a local folder's or a URL's (``..`` taken out of a URL's path, which an object
+    store would keep as a name)."""
+    if is_url(ref):
+        return ref
+    p = Path(ref).expanduser()
+    if p.is_absolute() or not is_url(folder):
+        return p if p.is_absolute() else Path(folder) / p
+    head, sep, rest = str(join(folder, ref)).rpartition("://")
+    bucket, _, key = rest.partition("/")
+    parts: list[str] = []
+    for part in key.split("/"):
+        if part == "..":
+            if parts:
+                parts.pop()
+        elif part not in ("", "."):
+            parts.append(part)
+    return f"{head}{sep}{'/'.join([bucket, *parts])}"
 
 
 def identity(loc: Location) -> str:
@@ -419,6 +446,54 @@ def reported_as(local: Path | None, loc: Location) -> Iterator[None]:
         raise type(exc)(detail, param=exc.param, value=value, refs=exc.refs) from None
 
 
+_SHARED: contextvars.ContextVar[LocalCopies | None] = contextvars.ContextVar(
+    "sfdia_shared_copies", default=None)
+
+
+@contextlib.contextmanager
+def shared_copies() -> Iterator[LocalCopies]:
+    """Within the block, each remote file read through :func:`local_copy` is fetched once and
+    kept until the block ends (a command that reads its logs several times, ``sfdia train``:
+    the data, the hygiene mask, the inner models of ``--cross-fit``). Outside such a block a
+    remote file is fetched for each read and deleted after it."""
+    with LocalCopies() as copies:
+        token = _SHARED.set(copies)
+        try:
+            yield copies
+        finally:
+            _SHARED.reset(token)
+
+
+@contextlib.contextmanager
+def local_copy(loc: Location) -> Iterator[Path]:
+    """A local path with the content of ``loc`` for a reader that needs one: a local path as it
+    is; a URL's copy (checked to be a file first; kept by an enclosing :func:`shared_copies`,
+    else deleted when the block ends). An SfdiaError raised in the block names ``loc``, not
+    the copy (:func:`reported_as`)."""
+    if not is_url(loc):
+        yield Path(loc)
+        return
+    url = str(loc)
+    shared = _SHARED.get()
+    with contextlib.ExitStack() as stack:
+        copies = shared if shared is not None else stack.enter_context(LocalCopies())
+        if url not in copies._copies:
+            check_file(url)
+        local = copies.path(url)
+        with reported_as(local, url):
+            yield local
+
+
+def rename_source(meta: dict[str, Any], notes: list[str], local: str, source: str) -> None:
+    """A table read from ``local``, the copy of ``source``, names ``source``: its ``meta``
+    (``source`` and any text naming the copy) and ``notes``, changed in place."""
+    meta["source"] = source
+    for k, v in list(meta.items()):
+        if isinstance(v, str) and local in v:
+            meta[k] = v.replace(local, source)
+    notes[:] = [n.replace(local, source) for n in notes]
+
+
 # --- writing -----------------------------------------------------------------------------------
 def upload(local: Path, url: str) -> None:
     """Put the complete local file ``local`` at ``url``, never as half a file: one ``put`` to an
@@ -426,6 +501,7 @@ def upload(local: Path, url: str) -> None:
     onto it. A failure leaves the target as it was and is one DataError naming it."""
     fs, path = filesystem(url, write=True)
     proto = protocol(url)
+    _forget_folders(url)  # a folder fetched in this process that holds url is out of date
     with storage_errors(url, "write there"):
         if proto in OBJECT_STORES:
             fs.put_file(str(local), path)
@@ -442,6 +518,16 @@ def upload(local: Path, url: str) -> None:
                 if fs.exists(tmp):
                     fs.rm(tmp)
             raise
+
+
+def remove(url: str) -> None:
+    """Delete the file at ``url`` (none there: nothing to do); one DataError naming it if the
+    storage refuses."""
+    fs, path = filesystem(url, write=True)
+    _forget_folders(url)
+    with storage_errors(url, "delete it"):
+        if fs.exists(path):
+            fs.rm(path)
 
 
 @contextlib.contextmanager
@@ -514,6 +600,19 @@ class Fetched(NamedTuple):
 _FOLDERS: dict[tuple[str, tuple[str, ...]], Fetched] = {}
 
 
+def fetched_folder(url: str, names: Sequence[str]) -> Fetched | None:
+    """The local copy :func:`fetch_folder` made of the files ``names`` of ``url`` in this
+    process (None: none, or one written over since)."""
+    got = _FOLDERS.get((url, tuple(names)))
+    return got if got is not None and got.path.is_dir() else None
+
+
+def _forget_folders(url: str) -> None:
+    """Forget the fetched folders that ``url`` is in: a later read fetches them again."""
+    for key in [k for k in _FOLDERS if url == k[0] or url.startswith(k[0].rstrip("/") + "/")]:
+        del _FOLDERS[key]
+
+
 def cache_dir() -> Path:
     """The local cache of fetched folders: ``$SFDIA_CACHE_DIR``, else
     ``$XDG_CACHE_HOME/sfdia`` (``~/.cache/sfdia``)."""
@@ -553,10 +652,11 @@ def fetch_folder(url: str, names: Sequence[str], kind: str) -> Fetched:
     return _FOLDERS[key]
 
 
-__all__ = ["CLOUD_PACKAGES", "COMPANIONS", "OBJECT_STORES", "Fetched", "LocalCopies",
-           "Location", "cache_dir", "check_file", "check_writable", "exists", "expand", "fetch",
-           "fetch_folder", "filesystem", "identity", "is_url", "isdir", "isfile", "join",
-           "location", "name", "open_read", "parent", "parse_storage_options", "protocol",
-           "read_bytes", "reported_as", "set_storage_options", "sha256", "sidecar_of",
-           "staged_folder", "staged_output", "stem", "storage_errors", "storage_options",
-           "suffix", "upload"]
+__all__ = ["CLOUD_PACKAGES", "COMPANIONS", "OBJECT_STORES", "Fetched", "LocalCopies", "Location",
+           "cache_dir", "check_file", "check_writable", "exists", "expand", "fetch",
+           "fetch_folder", "fetched_folder", "filesystem", "identity", "is_url", "isdir",
+           "isfile", "join", "local_copy", "location", "name", "open_read", "parent",
+           "parse_storage_options", "protocol", "read_bytes", "remove", "rename_source",
+           "reported_as", "resolve", "set_storage_options", "sha256", "shared_copies",
+           "sidecar_of", "staged_folder", "staged_output", "stem", "storage_errors",
+           "storage_options", "suffix", "upload"]

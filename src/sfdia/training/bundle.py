@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from sfdia.errors import ConfigError, DataError, ModelError, SfdiaError
+from sfdia.io import remote
 from sfdia.io.remote import fetch_folder, is_url, reported_as
 from sfdia.nets import EmranConfig, HybridEstimator
 from sfdia.nets.basis import basis_kind, basis_size
@@ -39,9 +40,13 @@ FORMAT = "sfdia-model/1"
 MODEL_FILES = ("manifest.json", "networks.npz")
 
 
-def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = None
+               ) -> Path | str:
     """Write ``model`` (a :class:`Model`, or an all-monitored
-    :class:`sfdia.scheme.generalised.GeneralisedModel`) as a model directory, atomically."""
+    :class:`sfdia.scheme.generalised.GeneralisedModel`) as a model directory, atomically. A URL
+    (``s3://bucket/models/m``): written locally, then uploaded (:func:`_save_remote`)."""
+    if is_url(path):
+        return _save_remote(model, str(path), extra)
     path = Path(path)
     if isinstance(model, GeneralisedModel):
         doc, arrays = generalised_manifest(model)
@@ -77,6 +82,54 @@ def save_model(model: Model, path: str | Path, extra: dict[str, Any] | None = No
     if extra:
         manifest.update(extra)
     return _write(path, manifest, arrays)
+
+
+def _save_remote(model: Model, url: str, extra: dict[str, Any] | None) -> str:
+    """:func:`save_model` to a URL: the model directory written to a local temporary folder,
+    then its two files uploaded whole, ``networks.npz`` first and ``manifest.json`` last, so
+    that a reader that finds the manifest finds the networks it describes.
+
+    Over a model already there: when its networks are those this process fetched from the URL
+    (``sfdia tune`` rewriting the thresholds in place), only the manifest is uploaded, one
+    ``put``: a reader finds the old model or the new one. Otherwise the old manifest is deleted
+    first, so that a reader in between finds no model rather than the old manifest with the new
+    networks. A folder there that is not a model directory is refused, as locally."""
+    m_url, n_url = str(remote.join(url, "manifest.json")), str(remote.join(url, "networks.npz"))
+    if not_a_model_folder(url):
+        raise ModelError(f"{url}: exists and is not a model directory; not overwriting it")
+    before = remote.fetched_folder(url, MODEL_FILES)
+    with tempfile.TemporaryDirectory(prefix="sfdia-model-") as tmp:
+        local = Path(save_model(model, Path(tmp) / "model", extra))
+        if before is None or not _same_arrays(before.path / "networks.npz",
+                                              local / "networks.npz"):
+            remote.remove(m_url)
+            remote.upload(local / "networks.npz", n_url)
+        remote.upload(local / "manifest.json", m_url)
+    return url
+
+
+def not_a_model_folder(url: str) -> bool:
+    """Whether ``url`` is a folder that a model must not be written over: one without a
+    ``manifest.json`` that holds anything but a model's files (a ``networks.npz`` left by an
+    upload cut short is a model's)."""
+    if not remote.isdir(url) or remote.exists(remote.join(url, "manifest.json")):
+        return False
+    try:
+        files = remote.expand(str(remote.join(url, "*")))
+    except DataError:  # no file, only folders
+        return True
+    return any(remote.name(f) not in MODEL_FILES for f in files)
+
+
+def _same_arrays(a: Path, b: Path) -> bool:
+    """Whether two array files hold the same arrays (names, types, shapes, values): the bytes
+    of an ``.npz`` also hold the time it was written."""
+    try:
+        with np.load(a) as x, np.load(b) as y:
+            return sorted(x.files) == sorted(y.files) and all(
+                x[k].dtype == y[k].dtype and np.array_equal(x[k], y[k]) for k in x.files)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error):
+        return False
 
 
 def _write(path: Path, manifest: dict[str, Any], arrays: dict[str, np.ndarray]) -> Path:
