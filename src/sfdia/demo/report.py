@@ -688,8 +688,11 @@ def _fleet_intro(res: DemoResult) -> list[str]:
             "learns the engine. The thresholds come from each validation engine's residual "
             "after its own affine correction, g from what the uncorrected residuals would need "
             f"(this run's g: {guards}; prior of the correction {_fleet_prior(res)} s of samples). "
-            "The price: a failure on a first trip meets wide thresholds. "
-            "docs/fleet-training.md tells the whole story."]
+            "The price: a failure on a first trip meets wide thresholds; "
+            + ("the fast filter decides too (`fast_decides`: an episode also starts when "
+               "|R_fast| > T_fast·w), so a large step is not slowed by the widening much. "
+               if res.fleet_model is not None and res.fleet_model.settings.fast_decides else "")
+            + "docs/fleet-training.md tells the whole story."]
 
 
 def _fleet_tables(res: DemoResult) -> list[str]:

@@ -27,6 +27,12 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    (calm operation gets the low threshold that calm nominal residuals allow, transients a higher
    one; without a schedule sT[i, 0] is the sensor's constant T_slow,i and it has no edges).
    Bandwidths, persistence and the allowance are per monitored sensor (``sparams``).
+   *The fast filter decides too* (``I_FAST_DECIDES``, off in every preset): an episode also
+   starts when |fast_i| > T_fast,i·w_i. Both filters' thresholds are calibrated for no alarm on
+   the validation data, so this adds no sensitivity to small faults (T_fast lies above T_slow);
+   what it changes is the delay of a large step, which the fast filter (ω_fast = 1 rad/s) crosses
+   about three times sooner than the slow one — a threshold widened by guarded tracking (an engine
+   the model never saw) no longer costs a large failure seconds.
    *Stuck-at check* (``P_STUCK_S``/``P_STUCK_MOVE``, off at +inf): an episode also starts, and
    cannot end, while a valid reading has kept exactly the same value for at least stuck_s while
    the residual-bank estimate G_i moved over a range of at least stuck_move meanwhile: a frozen
@@ -98,7 +104,8 @@ I_RELEASE_FAST = 4  # 1: episodes end on the fast residual (quicker hand-back), 
 I_HANDBACK = 5  # 1: outside the training domain (F_DOMAIN), a sensor is handed back, not replaced
 I_INVALID_COUNTS = 6  # 1: an episode opened by an invalid value counts toward n_latch (the seed)
 I_ADAPT = 7  # online learning: 0 seed (EMRAN step at once), 1 protected (module docstring)
-N_IPARAMS = 8
+I_FAST_DECIDES = 8  # 1: an episode also starts when |fast| > T_fast (module docstring, step 5)
+N_IPARAMS = 9
 # float parameters (fparams)
 F_AFAST = 0  # global values of the per-sensor rows below (the step reads ``sparams``)
 F_ASLOW = 1
@@ -559,7 +566,8 @@ def scheme_step(
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
         ts_i *= w
         fstate[S_TSEFF, i] = ts_i
-        hi = warm and not commissioning and abs(RS[i]) > ts_i
+        hi = warm and not commissioning and (
+            abs(RS[i]) > ts_i or (iparams[I_FAST_DECIDES] == 1 and abs(RF[i]) > Tf[i] * w))
         # training-domain check: a trusted input outside its (scaled) training range by more
         # than the margin means the residual bank extrapolates; decide nothing new then, and
         # (hand-back) pass the sensor itself on: outside the domain the models were never shown,

@@ -77,6 +77,7 @@ def _int_params(st: SchemeSettings) -> np.ndarray:
     ip[KN.I_HANDBACK] = int(st.domain_handback)
     ip[KN.I_INVALID_COUNTS] = int(st.invalid_counts)
     ip[KN.I_ADAPT] = int(st.adaptation == "protected")
+    ip[KN.I_FAST_DECIDES] = int(st.fast_decides)
     return ip
 
 

@@ -135,6 +135,10 @@ class SchemeSettings:
     #: the stuck-at check (sfdia.scheme.kernel, step 5) for the sensors whose thresholds carry
     #: one (``sfdia tune``'s ours and robust calibrations); False: off
     stuck_check: bool = True
+    #: an episode also starts when |R_fast| > T_fast (× the guard's widening), not only when
+    #: |R_slow| > T_slow: a large step is caught on the fast filter's lag (sfdia.scheme.kernel,
+    #: step 5). False: the slow filter alone decides (the seed)
+    fast_decides: bool = False
     #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
     sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
 
@@ -162,7 +166,8 @@ class SchemeSettings:
     def _check_switches(self) -> None:
         """The on/off settings are booleans (numpy's made plain)."""
         for name in ("invalid_counts", "accommodation", "online_learning",
-                     "learn_while_accommodated", "domain_handback", "stuck_check"):
+                     "learn_while_accommodated", "domain_handback", "stuck_check",
+                     "fast_decides"):
             v = getattr(self, name)
             if not isinstance(v, bool | np.bool_):
                 raise ConfigError(f"{name}: expected true or false, got {v!r}")
