@@ -26,7 +26,8 @@ one failure on one sensor at a time (``sfdia.faults.inject``), at onsets spread 
 and both signs: steps of 0.1, 0.25, 0.5 and 1 × H (H = 50 % of the validation range) and of 1.5
 and 2 × the estimator's own T_slow; ramps to H at the seed's slope (0.01·H per s, 100 s) and at
 half of it (200 s); stuck at the value of the onset. Decision (peers and banks, open loop,
-learning off): accommodated while |slow| > T_slow, from 30 s after the start of the run. A
+learning off): accommodated while |slow| > T_slow (with ``--fast-decides`` also while |fast| >
+T_fast, the rule of a scheme with ``fast_decides``), from 30 s after the start of the run. A
 residual of a peer or a bank does not depend on the other monitored sensors, so one failure at a
 time is exact. Per case: the delay from the onset to the first accommodation within 300 s
 (missed otherwise) and the RMS % (seed eq. 26, against the true value, normalised by its range
@@ -309,9 +310,22 @@ def rising(acc: np.ndarray) -> int:
     return int(np.sum(acc[1:] & ~acc[:-1]) + (1 if acc.size and acc[0] else 0))
 
 
+def _accommodated(warm: np.ndarray, slow: np.ndarray, T: float, fast: np.ndarray | None,
+                  Tf: float) -> np.ndarray:
+    """The pipeline's decision: |slow| > T_slow after the warm-up, or (``--fast-decides``, as
+    the scheme's ``fast_decides``) also |fast| > T_fast."""
+    w = warm if slow.ndim == 1 else warm[:, None]
+    acc = np.abs(slow) > T
+    if fast is not None:
+        acc |= np.abs(fast) > Tf
+    return w & acc
+
+
 def evaluate_pipeline(rows: list[Row], recs: list[Recording], H: dict[str, float],
-                      onsets: list[float]) -> dict[tuple[str, str], dict[str, Any]]:
-    """Cases for every peer and bank under both rules: {(row key, rule): results}."""
+                      onsets: list[float], fast_decides: bool = False
+                      ) -> dict[tuple[str, str], dict[str, Any]]:
+    """Cases for every peer and bank under both rules: {(row key, rule): results};
+    ``fast_decides``: the fast filter decides too (its own calibrated T_fast)."""
     out: dict[tuple[str, str], dict[str, Any]] = {
         (r.key, rule): {"cases": [], "false_by": dict.fromkeys(MON, 0), "rms_test": {}}
         for r in rows for rule in RULES}
@@ -320,24 +334,30 @@ def evaluate_pipeline(rows: list[Row], recs: list[Recording], H: dict[str, float
         for s in MON:
             j = NAMES.index(s)
             cases = common_cases(s, H[s], onsets)
-            LF = filt(np.column_stack([fault_offset(rec, c) for c in cases]), OMEGA_SLOW,
-                      TEST_RATE)
+            off = np.column_stack([fault_offset(rec, c) for c in cases])
+            LF = filt(off, OMEGA_SLOW, TEST_RATE)
+            LFf = filt(off, OMEGA_FAST, TEST_RATE) if fast_decides else None
             for row in rows:
                 g = row.g_test[(rec.seed, s)]
                 slow0 = filt(rec.S[:, j] - g, OMEGA_SLOW, TEST_RATE)
+                fast0 = filt(rec.S[:, j] - g, OMEGA_FAST, TEST_RATE) if fast_decides else None
                 for rule in RULES:
                     T = row.calib[s][rule]["T_slow"]
+                    Tf = row.calib[s][rule]["T_fast"]
                     res = out[(row.key, rule)]
                     res["rms_test"].setdefault(s, []).append(rms_pct(rec.S[:, j], g))
-                    res["false_by"][s] += rising(warm & (np.abs(slow0) > T))
-                    acc = warm[:, None] & (np.abs(slow0[:, None] + LF) > T)
+                    res["false_by"][s] += rising(_accommodated(warm, slow0, T, fast0, Tf))
+                    acc = _accommodated(warm, slow0[:, None] + LF, T,
+                                        None if fast0 is None else fast0[:, None] + LFf, Tf)
                     for c, case in enumerate(cases):
                         res["cases"].append({**judge(rec, case, acc[:, c], g),
                                              "holdout": rec.holdout})
                     tcases = threshold_cases(s, T, onsets)
-                    LT = filt(np.column_stack([fault_offset(rec, c) for c in tcases]),
-                              OMEGA_SLOW, TEST_RATE)
-                    acc = warm[:, None] & (np.abs(slow0[:, None] + LT) > T)
+                    toff = np.column_stack([fault_offset(rec, c) for c in tcases])
+                    LT = filt(toff, OMEGA_SLOW, TEST_RATE)
+                    LTf = filt(toff, OMEGA_FAST, TEST_RATE) if fast_decides else None
+                    acc = _accommodated(warm, slow0[:, None] + LT, T,
+                                        None if fast0 is None else fast0[:, None] + LTf, Tf)
                     for c, case in enumerate(tcases):
                         res["cases"].append({**judge(rec, case, acc[:, c], g),
                                              "holdout": rec.holdout})
@@ -548,16 +568,18 @@ def split_results(results: dict) -> None:
             res["rms_test_split"][hold].setdefault(s, []).extend(v["rms"])
 
 
-def run_sets(rows, recs, H, onsets, log, executor=None):
+def run_sets(rows, recs, H, onsets, log, executor=None, fast_decides=False):
     """Pipeline and scheme results, kept apart per recording set (evaluation, held-out); our
-    scheme's runs on ``executor`` when given (``sfdia.fleet``)."""
+    scheme's runs on ``executor`` when given (``sfdia.fleet``); ``fast_decides``: the
+    pipeline's fast filter decides too (:func:`evaluate_pipeline`)."""
     results: dict[tuple[str, str], dict] = {}
     for hold in (False, True):
         sub = [r for r in recs if r.holdout == hold]
         if not sub:
             continue
         t0 = time.perf_counter()
-        pipe = evaluate_pipeline([r for r in rows if r.kind != "scheme"], sub, H, onsets)
+        pipe = evaluate_pipeline([r for r in rows if r.kind != "scheme"], sub, H, onsets,
+                                 fast_decides)
         log(f"  pipeline cases ({'held-out' if hold else 'evaluation'}): "
             f"{time.perf_counter() - t0:.1f} s")
         for key, res in pipe.items():
@@ -595,6 +617,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train", type=Path, default=None, help="training table (default: cache)")
     ap.add_argument("--val", type=Path, default=None, help="validation table (default: cache)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "peers.md")
+    ap.add_argument("--fast-decides", action="store_true",
+                    help="peers and banks decide on the fast filter too (|fast| > T_fast), as "
+                         "a scheme with fast_decides does: the same decision rule for everyone")
     study_fleet.add_options(ap, "our scheme's cases")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -685,7 +710,7 @@ def main(argv: list[str] | None = None) -> int:
         with study_fleet.layer(args, "our scheme's cases", log=log,
                                warmup=functools.partial(warm_up, next(iter(models.values())))
                                ) as ex:
-            results = run_sets(rows, recs, H, onsets, log, ex)
+            results = run_sets(rows, recs, H, onsets, log, ex, args.fast_decides)
             execution = study_fleet.execution(ex)
     except SfdiaError as exc:
         print(f"peers: error: {exc}", file=sys.stderr)
