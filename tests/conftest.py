@@ -53,3 +53,26 @@ def messages():
     from j1939.synth import synthetic_messages
 
     return synthetic_messages()
+
+
+@pytest.fixture
+def bad_protocols(monkeypatch):
+    """``sfdiadeny://`` (a store that refuses every request, as a bucket without the right
+    permissions does) and ``sfdiamissing://`` (a backend whose package is not installed: fsspec
+    knows it, its import fails), registered for one test."""
+    from fsspec.implementations.memory import MemoryFileSystem
+    from fsspec.registry import _registry, known_implementations
+
+    class DenyFS(MemoryFileSystem):
+        protocol = "sfdiadeny"
+
+        def info(self, path, **kwargs):
+            raise PermissionError(f"AccessDenied: {path}")
+
+        def isdir(self, path):
+            raise PermissionError(f"AccessDenied: {path}")
+
+    monkeypatch.setitem(_registry, "sfdiadeny", DenyFS)
+    monkeypatch.setitem(known_implementations, "sfdiamissing",
+                        {"class": "sfdia_no_such_backend.FileSystem",
+                         "err": "Install sfdia-no-such-backend to access sfdiamissing"})

@@ -17,8 +17,6 @@ from pathlib import Path
 import fsspec
 import numpy as np
 import pytest
-from fsspec.implementations.memory import MemoryFileSystem
-from fsspec.registry import _registry, known_implementations
 
 from sfdia.cli import main
 from sfdia.io import remote
@@ -259,28 +257,6 @@ def test_info_on_a_url_shows_the_local_model_and_data(work, mem, capsys):
     got = json.loads(capsys.readouterr().out)
     assert got["file"] == f"{url}/logs/test.parquet"
     assert got["channels"] == local["channels"] and got["samples"] == local["samples"]
-
-
-class _DenyFS(MemoryFileSystem):
-    """A store that refuses every request, as a bucket without the right permissions does."""
-
-    protocol = "sfdiadeny"
-
-    def info(self, path, **kwargs):
-        raise PermissionError(f"AccessDenied: {path}")
-
-    def isdir(self, path):
-        raise PermissionError(f"AccessDenied: {path}")
-
-
-@pytest.fixture
-def bad_protocols(monkeypatch):
-    """``sfdiadeny://`` (refuses everything) and ``sfdiamissing://`` (a backend whose package is
-    not installed: fsspec knows it, its import fails)."""
-    monkeypatch.setitem(_registry, "sfdiadeny", _DenyFS)
-    monkeypatch.setitem(known_implementations, "sfdiamissing",
-                        {"class": "sfdia_no_such_backend.FileSystem",
-                         "err": "Install sfdia-no-such-backend to access sfdiamissing"})
 
 
 MISSING = "the sfdiamissing:// protocol needs a package that is not installed (Install sfdia-"

@@ -15,8 +15,6 @@ import fsspec
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from fsspec.implementations.memory import MemoryFileSystem
-from fsspec.registry import _registry, known_implementations
 
 from sfdia.cli import main
 from sfdia.io.formats import read_table
@@ -272,28 +270,6 @@ def test_file_urls_on_the_cluster_give_the_local_tables(fleet_dir, cluster, clus
     assert b["provenance"]["execution"]["kind"] == "cluster"
     assert not [p for p in cluster_tmp.iterdir() if p.name.startswith("sfdia-")]
     assert not [p for p in (tmp_path / "b").iterdir() if p.name.startswith(".")]
-
-
-class _DenyFS(MemoryFileSystem):
-    """A store that refuses every request, as a bucket without the right permissions does."""
-
-    protocol = "sfdiadeny"
-
-    def info(self, path, **kwargs):
-        raise PermissionError(f"AccessDenied: {path}")
-
-    def isdir(self, path):
-        raise PermissionError(f"AccessDenied: {path}")
-
-
-@pytest.fixture
-def bad_protocols(monkeypatch):
-    """``sfdiadeny://`` (refuses everything) and ``sfdiamissing://`` (a backend whose package is
-    not installed: fsspec knows it, its import fails)."""
-    monkeypatch.setitem(_registry, "sfdiadeny", _DenyFS)
-    monkeypatch.setitem(known_implementations, "sfdiamissing",
-                        {"class": "sfdia_no_such_backend.FileSystem",
-                         "err": "Install sfdia-no-such-backend to access sfdiamissing"})
 
 
 @pytest.mark.parametrize("where, url, expected", [
