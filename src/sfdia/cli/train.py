@@ -500,10 +500,10 @@ def _tune_model(model, va, tune_method: str, va_mask, *, adapted: bool,
 def _cross_fitted(data, val, cfg, k: int, by: str, hygiene: bool, how: tuple, search_kw: dict):
     """``--cross-fit K``: the calibration table of every DATA and --val log (group after group),
     its hygiene mask (or None), the model replaying each of its recordings and the groups (the
-    log files each inner model was trained without) — for each of the
-    K groups of files (or folders) an inner model searched as the final one (``search_kw``;
-    ``how``: jobs, workers, scheduler) on the other groups' DATA logs, selected on their --val
-    logs (:mod:`sfdia.training.crossfit`)."""
+    log files each inner model was trained without). For each of the K groups of files (or
+    folders) an inner model is searched as the final one (``search_kw``; ``how``: jobs, workers,
+    scheduler) on the other groups' DATA logs and selected on their --val logs
+    (:mod:`sfdia.training.crossfit`)."""
     from sfdia.io import remote
     from sfdia.io.load import load_many
     from sfdia.training.crossfit import deal, models_by_recording
