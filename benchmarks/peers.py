@@ -27,7 +27,8 @@ and both signs: steps of 0.1, 0.25, 0.5 and 1 × H (H = 50 % of the validation r
 and 2 × the estimator's own T_slow; ramps to H at the seed's slope (0.01·H per s, 100 s) and at
 half of it (200 s); stuck at the value of the onset. Decision (peers and banks, open loop,
 learning off): accommodated while |slow| > T_slow (with ``--fast-decides`` also while |fast| >
-T_fast, the rule of a scheme with ``fast_decides``), from 30 s after the start of the run. A
+T_fast for the sensors named, the rule of a scheme with ``fast_decides`` for them), from 30 s
+after the start of the run. A
 residual of a peer or a bank does not depend on the other monitored sensors, so one failure at a
 time is exact. Per case: the delay from the onset to the first accommodation within 300 s
 (missed otherwise) and the RMS % (seed eq. 26, against the true value, normalised by its range
@@ -322,10 +323,10 @@ def _accommodated(warm: np.ndarray, slow: np.ndarray, T: float, fast: np.ndarray
 
 
 def evaluate_pipeline(rows: list[Row], recs: list[Recording], H: dict[str, float],
-                      onsets: list[float], fast_decides: bool = False
+                      onsets: list[float], fast_decides: frozenset[str] = frozenset()
                       ) -> dict[tuple[str, str], dict[str, Any]]:
     """Cases for every peer and bank under both rules: {(row key, rule): results};
-    ``fast_decides``: the fast filter decides too (its own calibrated T_fast)."""
+    ``fast_decides``: the sensors whose fast filter decides too (its own calibrated T_fast)."""
     out: dict[tuple[str, str], dict[str, Any]] = {
         (r.key, rule): {"cases": [], "false_by": dict.fromkeys(MON, 0), "rms_test": {}}
         for r in rows for rule in RULES}
@@ -336,11 +337,12 @@ def evaluate_pipeline(rows: list[Row], recs: list[Recording], H: dict[str, float
             cases = common_cases(s, H[s], onsets)
             off = np.column_stack([fault_offset(rec, c) for c in cases])
             LF = filt(off, OMEGA_SLOW, TEST_RATE)
-            LFf = filt(off, OMEGA_FAST, TEST_RATE) if fast_decides else None
+            fast_s = s in fast_decides
+            LFf = filt(off, OMEGA_FAST, TEST_RATE) if fast_s else None
             for row in rows:
                 g = row.g_test[(rec.seed, s)]
                 slow0 = filt(rec.S[:, j] - g, OMEGA_SLOW, TEST_RATE)
-                fast0 = filt(rec.S[:, j] - g, OMEGA_FAST, TEST_RATE) if fast_decides else None
+                fast0 = filt(rec.S[:, j] - g, OMEGA_FAST, TEST_RATE) if fast_s else None
                 for rule in RULES:
                     T = row.calib[s][rule]["T_slow"]
                     Tf = row.calib[s][rule]["T_fast"]
@@ -355,7 +357,7 @@ def evaluate_pipeline(rows: list[Row], recs: list[Recording], H: dict[str, float
                     tcases = threshold_cases(s, T, onsets)
                     toff = np.column_stack([fault_offset(rec, c) for c in tcases])
                     LT = filt(toff, OMEGA_SLOW, TEST_RATE)
-                    LTf = filt(toff, OMEGA_FAST, TEST_RATE) if fast_decides else None
+                    LTf = filt(toff, OMEGA_FAST, TEST_RATE) if fast_s else None
                     acc = _accommodated(warm, slow0[:, None] + LT, T,
                                         None if fast0 is None else fast0[:, None] + LTf, Tf)
                     for c, case in enumerate(tcases):
@@ -568,7 +570,7 @@ def split_results(results: dict) -> None:
             res["rms_test_split"][hold].setdefault(s, []).extend(v["rms"])
 
 
-def run_sets(rows, recs, H, onsets, log, executor=None, fast_decides=False):
+def run_sets(rows, recs, H, onsets, log, executor=None, fast_decides=frozenset()):
     """Pipeline and scheme results, kept apart per recording set (evaluation, held-out); our
     scheme's runs on ``executor`` when given (``sfdia.fleet``); ``fast_decides``: the
     pipeline's fast filter decides too (:func:`evaluate_pipeline`)."""
@@ -617,9 +619,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train", type=Path, default=None, help="training table (default: cache)")
     ap.add_argument("--val", type=Path, default=None, help="validation table (default: cache)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "peers.md")
-    ap.add_argument("--fast-decides", action="store_true",
-                    help="peers and banks decide on the fast filter too (|fast| > T_fast), as "
-                         "a scheme with fast_decides does: the same decision rule for everyone")
+    ap.add_argument("--fast-decides", default="", metavar="SENSORS",
+                    help="comma-separated sensors whose peers and banks decide on the fast "
+                         "filter too (|fast| > T_fast), as a scheme with fast_decides for them "
+                         "does: the same decision rule for everyone (e.g. BP,FP)")
     study_fleet.add_options(ap, "our scheme's cases")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -637,6 +640,10 @@ def main(argv: list[str] | None = None) -> int:
         seeds = seeds[:1]
     if args.holdout is not None and args.holdout in seeds:
         ap.error(f"--holdout {args.holdout} is also in --seeds")
+    fast = frozenset(x.strip() for x in args.fast_decides.split(",") if x.strip())
+    if fast - set(MON):
+        ap.error(f"--fast-decides: {', '.join(sorted(fast - set(MON)))}: not a monitored sensor "
+                 f"({', '.join(MON)})")
     train_p = args.train or latest("training-*.parquet")
     val_p = args.val or latest("validation-*.parquet")
     if train_p is None or val_p is None:
@@ -710,7 +717,7 @@ def main(argv: list[str] | None = None) -> int:
         with study_fleet.layer(args, "our scheme's cases", log=log,
                                warmup=functools.partial(warm_up, next(iter(models.values())))
                                ) as ex:
-            results = run_sets(rows, recs, H, onsets, log, ex, args.fast_decides)
+            results = run_sets(rows, recs, H, onsets, log, ex, fast)
             execution = study_fleet.execution(ex)
     except SfdiaError as exc:
         print(f"peers: error: {exc}", file=sys.stderr)

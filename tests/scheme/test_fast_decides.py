@@ -70,3 +70,17 @@ def test_the_setting_is_a_boolean_and_round_trips():
     assert not SchemeSettings.preset("unified").fast_decides
     with pytest.raises(ConfigError, match="fast_decides: expected true or false"):
         SchemeSettings(fast_decides="yes")
+
+
+def test_per_sensor_the_fast_filter_decides_only_where_asked(const_model):
+    # the step on both monitored sensors at once; the fast filter decides for M1 alone
+    S, t = step(100.0)
+    S[ONSET:, 3] += 100.0
+    st = ST.with_(sensors={"M1": {"fast_decides": True}})
+    tr = Scheme(const_model, st, TH).run(S, t)
+    on = [int(np.flatnonzero(tr.AE[:, i])[0]) for i in range(2)]
+    assert on == [ONSET + 3, ONSET + 7]
+    assert st.for_sensor("M1").fast_decides and not st.for_sensor("M2").fast_decides
+    assert SchemeSettings.from_dict(st.to_dict()).sensors == {"M1": {"fast_decides": True}}
+    with pytest.raises(ConfigError, match="sensors.M1.fast_decides: expected true or false"):
+        ST.with_(sensors={"M1": {"fast_decides": 1.0}})

@@ -167,14 +167,19 @@ FLEET_CONFIG = "hdde10"
 #: the fleet model's prior "no correction", in seconds of samples: each engine is learned within
 #: minutes of service rather than the test-cell model's hours
 FLEET_TRACK_PRIOR_S = 600.0
-#: the fleet model's fast filter decides too (SchemeSettings.fast_decides): a large step is caught
-#: within a second although guarded tracking widens the thresholds on an engine the model never
-#: saw (chosen on the development fleet of benchmarks/fleet_study.py: docs/fleet-training.md)
-FLEET_FAST_DECIDES = True
-#: the *ours* and *peer* models' fast filter decides too (the seed-style model keeps the seed's
-#: slow-filter decisions): steps of 1.5–3 × T_slow accommodated in about half the time, ramps
-#: unchanged, no false accommodation on four hot WHTCs (docs/benchmarks.md, eighth session)
-OURS_FAST_DECIDES = True
+#: the sensors whose fast filter decides too (SchemeSettings.fast_decides, per sensor) in the
+#: *ours*, *peer* and fleet models (the seed-style model keeps the seed's slow-filter decisions):
+#: steps of 1.5–3 × T_slow accommodated in about half the time, FP's FM1 on the development fleet
+#: within a second in service although guarded tracking widens its thresholds; the pressures
+#: only — on the coolant, whose T_fast is hardly above its T_slow, the fast filter of the demo's
+#: model opened one false episode in 2 h of the peers' recordings (docs/benchmarks.md, eighth
+#: session)
+FAST_DECIDING = ("BP", "FP")
+
+
+def fast_deciding(names: tuple[str, ...] = FAST_DECIDING) -> dict[str, dict[str, bool]]:
+    """The per-sensor settings that let the fast filter of ``names`` decide."""
+    return {n: {"fast_decides": True} for n in names}
 #: the fleet stage's studies: label → (model, in service?)
 #: the issue's targets for a fleet model: accommodation within these seconds of onset (and no
 #: false accommodation anywhere)
@@ -377,9 +382,9 @@ class Demo:
         families = {"seed": ("emran",), "ours": OURS_FAMILIES, "peer": ("poly2",)}[variant]
         select = OURS_SELECT if variant == "ours" else "rms"
         grid = cfg.grid(variant)
-        fast = OURS_FAST_DECIDES if variant != "seed" else False
+        fast = fast_deciding() if variant != "seed" else {}
         doc = {"variant": variant, "features": [f.name for f in feats], "grid": asdict(grid),
-               "fast_decides": fast,
+               "fast_decides": sorted(fast),
                "train": tr.meta.get("cache_key", len(tr)), "val": va.meta.get("cache_key", len(va)),
                "sfdia": __version__, "plant": _code_hash(),
                # the code that trains and calibrates: a changed calibration makes the model anew
@@ -397,10 +402,10 @@ class Demo:
             return model, None, rows
         hdde9 = load_config("hdde9")
         settings = {"seed": SchemeSettings.preset("seed-latch"),
-                    "ours": SchemeSettings.preset("unified", fast_decides=fast),
+                    "ours": SchemeSettings.preset("unified", sensors=fast),
                     # a static peer: it does not learn online; the same decisions as ours
                     "peer": SchemeSettings.preset("unified", online_learning=False,
-                                                  fast_decides=fast)}[variant]
+                                                  sensors=fast)}[variant]
         res = train(tr, va, hdde9, rate_hz=cfg.data_rate_hz, features=feats, grid=grid,
                     feature_search=bool(feats), families=families, select=select,
                     settings=settings,
@@ -620,7 +625,7 @@ class Demo:
                "code": _code_hash("plant", "scheme", "nets", "training"), "seed": cfg.seed,
                "target_hours": OURS_TARGET_HOURS, "families": list(FLEET_FAMILIES),
                "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S,
-               "fast_decides": FLEET_FAST_DECIDES, "config": FLEET_CONFIG}
+               "fast_decides": list(FAST_DECIDING), "config": FLEET_CONFIG}
         path = self.cache / "models" / f"fleet-{_key(doc)}"
         self.model_keys["fleet"] = path.name
         t0 = time.perf_counter()
@@ -636,8 +641,7 @@ class Demo:
         tu = tune(model, va, method="ours", target_hours=OURS_TARGET_HOURS, adapted=True)
         model.thresholds = tu.thresholds
         model.settings = tu.guarded_settings(
-            model.settings.with_(track_prior_s=FLEET_TRACK_PRIOR_S,
-                                 fast_decides=FLEET_FAST_DECIDES))
+            model.settings.with_(track_prior_s=FLEET_TRACK_PRIOR_S, sensors=fast_deciding()))
         model.training["fleet_guards"] = dict(tu.guards)
         save_model(model, path)
         self.stages.append(Stage("model: fleet", time.perf_counter() - t0, False,

@@ -689,9 +689,9 @@ def _fleet_intro(res: DemoResult) -> list[str]:
             "after its own affine correction, g from what the uncorrected residuals would need "
             f"(this run's g: {guards}; prior of the correction {_fleet_prior(res)} s of samples). "
             "The price: a failure on a first trip meets wide thresholds; "
-            + ("the fast filter decides too (`fast_decides`: an episode also starts when "
-               "|R_fast| > T_fast·w), so a large step is not slowed by the widening much. "
-               if res.fleet_model is not None and res.fleet_model.settings.fast_decides else "")
+            + ("the fast filter of " + ", ".join(fast) + " decides too (`fast_decides`: an "
+               "episode also starts when |R_fast| > T_fast·w), so a large step there is not "
+               "slowed by the widening much. " if (fast := _fast_deciding(res)) else "")
             + "docs/fleet-training.md tells the whole story."]
 
 
@@ -736,6 +736,14 @@ def _fleet_tables(res: DemoResult) -> list[str]:
         "The issue's targets (0 false accommodations; FM1 ≤ 1 s on BP and FP, ≤ 5 s "
         "on CT; FM2 ≤ 30 s on BP and FP, ≤ 60 s on CT), said plainly:\n\n"
         + "\n".join(verdict)]
+
+
+def _fast_deciding(res: DemoResult) -> list[str]:
+    """The fleet model's sensors whose fast filter decides too."""
+    m = res.fleet_model
+    if m is None:
+        return []
+    return [n for n in m.monitored if m.settings.for_sensor(n).fast_decides]
 
 
 def _fleet_prior(res: DemoResult) -> str:

@@ -27,8 +27,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    (calm operation gets the low threshold that calm nominal residuals allow, transients a higher
    one; without a schedule sT[i, 0] is the sensor's constant T_slow,i and it has no edges).
    Bandwidths, persistence and the allowance are per monitored sensor (``sparams``).
-   *The fast filter decides too* (``I_FAST_DECIDES``, off in every preset): an episode also
-   starts when |fast_i| > T_fast,i·w_i. Both filters' thresholds are calibrated for no alarm on
+   *The fast filter decides too* (``P_FAST_DECIDES``, per sensor, off in every preset): an
+   episode also starts when |fast_i| > T_fast,i·w_i. Both filters' thresholds are calibrated for no alarm on
    the validation data, so this adds no sensitivity to small faults (T_fast lies above T_slow);
    what it changes is the delay of a large step, which the fast filter (ω_fast = 1 rad/s) crosses
    about three times sooner than the slow one — a threshold widened by guarded tracking (an engine
@@ -104,8 +104,7 @@ I_RELEASE_FAST = 4  # 1: episodes end on the fast residual (quicker hand-back), 
 I_HANDBACK = 5  # 1: outside the training domain (F_DOMAIN), a sensor is handed back, not replaced
 I_INVALID_COUNTS = 6  # 1: an episode opened by an invalid value counts toward n_latch (the seed)
 I_ADAPT = 7  # online learning: 0 seed (EMRAN step at once), 1 protected (module docstring)
-I_FAST_DECIDES = 8  # 1: an episode also starts when |fast| > T_fast (module docstring, step 5)
-N_IPARAMS = 9
+N_IPARAMS = 8
 # float parameters (fparams)
 F_AFAST = 0  # global values of the per-sensor rows below (the step reads ``sparams``)
 F_ASLOW = 1
@@ -162,7 +161,8 @@ P_VMAX_IF_DIR = 19
 P_VMAX_ELSE_REF = 20
 P_VMAX_ELSE = 21
 P_ADBAR = 22  # d̄'s filter coefficient exp(−Ts/τ_d), τ_d 60 s
-N_SPARAMS = 23
+P_FAST_DECIDES = 23  # 1: an episode also starts when |fast| > T_fast (module docstring, step 5)
+N_SPARAMS = 24
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -567,7 +567,7 @@ def scheme_step(
         ts_i *= w
         fstate[S_TSEFF, i] = ts_i
         hi = warm and not commissioning and (
-            abs(RS[i]) > ts_i or (iparams[I_FAST_DECIDES] == 1 and abs(RF[i]) > Tf[i] * w))
+            abs(RS[i]) > ts_i or (sparams[P_FAST_DECIDES, i] > 0.5 and abs(RF[i]) > Tf[i] * w))
         # training-domain check: a trusted input outside its (scaled) training range by more
         # than the margin means the residual bank extrapolates; decide nothing new then, and
         # (hand-back) pass the sensor itself on: outside the domain the models were never shown,

@@ -77,7 +77,6 @@ def _int_params(st: SchemeSettings) -> np.ndarray:
     ip[KN.I_HANDBACK] = int(st.domain_handback)
     ip[KN.I_INVALID_COUNTS] = int(st.invalid_counts)
     ip[KN.I_ADAPT] = int(st.adaptation == "protected")
-    ip[KN.I_FAST_DECIDES] = int(st.fast_decides)
     return ip
 
 
@@ -112,6 +111,7 @@ def _sensor_params(st: SchemeSettings, th: Thresholds, cfg: SensorConfig,
         sp[KN.P_AACT, i] = math.exp(-1.0 / (si.activity_tau_s * rate_hz))
         sp[KN.P_GUARD, i] = si.track_guard
         sp[KN.P_ADBAR, i] = math.exp(-1.0 / (60.0 * rate_hz))
+        sp[KN.P_FAST_DECIDES, i] = float(si.fast_decides)
         # the stuck-at check, where the calibration set one (+inf: off)
         sp[KN.P_STUCK_S, i], sp[KN.P_STUCK_MOVE, i] = th.stuck.get(
             name, (np.inf, np.inf)) if st.stuck_check else (np.inf, np.inf)

@@ -77,7 +77,9 @@ ADAPTATIONS = ("protected", "seed")
 RELEASE_ON = ("fast", "slow")
 #: settings a ``sensors`` entry may override for one monitored sensor
 PER_SENSOR = ("omega_fast", "omega_slow", "persist_s", "activity_gain", "activity_tau_s",
-              "track_guard")
+              "track_guard", "fast_decides")
+#: the per-sensor settings that are switches (true or false), the others numbers
+PER_SENSOR_SWITCHES = ("fast_decides",)
 
 
 @dataclass(frozen=True)
@@ -137,10 +139,10 @@ class SchemeSettings:
     stuck_check: bool = True
     #: an episode also starts when |R_fast| > T_fast (× the guard's widening), not only when
     #: |R_slow| > T_slow: a large step is caught on the fast filter's lag (sfdia.scheme.kernel,
-    #: step 5). False: the slow filter alone decides (the seed)
+    #: step 5). False: the slow filter alone decides (the seed). Per sensor too (``sensors``)
     fast_decides: bool = False
     #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
-    sensors: dict[str, dict[str, float]] = field(default_factory=dict, hash=False)
+    sensors: dict[str, dict[str, float | bool]] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         self._check_filters()
@@ -234,7 +236,7 @@ class SchemeSettings:
             raise ConfigError(f"activity_tau_s: expected a positive time constant in seconds, "
                               f"got {self.activity_tau_s!r}")
 
-    def _clean_sensors(self) -> dict[str, dict[str, float]]:
+    def _clean_sensors(self) -> dict[str, dict[str, float | bool]]:
         """The per-sensor overrides, each a setting of PER_SENSOR with a number that passes
         the global checks; as plain floats."""
         if not isinstance(self.sensors, Mapping):
@@ -250,13 +252,18 @@ class SchemeSettings:
                 raise ConfigError(f"sensors.{name}: {', '.join(bad)} cannot be set per sensor; "
                                   f"allowed: {', '.join(PER_SENSOR)}")
             for key, v in over.items():
-                if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                if key in PER_SENSOR_SWITCHES:
+                    if not isinstance(v, bool | np.bool_):
+                        raise ConfigError(f"sensors.{name}.{key}: expected true or false, got "
+                                          f"{v!r}")
+                elif isinstance(v, bool) or not isinstance(v, numbers.Real):
                     raise ConfigError(f"sensors.{name}.{key}: expected a number, got {v!r}")
             try:  # the same checks as the global settings
                 replace(self, sensors={}, **over)
             except ConfigError as exc:
                 raise ConfigError(f"sensors.{name}.{exc}") from None
-            clean[str(name)] = {k: float(v) for k, v in over.items()}
+            clean[str(name)] = {k: bool(v) if k in PER_SENSOR_SWITCHES else float(v)
+                                for k, v in over.items()}
         return clean
 
     def for_sensor(self, name: str) -> SchemeSettings:
