@@ -82,5 +82,5 @@ def test_per_sensor_the_fast_filter_decides_only_where_asked(const_model):
     assert on == [ONSET + 3, ONSET + 7]
     assert st.for_sensor("M1").fast_decides and not st.for_sensor("M2").fast_decides
     assert SchemeSettings.from_dict(st.to_dict()).sensors == {"M1": {"fast_decides": True}}
-    with pytest.raises(ConfigError, match="sensors.M1.fast_decides: expected true or false"):
+    with pytest.raises(ConfigError, match=r"sensors\.M1\.fast_decides: expected true or false"):
         ST.with_(sensors={"M1": {"fast_decides": 1.0}})
