@@ -138,16 +138,18 @@ def test_population_options_that_cannot_combine_are_one_clear_error(tmp_path, ca
 
 
 def test_the_shipped_training_population_covers_the_envelope():
-    """examples/population_train.toml (README, docs/fleet-training.md): the nominal engine at
-    every edge of −10…40 °C × 70…101.3 kPa, hot and cold."""
+    """examples/population_train.toml (README, docs/fleet-training.md): engines of the spread,
+    new, half aged and aged, at every edge of −10…40 °C × 70…101.3 kPa, hot and cold."""
     import tomllib
     from pathlib import Path
 
     p = Path(__file__).resolve().parents[2] / "examples" / "population_train.toml"
     pop = Population.from_dict(tomllib.loads(p.read_text(encoding="utf-8"))["population"])
     runs = pop.runs()
-    assert len(runs) == 24 and {r.variant for r in runs} == {"nominal"}
-    assert pop.hours == pytest.approx(6.0)
+    assert len(runs) == 24 and len({r.variant for r in runs}) == 24
+    assert {r.variant.split("+")[0] for r in runs} >= {"aged@0.5", "aged@1"}
+    assert sum(r.variant.startswith("random:") for r in runs) == 8  # every third new
+    assert pop.hours == pytest.approx(12.0)
     seen = {(r.ambient_c, r.ambient_kpa) for r in runs}
     for corner in ((-10.0, 70.0), (-10.0, 101.3), (40.0, 70.0), (40.0, 101.3)):
         # a corner of the envelope, or its neighbour on the grid: every edge is in the data

@@ -173,6 +173,40 @@ def test_the_limit_a_slow_ct_ramp_is_caught_late_or_never(data, models):
         assert d is None or d > 200.0
 
 
+@pytest.fixture(scope="module")
+def trusted(data):
+    """The warm-up inputs of the trusted sensors only (``--warmup-inputs --own-history none``:
+    OT's low-passes here), with the load history; tuned with the default method."""
+    tr, va, _, _ = data
+    feats = [Feature.parse(f) for f in LOAD] + [
+        f for f in warmup_features(find_warmups(tr, CFG), CFG) if f.source in CFG.trusted]
+    model = train(tr, va, CFG, rate_hz=RATE, grid=SearchGrid.single(0.05, 0.2, 0.6),
+                  features=feats, feature_search=True, n_jobs=2).model
+    model.thresholds = tune(model, va).thresholds
+    return model
+
+
+def test_trusted_warmup_inputs_leave_a_slow_ct_ramp_visible(data, models, trusted):
+    """Without CT's own past among its inputs the residual of a CT drift is not followed away:
+    the ramp of the test above (23.8 °C over 300 s) is accommodated on the warm engine within
+    200 s (169 s measured), where the own-history estimate needs more than 250 s (282 s); steps
+    are still caught within seconds, in the warm-up and warm (3.1 / 3.3 s measured)."""
+    _, _, cold, hot = data
+    _, warm = models
+    assert not any(f.source in CFG.monitored for f in trusted.features)
+    amp = 0.25 * trusted.ranges()["CT"]
+    ramp = Fault("CT", "ramp", 900.0, amplitude=amp, ramp_s=300.0)
+    d_trusted = _accommodated(trusted, hot, ramp)["faults"][0]["accommodated_s"]
+    d_own = _accommodated(warm, hot, ramp)["faults"][0]["accommodated_s"]
+    assert d_trusted is not None and d_trusted < 200.0
+    assert d_own is None or d_own > d_trusted + 50.0
+    for t0 in (300.0, 1300.0):
+        d = _accommodated(trusted, cold, Fault("CT", "step", t0, amplitude=amp))
+        assert d["faults"][0]["accommodated_s"] is not None
+        assert d["faults"][0]["accommodated_s"] < 5.0
+    assert _accommodated(trusted, hot, None)["false_accommodations"] == []
+
+
 def test_sfdia_train_reports_the_warmups_and_adds_the_warmup_inputs(data, tmp_path, capsys):
     import json
 
@@ -198,3 +232,12 @@ def test_sfdia_train_reports_the_warmups_and_adds_the_warmup_inputs(data, tmp_pa
     assert man["training"]["own_history"] == "residual"
     assert [f"{f['source']}@lp{f['tau_s']:g}s" for f in man["features"]] == [
         "OT@lp10s", "OT@lp60s", "CT@lp10s", "CT@lp60s"]
+    # --own-history none: the trusted sensors' warm-ups only, and no own history
+    assert main([*base, "--out", str(tmp_path / "trusted"), "--warmup-inputs",
+                 "--own-history", "none", "--no-tune"]) == 0
+    out = capsys.readouterr().out
+    assert "warm-up inputs: OT@lp10s, OT@lp60s (own history: none)" in out
+    man = json.loads((tmp_path / "trusted" / "manifest.json").read_text())
+    assert man["training"]["own_history"] == "none"
+    assert [f"{f['source']}@lp{f['tau_s']:g}s" for f in man["features"]] == [
+        "OT@lp10s", "OT@lp60s"]

@@ -223,10 +223,10 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
               help="With --tune (ours): validation data of many engines; calibrate for the "
                    "scheme adapted to its engine, with guarded tracking (see `sfdia tune --help`, "
                    "docs/fleet-training.md).")
-@click.option("--own-history", type=click.Choice(["none", "residual", "both"]), default="none",
-              show_default=True,
+@click.option("--own-history", type=click.Choice(["none", "residual", "both"]), default=None,
               help="Give each monitored sensor's residual (or both) estimators its own history "
-                   "features (--feature on that sensor); never its current value.")
+                   "features (--feature on that sensor); never its current value. Default: none "
+                   "(residual with --warmup-inputs).")
 @click.option("--hygiene", is_flag=True, default=False,
               help="Train only on the samples the hygiene check keeps (engine off, engine "
                    "start, stale rows, glitches, gaps excluded; docs/data.md).")
@@ -235,7 +235,9 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
                    "temperature rising by more than 20 % of its range early in a recording) gets "
                    "history inputs SENSOR@lp10s and SENSOR@lp60s, and a warming monitored sensor's "
                    "residual estimator its own history (--own-history residual), so the warm-up "
-                   "is predictable (docs/scheme.md, Cold starts).")
+                   "is predictable (docs/scheme.md, Cold starts). With --own-history none only the "
+                   "trusted sensors' warm-ups become inputs: a drift of the monitored sensor stays "
+                   "visible (docs/fleet-training.md).")
 @click.option("--set", "sets", multiple=True, metavar="KEY[@SENSOR]=VALUE",
               help="Scheme setting stored with the model, e.g. omega_slow=0.1, or for one "
                    "monitored sensor, e.g. persist_s@COOLANT_TEMPERATURE=2 (repeatable).")
@@ -319,7 +321,7 @@ def _train(data, val, out, config_name, rate_hz, features, feature_search, grid,
         _train_generalised(data, val, out, cfg, rate_hz, feats, feature_search, logic, tune,
                            tune_method, sets, families, pairs, hygiene,
                            {"--adapted": adapted, "--warmup-inputs": warmup_inputs,
-                            "--own-history": own_history != "none",
+                            "--own-history": own_history not in (None, "none"),
                             "--scale-on": scale_on != "train", "--E2-min": e2_min is not None,
                             "--select": select != "rms", "--workers": workers is not None,
                             "--scheduler": scheduler is not None,
@@ -347,6 +349,7 @@ def _train(data, val, out, config_name, rate_hz, features, feature_search, grid,
                 w.describe(cfg[w.sensor].unit) for w in wus))
     if warmup_inputs:
         feats, own_history = _with_warmup_inputs(feats, own_history, wu_tr, cfg)
+    own_history = own_history or "none"
     settings = SchemeSettings.preset(logic)
     if sets:
         settings = SchemeSettings.from_dict({**settings.to_dict(), **parse_settings(sets)})
@@ -464,15 +467,19 @@ def _families(families: str) -> list[str]:
     return fams
 
 
-def _with_warmup_inputs(feats: list, own_history: str, wu_tr: list, cfg) -> tuple[list, str]:
+def _with_warmup_inputs(feats: list, own_history: str | None, wu_tr: list, cfg
+                        ) -> tuple[list, str]:
     """``--warmup-inputs``: the history features of the training data's warm-ups added (and the
-    residual bank's own history, unless set), said in one line."""
+    residual bank's own history, unless ``--own-history`` is given), said in one line. With
+    ``--own-history none`` only the trusted sensors' warm-ups: an estimate that reads the
+    monitored sensor's own past follows a drift of it (docs/scheme.md, Cold starts)."""
     from sfdia.training.robust import warmup_features
 
-    extra = [f for f in warmup_features(wu_tr, cfg) if f.name not in {x.name for x in feats}]
+    extra = [f for f in warmup_features(wu_tr, cfg) if f.name not in {x.name for x in feats}
+             and not (own_history == "none" and f.source in cfg.monitored)]
     feats = feats + extra
-    if extra and own_history == "none":
-        own_history = "residual"
+    if own_history is None:
+        own_history = "residual" if any(f.source in cfg.monitored for f in extra) else "none"
     console.print("warm-up inputs: " + (", ".join(f.name for f in extra) + (
         f" (own history: {own_history})") if extra else "none (no warm-up in the training "
                                                          "data)"))

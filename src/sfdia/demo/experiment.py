@@ -68,8 +68,9 @@ from sfdia.io.formats import read_table, write_table
 from sfdia.io.table import Table
 from sfdia.plant.population import Population
 from sfdia.scheme import Feature, Model, SchemeSettings, SchemeTrace
-from sfdia.signals import load_config
+from sfdia.signals import SensorConfig, load_config
 from sfdia.training import SearchGrid, TrainResult, load_model, save_model, train, tune
+from sfdia.training.robust import find_warmups, warmup_features
 
 
 @dataclass(frozen=True)
@@ -102,16 +103,20 @@ class DemoConfig:
         return cls(seed=seed, fleet=fleet)
 
     def fleet_populations(self) -> dict[str, Population]:
-        """The fleet stage's populations: ``training`` (the nominal engine, hot and cold, over
-        the envelope: six ambient temperatures × four ambient pressures), ``validation`` (the fleet's
-        distribution: spread, aging, altitude; the adapted calibration's data) and
-        ``evaluation`` (engines of spread seeds no training population uses, a wider grid)."""
-        # training: the nominal engine over the whole envelope (examples/population_train.toml)
-        n_tr, tr_s = (4, 300.0) if self.quick else (24, 900.0)
-        n_va, va_s = (3, 300.0) if self.quick else (8, 1080.0)
+        """The fleet stage's populations: ``training`` (engines of the production spread, new,
+        half aged and aged, hot and cold, over the envelope: six ambient temperatures × four
+        ambient pressures), ``validation`` (other engines of the fleet's distribution: spread,
+        aging, altitude; the adapted calibration's data) and ``evaluation`` (engines of spread
+        seeds no training population uses, a wider grid)."""
+        # training: the fleet over the whole envelope (examples/population_train.toml); runs of
+        # 30 min, so that a cold start's warm-up and a long climb are in the data whole; 8 h of
+        # validation engines: the calibration's peaks from 2.4 h fell short of 100 h of service
+        # (docs/fleet-training.md, "Which population to train on")
+        n_tr, tr_s = (4, 300.0) if self.quick else (24, 1800.0)
+        n_va, va_s = (3, 300.0) if self.quick else (16, 1800.0)
         return {
-            "training": Population(engines=n_tr, run_s=tr_s, seed=self.seed, spread=False,
-                                   aging=(0.0,), ambient_kpa=(70.0, 80.0, 90.0, 101.3),
+            "training": Population(engines=n_tr, run_s=tr_s, seed=self.seed,
+                                   ambient_kpa=(70.0, 80.0, 90.0, 101.3),
                                    ambient_c=(-10.0, 0.0, 10.0, 20.0, 30.0, 40.0)),
             "validation": Population(engines=n_va, run_s=va_s, seed=self.seed + 1),
             # quick: 800 s still hold every FM1 and FM2 onset (the last at 600 s) and the ramp;
@@ -175,6 +180,16 @@ FLEET_TRACK_PRIOR_S = 600.0
 #: model opened one false episode in 2 h of the peers' recordings (docs/benchmarks.md, eighth
 #: session)
 FAST_DECIDING = ("BP", "FP")
+
+
+def trusted_warmup_features(table: Table, config: SensorConfig) -> list[Feature]:
+    """The fleet model's warm-up inputs (``sfdia train --warmup-inputs --own-history none``):
+    low-pass copies of every *trusted* sensor that warms up in ``table`` (OT and BT on the
+    built-in engine), so a cold start's coolant follows from how the oil and the charge air
+    warm; none of a monitored sensor's own past, which would follow a drift of that sensor
+    (docs/scheme.md, Cold starts)."""
+    return [f for f in warmup_features(find_warmups(table, config), config)
+            if f.source in config.trusted]
 
 
 def fast_deciding(names: tuple[str, ...] = FAST_DECIDING) -> dict[str, dict[str, bool]]:
@@ -618,7 +633,8 @@ class Demo:
         pops = cfg.fleet_populations()
         tr = self._population_table("training", pops["training"])
         va = self._population_table("validation", pops["validation"])
-        feats = [Feature.parse(f) for f in FLEET_FEATURES]
+        config = load_config(FLEET_CONFIG)
+        feats = [Feature.parse(f) for f in FLEET_FEATURES] + trusted_warmup_features(tr, config)
         grid = cfg.grid()
         doc = {"variant": "fleet", "features": [f.name for f in feats], "grid": asdict(grid),
                "train": tr.meta["cache_key"], "val": va.meta["cache_key"], "sfdia": __version__,
@@ -633,7 +649,7 @@ class Demo:
             model = load_model(path)
             self.stages.append(Stage("model: fleet", time.perf_counter() - t0, True, str(path)))
             return model, dict(model.training.get("fleet_guards", {}))
-        res = train(tr, va, load_config(FLEET_CONFIG), rate_hz=cfg.data_rate_hz, features=feats,
+        res = train(tr, va, config, rate_hz=cfg.data_rate_hz, features=feats,
                     grid=grid, feature_search=True, families=FLEET_FAMILIES, select=OURS_SELECT,
                     settings=SchemeSettings.preset("unified"),
                     progress=lambda d, n, lab: self.progress(f"training (fleet): {lab}", d, n))
