@@ -82,6 +82,8 @@ def test_warmups_are_found_where_the_engine_starts_cold(data):
     assert warmup_mask(tr, ct).sum() == round(sum(w.end_s - w.start_s for w in ct) * RATE) + 3
     assert [f.name for f in warmup_features(wu, CFG)] == ["OT@lp10s", "OT@lp60s", "CT@lp10s",
                                                           "CT@lp60s"]
+    assert [f.name for f in warmup_features(wu, CFG, trusted_only=True)] == ["OT@lp10s",
+                                                                             "OT@lp60s"]
     # the low-pass of the detection, by hand: a = 0.5, a gap repeats the last valid value
     np.testing.assert_allclose(_lowpass_hold(np.array([np.nan, 1.0, 2.0, np.nan, 4.0]), 0.5),
                                [np.nan, 1.0, 1.5, 1.75, 2.875])
@@ -178,8 +180,8 @@ def trusted(data):
     """The warm-up inputs of the trusted sensors only (``--warmup-inputs --own-history none``:
     OT's low-passes here), with the load history; tuned with the default method."""
     tr, va, _, _ = data
-    feats = [Feature.parse(f) for f in LOAD] + [
-        f for f in warmup_features(find_warmups(tr, CFG), CFG) if f.source in CFG.trusted]
+    feats = [Feature.parse(f) for f in LOAD] + warmup_features(find_warmups(tr, CFG), CFG,
+                                                                trusted_only=True)
     model = train(tr, va, CFG, rate_hz=RATE, grid=SearchGrid.single(0.05, 0.2, 0.6),
                   features=feats, feature_search=True, n_jobs=2).model
     model.thresholds = tune(model, va).thresholds

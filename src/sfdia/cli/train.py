@@ -475,8 +475,8 @@ def _with_warmup_inputs(feats: list, own_history: str | None, wu_tr: list, cfg
     monitored sensor's own past follows a drift of it (docs/scheme.md, Cold starts)."""
     from sfdia.training.robust import warmup_features
 
-    extra = [f for f in warmup_features(wu_tr, cfg) if f.name not in {x.name for x in feats}
-             and not (own_history == "none" and f.source in cfg.monitored)]
+    extra = [f for f in warmup_features(wu_tr, cfg, trusted_only=own_history == "none")
+             if f.name not in {x.name for x in feats}]
     feats = feats + extra
     if own_history is None:
         own_history = "residual" if any(f.source in cfg.monitored for f in extra) else "none"

@@ -68,7 +68,7 @@ from sfdia.io.formats import read_table, write_table
 from sfdia.io.table import Table
 from sfdia.plant.population import Population
 from sfdia.scheme import Feature, Model, SchemeSettings, SchemeTrace
-from sfdia.signals import SensorConfig, load_config
+from sfdia.signals import load_config
 from sfdia.training import SearchGrid, TrainResult, load_model, save_model, train, tune
 from sfdia.training.robust import find_warmups, warmup_features
 
@@ -180,16 +180,6 @@ FLEET_TRACK_PRIOR_S = 600.0
 #: model opened one false episode in 2 h of the peers' recordings (docs/benchmarks.md, eighth
 #: session)
 FAST_DECIDING = ("BP", "FP")
-
-
-def trusted_warmup_features(table: Table, config: SensorConfig) -> list[Feature]:
-    """The fleet model's warm-up inputs (``sfdia train --warmup-inputs --own-history none``):
-    low-pass copies of every *trusted* sensor that warms up in ``table`` (OT and BT on the
-    built-in engine), so a cold start's coolant follows from how the oil and the charge air
-    warm; none of a monitored sensor's own past, which would follow a drift of that sensor
-    (docs/scheme.md, Cold starts)."""
-    return [f for f in warmup_features(find_warmups(table, config), config)
-            if f.source in config.trusted]
 
 
 def fast_deciding(names: tuple[str, ...] = FAST_DECIDING) -> dict[str, dict[str, bool]]:
@@ -634,7 +624,11 @@ class Demo:
         tr = self._population_table("training", pops["training"])
         va = self._population_table("validation", pops["validation"])
         config = load_config(FLEET_CONFIG)
-        feats = [Feature.parse(f) for f in FLEET_FEATURES] + trusted_warmup_features(tr, config)
+        # the warm-up inputs of `sfdia train --warmup-inputs --own-history none`: low-pass
+        # copies of the trusted sensors that warm up after a cold start (OT and BT here), so the
+        # coolant's estimate knows how far the engine has warmed without reading CT's own past
+        feats = [Feature.parse(f) for f in FLEET_FEATURES] + warmup_features(
+            find_warmups(tr, config), config, trusted_only=True)
         grid = cfg.grid()
         doc = {"variant": "fleet", "features": [f.name for f in feats], "grid": asdict(grid),
                "train": tr.meta["cache_key"], "val": va.meta["cache_key"], "sfdia": __version__,

@@ -423,15 +423,20 @@ def warmup_mask(table: Table, warmups: Sequence[Warmup]) -> np.ndarray:
 
 
 def warmup_features(warmups: Sequence[Warmup], config: SensorConfig,
-                    taus: Sequence[float] = WARMUP_TAUS) -> list[Feature]:
+                    taus: Sequence[float] = WARMUP_TAUS, *, trusted_only: bool = False
+                    ) -> list[Feature]:
     """History inputs that make a warm-up predictable: low-pass copies (``taus``) of every sensor
     that warms up, in the configuration's order. Used with ``own_history="residual"``
     (:func:`sfdia.training.fit.default_inputs`): a warming monitored sensor's residual estimator
     reads its own recent past and that of the trusted temperatures, so it follows the warm-up
     (what changes is the rate, which the trusted temperatures show) instead of mapping a
-    temperature the other signals cannot tell from a load."""
+    temperature the other signals cannot tell from a load. ``trusted_only``: the trusted
+    sensors' copies alone (``sfdia train --warmup-inputs --own-history none``): an estimate that
+    reads a monitored sensor's own past follows a drift of that sensor too."""
     warming = {w.sensor for w in warmups}
-    return [Feature(n, float(tau)) for n in config.names if n in warming for tau in taus]
+    trusted = set(config.trusted)
+    return [Feature(n, float(tau)) for n in config.names
+            if n in warming and (n in trusted or not trusted_only) for tau in taus]
 
 
 def warmup_peaks(model: Model, val_data: Table, warmups: Sequence[Warmup],
