@@ -59,6 +59,36 @@ def test_tune_seed_method_rewrites_thresholds(workdir, tmp_path, capsys):
     assert "Thresholds (seed calibration" in capsys.readouterr().out
 
 
+def test_tune_regime_calibrates_the_upper_regime_on_its_own(workdir, tmp_path, capsys):
+    import shutil
+
+    import numpy as np
+
+    from sfdia.training import load_model
+
+    model = tmp_path / "model"
+    shutil.copytree(workdir / "model", model)
+    rc = main(["tune", "--model", str(model), "--val", str(workdir / "val.csv"),
+               "--slow-factor", "1.5", "--regime", "LOAD@lp60s=50"])
+    assert rc == 0
+    assert "T_slow by regime of LOAD@lp60s (edge 50" in capsys.readouterr().out
+    th = load_model(model).thresholds
+    det = th.details["regime"]
+    assert det["feature"] == "LOAD@lp60s" and det["edge"] == 50.0
+    rows = {r["sensor"]: r for r in th.details["rows"]}
+    assert set(th.schedule) == set(det["scheduled"]) == set(th.schedule_on)
+    for i, name in enumerate(load_model(model).monitored):
+        below, above = rows[name]["regime"]
+        assert below["share"] + above["share"] == pytest.approx(1.0)
+        if name in th.schedule:
+            # the upper regime's own threshold is the sensor's T_slow; below, the constant one
+            assert th.T_slow[i] == above["T_slow"] < 0.95 * rows[name]["T_slow_constant"]
+            np.testing.assert_allclose(th.schedule[name][1],
+                                       [rows[name]["T_slow_constant"], above["T_slow"]])
+        else:
+            assert above["T_slow"] >= 0.95 * th.T_slow[i]
+
+
 def _scenario(d, name, body):
     p = d / f"{name}.toml"
     p.write_text(body)

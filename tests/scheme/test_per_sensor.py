@@ -248,3 +248,63 @@ def test_threshold_schedule_edges_are_per_second_at_any_rate():
         eff = tr.T_slow_eff[:, 0]
         assert eff[t < 20.0].max() == 10.0
         assert eff[(t > 30.0) & (t <= 60.0)].min() == 30.0
+
+
+def regime_data(n: int = 80) -> np.ndarray:
+    # X1 at 50 (below the edge of 100) until t = 30, at 150 until t = 40, at 50 again after;
+    # M1 = X1 (residual 0), M2 = 70 throughout: a residual of 20 against G_2 = 50
+    S = np.full((n, 3), 50.0)
+    S[30:40, 0] = 150.0
+    S[:, 1] = S[:, 0]
+    S[:, 2] = 70.0
+    return S
+
+
+def test_regime_schedule_steps_on_a_trusted_feature():
+    # M2: T_slow 30 while X1 < 100 (a warm-up, say), 10 at or above: the residual of 20 opens
+    # an episode only at t = 30; released on the slow residual, the regime's release level
+    # follows its threshold (0.7·30 = 21 below the edge, 0.7·10 = 7 above), so the episode ends
+    # at t = 40, where X1 is back below the edge, although the residual is still 20
+    th = Thresholds(np.array([1e3, 1e3]), np.array([T_SLOW, T_SLOW]),
+                    schedule={"M2": ([100.0], [30.0, 10.0])}, schedule_on={"M2": "X1"})
+    t = np.arange(80.0)
+    tr = Scheme(pair_model(), BASE, th).run(regime_data(), t)
+    np.testing.assert_array_equal(np.flatnonzero(tr.AE[:, 1]), np.arange(30, 40))
+    np.testing.assert_array_equal(tr.T_slow_eff[:, 1], np.where((t >= 30) & (t < 40), 10.0, 30.0))
+    assert not tr.AE[:, 0].any()
+    # with the constant threshold of the warm regime everywhere the residual is accommodated
+    # from the first sample and never released (7 < 20)
+    const = Scheme(pair_model(), BASE, Thresholds(th.T_fast, np.array([T_SLOW, 10.0]))).run(
+        regime_data(), t)
+    assert const.AE[:, 1].all()
+    # streaming equals batch, and a run in two halves equals one
+    b = Scheme(pair_model(), BASE, th)
+    rows = [b.step(regime_data()[r], float(r)) for r in range(80)]
+    np.testing.assert_array_equal(np.array([r[1].AE for r in rows]), tr.AE)
+    two = Scheme(pair_model(), BASE, th)
+    h1 = two.run(regime_data()[:35], t[:35])
+    h2 = two.run(regime_data()[35:], t[35:], reset=False)
+    np.testing.assert_array_equal(np.vstack([h1.AE, h2.AE]), tr.AE)
+
+
+def test_regime_schedule_variable_is_checked_and_round_trips(tmp_path):
+    from sfdia.errors import ModelError
+
+    sched = {"M2": ([100.0], [30.0, 10.0])}
+    with pytest.raises(ModelError, match="reads M1, a monitored sensor"):
+        Scheme(pair_model(), BASE, Thresholds(np.ones(2), np.ones(2), schedule=sched,
+                                              schedule_on={"M2": "M1"}))
+    with pytest.raises(ModelError, match="'OT' is not a feature of this model"):
+        Scheme(pair_model(), BASE, Thresholds(np.ones(2), np.ones(2), schedule=sched,
+                                              schedule_on={"M2": "OT"}))
+    with pytest.raises(ModelError, match=r"a regime variable .* but no schedule"):
+        Thresholds(np.ones(2), np.ones(2), schedule_on={"M1": "X1"})
+    # a regime's values may fall with the variable; an act schedule's may not
+    with pytest.raises(ModelError, match="non-decreasing"):
+        Thresholds(np.ones(2), np.ones(2), schedule=sched)
+    m = pair_model()
+    m.thresholds = Thresholds(np.ones(2), np.array([1.0, 10.0]), schedule=sched,
+                              schedule_on={"M2": "X1"})
+    save_model(m, tmp_path / "m")
+    back = load_model(tmp_path / "m").thresholds
+    assert back.schedule == sched and back.schedule_on == {"M2": "X1"}

@@ -102,11 +102,11 @@ def test_streaming_equals_batch_with_the_correction(synth_model, data):
 def test_rls_step_by_hand():
     """One step of the correction's least squares against the textbook formulas."""
     lp = np.zeros(KN.N_LPARAMS)
-    lp[KN.L_BOUND], lp[KN.L_FORGET], lp[KN.L_P0] = 0.5, 0.99, 0.1
+    lp[KN.L_BOUND], lp[KN.L_FORGET], lp[KN.L_P0], lp[KN.L_ZFEAT] = 0.5, 0.99, 0.1, -1.0
     ls = np.zeros(KN.N_LSTATE)
     ls[KN.L_P00] = ls[KN.L_P11] = 0.1
     yb, y = 0.4, 0.45
-    KN._rls_learn(ls, lp, yb, y, 3.0)
+    KN._rls_learn(ls, lp, yb, y, 0.7, 3.0)  # no tracking input: z is not read
     phi = np.array([1.0, yb])
     P = 0.1 * np.eye(2)
     k = P @ phi / (0.99 + phi @ P @ phi)
@@ -118,9 +118,41 @@ def test_rls_step_by_hand():
     assert ls[KN.L_LEARNED] == 1 and ls[KN.L_TLAST] == 3.0
     # the correction applied is clipped to ±B, whatever θ
     ls[KN.L_TH0], ls[KN.L_TH1] = 0.5, 0.5
-    assert KN._correction(ls, lp, 1.0) == 0.5
+    assert KN._correction(ls, lp, 1.0, 0.0) == 0.5
     ls[KN.L_TH0], ls[KN.L_TH1] = -0.5, -0.5
-    assert KN._correction(ls, lp, 1.0) == -0.5
+    assert KN._correction(ls, lp, 1.0, 0.0) == -0.5
+
+
+def test_rls_with_a_tracking_input_is_the_regularised_least_squares_by_hand():
+    """δ = θ₀ + θ₁·ŷ + θ₂·z without forgetting: after n steps θ is the least-squares fit with the
+    prior as a ridge, θ = (P₀⁻¹·I + ΦᵀΦ)⁻¹·Φᵀe, and P its inverse information."""
+    lp = np.zeros(KN.N_LPARAMS)
+    lp[KN.L_BOUND], lp[KN.L_FORGET], lp[KN.L_P0], lp[KN.L_ZFEAT] = 10.0, 1.0, 0.01, 4.0
+    ls = np.zeros(KN.N_LSTATE)
+    ls[KN.L_P00] = ls[KN.L_P11] = ls[KN.L_P22] = 0.01
+    rng = np.random.default_rng(3)
+    yb = rng.uniform(0.2, 0.8, 400)
+    z = rng.uniform(0.0, 1.0, 400)
+    # the engine reads 0.02 + 0.05·ŷ − 0.04·z off the estimate: the correction's true value
+    err = 0.02 + 0.05 * yb - 0.04 * z
+    for a, b in zip(yb, z, strict=True):
+        KN._rls_learn(ls, lp, a, a + 0.02 + 0.05 * a - 0.04 * b, b, 1.0)
+    Phi = np.column_stack([np.ones_like(yb), yb, z])
+    info = np.eye(3) / 0.01 + Phi.T @ Phi
+    th = np.linalg.solve(info, Phi.T @ err)
+    np.testing.assert_allclose([ls[KN.L_TH0], ls[KN.L_TH1], ls[KN.L_TH2]], th, rtol=1e-9)
+    P = np.linalg.inv(info)
+    np.testing.assert_allclose([ls[KN.L_P00], ls[KN.L_P01], ls[KN.L_P02], ls[KN.L_P11],
+                                ls[KN.L_P12], ls[KN.L_P22]],
+                               [P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2]],
+                               rtol=1e-9)
+    assert ls[KN.L_LEARNED] == 400
+    # the applied correction reads z, and the widening's standard error includes it
+    d = KN._correction(ls, lp, 0.5, 0.25)
+    assert d == pytest.approx(th @ [1.0, 0.5, 0.25], rel=1e-9)
+    phi = np.array([1.0, 0.5, 0.25])
+    u = math.sqrt(phi @ P @ phi / (0.01 * (phi @ phi)))
+    assert KN._widening(ls, lp, 0.5, 0.25, 3.0) == pytest.approx(1.0 + 2.0 * u, rel=1e-9)
 
 
 def test_an_undetected_offset_moves_the_estimate_by_at_most_the_bound(synth_model, data):
@@ -178,3 +210,64 @@ def test_learning_resumes_after_a_repair(synth_model, data):
     sch.run(S[k_fix:], data.t[k_fix:], reset=False)
     after = sch.corrections()["residual"]["PRES"]["last_learned_s"]
     assert after > 420.0  # learning of the repaired sensor resumed
+
+
+def _tracked_engine(n_s: float = 900.0, rate: float = 10.0):
+    """An engine whose M1 reads 0.1·(X1 − 50) off the constant estimate 500: a difference that
+    is a function of the trusted X1, not of the estimate (constant_model, tests/scheme/conftest.py)."""
+    t = np.arange(0.0, n_s, 1.0 / rate)
+    x1 = 50.0 + 40.0 * np.sin(2.0 * np.pi * t / 60.0)
+    S = np.column_stack([x1, np.full_like(t, 50.0), 500.0 + 0.1 * (x1 - 50.0),
+                         np.full_like(t, 500.0)])
+    return t, S
+
+
+def test_a_tracking_input_learns_a_difference_the_estimate_alone_cannot(const_model):
+    from sfdia.errors import ModelError
+    from sfdia.scheme import SchemeSettings
+
+    # a weak prior (5 s of samples): the difference is learned within the run
+    base = SchemeSettings(track_bound=1.0, track_prior_s=5.0, confirm_s=5.0, warmup_s=0.0,
+                          domain_margin=0.0)
+    # X1 scaled over its own range 0…100, as training scales every input (the estimators hold
+    # constants, so nothing else changes)
+    const_model.span[0] = 100.0
+    t, S = _tracked_engine(1800.0)
+    plain = Scheme(const_model, base)
+    tp = plain.run(S, t)
+    tracked = Scheme(const_model, base.with_(sensors={"M1": {"track_input": "X1"}}))
+    tt = tracked.run(S, t)
+    late = t > 1200.0
+    rms = lambda r: float(np.sqrt(np.mean(r[late] ** 2)))  # noqa: E731
+    # the difference's RMS is 0.1·40/√2 = 2.83: the plain correction (an offset, the estimate
+    # being constant) leaves it; the tracked one learns it, but for the prior's pull toward no
+    # correction (a ridge: 50 samples of prior against some 1 400 of information along z)
+    assert rms(tp.R[:, 0]) == pytest.approx(2.83, rel=0.05)
+    assert rms(tt.R[:, 0]) < 0.15
+    cor = tracked.corrections()["residual"]["M1"]
+    # δ = 0.1·(X1 − 50) units = 0.01·z − 0.005 in scaled units (z = X1/100, M1 per 1000)
+    assert cor["track_input"] == "X1" and cor["theta2"] == pytest.approx(0.01, rel=0.05)
+    # M2 has no difference and no tracking input: the same in both
+    np.testing.assert_array_equal(tt.R[:, 1], tp.R[:, 1])
+    assert "theta2" not in tracked.corrections()["residual"]["M2"]
+    # streaming equals batch with a tracking input
+    st = Scheme(const_model, base.with_(sensors={"M1": {"track_input": "X1"}}))
+    R = np.array([st.step(S[r], float(t[r]))[1].R for r in range(len(t))])
+    np.testing.assert_array_equal(R, tt.R)
+    np.testing.assert_array_equal(st._lstate, tracked._lstate)
+    # a correction with an input term cannot be folded into the networks
+    with pytest.raises(ModelError, match="cannot be folded"):
+        tracked.adapted_model()
+    plain.adapted_model()  # the plain one can
+
+
+def test_a_tracking_input_must_be_a_trusted_feature(const_model):
+    from sfdia.errors import ConfigError, ModelError
+    from sfdia.scheme import SchemeSettings
+
+    with pytest.raises(ModelError, match="'M2' reads M2, a monitored sensor"):
+        Scheme(const_model, SchemeSettings(sensors={"M1": {"track_input": "M2"}}))
+    with pytest.raises(ModelError, match="'OT' is not a feature of this model"):
+        Scheme(const_model, SchemeSettings(track_input="OT"))
+    with pytest.raises(ConfigError, match=r"sensors\.M1\.track_input: expected a feature name"):
+        SchemeSettings(sensors={"M1": {"track_input": 3}})

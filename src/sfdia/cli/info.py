@@ -246,6 +246,12 @@ def _thresholds_table(th: dict[str, Any], sensors: dict[str, Any] | None,
         sc = sched.get(name)
         vals = sc.get("T_slow", []) if isinstance(sc, dict) else []
         sc_text = (f"{len(vals)} bins, {_g(min(vals))}–{_g(max(vals))}" if vals else "—")
+        if vals and "on" in sc:  # a regime schedule: T_slow below / at or above each edge
+            edges = sc.get("edges", [])
+            sc_text = f"on {sc['on']}: " + ", ".join(
+                [f"{_g(vals[0])} < {_g(edges[0])}"] + [f"{_g(v)} ≥ {_g(e)}"
+                                                       for e, v in zip(edges, vals[1:],
+                                                                       strict=False)])
         rng = vr.get(name)
         tab.add_row(name, unit, _g((th.get("T_fast") or {}).get(name)), _g(ts), sc_text,
                     f"{_g(rng[0])} … {_g(rng[1])}" if isinstance(rng, list | tuple)

@@ -51,9 +51,13 @@ from sfdia.errors import ConfigError
               help="ours, robust: also calibrate each sensor's stuck-at check (a reading that "
                    "does not change while its estimate moves; docs/scheme.md) on the "
                    "validation data's flat stretches.")
+@click.option("--regime", default=None, metavar="FEATURE=EDGE",
+              help="ours: T_slow of the regime at or above EDGE of a trusted feature (e.g. "
+                   "OT@lp60s=75: the warm engine) calibrated on its own samples; below it (a "
+                   "warm-up) the whole data's threshold (docs/scheme.md, regime thresholds).")
 @storage_option
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
-            schedule_bins, adapted, stuck_check, storage_items) -> None:
+            schedule_bins, adapted, stuck_check, regime, storage_items) -> None:
     """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it.
 
     A sensor the thresholds leave blind (T_slow at or above H, 50 % of its validation range:
@@ -68,11 +72,11 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     check_remote_inputs(val)
     with remote.shared_copies():  # a remote file is fetched once (robust reads it twice)
         _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
-              adapted, stuck_check)
+              adapted, stuck_check, parse_regime(regime))
 
 
 def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
-          adapted, stuck_check) -> None:
+          adapted, stuck_check, regime=None) -> None:
     """``sfdia tune`` once its files are locations (local paths or URLs)."""
     from sfdia.io.load import load_many
     from sfdia.io.remote import is_url
@@ -106,7 +110,7 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
         mask = hygiene_mask(list(val), model.config, model.rate_hz)
     res = tune(model, va, method=method, fast_factor=fast_factor, slow_factor=slow,
                target_hours=target_hours, mask=mask, schedule_bins=bins, adapted=adapted,
-               stuck=stuck_check)
+               stuck=stuck_check, regime=regime)
     model.thresholds = res.thresholds
     if adapted:
         model.settings = res.guarded_settings(model.settings)
@@ -114,8 +118,10 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
     console.print(tune_summary_table(res.rows, method))
     found = warn_detectability(model.thresholds, res.rows, res.tradeoff)
     save_model(model, model_dir)
-    if res.thresholds.schedule:
+    if res.thresholds.schedule and not res.thresholds.schedule_on:
         console.print(schedule_table(res.rows))
+    if regime is not None:
+        console.print(regime_table(res.rows, regime))
     if res.tradeoff:
         console.print(tradeoff_table(res.tradeoff))
     for name, (dur, move) in res.thresholds.stuck.items():
@@ -142,6 +148,37 @@ def parse_bins(text: str | None) -> int | dict[str, int]:
     if any(not math.isfinite(v) or v != int(v) for v in vals):
         raise ConfigError(f"--schedule-bins {text!r}: expected whole numbers of bins")
     return {k: int(v) for k, v in f.items()} if isinstance(f, dict) else int(f)
+
+
+def parse_regime(text: str | None) -> tuple[str, float] | None:
+    """``OT@lp60s=75`` for ``--regime`` (None: no regime thresholds)."""
+    if text is None:
+        return None
+    name, sep, edge = str(text).rpartition("=")
+    try:
+        value = float(edge)
+    except ValueError:
+        value = math.nan
+    if not sep or not name.strip() or not math.isfinite(value):
+        raise ConfigError(f"--regime {text!r}: expected FEATURE=EDGE, a trusted feature of the "
+                          f"model and a finite level of it (e.g. OT@lp60s=75)")
+    return name.strip(), value
+
+
+def regime_table(rows: list[dict], regime: tuple[str, float]) -> RichTable:
+    """T_slow below and at or above the regime edge (``tune --regime``), per sensor."""
+    feat, edge = regime
+    tab = RichTable(title=f"T_slow by regime of {feat} (edge {edge:g}; scheduled where the "
+                          f"upper regime needs at least 5 % less)")
+    for c in ("sensor", "regime", "share", "max |slow|", "Gumbel", "T_slow", "scheduled"):
+        tab.add_column(c, justify="left" if c in ("sensor", "regime") else "right")
+    for r in rows:
+        reg = r.get("regime") or []
+        for b, label in zip(reg, (f"< {edge:g}", f"≥ {edge:g}"), strict=False):
+            tab.add_row(r["sensor"], label, f"{100 * b['share']:.0f} %", f"{b['max_slow']:.3g}",
+                        f"{b['gumbel_slow']:.3g}", f"{b['T_slow']:.3g}",
+                        "yes" if "T_slow_constant" in r else "no")
+    return tab
 
 
 def schedule_table(rows: list[dict]) -> RichTable:

@@ -31,7 +31,8 @@
    the hot WHTC (open-loop replays), beside the three-sensor scheme.
 7. Opt-in (``sfdia demo --fleet``): a fleet of engines the models never saw. A *fleet* model
    trained on the nominal engine at many ambient temperatures and calibrated on a population of
-   engines (production spread, aging, altitude; ``tune(..., adapted=True)``, guarded tracking),
+   engines (production spread, aging, altitude; ``tune(..., adapted=True)`` for 100 h with
+   regime thresholds, guarded tracking),
    and the *ours* test-cell model, closed loop on an evaluation fleet
    (:func:`sfdia.evaluation.fleet.evaluation_fleet`): fault-free, FM1 and FM2 per engine, on the
    engine's first trip and (fleet model) after some fault-free service.
@@ -172,6 +173,13 @@ FLEET_CONFIG = "hdde10"
 #: the fleet model's prior "no correction", in seconds of samples: each engine is learned within
 #: minutes of service rather than the test-cell model's hours
 FLEET_TRACK_PRIOR_S = 600.0
+#: the fleet model's calibration horizon: an engine's life is long (issue 12's soak, 100 h),
+#: and a 10-h Gumbel floor let a warm coolant threshold false-alarm there (docs/fleet-training.md)
+FLEET_TARGET_HOURS = 100.0
+#: regime thresholds (``tune(..., regime=...)``): the warm engine (oil, 60-s low-pass, at or
+#: above 75 °C: a little below the lowest level a warm engine's oil held in the validation
+#: population, 81.6 °C at light load) gets its own T_slow; a warm-up keeps the whole data's
+FLEET_REGIME = ("OT@lp60s", 75.0)
 #: the sensors whose fast filter decides too (SchemeSettings.fast_decides, per sensor) in the
 #: *ours*, *peer* and fleet models (the seed-style model keeps the seed's slow-filter decisions):
 #: steps of 1.5–3 × T_slow accommodated in about half the time, FP's FM1 on the development fleet
@@ -633,7 +641,8 @@ class Demo:
         doc = {"variant": "fleet", "features": [f.name for f in feats], "grid": asdict(grid),
                "train": tr.meta["cache_key"], "val": va.meta["cache_key"], "sfdia": __version__,
                "code": _code_hash("plant", "scheme", "nets", "training"), "seed": cfg.seed,
-               "target_hours": OURS_TARGET_HOURS, "families": list(FLEET_FAMILIES),
+               "target_hours": FLEET_TARGET_HOURS, "regime": list(FLEET_REGIME),
+               "families": list(FLEET_FAMILIES),
                "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S,
                "fast_decides": list(FAST_DECIDING), "config": FLEET_CONFIG}
         path = self.cache / "models" / f"fleet-{_key(doc)}"
@@ -648,7 +657,10 @@ class Demo:
                     settings=SchemeSettings.preset("unified"),
                     progress=lambda d, n, lab: self.progress(f"training (fleet): {lab}", d, n))
         model = res.model
-        tu = tune(model, va, method="ours", target_hours=OURS_TARGET_HOURS, adapted=True)
+        # (the regime needs its variable among the model's inputs: the warm-up inputs above)
+        regime = FLEET_REGIME if FLEET_REGIME[0] in model.feature_names else None
+        tu = tune(model, va, method="ours", target_hours=FLEET_TARGET_HOURS, adapted=True,
+                  regime=regime)
         model.thresholds = tu.thresholds
         model.settings = tu.guarded_settings(
             model.settings.with_(track_prior_s=FLEET_TRACK_PRIOR_S, sensors=fast_deciding()))

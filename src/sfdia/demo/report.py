@@ -694,7 +694,26 @@ def _fleet_intro(res: DemoResult) -> list[str]:
             + ("the fast filter of " + ", ".join(fast) + " decides too (`fast_decides`: an "
                "episode also starts when |R_fast| > T_fast·w), so a large step there is not "
                "slowed by the widening much. " if (fast := _fast_deciding(res)) else "")
+            + _fleet_calibration_text(res)
             + "docs/fleet-training.md tells the whole story."]
+
+
+def _fleet_calibration_text(res: DemoResult) -> str:
+    """The fleet model's calibration horizon and regime thresholds, from its own thresholds."""
+    th = res.fleet_model.thresholds if res.fleet_model is not None else None
+    if th is None:
+        return ""
+    det = th.details or {}
+    out = (f"The thresholds are calibrated for {det['target_hours']:g} h of operation "
+           "(the extreme-value floor). " if det.get("target_hours") else "")
+    reg = det.get("regime")
+    if reg:
+        parts = [f"{n} {v[0]:.3g} below, {v[-1]:.3g} at or above"
+                 for n, (_, v) in th.schedule.items() if n in th.schedule_on]
+        out += (f"Regime thresholds on {reg['feature']} (edge {reg['edge']:g}: the warm engine "
+                "gets a T_slow calibrated on its own samples, a warm-up keeps the whole data's): "
+                + ("; ".join(parts) if parts else "no sensor needed one") + ". ")
+    return out
 
 
 def _fleet_tables(res: DemoResult) -> list[str]:

@@ -25,7 +25,10 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    fast the estimate from the other signals moves). With a threshold *schedule* T_slow,i is itself
    a step function of act_i: T_slow,i = sT[i, b] with b the number of edges sedge[i, ·] ≤ act_i
    (calm operation gets the low threshold that calm nominal residuals allow, transients a higher
-   one; without a schedule sT[i, 0] is the sensor's constant T_slow,i and it has no edges).
+   one; without a schedule sT[i, 0] is the sensor's constant T_slow,i and it has no edges). A
+   *regime* schedule (``P_SCHED_FEAT`` ≥ 0) steps T_slow,i on a trusted feature's scaled value
+   instead of act, e.g. the oil temperature's 60-s low-pass: a warm-up, where the coolant's
+   estimate is weakest, gets the threshold its nominal residuals need, warm operation a lower one.
    Bandwidths, persistence and the allowance are per monitored sensor (``sparams``).
    *The fast filter decides too* (``P_FAST_DECIDES``, per sensor, off in every preset): an
    episode also starts when |fast_i| > T_fast,i·w_i. Both filters' thresholds are calibrated for no alarm on
@@ -120,7 +123,8 @@ N_FPARAMS = 9
 L_BOUND = 0  # B: |δ| ≤ B (scaled units)
 L_FORGET = 1  # RLS forgetting factor per learned sample, exp(−Ts/τ)
 L_P0 = 2  # RLS covariance at the start and its ceiling (1 / prior weight in samples)
-N_LPARAMS = 3
+L_ZFEAT = 3  # the tracking input z: a feature index (−1: none, δ = θ₀ + θ₁·ŷ)
+N_LPARAMS = 4
 # per-network state of the protected correction (lstate): columns
 L_TH0 = 0  # δ = θ₀ + θ₁·ŷ
 L_TH1 = 1
@@ -130,7 +134,11 @@ L_P11 = 4
 L_SUSPECT = 5  # last time the network's gate was closed (−inf: never)
 L_LEARNED = 6  # samples learned so far
 L_TLAST = 7  # time of the last sample learned (−inf: none)
-N_LSTATE = 8
+L_TH2 = 8  # with a tracking input: δ = θ₀ + θ₁·ŷ + θ₂·z, covariance 3×3 (P00 … P22)
+L_P02 = 9
+L_P12 = 10
+L_P22 = 11
+N_LSTATE = 12
 # global int flags (gflags)
 G_LATCHED = 0  # 1 once anything has latched (seed adaptation: learning off for good)
 G_COMMISSIONED = 1  # 1 once the commissioning correction has been applied
@@ -162,7 +170,8 @@ P_VMAX_ELSE_REF = 20
 P_VMAX_ELSE = 21
 P_ADBAR = 22  # d̄'s filter coefficient exp(−Ts/τ_d), τ_d 60 s
 P_FAST_DECIDES = 23  # 1: an episode also starts when |fast| > T_fast (module docstring, step 5)
-N_SPARAMS = 24
+P_SCHED_FEAT = 24  # the threshold schedule's variable: −1 act, else a residual-bank feature index
+N_SPARAMS = 25
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -293,31 +302,41 @@ def fit_affine(n, sx, sxx, sxy, sy, lo_span):
 
 
 @njit(cache=True)
-def _correction(ls, lp, y):
-    """δ = clip(θ₀ + θ₁·ŷ, ±B): the protected correction of a network whose output is ``y``."""
+def _correction(ls, lp, y, z):
+    """δ = clip(θ₀ + θ₁·ŷ (+ θ₂·z with a tracking input), ±B): the protected correction of a
+    network whose output is ``y``; ``z`` the tracking input's scaled value at this sample."""
     d = ls[L_TH0] + ls[L_TH1] * y
+    if lp[L_ZFEAT] >= 0.0:
+        d += ls[L_TH2] * z
     b = lp[L_BOUND]
     return min(max(d, -b), b)
 
 
 @njit(cache=True)
-def _widening(ls, lp, y, guard):
+def _widening(ls, lp, y, z, guard):
     """w = 1 + (g − 1)·u, u = the correction's standard error at the output ``y`` relative to its
     prior one, sqrt(φᵀPφ / (P₀·φᵀφ)) with φ = [1, y] (1 before anything is learned, falling
     as confirmed samples accumulate, rising again while nothing is learned and the forgetting
     lets the covariance grow): guarded tracking widens a sensor's thresholds by the factor w
-    while its correction is still uncertain."""
+    while its correction is still uncertain. With a tracking input φ = [1, y, z]."""
     v = ls[L_P00] + 2.0 * ls[L_P01] * y + ls[L_P11] * y * y
     v0 = lp[L_P0] * (1.0 + y * y)
+    if lp[L_ZFEAT] >= 0.0:
+        v += 2.0 * (ls[L_P02] + ls[L_P12] * y) * z + ls[L_P22] * z * z
+        v0 += lp[L_P0] * z * z
     u = math.sqrt(max(v, 0.0) / v0) if v0 > 0.0 else 1.0
     return 1.0 + (guard - 1.0) * min(u, 1.0)
 
 
 @njit(cache=True)
-def _rls_learn(ls, lp, y_base, y_target, t_sample):
+def _rls_learn(ls, lp, y_base, y_target, z, t_sample):
     """One recursive-least-squares step with forgetting of δ = θ₀ + θ₁·ŷ on the error
     y − (ŷ + δ), regressor φ = [1, ŷ]; the covariance is kept below its start value (no wind-up
-    while the regressor hardly moves) and each θ within ±B."""
+    while the regressor hardly moves) and each θ within ±B. With a tracking input
+    (:func:`_rls_learn3`) φ = [1, ŷ, z]."""
+    if lp[L_ZFEAT] >= 0.0:
+        _rls_learn3(ls, lp, y_base, y_target, z, t_sample)
+        return
     lam = lp[L_FORGET]
     p00, p01, p11 = ls[L_P00], ls[L_P01], ls[L_P11]
     e = y_target - y_base - (ls[L_TH0] + ls[L_TH1] * y_base)
@@ -344,11 +363,53 @@ def _rls_learn(ls, lp, y_base, y_target, t_sample):
 
 
 @njit(cache=True)
+def _rls_learn3(ls, lp, y_base, y_target, z, t_sample):
+    """:func:`_rls_learn` for δ = θ₀ + θ₁·ŷ + θ₂·z, regressor φ = [1, ŷ, z] (z the tracking
+    input, scaled): the same forgetting, covariance ceiling (trace ≤ 3·P₀) and bounds."""
+    lam = lp[L_FORGET]
+    p00, p01, p02 = ls[L_P00], ls[L_P01], ls[L_P02]
+    p11, p12, p22 = ls[L_P11], ls[L_P12], ls[L_P22]
+    e = y_target - y_base - (ls[L_TH0] + ls[L_TH1] * y_base + ls[L_TH2] * z)
+    q0 = p00 + p01 * y_base + p02 * z  # P·φ
+    q1 = p01 + p11 * y_base + p12 * z
+    q2 = p02 + p12 * y_base + p22 * z
+    den = lam + q0 + q1 * y_base + q2 * z
+    k0 = q0 / den
+    k1 = q1 / den
+    k2 = q2 / den
+    b = lp[L_BOUND]
+    ls[L_TH0] = min(max(ls[L_TH0] + k0 * e, -b), b)
+    ls[L_TH1] = min(max(ls[L_TH1] + k1 * e, -b), b)
+    ls[L_TH2] = min(max(ls[L_TH2] + k2 * e, -b), b)
+    p00 = (p00 - k0 * q0) / lam
+    p01 = (p01 - k0 * q1) / lam
+    p02 = (p02 - k0 * q2) / lam
+    p11 = (p11 - k1 * q1) / lam
+    p12 = (p12 - k1 * q2) / lam
+    p22 = (p22 - k2 * q2) / lam
+    tr = p00 + p11 + p22
+    if tr > 3.0 * lp[L_P0]:
+        f = 3.0 * lp[L_P0] / tr
+        p00 *= f
+        p01 *= f
+        p02 *= f
+        p11 *= f
+        p12 *= f
+        p22 *= f
+    ls[L_P00], ls[L_P01], ls[L_P02] = p00, p01, p02
+    ls[L_P11], ls[L_P12], ls[L_P22] = p11, p12, p22
+    ls[L_LEARNED] += 1.0
+    ls[L_TLAST] = t_sample
+
+
+@njit(cache=True)
 def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
-                        gflags, fstate):
+                        gflags, fstate, FS, FU):
     """Step 7, ``protected``: close the gate of every suspect network (``gate[net]`` False: its
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
     sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since.
+    The ring keeps, per network and sample, ŷ before the correction, the target and the tracking
+    input z (the residual bank's from ``FS``, the approximation bank's from ``FU``).
 
     Long on purpose: a stage of the compiled step (a plain numba call), on its flat arrays (numba hot
     loop, docs/benchmarks.md)."""
@@ -362,7 +423,8 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
         for net in range(2 * k):
             y_old = ring[net, h, 1]
             if t_old > lstate[net, L_SUSPECT] and not math.isnan(y_old):
-                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, t_old)
+                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, ring[net, h, 2],
+                           t_old)
     for net in range(2 * k):
         i = net % k
         j = mon[i]
@@ -372,6 +434,8 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
                   else (fstate[S_AA, i], fstate[S_AB, i]))
         ring[net, h, 0] = ybase[net]
         ring[net, h, 1] = ((s[j] - ca) / cb - lo[j]) / span[j] if gate[net] else np.nan
+        zf = int(lparams[net, L_ZFEAT])
+        ring[net, h, 2] = 0.0 if zf < 0 else (FS[zf] if net < k else FU[zf])
     rtime[h] = t
     gflags[G_HEAD] = (h + 1) % nbuf
     if gflags[G_FILLED] < nbuf:
@@ -510,9 +574,11 @@ def scheme_step(
         ybase[i] = g
         w = 1.0
         if protected:
+            zf = int(lparams[i, L_ZFEAT])
+            z = FS[zf] if zf >= 0 else 0.0
             if sparams[P_GUARD, i] > 1.0:
-                w = _widening(lstate[i], lparams[i], g, sparams[P_GUARD, i])
-            g += _correction(lstate[i], lparams[i], g)
+                w = _widening(lstate[i], lparams[i], g, z, sparams[P_GUARD, i])
+            g += _correction(lstate[i], lparams[i], g, z)
         fstate[S_WIDEN, i] = w
         yhat[i] = g
         j = mon[i]
@@ -558,10 +624,22 @@ def scheme_step(
         # 4. learning enable
         LE[i] = valid and abs(RF[i]) <= Tf[i] * w
         # 5. episode logic
-        b = 0  # threshold schedule: the bin of act (no edges: the constant T_slow)
-        while b < sedge.shape[1] and fstate[S_ACT, i] >= sedge[i, b]:
+        # threshold schedule: the bin of act, or of a trusted feature's scaled value (regime
+        # schedule); no edges: the constant T_slow
+        f_s = int(sparams[P_SCHED_FEAT, i])
+        v_s = fstate[S_ACT, i] if f_s < 0 else FS[f_s]
+        b = 0
+        while b < sedge.shape[1] and v_s >= sedge[i, b]:
             b += 1
         ts_i = sT[i, b]
+        tr_i = Tr[i]
+        if f_s >= 0:
+            # a regime's release level follows its threshold (Tr is of the last regime's T_slow)
+            last = sT[i, sT.shape[1] - 1]
+            if iparams[I_RELEASE_FAST] == 1:
+                tr_i = Tr[i] * min(Tf[i], ts_i) / min(Tf[i], last)
+            else:
+                tr_i = Tr[i] * ts_i / last
         if sparams[P_ACTGAIN, i] > 0.0:
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
         ts_i *= w
@@ -593,7 +671,7 @@ def scheme_step(
         rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
-                if valid and not stuck and rel < Tr[i] * w:
+                if valid and not stuck and rel < tr_i * w:
                     istate[S_ACTIVE, i] = 0
                     fstate[S_EPEND, i] = t
                     if iparams[I_RELEASE_FAST] == 1:
@@ -639,7 +717,8 @@ def scheme_step(
         a = basis_forward(x[b, :n_in], plin[b], bkind[b]) + yr
         ybase[b] = a
         if protected:
-            a += _correction(lstate[b], lparams[b], a)
+            zf = int(lparams[b, L_ZFEAT])
+            a += _correction(lstate[b], lparams[b], a, FU[zf] if zf >= 0 else 0.0)
         yhat[b] = a
         j = mon[i]
         A[i] = fstate[S_AA, i] + fstate[S_AB, i] * (lo[j] + span[j] * a)
@@ -705,7 +784,7 @@ def scheme_step(
         for i in range(k):
             gate[k + i] = common and not any_sus
         _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
-                            gflags, fstate)
+                            gflags, fstate, FS, FU)
         return common and not any_sus
     learn = (iparams[I_LEARN] == 1 and inputs_ok and gflags[G_LATCHED] == 0 and warm
              and not outside and not commissioning)

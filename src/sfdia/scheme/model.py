@@ -68,6 +68,13 @@ class Thresholds:
     per second), values positive and non-decreasing; T_slow of a scheduled sensor is ``values[0]``
     (its threshold in calm operation). Sensors without an entry keep their constant T_slow.
 
+    ``schedule_on`` (optional, per scheduled sensor): a *regime* schedule — the step variable is
+    the named feature of the model (a trusted sensor or a history feature of one, e.g.
+    ``OT@lp60s``, in its own units) instead of act; its values may fall or rise with it (a warm-up
+    below the edge, warm operation above), and T_slow of such a sensor is ``values[-1]`` (the
+    regime above the last edge: the warm engine). :class:`sfdia.scheme.runtime.Scheme` refuses a
+    variable that reads a monitored sensor: a failure must not move its own threshold.
+
     ``stuck`` (optional, per sensor): the stuck-at check's ``(stuck_s, stuck_move)`` (see
     :mod:`sfdia.scheme.kernel`, step 5): an episode while a reading has not changed for stuck_s
     seconds and the residual-bank estimate moved over at least stuck_move (sensor units)
@@ -80,8 +87,13 @@ class Thresholds:
     details: dict[str, Any] = field(default_factory=dict)
     schedule: dict[str, tuple[list[float], list[float]]] = field(default_factory=dict)
     stuck: dict[str, tuple[float, float]] = field(default_factory=dict)
+    schedule_on: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        bad = sorted(set(self.schedule_on) - set(self.schedule))
+        if bad:
+            raise ModelError(f"threshold schedule of {bad[0]}: a regime variable "
+                             f"({self.schedule_on[bad[0]]}) but no schedule")
         for name, (dur, move) in self.stuck.items():
             if not (math.isfinite(dur) and dur > 0 and math.isfinite(move) and move >= 0):
                 raise ModelError(f"stuck-at check of {name}: expected a duration > 0 s and a "
@@ -89,6 +101,16 @@ class Thresholds:
         for name, (edges, values) in self.schedule.items():
             e = np.asarray(edges, dtype=np.float64)
             v = np.asarray(values, dtype=np.float64)
+            if name in self.schedule_on:
+                # a regime schedule: edges in the feature's units (any sign), values either way
+                if (e.ndim != 1 or v.shape != (e.size + 1,) or not np.all(np.isfinite(e))
+                        or np.any(np.diff(e) <= 0) or not np.all(v > 0)
+                        or not np.all(np.isfinite(v))):
+                    raise ModelError(
+                        f"threshold schedule of {name} on {self.schedule_on[name]}: expected "
+                        f"increasing finite edges and one more positive value, got edges "
+                        f"{e.tolist()}, values {v.tolist()}")
+                continue
             if (e.ndim != 1 or v.shape != (e.size + 1,) or not np.all(np.isfinite(e))
                     or np.any(np.diff(e) <= 0) or np.any(e < 0) or not np.all(v > 0)
                     or not np.all(np.isfinite(v)) or np.any(np.diff(v) < 0)):
@@ -133,9 +155,11 @@ class Thresholds:
             d["stuck"] = {n: {"stuck_s": float(a), "stuck_move": float(b)}
                           for n, (a, b) in self.stuck.items()}
         if self.schedule:
-            d["T_slow_schedule"] = {n: {"act_edges": [float(x) for x in e],
-                                        "T_slow": [float(x) for x in v]}
-                                    for n, (e, v) in self.schedule.items()}
+            d["T_slow_schedule"] = {
+                n: ({"on": self.schedule_on[n], "edges": [float(x) for x in e]}
+                    if n in self.schedule_on else {"act_edges": [float(x) for x in e]})
+                | {"T_slow": [float(x) for x in v]}
+                for n, (e, v) in self.schedule.items()}
         return d
 
     @classmethod
@@ -143,8 +167,10 @@ class Thresholds:
         try:
             tf = np.array([float(d["T_fast"][n]) for n in monitored])
             ts = np.array([float(d["T_slow"][n]) for n in monitored])
-            sched = {str(n): ([float(x) for x in e["act_edges"]], [float(x) for x in e["T_slow"]])
-                     for n, e in (d.get("T_slow_schedule") or {}).items()}
+            raw = d.get("T_slow_schedule") or {}
+            sched = {str(n): ([float(x) for x in (e["edges"] if "on" in e else e["act_edges"])],
+                              [float(x) for x in e["T_slow"]]) for n, e in raw.items()}
+            sched_on = {str(n): str(e["on"]) for n, e in raw.items() if "on" in e}
             stuck = {str(n): (float(e["stuck_s"]), float(e["stuck_move"]))
                      for n, e in (d.get("stuck") or {}).items()}
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -153,7 +179,8 @@ class Thresholds:
         if bad:
             raise ModelError(f"thresholds: stuck-at check for {bad[0]}: not a monitored sensor; "
                              f"monitored: {', '.join(monitored)}")
-        return cls(tf, ts, d.get("method", "manual"), d.get("details", {}), sched, stuck)
+        return cls(tf, ts, d.get("method", "manual"), d.get("details", {}), sched, stuck,
+                   sched_on)
 
 
 class FeatureSpace:

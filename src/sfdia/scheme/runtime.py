@@ -119,6 +119,36 @@ def _sensor_params(st: SchemeSettings, th: Thresholds, cfg: SensorConfig,
     return sp
 
 
+def _schedule_features(model: Model, th: Thresholds) -> list[int]:
+    """Per monitored sensor the feature index its threshold schedule steps on (−1: act, or no
+    schedule). A regime variable must be a feature of the model that reads trusted sensors only
+    (a trusted sensor or a history feature of one): a variable that followed a monitored sensor
+    would let that sensor's failure move its own threshold."""
+    cfg = model.config
+    names = model.feature_names
+    bad = sorted(set(th.schedule_on) - set(cfg.monitored))
+    if bad:
+        raise ModelError(f"threshold schedule for {bad[0]}: not a monitored sensor; "
+                         f"monitored: {', '.join(cfg.monitored)}")
+    out = []
+    for name in cfg.monitored:
+        var = th.schedule_on.get(name)
+        if var is None:
+            out.append(-1)
+            continue
+        if var not in names:
+            raise ModelError(f"threshold schedule of {name}: regime variable {var!r} is not a "
+                             f"feature of this model: {', '.join(names)}")
+        f = names.index(var)
+        src = var if f < len(cfg.names) else model.features[f - len(cfg.names)].source
+        if src not in cfg.trusted:
+            raise ModelError(f"threshold schedule of {name}: regime variable {var!r} reads "
+                             f"{src}, a monitored sensor; it must read a trusted sensor "
+                             f"({', '.join(cfg.trusted)})")
+        out.append(f)
+    return out
+
+
 def _estimate_bounds(sp: np.ndarray, i: int, cfg: SensorConfig, spec: SensorSpec) -> None:
     """Column ``i`` of ``sp``: the physical bounds on the accommodated output of ``spec``
     (configuration; none: ±inf), each a reference sensor and offset with an optional condition
@@ -159,10 +189,10 @@ def _bank_arrays(model: Model, nets: Sequence, eta_online: float
 
 
 def _learning_params(st: SchemeSettings, cfg: SensorConfig, Ts: np.ndarray, span: np.ndarray,
-                     rate_hz: float) -> np.ndarray:
+                     rate_hz: float, zfeat: Sequence[int]) -> np.ndarray:
     """(2k, ``KN.N_LPARAMS``) protected adaptation (kernel step 7): the bound B of each network's
     correction, a fraction of its sensor's T_slow in scaled units; forgetting and prior per
-    sample."""
+    sample; ``zfeat`` per monitored sensor the tracking input's feature index (−1: none)."""
     monitored = cfg.monitored
     k = len(monitored)
     lp = np.zeros((2 * k, KN.N_LPARAMS))
@@ -174,7 +204,32 @@ def _learning_params(st: SchemeSettings, cfg: SensorConfig, Ts: np.ndarray, span
         lp[b, KN.L_BOUND] = bound * float(Ts[i]) / float(span[j])
         lp[b, KN.L_FORGET] = math.exp(-1.0 / (st.track_tau_s * rate_hz))
         lp[b, KN.L_P0] = 1.0 / max(1.0, st.track_prior_s * rate_hz)
+        lp[b, KN.L_ZFEAT] = zfeat[i]
     return lp
+
+
+def _track_inputs(model: Model, st: SchemeSettings) -> list[int]:
+    """Per monitored sensor the feature index of its correction's tracking input
+    (``track_input``; −1: none). It must read a trusted sensor: a correction linear in a
+    monitored sensor would follow that sensor's failure."""
+    cfg = model.config
+    names = model.feature_names
+    out = []
+    for name in cfg.monitored:
+        var = st.for_sensor(name).track_input
+        if not var:
+            out.append(-1)
+            continue
+        if var not in names:
+            raise ModelError(f"track_input of {name}: {var!r} is not a feature of this model: "
+                             f"{', '.join(names)}")
+        f = names.index(var)
+        src = var if f < len(cfg.names) else model.features[f - len(cfg.names)].source
+        if src not in cfg.trusted:
+            raise ModelError(f"track_input of {name}: {var!r} reads {src}, a monitored sensor; "
+                             f"it must read a trusted one ({', '.join(cfg.trusted)})")
+        out.append(f)
+    return out
 
 
 class Scheme:
@@ -216,9 +271,14 @@ class Scheme:
         self._Tf = np.ascontiguousarray(th.T_fast, dtype=np.float64)
         self._Ts = np.ascontiguousarray(th.T_slow, dtype=np.float64)
         # T_slow per act bin (Thresholds.schedule, edges per second; the step's act is per
-        # sample); one bin, the constant T_slow, without a schedule
+        # sample) or per regime of a trusted feature (edges in its units, the step compares
+        # scaled values); one bin, the constant T_slow, without a schedule
         edges, self._sT = th.schedule_arrays(self.monitored)
-        self._sedge = np.ascontiguousarray(edges / self.rate_hz)
+        sched_feat = _schedule_features(model, th)
+        for i, f in enumerate(sched_feat):
+            edges[i] = (edges[i] / self.rate_hz if f < 0
+                        else (edges[i] - self._lo[f]) / self._span[f])
+        self._sedge = np.ascontiguousarray(edges)
         st = self.settings
         # releasing on the fast residual below T_slow too means the restarted slow filter
         # (set to the fast value at release) cannot re-open an episode at once
@@ -229,9 +289,11 @@ class Scheme:
         # per-sensor decision settings (SchemeSettings.sensors overrides the global values)
         st.check_sensors(self.monitored)
         self._sp = _sensor_params(st, th, cfg, self.rate_hz)
+        self._sp[KN.P_SCHED_FEAT] = sched_feat
         (self._in_idx, self._in_n, self._plin, self._bkind,
          self._P) = _bank_arrays(model, nets, st.eta_online)
-        self._lp = _learning_params(st, cfg, self._Ts, self._span, self.rate_hz)
+        self._lp = _learning_params(st, cfg, self._Ts, self._span, self.rate_hz,
+                                    _track_inputs(model, st))
         self._nbuf = max(1, math.ceil(st.confirm_s * self.rate_hz - 1e-9))
         self._nets0 = (nets, n_max, nf)
         self._t = 0.0
@@ -270,8 +332,9 @@ class Scheme:
         self._gflags = np.zeros(KN.N_GFLAGS, dtype=np.int64)  # kernel G_*
         self._lstate = np.zeros((2 * k, KN.N_LSTATE))
         self._lstate[:, KN.L_P00] = self._lstate[:, KN.L_P11] = self._lp[:, KN.L_P0]
+        self._lstate[:, KN.L_P22] = self._lp[:, KN.L_P0]
         self._lstate[:, KN.L_SUSPECT] = self._lstate[:, KN.L_TLAST] = -np.inf
-        self._ring = np.zeros((2 * k, self._nbuf, 2))
+        self._ring = np.zeros((2 * k, self._nbuf, 3))  # ŷ, target, tracking input
         self._rtime = np.zeros(self._nbuf)
         self._gtime = np.zeros(1)
         self._first = True
@@ -543,16 +606,22 @@ class Scheme:
         """The protected adaptation so far (``SchemeSettings.adaptation``): per bank and monitored
         sensor, the correction δ = θ₀ + θ₁·ŷ in sensor units at the estimate's mid-range
         (``offset``), its slope θ₁, the bound B, the samples learned and the time of the last
-        one learned (``last_learned_s``, None: none yet)."""
+        one learned (``last_learned_s``, None: none yet); with a tracking input z
+        (``track_input``) also θ₂ (``theta2``, per scaled unit of z) and the input's name, the
+        offset then at z's mid-range too."""
+        names = self.model.feature_names
         k = len(self.monitored)
         out: dict[str, dict[str, dict[str, float]]] = {"residual": {}, "approximation": {}}
         for b in range(2 * k):
             i = b % k
             j = self.names.index(self.monitored[i])
             ls, sp = self._lstate[b], float(self._span[j])
-            mid = float(np.clip(ls[KN.L_TH0] + 0.5 * ls[KN.L_TH1], -self._lp[b, KN.L_BOUND],
-                                self._lp[b, KN.L_BOUND]))
-            out["residual" if b < k else "approximation"][self.monitored[i]] = {
+            zf = int(self._lp[b, KN.L_ZFEAT])
+            th2 = float(ls[KN.L_TH2]) if zf >= 0 else 0.0
+            mid = float(np.clip(ls[KN.L_TH0] + 0.5 * ls[KN.L_TH1] + 0.5 * th2,
+                                -self._lp[b, KN.L_BOUND], self._lp[b, KN.L_BOUND]))
+            extra = {"theta2": th2, "track_input": names[zf]} if zf >= 0 else {}
+            out["residual" if b < k else "approximation"][self.monitored[i]] = {**extra,
                 "offset": mid * sp, "theta1": float(ls[KN.L_TH1]),
                 "bound": float(self._lp[b, KN.L_BOUND]) * sp, "samples": int(ls[KN.L_LEARNED]),
                 "last_learned_s": (float(ls[KN.L_TLAST]) if np.isfinite(ls[KN.L_TLAST])
@@ -569,7 +638,14 @@ class Scheme:
     def adapted_model(self) -> Model:
         """A copy of the model with the networks as adapted online so far. A protected
         correction δ = θ₀ + θ₁·ŷ is folded into the network's weights (ŷ ← (1 + θ₁)·ŷ + θ₀,
-        exact except for the clip of δ to ±B, which a folded network no longer has)."""
+        exact except for the clip of δ to ±B, which a folded network no longer has). A
+        correction with a tracking input (θ₂·z, ``track_input``) is not a function of the output
+        and cannot be folded: a ModelError."""
+        if any(self._lp[b, KN.L_ZFEAT] >= 0 and self._lstate[b, KN.L_TH2] != 0.0
+               for b in range(self._lp.shape[0])):
+            raise ModelError("the corrections have a tracking input term (track_input), which "
+                             "cannot be folded into the networks; keep the scheme's state "
+                             "instead (Scheme.restart() carries it from trip to trip)")
         mdl = copy.deepcopy(self.model)
         for b, est in enumerate(mdl.residual + mdl.approximation):
             n = int(self._CNT[b])

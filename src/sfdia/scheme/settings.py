@@ -77,9 +77,10 @@ ADAPTATIONS = ("protected", "seed")
 RELEASE_ON = ("fast", "slow")
 #: settings a ``sensors`` entry may override for one monitored sensor
 PER_SENSOR = ("omega_fast", "omega_slow", "persist_s", "activity_gain", "activity_tau_s",
-              "track_guard", "fast_decides")
-#: the per-sensor settings that are switches (true or false), the others numbers
+              "track_guard", "fast_decides", "track_input")
+#: the per-sensor settings that are switches (true or false), text, the others numbers
 PER_SENSOR_SWITCHES = ("fast_decides",)
+PER_SENSOR_TEXT = ("track_input",)
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,11 @@ class SchemeSettings:
     #: this factor while its correction is uncertain, and the correction may reach (g − 1)·T_slow
     #: more (module docstring, "Guarded tracking")
     track_guard: float = 1.0
+    #: protected: a trusted feature of the model (a sensor or a history feature of one) the
+    #: correction is also linear in, δ = θ₀ + θ₁·ŷ + θ₂·z: an engine's own difference that is not
+    #: a function of the estimate alone (a worn fuel pump: its pressure short by more at higher
+    #: speed). "" = none. Usually per sensor (``track_input@FP=RPM``)
+    track_input: str = ""
     #: the stuck-at check (sfdia.scheme.kernel, step 5) for the sensors whose thresholds carry
     #: one (``sfdia tune``'s ours and robust calibrations); False: off
     stuck_check: bool = True
@@ -222,6 +228,9 @@ class SchemeSettings:
             if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0
                     and math.isfinite(v)):
                 raise ConfigError(f"{name}: expected a positive time in seconds, got {v!r}")
+        if not isinstance(self.track_input, str):
+            raise ConfigError(f"track_input: expected a feature name (\"\" = none), got "
+                              f"{self.track_input!r}")
 
     def _check_learning_and_activity(self) -> None:
         """The online learning rate and the activity filter's gain and time constant."""
@@ -256,13 +265,18 @@ class SchemeSettings:
                     if not isinstance(v, bool | np.bool_):
                         raise ConfigError(f"sensors.{name}.{key}: expected true or false, got "
                                           f"{v!r}")
+                elif key in PER_SENSOR_TEXT:
+                    if not isinstance(v, str):
+                        raise ConfigError(f"sensors.{name}.{key}: expected a feature name, got "
+                                          f"{v!r}")
                 elif isinstance(v, bool) or not isinstance(v, numbers.Real):
                     raise ConfigError(f"sensors.{name}.{key}: expected a number, got {v!r}")
             try:  # the same checks as the global settings
                 replace(self, sensors={}, **over)
             except ConfigError as exc:
                 raise ConfigError(f"sensors.{name}.{exc}") from None
-            clean[str(name)] = {k: bool(v) if k in PER_SENSOR_SWITCHES else float(v)
+            clean[str(name)] = {k: bool(v) if k in PER_SENSOR_SWITCHES
+                                else v.strip() if k in PER_SENSOR_TEXT else float(v)
                                 for k, v in over.items()}
         return clean
 

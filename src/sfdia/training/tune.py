@@ -42,7 +42,7 @@ from sfdia.training.nominal import (  # noqa: F401 - MIN_VALID: this module's AP
     stuck_levels,
     valid_samples,
 )
-from sfdia.training.robust import tune_robust
+from sfdia.training.robust import _lowpass_hold, tune_robust
 
 METHODS = ("seed", "ours", "robust")  # robust: sfdia.training.robust (real logs)
 SLOW_FLOOR = 0.75  # ours: T_slow ≥ factor · 0.75 · max|fast|
@@ -74,6 +74,19 @@ def affine_corrected(S: np.ndarray, G: np.ndarray, use: np.ndarray, lo_span: flo
     a, b = fit_affine(float(ok.sum()), float(x.sum()), float((x * x).sum()),
                       float((x * y).sum()), float(y.sum()), float(lo_span))
     return S - (a + b * G), float(a), float(b)
+
+
+def tracked_corrected(S: np.ndarray, G: np.ndarray, z: np.ndarray, use: np.ndarray
+                      ) -> np.ndarray:
+    """S − (a + b·G + c·z) with a, b, c the least-squares fit over ``use``: what a correction
+    with a tracking input z (``track_input``) converges to on one engine (an offset only where
+    the samples are too few to fit three terms)."""
+    ok = use & np.isfinite(S) & np.isfinite(G) & np.isfinite(z)
+    if ok.sum() < 10:
+        return S - (float(np.nanmean(S[ok] - G[ok])) if ok.any() else 0.0) - G
+    X = np.column_stack([np.ones(int(ok.sum())), G[ok], z[ok]])
+    th, *_ = np.linalg.lstsq(X, S[ok], rcond=None)
+    return S - (th[0] + th[1] * G + th[2] * z)
 
 
 def _filtered(r: np.ndarray, a: float) -> np.ndarray:
@@ -169,6 +182,7 @@ def tune(
     adapted: bool = False,
     stuck: bool = True,
     recording_models: Sequence[Model] | None = None,
+    regime: tuple[str, float] | None = None,
 ) -> TuneResult:
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
 
@@ -194,6 +208,13 @@ def tune(
     replays it instead of ``model`` — cross-fitting (:mod:`sfdia.training.crossfit`): every
     recording's residuals come from a model that never saw it, so the thresholds hold on the
     next engine or trip as they held on these; ``model``'s thresholds are calibrated on them.
+    ``regime`` (``ours`` only): ``(FEATURE, EDGE)``, a trusted feature of the model and a level
+    of it (e.g. ``("OT@lp60s", 75.0)``: the oil warm above 75 °C). Each sensor's T_slow is
+    calibrated on the samples at or above the edge (the warm engine, the regime it runs in
+    most); below the edge (a warm-up) it keeps the threshold of the whole validation data (at
+    least what those samples need). A sensor whose warm regime needs no lower threshold (5 %)
+    keeps one constant T_slow; the others get a regime schedule (:class:`Thresholds`,
+    ``schedule_on``), reported per regime in each row's ``regime``.
     """
     if fast_factor is None:
         fast_factor = 1.1 if method == "seed" else 1.25
@@ -215,6 +236,8 @@ def tune(
         raise ConfigError("threshold schedules (schedule_bins) need the robust tuning method")
     if adapted and method != "ours":
         raise ConfigError("adapted calibration (guarded tracking) needs the ours tuning method")
+    if regime is not None and method != "ours":
+        raise ConfigError("regime thresholds (regime) need the ours tuning method")
     if recording_models is not None and method != "ours":
         raise ConfigError("cross-fitted calibration (recording_models) needs the ours or robust "
                           "tuning method")
@@ -229,9 +252,16 @@ def tune(
         valid_samples(model, nom.S, name, use)
     rule = _Rule(method, fast_factor, slow_factor, target_hours, block_s, model.rate_hz)
     Tf, Ts, rows, trade, guards = _calibrate(model, nom, rule, settings, h_pct, adapted)
+    schedule: dict[str, tuple[list[float], list[float]]] = {}
+    if regime is not None:
+        v = trusted_feature_values(model, nom.S, nom.recs, regime[0])
+        schedule = _regime_schedule(model, nom, rule, v, float(regime[1]), Ts, rows, guards,
+                                    {n: settings.for_sensor(n).omega_slow
+                                     for n in model.monitored})
     stuck_th: dict[str, tuple[float, float]] = {}
     stuck_report: dict[str, Any] = {}
     if stuck and method == "ours":
+        # (with a regime schedule on the warm regime's T_slow: what the stuck-at check is for)
         stuck_th = _stuck_check(model, val_data, Ts, settings, stuck_report, nom.G, nom.recs)
         for row in rows:
             row.update(stuck_s=stuck_th[row["sensor"]][0], stuck_move=stuck_th[row["sensor"]][1])
@@ -243,7 +273,89 @@ def tune(
                   if recording_models else {})}
     if stuck_th:
         details["stuck"] = stuck_report["stuck"]
-    return TuneResult(Thresholds(Tf, Ts, method, details, stuck=stuck_th), rows, trade, guards)
+    if regime is not None:
+        details["regime"] = {"feature": regime[0], "edge": float(regime[1]),
+                             "scheduled": sorted(schedule)}
+    return TuneResult(Thresholds(Tf, Ts, method, details, schedule, stuck_th,
+                                 dict.fromkeys(schedule, regime[0]) if regime else {}),
+                      rows, trade, guards)
+
+
+def trusted_feature_values(model: Model, S: np.ndarray, recs: Sequence[tuple[int, int]], name: str
+                    ) -> np.ndarray:
+    """The values of feature ``name`` (a trusted sensor, or a history feature of one) over the
+    readings ``S``, recording by recording as the compiled step forms it (a history starts at
+    the recording's first value; a missing value repeats the last valid one): a regime
+    variable, or a correction's tracking input."""
+    cfg = model.config
+    names = model.feature_names
+    if name not in names:
+        raise ConfigError(f"feature {name!r} (regime variable or tracking input): not a "
+                          f"feature of this model; features: {', '.join(names)}")
+    f = names.index(name)
+    feat = None if f < len(cfg.names) else model.features[f - len(cfg.names)]
+    src = name if feat is None else feat.source
+    if src not in cfg.trusted:
+        raise ConfigError(f"feature {name!r} (regime variable or tracking input) reads {src}, "
+                          f"a monitored sensor; it must read a trusted one "
+                          f"({', '.join(cfg.trusted)})")
+    x = S[:, cfg.index(src)]
+    out = np.full(len(x), np.nan)
+    # a raw sensor is a low-pass with coefficient 0 (the last valid value held over gaps)
+    c = 0.0 if feat is None else feat.coefficient(model.rate_hz)
+    for a, b in recs:
+        out[a:b] = _lowpass_hold(np.asarray(x[a:b], dtype=np.float64), c)
+    return out
+
+
+#: a warm regime's T_slow is scheduled only when at least this much below the constant one
+REGIME_GAIN = 0.95
+
+
+def _regime_schedule(model: Model, nom: _Nominal, rule: _Rule, v: np.ndarray, edge: float,
+                     Ts: np.ndarray, rows: list[dict[str, Any]], guards: dict[str, float],
+                     omega_slow: Mapping[str, float]
+                     ) -> dict[str, tuple[list[float], list[float]]]:
+    """The regime schedules of :func:`tune` (``regime``): per sensor T_slow below and at or
+    above ``edge`` of ``v``; updates ``Ts`` (the warm regime's value), the rows and the guards."""
+    schedule: dict[str, tuple[list[float], list[float]]] = {}
+    block = max(1, round(rule.block_s * rule.rate_hz))
+    for i, name in enumerate(model.monitored):
+        ok = nom.use & valid_samples(model, nom.S, name)
+        below, above = ok & (v < edge), ok & (v >= edge)
+        if below.sum() < 5 * block or above.sum() < 5 * block:
+            continue  # one regime hardly seen: nothing to calibrate it on
+        ks = rule.slow_factor_of(name)
+        share = float(above.sum()) / float(ok.sum())
+        # the Gumbel floor for the time the engine spends in the regime over the target horizon
+        r_a = _Rule(rule.method, rule.fast_factor, rule.slow_factor,
+                    None if rule.target_hours is None else rule.target_hours * share,
+                    rule.block_s, rule.rate_hz)
+        r_b = _Rule(rule.method, rule.fast_factor, rule.slow_factor,
+                    None if rule.target_hours is None else rule.target_hours * (1.0 - share),
+                    rule.block_s, rule.rate_hz)
+        _, ts_a, _, smax_a, _, g_a = r_a.levels(nom.R_fast[above, i], nom.R_slow[above, i], ks)
+        _, ts_b, _, smax_b, _, g_b = r_b.levels(nom.R_fast[below, i], nom.R_slow[below, i], ks)
+        ts_b = max(ts_b, float(Ts[i]))  # a warm-up is seen less often: never below the constant
+        row = rows[i]
+        row["regime"] = [
+            {"below": edge, "share": 1.0 - share, "max_slow": smax_b, "gumbel_slow": g_b,
+             "T_slow": ts_b},
+            {"from": edge, "share": share, "max_slow": smax_a, "gumbel_slow": g_a,
+             "T_slow": ts_a}]
+        if ts_a >= REGIME_GAIN * float(Ts[i]):
+            continue
+        schedule[name] = ([edge], [ts_b, ts_a])
+        row["T_slow_constant"] = float(Ts[i])
+        Ts[i] = ts_a
+        row["T_slow"] = ts_a
+        row["predicted_step_delay_s"] = _step_delay(ts_a, row["H"], omega_slow[name])
+        if name in guards:
+            # the warm regime's own need uncorrected against corrected
+            _, ts_raw_a, *_ = r_a.levels(nom.raw_fast[above, i], nom.raw_slow[above, i], ks)
+            guards[name] = max(guards[name], ts_raw_a / ts_a)
+            row["guard"] = guards[name]
+    return schedule
 
 
 def _nominal_residuals(model: Model, val_data: Table, settings: SchemeSettings,
@@ -287,9 +399,14 @@ def _nominal_residuals(model: Model, val_data: Table, settings: SchemeSettings,
             si = settings.for_sensor(name)
             a_f = math.exp(-si.omega_fast / model.rate_hz)
             a_s = math.exp(-si.omega_slow / model.rate_hz)
+            zname = si.track_input
+            z = trusted_feature_values(model, S_all, recs, zname) if zname else None
             for a, b in recs:
-                r, _, _ = affine_corrected(S_all[a:b, j], G_all[a:b, i], use[a:b],
-                                           float(model.span[j]))
+                if z is None:
+                    r, _, _ = affine_corrected(S_all[a:b, j], G_all[a:b, i], use[a:b],
+                                               float(model.span[j]))
+                else:
+                    r = tracked_corrected(S_all[a:b, j], G_all[a:b, i], z[a:b], use[a:b])
                 ok_r = valid_samples(model, S_all[a:b], name)
                 r = np.where(ok_r, r, np.nan)
                 R_fast[a:b, i] = _filtered(r, a_f)
