@@ -196,6 +196,8 @@ def run_trip(model: Model, settings: SchemeSettings, scheme: Scheme, plant: dict
 
     return {
         "false_accommodations": len(res["false_accommodations"]),
+        # episodes of one sensor within seconds of each other (hand-backs) as one event
+        "false_accommodation_events": int(res["false_accommodation_events"]),
         "false_sensors": sorted({f["sensor"] for f in res["false_accommodations"]}),
         "learning_share": float(np.mean(trace.learning)) if len(trace.t) else float("nan"),
         "in_domain": in_domain(model, trace.S),
@@ -346,6 +348,8 @@ def summarise(rows: list[dict[str, Any]], probes: list[dict[str, Any]], rate_hz:
                         "met": bool(abs(growth) <= RSS_FLAT)},
     }
     return {"trips": len(rows), "hours": hours, "false_accommodations": fa,
+            "false_accommodation_events": sum(r.get("false_accommodation_events", 0)
+                                              for r in rows),
             "trips_with_false_accommodations": sum(r["false_accommodations"] > 0 for r in rows),
             "false_sensors": sorted({s for r in rows for s in r["false_sensors"]}),
             "cold_starts": sum(r["start"] == "cold" for r in rows),
@@ -391,7 +395,9 @@ def print_report(summary: dict[str, Any], probes: list[dict[str, Any]], wall_s: 
     yes = {True: "met", False: "not met"}
     print(f"| soak >= {TARGET_HOURS:g} h | {t['hours']['value']:.1f} h | "
           f"{yes[t['hours']['met']]} |")
-    print(f"| 0 false accommodations | {t['false_accommodations']['value']} | "
+    print(f"| 0 false accommodations | {t['false_accommodations']['value']} "
+          f"({s['false_accommodation_events']} events, "
+          f"{s['trips_with_false_accommodations']} trips) | "
           f"{yes[t['false_accommodations']['met']]} |")
     for mode, per in t["late_as_fast_as_early"]["per_sensor"].items():
         for sensor, v in per.items():

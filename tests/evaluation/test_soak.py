@@ -85,6 +85,12 @@ def test_the_summary_is_computed_from_the_runs(soaked, tmp_path):
     _model, _trips, res, _bare = soaked
     s = res["summary"]
     assert s["false_accommodations"] == sum(r["false_accommodations"] for r in res["trips"])
+    # events merge a sensor's episodes within seconds of each other: never more than episodes
+    assert s["false_accommodation_events"] == sum(r["false_accommodation_events"]
+                                                  for r in res["trips"])
+    assert all(0 < r["false_accommodation_events"] <= r["false_accommodations"]
+               or r["false_accommodations"] == r["false_accommodation_events"] == 0
+               for r in res["trips"])
     t = s["targets"]
     assert t["false_accommodations"]["met"] == (s["false_accommodations"] == 0)
     assert t["hours"]["met"] is False  # 0.4 h is no soak

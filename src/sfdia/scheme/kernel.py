@@ -408,8 +408,9 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
     """Step 7, ``protected``: close the gate of every suspect network (``gate[net]`` False: its
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
     sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since.
-    The ring keeps, per network and sample, ŷ before the correction, the target and the tracking
-    input z (the residual bank's from ``FS``, the approximation bank's from ``FU``).
+    The ring keeps, per network and sample, ŷ before the correction, the target and, where any
+    network tracks an input, the input z (the residual bank's from ``FS``, the approximation
+    bank's from ``FU``).
 
     Long on purpose: a stage of the compiled step (a plain numba call), on its flat arrays (numba hot
     loop, docs/benchmarks.md)."""
@@ -423,8 +424,9 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
         for net in range(2 * k):
             y_old = ring[net, h, 1]
             if t_old > lstate[net, L_SUSPECT] and not math.isnan(y_old):
-                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, ring[net, h, 2],
-                           t_old)
+                # (the ring has a third column only where a network tracks an input)
+                z_old = ring[net, h, 2] if lparams[net, L_ZFEAT] >= 0.0 else 0.0
+                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, z_old, t_old)
     for net in range(2 * k):
         i = net % k
         j = mon[i]
@@ -435,7 +437,8 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
         ring[net, h, 0] = ybase[net]
         ring[net, h, 1] = ((s[j] - ca) / cb - lo[j]) / span[j] if gate[net] else np.nan
         zf = int(lparams[net, L_ZFEAT])
-        ring[net, h, 2] = 0.0 if zf < 0 else (FS[zf] if net < k else FU[zf])
+        if zf >= 0:
+            ring[net, h, 2] = FS[zf] if net < k else FU[zf]
     rtime[h] = t
     gflags[G_HEAD] = (h + 1) % nbuf
     if gflags[G_FILLED] < nbuf:

@@ -334,7 +334,9 @@ class Scheme:
         self._lstate[:, KN.L_P00] = self._lstate[:, KN.L_P11] = self._lp[:, KN.L_P0]
         self._lstate[:, KN.L_P22] = self._lp[:, KN.L_P0]
         self._lstate[:, KN.L_SUSPECT] = self._lstate[:, KN.L_TLAST] = -np.inf
-        self._ring = np.zeros((2 * k, self._nbuf, 3))  # ŷ, target, tracking input
+        # per sample ŷ and the target, and the tracking input where a network has one
+        tracks = bool(np.any(self._lp[:, KN.L_ZFEAT] >= 0))
+        self._ring = np.zeros((2 * k, self._nbuf, 3 if tracks else 2))
         self._rtime = np.zeros(self._nbuf)
         self._gtime = np.zeros(1)
         self._first = True
