@@ -48,19 +48,18 @@ def test_widening_is_the_rls_standard_error_by_hand():
     lp[KN.L_P0] = 1.0 / 1000.0
     lp[KN.L_FORGET] = 1.0
     lp[KN.L_BOUND] = 10.0
-    lp[KN.L_ZFEAT] = -1.0  # no tracking input
     ls[KN.L_P00] = ls[KN.L_P11] = lp[KN.L_P0]
     # before anything is learned: the full guard, whatever the output
     for y in (0.0, 0.3, 0.9):
-        assert KN._widening(ls, lp, y, 0.0, 4.0) == pytest.approx(4.0)
+        assert KN._widening(ls, lp, y, 4.0) == pytest.approx(4.0)
     # after n samples at y = 0.5, P = (P0⁻¹·I + n·φφᵀ)⁻¹ exactly (no forgetting)
     y, n = 0.5, 3000
     for _ in range(n):
-        KN._rls_learn(ls, lp, y, y, 0.0, 0.0)
+        KN._rls_learn(ls, lp, y, y, 0.0)
     phi = np.array([1.0, y])
     P = np.linalg.inv(np.eye(2) * 1000.0 + n * np.outer(phi, phi))
     u = math.sqrt(phi @ P @ phi / (lp[KN.L_P0] * (phi @ phi)))
-    assert KN._widening(ls, lp, y, 0.0, 4.0) == pytest.approx(1.0 + 3.0 * u, rel=1e-6)
+    assert KN._widening(ls, lp, y, 4.0) == pytest.approx(1.0 + 3.0 * u, rel=1e-6)
     # along φ the information is the prior's plus n·|φ|²: u = (1 + n·|φ|²·P0)^(−1/2)
     assert u == pytest.approx(1.0 / math.sqrt(1.0 + n * (phi @ phi) / 1000.0))
 

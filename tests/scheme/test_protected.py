@@ -102,11 +102,11 @@ def test_streaming_equals_batch_with_the_correction(synth_model, data):
 def test_rls_step_by_hand():
     """One step of the correction's least squares against the textbook formulas."""
     lp = np.zeros(KN.N_LPARAMS)
-    lp[KN.L_BOUND], lp[KN.L_FORGET], lp[KN.L_P0], lp[KN.L_ZFEAT] = 0.5, 0.99, 0.1, -1.0
+    lp[KN.L_BOUND], lp[KN.L_FORGET], lp[KN.L_P0] = 0.5, 0.99, 0.1
     ls = np.zeros(KN.N_LSTATE)
     ls[KN.L_P00] = ls[KN.L_P11] = 0.1
     yb, y = 0.4, 0.45
-    KN._rls_learn(ls, lp, yb, y, 0.7, 3.0)  # no tracking input: z is not read
+    KN._rls_learn(ls, lp, yb, y, 3.0)
     phi = np.array([1.0, yb])
     P = 0.1 * np.eye(2)
     k = P @ phi / (0.99 + phi @ P @ phi)
@@ -118,9 +118,9 @@ def test_rls_step_by_hand():
     assert ls[KN.L_LEARNED] == 1 and ls[KN.L_TLAST] == 3.0
     # the correction applied is clipped to ±B, whatever θ
     ls[KN.L_TH0], ls[KN.L_TH1] = 0.5, 0.5
-    assert KN._correction(ls, lp, 1.0, 0.0) == 0.5
+    assert KN._correction(ls, lp, 1.0) == 0.5
     ls[KN.L_TH0], ls[KN.L_TH1] = -0.5, -0.5
-    assert KN._correction(ls, lp, 1.0, 0.0) == -0.5
+    assert KN._correction(ls, lp, 1.0) == -0.5
 
 
 def test_rls_with_a_tracking_input_is_the_regularised_least_squares_by_hand():
@@ -136,7 +136,7 @@ def test_rls_with_a_tracking_input_is_the_regularised_least_squares_by_hand():
     # the engine reads 0.02 + 0.05·ŷ − 0.04·z off the estimate: the correction's true value
     err = 0.02 + 0.05 * yb - 0.04 * z
     for a, b in zip(yb, z, strict=True):
-        KN._rls_learn(ls, lp, a, a + 0.02 + 0.05 * a - 0.04 * b, b, 1.0)
+        KN._rls_learn3(ls, lp, a, a + 0.02 + 0.05 * a - 0.04 * b, b, 1.0)
     Phi = np.column_stack([np.ones_like(yb), yb, z])
     info = np.eye(3) / 0.01 + Phi.T @ Phi
     th = np.linalg.solve(info, Phi.T @ err)
@@ -148,11 +148,11 @@ def test_rls_with_a_tracking_input_is_the_regularised_least_squares_by_hand():
                                rtol=1e-9)
     assert ls[KN.L_LEARNED] == 400
     # the applied correction reads z, and the widening's standard error includes it
-    d = KN._correction(ls, lp, 0.5, 0.25)
+    d = KN._correction_z(ls, lp, 0.5, 0.25)
     assert d == pytest.approx(th @ [1.0, 0.5, 0.25], rel=1e-9)
     phi = np.array([1.0, 0.5, 0.25])
     u = math.sqrt(phi @ P @ phi / (0.01 * (phi @ phi)))
-    assert KN._widening(ls, lp, 0.5, 0.25, 3.0) == pytest.approx(1.0 + 2.0 * u, rel=1e-9)
+    assert KN._widening_z(ls, lp, 0.5, 0.25, 3.0) == pytest.approx(1.0 + 2.0 * u, rel=1e-9)
 
 
 def test_an_undetected_offset_moves_the_estimate_by_at_most_the_bound(synth_model, data):

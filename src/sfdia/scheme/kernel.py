@@ -138,7 +138,8 @@ L_TH2 = 8  # with a tracking input: δ = θ₀ + θ₁·ŷ + θ₂·z, covarianc
 L_P02 = 9
 L_P12 = 10
 L_P22 = 11
-N_LSTATE = 12
+L_ZNOW = 12  # the tracking input's scaled value at this sample (for the confirmation ring)
+N_LSTATE = 13
 # global int flags (gflags)
 G_LATCHED = 0  # 1 once anything has latched (seed adaptation: learning off for good)
 G_COMMISSIONED = 1  # 1 once the commissioning correction has been applied
@@ -302,41 +303,51 @@ def fit_affine(n, sx, sxx, sxy, sy, lo_span):
 
 
 @njit(cache=True)
-def _correction(ls, lp, y, z):
-    """δ = clip(θ₀ + θ₁·ŷ (+ θ₂·z with a tracking input), ±B): the protected correction of a
-    network whose output is ``y``; ``z`` the tracking input's scaled value at this sample."""
+def _correction(ls, lp, y):
+    """δ = clip(θ₀ + θ₁·ŷ, ±B): the protected correction of a network whose output is ``y``."""
     d = ls[L_TH0] + ls[L_TH1] * y
-    if lp[L_ZFEAT] >= 0.0:
-        d += ls[L_TH2] * z
     b = lp[L_BOUND]
     return min(max(d, -b), b)
 
 
 @njit(cache=True)
-def _widening(ls, lp, y, z, guard):
+def _correction_z(ls, lp, y, z):
+    """δ = clip(θ₀ + θ₁·ŷ + θ₂·z, ±B) with a tracking input, z its scaled value at this sample
+    (a function of its own beside :func:`_correction`: the hot path without one stays as it was)."""
+    d = ls[L_TH0] + ls[L_TH1] * y + ls[L_TH2] * z
+    b = lp[L_BOUND]
+    return min(max(d, -b), b)
+
+
+@njit(cache=True)
+def _widening(ls, lp, y, guard):
     """w = 1 + (g − 1)·u, u = the correction's standard error at the output ``y`` relative to its
     prior one, sqrt(φᵀPφ / (P₀·φᵀφ)) with φ = [1, y] (1 before anything is learned, falling
     as confirmed samples accumulate, rising again while nothing is learned and the forgetting
     lets the covariance grow): guarded tracking widens a sensor's thresholds by the factor w
-    while its correction is still uncertain. With a tracking input φ = [1, y, z]."""
+    while its correction is still uncertain."""
     v = ls[L_P00] + 2.0 * ls[L_P01] * y + ls[L_P11] * y * y
     v0 = lp[L_P0] * (1.0 + y * y)
-    if lp[L_ZFEAT] >= 0.0:
-        v += 2.0 * (ls[L_P02] + ls[L_P12] * y) * z + ls[L_P22] * z * z
-        v0 += lp[L_P0] * z * z
     u = math.sqrt(max(v, 0.0) / v0) if v0 > 0.0 else 1.0
     return 1.0 + (guard - 1.0) * min(u, 1.0)
 
 
 @njit(cache=True)
-def _rls_learn(ls, lp, y_base, y_target, z, t_sample):
+def _widening_z(ls, lp, y, z, guard):
+    """:func:`_widening` with a tracking input: φ = [1, y, z]."""
+    v = (ls[L_P00] + 2.0 * ls[L_P01] * y + ls[L_P11] * y * y
+         + 2.0 * (ls[L_P02] + ls[L_P12] * y) * z + ls[L_P22] * z * z)
+    v0 = lp[L_P0] * (1.0 + y * y + z * z)
+    u = math.sqrt(max(v, 0.0) / v0) if v0 > 0.0 else 1.0
+    return 1.0 + (guard - 1.0) * min(u, 1.0)
+
+
+@njit(cache=True)
+def _rls_learn(ls, lp, y_base, y_target, t_sample):
     """One recursive-least-squares step with forgetting of δ = θ₀ + θ₁·ŷ on the error
     y − (ŷ + δ), regressor φ = [1, ŷ]; the covariance is kept below its start value (no wind-up
-    while the regressor hardly moves) and each θ within ±B. With a tracking input
-    (:func:`_rls_learn3`) φ = [1, ŷ, z]."""
-    if lp[L_ZFEAT] >= 0.0:
-        _rls_learn3(ls, lp, y_base, y_target, z, t_sample)
-        return
+    while the regressor hardly moves) and each θ within ±B. With a tracking input:
+    :func:`_rls_learn3`."""
     lam = lp[L_FORGET]
     p00, p01, p11 = ls[L_P00], ls[L_P01], ls[L_P11]
     e = y_target - y_base - (ls[L_TH0] + ls[L_TH1] * y_base)
@@ -404,13 +415,12 @@ def _rls_learn3(ls, lp, y_base, y_target, z, t_sample):
 
 @njit(cache=True)
 def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
-                        gflags, fstate, FS, FU):
+                        gflags, fstate):
     """Step 7, ``protected``: close the gate of every suspect network (``gate[net]`` False: its
     last-suspect time is now), push this sample into the confirmation ring, and learn the oldest
     sample of the ring — ``confirm_s`` old — in every network whose gate stayed open since.
     The ring keeps, per network and sample, ŷ before the correction, the target and, where any
-    network tracks an input, the input z (the residual bank's from ``FS``, the approximation
-    bank's from ``FU``).
+    network tracks an input, the input z (``L_ZNOW``, set where the correction was applied).
 
     Long on purpose: a stage of the compiled step (a plain numba call), on its flat arrays (numba hot
     loop, docs/benchmarks.md)."""
@@ -424,9 +434,11 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
         for net in range(2 * k):
             y_old = ring[net, h, 1]
             if t_old > lstate[net, L_SUSPECT] and not math.isnan(y_old):
-                # (the ring has a third column only where a network tracks an input)
-                z_old = ring[net, h, 2] if lparams[net, L_ZFEAT] >= 0.0 else 0.0
-                _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, z_old, t_old)
+                if lparams[net, L_ZFEAT] < 0.0:
+                    _rls_learn(lstate[net], lparams[net], ring[net, h, 0], y_old, t_old)
+                else:  # (the ring has a third column only where a network tracks an input)
+                    _rls_learn3(lstate[net], lparams[net], ring[net, h, 0], y_old,
+                                ring[net, h, 2], t_old)
     for net in range(2 * k):
         i = net % k
         j = mon[i]
@@ -436,9 +448,8 @@ def _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ri
                   else (fstate[S_AA, i], fstate[S_AB, i]))
         ring[net, h, 0] = ybase[net]
         ring[net, h, 1] = ((s[j] - ca) / cb - lo[j]) / span[j] if gate[net] else np.nan
-        zf = int(lparams[net, L_ZFEAT])
-        if zf >= 0:
-            ring[net, h, 2] = FS[zf] if net < k else FU[zf]
+        if lparams[net, L_ZFEAT] >= 0.0:
+            ring[net, h, 2] = lstate[net, L_ZNOW]
     rtime[h] = t
     gflags[G_HEAD] = (h + 1) % nbuf
     if gflags[G_FILLED] < nbuf:
@@ -577,11 +588,16 @@ def scheme_step(
         ybase[i] = g
         w = 1.0
         if protected:
-            zf = int(lparams[i, L_ZFEAT])
-            z = FS[zf] if zf >= 0 else 0.0
-            if sparams[P_GUARD, i] > 1.0:
-                w = _widening(lstate[i], lparams[i], g, z, sparams[P_GUARD, i])
-            g += _correction(lstate[i], lparams[i], g, z)
+            if lparams[i, L_ZFEAT] < 0.0:
+                if sparams[P_GUARD, i] > 1.0:
+                    w = _widening(lstate[i], lparams[i], g, sparams[P_GUARD, i])
+                g += _correction(lstate[i], lparams[i], g)
+            else:
+                z = FS[int(lparams[i, L_ZFEAT])]
+                lstate[i, L_ZNOW] = z
+                if sparams[P_GUARD, i] > 1.0:
+                    w = _widening_z(lstate[i], lparams[i], g, z, sparams[P_GUARD, i])
+                g += _correction_z(lstate[i], lparams[i], g, z)
         fstate[S_WIDEN, i] = w
         yhat[i] = g
         j = mon[i]
@@ -720,8 +736,11 @@ def scheme_step(
         a = basis_forward(x[b, :n_in], plin[b], bkind[b]) + yr
         ybase[b] = a
         if protected:
-            zf = int(lparams[b, L_ZFEAT])
-            a += _correction(lstate[b], lparams[b], a, FU[zf] if zf >= 0 else 0.0)
+            if lparams[b, L_ZFEAT] < 0.0:
+                a += _correction(lstate[b], lparams[b], a)
+            else:
+                lstate[b, L_ZNOW] = FU[int(lparams[b, L_ZFEAT])]
+                a += _correction_z(lstate[b], lparams[b], a, lstate[b, L_ZNOW])
         yhat[b] = a
         j = mon[i]
         A[i] = fstate[S_AA, i] + fstate[S_AB, i] * (lo[j] + span[j] * a)
@@ -787,7 +806,7 @@ def scheme_step(
         for i in range(k):
             gate[k + i] = common and not any_sus
         _protected_learning(t, k, mon, lo, span, s, ybase, gate, lparams, lstate, ring, rtime,
-                            gflags, fstate, FS, FU)
+                            gflags, fstate)
         return common and not any_sus
     learn = (iparams[I_LEARN] == 1 and inputs_ok and gflags[G_LATCHED] == 0 and warm
              and not outside and not commissioning)
