@@ -42,14 +42,19 @@ def test_train_writes_a_complete_model(workdir):
     assert len(mf["networks"]) == 6
 
 
-def test_tune_seed_method_rewrites_thresholds(workdir, tmp_path, capsys):
+def _tune_a_copy(workdir, tmp_path, *options: str):
+    """``sfdia tune`` on a copy of the module's model (the original stays as trained)."""
     import shutil
 
     model = tmp_path / "model"
     shutil.copytree(workdir / "model", model)
-    rc = main(["tune", "--model", str(model), "--val", str(workdir / "val.csv"),
-               "--method", "seed", "--slow-factor", "PRES=1.2"])
-    assert rc == 0
+    assert main(["tune", "--model", str(model), "--val", str(workdir / "val.csv"),
+                 *options]) == 0
+    return model
+
+
+def test_tune_seed_method_rewrites_thresholds(workdir, tmp_path, capsys):
+    model = _tune_a_copy(workdir, tmp_path, "--method", "seed", "--slow-factor", "PRES=1.2")
     mf = json.loads((model / "manifest.json").read_text())
     rows = {r["sensor"]: r for r in mf["thresholds"]["details"]["rows"]}
     # seed rule: T_fast = 1.1·max|fast|, T_slow = k·max|fast| with k = 1.2 for PRES, 1.15 otherwise
@@ -60,17 +65,11 @@ def test_tune_seed_method_rewrites_thresholds(workdir, tmp_path, capsys):
 
 
 def test_tune_regime_calibrates_the_upper_regime_on_its_own(workdir, tmp_path, capsys):
-    import shutil
-
     import numpy as np
 
     from sfdia.training import load_model
 
-    model = tmp_path / "model"
-    shutil.copytree(workdir / "model", model)
-    rc = main(["tune", "--model", str(model), "--val", str(workdir / "val.csv"),
-               "--slow-factor", "1.5", "--regime", "LOAD@lp60s=50"])
-    assert rc == 0
+    model = _tune_a_copy(workdir, tmp_path, "--slow-factor", "1.5", "--regime", "LOAD@lp60s=50")
     assert "T_slow by regime of LOAD@lp60s (edge 50" in capsys.readouterr().out
     th = load_model(model).thresholds
     det = th.details["regime"]

@@ -119,34 +119,33 @@ def _sensor_params(st: SchemeSettings, th: Thresholds, cfg: SensorConfig,
     return sp
 
 
-def _schedule_features(model: Model, th: Thresholds) -> list[int]:
-    """Per monitored sensor the feature index its threshold schedule steps on (−1: act, or no
-    schedule). A regime variable must be a feature of the model that reads trusted sensors only
-    (a trusted sensor or a history feature of one): a variable that followed a monitored sensor
-    would let that sensor's failure move its own threshold."""
+def _trusted_feature(model: Model, var: str, label: str) -> int:
+    """The feature index of ``var``, a feature of the model that reads trusted sensors only (a
+    trusted sensor or a history feature of one); a ModelError starting with ``label`` else."""
     cfg = model.config
     names = model.feature_names
+    if var not in names:
+        raise ModelError(f"{label} {var!r} is not a feature of this model: {', '.join(names)}")
+    f = names.index(var)
+    src = var if f < len(cfg.names) else model.features[f - len(cfg.names)].source
+    if src not in cfg.trusted:
+        raise ModelError(f"{label} {var!r} reads {src}, a monitored sensor; it must read a "
+                         f"trusted one ({', '.join(cfg.trusted)})")
+    return f
+
+
+def _schedule_features(model: Model, th: Thresholds) -> list[int]:
+    """Per monitored sensor the feature index its threshold schedule steps on (−1: act, or no
+    schedule). A regime variable must read trusted sensors only: one that followed a monitored
+    sensor would let that sensor's failure move its own threshold."""
+    cfg = model.config
     bad = sorted(set(th.schedule_on) - set(cfg.monitored))
     if bad:
         raise ModelError(f"threshold schedule for {bad[0]}: not a monitored sensor; "
                          f"monitored: {', '.join(cfg.monitored)}")
-    out = []
-    for name in cfg.monitored:
-        var = th.schedule_on.get(name)
-        if var is None:
-            out.append(-1)
-            continue
-        if var not in names:
-            raise ModelError(f"threshold schedule of {name}: regime variable {var!r} is not a "
-                             f"feature of this model: {', '.join(names)}")
-        f = names.index(var)
-        src = var if f < len(cfg.names) else model.features[f - len(cfg.names)].source
-        if src not in cfg.trusted:
-            raise ModelError(f"threshold schedule of {name}: regime variable {var!r} reads "
-                             f"{src}, a monitored sensor; it must read a trusted sensor "
-                             f"({', '.join(cfg.trusted)})")
-        out.append(f)
-    return out
+    return [-1 if (var := th.schedule_on.get(name)) is None
+            else _trusted_feature(model, var, f"threshold schedule of {name}: regime variable")
+            for name in cfg.monitored]
 
 
 def _estimate_bounds(sp: np.ndarray, i: int, cfg: SensorConfig, spec: SensorSpec) -> None:
@@ -210,26 +209,11 @@ def _learning_params(st: SchemeSettings, cfg: SensorConfig, Ts: np.ndarray, span
 
 def _track_inputs(model: Model, st: SchemeSettings) -> list[int]:
     """Per monitored sensor the feature index of its correction's tracking input
-    (``track_input``; −1: none). It must read a trusted sensor: a correction linear in a
+    (``track_input``; −1: none). It must read trusted sensors only: a correction linear in a
     monitored sensor would follow that sensor's failure."""
-    cfg = model.config
-    names = model.feature_names
-    out = []
-    for name in cfg.monitored:
-        var = st.for_sensor(name).track_input
-        if not var:
-            out.append(-1)
-            continue
-        if var not in names:
-            raise ModelError(f"track_input of {name}: {var!r} is not a feature of this model: "
-                             f"{', '.join(names)}")
-        f = names.index(var)
-        src = var if f < len(cfg.names) else model.features[f - len(cfg.names)].source
-        if src not in cfg.trusted:
-            raise ModelError(f"track_input of {name}: {var!r} reads {src}, a monitored sensor; "
-                             f"it must read a trusted one ({', '.join(cfg.trusted)})")
-        out.append(f)
-    return out
+    return [_trusted_feature(model, var, f"track_input of {name}:")
+            if (var := st.for_sensor(name).track_input) else -1
+            for name in model.config.monitored]
 
 
 class Scheme:
