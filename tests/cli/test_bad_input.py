@@ -298,7 +298,7 @@ def test_train_does_not_learn_out_of_range_values_and_says_so(d, tmp_path, capsy
     (["--method", "robust", "--schedule-bins", "inf"], "--schedule-bins 'inf': expected whole"),
     (["--regime", "LOAD@lp60s"], "--regime 'LOAD@lp60s': expected FEATURE=EDGE"),
     (["--regime", "LOAD@lp60s=warm"], "--regime 'LOAD@lp60s=warm': expected FEATURE=EDGE"),
-    (["--regime", "PRES=100"], "'PRES' (regime variable or tracking input) reads PRES, a monitored"),
+    (["--regime", "PRES=100"], "regime variable 'PRES' reads PRES, a monitored sensor"),
     (["--method", "seed", "--regime", "LOAD=50"], "regime thresholds (regime) need the ours"),
 ])
 def test_tune_options_out_of_range_leave_the_model_alone(d, tmp_path, capsys, extra, needle):

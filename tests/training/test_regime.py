@@ -84,9 +84,9 @@ def test_the_warm_regime_gets_its_own_threshold(data):
 
 def test_a_regime_variable_must_be_a_trusted_feature(data):
     table, _ = data
-    with pytest.raises(ConfigError, match="reads M1, a monitored sensor"):
+    with pytest.raises(ConfigError, match="regime variable 'M1' reads M1, a monitored sensor"):
         tune(pair_model(), table, method="ours", regime=("M1", 100.0))
-    with pytest.raises(ConfigError, match=r"'OT' \(regime variable or tracking input\): not a"):
+    with pytest.raises(ConfigError, match="regime variable 'OT' is not a feature"):
         tune(pair_model(), table, method="ours", regime=("OT", 100.0))
     with pytest.raises(ConfigError, match="need the ours tuning method"):
         tune(pair_model(), table, method="seed", regime=("X1", 100.0))

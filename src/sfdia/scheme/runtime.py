@@ -119,18 +119,20 @@ def _sensor_params(st: SchemeSettings, th: Thresholds, cfg: SensorConfig,
     return sp
 
 
-def _trusted_feature(model: Model, var: str, label: str) -> int:
+def trusted_feature_index(model: Model, var: str, label: str,
+                          error: type[Exception] = ModelError) -> int:
     """The feature index of ``var``, a feature of the model that reads trusted sensors only (a
-    trusted sensor or a history feature of one); a ModelError starting with ``label`` else."""
+    trusted sensor or a history feature of one: a regime variable, a tracking input); an
+    ``error`` starting with ``label`` else."""
     cfg = model.config
     names = model.feature_names
     if var not in names:
-        raise ModelError(f"{label} {var!r} is not a feature of this model: {', '.join(names)}")
+        raise error(f"{label} {var!r} is not a feature of this model: {', '.join(names)}")
     f = names.index(var)
     src = var if f < len(cfg.names) else model.features[f - len(cfg.names)].source
     if src not in cfg.trusted:
-        raise ModelError(f"{label} {var!r} reads {src}, a monitored sensor; it must read a "
-                         f"trusted one ({', '.join(cfg.trusted)})")
+        raise error(f"{label} {var!r} reads {src}, a monitored sensor; it must read a "
+                    f"trusted one ({', '.join(cfg.trusted)})")
     return f
 
 
@@ -144,7 +146,7 @@ def _schedule_features(model: Model, th: Thresholds) -> list[int]:
         raise ModelError(f"threshold schedule for {bad[0]}: not a monitored sensor; "
                          f"monitored: {', '.join(cfg.monitored)}")
     return [-1 if (var := th.schedule_on.get(name)) is None
-            else _trusted_feature(model, var, f"threshold schedule of {name}: regime variable")
+            else trusted_feature_index(model, var, f"threshold schedule of {name}: regime variable")
             for name in cfg.monitored]
 
 
@@ -211,7 +213,7 @@ def _track_inputs(model: Model, st: SchemeSettings) -> list[int]:
     """Per monitored sensor the feature index of its correction's tracking input
     (``track_input``; −1: none). It must read trusted sensors only: a correction linear in a
     monitored sensor would follow that sensor's failure."""
-    return [_trusted_feature(model, var, f"track_input of {name}:")
+    return [trusted_feature_index(model, var, f"track_input of {name}:")
             if (var := st.for_sensor(name).track_input) else -1
             for name in model.config.monitored]
 

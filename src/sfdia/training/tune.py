@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -30,7 +30,7 @@ from sfdia.errors import ConfigError
 from sfdia.io.table import Table
 from sfdia.scheme.kernel import fit_affine
 from sfdia.scheme.model import Model, Thresholds
-from sfdia.scheme.runtime import Scheme
+from sfdia.scheme.runtime import Scheme, trusted_feature_index
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.training.nominal import (  # noqa: F401 - MIN_VALID: this module's API too
     MIN_VALID,
@@ -254,7 +254,7 @@ def tune(
     Tf, Ts, rows, trade, guards = _calibrate(model, nom, rule, settings, h_pct, adapted)
     schedule: dict[str, tuple[list[float], list[float]]] = {}
     if regime is not None:
-        v = trusted_feature_values(model, nom.S, nom.recs, regime[0])
+        v = trusted_feature_values(model, nom.S, nom.recs, regime[0], "regime variable")
         schedule = _regime_schedule(model, nom, rule, v, float(regime[1]), Ts, rows, guards,
                                     {n: settings.for_sensor(n).omega_slow
                                      for n in model.monitored})
@@ -281,25 +281,16 @@ def tune(
                       rows, trade, guards)
 
 
-def trusted_feature_values(model: Model, S: np.ndarray, recs: Sequence[tuple[int, int]], name: str
-                    ) -> np.ndarray:
-    """The values of feature ``name`` (a trusted sensor, or a history feature of one) over the
+def trusted_feature_values(model: Model, S: np.ndarray, recs: Sequence[tuple[int, int]],
+                           name: str, label: str = "feature") -> np.ndarray:
+    """The values of feature ``name`` (a trusted sensor, or a history feature of one: a regime
+    variable, a correction's tracking input; a ConfigError starting with ``label`` else) over the
     readings ``S``, recording by recording as the compiled step forms it (a history starts at
-    the recording's first value; a missing value repeats the last valid one): a regime
-    variable, or a correction's tracking input."""
+    the recording's first value; a missing value repeats the last valid one)."""
     cfg = model.config
-    names = model.feature_names
-    if name not in names:
-        raise ConfigError(f"feature {name!r} (regime variable or tracking input): not a "
-                          f"feature of this model; features: {', '.join(names)}")
-    f = names.index(name)
+    f = trusted_feature_index(model, name, label, ConfigError)
     feat = None if f < len(cfg.names) else model.features[f - len(cfg.names)]
-    src = name if feat is None else feat.source
-    if src not in cfg.trusted:
-        raise ConfigError(f"feature {name!r} (regime variable or tracking input) reads {src}, "
-                          f"a monitored sensor; it must read a trusted one "
-                          f"({', '.join(cfg.trusted)})")
-    x = S[:, cfg.index(src)]
+    x = S[:, cfg.index(name if feat is None else feat.source)]
     out = np.full(len(x), np.nan)
     # a raw sensor is a low-pass with coefficient 0 (the last valid value held over gaps)
     c = 0.0 if feat is None else feat.coefficient(model.rate_hz)
@@ -328,12 +319,9 @@ def _regime_schedule(model: Model, nom: _Nominal, rule: _Rule, v: np.ndarray, ed
         ks = rule.slow_factor_of(name)
         share = float(above.sum()) / float(ok.sum())
         # the Gumbel floor for the time the engine spends in the regime over the target horizon
-        r_a = _Rule(rule.method, rule.fast_factor, rule.slow_factor,
-                    None if rule.target_hours is None else rule.target_hours * share,
-                    rule.block_s, rule.rate_hz)
-        r_b = _Rule(rule.method, rule.fast_factor, rule.slow_factor,
-                    None if rule.target_hours is None else rule.target_hours * (1.0 - share),
-                    rule.block_s, rule.rate_hz)
+        h = rule.target_hours
+        r_a = replace(rule, target_hours=None if h is None else h * share)
+        r_b = replace(rule, target_hours=None if h is None else h * (1.0 - share))
         _, ts_a, _, smax_a, _, g_a = r_a.levels(nom.R_fast[above, i], nom.R_slow[above, i], ks)
         _, ts_b, _, smax_b, _, g_b = r_b.levels(nom.R_fast[below, i], nom.R_slow[below, i], ks)
         ts_b = max(ts_b, float(Ts[i]))  # a warm-up is seen less often: never below the constant
@@ -400,7 +388,8 @@ def _nominal_residuals(model: Model, val_data: Table, settings: SchemeSettings,
             a_f = math.exp(-si.omega_fast / model.rate_hz)
             a_s = math.exp(-si.omega_slow / model.rate_hz)
             zname = si.track_input
-            z = trusted_feature_values(model, S_all, recs, zname) if zname else None
+            z = (trusted_feature_values(model, S_all, recs, zname, f"track_input of {name}:")
+                 if zname else None)
             for a, b in recs:
                 if z is None:
                     r, _, _ = affine_corrected(S_all[a:b, j], G_all[a:b, i], use[a:b],
