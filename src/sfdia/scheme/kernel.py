@@ -65,7 +65,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
      which the filters have not yet caught, are not learned), nothing has ever latched, every
      input is valid and (optionally) nothing is accommodated — the seed's scheme, exactly;
    * ``protected`` (1): the trained networks stay as trained; what adapts is a bounded affine
-     correction of each network's output, δ = θ₀ + θ₁·ŷ (scaled units), clipped to ±B with B a
+     correction of each network's output, δ = θ₀ + θ₁·ŷ (scaled units; + θ₂·z with a tracking
+     input z, ``L_ZFEAT``, a trusted feature), clipped to ±B with B a
      fraction of the sensor's T_slow, fitted by recursive least squares with forgetting. A sample
      is learned only once it is *confirmed healthy*: it waits ``confirm_s`` seconds in a ring
      buffer, and is learned only if nothing was suspect for that network from the sample until
