@@ -199,6 +199,10 @@ def run_trip(model: Model, settings: SchemeSettings, scheme: Scheme, plant: dict
         # episodes of one sensor within seconds of each other (hand-backs) as one event
         "false_accommodation_events": int(res["false_accommodation_events"]),
         "false_sensors": sorted({f["sensor"] for f in res["false_accommodations"]}),
+        # how long a healthy sensor was replaced (an episode still on: to the trip's end)
+        "false_accommodated_s": float(sum(
+            (trace.t[-1] if f["end_s"] is None else f["end_s"]) - f["start_s"]
+            for f in res["false_accommodations"])),
         "learning_share": float(np.mean(trace.learning)) if len(trace.t) else float("nan"),
         "in_domain": in_domain(model, trace.S),
         "faults": [{"sensor": f["sensor"], "mode": f.get("mode"),
@@ -351,6 +355,7 @@ def summarise(rows: list[dict[str, Any]], probes: list[dict[str, Any]], rate_hz:
             "false_accommodation_events": sum(r.get("false_accommodation_events", 0)
                                               for r in rows),
             "trips_with_false_accommodations": sum(r["false_accommodations"] > 0 for r in rows),
+            "false_accommodated_s": sum(r.get("false_accommodated_s", 0.0) for r in rows),
             "false_sensors": sorted({s for r in rows for s in r["false_sensors"]}),
             "cold_starts": sum(r["start"] == "cold" for r in rows),
             "rss_start_mb": rows[0]["rss_mb"], "rss_end_mb": rss_end, "peak_rss_mb": peak_rss_mb(),
@@ -397,7 +402,8 @@ def print_report(summary: dict[str, Any], probes: list[dict[str, Any]], wall_s: 
           f"{yes[t['hours']['met']]} |")
     print(f"| 0 false accommodations | {t['false_accommodations']['value']} "
           f"({s['false_accommodation_events']} events, "
-          f"{s['trips_with_false_accommodations']} trips) | "
+          f"{s['trips_with_false_accommodations']} trips; a healthy sensor replaced "
+          f"{s['false_accommodated_s']:.0f} s in all) | "
           f"{yes[t['false_accommodations']['met']]} |")
     for mode, per in t["late_as_fast_as_early"]["per_sensor"].items():
         for sensor, v in per.items():

@@ -222,3 +222,18 @@ def test_fleet_section_matches_the_fleet_results(second_run):
         v = fm1["BP_accommodated_s"]
         assert (row[7] == "—") if v is None else float(row[7]) == pytest.approx(v, abs=0.006)
     assert (second_run / "figures" / "fleet_false_accommodations.png").stat().st_size > 5_000
+
+
+def test_the_fleet_model_is_trained_on_every_kind_of_load_and_releases_latches(demo,
+                                                                               second_run):
+    from sfdia.demo.experiment import FLEET_CYCLES, FLEET_UNLATCH_S
+    from sfdia.io.formats import read_table
+    from sfdia.training import load_model
+
+    (path,) = (demo / "cache" / "models").glob("fleet-*")
+    assert load_model(path).settings.unlatch_s == FLEET_UNLATCH_S
+    for kind in ("training", "validation"):
+        (data,) = (demo / "cache" / "data").glob(f"fleet-{kind}-*.parquet")
+        runs = [p["meta"]["population_run"] for p in read_table(data).meta["parts"]]
+        assert {r["cycle"] for r in runs} <= set(FLEET_CYCLES)
+        assert len({r["cycle"] for r in runs}) >= 2  # a mix, not the training generator alone

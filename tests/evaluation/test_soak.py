@@ -91,6 +91,12 @@ def test_the_summary_is_computed_from_the_runs(soaked, tmp_path):
     assert all(0 < r["false_accommodation_events"] <= r["false_accommodations"]
                or r["false_accommodations"] == r["false_accommodation_events"] == 0
                for r in res["trips"])
+    # the time a healthy sensor was replaced: none without an episode, at most the trip
+    assert s["false_accommodated_s"] == pytest.approx(sum(r["false_accommodated_s"]
+                                                          for r in res["trips"]))
+    for r in res["trips"]:
+        assert r["false_accommodations"] > 0 or r["false_accommodated_s"] == 0, r
+        assert 0 <= r["false_accommodated_s"] <= r["duration_s"] * len(r["false_sensors"]), r
     t = s["targets"]
     assert t["false_accommodations"]["met"] == (s["false_accommodations"] == 0)
     assert t["hours"]["met"] is False  # 0.4 h is no soak

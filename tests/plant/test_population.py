@@ -52,6 +52,39 @@ def test_every_grid_point_is_used_before_any_is_used_again():
     assert runs != Population(engines=30, seed=5).runs()
 
 
+def test_a_cycle_mix_puts_both_starts_under_every_kind_of_load():
+    mix = ("training", "steady", "ramps", "urban", "highway")
+    pop = Population(engines=40, seed=2, ambient_c=(0.0, 20.0), ambient_kpa=(101.3,),
+                     cycle=mix)
+    runs = pop.runs()
+    grid = set(itertools.product(pop.ambient_c, pop.starts, mix))
+    assert len(grid) == 20
+    # every ambient × start × cycle before any repeats: cold starts under every load
+    assert {(r.ambient_c, r.start, r.cycle) for r in runs[:20]} == grid
+    assert {(r.start, r.cycle) for r in runs} == set(itertools.product(("hot", "cold"), mix))
+    # one generator is the population without a mix, run for run
+    assert Population(engines=5, cycle=("training",)).runs() == Population(engines=5).runs()
+    # a TOML list, and back
+    doc = Population.from_dict({"cycle": ["steady", "urban"], "engines": 2}).to_dict()
+    assert doc["cycle"] == ["steady", "urban"]
+    assert Population.from_dict(doc).cycles == ("steady", "urban")
+
+
+def test_a_cold_run_of_a_plain_kind_meets_load_while_cold():
+    """The training generator's warm-up opens gently; a cold run of ``steady`` does not."""
+    pop = Population(engines=2, run_s=240.0, ambient_c=(-10.0,), ambient_kpa=(101.3,),
+                     starts=("cold",), aging=(0.0,), cycle=("training", "steady"), seed=3)
+    tab = simulate_population(pop, 5.0)
+    X = tab.array(["CT", "VTS"])
+    by = {}
+    for (a, b), run in zip(recording_ranges(tab), pop.runs(), strict=True):
+        assert X[a, 0] == pytest.approx(-10.0, abs=1.5)  # soaked at the ambient
+        by[run.cycle] = (float(np.nanmean(X[a:b, 1])), float(np.nanmax(X[a:b, 1])))
+    # turbo speed, a load proxy: the cold steady holds run well above the warm-up's load
+    assert by["steady"][0] > 1.3 * by["training"][0]
+    assert by["steady"][1] > 1.3 * by["training"][1]
+
+
 def test_runs_per_engine_and_evaluation_spread_base():
     pop = Population(engines=3, runs_per_engine=2, spread_base=100, spread=True)
     runs = pop.runs()
@@ -69,6 +102,9 @@ def test_runs_per_engine_and_evaluation_spread_base():
     ({"run_s": 10}, "run_s"),
     ({"aging": ["x"]}, "aging"),
     ({"colour": 1}, "unknown key"),
+    ({"cycle": ["steady", "nosuch"]}, "unknown cycle"),
+    ({"cycle": []}, "cycle must be"),
+    ({"cycle": 3}, "cycle must be"),
 ])
 def test_bad_population_is_one_clear_error(doc, msg):
     with pytest.raises(ConfigError, match=msg):
@@ -104,8 +140,10 @@ def test_simulate_population_then_train_adapted_on_the_command_line(tmp_path, ca
 
     tr, va = tmp_path / "fleet-train.parquet", tmp_path / "fleet-val.parquet"
     assert main(["simulate", "--population", "3", "--duration-s", "240", "--rate-hz", "5",
-                 "--out", str(tr)]) == 0
+                 "--cycle", "training,steady", "--out", str(tr)]) == 0
     assert "3 runs of 3 engines" in capsys.readouterr().out
+    runs = [p["meta"]["population_run"] for p in read_table(tr).meta["parts"]]
+    assert {r["cycle"] for r in runs} == {"training", "steady"}
     toml = tmp_path / "val.toml"
     toml.write_text("[population]\nengines = 2\nseed = 1\nrun_s = 240\n"
                     "ambient_kpa = [90, 101.3]\n", encoding="utf-8")
@@ -132,6 +170,9 @@ def test_population_options_that_cannot_combine_are_one_clear_error(tmp_path, ca
     assert main(["simulate", "--population", str(tmp_path / "none.toml"), "--out", str(out)]) == 2
     assert main(["simulate", "--population", "2", "--cycle", "nosuch", "--out", str(out)]) == 2
     assert "unknown cycle" in capsys.readouterr().err
+    assert main(["simulate", "--population", "2", "--cycle", "steady,nosuch",
+                 "--out", str(out)]) == 2
+    assert "unknown cycle(s) 'nosuch'" in capsys.readouterr().err
     assert main(["train", str(out), "--val", str(out), "--out", str(tmp_path / "m"),
                  "--no-tune", "--adapted"]) == 2
     assert not out.exists()
@@ -155,3 +196,9 @@ def test_the_shipped_training_population_covers_the_envelope():
         # a corner of the envelope, or its neighbour on the grid: every edge is in the data
         assert any(abs(c - corner[0]) <= 10 and abs(k - corner[1]) <= 11.3 for c, k in seen)
     assert {r.start for r in runs} == {"hot", "cold"}
+    # the demo's fleet populations' mix: both starts under the plain kinds of load too
+    from sfdia.demo.experiment import FLEET_CYCLES
+
+    assert pop.cycles == FLEET_CYCLES
+    plain = {r.cycle for r in runs if r.start == "cold"} & {"steady", "ramps", "urban", "highway"}
+    assert len(plain) >= 2

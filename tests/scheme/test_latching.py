@@ -111,3 +111,73 @@ def test_clear_decisions_passes_a_repaired_sensor_on_and_catches_one_still_faile
     assert not ae.any() and not lat.any() and learn[-1]
     with pytest.raises(Exception, match="not monitored: M9"):
         sch.clear_decisions(["M9"])
+
+
+UNLATCH = ST.with_(t_persist_s=30.0, unlatch_s=60.0)
+
+
+def test_a_latch_the_signals_agree_with_again_is_handed_back_after_unlatch_s(const_model):
+    """A 50-s excursion latches (t_persist 30 s); 60 s after the reading agrees with its
+    estimate again the sensor is passed on, its count at zero; by default it stays latched."""
+    S, t = pulses([50.0], width_s=50.0)
+    held = Scheme(const_model, ST.with_(t_persist_s=30.0)).run(S, t)
+    assert held.latched[t >= 80.1, 0].all() and held.AE[t >= 80.1, 0].all()
+    tr = Scheme(const_model, UNLATCH).run(S, t)
+    lat = np.flatnonzero(tr.latched[:, 0])
+    assert tr.t[lat[0]] == pytest.approx(80.0) and tr.t[lat[-1]] == pytest.approx(159.9)
+    # replaced until 60 s after the reading came back at 100 s, passed on from then on
+    assert tr.AE[(t >= 50.0) & (t < 160.0), 0].all() and not tr.AE[t >= 160.0, 0].any()
+    assert np.all(tr.V[t >= 160.0, 2] == S[t >= 160.0, 2])
+    # a new excursion is one episode of a fresh count, not a latch at once
+    S2, _ = pulses([50.0, 250.0], width_s=50.0)
+    S2[(t >= 250.0) & (t < 251.0), 2] = 600.0
+    S2[(t >= 251.0) & (t < 300.0), 2] = 500.0
+    tr2 = Scheme(const_model, UNLATCH).run(S2, t)
+    assert tr2.AE[(t >= 250.0) & (t < 251.0), 0].all()
+    assert not tr2.latched[t >= 200.0, 0].any() and not tr2.AE[t >= 260.0, 0].any()
+
+
+def test_a_failure_that_stays_and_an_intermittent_one_stay_latched(const_model):
+    S, t = pulses([50.0], width_s=1e6)  # failed for good from 50 s
+    tr = Scheme(const_model, UNLATCH).run(S, t)
+    assert tr.latched[t >= 80.1, 0].all() and tr.AE[t >= 50.0, 0].all()
+    # bursts 40 s apart: the agreement between them never lasts 60 s
+    S, t = pulses([50.0 + 40.0 * j for j in range(9)], width_s=1.0)
+    tr = Scheme(const_model, UNLATCH).run(S, t)
+    assert tr.latched[(t >= 130.1) & (t < 380.0), 0].all()
+    # after the last burst (370 s) the signals agree: handed back 60 s later
+    assert not tr.latched[t >= 431.0, 0].any()
+
+
+def test_unlatching_streams_as_it_runs_in_batch(const_model):
+    S, t = pulses([50.0, 250.0], width_s=50.0)
+    tr = Scheme(const_model, UNLATCH).run(S, t)
+    ae, lat, _ = _stream(Scheme(const_model, UNLATCH), S, t, 0, len(t))
+    assert np.array_equal(ae, tr.AE[:, 0]) and np.array_equal(lat, tr.latched[:, 0])
+    assert lat.any() and not lat[-1]
+
+
+def test_unlatch_settings_are_checked_and_round_trip():
+    from sfdia.scheme.generalised import check_settings
+
+    for bad in (0.0, -5.0, float("nan"), True, "300"):
+        with pytest.raises(ConfigError, match="unlatch_s"):
+            SchemeSettings(unlatch_s=bad)
+    st = SchemeSettings(unlatch_s=300.0)
+    assert SchemeSettings.from_dict(st.to_dict()) == st
+    d = SchemeSettings().to_dict()
+    assert d["unlatch_s"] == "inf" and SchemeSettings.from_dict(d).unlatch_s == math.inf
+    with pytest.raises(ConfigError, match="unlatch_s"):
+        check_settings(st)  # the generalised scheme does not unlatch
+
+
+def test_after_unlatching_the_seeds_learning_resumes_once_nothing_is_latched(const_model):
+    S, t = pulses([50.0], width_s=50.0)
+    st = UNLATCH.with_(online_learning=True, adaptation="seed")
+    sch = Scheme(const_model, st)
+    _, lat, learn = _stream(sch, S, t, 0, len(t))
+    assert lat.any() and not lat[-1] and not sch.latched_ever
+    assert not learn[(t > 80.1) & (t < 159.0)].any() and learn[-1]
+    held = Scheme(const_model, st.with_(unlatch_s=math.inf))
+    _, lat, learn = _stream(held, S, t, 0, len(t))
+    assert lat[-1] and not learn[t > 80.1].any() and held.latched_ever

@@ -103,8 +103,9 @@ def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]
 @click.option("--population", "population", default=None, metavar="N|FILE.toml",
               help="A fleet in one table: N engines of the production spread and aging states, "
                    "each run on a point of an ambient grid from a hot or a cold start, or a TOML "
-                   "file with a [population] table (docs/fleet-training.md). --cycle, "
-                   "--duration-s (per run) and --seed apply to it.")
+                   "file with a [population] table (docs/fleet-training.md). --cycle (a comma "
+                   "list: a mix, one per run in turn), --duration-s (per run) and --seed apply "
+                   "to it.")
 @click.option("--out", "out_path", required=False, type=click.Path(dir_okay=False),
               help="Output file: .parquet, .csv or .mf4 (optional with --interface).")
 @bus_options
@@ -246,7 +247,8 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
                               "file with a [population] table") from None
         where = "--population"
     if ctx.get_parameter_source("cycle") is not ParameterSource.DEFAULT:
-        doc["cycle"] = cycle  # else the population's (a seeded training cycle), not the WHTC
+        # else the population's (a seeded training cycle), not the WHTC; a comma list: a mix
+        doc["cycle"] = [c.strip() for c in cycle.split(",")] if "," in cycle else cycle
     if duration_s is not None:
         doc["run_s"] = duration_s
     if ctx.get_parameter_source("seed") is not ParameterSource.DEFAULT:
@@ -254,7 +256,8 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
     pop = Population.from_dict(doc, where)
     from sfdia.plant.cycles import make_cycle
 
-    make_cycle(pop.cycle, seed=0, duration_s=60.0)  # an unknown cycle fails before any run
+    for c in pop.cycles:  # an unknown cycle or a bad file fails before any run
+        make_cycle(c, seed=0, duration_s=60.0)
     check_output(out, "--out")
     t0 = time.perf_counter()
     with progress_bar("population", pop.n_runs) as update:
@@ -265,8 +268,10 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
     write_table(table, out)
     which = (f"{pop.engines} engines" if pop.spread or any(a > 0 for a in pop.aging)
              else "the nominal engine")
+    plural = "s" if len(pop.cycles) > 1 else ""
     console.print(
         f"{out}: {pop.n_runs} runs of {which}, {pop.hours:.2f} h at {rate_hz:g} Hz "
-        f"({len(table)} samples) on the {pop.cycle} cycle, ambient {min(pop.ambient_c):g}…"
+        f"({len(table)} samples) on the {pop.cycle_label()} cycle{plural}, ambient "
+        f"{min(pop.ambient_c):g}…"
         f"{max(pop.ambient_c):g} °C and {min(pop.ambient_kpa):g}…{max(pop.ambient_kpa):g} kPa, "
         f"{'/'.join(pop.starts)} starts ({time.perf_counter() - t0:.1f} s)")

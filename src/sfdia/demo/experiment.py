@@ -112,14 +112,17 @@ class DemoConfig:
         # training: the fleet over the whole envelope (examples/population_train.toml); runs of
         # 30 min, so that a cold start's warm-up and a long climb are in the data whole; 8 h of
         # validation engines: the calibration's peaks from 2.4 h fell short of 100 h of service
-        # (docs/fleet-training.md, "Which population to train on")
+        # (docs/fleet-training.md, "Which population to train on"); both on FLEET_CYCLES, so
+        # that hot and cold starts meet every load
         n_tr, tr_s = (4, 300.0) if self.quick else (24, 1800.0)
         n_va, va_s = (3, 300.0) if self.quick else (16, 1800.0)
         return {
             "training": Population(engines=n_tr, run_s=tr_s, seed=self.seed,
                                    ambient_kpa=(70.0, 80.0, 90.0, 101.3),
-                                   ambient_c=(-10.0, 0.0, 10.0, 20.0, 30.0, 40.0)),
-            "validation": Population(engines=n_va, run_s=va_s, seed=self.seed + 1),
+                                   ambient_c=(-10.0, 0.0, 10.0, 20.0, 30.0, 40.0),
+                                   cycle=FLEET_CYCLES),
+            "validation": Population(engines=n_va, run_s=va_s, seed=self.seed + 1,
+                                     cycle=FLEET_CYCLES),
             # quick: 800 s still hold every FM1 and FM2 onset (the last at 600 s) and the ramp;
             # engines of their own (spread seeds from FLEET_SPREAD_BASE): none of the design
             # choices of the fleet model looked at them (benchmarks/fleet_study.py's fleet did)
@@ -168,11 +171,22 @@ AGED_COMMISSION_S = 300.0
 #: population's
 FLEET_EVAL_SEED_OFFSET = 300
 FLEET_SPREAD_BASE = 500
+#: the fleet populations' cycle generators, one per run in a seeded order: the ``training``
+#: generator opens every run with a warm-up's gentle load, so alone it never shows a warm engine
+#: started straight into a climb, nor a cold one under load; the plain kinds do (the soak's
+#: false accommodations of the tenth session: docs/fleet-training.md). The WHTC stays out: the
+#: evaluation fleet and the probes run it
+FLEET_CYCLES = ("training", "steady", "ramps", "urban", "highway")
 #: the fleet model's sensors: the seed's nine and the barometric pressure (docs/fleet-training.md)
 FLEET_CONFIG = "hdde10"
 #: the fleet model's prior "no correction", in seconds of samples: each engine is learned within
 #: minutes of service rather than the test-cell model's hours
 FLEET_TRACK_PRIOR_S = 600.0
+#: the fleet model's latch release (SchemeSettings.unlatch_s): a latch the signals agree with
+#: again for five minutes was a transient the estimate could not follow, not a failure; in the
+#: tenth session's soak two such latches kept a healthy coolant sensor replaced for the rest of
+#: an hour's trip (docs/fleet-training.md)
+FLEET_UNLATCH_S = 300.0
 #: the fleet model's calibration horizon: an engine's life is long (issue 12's soak, 100 h),
 #: and a 10-h Gumbel floor let a warm coolant threshold false-alarm there (docs/fleet-training.md)
 FLEET_TARGET_HOURS = 100.0
@@ -644,7 +658,8 @@ class Demo:
                "target_hours": FLEET_TARGET_HOURS, "regime": list(FLEET_REGIME),
                "families": list(FLEET_FAMILIES),
                "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S,
-               "fast_decides": list(FAST_DECIDING), "config": FLEET_CONFIG}
+               "fast_decides": list(FAST_DECIDING), "config": FLEET_CONFIG,
+               "cycles": list(FLEET_CYCLES), "unlatch_s": FLEET_UNLATCH_S}
         path = self.cache / "models" / f"fleet-{_key(doc)}"
         self.model_keys["fleet"] = path.name
         t0 = time.perf_counter()
@@ -663,7 +678,8 @@ class Demo:
                   regime=regime)
         model.thresholds = tu.thresholds
         model.settings = tu.guarded_settings(
-            model.settings.with_(track_prior_s=FLEET_TRACK_PRIOR_S, sensors=fast_deciding()))
+            model.settings.with_(track_prior_s=FLEET_TRACK_PRIOR_S, unlatch_s=FLEET_UNLATCH_S,
+                                 sensors=fast_deciding()))
         model.training["fleet_guards"] = dict(tu.guards)
         save_model(model, path)
         self.stages.append(Stage("model: fleet", time.perf_counter() - t0, False,

@@ -651,6 +651,15 @@ def _fleet_section(res: DemoResult, fig_dir: Path, base: Path) -> str:
     return "\n\n".join(parts)
 
 
+def _unlatch_text(res: DemoResult) -> str:
+    """The fleet model's latch release, as a clause (empty without one)."""
+    m = res.fleet_model
+    if m is None or not math.isfinite(m.settings.unlatch_s):
+        return ""
+    return (f", and a latch released once the reading has agreed with its estimate for "
+            f"{m.settings.unlatch_s:g} s (`unlatch_s`: a transient, not a failure)")
+
+
 def _fleet_intro(res: DemoResult) -> list[str]:
     """The fleet section's opening paragraphs: the evaluation fleet, the two models, guarded
     tracking."""
@@ -672,13 +681,15 @@ def _fleet_intro(res: DemoResult) -> list[str]:
             f"same training (families, search) on {tr.engines} runs of "
             f"{tr.run_s:g} s of engines of the production spread, new, half aged and aged, at "
             f"{' / '.join(f'{v:g}' for v in tr.ambient_c)} °C × "
-            f"{' / '.join(f'{v:g}' for v in tr.ambient_kpa)} kPa, hot and cold, with the "
-            "barometric pressure among its inputs (the `hdde10` sensors) and, beside the load "
+            f"{' / '.join(f'{v:g}' for v in tr.ambient_kpa)} kPa, hot and cold, on the cycle "
+            f"generators {', '.join(tr.cycles)} (so both starts meet every kind of load), with "
+            "the barometric pressure among its inputs (the `hdde10` sensors) and, beside the load "
             "history, low-pass copies of the trusted temperatures that warm up after a cold "
             "start (`--warmup-inputs --own-history none`), and the adapted "
             f"calibration on a population of {va.engines} other engines (production spread, "
-            f"aging, {' / '.join(f'{v:g}' for v in va.ambient_kpa)} kPa; "
-            "`tune(..., adapted=True)`), with guarded tracking. *First trip*: the scheme meets "
+            f"aging, {' / '.join(f'{v:g}' for v in va.ambient_kpa)} kPa, the same cycles; "
+            f"`tune(..., adapted=True)`), with guarded tracking{_unlatch_text(res)}. *First "
+            "trip*: the scheme meets "
             "the engine fresh at the run's start; *in service*: it has first driven this engine "
             f"fault-free for {cfg.fleet_history_s:g} s (another cycle seed, the same ambient) "
             "and starts the run as a new trip, keeping what it learned (`Scheme.restart`).",

@@ -7,10 +7,16 @@ A model trained on one engine in one test cell knows that engine only (docs/flee
   seeds ``SPREAD_BASE·(seed + 1) + e``, never those of :data:`EVAL_SPREAD_BASE` fleets) and one of
   the ``aging`` states (fractions of the ``aged`` preset: 0 new, 1 the preset's high mileage), in
   turn;
-* ``runs_per_engine`` runs of ``run_s`` seconds each on the seeded ``cycle``, each at a point of
-  the ambient grid (``ambient_c`` × ``ambient_kpa``) and a start (``hot``: the engine warm, or
-  ``cold``: soaked at the ambient temperature), the grid × starts visited in a seeded order so
-  that every point is used before any is used again.
+* ``runs_per_engine`` runs of ``run_s`` seconds each, each at a point of the ambient grid
+  (``ambient_c`` × ``ambient_kpa``), a start (``hot``: the engine warm, or ``cold``: soaked at
+  the ambient temperature) and a seeded cycle of ``cycle`` (one generator, or a mix of them),
+  the grid × starts × cycles visited in a seeded order so that every point is used before any is
+  used again.
+
+The ``training`` generator opens every run with a warm-up's gentle load (idle, then at most 45 %
+load), so on its own a population never holds a warm engine started straight into a climb, nor
+a cold engine under load: a mix with the plain kinds (``steady``, ``ramps``, ``urban``,
+``highway``) puts both starts under every kind of load (docs/fleet-training.md).
 
 :func:`simulate_population` runs every engine and joins the runs into one table, one missing
 sample between runs (as :func:`sfdia.io.load.join_recordings` joins recorded files): training
@@ -31,6 +37,7 @@ import numpy as np
 
 from sfdia.errors import ConfigError
 from sfdia.io.table import Table
+from sfdia.plant.cycles import CYCLES
 
 #: spread seeds of training populations: SPREAD_BASE·(seed + 1) + engine
 SPREAD_BASE = 10_000
@@ -77,7 +84,8 @@ class Population:
     ambient_c: tuple[float, ...] = (-10.0, 5.0, 20.0, 40.0)
     ambient_kpa: tuple[float, ...] = (70.0, 85.0, 101.3)
     starts: tuple[str, ...] = STARTS
-    cycle: str = "training"
+    #: a cycle generator (or CSV file) for every run, or a mix of them, one per run in turn
+    cycle: str | tuple[str, ...] = "training"
     run_s: float = 1080.0
     #: production spread on every engine (False: every engine the nominal one, aged as given)
     spread: bool = True
@@ -107,6 +115,15 @@ class Population:
         if not self.starts or any(s not in STARTS for s in self.starts):
             raise bad(f"starts must be a non-empty list of {', '.join(STARTS)}, got "
                       f"{list(self.starts)!r}")
+        mix = self.cycles
+        if not mix or any(not isinstance(c, str) or not c.strip() for c in mix):
+            raise bad(f"cycle must be a cycle's name or a non-empty list of names, got "
+                      f"{self.cycle!r}")
+        unknown = [c for c in mix if c.strip().lower() not in CYCLES
+                   and not c.lower().endswith(".csv")]
+        if unknown:
+            raise bad(f"unknown cycle(s) {', '.join(map(repr, unknown))}; allowed: "
+                      f"{', '.join(CYCLES)} or .csv files")
         if not (isinstance(self.run_s, int | float) and math.isfinite(self.run_s)
                 and 60.0 <= self.run_s <= 86_400.0):
             raise bad(f"run_s must be a number of seconds in [60, 86400], got {self.run_s!r}")
@@ -123,7 +140,8 @@ class Population:
                               f"{', '.join(sorted(known))}")
         kw: dict[str, Any] = {}
         for k, v in doc.items():
-            if k in ("aging", "ambient_c", "ambient_kpa", "starts"):
+            if k in ("aging", "ambient_c", "ambient_kpa", "starts") or (
+                    k == "cycle" and isinstance(v, list | tuple)):
                 if not isinstance(v, list | tuple):
                     v = [v]
                 kw[k] = tuple(v)
@@ -137,6 +155,16 @@ class Population:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @property
+    def cycles(self) -> tuple[str, ...]:
+        """The cycle generators of the runs (one, or the mix)."""
+        if isinstance(self.cycle, str):
+            return (self.cycle,)
+        return tuple(self.cycle) if isinstance(self.cycle, list | tuple) else ()
+
+    def cycle_label(self) -> str:
+        return "/".join(self.cycles)
 
     @property
     def n_runs(self) -> int:
@@ -158,7 +186,9 @@ class Population:
 
     def runs(self) -> list[PopulationRun]:
         """Every run, engine by engine (the conditions: module docstring)."""
-        grid = list(itertools.product(self.ambient_c, self.ambient_kpa, self.starts))
+        # one cycle: the grid (and its seeded order) of a population without a mix
+        grid = list(itertools.product(self.ambient_c, self.ambient_kpa, self.starts,
+                                      self.cycles))
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x9091]))
         order: list[int] = []
         while len(order) < self.n_runs:
@@ -166,9 +196,9 @@ class Population:
         out = []
         for r in range(self.n_runs):
             e = r // self.runs_per_engine
-            ta, pa, start = grid[order[r]]
+            ta, pa, start, cyc = grid[order[r]]
             out.append(PopulationRun(r, e, self.variant(e), float(ta), float(pa), start,
-                                     self.cycle, 1_000_000 * (self.seed + 1) + r,
+                                     cyc, 1_000_000 * (self.seed + 1) + r,
                                      float(self.run_s)))
         return out
 
@@ -212,7 +242,8 @@ def simulate_population(pop: Population, rate_hz: float, *, sensor_noise: bool =
     if progress is not None:
         progress(len(runs), len(runs), "done")
     tab = join_recordings(tables, [r.label() for r in runs], rate_hz,
-                          meta={"population": pop.to_dict(), "cycle": f"population of {pop.cycle}",
+                          meta={"population": pop.to_dict(),
+                                "cycle": f"population of {pop.cycle_label()}",
                                 "variant": {"name": f"population of {pop.engines} engines"}})
     # each run's notes are the simulator's own, the same for every run: once, unprefixed
     tab.notes = list(dict.fromkeys(n for t in tables for n in t.notes))

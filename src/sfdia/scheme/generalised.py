@@ -47,7 +47,8 @@ FAMILIES = {"ridge": "affine", "poly2": "quadratic"}
 STRUCTURE = "generalised"
 #: settings of SchemeSettings the generalised scheme does not have; a value other than the
 #: default is refused (one error naming it) rather than silently ignored
-UNSUPPORTED = {"commission_s": 0.0, "activity_gain": 0.0, "track_guard": 1.0}
+UNSUPPORTED = {"commission_s": 0.0, "activity_gain": 0.0, "track_guard": 1.0,
+               "unlatch_s": math.inf}
 
 
 def set_name(excl: Sequence[str]) -> str:

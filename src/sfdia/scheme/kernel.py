@@ -13,7 +13,9 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    and optionally only once |slow_i| has stayed above T_slow,i for ``persist_s`` (heavy-tailed
    nominal residuals make short excursions that a persistence requirement rejects): an episode of sensor i starts when |slow_i| > T_slow,i
    and ends when the release residual falls below T_release,i; the sensor latches for good after
-   ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good.
+   ``n_latch`` episodes or an episode longer than ``t_persist``. The first latch stops learning for good
+   (seed adaptation). With ``unlatch_s`` finite (off in every preset) a latched sensor whose release
+   residual has stayed below T_release,i for that long is handed back, its episode count at zero.
    Two refinements for long real runs, off in the seed's settings: episodes count toward n_latch
    only while they follow each other within ``latch_window_s`` (after that much normal operation the
    count starts again), and an episode opened by an invalid value (a dropout, a logger gap) can be
@@ -119,7 +121,8 @@ F_PERSIST = 5  # |slow| must stay above T_slow this long before an episode start
 F_DOMAIN = 6  # > 0: no new episode while a raw residual-bank input is this far outside [0, 1]
 F_COMMISSION = 7  # seconds after the warm-up of commissioning (0: none)
 F_LATCHWIN = 8  # episodes count toward n_latch only while less than this apart (inf: always)
-N_FPARAMS = 9
+F_UNLATCH = 9  # a latch is released after this long below the release level (inf: never)
+N_FPARAMS = 10
 # per-network parameters of the protected correction (lparams, one row per network): columns
 L_BOUND = 0  # B: |δ| ≤ B (scaled units)
 L_FORGET = 1  # RLS forgetting factor per learned sample, exp(−Ts/τ)
@@ -208,7 +211,8 @@ S_FLATGMIN = 27  # range of the estimate G_i since then
 S_FLATGMAX = 28
 S_DBAR = 29  # d̄_i: low-passed S_i − A_i outside episodes (the replacement's bias, for the history)
 S_TSEFF = 30  # the episode threshold in force at this sample: (T_slow,i(act) + β_i·act_i)·w_i
-N_FSTATE = 31
+S_AGREE = 31  # latched: time the release residual went below its level, and stayed (NaN: not)
+N_FSTATE = 32
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -709,6 +713,24 @@ def scheme_step(
                     istate[S_EPISODES, i] += 1
                     if istate[S_EPISODES, i] >= iparams[I_NLATCH]:
                         istate[S_LATCHED, i] = 1
+        elif valid and not stuck and rel < tr_i * w:
+            # latched, and the reading agrees with the other signals' estimate: after unlatch_s
+            # of that the latch was a transient the estimate could not follow, not a failure
+            if math.isnan(fstate[S_AGREE, i]):
+                fstate[S_AGREE, i] = t
+            elif t - fstate[S_AGREE, i] >= fparams[F_UNLATCH] - 1e-9:
+                istate[S_LATCHED, i] = 0
+                istate[S_ACTIVE, i] = 0
+                istate[S_EPISODES, i] = 0
+                fstate[S_EPEND, i] = t
+                fstate[S_AGREE, i] = np.nan
+                if iparams[I_RELEASE_FAST] == 1:
+                    fstate[S_SLOW, i] = fstate[S_FAST, i]
+                # as after a service reset: with nothing latched the seed's learning may resume
+                if not np.any(istate[S_LATCHED] == 1):
+                    gflags[G_LATCHED] = 0
+        else:
+            fstate[S_AGREE, i] = np.nan
         if istate[S_LATCHED, i] == 1:
             istate[S_ACTIVE, i] = 1
             gflags[G_LATCHED] = 1

@@ -92,6 +92,7 @@ def _float_params(st: SchemeSettings, rate_hz: float, t_trained_s: float) -> np.
     fp[KN.F_DOMAIN] = st.domain_margin  # 0: no training-domain check
     fp[KN.F_COMMISSION] = st.commission_s
     fp[KN.F_LATCHWIN] = st.latch_window_s if math.isfinite(st.latch_window_s) else 1e300
+    fp[KN.F_UNLATCH] = st.unlatch_s if math.isfinite(st.unlatch_s) else 1e300
     return fp
 
 
@@ -314,6 +315,7 @@ class Scheme:
         self._zU = np.zeros(q)
         self._fstate = np.zeros((KN.N_FSTATE, k))
         self._fstate[KN.S_OVERSINCE] = np.nan
+        self._fstate[KN.S_AGREE] = np.nan
         self._istate = np.zeros((KN.N_ISTATE, k), dtype=np.int64)
         self._gflags = np.zeros(KN.N_GFLAGS, dtype=np.int64)  # kernel G_*
         self._lstate = np.zeros((2 * k, KN.N_LSTATE))
@@ -578,6 +580,7 @@ class Scheme:
             self._istate[KN.S_LATCHED, i] = 0
             self._istate[KN.S_EPISODES, i] = 0
             self._fstate[KN.S_OVERSINCE, i] = np.nan
+            self._fstate[KN.S_AGREE, i] = np.nan
         if not self._istate[KN.S_LATCHED].any():
             self._gflags[KN.G_LATCHED] = 0
         return cleared

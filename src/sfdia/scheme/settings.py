@@ -93,6 +93,14 @@ class SchemeSettings:
     #: episodes count toward ``n_latch`` only while each starts within this long of the end of
     #: the previous one (inf: every episode of the run counts, the seed)
     latch_window_s: float = math.inf
+    #: a latched sensor whose release residual has stayed below its release level for this long
+    #: is handed back: its episodes count from zero again and its networks learn again (protected
+    #: adaptation: after the confirmation horizon; seed: once nothing is latched, as after a
+    #: DM11). A failed sensor does not agree with the estimate the other signals give for
+    #: minutes; a latch that does was a transient the estimate could not follow (a healthy
+    #: sensor replaced for the rest of the trip otherwise). inf: a latch holds until a restart
+    #: or a DM11 (the seed)
+    unlatch_s: float = math.inf
     #: an episode opened by an invalid value (NaN, out of range: a dropout or logger gap) counts
     #: toward ``n_latch``; False: it is accommodated but does not bring the latch closer
     invalid_counts: bool = True
@@ -193,6 +201,10 @@ class SchemeSettings:
         if not (isinstance(self.latch_window_s, int | float) and self.latch_window_s > 0):
             raise ConfigError(f"latch_window_s: expected > 0 seconds (inf: every episode counts), "
                               f"got {self.latch_window_s!r}")
+        if not (isinstance(self.unlatch_s, int | float) and not isinstance(self.unlatch_s, bool)
+                and self.unlatch_s > 0):
+            raise ConfigError(f"unlatch_s: expected > 0 seconds (inf: a latch holds), got "
+                              f"{self.unlatch_s!r}")
         if not (self.persist_s >= 0 and math.isfinite(self.persist_s)):
             raise ConfigError(f"persist_s: expected ≥ 0 seconds, got {self.persist_s}")
         if not (self.domain_margin >= 0 and math.isfinite(self.domain_margin)):
@@ -314,7 +326,7 @@ class SchemeSettings:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        for key in ("t_persist_s", "latch_window_s"):
+        for key in ("t_persist_s", "latch_window_s", "unlatch_s"):
             if math.isinf(d[key]):
                 d[key] = "inf"
         if not d["sensors"]:
@@ -330,7 +342,7 @@ class SchemeSettings:
                 f"unknown scheme setting(s) {sorted(bad)}; allowed: {', '.join(sorted(known))}"
             )
         d = dict(d)
-        for key in ("t_persist_s", "latch_window_s"):
+        for key in ("t_persist_s", "latch_window_s", "unlatch_s"):
             if d.get(key) == "inf":
                 d[key] = math.inf
         return cls(**d)
