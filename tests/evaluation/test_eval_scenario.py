@@ -107,6 +107,15 @@ def test_plant_and_every_mode(tmp_path):
     assert s.to_dict()["fault"][0]["pulses"] == 3
 
 
+def test_a_warm_restart_reaches_the_plant(tmp_path):
+    from sfdia.evaluation.pipeline import _plant_kwargs
+
+    s = load_scenario(write(tmp_path, '[data]\nplant = { cycle = "whtc", stop_s = 3600 }\n'))
+    assert s.plant["stop_s"] == 3600
+    assert _plant_kwargs(s.plant, 10.0)["stop_s"] == 3600
+    assert "stop_s" not in _plant_kwargs({"cycle": "whtc"}, 10.0)
+
+
 def test_nominal_run(tmp_path):
     s = load_scenario(write(tmp_path, '[data]\nplant = { cycle = "whtc" }\n'))
     assert s.nominal and isinstance(s, Scenario)
@@ -120,6 +129,10 @@ BAD = [
     ('[data]\nplant = {cycle="whtc", cylce="x"}\n',
      r"data.plant.cylce: unknown key; allowed: cycle, seed, ambient_c"),
     ('[data]\nplant = {seed="3"}\n', r"data.plant.seed: expected an integer, got '3'"),
+    ('[data]\nplant = {stop_s=-5}\n', r"data.plant.stop_s: must be ≥ 0, got -5"),
+    ('[data]\nplant = {stop_s=inf}\n', r"data.plant.stop_s: expected a finite number"),
+    ('[data]\nplant = {stop_s=60, cold_start=true}\n',
+     r"data.plant.stop_s: cold_start and stop_s exclude each other"),
     ('[data]\nplant = {cycle="whtc"}\nrate_hz = 0\n', r"data.rate_hz: expected a number of samples"),
     ('[data]\nplant = {cycle="whtc"}\nclosed_loop = "yes"\n',
      r"data.closed_loop: expected true or false"),

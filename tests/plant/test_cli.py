@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import polars as pl
+import pytest
 
 from sfdia.cli import main
 
@@ -41,6 +42,24 @@ def test_simulate_hot_drops_the_soak_events(tmp_path):
     assert ct.min() > 75.0  # never a cold engine
     assert read_table(out).meta["soak_s"] == []
     assert main(["simulate", "--hot", "--cold-start", "--out", str(tmp_path / "x.csv")]) == 2
+
+
+def test_simulate_a_warm_restart(tmp_path, capsys):
+    from sfdia.io.formats import read_table
+
+    out = tmp_path / "warm.parquet"
+    assert main(["simulate", "--cycle", "steady", "--duration-s", "20", "--rate-hz", "1",
+                 "--ambient-c", "0", "--stop-s", "5000", "--no-noise", "--out", str(out)]) == 0
+    tab = read_table(out)
+    assert tab.meta["stop_s"] == 5000.0
+    assert tab.array(["CT_true"])[0, 0] == pytest.approx(86.0 / 2.718281828, abs=0.3)
+    for bad, msg in ((["--stop-s", "-3"], "--stop-s: expected a number of seconds"),
+                     (["--stop-s", "60", "--cold-start"], "exclude each other"),
+                     (["--stop-s", "60", "--hot"], "exclude each other"),
+                     (["--population", "2", "--stop-s", "60"], "cannot be combined")):
+        assert main(["simulate", *bad, "--out", str(tmp_path / "x.csv")]) == 2
+        assert msg in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
 
 
 def test_simulate_ems_range_check_reports_the_electrical_fault(tmp_path, capsys):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -124,6 +126,39 @@ def test_cold_start_warms_through_the_thermostat():
     k_open = int(np.argmax(th > 0.05))
     assert k_open > 0 and ct[k_open] > 80.0         # opens from 82 degC
     assert ct[-1] > 80.0 and np.all(np.diff(ct[: k_open]) > -0.05)
+
+
+def _start(**kw):
+    return EngineSimulator("steady", seed=4, duration_s=30.0, ambient_c=-10.0,
+                           sensor_noise=False, **kw).run()
+
+
+def test_a_warm_restart_cools_the_hot_engine_by_the_stop():
+    from sfdia.plant.simulator import HOT_COOLANT_C, HOT_OIL_C, stop_fraction
+
+    hot, cold = _start(), _start(cold_start=True)
+    # the edges are the starts there were: a stop of 0 is the hot start, of inf the cold one
+    for a, b in ((hot, _start(stop_s=0.0)), (cold, _start(stop_s=float("inf")))):
+        assert np.array_equal(a.array(a.channels), b.array(b.channels), equal_nan=True)
+    # τ = C_cool / UA_loss = 3e5 / 60 s: after one τ the excess over ambient is e⁻¹ of the hot one
+    warm = _start(stop_s=5000.0)
+    assert stop_fraction({"C_cool": 3e5, "UA_loss": 60.0}, 5000.0) == pytest.approx(np.exp(-1))
+    assert col(warm, "CT_true")[0] == pytest.approx(-10.0 + (HOT_COOLANT_C + 10.0) / np.e, abs=0.2)
+    assert col(warm, "OT_true")[0] == pytest.approx(-10.0 + (HOT_OIL_C + 10.0) / np.e, abs=0.2)
+    assert col(warm, "thermostat_open")[:5].max() == 0.0  # 25 degC: closed
+    assert warm.meta["stop_s"] == 5000.0 and warm.meta["cold_start"] is False
+    # the longer the stop, the cooler the start, between the hot and the soaked engine
+    ct0 = [col(t, "CT_true")[0] for t in (hot, _start(stop_s=900.0), warm,
+                                          _start(stop_s=20000.0), cold)]
+    assert all(a > b for a, b in itertools.pairwise(ct0))
+
+
+@pytest.mark.parametrize("kw, msg", [({"stop_s": -1.0}, "stop_s"),
+                                     ({"stop_s": float("nan")}, "stop_s"),
+                                     ({"stop_s": 60.0, "cold_start": True}, "exclude")])
+def test_a_bad_stop_is_one_error(kw, msg):
+    with pytest.raises(ConfigError, match=msg):
+        EngineSimulator("steady", duration_s=10.0, **kw)
 
 
 def test_sensor_noise_and_offsets():

@@ -86,6 +86,10 @@ def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]
               help="Engine: nominal, aged, fouled_egr, worn_pumps, low_turbo_eff, offsets, "
                    "random:SEED, or several joined with '+'.")
 @click.option("--cold-start", is_flag=True, help="Start soaked at ambient (else hot).")
+@click.option("--stop-s", type=float, default=None,
+              help="A warm restart: the hot engine stood switched off this long before the run "
+                   "and cooled toward ambient meanwhile (docs/plant.md, \"Starts\"; 0: hot, "
+                   "inf: the same as --cold-start).")
 @click.option("--hot", is_flag=True,
               help="Keep the engine warm throughout: drop the cycle's soak (cold start) events, "
                    "as in the seed's test cell.")
@@ -112,7 +116,7 @@ def _faults(specs: tuple[str, ...], names: list[str]) -> list[tuple[str, Fault]]
 @click.pass_context
 def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | None, seed: int,
             ambient_c: float | None, ambient_kpa: float | None, variant: str, cold_start: bool,
-            hot: bool, quantise: bool, no_noise: bool, fault_specs: tuple[str, ...],
+            stop_s: float | None, hot: bool, quantise: bool, no_noise: bool, fault_specs: tuple[str, ...],
             ems_range_check: bool, population: str | None, out_path: str | None,
             **bus_kw) -> None:
     """Run the built-in engine model over a cycle and write a data file.
@@ -155,6 +159,14 @@ def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | 
     faults = [f for _, f in labelled]
     if hot and cold_start:
         raise ConfigError("--hot and --cold-start exclude each other")
+    if stop_s is not None and hot:
+        raise ConfigError("--stop-s and --hot exclude each other (--hot keeps the engine warm "
+                          "throughout)")
+    if stop_s is not None and cold_start:
+        raise ConfigError("--stop-s and --cold-start exclude each other (a cold start is a stop "
+                          "long enough to soak: --stop-s inf)")
+    if stop_s is not None and not stop_s >= 0:
+        raise ConfigError(f"--stop-s: expected a number of seconds ≥ 0, got {stop_s}")
     t0 = time.perf_counter()
     cyc: object = cycle
     if hot:
@@ -166,7 +178,7 @@ def command(ctx: click.Context, cycle: str, rate_hz: float, duration_s: float | 
         duration_s = None
     sim = EngineSimulator(cyc, rate_hz, variant, ambient_c, ambient_kpa, seed, not no_noise,
                           quantise, cold_start, duration_s=duration_s,
-                          ems_range_check=ems_range_check)
+                          ems_range_check=ems_range_check, stop_s=stop_s)
     run_s = sim.n_samples / sim.rate_hz
     for where, f in labelled:
         if not 0.0 <= f.start_s < run_s:
@@ -216,8 +228,8 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
     from sfdia.cli.simulate_bus import wants_bus
     from sfdia.plant.population import Population, simulate_population
 
-    given = {k for k in ("variant", "ambient_c", "ambient_kpa", "cold_start", "hot", "fault_specs",
-                         "ems_range_check")
+    given = {k for k in ("variant", "ambient_c", "ambient_kpa", "cold_start", "stop_s", "hot",
+                         "fault_specs", "ems_range_check")
              if ctx.get_parameter_source(k) not in (ParameterSource.DEFAULT, None)}
     if given or wants_bus(bus_kw):
         flags = sorted("--" + k.replace("_specs", "").replace("_", "-") for k in given)

@@ -77,6 +77,8 @@ def _plant_kwargs(plant: dict[str, Any], rate_hz: float,
                   electrical: dict[str, Any] | None = None) -> dict[str, Any]:
     kw = {k: plant[k] for k in ("ambient_c", "ambient_kpa", "variant", "seed", "duration_s",
                                 "cold_start") if k in plant}
+    if plant.get("stop_s") is not None:
+        kw["stop_s"] = plant["stop_s"]
     if plant.get("ems_range_check"):
         # the EMS checks its channels with the model's transfer functions, else the built-in ones
         from sfdia.electrical import SEED_ELECTRICAL

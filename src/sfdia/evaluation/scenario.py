@@ -51,7 +51,7 @@ MAX_RATE_HZ = DATA_RATE.hi  # sfdia.rates: the one owner of rate limits
 #: Keys of the built-in plant's table (types checked here; values are the plant's business).
 PLANT_KEYS: dict[str, tuple[type, ...]] = {
     "cycle": (str,), "seed": (int,), "ambient_c": (int, float), "ambient_kpa": (int, float),
-    "variant": (str,), "duration_s": (int, float), "cold_start": (bool,),
+    "variant": (str,), "duration_s": (int, float), "cold_start": (bool,), "stop_s": (int, float),
     "ems_range_check": (bool,),
 }
 
@@ -258,6 +258,12 @@ def _plant_options(source: str, pv: Any) -> dict[str, Any]:
         raise _fail(source, "data.plant.ambient_kpa", f"must be > 0, got {pv['ambient_kpa']}")
     if "duration_s" in pv and pv["duration_s"] <= 0:
         raise _fail(source, "data.plant.duration_s", f"must be > 0, got {pv['duration_s']}")
+    if "stop_s" in pv:
+        if pv["stop_s"] < 0:
+            raise _fail(source, "data.plant.stop_s", f"must be ≥ 0, got {pv['stop_s']}")
+        if pv.get("cold_start"):
+            raise _fail(source, "data.plant.stop_s", "cold_start and stop_s exclude each other "
+                        "(a cold start is a stop long enough to soak)")
     return dict(pv)
 
 

@@ -116,11 +116,20 @@ def true_sensors(P: np.ndarray, x: np.ndarray, t_amb: float, out: np.ndarray) ->
 @njit(cache=True)
 def soak_reset(P: np.ndarray, x: np.ndarray, t_amb: float) -> None:
     """A long soak (engine off, cooled down to ambient): thermal states and sensors at ambient."""
-    x[X_TCOOL] = t_amb
-    x[X_TOIL] = t_amb
-    x[X_TIM] = t_amb
-    x[X_WAX] = 0.0
-    x[X_DTUH] = 0.0
+    cool_down(P, x, t_amb, 0.0)
+
+
+@njit(cache=True)
+def cool_down(P: np.ndarray, x: np.ndarray, t_amb: float, frac: float) -> None:
+    """A stop (engine off): every thermal state's excess over ambient shrinks to ``frac`` of
+    itself (0: soaked at ambient, 1: as it was), the sensors' lags with them; the thermostat
+    closes once the coolant is below its opening temperature."""
+    x[X_TCOOL] = t_amb + frac * (x[X_TCOOL] - t_amb)
+    x[X_TOIL] = t_amb + frac * (x[X_TOIL] - t_amb)
+    x[X_TIM] = t_amb + frac * (x[X_TIM] - t_amb)
+    x[X_DTUH] = frac * x[X_DTUH]
+    if frac <= 0.0 or x[X_TCOOL] < P[A.T_TH_OPEN]:
+        x[X_WAX] = 0.0
     tr = np.empty(9)
     true_sensors(P, x, t_amb, tr)
     for i in (0, 3, 4, 6):

@@ -56,6 +56,17 @@ HOT_OIL_C = 92.0
 PRECONDITION_S = 20.0
 
 
+def stop_fraction(params: Mapping[str, float], stop_s: float) -> float:
+    """The share of a hot engine's excess over ambient left after a stop of ``stop_s`` seconds,
+    exp(−stop_s / τ) with τ = C_cool / UA_loss, the coolant circuit's own capacity and its block
+    convection to ambient (docs/plant.md): with the engine off neither the pump nor the fan
+    moves heat, so the block's convection alone cools it (the built-in engine: τ = 5 000 s, a
+    quarter of the excess left after two hours). Oil and intake manifold sit in the same block
+    and cool with it (one lumped time constant)."""
+    tau = float(params["C_cool"]) / float(params["UA_loss"])
+    return math.exp(-float(stop_s) / tau)
+
+
 def _finite(name: str, v: Any, lo: float | None = None, hi: float | None = None) -> float:
     try:
         f = float(v)
@@ -100,7 +111,9 @@ class EngineSimulator:
     ``ambient_c``/``ambient_kpa`` None: the cycle's ambient schedule if it has one, else 25 °C and
     101.3 kPa; a number overrides the schedule with a constant. ``variant``: see
     :func:`sfdia.plant.variants.resolve_variant`. ``cold_start``: the engine starts soaked at
-    ambient (otherwise hot: coolant 86 °C, oil 92 °C). ``params`` / ``ems_params`` override single
+    ambient (otherwise hot: coolant 86 °C, oil 92 °C). ``stop_s``: the engine stood this long,
+    switched off, after running hot (:func:`stop_fraction`; 0: a hot start, ``inf``: the same as
+    ``cold_start``). ``params`` / ``ems_params`` override single
     engine / EMS parameters by name. ``dt_s`` is the internal integration step (≤ 1 ms).
     """
 
@@ -122,6 +135,7 @@ class EngineSimulator:
         params: Mapping[str, float] | None = None,
         ems_params: Mapping[str, float] | None = None,
         ems_range_check: bool | Mapping[str, Any] = False,
+        stop_s: float | None = None,
     ) -> None:
         """``ems_range_check``: the EMS's own out-of-range voltage check (:class:`EmsRangeCheck`);
         True: on BP, CT and FP with the built-in transfer functions and the seed's limits; a
@@ -146,6 +160,13 @@ class EngineSimulator:
         self.quantise = bool(quantise)
         self.cold_start = bool(cold_start)
         self.params = self.variant.apply(_engine_parameters(params))
+        self.stop_s: float | None = None
+        if stop_s is not None:
+            if self.cold_start:
+                raise ConfigError("cold_start and stop_s exclude each other (a cold start is a "
+                                  "stop long enough to soak: stop_s = inf)")
+            self.stop_s = _finite("stop_s", stop_s, 0.0) if stop_s != math.inf else math.inf
+            self.cold_start = self.stop_s == math.inf
         self.P = to_vector(self.params)
         self.E = ems_vector(dict(ems_params or {}))
         self._range: EmsRangeCheck | None = _range_check(ems_range_check)
@@ -257,6 +278,8 @@ class EngineSimulator:
         x[I.X_TOIL] = HOT_OIL_C + 273.15
         I.true_sensors(P, x, t_amb, tr)
         x[I.X_LAG:I.X_LAG + 9] = tr
+        if self.stop_s is not None and 0.0 < self.stop_s < math.inf:
+            I.cool_down(P, x, t_amb, stop_fraction(self.params, self.stop_s))
         self._c[C_STEP] = 0.0
 
     def _prepare(self) -> None:
@@ -431,6 +454,9 @@ class EngineSimulator:
             "sensor_noise": self.sensor_noise,
             "quantise": self.quantise,
             "cold_start": self.cold_start,
+            # a warm restart's stop (an infinite one is the cold start above)
+            **({"stop_s": self.stop_s} if self.stop_s is not None
+               and math.isfinite(self.stop_s) else {}),
             **({"ems_range_check": {name: self._range._tfs[name].to_dict()
                                     for _, name, *_ in self._range.channels}}
                if self._range is not None else {}),
