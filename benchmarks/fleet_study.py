@@ -39,6 +39,7 @@ from sfdia.demo.experiment import seed_mode_faults
 from sfdia.evaluation.fleet import (
     EVAL_FLEET_AMBIENT_C,
     EVAL_FLEET_AMBIENT_KPA,
+    EVAL_FLEET_SPREAD_BASE,
     FleetResult,
     evaluate_fleet,
     evaluation_fleet,
@@ -121,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", action="append", required=True, help="model directory (repeatable)")
     ap.add_argument("--engines", type=int, default=24)
     ap.add_argument("--seed", type=int, default=7, help="the fleet's cycle and design seed")
+    ap.add_argument("--spread-base", type=int, default=EVAL_FLEET_SPREAD_BASE,
+                    help="the engines' spread seeds start here (the demo's held-out fleet: 500, "
+                         "with --seed 300)")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="scheme setting override for every model (repeatable)")
     ap.add_argument("--no-faults", action="store_true", help="fault-free runs only")
@@ -131,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ambient-kpa", type=_floats, default=EVAL_FLEET_AMBIENT_KPA,
                     help="ambient pressures of the grid, comma-separated [kPa]")
     ap.add_argument("--starts", default="hot,cold", help="hot, cold or hot,cold")
+    ap.add_argument("--stops-s", type=_floats, default=(),
+                    help="warm restarts beside --starts: stops of the hot engine, comma-separated "
+                         "[s] (docs/plant.md, \"Starts\"; default none)")
     ap.add_argument("--history-s", type=float, action="append", default=None,
                     help="seconds of fault-free service before each run (repeatable: one study "
                          "each; default 0, the engine's first trip)")
@@ -151,7 +158,8 @@ def _main(args, ex) -> int:
     from sfdia.cli.train import parse_settings
 
     pop = evaluation_fleet(args.engines, args.seed, args.ambient_c, args.ambient_kpa,
-                tuple(args.starts.split(",")))
+                           tuple(args.starts.split(",")), spread_base=args.spread_base,
+                           stops_s=args.stops_s)
     sets = {} if args.no_faults else {k: fault_set(k) for k in args.faults.split(",")}
     docs = {}
     t0 = time.perf_counter()

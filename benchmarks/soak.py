@@ -7,7 +7,10 @@ preset's high mileage at the end of the soak). Trips of 20–60 min (a WHTC is a
 on the plant's seeded cycle generators in a seeded mix; the ambient temperature follows one
 season over the soak (coldest at its start and end, warmest half way, a few degrees of day-to-day
 scatter), the ambient pressure is the trip's route (uniform in ``--ambient-kpa``), and the engine
-starts cold after a stop of ``COLD_AFTER_H`` or more (soaked at the ambient), hot otherwise.
+starts cold after a stop of ``COLD_AFTER_H`` or more (soaked at the ambient), otherwise warm: the
+hot engine cooled toward the ambient over the stop (``stop_s`` of the built-in engine, docs/plant.md,
+"Starts"; after two hours a quarter of its excess over ambient is left). ``--hot-restarts``
+starts those fully hot instead, whatever the stop (the soaks before 2026-12-18's twelfth session).
 
 The scheme: one :class:`~sfdia.scheme.Scheme` of the model's settings, :meth:`Scheme.restart`
 between trips (a vehicle's controller keeps its adaptation over key cycles). Per trip: false
@@ -98,7 +101,7 @@ class Trip:
     stop_h: float  # hours the engine stood before this trip
     ambient_c: float
     ambient_kpa: float
-    start: str  # "hot" or "cold"
+    start: str  # "cold", "warm" (cooled over the stop) or "hot" (--hot-restarts)
     aging: float
     variant: str
 
@@ -109,7 +112,8 @@ class Trip:
         cyc = dataclasses.replace(cyc, ambient_c=None, ambient_kpa=None, soak_s=())
         return {"cycle": cyc, "seed": self.cycle_seed, "ambient_c": self.ambient_c,
                 "ambient_kpa": self.ambient_kpa, "variant": self.variant,
-                "cold_start": self.start == "cold"}
+                "cold_start": self.start == "cold",
+                **({"stop_s": self.stop_h * 3600.0} if self.start == "warm" else {})}
 
 
 def variant_at(engine: str, aging: float) -> str:
@@ -119,8 +123,13 @@ def variant_at(engine: str, aging: float) -> str:
 def plan_trips(hours: float, *, seed: int, engine: str, aging_end: float,
                ambient_c: tuple[float, float], ambient_kpa: tuple[float, float],
                cycles: tuple[str, ...] = CYCLE_MIX,
-               trip_s: tuple[float, float] = (TRIP_MIN_S, TRIP_MAX_S)) -> list[Trip]:
-    """The soak's trips, seeded (module docstring): enough to reach ``hours`` of engine time."""
+               trip_s: tuple[float, float] = (TRIP_MIN_S, TRIP_MAX_S),
+               restarts: str = "warm") -> list[Trip]:
+    """The soak's trips, seeded (module docstring): enough to reach ``hours`` of engine time.
+    ``restarts``: how a trip after a short stop starts, "warm" (cooled over the stop) or "hot"
+    (fully warm); the plan is otherwise the same."""
+    if restarts not in ("warm", "hot"):
+        raise ValueError(f"restarts must be 'warm' or 'hot', got {restarts!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x50A4]))
     drawn: list[tuple[str, float]] = []
     total = 0.0
@@ -148,7 +157,7 @@ def plan_trips(hours: float, *, seed: int, engine: str, aging_end: float,
         pa = float(rng.uniform(lo_p, hi_p))
         a = aging_end * k / (n - 1) if n > 1 else 0.0
         out.append(Trip(k, cyc, SEED_BASE + k, float(d), done_s / 3600.0, stop_h, round(ta, 2),
-                        round(pa, 2), "cold" if stop_h >= COLD_AFTER_H else "hot", round(a, 6),
+                        round(pa, 2), "cold" if stop_h >= COLD_AFTER_H else restarts, round(a, 6),
                         variant_at(engine, round(a, 6))))
         done_s += d
     return out
@@ -513,6 +522,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=None, help="default: the model's rate")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="scheme setting override (repeatable)")
+    ap.add_argument("--hot-restarts", action="store_true",
+                    help="start every trip after a short stop fully hot (the soaks before the "
+                         "warm restarts), not cooled over its stop")
     ap.add_argument("--json", type=Path, default=None)
     study_fleet.add_options(ap, "the probes (the trips stay here: one scheme is carried "
                                 "across them)")
@@ -532,7 +544,8 @@ def main(argv: list[str] | None = None) -> int:
     rate = float(args.rate_hz or model.rate_hz)
     trips = plan_trips(args.hours, seed=args.seed, engine=args.engine,
                        aging_end=args.aging_end, ambient_c=args.ambient_c,
-                       ambient_kpa=args.ambient_kpa)
+                       ambient_kpa=args.ambient_kpa,
+                       restarts="hot" if args.hot_restarts else "warm")
     points = probe_points(trips, args.probes)
 
     def progress(done_h: float, k: int, fa: int, rss: float, wall_s: float) -> None:

@@ -217,7 +217,9 @@ def test_fleet_section_matches_the_fleet_results(second_run):
     for row in per_engine[1:]:
         fm1 = next(r for r in runs if r["engine"] == int(row[0]) and r["mode"] == "FM1")
         nom = next(r for r in runs if r["engine"] == int(row[0]) and r["mode"] == "nominal")
-        assert row[1] == nom["variant"] and row[3] == nom["start"]
+        start = (nom["start"] if nom.get("stop_s") is None
+                 else f"warm ({nom['stop_s'] / 60:g} min stop)")
+        assert row[1] == nom["variant"] and row[3] == start
         assert int(row[5].split()[0]) == nom["false_accommodations"]
         v = fm1["BP_accommodated_s"]
         assert (row[7] == "—") if v is None else float(row[7]) == pytest.approx(v, abs=0.006)
@@ -226,7 +228,7 @@ def test_fleet_section_matches_the_fleet_results(second_run):
 
 def test_the_fleet_model_is_trained_on_every_kind_of_load_and_releases_latches(demo,
                                                                                second_run):
-    from sfdia.demo.experiment import FLEET_CYCLES, FLEET_UNLATCH_S
+    from sfdia.demo.experiment import FLEET_CYCLES, FLEET_STOPS_S, FLEET_UNLATCH_S, DemoConfig
     from sfdia.io.formats import read_table
     from sfdia.training import load_model
 
@@ -237,3 +239,7 @@ def test_the_fleet_model_is_trained_on_every_kind_of_load_and_releases_latches(d
         runs = [p["meta"]["population_run"] for p in read_table(data).meta["parts"]]
         assert {r["cycle"] for r in runs} <= set(FLEET_CYCLES)
         assert len({r["cycle"] for r in runs}) >= 2  # a mix, not the training generator alone
+    # warm restarts are starts of their own in the populations (the quick ones too)
+    pops = DemoConfig.make(quick=True, fleet=True).fleet_populations()
+    assert all(p.stops_s == FLEET_STOPS_S for p in pops.values())
+    assert {r.start for r in pops["evaluation"].runs()} == {"hot", "cold", "warm"}

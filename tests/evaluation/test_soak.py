@@ -3,6 +3,7 @@ across trips, probes that leave the soak's scheme alone, and the summary compute
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import itertools
 import json
@@ -48,6 +49,17 @@ def test_the_plan_covers_the_hours_ages_linearly_and_starts_cold_after_long_stop
     assert all(5.0 <= t.ambient_c <= 30.0 and t.ambient_kpa == 101.3 for t in trips)
     assert all((t.start == "cold") == (t.stop_h >= soak.COLD_AFTER_H) for t in trips)
     assert trips[0].start == "cold"
+    # a short stop is a warm restart, the engine cooled over it (--hot-restarts: fully hot)
+    warm = [t for t in trips if t.start != "cold"]
+    assert warm and all(t.start == "warm" for t in warm)
+    assert all(t.plant()["stop_s"] == pytest.approx(t.stop_h * 3600.0) for t in warm)
+    assert all("stop_s" not in t.plant() and t.plant()["cold_start"] for t in trips
+               if t.start == "cold")
+    hot = soak.plan_trips(2.0, seed=3, engine="nominal", aging_end=1.0, ambient_c=(5.0, 30.0),
+                          ambient_kpa=(101.3, 101.3), cycles=("whtc", "urban", "steady"),
+                          trip_s=(240.0, 360.0), restarts="hot")
+    assert [dataclasses.replace(t, start="warm") if t.start == "hot" else t for t in hot] == trips
+    assert all("stop_s" not in t.plant() for t in hot)
     assert _plan(2.0) == trips  # seeded
     pts = soak.probe_points(trips, 1)
     assert pts[min(pts)] == "early" and pts[max(pts)] == "late" and len(pts) == 3

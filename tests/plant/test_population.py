@@ -70,6 +70,32 @@ def test_a_cycle_mix_puts_both_starts_under_every_kind_of_load():
     assert Population.from_dict(doc).cycles == ("steady", "urban")
 
 
+def test_warm_restarts_are_starts_of_their_own_cooled_by_their_stop():
+    pop = Population(engines=24, seed=2, ambient_c=(-10.0, 20.0), ambient_kpa=(101.3,),
+                     stops_s=(1800.0, 5400.0))
+    runs = pop.runs()
+    starts = {(r.start, r.stop_s) for r in runs}
+    assert starts == {("hot", None), ("cold", None), ("warm", 1800.0), ("warm", 5400.0)}
+    # every ambient × start before any repeats
+    assert len({(r.ambient_c, r.start, r.stop_s) for r in runs[:8]}) == 8
+    warm = next(r for r in runs if r.stop_s == 5400.0)
+    assert "warm start after a 5400-s stop" in warm.label() and not warm.cold_start
+    # without stops the population is the one there was, run for run
+    assert Population(engines=6, seed=2, stops_s=()).runs() == Population(engines=6, seed=2).runs()
+    doc = Population.from_dict({"stops_s": [900, 3600], "engines": 2}).to_dict()
+    assert doc["stops_s"] == [900, 3600]
+    assert Population.from_dict(doc).stops_s == (900, 3600)
+    # simulated: the run starts between the hot and the soaked engine
+    one = Population(engines=1, runs_per_engine=2, run_s=60.0, ambient_c=(-10.0,),
+                     ambient_kpa=(101.3,), starts=("cold",), aging=(0.0,), stops_s=(3600.0,),
+                     seed=1)
+    tab = simulate_population(one, 5.0, runs=[r for r in one.runs() if r.start == "warm"])
+    ct0 = tab.array(["CT_true"])[0, 0]
+    assert -10.0 + 0.3 * 96.0 < ct0 < -10.0 + 0.6 * 96.0  # e^(−0.72) = 0.49 of the excess left
+    part = tab.meta["parts"][0]
+    assert part["meta"]["stop_s"] == 3600.0 and part["meta"]["population_run"]["start"] == "warm"
+
+
 def test_a_cold_run_of_a_plain_kind_meets_load_while_cold():
     """The training generator's warm-up opens gently; a cold run of ``steady`` does not."""
     pop = Population(engines=2, run_s=240.0, ambient_c=(-10.0,), ambient_kpa=(101.3,),
@@ -105,6 +131,9 @@ def test_runs_per_engine_and_evaluation_spread_base():
     ({"cycle": ["steady", "nosuch"]}, "unknown cycle"),
     ({"cycle": []}, "cycle must be"),
     ({"cycle": 3}, "cycle must be"),
+    ({"stops_s": [0]}, "stops_s"),
+    ({"stops_s": ["1h"]}, "stops_s"),
+    ({"stops_s": [float("inf")]}, "stops_s"),
 ])
 def test_bad_population_is_one_clear_error(doc, msg):
     with pytest.raises(ConfigError, match=msg):
@@ -179,26 +208,33 @@ def test_population_options_that_cannot_combine_are_one_clear_error(tmp_path, ca
 
 
 def test_the_shipped_training_population_covers_the_envelope():
-    """examples/population_train.toml (README, docs/fleet-training.md): engines of the spread,
-    new, half aged and aged, at every edge of −10…40 °C × 70…101.3 kPa, hot and cold."""
+    """examples/population_train.toml and population_val.toml (README, docs/fleet-training.md):
+    the demo's fleet populations; engines of the spread, new, half aged and aged, at every edge
+    of −10…40 °C × 70…101.3 kPa, hot, cold and warm restarts under every kind of load."""
     import tomllib
     from pathlib import Path
 
-    p = Path(__file__).resolve().parents[2] / "examples" / "population_train.toml"
-    pop = Population.from_dict(tomllib.loads(p.read_text(encoding="utf-8"))["population"])
+    from sfdia.demo.experiment import FLEET_CYCLES, FLEET_STOPS_S, DemoConfig
+
+    def shipped(name: str) -> Population:
+        p = Path(__file__).resolve().parents[2] / "examples" / name
+        return Population.from_dict(tomllib.loads(p.read_text(encoding="utf-8"))["population"])
+
+    pop = shipped("population_train.toml")
+    demo = DemoConfig.make(quick=False, fleet=True).fleet_populations()
+    assert pop == demo["training"] and shipped("population_val.toml") == demo["validation"]
     runs = pop.runs()
-    assert len(runs) == 24 and len({r.variant for r in runs}) == 24
+    assert len(runs) == 32 and len({r.variant for r in runs}) == 32
     assert {r.variant.split("+")[0] for r in runs} >= {"aged@0.5", "aged@1"}
-    assert sum(r.variant.startswith("random:") for r in runs) == 8  # every third new
-    assert pop.hours == pytest.approx(12.0)
+    assert sum(r.variant.startswith("random:") for r in runs) == 11  # every third new
+    assert pop.hours == pytest.approx(16.0)
     seen = {(r.ambient_c, r.ambient_kpa) for r in runs}
     for corner in ((-10.0, 70.0), (-10.0, 101.3), (40.0, 70.0), (40.0, 101.3)):
         # a corner of the envelope, or its neighbour on the grid: every edge is in the data
         assert any(abs(c - corner[0]) <= 10 and abs(k - corner[1]) <= 11.3 for c, k in seen)
-    assert {r.start for r in runs} == {"hot", "cold"}
-    # the demo's fleet populations' mix: both starts under the plain kinds of load too
-    from sfdia.demo.experiment import FLEET_CYCLES
-
+    assert {(r.start, r.stop_s) for r in runs} == {("hot", None), ("cold", None),
+                                                   *(("warm", s) for s in FLEET_STOPS_S)}
     assert pop.cycles == FLEET_CYCLES
-    plain = {r.cycle for r in runs if r.start == "cold"} & {"steady", "ramps", "urban", "highway"}
-    assert len(plain) >= 2
+    plain = {"steady", "ramps", "urban", "highway"}
+    for start in ("cold", "warm"):  # under the plain kinds of load too
+        assert len({r.cycle for r in runs if r.start == start} & plain) >= 2

@@ -113,23 +113,25 @@ class DemoConfig:
         # 30 min, so that a cold start's warm-up and a long climb are in the data whole; 8 h of
         # validation engines: the calibration's peaks from 2.4 h fell short of 100 h of service
         # (docs/fleet-training.md, "Which population to train on"); both on FLEET_CYCLES, so
-        # that hot and cold starts meet every load
-        n_tr, tr_s = (4, 300.0) if self.quick else (24, 1800.0)
+        # that hot and cold starts meet every load; and warm restarts (FLEET_STOPS_S) beside
+        # the hot and the cold start, the start a fleet meets most
+        n_tr, tr_s = (4, 300.0) if self.quick else (32, 1800.0)
         n_va, va_s = (3, 300.0) if self.quick else (16, 1800.0)
         return {
             "training": Population(engines=n_tr, run_s=tr_s, seed=self.seed,
                                    ambient_kpa=(70.0, 80.0, 90.0, 101.3),
                                    ambient_c=(-10.0, 0.0, 10.0, 20.0, 30.0, 40.0),
-                                   cycle=FLEET_CYCLES),
+                                   cycle=FLEET_CYCLES, stops_s=FLEET_STOPS_S),
             "validation": Population(engines=n_va, run_s=va_s, seed=self.seed + 1,
-                                     cycle=FLEET_CYCLES),
+                                     cycle=FLEET_CYCLES, stops_s=FLEET_STOPS_S),
             # quick: 800 s still hold every FM1 and FM2 onset (the last at 600 s) and the ramp;
             # engines of their own (spread seeds from FLEET_SPREAD_BASE): none of the design
             # choices of the fleet model looked at them (benchmarks/fleet_study.py's fleet did)
             "evaluation": evaluation_fleet(3 if self.quick else 20,
                                            self.seed + FLEET_EVAL_SEED_OFFSET,
                                            run_s=800.0 if self.quick else 1800.0,
-                                           spread_base=FLEET_SPREAD_BASE),
+                                           spread_base=FLEET_SPREAD_BASE,
+                                           stops_s=FLEET_STOPS_S),
         }
 
     @property
@@ -177,6 +179,13 @@ FLEET_SPREAD_BASE = 500
 #: false accommodations of the tenth session: docs/fleet-training.md). The WHTC stays out: the
 #: evaluation fleet and the probes run it
 FLEET_CYCLES = ("training", "steady", "ramps", "urban", "highway")
+#: warm restarts in every fleet population, beside the hot and the cold start: the hot engine
+#: stood 30 min or 90 min (70 % and 34 % of its excess over ambient left, docs/plant.md,
+#: "Starts"). A fleet restarts warm more often than it starts from either end; with fully hot
+#: restarts only, the soak's stops of 10 min to 3 h had every engine start at 86 °C, and a
+#: lukewarm start at −10 °C kept a healthy coolant replaced for 10 min (docs/fleet-training.md,
+#: twelfth session)
+FLEET_STOPS_S = (1800.0, 5400.0)
 #: the fleet model's sensors: the seed's nine and the barometric pressure (docs/fleet-training.md)
 FLEET_CONFIG = "hdde10"
 #: the fleet model's prior "no correction", in seconds of samples: each engine is learned within
@@ -659,7 +668,8 @@ class Demo:
                "families": list(FLEET_FAMILIES),
                "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S,
                "fast_decides": list(FAST_DECIDING), "config": FLEET_CONFIG,
-               "cycles": list(FLEET_CYCLES), "unlatch_s": FLEET_UNLATCH_S}
+               "cycles": list(FLEET_CYCLES), "unlatch_s": FLEET_UNLATCH_S,
+               "stops_s": list(FLEET_STOPS_S)}
         path = self.cache / "models" / f"fleet-{_key(doc)}"
         self.model_keys["fleet"] = path.name
         t0 = time.perf_counter()

@@ -31,6 +31,7 @@ from sfdia.demo.experiment import (
     summary_rows,
 )
 from sfdia.io.atomic import write_text_atomic
+from sfdia.plant.population import Population
 
 
 def _f(v: Any, nd: int = 2) -> str:
@@ -660,6 +661,14 @@ def _unlatch_text(res: DemoResult) -> str:
             f"{m.settings.unlatch_s:g} s (`unlatch_s`: a transient, not a failure)")
 
 
+def _stops_text(pop: Population) -> str:
+    """", or a warm restart after a stop of 30 or 90 min" for a population with warm restarts."""
+    if not pop.stops_s:
+        return ""
+    mins = " or ".join(f"{s / 60:g}" for s in pop.stops_s)
+    return f", or a warm restart after a stop of {mins} min (the hot engine cooled part of the way)"
+
+
 def _fleet_intro(res: DemoResult) -> list[str]:
     """The fleet section's opening paragraphs: the evaluation fleet, the two models, guarded
     tracking."""
@@ -673,7 +682,8 @@ def _fleet_intro(res: DemoResult) -> list[str]:
             f"closed loop (engines of their own: no design choice of the fleet model looked at "
             f"them), at a point of the ambient grid "
             f"{' / '.join(f'{v:g}' for v in ev.ambient_c)} °C × "
-            f"{' / '.join(f'{v:g}' for v in ev.ambient_kpa)} kPa from a hot or a cold start. "
+            f"{' / '.join(f'{v:g}' for v in ev.ambient_kpa)} kPa from a hot or a cold start"
+            f"{_stops_text(ev)}. "
             "Every engine runs three times: fault-free, the seed's FM1 (BP, CT and FP steps) "
             "and its FM2 (ramps), at the seed's onsets and amplitudes.",
             "Two models. *ours (test cell)*: the model of the sections above, trained and "
@@ -681,8 +691,9 @@ def _fleet_intro(res: DemoResult) -> list[str]:
             f"same training (families, search) on {tr.engines} runs of "
             f"{tr.run_s:g} s of engines of the production spread, new, half aged and aged, at "
             f"{' / '.join(f'{v:g}' for v in tr.ambient_c)} °C × "
-            f"{' / '.join(f'{v:g}' for v in tr.ambient_kpa)} kPa, hot and cold, on the cycle "
-            f"generators {', '.join(tr.cycles)} (so both starts meet every kind of load), with "
+            f"{' / '.join(f'{v:g}' for v in tr.ambient_kpa)} kPa, hot and cold{_stops_text(tr)}, "
+            f"on the cycle generators {', '.join(tr.cycles)} (so every start meets every kind of "
+            "load), with "
             "the barometric pressure among its inputs (the `hdde10` sensors) and, beside the load "
             "history, low-pass copies of the trusted temperatures that warm up after a cold "
             "start (`--warmup-inputs --own-history none`), and the adapted "
@@ -795,7 +806,8 @@ def fleet_engine_rows(result: Any) -> list[list[Any]]:
         fa = nom["false_accommodations"]
         fa_cell = str(fa) + (f" ({', '.join(nom['false_sensors'])})" if fa else "")
         row = [nom["engine"], nom["variant"], f"{nom['ambient_c']:g} °C, {nom['ambient_kpa']:g} kPa",
-               nom["start"], nom["in_domain"], fa_cell,
+               (f"warm ({nom['stop_s'] / 60:g} min stop)" if nom.get("stop_s") is not None
+                else nom["start"]), nom["in_domain"], fa_cell,
                " / ".join(str(modes[m]["false_accommodations"]) if m in modes else "—"
                           for m in ("FM1", "FM2"))]
         for m in ("FM1", "FM2"):

@@ -39,16 +39,18 @@ def evaluation_fleet(engines: int, seed: int,
                      ambient_kpa: tuple[float, ...] = EVAL_FLEET_AMBIENT_KPA,
                      starts: tuple[str, ...] = ("hot", "cold"),
                      run_s: float = 1800.0,
-                     spread_base: int = EVAL_FLEET_SPREAD_BASE) -> Population:
+                     spread_base: int = EVAL_FLEET_SPREAD_BASE,
+                     stops_s: tuple[float, ...] = ()) -> Population:
     """The fleet the models are evaluated on (benchmarks/fleet_study.py, ``sfdia demo --fleet``):
     ``engines`` engines of the production spread with spread seeds no training population uses,
     aging 0 / 0.5 / 1 in turn, each on a WHTC (``run_s`` of it) of its own seed at a point of the
-    ambient grid, from a hot or a cold start. ``spread_base``: the engines' spread seeds
-    ``spread_base + e`` (below :data:`~sfdia.plant.population.SPREAD_BASE`, never a training
-    population's); the benchmark's development fleet uses the default, the demo its own."""
+    ambient grid, from a hot or a cold start, or a warm restart after each stop of ``stops_s``.
+    ``spread_base``: the engines' spread seeds ``spread_base + e`` (below
+    :data:`~sfdia.plant.population.SPREAD_BASE`, never a training population's); the
+    benchmark's development fleet uses the default, the demo its own."""
     return Population(engines=engines, cycle="whtc", run_s=run_s, seed=seed,
                       spread_base=spread_base, ambient_c=ambient_c,
-                      ambient_kpa=ambient_kpa, starts=starts)
+                      ambient_kpa=ambient_kpa, starts=starts, stops_s=tuple(stops_s))
 
 
 @dataclass
@@ -211,7 +213,8 @@ def evaluate_fleet(
     for run in runs:
         plant = {"cycle": run.cycle, "seed": run.cycle_seed, "ambient_c": run.ambient_c,
                  "ambient_kpa": run.ambient_kpa, "variant": run.variant,
-                 "cold_start": run.cold_start, "duration_s": run.duration_s}
+                 "cold_start": run.cold_start, "duration_s": run.duration_s,
+                 **({"stop_s": run.stop_s} if run.stop_s is not None else {})}
         served: Scheme | None = None
         if history_s > 0:
             served = Scheme(model, settings, rate_hz=rate_hz)

@@ -8,10 +8,11 @@ A model trained on one engine in one test cell knows that engine only (docs/flee
   the ``aging`` states (fractions of the ``aged`` preset: 0 new, 1 the preset's high mileage), in
   turn;
 * ``runs_per_engine`` runs of ``run_s`` seconds each, each at a point of the ambient grid
-  (``ambient_c`` × ``ambient_kpa``), a start (``hot``: the engine warm, or ``cold``: soaked at
-  the ambient temperature) and a seeded cycle of ``cycle`` (one generator, or a mix of them),
-  the grid × starts × cycles visited in a seeded order so that every point is used before any is
-  used again.
+  (``ambient_c`` × ``ambient_kpa``), a start (``hot``: the engine warm, ``cold``: soaked at
+  the ambient temperature, or a *warm restart* after each stop of ``stops_s``: the hot engine
+  stood that long and cooled part of the way, :func:`sfdia.plant.simulator.stop_fraction`) and
+  a seeded cycle of ``cycle`` (one generator, or a mix of them), the grid × starts × cycles
+  visited in a seeded order so that every point is used before any is used again.
 
 The ``training`` generator opens every run with a warm-up's gentle load (idle, then at most 45 %
 load), so on its own a population never holds a warm engine started straight into a climb, nor
@@ -61,14 +62,18 @@ class PopulationRun:
     cycle: str
     cycle_seed: int
     duration_s: float
+    #: a warm restart (``start`` "warm"): seconds the hot engine stood before the run
+    stop_s: float | None = None
 
     @property
     def cold_start(self) -> bool:
         return self.start == "cold"
 
     def label(self) -> str:
+        start = (f"warm start after a {self.stop_s:g}-s stop" if self.stop_s is not None
+                 else f"{self.start} start")
         return (f"run {self.index}: engine {self.engine} ({self.variant}), {self.ambient_c:g} °C, "
-                f"{self.ambient_kpa:g} kPa, {self.start} start")
+                f"{self.ambient_kpa:g} kPa, {start}")
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,8 @@ class Population:
     ambient_c: tuple[float, ...] = (-10.0, 5.0, 20.0, 40.0)
     ambient_kpa: tuple[float, ...] = (70.0, 85.0, 101.3)
     starts: tuple[str, ...] = STARTS
+    #: warm restarts: each stop (s) is one more start beside ``starts`` (none: hot and cold only)
+    stops_s: tuple[float, ...] = ()
     #: a cycle generator (or CSV file) for every run, or a mix of them, one per run in turn
     cycle: str | tuple[str, ...] = "training"
     run_s: float = 1080.0
@@ -114,7 +121,11 @@ class Population:
                           f"got {list(vals)!r}")
         if not self.starts or any(s not in STARTS for s in self.starts):
             raise bad(f"starts must be a non-empty list of {', '.join(STARTS)}, got "
-                      f"{list(self.starts)!r}")
+                      f"{list(self.starts)!r} (warm restarts: stops_s, the stops in seconds)")
+        if any(not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    and v > 0) for v in self.stops_s):
+            raise bad(f"stops_s must be a list of positive numbers of seconds, got "
+                      f"{list(self.stops_s)!r}")
         mix = self.cycles
         if not mix or any(not isinstance(c, str) or not c.strip() for c in mix):
             raise bad(f"cycle must be a cycle's name or a non-empty list of names, got "
@@ -140,7 +151,7 @@ class Population:
                               f"{', '.join(sorted(known))}")
         kw: dict[str, Any] = {}
         for k, v in doc.items():
-            if k in ("aging", "ambient_c", "ambient_kpa", "starts") or (
+            if k in ("aging", "ambient_c", "ambient_kpa", "starts", "stops_s") or (
                     k == "cycle" and isinstance(v, list | tuple)):
                 if not isinstance(v, list | tuple):
                     v = [v]
@@ -187,8 +198,9 @@ class Population:
     def runs(self) -> list[PopulationRun]:
         """Every run, engine by engine (the conditions: module docstring)."""
         # one cycle: the grid (and its seeded order) of a population without a mix
-        grid = list(itertools.product(self.ambient_c, self.ambient_kpa, self.starts,
-                                      self.cycles))
+        starts: list[tuple[str, float | None]] = [(s, None) for s in self.starts]
+        starts += [("warm", float(d)) for d in self.stops_s]
+        grid = list(itertools.product(self.ambient_c, self.ambient_kpa, starts, self.cycles))
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x9091]))
         order: list[int] = []
         while len(order) < self.n_runs:
@@ -196,10 +208,10 @@ class Population:
         out = []
         for r in range(self.n_runs):
             e = r // self.runs_per_engine
-            ta, pa, start, cyc = grid[order[r]]
+            ta, pa, (start, stop), cyc = grid[order[r]]
             out.append(PopulationRun(r, e, self.variant(e), float(ta), float(pa), start,
                                      cyc, 1_000_000 * (self.seed + 1) + r,
-                                     float(self.run_s)))
+                                     float(self.run_s), stop))
         return out
 
 
@@ -215,7 +227,8 @@ def simulate_run(run: PopulationRun, rate_hz: float, *, sensor_noise: bool = Tru
     cyc = dataclasses.replace(make_cycle(run.cycle, seed=run.cycle_seed,
                                          duration_s=run.duration_s), soak_s=())
     sim = EngineSimulator(cyc, rate_hz, run.variant, run.ambient_c, run.ambient_kpa,
-                          run.cycle_seed, sensor_noise, quantise, run.cold_start)
+                          run.cycle_seed, sensor_noise, quantise, run.cold_start,
+                          stop_s=run.stop_s)
     tab = sim.run()
     tab.meta["population_run"] = asdict(run)
     return tab
