@@ -175,8 +175,9 @@ def test_simulate_population_then_train_adapted_on_the_command_line(tmp_path, ca
     assert {r["cycle"] for r in runs} == {"training", "steady"}
     toml = tmp_path / "val.toml"
     toml.write_text("[population]\nengines = 2\nseed = 1\nrun_s = 240\n"
-                    "ambient_kpa = [90, 101.3]\n", encoding="utf-8")
+                    "ambient_kpa = [90, 101.3]\nstops_s = [1800]\n", encoding="utf-8")
     assert main(["simulate", "--population", str(toml), "--rate-hz", "5", "--out", str(va)]) == 0
+    assert "hot/cold starts and warm restarts after 1800 s stops" in capsys.readouterr().out
     assert len(recording_ranges(read_table(va))) == 2
     out = tmp_path / "model"
     assert main(["train", str(tr), "--val", str(va), "--out", str(out), "--grid", "quick",

@@ -286,4 +286,7 @@ def _population(ctx: click.Context, spec: str, cycle: str, rate_hz: float,
         f"({len(table)} samples) on the {pop.cycle_label()} cycle{plural}, ambient "
         f"{min(pop.ambient_c):g}…"
         f"{max(pop.ambient_c):g} °C and {min(pop.ambient_kpa):g}…{max(pop.ambient_kpa):g} kPa, "
-        f"{'/'.join(pop.starts)} starts ({time.perf_counter() - t0:.1f} s)")
+        f"{'/'.join(pop.starts)} starts"
+        + (f" and warm restarts after {', '.join(f'{v:g}' for v in pop.stops_s)} s stops"
+           if pop.stops_s else "")
+        + f" ({time.perf_counter() - t0:.1f} s)")
