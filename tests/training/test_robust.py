@@ -149,3 +149,28 @@ def test_threshold_schedule_calibrated_per_activity_bin(setup):
         tune_robust(model, va, settings=st, schedule_bins=2.5)
     with pytest.raises(ConfigError, match="need the robust tuning method"):
         tune(model, va, method="ours", schedule_bins=3)
+
+
+def test_joined_files_of_joined_recordings_keep_every_recording(tmp_path):
+    """A population's file (its runs joined) given beside another file: every run of it is a
+    recording of its own, shifted by the file's offset (a calibration on `--val pop.parquet
+    --val other.parquet` must not replay a population as one engine)."""
+    from sfdia.io.load import join_recordings
+
+    cfg = synthetic_config()
+    runs = [synthetic_table(100, 5.0, seed=s) for s in (41, 42, 43)]
+    pop = join_recordings(runs, ["run 0", "run 1", "run 2"], 5.0)
+    write_table(pop, tmp_path / "pop.parquet")
+    write_table(synthetic_table(80, 5.0, seed=44), tmp_path / "other.parquet")
+    both = load_many([tmp_path / "other.parquet", tmp_path / "pop.parquet"], cfg, 5.0)
+    recs = recording_ranges(both)
+    # 80 s at 5 Hz, then one missing sample, then the population's three 100-s runs, each
+    # followed by its own missing sample
+    n_other = len(synthetic_table(80, 5.0, seed=44).t)
+    n_run = len(runs[0].t)
+    starts = [0, n_other + 1, n_other + 1 + n_run + 1, n_other + 1 + 2 * (n_run + 1)]
+    assert recs == [(a, a + (n_other if k == 0 else n_run)) for k, a in enumerate(starts)]
+    # each range holds finite samples only (no join gap inside a recording)
+    x = both.array(cfg.names)
+    for a, b in recs:
+        assert np.isfinite(x[a:b]).all()

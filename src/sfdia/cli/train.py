@@ -222,7 +222,8 @@ def tune_summary_table(rows: list[dict], method: str) -> RichTable:
 @click.option("--adapted", is_flag=True, default=False,
               help="With --tune (ours): validation data of many engines; calibrate for the "
                    "scheme adapted to its engine, with guarded tracking (see `sfdia tune --help`, "
-                   "docs/fleet-training.md).")
+                   "docs/fleet-training.md); with --select detection the search judges each "
+                   "validation file's residual after its own affine correction too.")
 @click.option("--own-history", type=click.Choice(["none", "residual", "both"]), default=None,
               help="Give each monitored sensor's residual (or both) estimators its own history "
                    "features (--feature on that sensor); never its current value. Default: none "
@@ -364,7 +365,7 @@ def _train(data, val, out, config_name, rate_hz, features, feature_search, grid,
     search_kw = {"rate_hz": rate_hz, "features": feats, "grid": g, "base": base,
                  "settings": settings, "passes": passes, "feature_search": feature_search,
                  "own_history": own_history, "families": fams, "select": select,
-                 "scale_on": scale_on}
+                 "scale_on": scale_on, "adapted": adapted}
     res = _search(tr, va, cfg, jobs, workers, scheduler, train_mask=tr_mask, val_mask=va_mask,
                   **search_kw)
     model = res.model

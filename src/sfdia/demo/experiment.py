@@ -155,8 +155,18 @@ class DemoConfig:
 #: won a network of the five-family search, and its pure EMRAN part was the costliest)
 OURS_FAMILIES = ("poly2", "poly2+emran", "poly2+rbf")
 #: the fleet model's history inputs and families: those its fleet study and evaluation were
-#: measured with (docs/fleet-training.md)
-FLEET_FEATURES = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s")
+#: measured with (docs/fleet-training.md). Beyond the load history, the oil circuit's: the oil
+#: cooler ties the coolant to the oil, UA_oc (OT − CT) = heat into the oil − C_oil dOT/dt, so
+#: OT's rate of change at two time scales (3/20/120-s low-passes) and the oil pressure's
+#: low-passes (the oil's viscosity: its temperature without the OT sensor's lag) tell the
+#: coolant's estimate where the thermostat's opening has taken the coolant; 10/60-s turbo speed
+#: and the 300-s charge-air and inlet-air temperatures, the heat input the oil integrates. On
+#: the demo's validation population and 48 starts of 10 min (no fleet or soak the model is
+#: measured on) CT's largest early slow residual of an offline quadratic ridge fell from 5.9 to
+#: 3.8 °C, its warm one from 2.6 to 2.0 (docs/fleet-training.md, thirteenth session)
+FLEET_FEATURES = ("VTS@lp30s", "VTS@lp120s", "VTS@lp300s", "RPM@lp120s",
+                  "OT@lp3s", "OT@lp20s", "OT@lp120s", "OP@lp10s", "OP@lp60s",
+                  "VTS@lp10s", "VTS@lp60s", "BT@lp300s", "AT@lp300s")
 FLEET_FAMILIES = ("emran", "ridge", "poly2", "poly2+emran", "poly2+rbf")
 OURS_SELECT = "detection"
 #: the *ours* model's E1/E2/λ grid: only its ``poly2+emran`` family has an EMRAN part to search
@@ -666,7 +676,7 @@ class Demo:
                "code": _code_hash("plant", "scheme", "nets", "training"), "seed": cfg.seed,
                "target_hours": FLEET_TARGET_HOURS, "regime": list(FLEET_REGIME),
                "families": list(FLEET_FAMILIES),
-               "select": OURS_SELECT, "track_prior_s": FLEET_TRACK_PRIOR_S,
+               "select": OURS_SELECT, "select_adapted": True, "track_prior_s": FLEET_TRACK_PRIOR_S,
                "fast_decides": list(FAST_DECIDING), "config": FLEET_CONFIG,
                "cycles": list(FLEET_CYCLES), "unlatch_s": FLEET_UNLATCH_S,
                "stops_s": list(FLEET_STOPS_S)}
@@ -679,6 +689,7 @@ class Demo:
             return model, dict(model.training.get("fleet_guards", {}))
         res = train(tr, va, config, rate_hz=cfg.data_rate_hz, features=feats,
                     grid=grid, feature_search=True, families=FLEET_FAMILIES, select=OURS_SELECT,
+                    adapted=True,
                     settings=SchemeSettings.preset("unified"),
                     progress=lambda d, n, lab: self.progress(f"training (fleet): {lab}", d, n))
         model = res.model

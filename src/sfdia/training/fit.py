@@ -53,7 +53,8 @@ from sfdia.nets.estimator import FAMILIES, LSQ_RIDGE, check_family
 from sfdia.scheme.model import Feature, Model, feature_matrix
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.signals import SensorConfig
-from sfdia.training.tune import SLOW_FLOOR
+from sfdia.training.nominal import recording_ranges
+from sfdia.training.tune import SLOW_FLOOR, affine_corrected
 
 if TYPE_CHECKING:
     from sfdia.fleet.executor import Executor
@@ -222,26 +223,45 @@ def out_of_range_counts(X: np.ndarray, config: SensorConfig) -> dict[str, int]:
 
 
 def detection_peak(y: np.ndarray, yhat: np.ndarray, ok: np.ndarray, rate_hz: float,
-                   omega_fast: float, omega_slow: float, warmup_s: float = SELECT_WARMUP_S
-                   ) -> float:
+                   omega_fast: float, omega_slow: float, warmup_s: float = SELECT_WARMUP_S,
+                   *, recs: Sequence[tuple[int, int]] | None = None, adapted: bool = False,
+                   lo_span: float = 1.0) -> float:
     """max(max|slow|, 0.75·max|fast|) of the residual y − ŷ filtered as the scheme filters it
     (first-order low-pass, a = exp(−ω/rate), from zero), over the ``ok`` samples after
-    ``warmup_s``; samples that are not ``ok`` hold the filters (a residual of the held value)."""
+    ``warmup_s``; samples that are not ``ok`` hold the filters (a residual of the held value).
+
+    ``recs``: the [start, stop) sample ranges of the recordings joined in the data (default:
+    one): each is filtered from zero after a warm-up of its own, as the calibration replays it
+    (:func:`sfdia.training.tune.tune`); a start's transient the scheme decides nothing on then
+    counts for no candidate. ``adapted``: each recording's residual is first corrected by its
+    own affine fit on ŷ (:func:`sfdia.training.tune.affine_corrected`, ``lo_span`` the sensor's
+    scaling span), what an adapted calibration (``tune(..., adapted=True)``) scales the
+    thresholds from: the search then judges a candidate by the residual the fleet's thresholds
+    will cover, not by the engine-to-engine offsets that guarded tracking takes out."""
     from scipy.signal import lfilter
 
-    r = np.where(ok, y - yhat, np.nan)
-    # hold: an unusable sample repeats the last usable residual (as the scheme holds a filter)
-    idx = np.where(np.isfinite(r), np.arange(len(r)), 0)
-    np.maximum.accumulate(idx, out=idx)
-    r = np.nan_to_num(r[idx])
-    use = ok & (np.arange(len(r)) >= round(warmup_s * rate_hz))
-    if not use.any():
+    peaks = [0.0, 0.0]
+    seen = False
+    for a0, b0 in (recs or [(0, len(y))]):
+        r = np.where(ok[a0:b0], y[a0:b0] - yhat[a0:b0], np.nan)
+        use = ok[a0:b0] & (np.arange(b0 - a0) >= round(warmup_s * rate_hz))
+        if not use.any():
+            continue
+        if adapted:
+            r, _, _ = affine_corrected(y[a0:b0], yhat[a0:b0], use, lo_span)
+            r = np.where(ok[a0:b0], r, np.nan)
+        # hold: an unusable sample repeats the last usable residual (as the scheme holds a
+        # filter); before the first usable one the filters rest at zero
+        idx = np.where(np.isfinite(r), np.arange(len(r)), 0)
+        np.maximum.accumulate(idx, out=idx)
+        r = np.nan_to_num(r[idx])
+        seen = True
+        for k, omega in enumerate((omega_fast, omega_slow)):
+            a = math.exp(-omega / rate_hz)
+            peaks[k] = max(peaks[k], float(np.max(np.abs(lfilter([1.0 - a], [1.0, -a], r)[use]))))
+    if not seen:
         return float("nan")
-    out = []
-    for omega in (omega_fast, omega_slow):
-        a = math.exp(-omega / rate_hz)
-        out.append(float(np.max(np.abs(lfilter([1.0 - a], [1.0, -a], r)[use]))))
-    return max(out[1], SLOW_FLOOR * out[0])
+    return max(peaks[1], SLOW_FLOOR * peaks[0])
 
 
 @dataclass(eq=False)
@@ -270,6 +290,10 @@ class _Search:
     #: the BLAS's threads in the process that made the search (None: unknown): a worker fits
     #: with as many, since LAPACK's solves differ in their last bits with the thread count
     blas_threads: int | None = None
+    #: the validation data's recordings and the detection peak's adapted correction
+    #: (:func:`detection_peak`)
+    val_recs: list[tuple[int, int]] = field(default_factory=list)
+    adapted: bool = False
     _cache: dict[tuple, tuple[Lock, list]] = field(default_factory=dict, repr=False)
     _lock: Lock = field(default_factory=Lock, repr=False)
 
@@ -334,7 +358,8 @@ def _fit_candidate(search: _Search, task: tuple[str, str, list[str], Any]
     if sr.select == "detection" and bank == "residual":
         sj = sr.settings.for_sensor(name)
         peak = detection_peak(y_true, yhat, sr.ok_va & np.isfinite(yhat), sr.rate_hz,
-                              sj.omega_fast, sj.omega_slow)
+                              sj.omega_fast, sj.omega_slow, recs=sr.val_recs or None,
+                              adapted=sr.adapted, lo_span=float(sr.span[j]))
     return est, r, peak
 
 
@@ -456,6 +481,7 @@ def train(
     ridge_grid: Sequence[float] = RIDGE_GRID,
     scale_on: str = "train",
     executor: Executor | None = None,
+    adapted: bool = False,
 ) -> TrainResult:
     """Fit both banks with a hyper-parameter search; returns the model (no thresholds yet).
 
@@ -472,6 +498,9 @@ def train(
     ``families``: the estimator families each network may take (module docstring), each over
     its grid (``grid`` for an RBF part, ``ridge_grid`` for a ridge penalty); ``select``: ``rms``
     or ``detection`` (the residual bank by its detection peak, module docstring).
+    ``adapted``: with ``select="detection"``, the detection peak of each validation recording
+    after its own affine correction (:func:`detection_peak`): the search for a model whose
+    thresholds are calibrated with ``tune(..., adapted=True)`` (guarded tracking).
     ``scale_on``: the data the input scaling — and with it the training domain of the scheme's
     domain check (``SchemeSettings.domain_margin``: a scaled input outside [−margin, 1 + margin])
     — is taken over: ``"train"`` (the usable training samples) or ``"train+val"`` (the usable
@@ -507,7 +536,9 @@ def train(
     points = _candidate_points(families, grid, ridge_grid)
     search = _Search(config, Ftr, Fva, Xva, ok_tr, ok_va, ttr, lo, span, proto.feature_names,
                      base, passes, select, settings or SchemeSettings(), rate_hz,
-                     blas_threads() if executor is not None else None)
+                     blas_threads() if executor is not None else None,
+                     val_recs=[(a, b) for a, b in recording_ranges(val_data) if b - a >= 2],
+                     adapted=bool(adapted))
     by_peak_of = {"residual": select == "detection", "approximation": False}
     found = _run_search(search, jobs, points, by_peak_of, executor=executor, n_jobs=n_jobs,
                         progress=progress)
@@ -538,7 +569,8 @@ def train(
             "val_source": val_data.meta.get("source", ""),
             "grid": {"E1": list(grid.E1), "E2": list(grid.E2), "lambda": list(grid.lam)},
             "feature_search": feature_search,
-            "families": list(families), "select": select, "ridge_grid": list(ridge_grid),
+            "families": list(families), "select": select, "select_adapted": bool(adapted),
+            "ridge_grid": list(ridge_grid),
             "rms_pct_val": {f"{r.bank}.{r.sensor}": r.rms_pct_val for r in reports},
             "base": base.to_dict(), "passes": passes, "own_history": own_history,
             "scale_on": scale_on,

@@ -46,18 +46,29 @@ def engine_starts(table: Table) -> list[float]:
     return sorted(out)
 
 
+def _flat_parts(meta: dict, offset_s: float = 0.0) -> list[tuple[float, float]]:
+    """(start, end) times of the recordings of ``meta["parts"]``, a part that is itself joined
+    recordings (a population's file among other files) split into its own parts, shifted by
+    its offset: every engine run is a recording, however the files were joined."""
+    out = []
+    for p in meta.get("parts") or []:
+        inner = _flat_parts(p.get("meta") or {}, offset_s + float(p.get("offset_s", 0.0)))
+        out += inner or [(float(p["start_s"]) + offset_s, float(p["end_s"]) + offset_s)]
+    return out
+
+
 def recording_ranges(table: Table) -> list[tuple[int, int]]:
     """[start, stop) sample ranges of the recordings joined in ``table`` (one if not joined),
     each split again where the engine restarts after a soak (:func:`engine_starts`)."""
     t = table.t
-    parts = table.meta.get("parts") or []
+    parts = _flat_parts(table.meta)
     if not parts:
         out = [(0, len(t))]
     else:
         out = []
-        for p in parts:
-            a = int(np.searchsorted(t, float(p["start_s"]) - 1e-9))
-            b = int(np.searchsorted(t, float(p["end_s"]) + 1e-9))
+        for start, end in parts:
+            a = int(np.searchsorted(t, start - 1e-9))
+            b = int(np.searchsorted(t, end + 1e-9))
             if b > a:
                 out.append((a, b))
     cuts = [int(np.searchsorted(t, s - 1e-9)) for s in engine_starts(table)]
