@@ -181,9 +181,11 @@ def test_simulate_population_then_train_adapted_on_the_command_line(tmp_path, ca
     assert len(recording_ranges(read_table(va))) == 2
     out = tmp_path / "model"
     assert main(["train", str(tr), "--val", str(va), "--out", str(out), "--grid", "quick",
-                 "--family", "ridge", "--adapted"]) == 0
+                 "--family", "ridge", "--adapted", "--select", "detection"]) == 0
     assert "Guarded tracking" in capsys.readouterr().out
     model = load_model(out)
+    # the search judged each validation engine's residual after its own correction
+    assert model.training["select_adapted"] is True
     guards = {n: model.settings.for_sensor(n).track_guard for n in model.monitored}
     assert all(g >= 1.0 for g in guards.values()) and max(guards.values()) > 1.0
     assert model.thresholds.details["adapted"] is True

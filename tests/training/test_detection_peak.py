@@ -107,3 +107,7 @@ def test_train_records_an_adapted_selection():
     plain = train(tr, va, synthetic_config(), grid=SearchGrid.quick(), families=("poly2",),
                   select="detection")
     assert plain.model.training["select_adapted"] is False
+    # by RMS the adapted correction plays no part, and the record says so
+    rms = train(tr, va, synthetic_config(), grid=SearchGrid.quick(), families=("poly2",),
+                select="rms", adapted=True)
+    assert rms.model.training["select_adapted"] is False

@@ -569,7 +569,7 @@ def train(
             "val_source": val_data.meta.get("source", ""),
             "grid": {"E1": list(grid.E1), "E2": list(grid.E2), "lambda": list(grid.lam)},
             "feature_search": feature_search,
-            "families": list(families), "select": select, "select_adapted": bool(adapted),
+            "families": list(families), "select": select, "select_adapted": bool(adapted) and select == "detection",
             "ridge_grid": list(ridge_grid),
             "rms_pct_val": {f"{r.bank}.{r.sensor}": r.rms_pct_val for r in reports},
             "base": base.to_dict(), "passes": passes, "own_history": own_history,
