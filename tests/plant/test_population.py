@@ -182,10 +182,16 @@ def test_simulate_population_then_train_adapted_on_the_command_line(tmp_path, ca
     out = tmp_path / "model"
     assert main(["train", str(tr), "--val", str(va), "--out", str(out), "--grid", "quick",
                  "--family", "ridge", "--adapted", "--select", "detection"]) == 0
-    assert "Guarded tracking" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "Guarded tracking" in printed
     model = load_model(out)
     # the search judged each validation engine's residual after its own correction
     assert model.training["select_adapted"] is True
+    # the calibration says what it saw: two recordings, and of which starts
+    det = model.thresholds.details
+    assert det["recordings"] == 2 and sum(det["starts"].values()) == 2
+    assert "calibrated on 2 recordings: " in printed
+    assert all(f"note: only {c} " in printed for c in det["starts"].values())
     guards = {n: model.settings.for_sensor(n).track_guard for n in model.monitored}
     assert all(g >= 1.0 for g in guards.values()) and max(guards.values()) > 1.0
     assert model.thresholds.details["adapted"] is True

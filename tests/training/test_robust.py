@@ -159,6 +159,8 @@ def test_joined_files_of_joined_recordings_keep_every_recording(tmp_path):
 
     cfg = synthetic_config()
     runs = [synthetic_table(100, 5.0, seed=s) for s in (41, 42, 43)]
+    for tab, start in zip(runs, ("cold", "warm", "cold"), strict=True):
+        tab.meta["population_run"] = {"start": start}
     pop = join_recordings(runs, ["run 0", "run 1", "run 2"], 5.0)
     write_table(pop, tmp_path / "pop.parquet")
     write_table(synthetic_table(80, 5.0, seed=44), tmp_path / "other.parquet")
@@ -174,3 +176,9 @@ def test_joined_files_of_joined_recordings_keep_every_recording(tmp_path):
     x = both.array(cfg.names)
     for a, b in recs:
         assert np.isfinite(x[a:b]).all()
+    # the starts the calibration can report: the population's runs say theirs, the other file
+    # does not
+    from sfdia.training.nominal import start_counts
+
+    assert start_counts(both) == {"cold": 2, "warm": 1}
+    assert start_counts(synthetic_table(80, 5.0, seed=44)) == {}

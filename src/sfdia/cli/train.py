@@ -130,6 +130,32 @@ def detectability(rows: list[dict], trade: list[dict] | None = None) -> list[dic
     return out
 
 
+#: fewer recordings of one kind of start than this: the calibration says its thresholds for
+#: the minutes after such a start rest on them
+FEW_STARTS = 3
+
+
+def starts_note(thresholds) -> None:
+    """One line: how many recordings the calibration replayed and, where the data say (the
+    built-in engine's populations), how many started hot, cold or warm; a note for a kind of
+    start held by fewer than :data:`FEW_STARTS` recordings."""
+    d = thresholds.details
+    n, starts = d.get("recordings"), d.get("starts") or {}
+    if not n:
+        return
+    kinds = {"warm": "warm restart", "hot": "hot start", "cold": "cold start"}
+    told = ", ".join(f"{c} {kinds.get(k, k)}{'s' if c != 1 else ''}"
+                     for k, c in sorted(starts.items(), key=lambda kv: -kv[1]))
+    console.print(f"calibrated on {n} recording{'s' if n != 1 else ''}"
+                  + (f": {told}" if told else ""), markup=False, highlight=False)
+    for k, c in sorted(starts.items()):
+        if c < FEW_STARTS:
+            console.print(f"note: only {c} {kinds.get(k, k)}{'s' if c != 1 else ''} in the "
+                          f"validation data: the thresholds of the minutes after one rest on "
+                          f"{'them' if c != 1 else 'it'} (docs/fleet-training.md)",
+                          markup=False, highlight=False)
+
+
 def warn_detectability(thresholds, rows: list[dict], trade: list[dict] | None = None
                        ) -> list[dict]:
     """Print one warning line per sensor :func:`detectability` finds and note them in the
@@ -499,6 +525,7 @@ def _tune_model(model, va, tune_method: str, va_mask, *, adapted: bool,
                      recording_models=recording_models)
     model.thresholds = tr_res.thresholds
     console.print(tune_summary_table(tr_res.rows, tune_method))
+    starts_note(model.thresholds)
     warn_detectability(model.thresholds, tr_res.rows, tr_res.tradeoff)
     if adapted:
         model.settings = tr_res.guarded_settings(model.settings)

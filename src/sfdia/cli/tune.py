@@ -17,7 +17,7 @@ from sfdia.cli.common import (
     storage_option,
     use_storage_options,
 )
-from sfdia.cli.train import guard_table, tune_summary_table, warn_detectability
+from sfdia.cli.train import guard_table, starts_note, tune_summary_table, warn_detectability
 from sfdia.errors import ConfigError
 
 
@@ -116,6 +116,7 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
         model.settings = res.guarded_settings(model.settings)
         console.print(guard_table(res.rows))
     console.print(tune_summary_table(res.rows, method))
+    starts_note(model.thresholds)
     found = warn_detectability(model.thresholds, res.rows, res.tradeoff)
     save_model(model, model_dir)
     if res.thresholds.schedule and not res.thresholds.schedule_on:

@@ -57,6 +57,23 @@ def _flat_parts(meta: dict, offset_s: float = 0.0) -> list[tuple[float, float]]:
     return out
 
 
+def start_counts(table: Table) -> dict[str, int]:
+    """How many recordings of ``table`` start hot, cold or warm (a restart after a stop), as the
+    built-in engine's populations record it (each run's ``population_run.start``); empty for
+    recordings that do not say (real logs). A calibration decided by its rarest start should
+    say how many of it it saw."""
+    def leaves(meta: dict) -> list[dict]:
+        parts = meta.get("parts") or []
+        return [m for p in parts for m in (leaves(p.get("meta") or {}) or [p.get("meta") or {}])]
+
+    out: dict[str, int] = {}
+    for meta in leaves(table.meta) or [table.meta]:
+        start = (meta.get("population_run") or {}).get("start")
+        if isinstance(start, str):
+            out[start] = out.get(start, 0) + 1
+    return out
+
+
 def recording_ranges(table: Table) -> list[tuple[int, int]]:
     """[start, stop) sample ranges of the recordings joined in ``table`` (one if not joined),
     each split again where the engine restarts after a soak (:func:`engine_starts`)."""

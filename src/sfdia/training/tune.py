@@ -39,6 +39,7 @@ from sfdia.training.nominal import (  # noqa: F401 - MIN_VALID: this module's AP
     nominal_run,
     per_recording,
     recording_ranges,
+    start_counts,
     stuck_levels,
     valid_samples,
 )
@@ -268,6 +269,8 @@ def tune(
     details = {"fast_factor": fast_factor, "target_hours": target_hours, "block_s": block_s,
                "slow_factor": dict(slow_factor) if isinstance(slow_factor, Mapping) else slow_factor,
                "rows": rows, "val_samples": int(use.sum()), "warmup_s": nom.warm,
+               "recordings": len(nom.recs),
+               **({"starts": starts} if (starts := start_counts(val_data)) else {}),
                **({"adapted": True, "guards": guards} if adapted else {}),
                **({"cross_fitted": len({id(m) for m in recording_models})}
                   if recording_models else {})}
