@@ -300,6 +300,9 @@ def test_train_does_not_learn_out_of_range_values_and_says_so(d, tmp_path, capsy
     (["--regime", "LOAD@lp60s=warm"], "--regime 'LOAD@lp60s=warm': expected FEATURE=EDGE"),
     (["--regime", "PRES=100"], "regime variable 'PRES' reads PRES, a monitored sensor"),
     (["--method", "seed", "--regime", "LOAD=50"], "regime thresholds (regime) need the ours"),
+    (["--regime-dwell", "60"], "--regime-dwell: needs --regime FEATURE=EDGE"),
+    (["--regime", "LOAD=50", "--regime-dwell", "-5"], "--regime-dwell: expected a number of s"),
+    (["--regime", "LOAD=50", "--regime-dwell", "nan"], "--regime-dwell: expected a number of s"),
 ])
 def test_tune_options_out_of_range_leave_the_model_alone(d, tmp_path, capsys, extra, needle):
     model = tmp_path / "m"

@@ -86,6 +86,32 @@ def test_tune_regime_calibrates_the_upper_regime_on_its_own(workdir, tmp_path, c
                                        [rows[name]["T_slow_constant"], above["T_slow"]])
         else:
             assert above["T_slow"] >= 0.95 * th.T_slow[i]
+    assert th.dwell == {}
+    # with a dwell: the upper regime holds fewer samples, its schedule records the dwell, and
+    # `sfdia info` shows it
+    held = _tune_a_copy(workdir, tmp_path / "held", "--slow-factor", "1.5", "--regime",
+                        "LOAD@lp60s=50", "--regime-dwell", "30")
+    assert "T_slow by regime of LOAD@lp60s (edge 50, held 30 s" in capsys.readouterr().out
+    th2 = load_model(held).thresholds
+    assert th2.details["regime"]["dwell_s"] == 30.0
+    assert th2.dwell == dict.fromkeys(th2.schedule_on, 30.0)
+    rows2 = {r["sensor"]: r for r in th2.details["rows"]}
+    for name in rows:
+        assert rows2[name]["regime"][1]["share"] < rows[name]["regime"][1]["share"]
+    # `sfdia info` shows a regime schedule's dwell
+    from sfdia.scheme import Thresholds
+    from sfdia.training import save_model
+
+    m = load_model(held)
+    name = m.monitored[0]
+    m.thresholds = Thresholds(th2.T_fast, th2.T_slow, schedule={name: ([50.0], [9.0, 4.0])},
+                              schedule_on={name: "LOAD@lp60s"}, dwell={name: 30.0})
+    save_model(m, held)
+    capsys.readouterr()
+    assert main(["info", str(held)]) == 0
+    out = capsys.readouterr().out
+    assert "on LOAD@lp60s: 9 < 50," in out and "(held 30 s)" in out
+    assert "per regime of a trusted feature" in out
 
 
 def _scenario(d, name, body):

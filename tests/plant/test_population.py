@@ -52,6 +52,35 @@ def test_every_grid_point_is_used_before_any_is_used_again():
     assert runs != Population(engines=30, seed=5).runs()
 
 
+def test_starts_and_their_ambient_temperatures_come_in_turn():
+    mix = ("training", "steady", "ramps", "urban", "highway")
+    pop = Population(engines=16, seed=1, cycle=mix, stops_s=(1800.0, 5400.0))
+    runs = pop.runs()
+    kinds = [(r.start, r.stop_s) for r in runs]
+    # every round of four runs holds each start once: 16 runs, four of each
+    for k in range(0, 16, 4):
+        assert len(set(kinds[k:k + 4])) == 4
+    for kind in set(kinds):
+        temps = [r.ambient_c for r in runs if (r.start, r.stop_s) == kind]
+        assert sorted(temps) == [-10.0, 5.0, 20.0, 40.0]  # one cold start at each temperature
+    # still every grid point before any repeats, and a pure function of the specification
+    big = Population(engines=240, seed=1, cycle=mix, stops_s=(1800.0, 5400.0)).runs()
+    grid = {(r.ambient_c, r.ambient_kpa, r.start, r.stop_s, r.cycle) for r in big}
+    assert len(grid) == 240
+    assert big[:16] == runs
+    # stratify = false: the plain seeded permutation of the grid, as populations had before
+    plain = Population(engines=16, seed=1, cycle=mix, stops_s=(1800.0, 5400.0), stratify=False)
+    starts = [(s, None) for s in plain.starts] + [("warm", 1800.0), ("warm", 5400.0)]
+    g = list(itertools.product(plain.ambient_c, plain.ambient_kpa, starts, mix))
+    perm = np.random.default_rng(np.random.SeedSequence([1, 0x9091])).permutation(len(g))
+    assert [(r.ambient_c, r.ambient_kpa, (r.start, r.stop_s), r.cycle)
+            for r in plain.runs()] == [g[i] for i in perm[:16]]
+    # the same grid points, only in another order
+    assert {(r.ambient_c, r.ambient_kpa, r.start, r.stop_s, r.cycle) for r in Population(
+        engines=240, seed=1, cycle=mix, stops_s=(1800.0, 5400.0), stratify=False).runs()} == grid
+    assert Population.from_dict({"stratify": False}).stratify is False
+
+
 def test_a_cycle_mix_puts_both_starts_under_every_kind_of_load():
     mix = ("training", "steady", "ramps", "urban", "highway")
     pop = Population(engines=40, seed=2, ambient_c=(0.0, 20.0), ambient_kpa=(101.3,),
@@ -134,6 +163,7 @@ def test_runs_per_engine_and_evaluation_spread_base():
     ({"stops_s": [0]}, "stops_s"),
     ({"stops_s": ["1h"]}, "stops_s"),
     ({"stops_s": [float("inf")]}, "stops_s"),
+    ({"stratify": "yes"}, "stratify must be true or false"),
 ])
 def test_bad_population_is_one_clear_error(doc, msg):
     with pytest.raises(ConfigError, match=msg):
@@ -247,3 +277,9 @@ def test_the_shipped_training_population_covers_the_envelope():
     plain = {"steady", "ramps", "urban", "highway"}
     for start in ("cold", "warm"):  # under the plain kinds of load too
         assert len({r.cycle for r in runs if r.start == start} & plain) >= 2
+    # the calibration's data: four of each start, a cold start at every temperature
+    val = shipped("population_val.toml").runs()
+    assert {k: sum((r.start, r.stop_s) == k for r in val) for k in
+            {(r.start, r.stop_s) for r in val}} == {("hot", None): 4, ("cold", None): 4,
+                                                    ("warm", 1800.0): 4, ("warm", 5400.0): 4}
+    assert sorted(r.ambient_c for r in val if r.start == "cold") == [-10.0, 5.0, 20.0, 40.0]

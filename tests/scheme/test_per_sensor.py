@@ -287,6 +287,48 @@ def test_regime_schedule_steps_on_a_trusted_feature():
     np.testing.assert_array_equal(np.vstack([h1.AE, h2.AE]), tr.AE)
 
 
+def test_regime_dwell_delays_the_top_regime_and_restarts_with_the_run():
+    # X1 at or above the edge from t = 30 to 60 (a dip below it at t = 45): with a dwell of 8 s
+    # the warm regime's T_slow (10) holds from t = 38 to 45 and from 54 (8 s after the dip) to
+    # 60; the residual of 20 is accommodated exactly there
+    S = regime_data(80)
+    S[30:60, 0] = 150.0
+    S[45, 0] = 90.0
+    S[:, 1] = S[:, 0]
+    t = np.arange(80.0)
+    th = Thresholds(np.array([1e3, 1e3]), np.array([T_SLOW, T_SLOW]),
+                    schedule={"M2": ([100.0], [30.0, 10.0])}, schedule_on={"M2": "X1"},
+                    dwell={"M2": 8.0})
+    tr = Scheme(pair_model(), BASE, th).run(S, t)
+    top = ((t >= 38) & (t < 45)) | ((t >= 54) & (t < 60))
+    np.testing.assert_array_equal(tr.T_slow_eff[:, 1], np.where(top, 10.0, 30.0))
+    np.testing.assert_array_equal(tr.AE[:, 1], top)
+    # what the calibration counts as the top regime is what the step decides
+    from sfdia.training.tune import regime_top
+
+    np.testing.assert_array_equal(regime_top(S[:, 0], t, [(0, 80)], 100.0, 8.0), top)
+    np.testing.assert_array_equal(regime_top(S[:, 0], t, [(0, 80)], 100.0), S[:, 0] >= 100.0)
+    # a restart (a new trip) while X1 is above the edge starts the dwell again, and streaming
+    # in two trips equals two fresh runs
+    sch = Scheme(pair_model(), BASE, th)
+    a = sch.run(S[:50], t[:50])
+    sch.restart()
+    b = sch.run(S[50:], t[50:], reset=False)
+    fresh = Scheme(pair_model(), BASE, th).run(S[50:], t[50:])
+    np.testing.assert_array_equal(a.T_slow_eff, tr.T_slow_eff[:50])
+    np.testing.assert_array_equal(b.T_slow_eff, fresh.T_slow_eff)
+    # (10 s above the edge after the restart: the warm regime's T_slow for its last two)
+    np.testing.assert_array_equal(np.flatnonzero(b.T_slow_eff[:, 1] == 10.0), [8, 9])
+    np.testing.assert_array_equal(
+        regime_top(S[:, 0], t, [(0, 50), (50, 80)], 100.0, 8.0)[50:], b.AE[:, 1])
+    # a dwell of 0 is the plain regime schedule
+    th0 = Thresholds(th.T_fast, th.T_slow, schedule=th.schedule, schedule_on=th.schedule_on,
+                     dwell={"M2": 0.0})
+    plain = Thresholds(th.T_fast, th.T_slow, schedule=th.schedule, schedule_on=th.schedule_on)
+    np.testing.assert_array_equal(Scheme(pair_model(), BASE, th0).run(S, t).AE,
+                                  Scheme(pair_model(), BASE, plain).run(S, t).AE)
+
+
 def test_regime_schedule_variable_is_checked_and_round_trips(tmp_path):
     from sfdia.errors import ModelError
 
@@ -307,4 +349,14 @@ def test_regime_schedule_variable_is_checked_and_round_trips(tmp_path):
                               schedule_on={"M2": "X1"})
     save_model(m, tmp_path / "m")
     back = load_model(tmp_path / "m").thresholds
-    assert back.schedule == sched and back.schedule_on == {"M2": "X1"}
+    assert back.schedule == sched and back.schedule_on == {"M2": "X1"} and back.dwell == {}
+    m.thresholds = Thresholds(np.ones(2), np.array([1.0, 10.0]), schedule=sched,
+                              schedule_on={"M2": "X1"}, dwell={"M2": 300.0})
+    save_model(m, tmp_path / "d")
+    assert load_model(tmp_path / "d").thresholds.dwell == {"M2": 300.0}
+    with pytest.raises(ModelError, match="M1: a dwell but no regime schedule"):
+        Thresholds(np.ones(2), np.ones(2), schedule=sched, schedule_on={"M2": "X1"},
+                   dwell={"M1": 10.0})
+    with pytest.raises(ModelError, match="expected a dwell >= 0 s"):
+        Thresholds(np.ones(2), np.ones(2), schedule=sched, schedule_on={"M2": "X1"},
+                   dwell={"M2": float("nan")})

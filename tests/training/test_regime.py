@@ -71,6 +71,7 @@ def test_the_warm_regime_gets_its_own_threshold(data):
                                                 "scheduled": ["M2"]}
     assert [r["share"] for r in res.rows[1]["regime"]] == pytest.approx(
         [1.0 - above[30:].mean(), above[30:].mean()], abs=1e-3)
+    assert [r["recordings"] for r in res.rows[1]["regime"]] == [1, 1]
     # the calibrated schedule runs: the validation data raise no episode, and a residual of
     # twice the warm threshold is caught above the edge only
     model.thresholds = th
@@ -90,3 +91,43 @@ def test_a_regime_variable_must_be_a_trusted_feature(data):
         tune(pair_model(), table, method="ours", regime=("OT", 100.0))
     with pytest.raises(ConfigError, match="need the ours tuning method"):
         tune(pair_model(), table, method="seed", regime=("X1", 100.0))
+
+
+def test_a_dwell_calibrates_the_first_minutes_of_the_warm_regime_with_the_warm_up():
+    # M2's error stays large (σ 3) for 10 min after X1 crosses the edge at 40 min (a warm
+    # restart's thermostat settling): without a dwell the warm regime's threshold carries them,
+    # with a dwell of 600 s it is the one calibrated on the settled samples alone
+    rng = np.random.default_rng(6)
+    n = 3 * 3600
+    t = np.arange(float(n))
+    x1 = np.where(t < 2400.0, 60.0, 150.0)
+    m2 = 50.0 + rng.normal(0.0, 1.0, n) * np.where(t < 3000.0, 3.0, 1.0)
+    table = Table.from_arrays(t, {"X1": x1, "M1": x1 + rng.normal(0.0, 1.0, n), "M2": m2})
+    model = pair_model()
+    plain = tune(model, table, method="ours", regime=("X1", 100.0)).thresholds
+    settled = tune(model, table, method="ours", mask=t >= 3000.0).thresholds
+    res = tune(model, table, method="ours", regime=("X1", 100.0), regime_dwell_s=600.0)
+    th = res.thresholds
+    assert "M2" in th.schedule_on and th.dwell == dict.fromkeys(th.schedule_on, 600.0)
+    assert th.T_slow[1] == settled.T_slow[1] < 0.6 * plain.T_slow[1]
+    assert res.thresholds.details["regime"]["dwell_s"] == 600.0
+    assert [r["share"] for r in res.rows[1]["regime"]] == pytest.approx(
+        [2970.0 / (n - 30), 1.0 - 2970.0 / (n - 30)], abs=1e-4)  # after the 30-s warm-up
+    # the calibrated schedule runs on its own validation data without an episode
+    model.thresholds = th
+    assert not Scheme(model, SETTINGS).run_recording(table.array(model.config.names),
+                                                     table.t).AE.any()
+    # two recordings of it: each regime's threshold rests on both; one cut before the edge
+    # holds a warm-up only
+    from sfdia.io.load import join_recordings
+
+    X = table.array(["X1", "M1", "M2"])
+    short = Table.from_arrays(t[:2000], {k: X[:2000, j] for j, k in enumerate(("X1", "M1", "M2"))})
+    both = join_recordings([table, short, table], ["a", "b", "c"], 1.0)
+    rows = tune(model, both, method="ours", regime=("X1", 100.0),
+                regime_dwell_s=600.0).rows
+    assert [r["recordings"] for r in rows[1]["regime"]] == [3, 2]
+    with pytest.raises(ConfigError, match="needs a regime"):
+        tune(model, table, method="ours", regime_dwell_s=60.0)
+    with pytest.raises(ConfigError, match="regime dwell: expected a number of seconds"):
+        tune(model, table, method="ours", regime=("X1", 100.0), regime_dwell_s=-1.0)

@@ -179,9 +179,11 @@ def _model_tables(doc: dict[str, Any], console: Any, path: Path | str) -> set[st
         tab = _thresholds_table(th, sensors, doc.get("validation_range") or {})
         console.print(tab)
         if sched:
-            console.print("  schedules: T_slow per bin of act, the estimate's rate of change; "
-                          "bins and edges with --json (thresholds.T_slow_schedule)",
-                          markup=False, highlight=False)
+            kinds = {"per regime of a trusted feature" if isinstance(e, dict) and "on" in e
+                     else "per bin of act, the estimate's rate of change" for e in sched.values()}
+            console.print(f"  schedules: T_slow {' or '.join(sorted(kinds))}; bins and edges "
+                          "with --json (thresholds.T_slow_schedule)", markup=False,
+                          highlight=False)
         shown |= {"thresholds", "validation_range"}
     elif doc.get("thresholds", 0) is None:
         console.print("  thresholds: none yet (run sfdia tune)", markup=False, highlight=False)
@@ -252,6 +254,9 @@ def _thresholds_table(th: dict[str, Any], sensors: dict[str, Any] | None,
                 [f"{_g(vals[0])} < {_g(edges[0])}"] + [f"{_g(v)} ≥ {_g(e)}"
                                                        for e, v in zip(edges, vals[1:],
                                                                        strict=False)])
+            if sc.get("dwell_s"):
+                sc_text += f" (held {_g(sc['dwell_s'])} s)"
+
         rng = vr.get(name)
         tab.add_row(name, unit, _g((th.get("T_fast") or {}).get(name)), _g(ts), sc_text,
                     f"{_g(rng[0])} … {_g(rng[1])}" if isinstance(rng, list | tuple)

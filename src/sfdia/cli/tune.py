@@ -55,9 +55,14 @@ from sfdia.errors import ConfigError
               help="ours: T_slow of the regime at or above EDGE of a trusted feature (e.g. "
                    "OT@lp60s=75: the warm engine) calibrated on its own samples; below it (a "
                    "warm-up) the whole data's threshold (docs/scheme.md, regime thresholds).")
+@click.option("--regime-dwell", "regime_dwell", type=float, default=0.0, show_default=True,
+              metavar="SECONDS",
+              help="with --regime: the upper regime counts only once FEATURE has stayed at or "
+                   "above EDGE this long since it got there or the run started (e.g. 300: a "
+                   "warm restart is calibrated with the warm-up).")
 @storage_option
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
-            schedule_bins, adapted, stuck_check, regime, storage_items) -> None:
+            schedule_bins, adapted, stuck_check, regime, regime_dwell, storage_items) -> None:
     """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it.
 
     A sensor the thresholds leave blind (T_slow at or above H, 50 % of its validation range:
@@ -72,11 +77,11 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     check_remote_inputs(val)
     with remote.shared_copies():  # a remote file is fetched once (robust reads it twice)
         _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
-              adapted, stuck_check, parse_regime(regime))
+              adapted, stuck_check, parse_regime(regime), regime_dwell)
 
 
 def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
-          adapted, stuck_check, regime=None) -> None:
+          adapted, stuck_check, regime=None, regime_dwell=0.0) -> None:
     """``sfdia tune`` once its files are locations (local paths or URLs)."""
     from sfdia.io.load import load_many
     from sfdia.io.remote import is_url
@@ -87,6 +92,11 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
     _check_factor("--fast-factor", fast_factor)
     for name, v in (slow.items() if isinstance(slow, dict) else [("", slow)]):
         _check_factor(f"--slow-factor {name}" if name else "--slow-factor", v)
+    if regime_dwell and regime is None:
+        raise ConfigError("--regime-dwell: needs --regime FEATURE=EDGE (the regime it delays)")
+    if not (math.isfinite(regime_dwell) and regime_dwell >= 0):
+        raise ConfigError(f"--regime-dwell: expected a number of seconds >= 0, got "
+                          f"{regime_dwell:g}")
     if target_hours is not None:
         if not (math.isfinite(target_hours) and target_hours > 0):
             raise ConfigError(f"--target-hours: expected a positive number of hours, got "
@@ -110,7 +120,7 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
         mask = hygiene_mask(list(val), model.config, model.rate_hz)
     res = tune(model, va, method=method, fast_factor=fast_factor, slow_factor=slow,
                target_hours=target_hours, mask=mask, schedule_bins=bins, adapted=adapted,
-               stuck=stuck_check, regime=regime)
+               stuck=stuck_check, regime=regime, regime_dwell_s=regime_dwell)
     model.thresholds = res.thresholds
     if adapted:
         model.settings = res.guarded_settings(model.settings)
@@ -122,7 +132,7 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
     if res.thresholds.schedule and not res.thresholds.schedule_on:
         console.print(schedule_table(res.rows))
     if regime is not None:
-        console.print(regime_table(res.rows, regime))
+        console.print(regime_table(res.rows, regime, regime_dwell))
     if res.tradeoff:
         console.print(tradeoff_table(res.tradeoff))
     for name, (dur, move) in res.thresholds.stuck.items():
@@ -166,17 +176,21 @@ def parse_regime(text: str | None) -> tuple[str, float] | None:
     return name.strip(), value
 
 
-def regime_table(rows: list[dict], regime: tuple[str, float]) -> RichTable:
+def regime_table(rows: list[dict], regime: tuple[str, float],
+                 dwell_s: float = 0.0) -> RichTable:
     """T_slow below and at or above the regime edge (``tune --regime``), per sensor."""
     feat, edge = regime
-    tab = RichTable(title=f"T_slow by regime of {feat} (edge {edge:g}; scheduled where the "
-                          f"upper regime needs at least 5 % less)")
-    for c in ("sensor", "regime", "share", "max |slow|", "Gumbel", "T_slow", "scheduled"):
+    held = f", held {dwell_s:g} s" if dwell_s else ""
+    tab = RichTable(title=f"T_slow by regime of {feat} (edge {edge:g}{held}; scheduled where "
+                          f"the upper regime needs at least 5 % less)")
+    for c in ("sensor", "regime", "share", "recordings", "max |slow|", "Gumbel", "T_slow",
+              "scheduled"):
         tab.add_column(c, justify="left" if c in ("sensor", "regime") else "right")
     for r in rows:
         reg = r.get("regime") or []
         for b, label in zip(reg, (f"< {edge:g}", f"≥ {edge:g}"), strict=False):
-            tab.add_row(r["sensor"], label, f"{100 * b['share']:.0f} %", f"{b['max_slow']:.3g}",
+            tab.add_row(r["sensor"], label, f"{100 * b['share']:.0f} %",
+                        str(b.get("recordings", "?")), f"{b['max_slow']:.3g}",
                         f"{b['gumbel_slow']:.3g}", f"{b['T_slow']:.3g}",
                         "yes" if "T_slow_constant" in r else "no")
     return tab

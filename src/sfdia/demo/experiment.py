@@ -213,6 +213,10 @@ FLEET_TARGET_HOURS = 100.0
 #: above 75 °C: a little below the lowest level a warm engine's oil held in the validation
 #: population, 81.6 °C at light load) gets its own T_slow; a warm-up keeps the whole data's
 FLEET_REGIME = ("OT@lp60s", 75.0)
+#: … once the oil has stayed there for 5 minutes since it got there or the engine started: a
+#: warm restart's oil is hot at once while the coolant's thermostat is still finding its place,
+#: the residuals of its first minutes are a warm-up's (docs/fleet-training.md, fourteenth session)
+FLEET_REGIME_DWELL_S = 300.0
 #: the sensors whose fast filter decides too (SchemeSettings.fast_decides, per sensor) in the
 #: *ours*, *peer* and fleet models (the seed-style model keeps the seed's slow-filter decisions):
 #: steps of 1.5–3 × T_slow accommodated in about half the time, FP's FM1 on the development fleet
@@ -675,6 +679,7 @@ class Demo:
                "train": tr.meta["cache_key"], "val": va.meta["cache_key"], "sfdia": __version__,
                "code": _code_hash("plant", "scheme", "nets", "training"), "seed": cfg.seed,
                "target_hours": FLEET_TARGET_HOURS, "regime": list(FLEET_REGIME),
+               "regime_dwell_s": FLEET_REGIME_DWELL_S,
                "families": list(FLEET_FAMILIES),
                "select": OURS_SELECT, "select_adapted": True, "track_prior_s": FLEET_TRACK_PRIOR_S,
                "fast_decides": list(FAST_DECIDING), "config": FLEET_CONFIG,
@@ -696,7 +701,7 @@ class Demo:
         # (the regime needs its variable among the model's inputs: the warm-up inputs above)
         regime = FLEET_REGIME if FLEET_REGIME[0] in model.feature_names else None
         tu = tune(model, va, method="ours", target_hours=FLEET_TARGET_HOURS, adapted=True,
-                  regime=regime)
+                  regime=regime, regime_dwell_s=FLEET_REGIME_DWELL_S if regime else 0.0)
         model.thresholds = tu.thresholds
         model.settings = tu.guarded_settings(
             model.settings.with_(track_prior_s=FLEET_TRACK_PRIOR_S, unlatch_s=FLEET_UNLATCH_S,

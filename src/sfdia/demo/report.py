@@ -732,8 +732,11 @@ def _fleet_calibration_text(res: DemoResult) -> str:
     if reg:
         parts = [f"{n} {v[0]:.3g} below, {v[-1]:.3g} at or above"
                  for n, (_, v) in th.schedule.items() if n in th.schedule_on]
-        out += (f"Regime thresholds on {reg['feature']} (edge {reg['edge']:g}: the warm engine "
-                "gets a T_slow calibrated on its own samples, a warm-up keeps the whole data's): "
+        held = (f", held {reg['dwell_s']:g} s since it got there or the engine started"
+                if reg.get("dwell_s") else "")
+        out += (f"Regime thresholds on {reg['feature']} (edge {reg['edge']:g}{held}: the warm "
+                "engine gets a T_slow calibrated on its own samples, a warm-up keeps the whole "
+                "data's): "
                 + ("; ".join(parts) if parts else "no sensor needed one") + ". ")
     return out
 

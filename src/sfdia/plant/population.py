@@ -12,7 +12,10 @@ A model trained on one engine in one test cell knows that engine only (docs/flee
   the ambient temperature, or a *warm restart* after each stop of ``stops_s``: the hot engine
   stood that long and cooled part of the way, :func:`sfdia.plant.simulator.stop_fraction`) and
   a seeded cycle of ``cycle`` (one generator, or a mix of them), the grid × starts × cycles
-  visited in a seeded order so that every point is used before any is used again.
+  visited in a seeded order so that every point is used before any is used again; with
+  ``stratify`` (the default) that order also takes the starts in turn, and within each start
+  the ambient temperatures in turn, so that 16 runs of four starts hold four of each, one per
+  temperature (a calibration rests on its rarest start).
 
 The ``training`` generator opens every run with a warm-up's gentle load (idle, then at most 45 %
 load), so on its own a population never holds a warm engine started straight into a climb, nor
@@ -98,6 +101,10 @@ class Population:
     spread: bool = True
     #: spread seeds SPREAD_BASE·(seed + 1) + e (training), or spread_base + e when set (evaluation)
     spread_base: int | None = None
+    #: the seeded order takes the starts in turn, and within each start the ambient
+    #: temperatures in turn (False: the grid's plain seeded order, as populations made
+    #: before this option had)
+    stratify: bool = True
 
     def __post_init__(self) -> None:
         self.check()
@@ -141,6 +148,8 @@ class Population:
         if self.spread_base is not None and not (isinstance(self.spread_base, int)
                                                  and self.spread_base >= 0):
             raise bad(f"spread_base must be a non-negative integer, got {self.spread_base!r}")
+        if not isinstance(self.stratify, bool):
+            raise bad(f"stratify must be true or false, got {self.stratify!r}")
 
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any], where: str = "population") -> Population:
@@ -204,7 +213,12 @@ class Population:
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x9091]))
         order: list[int] = []
         while len(order) < self.n_runs:
-            order += rng.permutation(len(grid)).tolist()
+            perm = rng.permutation(len(grid)).tolist()
+            if self.stratify:
+                # a calibration rests on its rarest start (a cold start at −10 °C): a small
+                # population must not leave one out by the luck of its draw
+                perm = _in_turn(perm, lambda g: grid[g][2], lambda g: grid[g][0])
+            order += perm
         out = []
         for r in range(self.n_runs):
             e = r // self.runs_per_engine
@@ -213,6 +227,21 @@ class Population:
                                      cyc, 1_000_000 * (self.seed + 1) + r,
                                      float(self.run_s), stop))
         return out
+
+
+def _in_turn(items: list[int], key: Callable[[int], Any],
+             subkey: Callable[[int], Any] | None = None) -> list[int]:
+    """``items`` reordered so that their ``key`` values come in turn (each value once per round,
+    in the order they first appear, as long as it has items left), keeping their order within a
+    value; with ``subkey`` each value's items are first put in turn by it the same way."""
+    groups: dict[Any, list[int]] = {}
+    for it in items:
+        groups.setdefault(key(it), []).append(it)
+    queues = [_in_turn(g, subkey) if subkey is not None else g for g in groups.values()]
+    out: list[int] = []
+    for r in range(max(len(q) for q in queues)):
+        out += [q[r] for q in queues if r < len(q)]
+    return out
 
 
 def simulate_run(run: PopulationRun, rate_hz: float, *, sensor_noise: bool = True,

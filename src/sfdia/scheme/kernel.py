@@ -30,7 +30,10 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    one; without a schedule sT[i, 0] is the sensor's constant T_slow,i and it has no edges). A
    *regime* schedule (``P_SCHED_FEAT`` ≥ 0) steps T_slow,i on a trusted feature's scaled value
    instead of act, e.g. the oil temperature's 60-s low-pass: a warm-up, where the coolant's
-   estimate is weakest, gets the threshold its nominal residuals need, warm operation a lower one.
+   estimate is weakest, gets the threshold its nominal residuals need, warm operation a lower one;
+   with a *dwell* (``P_SCHED_DWELL`` > 0) the top regime counts only once its variable has stayed
+   in it that long since it entered it or the run (re)started (a warm restart's oil is hot at
+   once while the coolant's thermostat is still finding its place).
    Bandwidths, persistence and the allowance are per monitored sensor (``sparams``).
    *The fast filter decides too* (``P_FAST_DECIDES``, per sensor, off in every preset): an
    episode also starts when |fast_i| > T_fast,i·w_i. Both filters' thresholds are calibrated for no alarm on
@@ -176,7 +179,8 @@ P_VMAX_ELSE = 21
 P_ADBAR = 22  # d̄'s filter coefficient exp(−Ts/τ_d), τ_d 60 s
 P_FAST_DECIDES = 23  # 1: an episode also starts when |fast| > T_fast (module docstring, step 5)
 P_SCHED_FEAT = 24  # the threshold schedule's variable: −1 act, else a residual-bank feature index
-N_SPARAMS = 25
+P_SCHED_DWELL = 25  # a regime schedule's dwell (s): the top regime counts once held this long
+N_SPARAMS = 26
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -212,7 +216,8 @@ S_FLATGMAX = 28
 S_DBAR = 29  # d̄_i: low-passed S_i − A_i outside episodes (the replacement's bias, for the history)
 S_TSEFF = 30  # the episode threshold in force at this sample: (T_slow,i(act) + β_i·act_i)·w_i
 S_AGREE = 31  # latched: time the release residual went below its level, and stayed (NaN: not)
-N_FSTATE = 32
+S_TOPSINCE = 32  # regime schedule: time its variable entered the top regime (NaN: below it)
+N_FSTATE = 33
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
@@ -655,6 +660,19 @@ def scheme_step(
         b = 0
         while b < sedge.shape[1] and v_s >= sedge[i, b]:
             b += 1
+        if f_s >= 0 and sparams[P_SCHED_DWELL, i] > 0.0:
+            # a dwell: the top regime (b past the last finite edge) counts only once its
+            # variable has stayed there that long since it entered it or the run (re)started
+            top = 0
+            while top < sedge.shape[1] and math.isfinite(sedge[i, top]):
+                top += 1
+            if top > 0 and b == top:
+                if first or math.isnan(fstate[S_TOPSINCE, i]):
+                    fstate[S_TOPSINCE, i] = t
+                if t - fstate[S_TOPSINCE, i] < sparams[P_SCHED_DWELL, i] - 1e-9:
+                    b = top - 1
+            else:
+                fstate[S_TOPSINCE, i] = np.nan
         ts_i = sT[i, b]
         tr_i = Tr[i]
         if f_s >= 0:

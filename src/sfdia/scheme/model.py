@@ -75,6 +75,11 @@ class Thresholds:
     regime above the last edge: the warm engine). :class:`sfdia.scheme.runtime.Scheme` refuses a
     variable that reads a monitored sensor: a failure must not move its own threshold.
 
+    ``dwell`` (optional, per regime-scheduled sensor): seconds the variable must have stayed at
+    or above the last edge before the top regime's T_slow applies (until then the regime below
+    it holds); counted from the time it got there or the run (re)started, e.g. a warm restart
+    whose oil is hot at once while the coolant's thermostat is still finding its place.
+
     ``stuck`` (optional, per sensor): the stuck-at check's ``(stuck_s, stuck_move)`` (see
     :mod:`sfdia.scheme.kernel`, step 5): an episode while a reading has not changed for stuck_s
     seconds and the residual-bank estimate moved over at least stuck_move (sensor units)
@@ -88,12 +93,21 @@ class Thresholds:
     schedule: dict[str, tuple[list[float], list[float]]] = field(default_factory=dict)
     stuck: dict[str, tuple[float, float]] = field(default_factory=dict)
     schedule_on: dict[str, str] = field(default_factory=dict)
+    dwell: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         bad = sorted(set(self.schedule_on) - set(self.schedule))
         if bad:
             raise ModelError(f"threshold schedule of {bad[0]}: a regime variable "
                              f"({self.schedule_on[bad[0]]}) but no schedule")
+        bad = sorted(set(self.dwell) - set(self.schedule_on))
+        if bad:
+            raise ModelError(f"threshold schedule of {bad[0]}: a dwell but no regime schedule")
+        for name, d in self.dwell.items():
+            if not (isinstance(d, int | float) and not isinstance(d, bool) and math.isfinite(d)
+                    and d >= 0):
+                raise ModelError(f"threshold schedule of {name}: expected a dwell >= 0 s, got "
+                                 f"{d!r}")
         for name, (dur, move) in self.stuck.items():
             if not (math.isfinite(dur) and dur > 0 and math.isfinite(move) and move >= 0):
                 raise ModelError(f"stuck-at check of {name}: expected a duration > 0 s and a "
@@ -159,6 +173,7 @@ class Thresholds:
                 n: ({"on": self.schedule_on[n], "edges": [float(x) for x in e]}
                     if n in self.schedule_on else {"act_edges": [float(x) for x in e]})
                 | {"T_slow": [float(x) for x in v]}
+                | ({"dwell_s": float(self.dwell[n])} if n in self.dwell else {})
                 for n, (e, v) in self.schedule.items()}
         return d
 
@@ -171,6 +186,7 @@ class Thresholds:
             sched = {str(n): ([float(x) for x in (e["edges"] if "on" in e else e["act_edges"])],
                               [float(x) for x in e["T_slow"]]) for n, e in raw.items()}
             sched_on = {str(n): str(e["on"]) for n, e in raw.items() if "on" in e}
+            dwell = {str(n): float(e["dwell_s"]) for n, e in raw.items() if "dwell_s" in e}
             stuck = {str(n): (float(e["stuck_s"]), float(e["stuck_move"]))
                      for n, e in (d.get("stuck") or {}).items()}
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -180,7 +196,7 @@ class Thresholds:
             raise ModelError(f"thresholds: stuck-at check for {bad[0]}: not a monitored sensor; "
                              f"monitored: {', '.join(monitored)}")
         return cls(tf, ts, d.get("method", "manual"), d.get("details", {}), sched, stuck,
-                   sched_on)
+                   sched_on, dwell)
 
 
 class FeatureSpace:

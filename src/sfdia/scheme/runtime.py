@@ -277,6 +277,7 @@ class Scheme:
         st.check_sensors(self.monitored)
         self._sp = _sensor_params(st, th, cfg, self.rate_hz)
         self._sp[KN.P_SCHED_FEAT] = sched_feat
+        self._sp[KN.P_SCHED_DWELL] = [th.dwell.get(n, 0.0) for n in self.monitored]
         (self._in_idx, self._in_n, self._plin, self._bkind,
          self._P) = _bank_arrays(model, nets, st.eta_online)
         self._lp = _learning_params(st, cfg, self._Ts, self._span, self.rate_hz,
@@ -316,6 +317,7 @@ class Scheme:
         self._fstate = np.zeros((KN.N_FSTATE, k))
         self._fstate[KN.S_OVERSINCE] = np.nan
         self._fstate[KN.S_AGREE] = np.nan
+        self._fstate[KN.S_TOPSINCE] = np.nan
         self._istate = np.zeros((KN.N_ISTATE, k), dtype=np.int64)
         self._gflags = np.zeros(KN.N_GFLAGS, dtype=np.int64)  # kernel G_*
         self._lstate = np.zeros((2 * k, KN.N_LSTATE))

@@ -184,6 +184,7 @@ def tune(
     stuck: bool = True,
     recording_models: Sequence[Model] | None = None,
     regime: tuple[str, float] | None = None,
+    regime_dwell_s: float = 0.0,
 ) -> TuneResult:
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
 
@@ -215,7 +216,11 @@ def tune(
     most); below the edge (a warm-up) it keeps the threshold of the whole validation data (at
     least what those samples need). A sensor whose warm regime needs no lower threshold (5 %)
     keeps one constant T_slow; the others get a regime schedule (:class:`Thresholds`,
-    ``schedule_on``), reported per regime in each row's ``regime``.
+    ``schedule_on``), reported per regime in each row's ``regime``. ``regime_dwell_s``: the
+    warm regime counts only once the feature has stayed at or above the edge that long since it
+    got there or its recording started (:func:`regime_top`, the compiled step's rule): a warm
+    restart whose oil is hot at once while the coolant still settles is calibrated with the
+    warm-up, not the warm engine.
     """
     if fast_factor is None:
         fast_factor = 1.1 if method == "seed" else 1.25
@@ -239,6 +244,11 @@ def tune(
         raise ConfigError("adapted calibration (guarded tracking) needs the ours tuning method")
     if regime is not None and method != "ours":
         raise ConfigError("regime thresholds (regime) need the ours tuning method")
+    if not (math.isfinite(regime_dwell_s) and regime_dwell_s >= 0):
+        raise ConfigError(f"regime dwell: expected a number of seconds >= 0, got "
+                          f"{regime_dwell_s!r}")
+    if regime_dwell_s > 0 and regime is None:
+        raise ConfigError("a regime dwell (regime_dwell_s) needs a regime (regime)")
     if recording_models is not None and method != "ours":
         raise ConfigError("cross-fitted calibration (recording_models) needs the ours or robust "
                           "tuning method")
@@ -256,7 +266,8 @@ def tune(
     schedule: dict[str, tuple[list[float], list[float]]] = {}
     if regime is not None:
         v = trusted_feature_values(model, nom.S, nom.recs, regime[0], "regime variable")
-        schedule = _regime_schedule(model, nom, rule, v, float(regime[1]), Ts, rows, guards,
+        top = regime_top(v, val_data.t, nom.recs, float(regime[1]), regime_dwell_s)
+        schedule = _regime_schedule(model, nom, rule, top, float(regime[1]), Ts, rows, guards,
                                     {n: settings.for_sensor(n).omega_slow
                                      for n in model.monitored})
     stuck_th: dict[str, tuple[float, float]] = {}
@@ -278,10 +289,42 @@ def tune(
         details["stuck"] = stuck_report["stuck"]
     if regime is not None:
         details["regime"] = {"feature": regime[0], "edge": float(regime[1]),
-                             "scheduled": sorted(schedule)}
+                             "scheduled": sorted(schedule),
+                             **({"dwell_s": float(regime_dwell_s)} if regime_dwell_s else {})}
     return TuneResult(Thresholds(Tf, Ts, method, details, schedule, stuck_th,
-                                 dict.fromkeys(schedule, regime[0]) if regime else {}),
+                                 dict.fromkeys(schedule, regime[0]) if regime else {},
+                                 dict.fromkeys(schedule, float(regime_dwell_s))
+                                 if regime_dwell_s else {}),
                       rows, trade, guards)
+
+
+def regime_top(v: np.ndarray, t: np.ndarray, recs: Sequence[tuple[int, int]], edge: float,
+               dwell_s: float = 0.0) -> np.ndarray:
+    """Samples in the top regime of a regime schedule, as the compiled step decides it: the
+    variable ``v`` at or above ``edge``, and (``dwell_s`` > 0) for at least ``dwell_s`` since it
+    got there or its recording (``recs``, index ranges) started; samples outside ``recs`` False."""
+    v = np.asarray(v, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        at = v >= edge
+    if dwell_s <= 0:
+        out = np.zeros(len(v), dtype=bool)
+        for a, b in recs:
+            out[a:b] = at[a:b]
+        return out
+    out = np.zeros(len(v), dtype=bool)
+    for a, b in recs:
+        x = at[a:b]
+        if not x.any():
+            continue
+        # the start index of each stretch at or above the edge, carried along it
+        k = np.arange(b - a)
+        entry = np.where(x & ~np.concatenate(([False], x[:-1])), k, -1)
+        entry = np.maximum.accumulate(entry)
+        ok = x & (entry >= 0)
+        tt = t[a:b]
+        out[a:b] = ok & (tt - tt[np.where(ok, entry, 0)] >= dwell_s - 1e-9)
+    return out
 
 
 def trusted_feature_values(model: Model, S: np.ndarray, recs: Sequence[tuple[int, int]],
@@ -306,17 +349,18 @@ def trusted_feature_values(model: Model, S: np.ndarray, recs: Sequence[tuple[int
 REGIME_GAIN = 0.95
 
 
-def _regime_schedule(model: Model, nom: _Nominal, rule: _Rule, v: np.ndarray, edge: float,
+def _regime_schedule(model: Model, nom: _Nominal, rule: _Rule, top: np.ndarray, edge: float,
                      Ts: np.ndarray, rows: list[dict[str, Any]], guards: dict[str, float],
                      omega_slow: Mapping[str, float]
                      ) -> dict[str, tuple[list[float], list[float]]]:
     """The regime schedules of :func:`tune` (``regime``): per sensor T_slow below and at or
-    above ``edge`` of ``v``; updates ``Ts`` (the warm regime's value), the rows and the guards."""
+    above ``edge`` (``top``: the samples in the top regime, :func:`regime_top`); updates ``Ts``
+    (the warm regime's value), the rows and the guards."""
     schedule: dict[str, tuple[list[float], list[float]]] = {}
     block = max(1, round(rule.block_s * rule.rate_hz))
     for i, name in enumerate(model.monitored):
         ok = nom.use & valid_samples(model, nom.S, name)
-        below, above = ok & (v < edge), ok & (v >= edge)
+        below, above = ok & ~top, ok & top
         if below.sum() < 5 * block or above.sum() < 5 * block:
             continue  # one regime hardly seen: nothing to calibrate it on
         ks = rule.slow_factor_of(name)
@@ -329,11 +373,13 @@ def _regime_schedule(model: Model, nom: _Nominal, rule: _Rule, v: np.ndarray, ed
         _, ts_b, _, smax_b, _, g_b = r_b.levels(nom.R_fast[below, i], nom.R_slow[below, i], ks)
         ts_b = max(ts_b, float(Ts[i]))  # a warm-up is seen less often: never below the constant
         row = rows[i]
+        # how many recordings each regime's threshold rests on (a warm-up: the starts)
+        n_b, n_a = (sum(bool(m[a:b].any()) for a, b in nom.recs) for m in (below, above))
         row["regime"] = [
             {"below": edge, "share": 1.0 - share, "max_slow": smax_b, "gumbel_slow": g_b,
-             "T_slow": ts_b},
+             "T_slow": ts_b, "recordings": n_b},
             {"from": edge, "share": share, "max_slow": smax_a, "gumbel_slow": g_a,
-             "T_slow": ts_a}]
+             "T_slow": ts_a, "recordings": n_a}]
         if ts_a >= REGIME_GAIN * float(Ts[i]):
             continue
         schedule[name] = ([edge], [ts_b, ts_a])
