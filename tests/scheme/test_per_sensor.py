@@ -360,3 +360,33 @@ def test_regime_schedule_variable_is_checked_and_round_trips(tmp_path):
     with pytest.raises(ModelError, match="expected a dwell >= 0 s"):
         Thresholds(np.ones(2), np.ones(2), schedule=sched, schedule_on={"M2": "X1"},
                    dwell={"M2": float("nan")})
+
+
+def test_a_recording_at_another_rate_is_one_clear_error_and_gaps_are_not():
+    """run_recording carries the state over gaps (whole missing samples); data at twice or half
+    the scheme's rate would run each sample as a stretch of its own, its filters at the wrong
+    speed. The calibration replays recordings this way: a validation table at another rate
+    must be refused, not calibrated on."""
+    from sfdia.errors import DataError
+    from sfdia.io.table import Table
+    from sfdia.training import tune
+
+    S = regime_data(80)
+    sch = Scheme(pair_model(), BASE)
+    for t in (np.arange(80.0) * 0.5, np.arange(80.0) * 2.0, np.arange(80.0)[::-1].copy()):
+        with pytest.raises(DataError, match="not sampled at the scheme's 1 Hz"):
+            sch.run_recording(S, t)
+    # a gap of missing samples, or several, is a recording with gaps: runs, and equals the
+    # stretches run with the state carried
+    t = np.arange(80.0)
+    t[40:] += 5.0
+    tr = sch.run_recording(S, t)
+    one = Scheme(pair_model(), BASE)
+    a = one.run(S[:40], t[:40])
+    b = one.run(S[40:], t[40:], reset=False)
+    np.testing.assert_array_equal(tr.R_slow, np.vstack([a.R_slow, b.R_slow]))
+    table = Table.from_arrays(np.arange(200.0) * 0.5, {"X1": np.full(200, 50.0),
+                                                       "M1": np.full(200, 50.0),
+                                                       "M2": np.full(200, 50.0)})
+    with pytest.raises(DataError, match="not sampled at the scheme's 1 Hz"):
+        tune(pair_model(), table, method="ours")
