@@ -182,6 +182,25 @@ def test_streaming_equals_batch(gos_model, gos_data):
     assert np.array_equal(tr2.Z_slow, batch.Z_slow)
 
 
+def test_a_recording_at_another_rate_is_one_clear_error(gos_model, gos_data):
+    """As the three-sensor scheme's run_recording: data at twice the rate would run sample by
+    sample as stretches of their own; a recording with a gap runs as its stretches."""
+    from sfdia.errors import DataError
+
+    te = gos_data[2]
+    X, t = te.array(gos_model.config.names)[:600], te.t[:600]
+    sch = GeneralisedScheme(gos_model)
+    with pytest.raises(DataError, match="not sampled at the scheme's"):
+        sch.run_recording(X, (t - t[0]) / 2.0 + t[0])
+    tg = t.copy()
+    tg[300:] += 10.0
+    whole = sch.run_recording(X, tg)
+    one = GeneralisedScheme(gos_model)
+    a = one.run(X[:300], tg[:300])
+    b = one.run(X[300:], tg[300:], reset=False)
+    assert np.array_equal(whole.V, np.vstack([a.V, b.V]), equal_nan=True)
+
+
 def test_model_round_trip(gos_model, gos_data, tmp_path):
     from sfdia.training import load_model, save_model
 

@@ -53,7 +53,7 @@ from sfdia.errors import DataError, ModelError
 from sfdia.evaluation.metrics import episodes
 from sfdia.io import remote
 from sfdia.io.describe import MONITORED_SUFFIXES, column, suffix_unit
-from sfdia.io.load import grid_runs, on_grid
+from sfdia.io.load import grid_runs, on_grid, recording_runs
 from sfdia.io.remote import Location, location
 from sfdia.io.suffixes import (
     CAN_LOG_SUFFIXES,
@@ -420,7 +420,7 @@ def validate_table(
     if resumed:
         scheme.restart()
         trace = concat_traces([scheme.run(S[a:b], t[a:b], reset=False)
-                               for a, b in grid_runs(t, rate)])
+                               for a, b in recording_runs(t, rate)])
     else:
         trace = run_recording(scheme, S, t)
     dec = _Decisions.of(trace, cfg)

@@ -38,6 +38,25 @@ def grid_runs(t: np.ndarray, rate_hz: float) -> list[tuple[int, int]]:
     return [(a, b) for a, b in itertools.pairwise(bounds) if b > a]
 
 
+def recording_runs(t: np.ndarray, rate_hz: float) -> list[tuple[int, int]]:
+    """:func:`grid_runs` of a recording a scheme replays with its state carried over the gaps;
+    a DataError for data at another rate (steps shorter than the grid's, or gaps at more than
+    half the steps: each sample would run as a stretch of its own, the filters at the wrong
+    speed — silently wrong numbers)."""
+    t = np.asarray(t, dtype=np.float64)
+    if t.size >= 3:
+        dt = np.diff(t)
+        ts = 1.0 / rate_hz
+        off = np.abs(dt - ts) > 1e-3 * ts + 1e-9
+        if np.any(dt < ts * (1.0 - 1e-3) - 1e-9) or off.mean() > 0.5:
+            raise DataError(
+                f"data is not sampled at the scheme's {rate_hz:g} Hz (median time step "
+                f"{np.median(dt):.4g} s, {int(off.sum())} of {dt.size} steps off the grid); "
+                "resample it onto the scheme's grid first (sfdia.io.load.load_data(..., "
+                "rate_hz))")
+    return grid_runs(t, rate_hz)
+
+
 def load_data(path: str | Path, config: SensorConfig, rate_hz: float | None = None) -> Table:
     """One file → a Table with exactly ``config``'s channels, resampled to ``rate_hz`` if given.
 

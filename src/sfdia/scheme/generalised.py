@@ -620,10 +620,10 @@ class GeneralisedScheme:
 
     def run_recording(self, S: np.ndarray, t: np.ndarray) -> GeneralisedTrace:
         """One recording with time gaps from a fresh state, the state carried over the gaps."""
-        from sfdia.io.load import grid_runs
+        from sfdia.io.load import recording_runs
 
         parts = [self.run(S[a:b], t[a:b], reset=(k == 0))
-                 for k, (a, b) in enumerate(grid_runs(np.asarray(t), self.rate_hz))]
+                 for k, (a, b) in enumerate(recording_runs(t, self.rate_hz))]
         return concat_gtraces(parts)
 
     def _trace(self, t, S, V, A, R, EF, ES, LE, AE, LAT, CODE, HYP, ZF, ZS, RF, RS

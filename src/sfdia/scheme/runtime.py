@@ -475,24 +475,10 @@ class Scheme:
     def run_recording(self, S: np.ndarray, t: np.ndarray) -> SchemeTrace:
         """One recording with time gaps (the resampler leaves no samples inside a gap) from a
         fresh state: :meth:`run` on each stretch of the grid, the state carried over the gaps."""
-        from sfdia.io.load import grid_runs
+        from sfdia.io.load import recording_runs
 
-        t = np.asarray(t, dtype=np.float64)
-        if t.size >= 3:
-            # a gap is a step forward of whole missing samples; steps shorter than the grid's,
-            # or gaps at most steps, are data at another rate (each sample would run as a
-            # stretch of its own, the filters at the wrong speed: silently wrong numbers)
-            dt = np.diff(t)
-            ts = 1.0 / self.rate_hz
-            off = np.abs(dt - ts) > 1e-3 * ts + 1e-9
-            if np.any(dt < ts * (1.0 - 1e-3) - 1e-9) or off.mean() > 0.5:
-                raise DataError(
-                    f"data is not sampled at the scheme's {self.rate_hz:g} Hz (median time step "
-                    f"{np.median(dt):.4g} s, {int(off.sum())} of {dt.size} steps off the grid); "
-                    "resample it onto the scheme's grid first (sfdia.io.load.load_data(..., "
-                    "rate_hz))")
         parts = [self.run(S[a:b], t[a:b], reset=(k == 0))
-                 for k, (a, b) in enumerate(grid_runs(t, self.rate_hz))]
+                 for k, (a, b) in enumerate(recording_runs(t, self.rate_hz))]
         return concat_traces(parts)
 
     def trace_of(self, t: np.ndarray, S: np.ndarray, V: np.ndarray, A: np.ndarray,

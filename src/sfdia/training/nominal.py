@@ -46,15 +46,20 @@ def engine_starts(table: Table) -> list[float]:
     return sorted(out)
 
 
-def _flat_parts(meta: dict, offset_s: float = 0.0) -> list[tuple[float, float]]:
-    """(start, end) times of the recordings of ``meta["parts"]``, a part that is itself joined
-    recordings (a population's file among other files) split into its own parts, shifted by
-    its offset: every engine run is a recording, however the files were joined."""
-    out = []
+def _leaf_parts(meta: dict, offset_s: float = 0.0) -> list[tuple[dict, float]]:
+    """The recordings of ``meta["parts"]`` as (part, offset of the table it sits in), a part
+    that is itself joined recordings (a population's file among other files) split into its
+    own parts: every engine run is a recording, however the files were joined."""
+    out: list[tuple[dict, float]] = []
     for p in meta.get("parts") or []:
-        inner = _flat_parts(p.get("meta") or {}, offset_s + float(p.get("offset_s", 0.0)))
-        out += inner or [(float(p["start_s"]) + offset_s, float(p["end_s"]) + offset_s)]
+        inner = _leaf_parts(p.get("meta") or {}, offset_s + float(p.get("offset_s", 0.0)))
+        out += inner or [(p, offset_s)]
     return out
+
+
+def _flat_parts(meta: dict) -> list[tuple[float, float]]:
+    """(start, end) times of the recordings of ``meta["parts"]`` (:func:`_leaf_parts`)."""
+    return [(float(p["start_s"]) + off, float(p["end_s"]) + off) for p, off in _leaf_parts(meta)]
 
 
 def start_counts(table: Table) -> dict[str, int]:
@@ -62,12 +67,9 @@ def start_counts(table: Table) -> dict[str, int]:
     built-in engine's populations record it (each run's ``population_run.start``); empty for
     recordings that do not say (real logs). A calibration decided by its rarest start should
     say how many of it it saw."""
-    def leaves(meta: dict) -> list[dict]:
-        parts = meta.get("parts") or []
-        return [m for p in parts for m in (leaves(p.get("meta") or {}) or [p.get("meta") or {}])]
-
     out: dict[str, int] = {}
-    for meta in leaves(table.meta) or [table.meta]:
+    metas = [p.get("meta") or {} for p, _ in _leaf_parts(table.meta)] or [table.meta]
+    for meta in metas:
         start = (meta.get("population_run") or {}).get("start")
         if isinstance(start, str):
             out[start] = out.get(start, 0) + 1
