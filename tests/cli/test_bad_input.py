@@ -303,6 +303,14 @@ def test_train_does_not_learn_out_of_range_values_and_says_so(d, tmp_path, capsy
     (["--regime-dwell", "60"], "--regime-dwell: needs --regime FEATURE=EDGE"),
     (["--regime", "LOAD=50", "--regime-dwell", "-5"], "--regime-dwell: expected a number of s"),
     (["--regime", "LOAD=50", "--regime-dwell", "nan"], "--regime-dwell: expected a number of s"),
+    (["--jump", "PRES"], "--jump 'PRES': expected SENSOR=FILTER:SECONDS"),
+    (["--jump", "PRES=medium:30"], "--jump 'PRES=medium:30': expected SENSOR=FILTER:SECONDS"),
+    (["--jump", "PRES=fast:-3"], "--jump 'PRES=fast:-3': expected SENSOR=FILTER:SECONDS"),
+    (["--jump", "PRES=fast:30", "--jump", "PRES=slow:30"], "--jump: PRES given twice"),
+    (["--jump", "LOAD=fast:30"], "--jump: LOAD is not a monitored sensor"),
+    (["--method", "seed", "--jump", "PRES=fast:30"], "--jump: the jump test is calibrated by"),
+    (["--jump-factor", "2"], "--jump-factor: needs --jump"),
+    (["--jump", "PRES=fast:30", "--jump-factor", "0"], "--jump-factor: expected a factor > 0"),
 ])
 def test_tune_options_out_of_range_leave_the_model_alone(d, tmp_path, capsys, extra, needle):
     model = tmp_path / "m"

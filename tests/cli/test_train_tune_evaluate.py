@@ -114,6 +114,26 @@ def test_tune_regime_calibrates_the_upper_regime_on_its_own(workdir, tmp_path, c
     assert "per regime of a trusted feature" in out
 
 
+def test_tune_jump_calibrates_a_jump_test_and_info_shows_it(workdir, tmp_path, capsys):
+    from sfdia.training import load_model
+
+    model = _tune_a_copy(workdir, tmp_path, "--jump", "PRES=fast:20", "--jump-factor", "1.6")
+    out = capsys.readouterr().out
+    th = load_model(model).thresholds
+    rows = {r["sensor"]: r for r in th.details["rows"]}
+    filt, tau, tj = th.jump["PRES"]
+    assert (filt, tau) == ("fast", 20.0) and set(th.jump) == {"PRES"}
+    assert tj == pytest.approx(1.6 * rows["PRES"]["jump"]["max"])
+    assert f"jump test PRES: the fast residual {tj:.3g}" in out
+    # the T_fast / T_slow of the same calibration without the test
+    plain = load_model(_tune_a_copy(workdir, tmp_path / "plain")).thresholds
+    assert list(th.T_slow) == list(plain.T_slow)
+    capsys.readouterr()
+    assert main(["info", str(model)]) == 0
+    out = capsys.readouterr().out
+    assert "jump test" in out and f"{tj:.4g} (fast," in out  # (a cell may wrap after it)
+
+
 def _scenario(d, name, body):
     p = d / f"{name}.toml"
     p.write_text(body)

@@ -49,3 +49,4 @@ def test_the_documented_fleet_calibration_is_the_demos(doc):
     assert "--adapted" in cmd and f"--target-hours {FLEET_TARGET_HOURS:g}" in cmd
     assert f"--regime {FLEET_REGIME[0]}={FLEET_REGIME[1]:g}" in cmd
     assert f"--regime-dwell {FLEET_REGIME_DWELL_S:g}" in cmd
+    assert "--jump" not in cmd  # measured, not adopted (docs/fleet-training.md)

@@ -249,6 +249,8 @@ def test_unsupported_family_and_settings_are_one_error(gos_data, gos_model, gos_
         train_generalised(gos_data[0], gos_data[1], gos_config, family="emran")
     with pytest.raises(ConfigError, match=r"commission_s .*every sensor monitored"):
         GeneralisedScheme(gos_model, SchemeSettings(commission_s=60.0))
+    with pytest.raises(ConfigError, match=r"history_suspect .*every sensor monitored"):
+        GeneralisedScheme(gos_model, SchemeSettings(history_suspect=0.5))
 
 
 def test_hdde9_all_is_shipped_with_every_sensor_monitored():

@@ -164,3 +164,76 @@ def test_domain_check_blocks_new_episodes_and_clips_estimates():
     m.residual[1].p[:] = [1.5, 0.0]
     assert Scheme(m, st).run(S, t).G[:, 1].max() == 1000.0
     assert Scheme(m, SET).run(S, t).G[:, 1].max() == pytest.approx(1500.0)
+
+
+def ramp_case(alpha: float, slope: float = 1.5, n: int = 160, t0: int = 40):
+    """M1 (true value 400, estimated by its own 5-s history; A_1 = 10·X1 = 400 from the
+    trusted X1) drifts up by ``slope`` units/s from ``t0``: a drift its own history follows."""
+    m = history_model()
+    m.approximation[0].p[:] = [0.0, 1.0, 0.0]  # A_1 = X1/100 in scaled units: 10·X1
+    t = np.arange(float(n))
+    S = np.empty((n, 3))
+    S[:, 0] = 40.0
+    S[:, 1] = 400.0 + slope * np.clip(t - t0, 0.0, None)
+    S[:, 2] = 500.0
+    st = SET.with_(sensors={"M1": {"history_suspect": alpha}} if alpha else {})
+    return Scheme(m, st).run(S, t), S, t
+
+
+def test_a_drift_its_own_history_follows_is_caught_once_the_history_stops_reading_it():
+    """The residual of a ramp r through G = lp_τ(M1) settles at r·a/(1 − a) (a = e^(−1/τ)),
+    6.78 for r = 1.5: below T_slow 10, so without ``history_suspect`` the drift is never caught.
+    With 0.5 the history stops reading M1 once |slow| > 5 and follows A_1 + d̄ (d̄ frozen at its
+    value before that sample): G relaxes toward 400 + d̄ by hand, the residual grows with the drift
+    and the episode opens when |slow| passes T_slow."""
+    a = math.exp(-1.0 / TAU)
+    off, S, _ = ramp_case(0.0)
+    assert not off.AE.any()
+    assert off.R[-1, 0] == pytest.approx(1.5 * a / (1 - a), rel=1e-3)
+    on, _, _ = ramp_case(0.5)
+    # the same run up to the first sample whose slow residual passes 0.5 × T_slow
+    ts = int(np.flatnonzero(np.abs(off.R_slow[:, 0]) > 5.0)[0])
+    np.testing.assert_array_equal(on.G[: ts + 1], off.G[: ts + 1])
+    # d̄: the 60-s low-pass of S − A before ts (A = 400 throughout; the suspect sample is no
+    # longer trusted for it)
+    a_d = math.exp(-1.0 / 60.0)
+    dbar = S[0, 1] - 400.0
+    for r in range(1, ts):
+        dbar = a_d * dbar + (1 - a_d) * (S[r, 1] - 400.0)
+    target = 400.0 + dbar
+    ae = int(np.flatnonzero(on.AE[:, 0])[0])
+    n = np.arange(1, ae - ts + 1)
+    np.testing.assert_allclose(on.G[ts + 1: ae + 1, 0], target + a ** n * (on.G[ts, 0] - target))
+    assert np.abs(on.R_slow[ae, 0]) > 10.0 >= np.abs(on.R_slow[ae - 1, 0])
+    assert ae - 40 < 30 and not on.AE[:, 1].any()
+
+
+def test_history_suspect_changes_nothing_below_its_level_and_streams_as_batch():
+    # a drift too slow to reach 0.9 × T_slow: the run is the run without the setting, bit for bit
+    off, S, t = ramp_case(0.0, slope=0.5)
+    on, _, _ = ramp_case(0.9, slope=0.5)
+    assert np.abs(off.R_slow[:, 0]).max() < 9.0
+    np.testing.assert_array_equal(on.G, off.G)
+    np.testing.assert_array_equal(on.V, off.V)
+    # streaming = batch with the hold in play
+    m = history_model()
+    m.approximation[0].p[:] = [0.0, 1.0, 0.0]
+    st = SET.with_(sensors={"M1": {"history_suspect": 0.5}})
+    b = Scheme(m, st)
+    S2 = S.copy()
+    S2[:, 1] = 400.0 + 1.5 * np.clip(t - 40, 0.0, None)
+    tr = Scheme(m, st).run(S2, t)
+    rows = [b.step(S2[r], t[r]) for r in range(len(S2))]
+    np.testing.assert_array_equal(np.array([r[1].G for r in rows]), tr.G)
+    np.testing.assert_array_equal(np.array([r[1].AE for r in rows]), tr.AE)
+    assert tr.AE[:, 0].any()
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, "half", True, math.nan])
+def test_history_suspect_must_be_a_fraction(bad):
+    from sfdia.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="history_suspect"):
+        SchemeSettings(history_suspect=bad)
+    with pytest.raises(ConfigError, match="history_suspect"):
+        SchemeSettings(sensors={"M1": {"history_suspect": bad}})

@@ -241,7 +241,10 @@ def _thresholds_table(th: dict[str, Any], sensors: dict[str, Any] | None,
     sched = th.get("T_slow_schedule") or {}
     tab = RichTable(title=f"thresholds ({th.get('method', '?')} calibration)",
                     title_justify="left")
-    for col in ("sensor", "unit", "T_fast", "T_slow", "schedule", "validation range"):
+    jumps = th.get("jump") or {}
+    cols = ("sensor", "unit", "T_fast", "T_slow", "schedule") + (("jump test",) if jumps else ()) \
+        + ("validation range",)
+    for col in cols:
         tab.add_column(col, justify="left" if col in ("sensor", "unit") else "right")
     for name, ts in th["T_slow"].items():
         unit = ((sensors or {}).get(name) or {}).get("unit", "")
@@ -258,7 +261,11 @@ def _thresholds_table(th: dict[str, Any], sensors: dict[str, Any] | None,
                 sc_text += f" (held {_g(sc['dwell_s'])} s)"
 
         rng = vr.get(name)
+        jt = jumps.get(name)
+        jump_text = ((f"{_g(jt.get('T_jump'))} ({jt.get('filter')}, {_g(jt.get('tau_s'))} s)"
+                      if isinstance(jt, dict) else "—"),) if jumps else ()
         tab.add_row(name, unit, _g((th.get("T_fast") or {}).get(name)), _g(ts), sc_text,
+                    *jump_text,
                     f"{_g(rng[0])} … {_g(rng[1])}" if isinstance(rng, list | tuple)
                     and len(rng) == 2 else "")
     return tab

@@ -60,9 +60,17 @@ from sfdia.errors import ConfigError
               help="with --regime: the upper regime counts only once FEATURE has stayed at or "
                    "above EDGE this long since it got there or the run started (e.g. 300: a "
                    "warm restart is calibrated with the warm-up).")
+@click.option("--jump", "jumps", multiple=True, metavar="SENSOR=FILTER:SECONDS",
+              help="ours: a jump test for SENSOR (repeatable; e.g. CT=fast:30): an episode also "
+                   "starts when its fast or slow residual moves by more than T_jump from its "
+                   "own SECONDS low-pass, calibrated on the same data (docs/scheme.md).")
+@click.option("--jump-factor", type=float, default=None,
+              help="with --jump: the factor on the jump's nominal peak (default: the slow "
+                   "factor).")
 @storage_option
 def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
-            schedule_bins, adapted, stuck_check, regime, regime_dwell, storage_items) -> None:
+            schedule_bins, adapted, stuck_check, regime, regime_dwell, jumps, jump_factor,
+            storage_items) -> None:
     """Calibrate T_fast and T_slow of MODEL and print the seed's Table 35 for it.
 
     A sensor the thresholds leave blind (T_slow at or above H, 50 % of its validation range:
@@ -77,11 +85,13 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     check_remote_inputs(val)
     with remote.shared_copies():  # a remote file is fetched once (robust reads it twice)
         _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
-              adapted, stuck_check, parse_regime(regime), regime_dwell)
+              adapted, stuck_check, parse_regime(regime), regime_dwell, parse_jumps(jumps),
+              jump_factor)
 
 
 def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
-          adapted, stuck_check, regime=None, regime_dwell=0.0) -> None:
+          adapted, stuck_check, regime=None, regime_dwell=0.0, jump=None,
+          jump_factor=None) -> None:
     """``sfdia tune`` once its files are locations (local paths or URLs)."""
     from sfdia.io.load import load_many
     from sfdia.io.remote import is_url
@@ -97,6 +107,11 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
     if not (math.isfinite(regime_dwell) and regime_dwell >= 0):
         raise ConfigError(f"--regime-dwell: expected a number of seconds >= 0, got "
                           f"{regime_dwell:g}")
+    if jump and method != "ours":
+        raise ConfigError("--jump: the jump test is calibrated by --method ours")
+    if jump_factor is not None and not jump:
+        raise ConfigError("--jump-factor: needs --jump SENSOR=FILTER:SECONDS (the test it scales)")
+    _check_factor("--jump-factor", jump_factor)
     if target_hours is not None:
         if not (math.isfinite(target_hours) and target_hours > 0):
             raise ConfigError(f"--target-hours: expected a positive number of hours, got "
@@ -112,6 +127,10 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
     if unknown:
         raise ConfigError(f"--slow-factor: {unknown[0]} is not a monitored sensor of the model; "
                           f"monitored: {', '.join(model.monitored)}")
+    unknown = sorted(set(jump or {}) - set(model.monitored))
+    if unknown:
+        raise ConfigError(f"--jump: {unknown[0]} is not a monitored sensor of the model; "
+                          f"monitored: {', '.join(model.monitored)}")
     va = load_many(list(val), model.config, model.rate_hz)
     mask = None
     if method == "robust":
@@ -120,7 +139,8 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
         mask = hygiene_mask(list(val), model.config, model.rate_hz)
     res = tune(model, va, method=method, fast_factor=fast_factor, slow_factor=slow,
                target_hours=target_hours, mask=mask, schedule_bins=bins, adapted=adapted,
-               stuck=stuck_check, regime=regime, regime_dwell_s=regime_dwell)
+               stuck=stuck_check, regime=regime, regime_dwell_s=regime_dwell, jump=jump,
+               jump_factor=jump_factor)
     model.thresholds = res.thresholds
     if adapted:
         model.settings = res.guarded_settings(model.settings)
@@ -135,6 +155,10 @@ def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedu
         console.print(regime_table(res.rows, regime, regime_dwell))
     if res.tradeoff:
         console.print(tradeoff_table(res.tradeoff))
+    for name, (filt, tau, tj) in res.thresholds.jump.items():
+        unit = model.config[name].unit
+        console.print(f"jump test {name}: the {filt} residual {tj:.3g} {unit} from its {tau:g}-s "
+                      f"low-pass", markup=False, highlight=False)
     for name, (dur, move) in res.thresholds.stuck.items():
         unit = model.config[name].unit
         console.print(f"stuck-at check {name}: unchanged for {dur:g} s while the estimate moves "
@@ -174,6 +198,29 @@ def parse_regime(text: str | None) -> tuple[str, float] | None:
         raise ConfigError(f"--regime {text!r}: expected FEATURE=EDGE, a trusted feature of the "
                           f"model and a finite level of it (e.g. OT@lp60s=75)")
     return name.strip(), value
+
+
+def parse_jumps(items: tuple[str, ...] | list[str]) -> dict[str, tuple[str, float]] | None:
+    """``CT=fast:30`` (repeatable) for ``--jump``: {sensor: (filter, seconds)}; None: none."""
+    from sfdia.scheme.model import JUMP_FILTERS
+
+    out: dict[str, tuple[str, float]] = {}
+    for text in items:
+        name, sep, spec = str(text).partition("=")
+        filt, colon, secs = spec.partition(":")
+        try:
+            tau = float(secs)
+        except ValueError:
+            tau = math.nan
+        if (not sep or not colon or not name.strip() or filt.strip() not in JUMP_FILTERS
+                or not (math.isfinite(tau) and tau > 0)):
+            raise ConfigError(f"--jump {text!r}: expected SENSOR=FILTER:SECONDS, a monitored "
+                              f"sensor, {' or '.join(JUMP_FILTERS)} and a time constant > 0 s "
+                              f"(e.g. CT=fast:30)")
+        if name.strip() in out:
+            raise ConfigError(f"--jump: {name.strip()} given twice")
+        out[name.strip()] = (filt.strip(), tau)
+    return out or None
 
 
 def regime_table(rows: list[dict], regime: tuple[str, float],

@@ -738,6 +738,11 @@ def _fleet_calibration_text(res: DemoResult) -> str:
                 "engine gets a T_slow calibrated on its own samples, a warm-up keeps the whole "
                 "data's): "
                 + ("; ".join(parts) if parts else "no sensor needed one") + ". ")
+    if th.jump:
+        out += ("Jump tests (an episode also starts when the filtered residual moves by more "
+                "than T_jump from its own recent low-pass, whatever the engine's offset): "
+                + "; ".join(f"{n} {tj:.3g} on the {f} residual from its {tau:g}-s low-pass"
+                            for n, (f, tau, tj) in th.jump.items()) + ". ")
     return out
 
 

@@ -48,7 +48,7 @@ STRUCTURE = "generalised"
 #: settings of SchemeSettings the generalised scheme does not have; a value other than the
 #: default is refused (one error naming it) rather than silently ignored
 UNSUPPORTED = {"commission_s": 0.0, "activity_gain": 0.0, "track_guard": 1.0,
-               "unlatch_s": math.inf}
+               "unlatch_s": math.inf, "history_suspect": 0.0}
 
 
 def set_name(excl: Sequence[str]) -> str:

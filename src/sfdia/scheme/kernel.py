@@ -41,6 +41,12 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    what it changes is the delay of a large step, which the fast filter (ω_fast = 1 rad/s) crosses
    about three times sooner than the slow one — a threshold widened by guarded tracking (an engine
    the model never saw) no longer costs a large failure seconds.
+   *Jump test* (``P_TJUMP``, off at +inf): an episode also starts when J_i, the fast or the slow
+   residual (``P_JFAST``), has moved by more than T_jump,i from B_i, its own low-pass over τ_J
+   (``P_AJUMP``; S_JBASE, not updated in an episode); an episode it opened alone (S_BYJUMP)
+   ends only once |J_i − B_i| is below ``P_JREL`` as well: a step is told from where the
+   residual has just been, whatever the
+   engine's own offset (not widened by the guard); a drift moves B_i along and is left to T_slow.
    *Stuck-at check* (``P_STUCK_S``/``P_STUCK_MOVE``, off at +inf): an episode also starts, and
    cannot end, while a valid reading has kept exactly the same value for at least stuck_s while
    the residual-bank estimate G_i moved over a range of at least stuck_move meanwhile: a frozen
@@ -89,7 +95,11 @@ sensors (history features), all scaled to [0, 1] over the training data. While a
 in an episode, its own history features no longer read it: in the residual bank they are fed its
 replacement A_i corrected by d̄_i, the 60-s low-pass of S_i − A_i before the episode (so the
 history stays with the process, and a false episode on a slowly moving signal can end), in the
-approximation bank they hold their state (A_i fed back into its own inputs could drift).
+approximation bank they hold their state (A_i fed back into its own inputs could drift). With
+``history_suspect`` = α > 0 the residual bank's own history of sensor i follows A_i + d̄_i from
+the sample after |R_slow,i| first exceeds α times its threshold in force, and reads S_i again
+once it is below (S_SUSPECT); d̄_i is not updated meanwhile: a drift the history would follow
+(its residual settling at slope × the history's lag) is caught once it reaches α·T_slow.
 
 State and parameters are plain arrays (see :class:`sfdia.scheme.runtime.Scheme` for their layout).
 """
@@ -180,7 +190,12 @@ P_ADBAR = 22  # d̄'s filter coefficient exp(−Ts/τ_d), τ_d 60 s
 P_FAST_DECIDES = 23  # 1: an episode also starts when |fast| > T_fast (module docstring, step 5)
 P_SCHED_FEAT = 24  # the threshold schedule's variable: −1 act, else a residual-bank feature index
 P_SCHED_DWELL = 25  # a regime schedule's dwell (s): the top regime counts once held this long
-N_SPARAMS = 26
+P_HSUSPECT = 26  # history_suspect: own history follows A + d̄ while |slow| > this × threshold
+P_AJUMP = 27  # the jump test's baseline B = lp(J): coefficient exp(−Ts/τ_J)
+P_TJUMP = 28  # T_jump: an episode also starts when |J − B| > T_jump (+inf: no jump test) …
+P_JREL = 29  # … and ends only once |J − B| < this (release_ratio × T_jump) as well
+P_JFAST = 30  # J, the jump test's residual: 1 R_fast, 0 R_slow
+N_SPARAMS = 31
 
 # float state (fstate) per monitored sensor: rows
 S_FAST = 0
@@ -217,12 +232,15 @@ S_DBAR = 29  # d̄_i: low-passed S_i − A_i outside episodes (the replacement's
 S_TSEFF = 30  # the episode threshold in force at this sample: (T_slow,i(act) + β_i·act_i)·w_i
 S_AGREE = 31  # latched: time the release residual went below its level, and stayed (NaN: not)
 S_TOPSINCE = 32  # regime schedule: time its variable entered the top regime (NaN: below it)
-N_FSTATE = 33
+S_JBASE = 33  # the jump test's baseline B_i: low-passed J_i outside episodes
+N_FSTATE = 34
 # int state (istate) per monitored sensor: rows
 S_ACTIVE = 0
 S_EPISODES = 1
 S_LATCHED = 2
-N_ISTATE = 3
+S_SUSPECT = 3  # 1: at the last sample |slow| exceeded P_HSUSPECT × the threshold in force
+S_BYJUMP = 4  # 1: the current episode was opened by the jump test alone
+N_ISTATE = 5
 
 
 @njit(cache=True)
@@ -266,9 +284,12 @@ def _features_hold(src, zf, extra_src, extra_a, init, lo, span, out, mon, active
 
 
 @njit(cache=True)
-def _features_follow(src, zf, extra_src, extra_a, init, lo, span, out, mon, active, aprev, dbar):
+def _features_follow(src, zf, extra_src, extra_a, init, lo, span, out, mon, active, suspect,
+                     aprev, dbar):
     """The residual bank's features: as :func:`_features`, except that the history features of a
-    monitored sensor ``mon[i]`` with ``active[i] == 1`` (in an episode) no longer read it: they
+    monitored sensor ``mon[i]`` with ``active[i] == 1`` (in an episode) or ``suspect[i] == 1``
+    (its slow residual above ``history_suspect`` × its threshold at the last sample) no longer
+    read it: they
     are fed its replacement corrected for the replacement's bias, A_i + d̄_i (``aprev``: the
     approximation bank's previous estimate, from the validated other signals; ``dbar``: the
     low-passed S_i − A_i of the samples before the episode, S_DBAR). So a failure does not leak
@@ -284,7 +305,7 @@ def _features_follow(src, zf, extra_src, extra_a, init, lo, span, out, mon, acti
         v = src[extra_src[e]]
         if not init:
             for i in range(mon.shape[0]):
-                if mon[i] == extra_src[e] and active[i] == 1:
+                if mon[i] == extra_src[e] and (active[i] == 1 or suspect[i] == 1):
                     v = aprev[i] + dbar[i]
         if init:
             zf[e] = v
@@ -585,7 +606,7 @@ def scheme_step(
     # sensor in an episode follow its replacement A + d̄ (_features_follow): residual-bank inputs only
     # with own_history (sfdia.training.fit.default_inputs); without them nothing reads these.
     _features_follow(held, zS, extra_src, extra_a, first, lo, span, FS, mon, istate[S_ACTIVE],
-                     fstate[S_APREV], fstate[S_DBAR])
+                     istate[S_SUSPECT], fstate[S_APREV], fstate[S_DBAR])
     for i in range(k):
         n_in = in_n[i]
         _net_input(FS, in_idx[i], n_in, x[i, :n_in])
@@ -633,6 +654,13 @@ def scheme_step(
             a_s = sparams[P_ASLOW, i]
             fstate[S_FAST, i] = a_f * fstate[S_FAST, i] + (1.0 - a_f) * R[i]
             fstate[S_SLOW, i] = a_s * fstate[S_SLOW, i] + (1.0 - a_s) * R[i]
+            # the jump test's baseline: where the residual has been, held in an episode
+            rj = fstate[S_FAST, i] if sparams[P_JFAST, i] > 0.5 else fstate[S_SLOW, i]
+            if first:
+                fstate[S_JBASE, i] = rj
+            elif istate[S_ACTIVE, i] == 0:
+                a_j = sparams[P_AJUMP, i]
+                fstate[S_JBASE, i] = a_j * fstate[S_JBASE, i] + (1.0 - a_j) * rj
         else:
             R[i] = np.nan
         RF[i] = fstate[S_FAST, i]
@@ -686,8 +714,14 @@ def scheme_step(
             ts_i += sparams[P_ACTGAIN, i] * fstate[S_ACT, i]
         ts_i *= w
         fstate[S_TSEFF, i] = ts_i
-        hi = warm and not commissioning and (
-            abs(RS[i]) > ts_i or (sparams[P_FAST_DECIDES, i] > 0.5 and abs(RF[i]) > Tf[i] * w))
+        jump_i = abs((RF[i] if sparams[P_JFAST, i] > 0.5 else RS[i]) - fstate[S_JBASE, i])
+        jumped = jump_i > sparams[P_TJUMP, i]
+        hi_t = abs(RS[i]) > ts_i or (sparams[P_FAST_DECIDES, i] > 0.5 and abs(RF[i]) > Tf[i] * w)
+        hi = warm and not commissioning and (hi_t or jumped)
+        # suspect: the sensor's own history stops reading it from the next sample on (step 2),
+        # before the evidence is enough for an episode, so a drift cannot drag its own estimate
+        istate[S_SUSPECT, i] = int(sparams[P_HSUSPECT, i] > 0.0 and warm and valid
+                                   and abs(RS[i]) > sparams[P_HSUSPECT, i] * ts_i)
         # training-domain check: a trusted input outside its (scaled) training range by more
         # than the margin means the residual bank extrapolates; decide nothing new then, and
         # (hand-back) pass the sensor itself on: outside the domain the models were never shown,
@@ -711,9 +745,13 @@ def scheme_step(
         over = ((not valid) or stuck
                 or (hi and t - fstate[S_OVERSINCE, i] >= sparams[P_PERSIST, i] - 1e-9))
         rel = abs(RF[i]) if iparams[I_RELEASE_FAST] == 1 else abs(RS[i])
+        # the reading agrees with the estimate again: below the release level, and for an
+        # episode the jump test opened, back near the baseline it froze
+        agrees = (valid and not stuck and rel < tr_i * w
+                  and (istate[S_BYJUMP, i] == 0 or jump_i < sparams[P_JREL, i]))
         if istate[S_LATCHED, i] == 0:
             if istate[S_ACTIVE, i] == 1:
-                if valid and not stuck and rel < tr_i * w:
+                if agrees:
                     istate[S_ACTIVE, i] = 0
                     fstate[S_EPEND, i] = t
                     if iparams[I_RELEASE_FAST] == 1:
@@ -725,13 +763,14 @@ def scheme_step(
             elif over:
                 istate[S_ACTIVE, i] = 1
                 fstate[S_EPSTART, i] = t
+                istate[S_BYJUMP, i] = int(valid and not stuck and not hi_t)
                 if istate[S_EPISODES, i] > 0 and t - fstate[S_EPEND, i] > fparams[F_LATCHWIN]:
                     istate[S_EPISODES, i] = 0  # long enough normal since the last: count anew
                 if valid or iparams[I_INVALID_COUNTS] == 1:
                     istate[S_EPISODES, i] += 1
                     if istate[S_EPISODES, i] >= iparams[I_NLATCH]:
                         istate[S_LATCHED, i] = 1
-        elif valid and not stuck and rel < tr_i * w:
+        elif agrees:
             # latched, and the reading agrees with the other signals' estimate: after unlatch_s
             # of that the latch was a transient the estimate could not follow, not a failure
             if math.isnan(fstate[S_AGREE, i]):
@@ -814,8 +853,8 @@ def scheme_step(
         fstate[S_APREV, i] = A[i]
         # the replacement's bias against a reading trusted at this sample (for the history)
         sv = s[mon[i]]
-        if istate[S_ACTIVE, i] == 0 and not (math.isnan(sv) or sv < vlo[mon[i]]
-                                             or sv > vhi[mon[i]]):
+        if (istate[S_ACTIVE, i] == 0 and istate[S_SUSPECT, i] == 0
+                and not (math.isnan(sv) or sv < vlo[mon[i]] or sv > vhi[mon[i]])):
             if first:
                 fstate[S_DBAR, i] = sv - A[i]
             else:

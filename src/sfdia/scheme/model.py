@@ -58,6 +58,10 @@ class Feature:
         return cls(src, tau_s)
 
 
+#: the jump test's residual (:class:`Thresholds`, ``jump``)
+JUMP_FILTERS = ("fast", "slow")
+
+
 @dataclass
 class Thresholds:
     """Per monitored sensor: T_fast (LE), T_slow (AE), and how they were calibrated.
@@ -84,6 +88,15 @@ class Thresholds:
     :mod:`sfdia.scheme.kernel`, step 5): an episode while a reading has not changed for stuck_s
     seconds and the residual-bank estimate moved over at least stuck_move (sensor units)
     meanwhile. Sensors without an entry have no stuck-at check.
+
+    ``jump`` (optional, per sensor): the jump test's ``(filter, tau_s, T_jump)`` (see
+    :mod:`sfdia.scheme.kernel`, step 5): an episode also starts when the ``"fast"`` or
+    ``"slow"`` filtered residual J has moved by more than T_jump from B, its own low-pass over
+    tau_s seconds (held during an episode), and ends only once |J − B| is back below
+    release_ratio × T_jump as well.
+    A step is a jump from where the residual has been, whatever an engine's own offset; a slowly
+    moving residual (a warm-up the estimate lags, a drift) is left to T_slow. Sensors without an
+    entry have no jump test.
     """
 
     T_fast: np.ndarray
@@ -94,6 +107,7 @@ class Thresholds:
     stuck: dict[str, tuple[float, float]] = field(default_factory=dict)
     schedule_on: dict[str, str] = field(default_factory=dict)
     dwell: dict[str, float] = field(default_factory=dict)
+    jump: dict[str, tuple[str, float, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         bad = sorted(set(self.schedule_on) - set(self.schedule))
@@ -108,6 +122,12 @@ class Thresholds:
                     and d >= 0):
                 raise ModelError(f"threshold schedule of {name}: expected a dwell >= 0 s, got "
                                  f"{d!r}")
+        for name, (filt, tau, tj) in self.jump.items():
+            if filt not in JUMP_FILTERS or not (math.isfinite(tau) and tau > 0
+                                                and math.isfinite(tj) and tj > 0):
+                raise ModelError(f"jump test of {name}: expected a filter ({', '.join(JUMP_FILTERS)}), "
+                                 f"a time constant > 0 s and a threshold > 0, got {filt!r}, "
+                                 f"{tau!r} s and {tj!r}")
         for name, (dur, move) in self.stuck.items():
             if not (math.isfinite(dur) and dur > 0 and math.isfinite(move) and move >= 0):
                 raise ModelError(f"stuck-at check of {name}: expected a duration > 0 s and a "
@@ -168,6 +188,9 @@ class Thresholds:
         if self.stuck:
             d["stuck"] = {n: {"stuck_s": float(a), "stuck_move": float(b)}
                           for n, (a, b) in self.stuck.items()}
+        if self.jump:
+            d["jump"] = {n: {"filter": f, "tau_s": float(a), "T_jump": float(b)}
+                         for n, (f, a, b) in self.jump.items()}
         if self.schedule:
             d["T_slow_schedule"] = {
                 n: ({"on": self.schedule_on[n], "edges": [float(x) for x in e]}
@@ -189,14 +212,17 @@ class Thresholds:
             dwell = {str(n): float(e["dwell_s"]) for n, e in raw.items() if "dwell_s" in e}
             stuck = {str(n): (float(e["stuck_s"]), float(e["stuck_move"]))
                      for n, e in (d.get("stuck") or {}).items()}
+            jump = {str(n): (str(e["filter"]), float(e["tau_s"]), float(e["T_jump"]))
+                    for n, e in (d.get("jump") or {}).items()}
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ModelError(f"thresholds: missing or invalid entry {exc}") from None
-        bad = sorted(set(stuck) - set(monitored))
-        if bad:
-            raise ModelError(f"thresholds: stuck-at check for {bad[0]}: not a monitored sensor; "
-                             f"monitored: {', '.join(monitored)}")
+        for label, entries in (("stuck-at check", stuck), ("jump test", jump)):
+            bad = sorted(set(entries) - set(monitored))
+            if bad:
+                raise ModelError(f"thresholds: {label} for {bad[0]}: not a monitored sensor; "
+                                 f"monitored: {', '.join(monitored)}")
         return cls(tf, ts, d.get("method", "manual"), d.get("details", {}), sched, stuck,
-                   sched_on, dwell)
+                   sched_on, dwell, jump)
 
 
 class FeatureSpace:

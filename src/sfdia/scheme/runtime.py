@@ -113,6 +113,13 @@ def _sensor_params(st: SchemeSettings, th: Thresholds, cfg: SensorConfig,
         sp[KN.P_GUARD, i] = si.track_guard
         sp[KN.P_ADBAR, i] = math.exp(-1.0 / (60.0 * rate_hz))
         sp[KN.P_FAST_DECIDES, i] = float(si.fast_decides)
+        sp[KN.P_HSUSPECT, i] = si.history_suspect
+        # the jump test, where the calibration set one (+inf: off)
+        filt, tau_j, t_j = th.jump.get(name, ("fast", 60.0, np.inf))
+        sp[KN.P_AJUMP, i] = math.exp(-1.0 / (tau_j * rate_hz))
+        sp[KN.P_TJUMP, i] = t_j
+        sp[KN.P_JREL, i] = st.release_ratio * t_j
+        sp[KN.P_JFAST, i] = float(filt == "fast")
         # the stuck-at check, where the calibration set one (+inf: off)
         sp[KN.P_STUCK_S, i], sp[KN.P_STUCK_MOVE, i] = th.stuck.get(
             name, (np.inf, np.inf)) if st.stuck_check else (np.inf, np.inf)

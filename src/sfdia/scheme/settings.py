@@ -77,7 +77,7 @@ ADAPTATIONS = ("protected", "seed")
 RELEASE_ON = ("fast", "slow")
 #: settings a ``sensors`` entry may override for one monitored sensor
 PER_SENSOR = ("omega_fast", "omega_slow", "persist_s", "activity_gain", "activity_tau_s",
-              "track_guard", "fast_decides", "track_input")
+              "track_guard", "fast_decides", "track_input", "history_suspect")
 #: the per-sensor settings that are switches (true or false), text, the others numbers
 PER_SENSOR_SWITCHES = ("fast_decides",)
 PER_SENSOR_TEXT = ("track_input",)
@@ -155,6 +155,12 @@ class SchemeSettings:
     #: |R_slow| > T_slow: a large step is caught on the fast filter's lag (sfdia.scheme.kernel,
     #: step 5). False: the slow filter alone decides (the seed). Per sensor too (``sensors``)
     fast_decides: bool = False
+    #: > 0: a monitored sensor's own-history features (``own_history``) stop reading it as soon as
+    #: its slow residual exceeds this fraction of the threshold in force, not only in an episode:
+    #: they follow the approximation bank's A_i + d̄_i instead (sfdia.scheme.kernel, step 2), so
+    #: a drift below the threshold cannot drag its own estimate along; back on the reading once
+    #: the residual is below that level again. 0 = in episodes only. Per sensor too (``sensors``)
+    history_suspect: float = 0.0
     #: per-sensor overrides {monitored sensor: {setting in PER_SENSOR: value}}
     sensors: dict[str, dict[str, float | bool]] = field(default_factory=dict, hash=False)
 
@@ -256,6 +262,11 @@ class SchemeSettings:
                 and math.isfinite(self.activity_tau_s)):
             raise ConfigError(f"activity_tau_s: expected a positive time constant in seconds, "
                               f"got {self.activity_tau_s!r}")
+        if not (isinstance(self.history_suspect, int | float)
+                and not isinstance(self.history_suspect, bool)
+                and 0.0 <= self.history_suspect <= 1.0):
+            raise ConfigError(f"history_suspect: expected a fraction of the threshold in [0, 1] "
+                              f"(0 = off), got {self.history_suspect!r}")
 
     def _clean_sensors(self) -> dict[str, dict[str, float | bool]]:
         """The per-sensor overrides, each a setting of PER_SENSOR with a number that passes

@@ -29,7 +29,7 @@ import numpy as np
 from sfdia.errors import ConfigError
 from sfdia.io.table import Table
 from sfdia.scheme.kernel import fit_affine
-from sfdia.scheme.model import Model, Thresholds
+from sfdia.scheme.model import JUMP_FILTERS, Model, Thresholds
 from sfdia.scheme.runtime import Scheme, trusted_feature_index
 from sfdia.scheme.settings import SchemeSettings
 from sfdia.training.nominal import (  # noqa: F401 - MIN_VALID: this module's API too
@@ -98,6 +98,57 @@ def _filtered(r: np.ndarray, a: float) -> np.ndarray:
         if np.isfinite(v):
             z = a * z + (1.0 - a) * v
         out[n] = z
+    return out
+
+
+def jump_statistic(r: np.ndarray, a: float) -> np.ndarray:
+    """J − B of the compiled step's jump test on one recording's nominal filtered residual J:
+    B its first value, then B ← a·B + (1 − a)·J (no episode on nominal data)."""
+    out = np.empty_like(r)
+    b = float(r[0]) if r.size else 0.0
+    for n, v in enumerate(r):
+        if n:
+            b = a * b + (1.0 - a) * v
+        out[n] = v - b
+    return out
+
+
+def jump_spec(name: str, spec: Any) -> tuple[str, float]:
+    """(filter, τ_J) of a jump test's specification: a time constant in seconds (the fast
+    residual) or ``(filter, seconds)``; one ConfigError naming ``name`` else."""
+    filt, tau = ("fast", spec) if not isinstance(spec, tuple | list) or len(spec) != 2 else spec
+    if filt not in JUMP_FILTERS or isinstance(tau, bool) or not isinstance(tau, int | float) \
+            or not (math.isfinite(tau) and tau > 0):
+        raise ConfigError(f"jump test of {name}: expected a filter ({', '.join(JUMP_FILTERS)}) "
+                          f"and a time constant > 0 s, got {spec!r}")
+    return str(filt), float(tau)
+
+
+def _jump_tests(model: Model, nom: _Nominal, use: np.ndarray, rule: _Rule,
+                jump: Mapping[str, Any], rows: list[dict[str, Any]],
+                factor: float | None = None) -> dict[str, tuple[str, float, float]]:
+    """T_jump per sensor of ``jump`` (name → :func:`jump_spec`): the ``ours`` rule (``factor``,
+    default the slow factor, on the peak; the Gumbel floor) on |J − B| over the validation data after the warm-up, of
+    the uncorrected residuals and, when adapted, of the corrected ones too (the larger: the jump
+    test is not widened by the guard). Reported in each row's ``jump``."""
+    bad = sorted(set(jump) - set(model.monitored))
+    if bad:
+        raise ConfigError(f"jump test for {bad[0]}: not a monitored sensor; monitored: "
+                          f"{', '.join(model.monitored)}")
+    out: dict[str, tuple[str, float, float]] = {}
+    for name, spec in jump.items():
+        filt, tau = jump_spec(name, spec)
+        i = model.monitored.index(name)
+        a = math.exp(-1.0 / (tau * model.rate_hz))
+        raw, adapted = (nom.raw_fast, nom.R_fast) if filt == "fast" else (nom.raw_slow, nom.R_slow)
+        level = peak = 0.0
+        for r in [raw] + ([adapted] if adapted is not raw else []):
+            j = np.concatenate([jump_statistic(r[p:q, i], a)[use[p:q]] for p, q in nom.recs])
+            _, tj, _, pk, _, _ = rule.levels(j, j, factor or rule.slow_factor_of(name))
+            level, peak = max(level, tj), max(peak, pk)
+        out[name] = (filt, tau, level)
+        row = next(r for r in rows if r["sensor"] == name)
+        row["jump"] = {"filter": filt, "tau_s": tau, "max": peak, "T_jump": level}
     return out
 
 
@@ -185,6 +236,8 @@ def tune(
     recording_models: Sequence[Model] | None = None,
     regime: tuple[str, float] | None = None,
     regime_dwell_s: float = 0.0,
+    jump: Mapping[str, Any] | None = None,
+    jump_factor: float | None = None,
 ) -> TuneResult:
     """Calibrate T_fast / T_slow for every monitored sensor; returns thresholds and a report.
 
@@ -221,6 +274,9 @@ def tune(
     got there or its recording started (:func:`regime_top`, the compiled step's rule): a warm
     restart whose oil is hot at once while the coolant still settles is calibrated with the
     warm-up, not the warm engine.
+    ``jump`` (``ours`` only): ``{sensor: τ_J or (filter, τ_J)}``, a jump test for those sensors
+    (:class:`Thresholds`, ``jump``) calibrated on the same residuals by :func:`_jump_tests`, with
+    ``jump_factor`` on the peak (default: the slow factor).
     """
     if fast_factor is None:
         fast_factor = 1.1 if method == "seed" else 1.25
@@ -249,6 +305,11 @@ def tune(
                           f"{regime_dwell_s!r}")
     if regime_dwell_s > 0 and regime is None:
         raise ConfigError("a regime dwell (regime_dwell_s) needs a regime (regime)")
+    if jump and method != "ours":
+        raise ConfigError("a jump test (jump) needs the ours tuning method")
+    if jump_factor is not None and not (isinstance(jump_factor, int | float)
+                                        and math.isfinite(jump_factor) and jump_factor > 0):
+        raise ConfigError(f"jump_factor: expected a factor > 0, got {jump_factor!r}")
     if recording_models is not None and method != "ours":
         raise ConfigError("cross-fitted calibration (recording_models) needs the ours or robust "
                           "tuning method")
@@ -270,6 +331,7 @@ def tune(
         schedule = _regime_schedule(model, nom, rule, top, float(regime[1]), Ts, rows, guards,
                                     {n: settings.for_sensor(n).omega_slow
                                      for n in model.monitored})
+    jump_th = _jump_tests(model, nom, use, rule, jump, rows, jump_factor) if jump else {}
     stuck_th: dict[str, tuple[float, float]] = {}
     stuck_report: dict[str, Any] = {}
     if stuck and method == "ours":
@@ -294,7 +356,7 @@ def tune(
     return TuneResult(Thresholds(Tf, Ts, method, details, schedule, stuck_th,
                                  dict.fromkeys(schedule, regime[0]) if regime else {},
                                  dict.fromkeys(schedule, float(regime_dwell_s))
-                                 if regime_dwell_s else {}),
+                                 if regime_dwell_s else {}, jump_th),
                       rows, trade, guards)
 
 
