@@ -45,8 +45,8 @@ One call of :func:`scheme_step` does, for the current raw sample S (seed §3, eq
    residual (``P_JFAST``), has moved by more than T_jump,i from B_i, its own low-pass over τ_J
    (``P_AJUMP``; S_JBASE, not updated in an episode); an episode it opened alone (S_BYJUMP)
    ends only once |J_i − B_i| is below ``P_JREL`` as well: a step is told from where the
-   residual has just been, whatever the
-   engine's own offset (not widened by the guard); a drift moves B_i along and is left to T_slow.
+   residual has just been, whatever the engine's own offset (not widened by the guard); a drift
+   moves B_i along and is left to T_slow.
    *Stuck-at check* (``P_STUCK_S``/``P_STUCK_MOVE``, off at +inf): an episode also starts, and
    cannot end, while a valid reading has kept exactly the same value for at least stuck_s while
    the residual-bank estimate G_i moved over a range of at least stuck_move meanwhile: a frozen
@@ -289,14 +289,13 @@ def _features_follow(src, zf, extra_src, extra_a, init, lo, span, out, mon, acti
     """The residual bank's features: as :func:`_features`, except that the history features of a
     monitored sensor ``mon[i]`` with ``active[i] == 1`` (in an episode) or ``suspect[i] == 1``
     (its slow residual above ``history_suspect`` × its threshold at the last sample) no longer
-    read it: they
-    are fed its replacement corrected for the replacement's bias, A_i + d̄_i (``aprev``: the
-    approximation bank's previous estimate, from the validated other signals; ``dbar``: the
-    low-passed S_i − A_i of the samples before the episode, S_DBAR). So a failure does not leak
-    into the sensor's own-history inputs (which would erase its residual), and the history stays
-    with the process: a false episode on a slowly moving signal (a coolant warming after a
-    restart) can end once the reading and the estimate agree again, where a history held still
-    would leave a residual growing with the process."""
+    read it: they are fed its replacement corrected for the replacement's bias, A_i + d̄_i
+    (``aprev``: the approximation bank's previous estimate, from the validated other signals;
+    ``dbar``: the low-passed S_i − A_i of the samples before the episode, S_DBAR). So a failure
+    does not leak into the sensor's own-history inputs (which would erase its residual), and the
+    history stays with the process: a false episode on a slowly moving signal (a coolant warming
+    after a restart) can end once the reading and the estimate agree again, where a history held
+    still would leave a residual growing with the process."""
     m = src.shape[0]
     q = extra_src.shape[0]
     for j in range(m):
