@@ -77,7 +77,11 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
     predicted step delay "never"; or above 25 % of it) gets a warning line naming it, also
     noted in the manifest (thresholds.details.detectability).
 
-    MODEL and --val may be fsspec URLs (s3://, gs://, az://, file://; docs/fleet.md)."""
+    MODEL and --val may be fsspec URLs (s3://, gs://, az://, file://; docs/fleet.md).
+
+    \f
+    Long on purpose: a click command, one parameter per option (click's convention), passed on
+    to :func:`_tune`."""
     from sfdia.io import remote
 
     use_storage_options(storage_items)
@@ -92,7 +96,10 @@ def command(model_dir, val, method, fast_factor, slow_factor, target_hours,
 def _tune(model_dir, val, method, fast_factor, slow_factor, target_hours, schedule_bins,
           adapted, stuck_check, regime=None, regime_dwell=0.0, jump=None,
           jump_factor=None) -> None:
-    """``sfdia tune`` once its files are locations (local paths or URLs)."""
+    """``sfdia tune`` once its files are locations (local paths or URLs).
+
+    Long on purpose: one parameter per option of the command, each checked here with an error
+    naming its option before the model or the data are read."""
     from sfdia.io.load import load_many
     from sfdia.io.remote import is_url
     from sfdia.training import load_model, save_model, tune

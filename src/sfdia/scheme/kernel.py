@@ -295,7 +295,10 @@ def _features_follow(src, zf, extra_src, extra_a, init, lo, span, out, mon, acti
     does not leak into the sensor's own-history inputs (which would erase its residual), and the
     history stays with the process: a false episode on a slowly moving signal (a coolant warming
     after a restart) can end once the reading and the estimate agree again, where a history held
-    still would leave a residual growing with the process."""
+    still would leave a residual growing with the process.
+
+    Long on purpose: a stage of the compiled step on its flat arrays (numba), each passed by
+    itself."""
     m = src.shape[0]
     q = extra_src.shape[0]
     for j in range(m):
