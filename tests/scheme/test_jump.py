@@ -194,8 +194,9 @@ def test_bad_jump_specifications(nominal):
                      ({"M2": True}, "jump test of M2")):
         with pytest.raises(ConfigError, match=msg):
             tune(model, nominal, method="ours", jump=bad)
-    with pytest.raises(ConfigError, match="needs the ours tuning method"):
-        tune(model, nominal, method="seed", jump={"M2": 30.0})
+    for method in ("seed", "robust"):
+        with pytest.raises(ConfigError, match="needs the ours tuning method"):
+            tune(model, nominal, method=method, jump={"M2": 30.0})
 
 
 def test_jump_factor_scales_the_peak_alone(nominal):

@@ -285,6 +285,12 @@ def tune(
     if method not in METHODS:
         raise ConfigError(f"tuning method {method!r}; allowed: {', '.join(METHODS)}")
     settings = settings or model.settings
+    # (before the robust method's own path: it has no jump test, and must not ignore one)
+    if jump and method != "ours":
+        raise ConfigError("a jump test (jump) needs the ours tuning method")
+    if jump_factor is not None and not (isinstance(jump_factor, int | float)
+                                        and math.isfinite(jump_factor) and jump_factor > 0):
+        raise ConfigError(f"jump_factor: expected a factor > 0, got {jump_factor!r}")
     if method == "robust":
         # per recording, warm-up and persistence aware, heavy-tail floor: see training/robust.py
         th, rrows = tune_robust(model, val_data, settings=settings, margin_fast=fast_factor,
@@ -305,11 +311,6 @@ def tune(
                           f"{regime_dwell_s!r}")
     if regime_dwell_s > 0 and regime is None:
         raise ConfigError("a regime dwell (regime_dwell_s) needs a regime (regime)")
-    if jump and method != "ours":
-        raise ConfigError("a jump test (jump) needs the ours tuning method")
-    if jump_factor is not None and not (isinstance(jump_factor, int | float)
-                                        and math.isfinite(jump_factor) and jump_factor > 0):
-        raise ConfigError(f"jump_factor: expected a factor > 0, got {jump_factor!r}")
     if recording_models is not None and method != "ours":
         raise ConfigError("cross-fitted calibration (recording_models) needs the ours or robust "
                           "tuning method")
